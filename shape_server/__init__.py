@@ -1,0 +1,1 @@
+"""shape_server: publishes the formation's time-varying parameters."""

@@ -1,0 +1,69 @@
+"""Pure numpy/scipy core of the NSB formation controller (no messaging, no file I/O)."""
+
+from .controller import ControlInput, Diagnostics, control_step
+from .fuzzy import FuzzySystem, RuleBase, memberships
+from .kinematics import (
+    integrate_unicycle,
+    twist_to_wheels,
+    wheel_map,
+    wheel_map_inv,
+    wheels_to_twist,
+    wrap_angle,
+)
+from .metrics import per_robot_table1, team_table1
+from .params import COMPOSITIONS, GAIN_MODES, ControllerParams, RobotParams
+from .saturation import saturate
+from .scenarios import PAPER_TABLE1, SCENARIOS, TABLE1_KEYS, Scenario, get_scenario
+from .sensing import closest_robot, pairwise_distances
+from .shapes import (
+    ShapeSchedule,
+    ShapeState,
+    SlotSet,
+    min_slot_spacing,
+    shape_state,
+    signed_power,
+    slot_angles,
+    slots,
+)
+from .tasks import Task, sigma1, sigma2, sigma3
+
+__all__ = [
+    "COMPOSITIONS",
+    "GAIN_MODES",
+    "PAPER_TABLE1",
+    "SCENARIOS",
+    "TABLE1_KEYS",
+    "ControlInput",
+    "ControllerParams",
+    "Diagnostics",
+    "FuzzySystem",
+    "RobotParams",
+    "RuleBase",
+    "Scenario",
+    "ShapeSchedule",
+    "ShapeState",
+    "SlotSet",
+    "Task",
+    "closest_robot",
+    "control_step",
+    "get_scenario",
+    "integrate_unicycle",
+    "memberships",
+    "min_slot_spacing",
+    "pairwise_distances",
+    "per_robot_table1",
+    "saturate",
+    "shape_state",
+    "sigma1",
+    "sigma2",
+    "sigma3",
+    "signed_power",
+    "slot_angles",
+    "slots",
+    "team_table1",
+    "twist_to_wheels",
+    "wheel_map",
+    "wheel_map_inv",
+    "wheels_to_twist",
+    "wrap_angle",
+]

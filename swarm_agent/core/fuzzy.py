@@ -1,0 +1,163 @@
+"""Takagi-Sugeno fuzzy adaptation of the task gains, section 4 of the seed paper.
+
+Five inputs (three task errors and the two wheel speeds), triangular memberships with two
+sets {N, P} for each error and four {VN, N, P, VP} for each wheel speed, product t-norm,
+2 * 2 * 2 * 4 * 4 = 128 rules, and first-order consequents, one per output gain:
+
+    lambda_k = c_k1 x_1 + ... + c_k5 x_5 + c_k6
+
+The consequents use the inputs clipped to their universes and divided by the universe's
+half-width (``x / U``), which keeps the least-squares identification well conditioned; the
+coefficients of the raw inputs are ``c / U``. The rule base lives in a data file
+(``swarm_agent/core/data/rulebase.json``, written by ``swarm fuzzy identify``); this module
+only evaluates it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["ERROR_SETS", "N_RULES", "WHEEL_SETS", "FuzzySystem", "RuleBase", "memberships"]
+
+Array = NDArray[np.float64]
+ERROR_SETS = ("N", "P")
+WHEEL_SETS = ("VN", "N", "P", "VP")
+N_RULES = 2 * 2 * 2 * 4 * 4
+
+
+def memberships(x: Array, universe: float, n_sets: int) -> Array:
+    """Triangular memberships of a uniform partition of ``[-universe, universe]``.
+
+    Parameters
+    ----------
+    x : ndarray of shape (n,)
+        Input values; clipped to the universe.
+    universe : float
+        Half-width ``U`` of the universe of discourse.
+    n_sets : int
+        Number of sets; their peaks are evenly spaced from ``-U`` to ``U``.
+
+    Returns
+    -------
+    ndarray of shape (n, n_sets)
+        Grades in [0, 1]; each row sums to 1.
+    """
+    xc = np.clip(np.nan_to_num(np.asarray(x, dtype=float)), -universe, universe)
+    peaks = np.linspace(-universe, universe, n_sets)
+    width = peaks[1] - peaks[0]
+    return np.maximum(0.0, 1.0 - np.abs(xc[:, None] - peaks[None, :]) / width)
+
+
+@dataclass(frozen=True)
+class FuzzySystem:
+    """One TS system: 5 inputs, 3 outputs, 128 rules.
+
+    Attributes
+    ----------
+    error_universe : tuple of 3 floats
+        Half-widths of the error inputs' universes (m, m, rad).
+    wheel_universe : float
+        Half-width of the wheel speeds' universe, m/s.
+    coefficients : ndarray of shape (128, 3, 6)
+        Consequent coefficients of each rule and output, on the normalised inputs.
+    """
+
+    error_universe: tuple[float, float, float]
+    wheel_universe: float
+    coefficients: Array
+
+    def __post_init__(self) -> None:
+        if np.shape(self.coefficients) != (N_RULES, 3, 6):
+            raise ValueError(f"coefficients must have shape (128, 3, 6), got {np.shape(self.coefficients)}")
+        if not np.all(np.isfinite(self.coefficients)):
+            raise ValueError("coefficients must be finite")
+        if len(self.error_universe) != 3 or min(self.error_universe) <= 0.0 or self.wheel_universe <= 0.0:
+            raise ValueError("universes must be positive")
+
+    def regressors(self, errors: Array, wheels: Array) -> tuple[Array, Array]:
+        """Firing strengths and normalised regressors.
+
+        Parameters
+        ----------
+        errors : ndarray of shape (n, 3)
+            Task errors ``sigma_tilde``.
+        wheels : ndarray of shape (n, 2)
+            Current wheel speeds ``[v_L, v_R]``, m/s.
+
+        Returns
+        -------
+        w : ndarray of shape (n, 128)
+            Rule firing strengths (product t-norm); rows sum to 1.
+        x1 : ndarray of shape (n, 6)
+            Clipped, normalised inputs and a trailing 1.
+        """
+        U = np.array([*self.error_universe, self.wheel_universe, self.wheel_universe])
+        x = np.concatenate([errors, wheels], axis=1)
+        xn = np.clip(np.nan_to_num(x), -U, U) / U
+        m = [memberships(x[:, k], U[k], 2 if k < 3 else 4) for k in range(5)]
+        w = np.einsum("na,nb,nc,nd,ne->nabcde", *m).reshape(x.shape[0], N_RULES)
+        return w, np.concatenate([xn, np.ones((x.shape[0], 1))], axis=1)
+
+    def evaluate(self, errors: Array, wheels: Array) -> Array:
+        """Infer the three gains, weighted-average TS defuzzification.
+
+        Parameters
+        ----------
+        errors : ndarray of shape (n, 3)
+            Task errors.
+        wheels : ndarray of shape (n, 2)
+            Current wheel speeds, m/s.
+
+        Returns
+        -------
+        ndarray of shape (n, 3)
+            ``[lambda_x, lambda_y, lambda_theta]`` before clipping to the gain bounds.
+        """
+        w, x1 = self.regressors(errors, wheels)
+        return np.einsum("nr,rkj,nj->nk", w, self.coefficients, x1)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return a JSON-ready description."""
+        return {
+            "error_universe": list(self.error_universe),
+            "wheel_universe": self.wheel_universe,
+            "coefficients": self.coefficients.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> FuzzySystem:
+        """Build from :meth:`to_dict`'s output."""
+        eu = tuple(float(v) for v in data["error_universe"])
+        if len(eu) != 3:
+            raise ValueError("error_universe must have 3 entries")
+        return cls(
+            error_universe=(eu[0], eu[1], eu[2]),
+            wheel_universe=float(data["wheel_universe"]),
+            coefficients=np.asarray(data["coefficients"], dtype=float),
+        )
+
+
+@dataclass(frozen=True)
+class RuleBase:
+    """The two TS systems: ``lambda2`` (tracking) and ``lambda3`` (synchronization)."""
+
+    lambda2: FuzzySystem
+    lambda3: FuzzySystem
+    meta: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return a JSON-ready description."""
+        return {"meta": self.meta, "lambda2": self.lambda2.to_dict(), "lambda3": self.lambda3.to_dict()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RuleBase:
+        """Build from :meth:`to_dict`'s output."""
+        return cls(
+            lambda2=FuzzySystem.from_dict(data["lambda2"]),
+            lambda3=FuzzySystem.from_dict(data["lambda3"]),
+            meta=dict(data.get("meta", {})),
+        )

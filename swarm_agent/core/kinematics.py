@@ -1,0 +1,176 @@
+"""Differential-drive kinematics, eqs. (1)-(2) of the seed paper.
+
+The wheel sign convention is the paper's: ``theta_dot = (v_L - v_R) / (2 l)``. It is kept
+throughout the core; conversion to the usual convention (ROS ``Twist``) happens at the edges,
+with :func:`wheels_to_twist` and :func:`twist_to_wheels`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "integrate_unicycle",
+    "twist_to_wheels",
+    "wheel_map",
+    "wheel_map_inv",
+    "wheels_to_twist",
+    "wrap_angle",
+]
+
+Array = NDArray[np.float64]
+
+
+def wrap_angle(angle: Array | float) -> Array:
+    """Wrap angles to the interval [-pi, pi).
+
+    Parameters
+    ----------
+    angle : ndarray or float
+        Angles in rad.
+
+    Returns
+    -------
+    ndarray
+        The same angles, wrapped.
+    """
+    return (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def wheel_map(theta: Array, *, half_axle: float) -> Array:
+    """Build the matrix G(q) of eq. (2).
+
+    Parameters
+    ----------
+    theta : ndarray of shape (n,)
+        Headings, rad.
+    half_axle : float
+        ``l``, m.
+
+    Returns
+    -------
+    ndarray of shape (n, 3, 3)
+        ``G`` such that ``G @ q_dot = [v_L, v_R, lateral]``; the lateral entry is zero for
+        any motion the robot can make.
+
+    Notes
+    -----
+    .. math:: G = [[c, s, l], [c, s, -l], [-s, c, 0]]
+    """
+    c, s = np.cos(theta), np.sin(theta)
+    G = np.zeros((*np.shape(theta), 3, 3))
+    G[..., 0, 0] = c
+    G[..., 0, 1] = s
+    G[..., 0, 2] = half_axle
+    G[..., 1, 0] = c
+    G[..., 1, 1] = s
+    G[..., 1, 2] = -half_axle
+    G[..., 2, 0] = -s
+    G[..., 2, 1] = c
+    return G
+
+
+def wheel_map_inv(theta: Array, *, half_axle: float) -> Array:
+    """Closed-form inverse of G(q), eq. (2).
+
+    Parameters
+    ----------
+    theta : ndarray of shape (n,)
+        Headings, rad.
+    half_axle : float
+        ``l``, m.
+
+    Returns
+    -------
+    ndarray of shape (n, 3, 3)
+        ``G^-1`` with ``q_dot = G^-1 @ [v_L, v_R, lateral]``.
+    """
+    c, s = np.cos(theta), np.sin(theta)
+    Gi = np.zeros((*np.shape(theta), 3, 3))
+    Gi[..., 0, 0] = 0.5 * c
+    Gi[..., 0, 1] = 0.5 * c
+    Gi[..., 0, 2] = -s
+    Gi[..., 1, 0] = 0.5 * s
+    Gi[..., 1, 1] = 0.5 * s
+    Gi[..., 1, 2] = c
+    Gi[..., 2, 0] = 0.5 / half_axle
+    Gi[..., 2, 1] = -0.5 / half_axle
+    return Gi
+
+
+def wheels_to_twist(v_left: Array, v_right: Array, *, half_axle: float) -> tuple[Array, Array]:
+    """Map wheel speeds to (v, omega) with eq. (1).
+
+    Parameters
+    ----------
+    v_left, v_right : ndarray
+        Wheel speeds in the paper's convention, m/s.
+    half_axle : float
+        ``l``, m.
+
+    Returns
+    -------
+    v, omega : ndarray
+        Forward speed (m/s) and counter-clockwise yaw rate (rad/s).
+    """
+    v_left = np.asarray(v_left, dtype=float)
+    v_right = np.asarray(v_right, dtype=float)
+    return 0.5 * (v_left + v_right), (v_left - v_right) / (2.0 * half_axle)
+
+
+def twist_to_wheels(v: Array, omega: Array, *, half_axle: float) -> tuple[Array, Array]:
+    """Map (v, omega) to the paper's wheel pair, the inverse of :func:`wheels_to_twist`.
+
+    Parameters
+    ----------
+    v, omega : ndarray
+        Forward speed (m/s) and counter-clockwise yaw rate (rad/s).
+    half_axle : float
+        ``l``, m.
+
+    Returns
+    -------
+    v_left, v_right : ndarray
+        Wheel speeds in the paper's convention, m/s.
+    """
+    v = np.asarray(v, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    return v + half_axle * omega, v - half_axle * omega
+
+
+def integrate_unicycle(q: Array, wheels: Array, *, dt: float, half_axle: float) -> Array:
+    """Integrate eq. (1) exactly over one step with constant wheel speeds.
+
+    Parameters
+    ----------
+    q : ndarray of shape (n, 3)
+        Poses ``[x, y, theta]``.
+    wheels : ndarray of shape (n, 2)
+        ``[v_L, v_R]`` held over the step, m/s.
+    dt : float
+        Step, s.
+    half_axle : float
+        ``l``, m.
+
+    Returns
+    -------
+    ndarray of shape (n, 3)
+        Poses after the step; headings wrapped to [-pi, pi).
+
+    Notes
+    -----
+    The robot moves on a circular arc (a straight line when omega = 0):
+
+    .. math:: x' = x + v\\,\\Delta t\\,\\mathrm{sinc}(\\omega\\Delta t/2)\\cos(\\theta+\\omega\\Delta t/2)
+    """
+    v, omega = wheels_to_twist(wheels[..., 0], wheels[..., 1], half_axle=half_axle)
+    half = 0.5 * omega * dt
+    # np.sinc(x) = sin(pi x)/(pi x); chord length of the arc is v dt sinc(half).
+    chord = v * dt * np.sinc(half / np.pi)
+    mid = q[..., 2] + half
+    out = np.empty_like(q)
+    out[..., 0] = q[..., 0] + chord * np.cos(mid)
+    out[..., 1] = q[..., 1] + chord * np.sin(mid)
+    out[..., 2] = wrap_angle(q[..., 2] + omega * dt)
+    return out

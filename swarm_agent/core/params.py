@@ -1,0 +1,157 @@
+"""Immutable settings of the core: robot geometry and controller parameters.
+
+Public names are spelled out; each field's docstring names the paper symbol it maps to.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+__all__ = ["COMPOSITIONS", "GAIN_MODES", "HEADING_MODES", "ControllerParams", "RobotParams"]
+
+COMPOSITIONS = ("paper", "soft", "position_first")
+GAIN_MODES = ("fuzzy", "fixed", "oracle")
+HEADING_MODES = ("bearing", "axis")
+
+
+def _check_range(obj: object, name: str, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    value = getattr(obj, name)
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise ValueError(f"{type(obj).__name__}.{name} must be a finite number, got {value!r}")
+    below = value <= lo if lo_open else value < lo
+    if below or value > hi:
+        bracket = "(" if lo_open else "["
+        raise ValueError(
+            f"{type(obj).__name__}.{name} must be in {bracket}{lo}, {hi}], got {value!r}"
+        )
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Geometry and limits of a differential-drive robot (Pioneer 3-DX defaults).
+
+    Attributes
+    ----------
+    wheel_max_speed : float
+        Actuator saturation of each wheel, m/s. ``MaxVelocity 2200`` in ARIA's ``p3dx.p``.
+    half_axle : float
+        ``l`` of eq. (1): half the distance between the wheels, m. ARIA's ``p3dx.p`` gives
+        ``DiffConvFactor 0.0056``; with ARIA's ``omega = (v_R - v_L) / 2 * DiffConvFactor``
+        this is ``l = 1 / 0.0056`` mm = 0.1786 m (docs/interpretation.md).
+    radius : float
+        Footprint radius, m. ``RobotRadius 250`` in ARIA's ``p3dx.p``.
+    wheel_radius : float
+        Wheel radius, m (195 mm wheel diameter of the P3-DX operations manual). Used only by
+        hardware backends that speak in wheel rotation rates.
+    """
+
+    wheel_max_speed: float = 2.2
+    half_axle: float = 0.1786
+    radius: float = 0.25
+    wheel_radius: float = 0.0975
+
+    def __post_init__(self) -> None:
+        _check_range(self, "wheel_max_speed", 0.0, 20.0, lo_open=True)
+        _check_range(self, "half_axle", 0.0, 5.0, lo_open=True)
+        _check_range(self, "radius", 0.0, 5.0, lo_open=True)
+        _check_range(self, "wheel_radius", 0.0, 5.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Parameters of the NSB controller (section 3 of the seed paper).
+
+    Attributes
+    ----------
+    collision_distance : float
+        ``d_TOL`` of eq. (9), m: sigma1's distance component is 0.5 here.
+    collision_activation : float
+        Task 1 acts only for a closest robot nearer than this, m (smooth activation).
+    collision_angle : float
+        ``a_TOL`` of eq. (9), rad, applied to the absolute relative bearing.
+    sigmoid_gain_distance : float
+        ``k_s1`` of eq. (9), 1/m.
+    sigmoid_gain_angle : float
+        ``k_s2`` of eq. (9), 1/rad.
+    collision_gain : float
+        ``lambda_1`` (both components), 1/s.
+    tracking_gain_max : float
+        Upper bound of the adapted ``lambda_2`` components (and the fixed gain), 1/s.
+    sync_gain_max : float
+        Upper bound of the adapted ``lambda_3`` components, 1/s.
+    gain_min : float
+        Lower bound of every adapted gain, 1/s (Lambda stays positive definite).
+    fixed_gain : float
+        Gain used by ``gains="fixed"`` for lambda_2 and lambda_3, 1/s.
+    scale_floor : float
+        Guard of the scaling ``A^-1`` of eqs. (12)-(19): ``|cos(phi)|^m`` and ``|sin(phi)|^m``
+        are floored at this value before they are inverted.
+    heading_deadband : float
+        Distance to the slot, m, below which sigma2's heading component fades out
+        (``w(d) = d^2 / (d^2 + heading_deadband^2)``); the bearing is undefined at d = 0.
+    heading_mode : str
+        ``"bearing"``: heading error to the bearing of the slot (eq. 16). ``"axis"``: the same,
+        wrapped to (-pi/2, pi/2] so that the robot may reverse onto a slot behind it.
+    composition : str
+        ``"paper"`` (eq. 8 as written), ``"soft"`` (N2 = I - soft_alpha * P2), or
+        ``"position_first"`` (sigma2's position at priority 2, then heading and sigma3).
+    soft_alpha : float
+        Weight of task 2's projector in the ``"soft"`` composition; 1 is the paper.
+    gains : str
+        ``"fuzzy"`` (TS adaptation, section 4), ``"fixed"`` or ``"oracle"`` (the teacher of the
+        fuzzy identification).
+    saturation_margin : float
+        The oracle keeps predicted wheel speeds below ``margin * wheel_max_speed``.
+    """
+
+    collision_distance: float = 0.65
+    collision_activation: float = 1.1
+    collision_angle: float = math.pi / 4
+    sigmoid_gain_distance: float = 12.0
+    sigmoid_gain_angle: float = 6.0
+    collision_gain: float = 4.0
+    tracking_gain_max: float = 2.0
+    sync_gain_max: float = 1.0
+    gain_min: float = 0.05
+    fixed_gain: float = 1.0
+    scale_floor: float = 0.05
+    heading_deadband: float = 0.05
+    heading_mode: str = "axis"
+    composition: str = "paper"
+    soft_alpha: float = 0.5
+    gains: str = "fuzzy"
+    saturation_margin: float = 0.9
+
+    def __post_init__(self) -> None:
+        _check_range(self, "collision_distance", 0.0, 50.0, lo_open=True)
+        _check_range(self, "collision_activation", self.collision_distance, 100.0, lo_open=True)
+        _check_range(self, "collision_angle", 0.0, math.pi)
+        for name in ("sigmoid_gain_distance", "sigmoid_gain_angle"):
+            _check_range(self, name, 0.0, 1e3, lo_open=True)
+        for name in ("collision_gain", "tracking_gain_max", "sync_gain_max", "fixed_gain"):
+            _check_range(self, name, 0.0, 1e3)
+        _check_range(self, "gain_min", 0.0, min(self.tracking_gain_max, self.sync_gain_max))
+        _check_range(self, "scale_floor", 0.0, 1.0, lo_open=True)
+        _check_range(self, "heading_deadband", 0.0, 10.0)
+        _check_range(self, "soft_alpha", 0.0, 1.0)
+        _check_range(self, "saturation_margin", 0.0, 1.0, lo_open=True)
+        for name, allowed in (
+            ("heading_mode", HEADING_MODES),
+            ("composition", COMPOSITIONS),
+            ("gains", GAIN_MODES),
+        ):
+            if getattr(self, name) not in allowed:
+                raise ValueError(
+                    f"ControllerParams.{name} must be one of {allowed}, got {getattr(self, name)!r}"
+                )
+
+    def replace(self, **changes: object) -> ControllerParams:
+        """Return a copy with some fields changed (validated again)."""
+        known = {f.name for f in fields(self)}
+        unknown = set(changes) - known
+        if unknown:
+            raise ValueError(f"unknown ControllerParams field(s): {sorted(unknown)}")
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(changes)
+        return ControllerParams(**values)  # type: ignore[arg-type]
