@@ -1,0 +1,1 @@
+"""Command-line interface: thin typer layer over the core and the processes."""

@@ -1,0 +1,17 @@
+"""The umbrella ``swarm`` command. Each sub-command lives in its own module."""
+
+from __future__ import annotations
+
+import typer
+
+from . import fuzzy_cmd, sim_cmd
+
+app = typer.Typer(
+    name="swarm",
+    help="Decentralized NSB formation control of differential-drive robot teams.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+sim_cmd.register(app)
+fuzzy_cmd.register(app)

@@ -1,0 +1,38 @@
+"""Persistence of the TS rule base: the JSON data file shipped in the package."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+from .core.fuzzy import RuleBase
+
+__all__ = ["DEFAULT_RULEBASE", "dump_rulebase", "load_rulebase"]
+
+DEFAULT_RULEBASE = "rulebase.json"
+
+
+def load_rulebase(path: str | Path | None = None) -> RuleBase:
+    """Load a rule base; the shipped one when ``path`` is None.
+
+    Raises
+    ------
+    ValueError
+        If the file is unreadable or malformed; the message names the file.
+    """
+    try:
+        if path is None:
+            text = resources.files("swarm_agent.core").joinpath("data", DEFAULT_RULEBASE).read_text()
+            where = f"package data {DEFAULT_RULEBASE}"
+        else:
+            text = Path(path).read_text()
+            where = str(path)
+        return RuleBase.from_dict(json.loads(text))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"cannot load fuzzy rule base from {where if path is None else path}: {exc}") from exc
+
+
+def dump_rulebase(rulebase: RuleBase) -> str:
+    """Serialise a rule base to canonical JSON text (stable bytes for a given rule base)."""
+    return json.dumps(rulebase.to_dict(), indent=1, sort_keys=True) + "\n"
