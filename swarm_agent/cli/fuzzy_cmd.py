@@ -2,10 +2,46 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
+
+
+def _identify(out: Path | None, check: bool) -> None:
+    from importlib import resources
+
+    from world_sim.identify import identify
+
+    from ..rulebase_io import DEFAULT_RULEBASE, dump_rulebase
+
+    text = dump_rulebase(identify())
+    shipped = Path(str(resources.files("swarm_agent.core").joinpath("data", DEFAULT_RULEBASE)))
+    if check:
+        same = shipped.exists() and shipped.read_text() == text
+        typer.echo("rule base matches the shipped file" if same else "rule base DIFFERS from the shipped file")
+        raise typer.Exit(0 if same else 1)
+    target = out or shipped
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_suffix(target.suffix + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(target)
+    except OSError as exc:
+        typer.echo(f"error: cannot write {target}: {exc}", err=True)
+        raise typer.Exit(2) from exc
+    typer.echo(f"wrote {target}")
 
 
 def register(app: typer.Typer) -> None:
     """Attach the ``fuzzy`` command group to ``app``."""
     fuzzy = typer.Typer(help="TS fuzzy rule base: identification.", no_args_is_help=True)
+
+    @fuzzy.command("identify")
+    def identify_cmd(
+        out: Path | None = typer.Option(None, "--out", help="Write here instead of the shipped file."),
+        check: bool = typer.Option(False, "--check", help="Only compare with the shipped file."),
+    ) -> None:
+        """Regenerate the rule base from the seeded oracle runs (docs/fuzzy.md)."""
+        _identify(out, check)
+
     app.add_typer(fuzzy, name="fuzzy")

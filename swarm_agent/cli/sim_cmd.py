@@ -1,9 +1,337 @@
-"""``swarm sim`` and ``swarm report`` (placeholder, filled in next)."""
+"""``swarm sim`` (run a preset in process) and ``swarm report`` (Table 1 against the paper).
+
+Both commands parse and check their arguments here, then call :func:`run_sim` or
+:func:`report_rows`. Bad input exits with code 2 and one line on stderr that says what is
+wrong and what is allowed; it never shows a traceback.
+"""
 
 from __future__ import annotations
 
+import math
+import tempfile
+from dataclasses import dataclass
+from datetime import datetime
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, NoReturn
+
 import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from swarm_agent.core import (
+    COMPOSITIONS,
+    GAIN_MODES,
+    SCENARIOS,
+    TABLE1_KEYS,
+    ControllerParams,
+    RobotParams,
+    RuleBase,
+    Scenario,
+    get_scenario,
+)
+from swarm_agent.core.params import HEADING_MODES
+
+__all__ = ["SimConfig", "register", "report_rows", "run_sim"]
+
+_HEADINGS = {
+    "vL_min_mm_s": "vL min", "vL_max_mm_s": "vL max", "vR_min_mm_s": "vR min",
+    "vR_max_mm_s": "vR max", "travelled_mm": "travelled mm", "abs_error_mm": "abs err mm",
+    "rel_error_pct": "rel err %",
+}
+
+
+class _BadInputError(Exception):
+    """A user error: reported as one line, exit code 2."""
+
+
+def _fail(command: str, message: str) -> NoReturn:
+    Console(stderr=True, highlight=False, soft_wrap=True).print(
+        f"swarm {command}: error: {message}", markup=False)
+    raise typer.Exit(code=2)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything ``swarm sim`` needs, checked.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The preset.
+    robots : int
+        Team size.
+    duration, dt : float
+        Length of the run and control period, s.
+    seed : int
+        Seed of random starts.
+    params : ControllerParams
+        Controller settings.
+    rulebase : RuleBase or None
+        TS rule base (``gains="fuzzy"`` only).
+    out : Path
+        Run directory (exists and is writable).
+    figures : bool
+        Draw figures and the GIF.
+    progress : bool
+        Show a progress bar.
+    """
+
+    scenario: Scenario
+    robots: int
+    duration: float
+    dt: float
+    seed: int
+    params: ControllerParams
+    rulebase: RuleBase | None
+    out: Path
+    figures: bool
+    progress: bool
+
+
+def _choice(name: str, value: str, allowed: tuple[str, ...]) -> str:
+    if value not in allowed:
+        raise _BadInputError(f"--{name} must be one of {', '.join(allowed)}; got {value!r}")
+    return value
+
+
+def _rulebase(gains: str, path: Path | None) -> RuleBase | None:
+    from swarm_agent.rulebase_io import DEFAULT_RULEBASE, load_rulebase
+
+    if gains != "fuzzy":
+        if path is not None:
+            raise _BadInputError(f"--rulebase applies to --gains fuzzy only, not --gains {gains}")
+        return None
+    if path is None:
+        shipped = resources.files("swarm_agent.core").joinpath("data", DEFAULT_RULEBASE)
+        if not shipped.is_file():
+            raise _BadInputError(
+                f"the shipped fuzzy rule base swarm_agent/core/data/{DEFAULT_RULEBASE} is "
+                "missing; regenerate it with `swarm fuzzy identify`, pass --rulebase FILE, "
+                "or use --gains fixed")
+    try:
+        return load_rulebase(path)
+    except ValueError as exc:
+        raise _BadInputError(f"{exc} (--rulebase needs a JSON rule base file)") from None
+
+
+def _writable_dir(out: Path) -> Path:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise _BadInputError(f"--out {out} is not a writable directory ({exc.strerror or exc})"
+                        ) from None
+    return out
+
+
+def _config(
+    scenario: str, *, robots: int | None, duration: float | None, dt: float, seed: int,
+    gains: str, composition: str, heading: str | None, out: Path | None, quiet: bool,
+    figures: bool, rulebase: Path | None,
+) -> SimConfig:
+    try:
+        sc = get_scenario(scenario)
+    except ValueError:
+        raise _BadInputError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}"
+                        ) from None
+    n = sc.robots if robots is None else robots
+    if n < 1:
+        raise _BadInputError(f"--robots must be an integer >= 1; got {n}")
+    length = sc.duration if duration is None else duration
+    if not (math.isfinite(length) and length > 0.0):
+        raise _BadInputError(f"--duration must be a positive number of seconds; got {length}")
+    if not (math.isfinite(dt) and 0.0 < dt <= length):
+        raise _BadInputError(f"--dt must be a positive number of seconds, at most --duration "
+                        f"({length:g}); got {dt}")
+    if seed < 0:
+        raise _BadInputError(f"--seed must be an integer >= 0; got {seed}")
+    changes: dict[str, Any] = {
+        "gains": _choice("gains", gains, GAIN_MODES),
+        "composition": _choice("composition", composition, COMPOSITIONS),
+    }
+    if heading is not None:
+        changes["heading_mode"] = _choice("heading", heading, HEADING_MODES)
+    try:
+        params = ControllerParams(**changes)
+    except ValueError as exc:
+        raise _BadInputError(str(exc)) from None
+    rb = _rulebase(gains, rulebase)
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    target = Path("runs") / f"{sc.name}-{stamp}" if out is None else out
+    return SimConfig(scenario=sc, robots=n, duration=length, dt=dt, seed=seed, params=params,
+                     rulebase=rb, out=_writable_dir(target), figures=figures,
+                     progress=not quiet)
+
+
+def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
+    """Run a preset in process and write its run directory.
+
+    Parameters
+    ----------
+    config : SimConfig
+        Checked settings.
+    console : Console
+        Where the progress bar goes.
+
+    Returns
+    -------
+    dict
+        The summary written to ``config.out / "summary.json"``.
+
+    Raises
+    ------
+    _BadInputError
+        If the start cannot be placed (too many robots for a random start).
+    """
+    from world_sim.engine import initial_poses, simulate
+    from world_sim.rundir import code_version, write_run_dir
+    from world_sim.summary import summarize
+
+    robot = RobotParams()
+    c = config
+    try:
+        q0 = initial_poses(c.scenario, c.robots, seed=c.seed, robot=robot)
+    except ValueError as exc:
+        raise _BadInputError(f"{exc}; use fewer --robots") from None
+    columns = (TextColumn("{task.description}"), BarColumn(),
+               TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn(),
+               TimeRemainingColumn())
+    with Progress(*columns, console=console, disable=not c.progress, transient=True) as bar:
+        task = bar.add_task(f"{c.scenario.name} x{c.robots}", total=round(c.duration / c.dt) + 1)
+
+        def tick(step: int, total: int) -> None:
+            if step % 25 == 0 or step == total:
+                bar.update(task, completed=step)
+
+        log = simulate(c.scenario, robots=c.robots, duration=c.duration, dt=c.dt, seed=c.seed,
+                       params=c.params, robot=robot, rulebase=c.rulebase, q0=q0, progress=tick)
+        bar.update(task, description="writing the run directory")
+        summary = summarize(log, scenario=c.scenario, robots=c.robots, duration=c.duration,
+                            dt=c.dt, seed=c.seed, params=c.params, robot=robot,
+                            code_version=code_version())
+        write_run_dir(c.out, log, summary, figures=c.figures, gif=c.figures)
+    return summary
+
+
+def _fmt(x: float | None, *, sign: bool = False, digits: int = 1) -> str:
+    if x is None:
+        return "-"
+    return f"{x:+.{digits}f}" if sign else f"{x:.{digits}f}"
+
+
+_EXTRA_HEADINGS = ("sat. events", "collisions", "min sep. m")
+
+
+def report_rows(summary: dict[str, Any], name: str) -> list[list[str]]:
+    """Rows of the report for one run: the run, the paper's row and the differences.
+
+    Each row is ``[run, row kind, *Table 1 values, saturation events, collisions,
+    minimum separation]``; the paper's rows leave the last three empty. The difference row
+    adds the percentage for travelled distance and absolute error.
+    """
+    from world_sim.summary import paper_comparison
+
+    cmp = paper_comparison(summary)
+    sep = summary.get("min_separation_m")
+    rows = [[name, f"{summary.get('scenario', '?')} ({cmp['label']})",
+             *(_fmt(cmp["run"].get(k)) for k in TABLE1_KEYS),
+             str(summary.get("saturation_events", "-")), str(summary.get("collisions", "-")),
+             _fmt(sep, digits=3)]]
+    if cmp["paper"] is not None:
+        rows.append(["", "paper", *(_fmt(cmp["paper"][k]) for k in TABLE1_KEYS), "", "", ""])
+        diffs = []
+        for k in TABLE1_KEYS:
+            text = _fmt(cmp["diff"][k], sign=True)
+            if cmp["diff_pct"].get(k) is not None:
+                text += f" ({cmp['diff_pct'][k]:+.1f}%)"
+            diffs.append(text)
+        rows.append(["", "difference", *diffs, "", "", ""])
+    return rows
+
+
+def _print_report(runs: list[list[list[str]]], *, markdown: bool, console: Console) -> None:
+    """Print the rows of :func:`report_rows` for several runs.
+
+    Markdown gets one wide table (a line per row); the terminal gets one narrow table per
+    run, with the quantities down the side, so that it fits 80 columns.
+    """
+    head = ["run", "row", *(_HEADINGS[k] for k in TABLE1_KEYS), *_EXTRA_HEADINGS]
+    if markdown:
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(r) + " |" for rows in runs for r in rows]
+        console.print("\n".join(lines), markup=False, highlight=False, soft_wrap=True)
+        return
+    for rows in runs:
+        table = Table(title=f"Table 1: {rows[0][0]}", title_justify="left")
+        table.add_column("quantity")
+        for r in rows:
+            table.add_column("paper" if r[1] == "paper" else r[1], justify="right")
+        for j, h in enumerate(head[2:], start=2):
+            table.add_row(h, *(r[j] for r in rows), end_section=j == len(TABLE1_KEYS) + 1)
+        console.print(table)
 
 
 def register(app: typer.Typer) -> None:
     """Attach ``sim`` and ``report`` to ``app``."""
+
+    @app.command("sim")
+    def sim(
+        scenario: Annotated[str, typer.Argument(help=f"Preset: {', '.join(SCENARIOS)}.")],
+        robots: Annotated[int | None, typer.Option(help="Team size (default: the preset's).")] = None,
+        duration: Annotated[
+            float | None, typer.Option(help="Run length, s (default: the preset's).")] = None,
+        dt: Annotated[float, typer.Option(help="Control period, s.")] = 0.05,
+        seed: Annotated[int, typer.Option(help="Seed of random starts.")] = 0,
+        gains: Annotated[str, typer.Option(help="fuzzy, fixed or oracle.")] = "fuzzy",
+        composition: Annotated[
+            str, typer.Option(help="paper, soft or position_first.")] = "paper",
+        heading: Annotated[str | None, typer.Option(
+            help="sigma2 heading: axis or bearing (default: axis, ControllerParams').")] = None,
+        out: Annotated[Path | None, typer.Option(
+            help="Run directory (default: runs/<scenario>-<timestamp>).")] = None,
+        quiet: Annotated[bool, typer.Option(
+            "--quiet", help="No progress bar or table; print only the run directory.")] = False,
+        no_figures: Annotated[bool, typer.Option(
+            "--no-figures", help="Skip the PNG figures and the GIF.")] = False,
+        rulebase: Annotated[Path | None, typer.Option(
+            help="TS rule base JSON (default: the shipped one).")] = None,
+    ) -> None:
+        """Run a preset (S1-S4, E1-E8) with the whole team in process."""
+        console = Console()
+        try:
+            config = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
+                             gains=gains, composition=composition, heading=heading, out=out,
+                             quiet=quiet, figures=not no_figures, rulebase=rulebase)
+            summary = run_sim(config, console=console)
+        except _BadInputError as exc:
+            _fail("sim", str(exc))
+        if not quiet:
+            _print_report([report_rows(summary, str(config.out))], markdown=False,
+                          console=console)
+            sep, spacing = summary["min_separation_m"], summary["min_slot_spacing_m"]
+            console.print(f"min separation {_fmt(sep, digits=3)} m; smallest slot spacing the "
+                          f"shape demands {_fmt(spacing, digits=3)} m", highlight=False)
+        console.print(f"run directory: {config.out}", markup=False, highlight=False,
+                      soft_wrap=True)
+
+    @app.command("report")
+    def report(
+        dirs: Annotated[list[Path], typer.Argument(help="Run directories.")],
+        markdown: Annotated[bool, typer.Option(
+            "--markdown", help="Print a markdown table (for docs/results.md).")] = False,
+    ) -> None:
+        """Print Table 1 of run directories next to the paper's rows."""
+        from world_sim.rundir import read_summary
+
+        runs: list[list[list[str]]] = []
+        for d in dirs:
+            try:
+                runs.append(report_rows(read_summary(d), str(d)))
+            except ValueError as exc:
+                _fail("report", str(exc))
+            except (KeyError, TypeError, AttributeError) as exc:
+                _fail("report", f"{d}: malformed summary.json ({type(exc).__name__}: {exc})")
+        _print_report(runs, markdown=markdown, console=Console())

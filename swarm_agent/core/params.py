@@ -67,7 +67,11 @@ class ControllerParams:
     collision_distance : float
         ``d_TOL`` of eq. (9), m: sigma1's distance component is 0.5 here.
     collision_activation : float
-        Task 1 acts only for a closest robot nearer than this, m (smooth activation).
+        Task 1 acts only for a closest robot nearer than this, m, plus the headway term
+        (smooth activation; docs/interpretation.md).
+    collision_headway : float
+        Time, s, by which the activation distance grows with the closing speed that the
+        lower-priority tasks would produce.
     collision_angle : float
         ``a_TOL`` of eq. (9), rad, applied to the absolute relative bearing.
     sigmoid_gain_distance : float
@@ -105,8 +109,9 @@ class ControllerParams:
         The oracle keeps predicted wheel speeds below ``margin * wheel_max_speed``.
     """
 
-    collision_distance: float = 0.65
-    collision_activation: float = 1.1
+    collision_distance: float = 0.55
+    collision_activation: float = 0.65
+    collision_headway: float = 0.6
     collision_angle: float = math.pi / 4
     sigmoid_gain_distance: float = 12.0
     sigmoid_gain_angle: float = 6.0
@@ -126,6 +131,7 @@ class ControllerParams:
     def __post_init__(self) -> None:
         _check_range(self, "collision_distance", 0.0, 50.0, lo_open=True)
         _check_range(self, "collision_activation", self.collision_distance, 100.0, lo_open=True)
+        _check_range(self, "collision_headway", 0.0, 60.0)
         _check_range(self, "collision_angle", 0.0, math.pi)
         for name in ("sigmoid_gain_distance", "sigmoid_gain_angle"):
             _check_range(self, name, 0.0, 1e3, lo_open=True)

@@ -20,7 +20,7 @@ from .kinematics import wrap_angle
 from .params import ControllerParams
 from .shapes import SlotSet
 
-__all__ = ["Task", "sigma1", "sigma2", "sigma3", "slot_error", "wrap_half"]
+__all__ = ["Task", "heading_fade", "smoothstep", "sigma1", "sigma2", "sigma3", "slot_error", "wrap_half"]
 
 Array = NDArray[np.float64]
 
@@ -51,7 +51,7 @@ def wrap_half(angle: Array) -> Array:
     return (np.asarray(angle, dtype=float) + 0.5 * np.pi) % np.pi - 0.5 * np.pi
 
 
-def _smoothstep(x: Array) -> Array:
+def smoothstep(x: Array) -> Array:
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
@@ -103,7 +103,7 @@ def sigma1(q: Array, obstacle: Array, *, params: ControllerParams) -> Task:
     J[:, 1, 1] = -ds2 * delta[:, 0] / d2
     J[:, 1, 2] = -ds2
     span = params.collision_activation - params.collision_distance
-    h = _smoothstep((params.collision_activation - d) / span) * present
+    h = smoothstep((params.collision_activation - d) / span) * present
     return Task(
         sigma=np.stack([s1, s2], axis=1),
         J=J,
@@ -145,6 +145,29 @@ def _scaled_error_rate(local: Array, slot: SlotSet) -> Array:
     return local_t / slot.scale - local * slot.scale_dot / slot.scale**2
 
 
+def heading_fade(q: Array, slot: SlotSet, *, deadband: float) -> Array:
+    """Fade ``w(d) = d^2 / (d^2 + deadband^2)`` of sigma2's heading row near the slot.
+
+    Parameters
+    ----------
+    q : ndarray of shape (n, 3)
+        Configurations.
+    slot : SlotSet
+        Their slots.
+    deadband : float
+        ``d_h``, m; 0 disables the fade (``w = 1`` except at ``d = 0``).
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        ``w`` in [0, 1]; 0 at the slot, where the bearing is undefined.
+    """
+    e = slot.pos - q[:, :2]
+    d2 = np.einsum("ij,ij->i", e, e)
+    den = d2 + deadband**2
+    return np.where(den > 0.0, d2 / np.where(den > 0.0, den, 1.0), 0.0)
+
+
 def sigma2(q: Array, slot: SlotSet, *, params: ControllerParams) -> Task:
     """Tracking task of the robot's slot, eq. (16).
 
@@ -155,7 +178,7 @@ def sigma2(q: Array, slot: SlotSet, *, params: ControllerParams) -> Task:
     slot : SlotSet
         Own slots.
     params : ControllerParams
-        ``heading_mode`` and ``heading_deadband``.
+        ``heading_mode``.
 
     Returns
     -------
@@ -164,38 +187,35 @@ def sigma2(q: Array, slot: SlotSet, *, params: ControllerParams) -> Task:
 
     Notes
     -----
-    .. math:: \\sigma_2 = [A^{-1}(q_d - q)]_{xy} \\oplus w(d)\\,\\mathrm{wrap}(\\beta - \\theta),
-              \\quad w(d) = d^2 / (d^2 + d_h^2)
+    .. math:: \\sigma_2 = [A^{-1}(q_d - q)]_{xy} \\oplus \\mathrm{wrap}(\\beta - \\theta)
 
-    ``beta`` is the bearing of the slot from the robot, ``d`` the distance to it. The fade
-    ``w`` (``heading_deadband = d_h``) removes the singularity of the bearing at ``d = 0``;
-    ``d_h = 0`` is the paper's task. In ``"axis"`` mode the wrap is to [-pi/2, pi/2). The
-    third row of J is ``[e_y, -e_x] / (d^2 + d_h^2)`` plus the fade's gradient; eq. (17) has the
-    wrong sign on its second entry.
+    ``beta`` is the bearing of the slot from the robot. In ``"axis"`` mode the wrap is to
+    [-pi/2, pi/2), so that a slot behind the robot is reached in reverse. The third row of
+    the Jacobian is ``[e_y, -e_x, -d^2] / d^2`` with ``e = p_d - p``; eq. (17) has the wrong
+    sign on its second entry. The row is singular at ``d = 0``: there it is set to
+    ``[0, 0, -1]`` and the heading error to 0. The controller fades this row with
+    :func:`heading_fade` before it inverts J2 (docs/interpretation.md).
     """
     n = q.shape[0]
     scaled, local = slot_error(q, slot)
     Rt = _rot_t(slot.rotation)
     e = slot.pos - q[:, :2]
     d2 = np.einsum("ij,ij->i", e, e)
-    db2 = params.heading_deadband**2
-    beta = np.arctan2(e[:, 1], e[:, 0])
-    raw = beta - q[:, 2]
+    at_slot = d2 <= 1e-24
+    safe = np.where(at_slot, 1.0, d2)
+    raw = np.arctan2(e[:, 1], e[:, 0]) - q[:, 2]
     raw = wrap_half(raw) if params.heading_mode == "axis" else wrap_angle(raw)
-    den = d2 + db2
-    safe = np.where(den > 0.0, den, 1.0)
-    w = np.where(den > 0.0, d2 / safe, 1.0)
-    grad_w = -2.0 * db2 * e / (safe**2)[:, None]  # d w / d p
+    raw = np.where(at_slot, 0.0, raw)
     J = np.zeros((n, 3, 3))
     J[:, :2, :2] = -Rt[None, :, :] / slot.scale[:, :, None]
-    J[:, 2, 0] = e[:, 1] / safe + raw * grad_w[:, 0]
-    J[:, 2, 1] = -e[:, 0] / safe + raw * grad_w[:, 1]
-    J[:, 2, 2] = -w
+    J[:, 2, 0] = np.where(at_slot, 0.0, e[:, 1] / safe)
+    J[:, 2, 1] = np.where(at_slot, 0.0, -e[:, 0] / safe)
+    J[:, 2, 2] = -1.0
     sigma_t = np.empty((n, 3))
     sigma_t[:, :2] = _scaled_error_rate(local, slot)
-    # d/dp_d = -d/dp for both the bearing and the fade.
+    # The bearing depends on p_d - p: d/dp_d = -d/dp.
     sigma_t[:, 2] = -(J[:, 2, 0] * slot.vel[:, 0] + J[:, 2, 1] * slot.vel[:, 1])
-    sigma = np.concatenate([scaled, (w * raw)[:, None]], axis=1)
+    sigma = np.concatenate([scaled, raw[:, None]], axis=1)
     return Task(sigma=sigma, J=J, sigma_t=sigma_t, activation=np.ones((n, 3)))
 
 

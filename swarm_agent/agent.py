@@ -1,0 +1,377 @@
+"""One robot's process: the decentralized controller on the Zenoh bus.
+
+The agent subscribes to exactly five key expressions (its own state, its two ring
+neighbours' states, its sensed-closest-robot channel and the shape), publishes its wheel
+command and its health report, and declares a liveliness token once it has the shape. It
+calls :func:`swarm_agent.core.control_step` with ``n = 1``, the same function the
+in-process simulator calls for the whole team.
+
+In lockstep mode it answers tick ``k`` as soon as it holds its own state, both neighbours'
+states and its sensed message for ``k``. In real-time mode it runs its own loop at
+``rate_hz`` on the latest data, and treats data older than ``stale_s`` as lost.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import zenoh
+
+from .bus import keys, schema
+from .bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
+from .core import ControlInput, ControllerParams, RobotParams, RuleBase, control_step, shape_state
+
+__all__ = ["AgentConfig", "build_input", "run_agent"]
+
+_log = logging.getLogger("swarm_agent.agent")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Settings of one agent process.
+
+    Attributes
+    ----------
+    robot_id : int
+        This robot's id (its slot index).
+    neighbors : tuple of int
+        Ids of the ring neighbours ``(i - 1, i + 1)``.
+    team : str
+        Key namespace.
+    connect : str
+        Router endpoint.
+    mode : str
+        ``"lockstep"`` or ``"realtime"``.
+    rate_hz : float
+        Control loop rate in real-time mode, Hz.
+    stale_s : float
+        Age beyond which real-time data is treated as lost, s.
+    ready_timeout_s : float
+        Bound on the wait for the first shape message, s.
+    health_period_s : float
+        Period of the health report on ``.../diag``, s.
+    params, robot : ControllerParams, RobotParams
+        Controller and robot settings.
+    rulebase : Path or None
+        TS rule base file for ``gains="fuzzy"`` (None: the shipped one).
+    lease_ms : int
+        Zenoh transport lease, ms.
+    """
+
+    robot_id: int
+    neighbors: tuple[int, int]
+    team: str = "default"
+    connect: str = "tcp/127.0.0.1:7447"
+    mode: str = "lockstep"
+    rate_hz: float = 10.0
+    stale_s: float = 0.5
+    ready_timeout_s: float = 30.0
+    health_period_s: float = 1.0
+    params: ControllerParams = field(default_factory=ControllerParams)
+    robot: RobotParams = field(default_factory=RobotParams)
+    rulebase: Path | None = None
+    lease_ms: int = DEFAULT_LEASE_MS
+
+    def __post_init__(self) -> None:
+        keys.robot_key(self.team, self.robot_id, "state")  # validates team and id
+        if len(self.neighbors) != 2:
+            raise ValueError(f"AgentConfig.neighbors must hold 2 ids, got {self.neighbors!r}")
+        for j in self.neighbors:
+            keys.robot_key(self.team, j, "state")
+        validate_endpoint(self.connect)
+        if self.mode not in schema.MODES:
+            raise ValueError(f"AgentConfig.mode must be one of {schema.MODES}, got {self.mode!r}")
+        for name, lo, hi in (("rate_hz", 0.1, 1000.0), ("stale_s", 1e-3, 60.0),
+                             ("ready_timeout_s", 0.1, 3600.0), ("health_period_s", 0.05, 3600.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"AgentConfig.{name} must be in [{lo}, {hi}], got {v!r}")
+
+    def subscriptions(self) -> list[str]:
+        """Return the key expressions this agent subscribes to, without duplicates."""
+        own = [keys.robot_key(self.team, self.robot_id, "state")]
+        nb = [keys.robot_key(self.team, j, "state") for j in self.neighbors]
+        rest = [keys.robot_key(self.team, self.robot_id, "sensed"), keys.shape_key(self.team)]
+        return list(dict.fromkeys(own + nb + rest))
+
+
+class _Held(NamedTuple):
+    msg: Any
+    recv: float
+
+
+def build_input(own: schema.StateMsg, prev: schema.StateMsg | None, nxt: schema.StateMsg | None,
+                sensed: schema.SensedMsg | None) -> ControlInput:
+    """Assemble the ``n = 1`` :class:`ControlInput` from bus messages.
+
+    A missing (None) neighbour is marked invalid; a missing or empty sensed message gives
+    a NaN obstacle (nothing in range).
+    """
+    q = np.array([own.q])
+
+    def nb(m: schema.StateMsg | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if m is None:
+            return q.copy(), np.array([own.phi]), np.array([False])
+        return np.array([m.q]), np.array([m.phi]), np.array([True])
+
+    qp, pp, vp = nb(prev)
+    qn, pn, vn = nb(nxt)
+    ob = sensed.obstacle if sensed is not None and sensed.obstacle is not None else (np.nan,) * 2
+    return ControlInput(q=q, wheels=np.array([own.wheels]), phi=np.array([own.phi]),
+                        q_prev=qp, phi_prev=pp, prev_valid=vp, q_next=qn, phi_next=pn,
+                        next_valid=vn, obstacle=np.array([ob], dtype=float))
+
+
+class _Agent:
+    """State of a running agent (not thread-safe: the main loop owns it)."""
+
+    def __init__(self, config: AgentConfig, session: zenoh.Session,
+                 rulebase: RuleBase | None) -> None:
+        c = self.config = config
+        self.session = session
+        self.rulebase = rulebase
+        self.drops = schema.DropCounter(_log)
+        self.inbox: queue.Queue[tuple[str, bytes, float]] = queue.Queue()
+        self.own: _Held | None = None
+        self.prev: _Held | None = None
+        self.next: _Held | None = None
+        self.sensed: _Held | None = None
+        self.shape: schema.ShapeMsg | None = None
+        self.answered: tuple[int, bytes] | None = None
+        self.counters = {"commands": 0, "resent": 0, "stale_own": 0, "stale_prev": 0,
+                         "stale_next": 0, "shape_updates": 0}
+        self.step_s: deque[float] = deque(maxlen=2000)
+        self.jitter_s: deque[float] = deque(maxlen=2000)
+        self.cmd_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "cmd"))
+        self.diag_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "diag"))
+        self.subs = [session.declare_subscriber(k, self._callback(k)) for k in c.subscriptions()]
+
+    def _callback(self, key: str) -> Any:
+        def cb(sample: zenoh.Sample) -> None:
+            self.inbox.put((key, sample.payload.to_bytes(), time.monotonic()))
+        return cb
+
+    # -------------------------------------------------------------- receipt
+    def receive(self, key: str, payload: bytes, recv: float) -> bool:
+        """Validate and store one message; True if it was this robot's own state."""
+        c = self.config
+        if key == keys.shape_key(c.team):
+            try:
+                shape = schema.decode_shape(payload)
+            except schema.SchemaError as exc:
+                self.drops.reject("shape", exc)
+                return False
+            if self.shape is None or shape.schedule != self.shape.schedule:
+                self.counters["shape_updates"] += 1
+            self.shape = shape
+            return False
+        parts = keys.parse_robot_key(key)
+        if parts is None:  # cannot happen: we only subscribe to known keys
+            raise RuntimeError(f"message on unexpected key {key!r}")
+        _, rid, channel = parts
+        try:
+            msg: Any = (schema.decode_state(payload) if channel == "state"
+                        else schema.decode_sensed(payload))
+            if msg.id != rid:
+                raise schema.SchemaError(f"id {msg.id} does not match key {key}")
+        except schema.SchemaError as exc:
+            self.drops.reject(channel, exc)
+            return False
+        held = _Held(msg, recv)
+        if channel == "sensed":
+            self.sensed = held
+            return False
+        if rid == c.neighbors[0]:
+            self.prev = held
+        if rid == c.neighbors[1]:
+            self.next = held
+        if rid == c.robot_id:
+            self.own = held
+            return True
+        return False
+
+    # -------------------------------------------------------------- control
+    def _compute(self, inp: ControlInput, t: float, k: int) -> bytes:
+        assert self.shape is not None
+        t0 = time.perf_counter()
+        wheels, d = control_step(inp, shape_state(self.shape.schedule, t),
+                                 params=self.config.params, robot=self.config.robot,
+                                 rulebase=self.rulebase)
+        self.step_s.append(time.perf_counter() - t0)
+        diag = schema.CmdDiag(
+            q_d=tuple(d.q_d[0]), sigma2_err=tuple(d.sigma2_err[0]),
+            sigma3_err=tuple(d.sigma3_err[0]), lam2=tuple(d.lam2[0]), lam3=tuple(d.lam3[0]),
+            contrib=tuple(d.contrib[0]), task1_active=bool(d.task1_active[0]),
+            saturated=bool(d.saturated[0]), invalid=bool(d.invalid[0]),
+            raw_peak=float(d.raw_peak[0]))
+        self.counters["commands"] += 1
+        return schema.encode_cmd(schema.CmdMsg(
+            self.config.robot_id, k, t, time.time(), (float(wheels[0, 0]), float(wheels[0, 1])),
+            self.drops.total, diag))
+
+    def lockstep(self, own_arrived: bool) -> None:
+        """Answer the current tick if every input for it is here."""
+        if self.own is None or self.shape is None:
+            return
+        k = self.own.msg.k
+        if self.answered is not None and self.answered[0] == k:
+            if own_arrived:  # the world-sim re-sent the tick: re-send our answer
+                self.cmd_pub.put(self.answered[1])
+                self.counters["resent"] += 1
+            return
+        parts = (self.prev, self.next, self.sensed)
+        if any(p is None or p.msg.k != k for p in parts):
+            return
+        assert self.prev is not None
+        assert self.next is not None
+        assert self.sensed is not None
+        inp = build_input(self.own.msg, self.prev.msg, self.next.msg, self.sensed.msg)
+        payload = self._compute(inp, self.own.msg.t, k)
+        self.cmd_pub.put(payload)
+        self.answered = (k, payload)
+
+    def realtime(self, now: float) -> None:
+        """One real-time control cycle on the latest data."""
+        if self.own is None or self.shape is None:
+            return
+        stale = self.config.stale_s
+        if now - self.own.recv > stale:
+            self.counters["stale_own"] += 1
+            self.cmd_pub.put(schema.encode_cmd(schema.CmdMsg(
+                self.config.robot_id, self.own.msg.k, self.own.msg.t, time.time(), (0.0, 0.0),
+                self.drops.total, None)))
+            return
+
+        def fresh(h: _Held | None, name: str) -> Any:
+            if h is not None and now - h.recv <= stale:
+                return h.msg
+            self.counters[name] += 1
+            return None
+
+        prev, nxt = fresh(self.prev, "stale_prev"), fresh(self.next, "stale_next")
+        sensed = self.sensed.msg if self.sensed and now - self.sensed.recv <= stale else None
+        inp = build_input(self.own.msg, prev, nxt, sensed)
+        t = self.own.msg.t + (now - self.own.recv)
+        self.cmd_pub.put(self._compute(inp, t, self.own.msg.k))
+
+    # -------------------------------------------------------------- health
+    def health(self) -> None:
+        """Publish the health report."""
+        def pct(d: deque[float], p: float) -> float:
+            return float(np.percentile(np.asarray(d), p) * 1e3) if d else math.nan
+
+        timing = {"step_p50_ms": pct(self.step_s, 50), "step_p99_ms": pct(self.step_s, 99),
+                  "jitter_p50_ms": pct(self.jitter_s, 50),
+                  "jitter_p99_ms": pct(self.jitter_s, 99)}
+        self.diag_pub.put(schema.encode_health(schema.HealthMsg(
+            self.config.robot_id, "agent", time.time(), str(self.session.zid()),
+            self.config.mode, dict(self.drops.counts), dict(self.counters), timing)))
+
+    def wait_for_shape(self, stop: threading.Event) -> None:
+        """Block until a valid shape message arrived (queried, then subscribed)."""
+        c = self.config
+        deadline = time.monotonic() + c.ready_timeout_s
+        while self.shape is None:
+            if stop.is_set():
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no shape on {keys.shape_key(c.team)} after "
+                                   f"{c.ready_timeout_s} s: is the shape server running?")
+            for reply in self.session.get(keys.shape_key(c.team), timeout=1.0):
+                if reply.ok is not None:
+                    self.inbox.put((keys.shape_key(c.team), reply.ok.payload.to_bytes(),
+                                    time.monotonic()))
+            self.drain(timeout=0.1)
+
+    def drain(self, *, timeout: float) -> bool:
+        """Handle queued messages (waiting up to ``timeout`` for the first); True if any."""
+        try:
+            item = self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
+        except queue.Empty:
+            return False
+        while True:
+            own = self.receive(*item)
+            if self.config.mode == "lockstep":
+                self.lockstep(own)
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return True
+
+
+def _install_signals(stop: threading.Event) -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+
+
+def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
+              rulebase: RuleBase | None = None) -> int:
+    """Run one agent until ``stop`` is set (or SIGTERM/SIGINT in the main thread).
+
+    Parameters
+    ----------
+    config : AgentConfig
+        Checked settings.
+    stop : threading.Event, optional
+        Set to end the run.
+    rulebase : RuleBase, optional
+        TS rule base; loaded from ``config.rulebase`` when needed and not given.
+
+    Returns
+    -------
+    int
+        Process exit code, 0 on a clean stop.
+
+    Raises
+    ------
+    TimeoutError
+        If no shape arrives within ``config.ready_timeout_s``.
+    """
+    stop = stop or threading.Event()
+    _install_signals(stop)
+    c = config
+    if c.params.gains == "fuzzy" and rulebase is None:
+        from .rulebase_io import load_rulebase
+
+        rulebase = load_rulebase(c.rulebase)
+    with open_client(c.connect, lease_ms=c.lease_ms) as session:
+        agent = _Agent(c, session, rulebase)
+        agent.wait_for_shape(stop)
+        token = session.liveliness().declare_token(keys.alive_key(c.team, "agent", c.robot_id))
+        _log.info("agent %d ready on %s (team %s, %s)", c.robot_id, c.connect, c.team, c.mode)
+        period = 1.0 / c.rate_hz
+        next_cycle = time.monotonic()
+        next_health = time.monotonic()
+        try:
+            while not stop.is_set():
+                now = time.monotonic()
+                if now >= next_health:
+                    agent.health()
+                    next_health = now + c.health_period_s
+                if c.mode == "lockstep":
+                    agent.drain(timeout=min(0.1, max(0.0, next_health - now)))
+                    continue
+                agent.drain(timeout=max(0.0, min(next_cycle, next_health) - now))
+                now = time.monotonic()
+                if now >= next_cycle:
+                    agent.jitter_s.append(now - next_cycle)
+                    agent.realtime(now)
+                    next_cycle += period
+                    if next_cycle < now:  # overran: skip missed cycles, keep the phase
+                        next_cycle += period * math.ceil((now - next_cycle) / period)
+            agent.health()
+        finally:
+            token.undeclare()
+    return 0

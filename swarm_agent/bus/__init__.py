@@ -1,0 +1,6 @@
+"""Messaging layer: key expressions, msgpack schemas and Zenoh sessions (docs/protocol.md)."""
+
+from . import keys, schema, session
+from .schema import SCHEMA_VERSION, DropCounter, SchemaError
+
+__all__ = ["SCHEMA_VERSION", "DropCounter", "SchemaError", "keys", "schema", "session"]

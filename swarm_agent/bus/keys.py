@@ -1,0 +1,125 @@
+"""Key-expression scheme of the swarm bus (docs/protocol.md).
+
+Every key lives under a team namespace so that several teams share one router::
+
+    swarm/{team}/robot/{id}/state     world-sim -> agent {id} and its two neighbours
+    swarm/{team}/robot/{id}/sensed    world-sim -> agent {id} only
+    swarm/{team}/robot/{id}/cmd       agent {id} -> world-sim
+    swarm/{team}/robot/{id}/diag      agent {id} -> monitors (health, drop counters)
+    swarm/{team}/shape                shape server -> everyone (also a queryable)
+    swarm/{team}/shape/set            queryable of the shape server (live reshaping)
+    swarm/{team}/tick                 world-sim -> monitors (team clock)
+    swarm/{team}/alive/{role}/{id}    liveliness tokens
+"""
+
+from __future__ import annotations
+
+import re
+
+__all__ = [
+    "CHANNELS",
+    "MAX_ROBOT_ID",
+    "ROLES",
+    "alive_key",
+    "alive_wildcard",
+    "parse_alive_key",
+    "parse_robot_key",
+    "robot_key",
+    "robot_wildcard",
+    "shape_key",
+    "shape_set_key",
+    "tick_key",
+    "validate_team",
+]
+
+#: Per-robot channels.
+CHANNELS = ("state", "sensed", "cmd", "diag")
+#: Roles that declare liveliness tokens.
+ROLES = ("agent", "world", "shape", "launcher")
+#: Largest robot id the scheme accepts.
+MAX_ROBOT_ID = 9999
+
+_TEAM_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_ROBOT_RE = re.compile(r"swarm/([A-Za-z0-9_-]{1,64})/robot/(\d{1,4})/(state|sensed|cmd|diag)")
+_ALIVE_RE = re.compile(
+    r"swarm/([A-Za-z0-9_-]{1,64})/alive/(agent|world|shape|launcher)/([A-Za-z0-9_-]{1,64})")
+
+
+def validate_team(team: str) -> str:
+    """Return ``team`` if it is a valid namespace: 1-64 of ``[A-Za-z0-9_-]``.
+
+    Raises
+    ------
+    ValueError
+        If the name would not make a single, wildcard-free key chunk.
+    """
+    if not isinstance(team, str) or not _TEAM_RE.fullmatch(team):
+        raise ValueError(f"team must be 1-64 characters of [A-Za-z0-9_-], got {team!r}")
+    return team
+
+
+def _check_id(robot_id: int) -> int:
+    ok = isinstance(robot_id, int) and not isinstance(robot_id, bool)
+    if not (ok and 0 <= robot_id <= MAX_ROBOT_ID):
+        raise ValueError(f"robot id must be an integer in [0, {MAX_ROBOT_ID}], got {robot_id!r}")
+    return robot_id
+
+
+def robot_key(team: str, robot_id: int, channel: str) -> str:
+    """Key of one robot's channel, e.g. ``swarm/alpha/robot/3/state``."""
+    if channel not in CHANNELS:
+        raise ValueError(f"channel must be one of {CHANNELS}, got {channel!r}")
+    return f"swarm/{validate_team(team)}/robot/{_check_id(robot_id)}/{channel}"
+
+
+def robot_wildcard(team: str, channel: str) -> str:
+    """Key expression of one channel of every robot (world-sim and monitors only)."""
+    if channel not in CHANNELS:
+        raise ValueError(f"channel must be one of {CHANNELS}, got {channel!r}")
+    return f"swarm/{validate_team(team)}/robot/*/{channel}"
+
+
+def parse_robot_key(key: str) -> tuple[str, int, str] | None:
+    """Split a robot key into ``(team, id, channel)``; None if it is not one."""
+    m = _ROBOT_RE.fullmatch(key)
+    if m is None:
+        return None
+    return m.group(1), int(m.group(2)), m.group(3)
+
+
+def shape_key(team: str) -> str:
+    """Key of the formation's shape schedule."""
+    return f"swarm/{validate_team(team)}/shape"
+
+
+def shape_set_key(team: str) -> str:
+    """Key of the shape server's queryable that retargets the formation."""
+    return f"swarm/{validate_team(team)}/shape/set"
+
+
+def tick_key(team: str) -> str:
+    """Key of the world-sim's team clock."""
+    return f"swarm/{validate_team(team)}/tick"
+
+
+def alive_key(team: str, role: str, ident: str | int) -> str:
+    """Liveliness token key, e.g. ``swarm/alpha/alive/agent/3``."""
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    text = str(ident)
+    if not _TEAM_RE.fullmatch(text):
+        raise ValueError(f"liveliness id must be 1-64 characters of [A-Za-z0-9_-], got {ident!r}")
+    return f"swarm/{validate_team(team)}/alive/{role}/{text}"
+
+
+def alive_wildcard(team: str, role: str | None = None) -> str:
+    """Key expression of every liveliness token of a team (or of one role)."""
+    if role is not None and role not in ROLES:
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    return f"swarm/{validate_team(team)}/alive/{role or '*'}/*"
+
+
+def parse_alive_key(key: str) -> tuple[str, str, str] | None:
+    """Split a liveliness key into ``(team, role, id)``; None if it is not one."""
+    m = _ALIVE_RE.fullmatch(key)
+    return None if m is None else (m.group(1), m.group(2), m.group(3))

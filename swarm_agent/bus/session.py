@@ -1,0 +1,232 @@
+"""Zenoh sessions of the swarm: client configs, an embedded router, liveliness waits.
+
+Every process connects to one router in client mode (the router's access control only
+sees routed traffic), with multicast scouting off and a short transport lease so that a
+frozen process's liveliness token disappears in about a second. A session does not
+survive ``fork``: start processes with ``subprocess`` (exec), never fork one that holds a
+session.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from .keys import parse_alive_key
+
+__all__ = [
+    "DEFAULT_LEASE_MS",
+    "LivelinessWatch",
+    "Router",
+    "client_config",
+    "embedded_router",
+    "free_tcp_port",
+    "open_client",
+    "router_config",
+    "validate_endpoint",
+]
+
+#: Transport lease, ms: a frozen peer is declared dead after about this long.
+DEFAULT_LEASE_MS = 1000
+
+_ENDPOINT_RE = re.compile(r"(tcp|udp|tls|quic|unixsock-stream|ws)/[^\s]+")
+
+
+def validate_endpoint(endpoint: str) -> str:
+    """Return ``endpoint`` if it looks like a zenoh locator (``tcp/127.0.0.1:7447``)."""
+    if not isinstance(endpoint, str) or not _ENDPOINT_RE.fullmatch(endpoint):
+        raise ValueError(f"endpoint must look like 'tcp/HOST:PORT', got {endpoint!r}")
+    return endpoint
+
+
+def _common(lease_ms: int) -> dict[str, Any]:
+    if not 100 <= lease_ms <= 600_000:
+        raise ValueError(f"lease_ms must be in [100, 600000], got {lease_ms}")
+    return {
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": lease_ms}}},
+    }
+
+
+def client_config(endpoint: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
+    """Config of a client session connecting to one router.
+
+    Parameters
+    ----------
+    endpoint : str
+        The router's locator, e.g. ``tcp/127.0.0.1:7447``.
+    lease_ms : int
+        Transport lease, ms.
+
+    Returns
+    -------
+    zenoh.Config
+        Client mode, multicast scouting off.
+    """
+    conf = {"mode": "client", "connect": {"endpoints": [validate_endpoint(endpoint)]},
+            **_common(lease_ms)}
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def router_config(listen: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
+    """Config of a router session listening on ``listen`` (admin space readable).
+
+    The admin space (``@/{zid}/router/subscriber/**``) lets tests and operators check
+    which key expressions each client subscribed to.
+    """
+    conf = {"mode": "router", "listen": {"endpoints": [validate_endpoint(listen)]},
+            "adminspace": {"enabled": True, "permissions": {"read": True, "write": False}},
+            **_common(lease_ms)}
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """Return a TCP port that is free on ``host`` right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def open_client(endpoint: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> Iterator[zenoh.Session]:
+    """Open a client session to ``endpoint``; closed on exit."""
+    with zenoh.open(client_config(endpoint, lease_ms=lease_ms)) as session:
+        yield session
+
+
+@dataclass(frozen=True)
+class Router:
+    """An open router session and the endpoint clients connect to."""
+
+    session: zenoh.Session
+    endpoint: str
+
+
+@contextmanager
+def embedded_router(
+    *, host: str = "127.0.0.1", port: int | None = None, lease_ms: int = DEFAULT_LEASE_MS
+) -> Iterator[Router]:
+    """Run a zenoh router inside this process for the duration of the block.
+
+    Parameters
+    ----------
+    host : str
+        Address to listen on; loopback by default (no outside service).
+    port : int, optional
+        TCP port; a free one by default (retried a few times if another process wins it).
+    lease_ms : int
+        Transport lease, ms.
+
+    Yields
+    ------
+    Router
+        The session and ``tcp/{host}:{port}``.
+    """
+    last: Exception | None = None
+    for _ in range(1 if port is not None else 5):
+        endpoint = f"tcp/{host}:{port if port is not None else free_tcp_port(host)}"
+        try:
+            session = zenoh.open(router_config(endpoint, lease_ms=lease_ms))
+        except zenoh.ZError as exc:  # the port was taken between probe and bind
+            last = exc
+            continue
+        with session:
+            yield Router(session, endpoint)
+        return
+    raise RuntimeError(f"cannot start an embedded zenoh router on {host}: {last}")
+
+
+class LivelinessWatch:
+    """Track the liveliness tokens of one team, with blocking waits.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        Any session of the team.
+    key_expr : str
+        Tokens to watch, e.g. ``swarm/alpha/alive/**``.
+    on_change : callable, optional
+        Called as ``on_change(key, alive)`` from zenoh's thread on every change.
+    """
+
+    def __init__(self, session: zenoh.Session, key_expr: str,
+                 *, on_change: Callable[[str, bool], None] | None = None) -> None:
+        self._cond = threading.Condition()
+        self._alive: set[str] = set()
+        self._on_change = on_change
+        self._sub = session.liveliness().declare_subscriber(key_expr, self._cb, history=True)
+
+    def _cb(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._cond:
+            (self._alive.add if up else self._alive.discard)(key)
+            self._cond.notify_all()
+        if self._on_change is not None:
+            self._on_change(key, up)
+
+    def alive(self) -> set[str]:
+        """Keys whose tokens are currently declared."""
+        with self._cond:
+            return set(self._alive)
+
+    def ids(self, role: str) -> set[str]:
+        """Ids of the live tokens of ``role``."""
+        out = set()
+        for key in self.alive():
+            parts = parse_alive_key(key)
+            if parts is not None and parts[1] == role:
+                out.add(parts[2])
+        return out
+
+    def wait_for(self, keys: Iterable[str], *, timeout: float,
+                 abort: Callable[[], str | None] | None = None) -> None:
+        """Block until every key in ``keys`` is alive.
+
+        Parameters
+        ----------
+        keys : iterable of str
+            Liveliness keys.
+        timeout : float
+            Bound on the wait, s.
+        abort : callable, optional
+            Polled about every 0.1 s; a non-None return aborts the wait with that reason.
+
+        Raises
+        ------
+        TimeoutError
+            If some keys are still missing at the deadline (the message lists them).
+        RuntimeError
+            If ``abort`` returned a reason.
+        """
+        want = set(keys)
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not want <= self._alive:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    missing = sorted(want - self._alive)
+                    raise TimeoutError(f"liveliness tokens missing after {timeout} s: {missing}")
+                self._cond.wait(min(left, 0.1))
+                reason = abort() if abort is not None else None
+                if reason is not None:
+                    raise RuntimeError(reason)
+
+    def close(self) -> None:
+        """Undeclare the subscriber."""
+        self._sub.undeclare()
+
+    def __enter__(self) -> LivelinessWatch:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,151 @@
+"""Identification of the TS consequents from a saturation-aware oracle (docs/fuzzy.md).
+
+The paper does not publish its 128 rules' coefficients ("tuned by the fuzzy identification
+process of [16]"). This module regenerates them by a fixed, seeded procedure:
+
+1. Run the in-process simulator with ``gains="oracle"`` on S1 (two seeds), S2, S3 and S4.
+   At every step the oracle takes, per robot, the largest common scale ``s`` in [0, 1] of
+   the gain bounds for which the composed wheel command stays below
+   ``saturation_margin * wheel_max_speed`` (closed form: the command is affine in ``s``).
+2. Record the fuzzy inputs (``sigma_tilde``, current wheel speeds) and the oracle's gains.
+3. Fit every rule's first-order consequent by regularised least squares on the TS
+   regressors (firing strength times normalised inputs), pulling rules that see no data
+   toward the mean gain.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from swarm_agent.core import ControllerParams, FuzzySystem, RobotParams, RuleBase, get_scenario
+from swarm_agent.core.fuzzy import N_RULES
+
+from .engine import simulate
+
+__all__ = ["IDENTIFICATION_RUNS", "fit_system", "identify"]
+
+Array = NDArray[np.float64]
+
+#: (scenario, seed, duration s) of the closed-loop oracle runs.
+IDENTIFICATION_RUNS: tuple[tuple[str, int, float], ...] = (
+    ("S1", 11, 120.0), ("S1", 12, 120.0), ("S2", 0, 300.0), ("S3", 0, 300.0), ("S4", 0, 300.0),
+)
+ERROR_UNIVERSE_2 = (10.0, 10.0, float(np.pi))
+ERROR_UNIVERSE_3 = (20.0, 20.0, float(np.pi))
+WHEEL_UNIVERSE = 2.0  # m/s: the paper's +-2000 mm/s
+
+
+def fit_system(
+    errors: Array,
+    wheels: Array,
+    targets: Array,
+    *,
+    error_universe: tuple[float, float, float],
+    wheel_universe: float,
+    ridge: float = 1e-3,
+) -> tuple[FuzzySystem, dict[str, float]]:
+    """Least-squares fit of the 128 first-order consequents.
+
+    Parameters
+    ----------
+    errors : ndarray of shape (N, 3)
+        Task errors.
+    wheels : ndarray of shape (N, 2)
+        Wheel speeds at the same samples, m/s.
+    targets : ndarray of shape (N, 3)
+        Gains to reproduce.
+    error_universe, wheel_universe
+        Universes of discourse (half-widths).
+    ridge : float
+        Weight of the pull toward a constant consequent equal to the mean target.
+
+    Returns
+    -------
+    system : FuzzySystem
+        The fitted system.
+    stats : dict
+        ``rmse`` per output and the number of samples.
+    """
+    probe = FuzzySystem(error_universe, wheel_universe, np.zeros((N_RULES, 3, 6)))
+    A = np.zeros((N_RULES * 6, N_RULES * 6))
+    B = np.zeros((N_RULES * 6, 3))
+    for lo in range(0, errors.shape[0], 20000):
+        w, x1 = probe.regressors(errors[lo:lo + 20000], wheels[lo:lo + 20000])
+        Phi = (w[:, :, None] * x1[:, None, :]).reshape(w.shape[0], -1)
+        A += Phi.T @ Phi
+        B += Phi.T @ targets[lo:lo + 20000]
+    prior = np.zeros((N_RULES, 6, 3))
+    prior[:, 5, :] = targets.mean(axis=0)
+    mu = ridge * max(1.0, float(np.trace(A)) / A.shape[0])
+    coef = np.linalg.solve(A + mu * np.eye(A.shape[0]), B + mu * prior.reshape(-1, 3))
+    system = FuzzySystem(error_universe, wheel_universe, coef.reshape(N_RULES, 6, 3).transpose(0, 2, 1).copy())
+    pred = np.concatenate([system.evaluate(errors[lo:lo + 20000], wheels[lo:lo + 20000])
+                           for lo in range(0, errors.shape[0], 20000)])
+    rmse = np.sqrt(np.mean((pred - targets) ** 2, axis=0))
+    return system, {"rmse_x": float(rmse[0]), "rmse_y": float(rmse[1]),
+                    "rmse_theta": float(rmse[2]), "samples": int(errors.shape[0])}
+
+
+def identify(
+    *,
+    params: ControllerParams | None = None,
+    robot: RobotParams | None = None,
+    dt: float = 0.1,
+    stride: int = 5,
+    runs: tuple[tuple[str, int, float], ...] = IDENTIFICATION_RUNS,
+) -> RuleBase:
+    """Regenerate the rule base; deterministic for fixed arguments.
+
+    Parameters
+    ----------
+    params : ControllerParams, optional
+        Controller settings; ``gains`` is forced to ``"oracle"``.
+    robot : RobotParams, optional
+        Robot geometry.
+    dt : float
+        Control period of the training runs, s.
+    stride : int
+        Keep every ``stride``-th step of each run.
+    runs : tuple
+        ``(scenario, seed, duration)`` of each training run.
+
+    Returns
+    -------
+    RuleBase
+        Both systems, with the procedure and fit statistics in ``meta``.
+    """
+    p = (params or ControllerParams()).replace(gains="oracle")
+    r = robot or RobotParams()
+    e2, e3, wh, l2, l3 = [], [], [], [], []
+    for name, seed, duration in runs:
+        sc = get_scenario(name)
+        log = simulate(sc, robots=sc.robots, duration=duration, dt=dt, seed=seed, params=p,
+                       robot=r, rulebase=None)
+        now = np.concatenate([np.zeros((1, sc.robots, 2)), log.wheels[:-1]], axis=0)
+        sel = slice(0, None, stride)
+        e2.append(log.sigma2_err[sel].reshape(-1, 3))
+        e3.append(log.sigma3_err[sel].reshape(-1, 3))
+        wh.append(now[sel].reshape(-1, 2))
+        l2.append(log.lam2[sel].reshape(-1, 3))
+        l3.append(log.lam3[sel].reshape(-1, 3))
+    wheels = np.concatenate(wh)
+    sys2, st2 = fit_system(np.concatenate(e2), wheels, np.concatenate(l2),
+                           error_universe=ERROR_UNIVERSE_2, wheel_universe=WHEEL_UNIVERSE)
+    sys3, st3 = fit_system(np.concatenate(e3), wheels, np.concatenate(l3),
+                           error_universe=ERROR_UNIVERSE_3, wheel_universe=WHEEL_UNIVERSE)
+    meta: dict[str, Any] = {
+        "procedure": "closed-loop oracle runs, ridge least squares (world_sim/identify.py)",
+        "runs": [list(x) for x in runs],
+        "dt": dt,
+        "stride": stride,
+        "saturation_margin": p.saturation_margin,
+        "tracking_gain_max": p.tracking_gain_max,
+        "sync_gain_max": p.sync_gain_max,
+        "fit_lambda2": st2,
+        "fit_lambda3": st3,
+        "units": {"sigma2_xy": "m (scaled by A^-1)", "sigma_theta": "rad", "wheels": "m/s"},
+    }
+    return RuleBase(lambda2=sys2, lambda3=sys3, meta=meta)

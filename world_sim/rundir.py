@@ -1,0 +1,217 @@
+"""Run directories: one CSV log per robot, figures and ``summary.json``.
+
+Layout of a run directory::
+
+    robot_00.csv ... robot_NN.csv   one row per sample, columns LOG_COLUMNS (SI units)
+    *.png, formation.gif            figures (world_sim.figures)
+    summary.json                    written last, atomically: its presence marks a
+                                    complete run
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+import subprocess
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from swarm_agent.core import RobotParams, ShapeSchedule
+
+from .engine import TeamLog
+from .summary import ACTIVITY_THRESHOLD
+
+__all__ = [
+    "GIF_NAME",
+    "LOG_COLUMNS",
+    "SUMMARY_NAME",
+    "code_version",
+    "read_run_dir",
+    "read_summary",
+    "stack_columns",
+    "write_run_dir",
+]
+
+#: Columns of a robot log: time s; pose and slot pose m, rad; wheels m/s; sigma-tilde 2
+#: and 3; lambda 2 and 3 (1/s); task flags (1 where the task acted) and the guard flag.
+LOG_COLUMNS = (
+    "t", "x", "y", "theta", "x_d", "y_d", "theta_d", "vL", "vR",
+    "s2x", "s2y", "s2th", "s3x", "s3y", "s3th",
+    "l2x", "l2y", "l2th", "l3x", "l3y", "l3th",
+    "task1", "task2", "task3", "saturated",
+)
+_FLAG_COLUMNS = 4
+SUMMARY_NAME = "summary.json"
+GIF_NAME = "formation.gif"
+_LOG_RE = re.compile(r"robot_(\d+)\.csv")
+#: 10 significant digits: 1e-8 m at 10 m, far below the Table 1 resolution of 0.1 mm.
+_FLOAT_FMT = "%.10g"
+
+
+def code_version() -> str:
+    """Return the package version and ``git describe --always --dirty``, or 'unknown'."""
+    try:
+        version = metadata.version("nsb-swarm")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    try:
+        done = subprocess.run(
+            ["git", "describe", "--always", "--dirty"],
+            cwd=Path(__file__).resolve().parent, capture_output=True, text=True, timeout=10,
+            check=True,
+        )
+        describe = done.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        describe = "unknown"
+    return f"nsb-swarm {version}, git {describe}"
+
+
+def _robot_table(log: TeamLog, i: int) -> NDArray[np.float64]:
+    acts = np.asarray(log.contrib[:, i, 1:]) > ACTIVITY_THRESHOLD
+    return np.column_stack([
+        log.t, log.q[:, i], log.q_d[:, i], log.wheels[:, i],
+        log.sigma2_err[:, i], log.sigma3_err[:, i], log.lam2[:, i], log.lam3[:, i],
+        log.task1_active[:, i], acts, log.saturated[:, i],
+    ]).astype(float)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that readers see either nothing or the whole file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        with tmp.open("x", encoding="utf-8") as fh:  # "x": never reuse a stray file
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_run_dir(
+    out: Path, log: TeamLog, summary: dict[str, Any], *, figures: bool = True, gif: bool = True
+) -> Path:
+    """Write a run directory: per-robot logs, figures, then ``summary.json``.
+
+    Parameters
+    ----------
+    out : Path
+        Directory; created if needed. An earlier run's files in it are replaced.
+    log : TeamLog
+        The run.
+    summary : dict
+        JSON-ready summary (:func:`world_sim.summary.summarize`).
+    figures, gif : bool
+        Whether to draw the PNG figures and the animated GIF.
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Notes
+    -----
+    An old ``summary.json`` is removed first and the new one is written last, through a
+    temporary file and :func:`os.replace`: a crash leaves no summary, never a half-written
+    one or one that describes other logs.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / SUMMARY_NAME).unlink(missing_ok=True)
+    n = log.q.shape[1]
+    for old in out.glob("robot_*.csv"):
+        m = _LOG_RE.fullmatch(old.name)
+        if m and int(m.group(1)) >= n:
+            old.unlink()
+    fmt = [_FLOAT_FMT] * (len(LOG_COLUMNS) - _FLAG_COLUMNS) + ["%d"] * _FLAG_COLUMNS
+    for i in range(n):
+        np.savetxt(out / f"robot_{i:02d}.csv", _robot_table(log, i), fmt=fmt, delimiter=",",
+                   header=",".join(LOG_COLUMNS), comments="")
+    if figures or gif:
+        from . import figures as fig  # matplotlib is imported only when drawing
+
+        raw = summary.get("schedule")
+        schedule = ShapeSchedule.from_dict(raw) if isinstance(raw, dict) else None
+        geometry = summary.get("params", {}).get("robot", {})
+        radius = float(geometry.get("radius", RobotParams().radius))
+        limit = geometry.get("wheel_max_speed")
+        title = f"{summary.get('scenario', 'run')}, {n} robots"
+        if figures:
+            fig.write_figures(out, log, schedule=schedule, radius=radius, title=title,
+                              wheel_limit=None if limit is None else float(limit))
+        if gif:
+            fig.write_gif(out / GIF_NAME, log, schedule=schedule, radius=radius, title=title)
+    text = json.dumps(summary, indent=1, allow_nan=False) + "\n"
+    _write_atomic(out / SUMMARY_NAME, text)
+    return out
+
+
+def read_summary(path: Path) -> dict[str, Any]:
+    """Read a run directory's ``summary.json``.
+
+    Raises
+    ------
+    ValueError
+        If the directory has no summary (an incomplete run) or it is not valid JSON.
+    """
+    file = Path(path) / SUMMARY_NAME
+    try:
+        data = json.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{path} is not a complete run directory: no {SUMMARY_NAME}") from None
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read {file}: {exc}") from exc
+    if not isinstance(data, dict) or "table1" not in data:
+        raise ValueError(f"{file} is not a run summary (no 'table1')")
+    return data
+
+
+def read_run_dir(path: Path) -> tuple[dict[str, Any], list[dict[str, NDArray[np.float64]]]]:
+    """Read a run directory back.
+
+    Parameters
+    ----------
+    path : Path
+        A directory written by :func:`write_run_dir`.
+
+    Returns
+    -------
+    summary : dict
+        Content of ``summary.json``.
+    logs : list of dict of str to ndarray of shape (T,)
+        One dict per robot (``summary["robots"]`` of them), keyed by :data:`LOG_COLUMNS`.
+
+    Raises
+    ------
+    ValueError
+        If the summary or a log is missing or malformed.
+    """
+    path = Path(path)
+    summary = read_summary(path)
+    logs: list[dict[str, NDArray[np.float64]]] = []
+    for i in range(int(summary["robots"])):
+        file = path / f"robot_{i:02d}.csv"
+        try:
+            with file.open(encoding="utf-8") as fh:
+                header = fh.readline().strip().split(",")
+                data = np.loadtxt(fh, delimiter=",", ndmin=2)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"cannot read {file}: {exc}") from exc
+        if tuple(header) != LOG_COLUMNS or data.shape[1] != len(LOG_COLUMNS):
+            raise ValueError(f"{file}: unexpected columns {header}")
+        logs.append({name: data[:, j] for j, name in enumerate(LOG_COLUMNS)})
+    return summary, logs
+
+
+def stack_columns(
+    logs: list[dict[str, NDArray[np.float64]]], columns: tuple[str, ...]
+) -> NDArray[np.float64]:
+    """Stack columns of per-robot logs into an array of shape (T, n, len(columns))."""
+    return np.stack([np.column_stack([r[c] for c in columns]) for r in logs], axis=1)
