@@ -27,7 +27,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import zenoh
 
-from .bus import keys, schema
+from .bus import DropCounter, keys, schema
 from .bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
 from .core import ControlInput, ControllerParams, RobotParams, RuleBase, control_step, shape_state
 
@@ -140,7 +140,7 @@ class _Agent:
         c = self.config = config
         self.session = session
         self.rulebase = rulebase
-        self.drops = schema.DropCounter(_log)
+        self.drops = DropCounter(_log)
         self.inbox: queue.Queue[tuple[str, bytes, float]] = queue.Queue()
         self.own: _Held | None = None
         self.prev: _Held | None = None

@@ -21,16 +21,15 @@ def load_rulebase(path: str | Path | None = None) -> RuleBase:
     ValueError
         If the file is unreadable or malformed; the message names the file.
     """
+    where = f"package data {DEFAULT_RULEBASE}" if path is None else str(path)
     try:
         if path is None:
             text = resources.files("swarm_agent.core").joinpath("data", DEFAULT_RULEBASE).read_text()
-            where = f"package data {DEFAULT_RULEBASE}"
         else:
             text = Path(path).read_text()
-            where = str(path)
         return RuleBase.from_dict(json.loads(text))
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"cannot load fuzzy rule base from {where if path is None else path}: {exc}") from exc
+        raise ValueError(f"cannot load fuzzy rule base from {where}: {exc}") from exc
 
 
 def dump_rulebase(rulebase: RuleBase) -> str:

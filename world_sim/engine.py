@@ -57,7 +57,7 @@ class TeamLog:
     overlap_pairs: set[tuple[int, int]] = field(default_factory=set)
 
 
-def ring_neighbours(n: int) -> tuple[Array, Array]:
+def ring_neighbours(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Indices of robot ``i``'s ring neighbours ``i-1`` and ``i+1`` (mod n)."""
     idx = np.arange(n)
     return (idx - 1) % n, (idx + 1) % n
@@ -156,7 +156,7 @@ def simulate(
     wheels = np.zeros((n, 2))
     T = K + 1
     log = TeamLog(
-        t=np.arange(T) * dt, q=np.empty((T, n, 3)), q_d=np.empty((T, n, 3)),
+        t=np.arange(T, dtype=float) * dt, q=np.empty((T, n, 3)), q_d=np.empty((T, n, 3)),
         wheels=np.empty((T, n, 2)), sigma2_err=np.empty((T, n, 3)),
         sigma3_err=np.empty((T, n, 3)), lam2=np.empty((T, n, 3)), lam3=np.empty((T, n, 3)),
         contrib=np.empty((T, n, 3)), task1_active=np.empty((T, n), bool),
@@ -178,7 +178,7 @@ def simulate(
         log.task1_active[k], log.saturated[k] = diag.task1_active, diag.saturated
         log.min_separation[k] = D.min() if n > 1 else np.inf
         if n > 1 and log.min_separation[k] < contact:
-            ii, jj = np.nonzero(np.triu(D < contact, 1))
+            ii, jj = np.nonzero(np.triu(contact > D, 1))
             log.overlap_pairs.update(zip(ii.tolist(), jj.tolist(), strict=True))
         if k < K:
             q = integrate_unicycle(q, cmd, dt=dt, half_axle=robot.half_axle)

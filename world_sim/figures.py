@@ -88,17 +88,17 @@ def _envelope(t: Array, y: Array, buckets: int = _BUCKETS) -> tuple[Array, Array
     A line of 6000 samples is no sharper than the figure's 900 pixels; the envelope draws
     the same picture (chattering stays a band) several times faster.
     """
-    T = y.shape[0]
-    if T <= 2 * buckets:
-        idx = np.repeat(np.arange(T)[:, None], y.shape[1], axis=1)
+    steps = y.shape[0]
+    if steps <= 2 * buckets:
+        idx = np.repeat(np.arange(steps)[:, None], y.shape[1], axis=1)
     else:
-        b = -(-T // buckets)
-        nb = T // b
+        b = -(-steps // buckets)
+        nb = steps // b
         blocks = y[: nb * b].reshape(nb, b, -1)
         i_lo, i_hi = blocks.argmin(axis=1), blocks.argmax(axis=1)
         base = (np.arange(nb) * b)[:, None]
         pair = np.stack([base + np.minimum(i_lo, i_hi), base + np.maximum(i_lo, i_hi)], axis=1)
-        tail = np.repeat(np.arange(nb * b, T)[:, None], y.shape[1], axis=1)
+        tail = np.repeat(np.arange(nb * b, steps)[:, None], y.shape[1], axis=1)
         idx = np.concatenate([pair.reshape(2 * nb, -1), tail])
     return t[idx], np.take_along_axis(y, idx, axis=0)
 
@@ -138,7 +138,7 @@ def _limit_lines(ax: Axes, values: Array, limit: float) -> None:
         where = "red dashed"
     else:
         where = "off scale"
-    ax.text(0.01, 0.97, f"saturation +-{limit:.0f} ({where})", transform=ax.transAxes,
+    ax.text(0.01, 0.97, f"saturation ±{limit:.0f} ({where})", transform=ax.transAxes,
             fontsize="x-small", va="top", color="r")
 
 
@@ -213,7 +213,7 @@ def write_figures(out: Path, log: TeamLog, *, schedule: ShapeSchedule | None, ra
     paths = [_trajectories(log, schedule=schedule, radius=radius, title=title,
                            path=out / FIGURE_NAMES[0])]
     err = np.linalg.norm(log.q[:, :, :2] - log.q_d[:, :, :2], axis=2)[:, :, None] * 1e3
-    paths.append(_time_plot(log, err, ("|p - p_d| [mm]",), title=f"Position errors, {title}",
+    paths.append(_time_plot(log, err, ("$\\|p - p_d\\|$ [mm]",), title=f"Position errors, {title}",
                             path=out / FIGURE_NAMES[1]))
     for k, name in ((2, FIGURE_NAMES[2]), (3, FIGURE_NAMES[3])):
         series = log.sigma2_err if k == 2 else log.sigma3_err

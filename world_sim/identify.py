@@ -33,8 +33,8 @@ Array = NDArray[np.float64]
 IDENTIFICATION_RUNS: tuple[tuple[str, int, float], ...] = (
     ("S1", 11, 120.0), ("S1", 12, 120.0), ("S2", 0, 300.0), ("S3", 0, 300.0), ("S4", 0, 300.0),
 )
-ERROR_UNIVERSE_2 = (10.0, 10.0, float(np.pi))
-ERROR_UNIVERSE_3 = (20.0, 20.0, float(np.pi))
+ERROR_UNIVERSE_2 = (30.0, 30.0, float(np.pi))
+ERROR_UNIVERSE_3 = (60.0, 60.0, float(np.pi))
 WHEEL_UNIVERSE = 2.0  # m/s: the paper's +-2000 mm/s
 
 
@@ -46,6 +46,8 @@ def fit_system(
     error_universe: tuple[float, float, float],
     wheel_universe: float,
     ridge: float = 1e-3,
+    over_weight: float = 30.0,
+    iterations: int = 6,
 ) -> tuple[FuzzySystem, dict[str, float]]:
     """Least-squares fit of the 128 first-order consequents.
 
@@ -61,32 +63,45 @@ def fit_system(
         Universes of discourse (half-widths).
     ridge : float
         Weight of the pull toward a constant consequent equal to the mean target.
+    over_weight : float
+        Weight of samples where the fit overestimates the target (a gain above the oracle's
+        risks saturation; one below only slows convergence), applied by iterative
+        reweighting.
+    iterations : int
+        Number of reweighted least-squares passes (1 is plain least squares).
 
     Returns
     -------
     system : FuzzySystem
         The fitted system.
     stats : dict
-        ``rmse`` per output and the number of samples.
+        RMSE and the share of overestimating samples per output, and the sample count.
     """
     probe = FuzzySystem(error_universe, wheel_universe, np.zeros((N_RULES, 3, 6)))
-    A = np.zeros((N_RULES * 6, N_RULES * 6))
-    B = np.zeros((N_RULES * 6, 3))
+    chunks = []
     for lo in range(0, errors.shape[0], 20000):
         w, x1 = probe.regressors(errors[lo:lo + 20000], wheels[lo:lo + 20000])
-        Phi = (w[:, :, None] * x1[:, None, :]).reshape(w.shape[0], -1)
-        A += Phi.T @ Phi
-        B += Phi.T @ targets[lo:lo + 20000]
-    prior = np.zeros((N_RULES, 6, 3))
-    prior[:, 5, :] = targets.mean(axis=0)
-    mu = ridge * max(1.0, float(np.trace(A)) / A.shape[0])
-    coef = np.linalg.solve(A + mu * np.eye(A.shape[0]), B + mu * prior.reshape(-1, 3))
+        chunks.append((w[:, :, None] * x1[:, None, :]).reshape(w.shape[0], -1))
+    Phi = np.concatenate(chunks)
+    prior = np.zeros((N_RULES, 6))
+    coef = np.zeros((N_RULES * 6, 3))
+    for k in range(3):
+        sw = np.ones(Phi.shape[0])
+        for _ in range(iterations):
+            A = Phi.T @ (Phi * sw[:, None])
+            b = Phi.T @ (sw * targets[:, k])
+            prior[:, 5] = targets[:, k].mean()
+            mu = ridge * max(1.0, float(np.trace(A)) / A.shape[0])
+            coef[:, k] = np.linalg.solve(A + mu * np.eye(A.shape[0]), b + mu * prior.reshape(-1))
+            sw = np.where(Phi @ coef[:, k] > targets[:, k], over_weight, 1.0)
     system = FuzzySystem(error_universe, wheel_universe, coef.reshape(N_RULES, 6, 3).transpose(0, 2, 1).copy())
-    pred = np.concatenate([system.evaluate(errors[lo:lo + 20000], wheels[lo:lo + 20000])
-                           for lo in range(0, errors.shape[0], 20000)])
-    rmse = np.sqrt(np.mean((pred - targets) ** 2, axis=0))
+    resid = Phi @ coef - targets
+    rmse = np.sqrt(np.mean(resid**2, axis=0))
+    over = np.mean(resid > 0.05, axis=0)
     return system, {"rmse_x": float(rmse[0]), "rmse_y": float(rmse[1]),
-                    "rmse_theta": float(rmse[2]), "samples": int(errors.shape[0])}
+                    "rmse_theta": float(rmse[2]), "over_0.05_x": float(over[0]),
+                    "over_0.05_y": float(over[1]), "over_0.05_theta": float(over[2]),
+                    "samples": int(errors.shape[0])}
 
 
 def identify(

@@ -9,9 +9,7 @@ and count it with :class:`DropCounter`.
 
 from __future__ import annotations
 
-import logging
 import math
-import time
 from typing import Any, NamedTuple
 
 import msgpack
@@ -26,7 +24,6 @@ __all__ = [
     "SCHEMA_VERSION",
     "CmdDiag",
     "CmdMsg",
-    "DropCounter",
     "HealthMsg",
     "SchemaError",
     "SensedMsg",
@@ -437,42 +434,3 @@ def decode_tick(payload: bytes) -> TickMsg:
                    _float(d, "stamp_s", 0.0, 1e11), _float(d, "dt_s", 1e-6, 1e3),
                    _int(d, "robots", 1, MAX_ROBOT_ID + 1), _str(d, "mode", MODES),
                    _bool(d, "final"))
-
-
-# ---------------------------------------------------------------------------- drops
-
-
-class DropCounter:
-    """Count rejected messages per channel and log them at a bounded rate.
-
-    Parameters
-    ----------
-    logger : logging.Logger
-        Where drops are reported (warning level).
-    interval_s : float
-        At most one log line per channel per interval; the line says how many were held back.
-    """
-
-    def __init__(self, logger: logging.Logger, *, interval_s: float = 5.0) -> None:
-        self._log = logger
-        self._interval = interval_s
-        self.counts: dict[str, int] = {}
-        self._last: dict[str, float] = {}
-        self._held: dict[str, int] = {}
-
-    @property
-    def total(self) -> int:
-        """All drops so far."""
-        return sum(self.counts.values())
-
-    def reject(self, channel: str, reason: object) -> None:
-        """Count one dropped message on ``channel`` and maybe log ``reason``."""
-        self.counts[channel] = self.counts.get(channel, 0) + 1
-        now = time.monotonic()
-        if now - self._last.get(channel, -math.inf) >= self._interval:
-            held = self._held.pop(channel, 0)
-            more = f" ({held} more since the last report)" if held else ""
-            self._log.warning("dropped %s message: %s%s", channel, reason, more)
-            self._last[channel] = now
-        else:
-            self._held[channel] = self._held.get(channel, 0) + 1

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, NoReturn
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -33,6 +33,8 @@ from swarm_agent.core import (
 )
 from swarm_agent.core.params import HEADING_MODES
 
+from .common import fail
+
 __all__ = ["SimConfig", "register", "report_rows", "run_sim"]
 
 _HEADINGS = {
@@ -44,12 +46,6 @@ _HEADINGS = {
 
 class _BadInputError(Exception):
     """A user error: reported as one line, exit code 2."""
-
-
-def _fail(command: str, message: str) -> NoReturn:
-    Console(stderr=True, highlight=False, soft_wrap=True).print(
-        f"swarm {command}: error: {message}", markup=False)
-    raise typer.Exit(code=2)
 
 
 @dataclass(frozen=True)
@@ -70,6 +66,8 @@ class SimConfig:
         Controller settings.
     rulebase : RuleBase or None
         TS rule base (``gains="fuzzy"`` only).
+    rulebase_source : str or None
+        Where it came from (a path, or the package's shipped file), for the summary.
     out : Path
         Run directory (exists and is writable).
     figures : bool
@@ -85,6 +83,7 @@ class SimConfig:
     seed: int
     params: ControllerParams
     rulebase: RuleBase | None
+    rulebase_source: str | None
     out: Path
     figures: bool
     progress: bool
@@ -122,8 +121,8 @@ def _writable_dir(out: Path) -> Path:
         with tempfile.TemporaryFile(dir=out):
             pass
     except OSError as exc:
-        raise _BadInputError(f"--out {out} is not a writable directory ({exc.strerror or exc})"
-                        ) from None
+        why = exc.strerror or exc
+        raise _BadInputError(f"--out {out} is not a writable directory ({why})") from None
     return out
 
 
@@ -135,8 +134,8 @@ def _config(
     try:
         sc = get_scenario(scenario)
     except ValueError:
-        raise _BadInputError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}"
-                        ) from None
+        known = ", ".join(SCENARIOS)
+        raise _BadInputError(f"unknown scenario {scenario!r}; choose one of {known}") from None
     n = sc.robots if robots is None else robots
     if n < 1:
         raise _BadInputError(f"--robots must be an integer >= 1; got {n}")
@@ -145,7 +144,7 @@ def _config(
         raise _BadInputError(f"--duration must be a positive number of seconds; got {length}")
     if not (math.isfinite(dt) and 0.0 < dt <= length):
         raise _BadInputError(f"--dt must be a positive number of seconds, at most --duration "
-                        f"({length:g}); got {dt}")
+                             f"({length:g}); got {dt}")
     if seed < 0:
         raise _BadInputError(f"--seed must be an integer >= 0; got {seed}")
     changes: dict[str, Any] = {
@@ -159,11 +158,12 @@ def _config(
     except ValueError as exc:
         raise _BadInputError(str(exc)) from None
     rb = _rulebase(gains, rulebase)
+    source = None if rb is None else str(rulebase or "shipped swarm_agent/core/data")
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     target = Path("runs") / f"{sc.name}-{stamp}" if out is None else out
     return SimConfig(scenario=sc, robots=n, duration=length, dt=dt, seed=seed, params=params,
-                     rulebase=rb, out=_writable_dir(target), figures=figures,
-                     progress=not quiet)
+                     rulebase=rb, rulebase_source=source, out=_writable_dir(target),
+                     figures=figures, progress=not quiet)
 
 
 def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
@@ -211,7 +211,8 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
         bar.update(task, description="writing the run directory")
         summary = summarize(log, scenario=c.scenario, robots=c.robots, duration=c.duration,
                             dt=c.dt, seed=c.seed, params=c.params, robot=robot,
-                            code_version=code_version())
+                            code_version=code_version(),
+                            extra={"rulebase": c.rulebase_source})
         write_run_dir(c.out, log, summary, figures=c.figures, gif=c.figures)
     return summary
 
@@ -222,6 +223,8 @@ def _fmt(x: float | None, *, sign: bool = False, digits: int = 1) -> str:
     return f"{x:+.{digits}f}" if sign else f"{x:.{digits}f}"
 
 
+_HEADING_HELP = (f"sigma2 heading: {' or '.join(HEADING_MODES)} "
+                 f"(default: {ControllerParams().heading_mode}).")
 _EXTRA_HEADINGS = ("sat. events", "collisions", "min sep. m")
 
 
@@ -280,16 +283,17 @@ def register(app: typer.Typer) -> None:
     @app.command("sim")
     def sim(
         scenario: Annotated[str, typer.Argument(help=f"Preset: {', '.join(SCENARIOS)}.")],
-        robots: Annotated[int | None, typer.Option(help="Team size (default: the preset's).")] = None,
+        robots: Annotated[
+            int | None, typer.Option(help="Team size (default: the preset's).")] = None,
         duration: Annotated[
             float | None, typer.Option(help="Run length, s (default: the preset's).")] = None,
         dt: Annotated[float, typer.Option(help="Control period, s.")] = 0.05,
         seed: Annotated[int, typer.Option(help="Seed of random starts.")] = 0,
-        gains: Annotated[str, typer.Option(help="fuzzy, fixed or oracle.")] = "fuzzy",
+        gains: Annotated[str, typer.Option(help=", ".join(GAIN_MODES) + ".")] = "fuzzy",
         composition: Annotated[
-            str, typer.Option(help="paper, soft or position_first.")] = "paper",
+            str, typer.Option(help=", ".join(COMPOSITIONS) + ".")] = "paper",
         heading: Annotated[str | None, typer.Option(
-            help="sigma2 heading: axis or bearing (default: axis, ControllerParams').")] = None,
+            help=_HEADING_HELP)] = None,
         out: Annotated[Path | None, typer.Option(
             help="Run directory (default: runs/<scenario>-<timestamp>).")] = None,
         quiet: Annotated[bool, typer.Option(
@@ -307,7 +311,7 @@ def register(app: typer.Typer) -> None:
                              quiet=quiet, figures=not no_figures, rulebase=rulebase)
             summary = run_sim(config, console=console)
         except _BadInputError as exc:
-            _fail("sim", str(exc))
+            fail("swarm sim", str(exc))
         if not quiet:
             _print_report([report_rows(summary, str(config.out))], markdown=False,
                           console=console)
@@ -331,7 +335,7 @@ def register(app: typer.Typer) -> None:
             try:
                 runs.append(report_rows(read_summary(d), str(d)))
             except ValueError as exc:
-                _fail("report", str(exc))
+                fail("swarm report", str(exc))
             except (KeyError, TypeError, AttributeError) as exc:
-                _fail("report", f"{d}: malformed summary.json ({type(exc).__name__}: {exc})")
+                fail("swarm report", f"{d}: malformed summary.json ({type(exc).__name__}: {exc})")
         _print_report(runs, markdown=markdown, console=Console())

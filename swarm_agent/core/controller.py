@@ -20,11 +20,12 @@ from .nsb import TaskVelocity, compose, task_velocity
 from .params import ControllerParams, RobotParams
 from .saturation import saturate
 from .shapes import ShapeState, slots
-from .tasks import smoothstep, heading_fade, sigma1, sigma2, sigma3
+from .tasks import heading_fade, sigma1, sigma2, sigma3, smoothstep
 
 __all__ = ["ControlInput", "Diagnostics", "control_step"]
 
 Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 
 class ControlInput(NamedTuple):
@@ -53,10 +54,10 @@ class ControlInput(NamedTuple):
     phi: Array
     q_prev: Array
     phi_prev: Array
-    prev_valid: Array
+    prev_valid: BoolArray
     q_next: Array
     phi_next: Array
-    next_valid: Array
+    next_valid: BoolArray
     obstacle: Array
 
 
@@ -89,9 +90,9 @@ class Diagnostics(NamedTuple):
     lam2: Array
     lam3: Array
     contrib: Array
-    task1_active: Array
-    saturated: Array
-    invalid: Array
+    task1_active: BoolArray
+    saturated: BoolArray
+    invalid: BoolArray
     raw_peak: Array
 
 
@@ -212,6 +213,11 @@ def control_step(
     """
     inp, bad = _sanitize(inp)
     n = inp.q.shape[0]
+    if not all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in shape):
+        # A non-finite shape reaches no wheel: every robot stops, flagged invalid.
+        neutral = {"a": 1.0, "b": 1.0, "m": 1.0, "center": (0.0, 0.0), "center_dot": (0.0, 0.0)}
+        shape = shape._replace(**{f: neutral.get(f, 0) for f in shape._fields if f != "t"})
+        bad = np.ones(n, bool)
     fl = params.scale_floor
     s_own = slots(shape, inp.phi, scale_floor=fl)
     s_prev = slots(shape, inp.phi_prev, scale_floor=fl)
@@ -219,7 +225,8 @@ def control_step(
     T1 = sigma1(inp.q, inp.obstacle, params=params)
     T2 = sigma2(inp.q, s_own, params=params)
     T3 = sigma3(inp.q, s_own, inp.q_prev, s_prev, inp.q_next, s_next,
-                prev_valid=inp.prev_valid, next_valid=inp.next_valid)
+                prev_valid=inp.prev_valid, next_valid=inp.next_valid,
+                heading_mode=params.heading_mode)
     G = wheel_map(inp.q[:, 2], half_axle=robot.half_axle)
     Gi = wheel_map_inv(inp.q[:, 2], half_axle=robot.half_axle)
     e2, e3 = -T2.sigma, -T3.sigma

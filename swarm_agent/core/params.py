@@ -160,4 +160,4 @@ class ControllerParams:
             raise ValueError(f"unknown ControllerParams field(s): {sorted(unknown)}")
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         values.update(changes)
-        return ControllerParams(**values)  # type: ignore[arg-type]
+        return ControllerParams(**values)

@@ -10,7 +10,7 @@ __all__ = ["saturate"]
 Array = NDArray[np.float64]
 
 
-def saturate(wheels: Array, *, limit: float) -> tuple[Array, Array, Array]:
+def saturate(wheels: Array, *, limit: float) -> tuple[Array, NDArray[np.bool_], NDArray[np.bool_]]:
     """Scale a wheel pair into ``[-limit, limit]``, keeping its curvature.
 
     Parameters

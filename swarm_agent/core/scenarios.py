@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from .shapes import ShapeSchedule
 
@@ -68,8 +69,8 @@ class Scenario:
 
 
 def _build() -> dict[str, Scenario]:
-    big = dict(a_i=8.0, a_f=8.0, b_i=10.0, b_f=10.0)
-    small = dict(a_i=1.5, a_f=1.5, b_i=2.0, b_f=2.0)
+    big: dict[str, Any] = dict(a_i=8.0, a_f=8.0, b_i=10.0, b_f=10.0)
+    small: dict[str, Any] = dict(a_i=1.5, a_f=1.5, b_i=2.0, b_f=2.0)
     ellipse_big = ShapeSchedule(**big, profile="step")
     ellipse_small = ShapeSchedule(**small, profile="step")
     s2 = ShapeSchedule(a_i=10.0, a_f=8.0, b_i=8.0, b_f=10.0, tau=60.0)
@@ -88,7 +89,8 @@ def _build() -> dict[str, Scenario]:
         Scenario("E2", "S2 with robots 0-2 on hardware", s2, 21, 300.0, hardware=hw),
         Scenario("E3", "S3 with robots 0-2 on hardware", s3, 21, 300.0, hardware=hw),
         Scenario("E4", "S4 with robots 0-2 on hardware", s4, 21, 300.0, hardware=hw),
-        Scenario("E5", "3 hardware robots, random starts to an ellipse (a=1.5 m, b=2 m)", ellipse_small, 3, 120.0, "random", 4.0, hw),
+        Scenario("E5", "3 hardware robots, random starts to an ellipse (a=1.5 m, b=2 m)",
+                 ellipse_small, 3, 120.0, "random", 4.0, hw),
         Scenario("E6", "3 hardware robots, ellipse 1.5x2 m to 2x1.5 m", e6, 3, 300.0, hardware=hw),
         Scenario("E7", "3 hardware robots, m from 2 to 1.5 (paper's value, see docs)", e7, 3, 300.0, hardware=hw),
         Scenario("E8", "3 hardware robots, star with d_o from 0.5 m to -0.5 m", e8, 3, 300.0, hardware=hw),

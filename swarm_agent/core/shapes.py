@@ -117,7 +117,8 @@ class ShapeSchedule:
         for name in ("m_i", "m_f"):
             if not 0.05 <= getattr(self, name) <= 20.0:
                 raise ValueError(f"ShapeSchedule.{name} must be in [0.05, 20], got {getattr(self, name)!r}")
-        for a, d in (("a_i", "star_offset_i"), ("a_f", "star_offset_f"), ("b_i", "star_offset_i"), ("b_f", "star_offset_f")):
+        pairs = (("a_i", "star_offset_i"), ("a_f", "star_offset_f"), ("b_i", "star_offset_i"), ("b_f", "star_offset_f"))
+        for a, d in pairs:
             if abs(getattr(self, d)) >= getattr(self, a):
                 raise ValueError(f"ShapeSchedule.|{d}| must be below {a} so that radii stay positive")
         if not isinstance(self.star_lobes, int) or not 0 <= self.star_lobes <= 64:

@@ -20,7 +20,7 @@ from .kinematics import wrap_angle
 from .params import ControllerParams
 from .shapes import SlotSet
 
-__all__ = ["Task", "heading_fade", "smoothstep", "sigma1", "sigma2", "sigma3", "slot_error", "wrap_half"]
+__all__ = ["Task", "heading_fade", "sigma1", "sigma2", "sigma3", "slot_error", "smoothstep", "wrap_half"]
 
 Array = NDArray[np.float64]
 
@@ -52,6 +52,7 @@ def wrap_half(angle: Array) -> Array:
 
 
 def smoothstep(x: Array) -> Array:
+    """Return ``3x^2 - 2x^3`` of ``x`` clipped to [0, 1]: a C1 ramp from 0 to 1."""
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
@@ -219,10 +220,11 @@ def sigma2(q: Array, slot: SlotSet, *, params: ControllerParams) -> Task:
     return Task(sigma=sigma, J=J, sigma_t=sigma_t, activation=np.ones((n, 3)))
 
 
-def _sync_term(q: Array, slot: SlotSet) -> Array:
+def _sync_term(q: Array, slot: SlotSet, axis: bool) -> Array:
     """``A^-1 q_e`` of eq. (14): scaled position error and orientation error."""
     scaled, _ = slot_error(q, slot)
-    return np.concatenate([scaled, wrap_angle(slot.theta - q[:, 2])[:, None]], axis=1)
+    dth = slot.theta - q[:, 2]
+    return np.concatenate([scaled, (wrap_half(dth) if axis else wrap_angle(dth))[:, None]], axis=1)
 
 
 def sigma3(
@@ -233,8 +235,9 @@ def sigma3(
     q_next: Array,
     slot_next: SlotSet,
     *,
-    prev_valid: Array,
-    next_valid: Array,
+    prev_valid: NDArray[np.bool_],
+    next_valid: NDArray[np.bool_],
+    heading_mode: str = "bearing",
 ) -> Task:
     """Synchronization task with the two ring neighbours, eqs. (15) and (18).
 
@@ -247,6 +250,8 @@ def sigma3(
     prev_valid, next_valid : ndarray of shape (n,) of bool
         Whether each neighbour's data is fresh. A missing neighbour is replaced by the robot
         itself, so that it adds no synchronization error.
+    heading_mode : str
+        ``"axis"`` compares orientations modulo pi (a robot may drive backwards), as sigma2.
 
     Returns
     -------
@@ -258,21 +263,25 @@ def sigma3(
     .. math:: \\sigma_3 = \\varepsilon_i - \\varepsilon_{i-1}
               = 2A_i^{-1}q_{i,e} - A_{i+1}^{-1}q_{i+1,e} - A_{i-1}^{-1}q_{i-1,e}
 
-    The Jacobian is eq. (19), ``-2 diag(R^T / [C, S], 1)``. The neighbours' terms are treated
+    The Jacobian is eq. (19), ``-2 diag(R^T / [C, S], 1)``, with 2 replaced by the number of
+    valid neighbours. The neighbours' terms are treated
     as constant: their explicit time dependence is cancelled by their own motion, so only
     the robot's own term enters the feedforward.
     """
     n = q.shape[0]
-    own = _sync_term(q, slot)
-    prev = np.where(prev_valid[:, None], _sync_term(q_prev, slot_prev), own)
-    nxt = np.where(next_valid[:, None], _sync_term(q_next, slot_next), own)
+    axis = heading_mode == "axis"
+    own = _sync_term(q, slot, axis)
+    prev = np.where(prev_valid[:, None], _sync_term(q_prev, slot_prev, axis), own)
+    nxt = np.where(next_valid[:, None], _sync_term(q_next, slot_next, axis), own)
     sigma = 2.0 * own - prev - nxt
-    sigma[:, 2] = wrap_angle(sigma[:, 2])
+    sigma[:, 2] = wrap_half(sigma[:, 2]) if axis else wrap_angle(sigma[:, 2])
+    # With k valid neighbours the own term appears k times net (2 - (2 - k)).
+    k = (prev_valid.astype(float) + next_valid.astype(float))
     J = np.zeros((n, 3, 3))
-    J[:, :2, :2] = -2.0 * _rot_t(slot.rotation)[None, :, :] / slot.scale[:, :, None]
-    J[:, 2, 2] = -2.0
+    J[:, :2, :2] = -k[:, None, None] * _rot_t(slot.rotation)[None, :, :] / slot.scale[:, :, None]
+    J[:, 2, 2] = -k
     _, local = slot_error(q, slot)
     sigma_t = np.empty((n, 3))
-    sigma_t[:, :2] = 2.0 * _scaled_error_rate(local, slot)
-    sigma_t[:, 2] = 2.0 * slot.theta_dot
+    sigma_t[:, :2] = k[:, None] * _scaled_error_rate(local, slot)
+    sigma_t[:, 2] = k * slot.theta_dot
     return Task(sigma=sigma, J=J, sigma_t=sigma_t, activation=np.ones((n, 3)))

@@ -1,0 +1,57 @@
+"""``shape-server``: publishes a scenario's shape schedule (see :mod:`shape_server.server`)."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from swarm_agent.cli.common import fail, options, setup_logging, watch_parent
+from swarm_agent.core import get_scenario
+
+from .server import ShapeServerConfig, run_shape_server
+
+__all__ = ["app", "main"]
+
+_PROG = "shape-server"
+_ALLOWED = {"scenario", "team", "connect", "period_s", "lease_ms"}
+
+app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+
+
+@app.command()
+def serve(
+    scenario: Annotated[str | None, typer.Option(help="Preset whose schedule to serve.")] = None,
+    team: Annotated[str | None, typer.Option(help="Team namespace [default].")] = None,
+    connect: Annotated[str | None, typer.Option(help="Router endpoint.")] = None,
+    period: Annotated[float | None, typer.Option(help="Republication period, s [1].")] = None,
+    config: Annotated[Path | None, typer.Option(help="JSON or TOML config file.")] = None,
+    parent_pid: Annotated[int | None, typer.Option(
+        help="Exit when this parent process is gone (set by swarm run).")] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", help="Log at INFO level.")] = False,
+) -> None:
+    """Publish the formation's time-varying shape and serve live changes."""
+    setup_logging(verbose)
+    flags = {"scenario": scenario, "team": team, "connect": connect, "period_s": period}
+    try:
+        opts = options(config, flags, allowed=_ALLOWED)
+        if opts.get("scenario") is None:
+            raise ValueError("--scenario is required (or 'scenario' in the config file)")
+        kw = {k: opts[k] for k in ("team", "connect", "period_s", "lease_ms") if k in opts}
+        cfg = ShapeServerConfig(schedule=get_scenario(str(opts["scenario"])).schedule, **kw)
+    except ValueError as exc:
+        fail(_PROG, str(exc))
+    stop = threading.Event()
+    watch_parent(parent_pid, stop)
+    raise typer.Exit(code=run_shape_server(cfg, stop=stop))
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,179 @@
+"""The shape server: publishes the formation's schedule and retargets it live.
+
+It publishes the :class:`~swarm_agent.core.ShapeSchedule` on ``swarm/{team}/shape``
+periodically and at once on every change, answers queries on the same key with the
+current schedule, and serves ``swarm/{team}/shape/set``: a request with target values
+makes a new schedule that starts from the current values at the team's time (the latest
+tick of the world-sim) and ramps linearly to the targets.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass
+
+import zenoh
+
+from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
+from swarm_agent.core import ShapeSchedule, shape_state
+
+__all__ = ["ShapeServerConfig", "retarget", "run_shape_server"]
+
+_log = logging.getLogger("shape_server")
+
+
+def retarget(
+    schedule: ShapeSchedule, t: float, *, a: float | None = None, b: float | None = None,
+    m: float | None = None, star_offset: float | None = None, ramp_s: float = 30.0,
+) -> ShapeSchedule:
+    """Build a schedule that starts from ``schedule``'s values at ``t`` and ramps to targets.
+
+    Parameters
+    ----------
+    schedule : ShapeSchedule
+        The current schedule.
+    t : float
+        Team time of the change, s; the new schedule's ``t0``.
+    a, b, m, star_offset : float, optional
+        Targets; None keeps the current value.
+    ramp_s : float
+        Length of the linear ramp, s; 0 switches at once (``"step"``).
+
+    Returns
+    -------
+    ShapeSchedule
+        Continuous in value at ``t`` (the rates jump, as with any new ramp).
+
+    Raises
+    ------
+    ValueError
+        If the targets make an invalid schedule (the message names the field).
+    """
+    if not (math.isfinite(ramp_s) and ramp_s >= 0.0):
+        raise ValueError(f"ramp_s must be a finite number >= 0, got {ramp_s!r}")
+    st = shape_state(schedule, t)
+
+    def pick(target: float | None, now: float) -> float:
+        return now if target is None else float(target)
+
+    return ShapeSchedule(
+        a_i=st.a, a_f=pick(a, st.a), b_i=st.b, b_f=pick(b, st.b), m_i=st.m, m_f=pick(m, st.m),
+        star_offset_i=st.star_offset, star_offset_f=pick(star_offset, st.star_offset),
+        star_lobes=schedule.star_lobes, tau=ramp_s if ramp_s > 0.0 else 1.0, t0=t,
+        profile="linear" if ramp_s > 0.0 else "step",
+        center_x=st.center[0], center_y=st.center[1], center_vx=schedule.center_vx,
+        center_vy=schedule.center_vy, rotation=st.rotation, rotation_rate=schedule.rotation_rate,
+    )
+
+
+@dataclass(frozen=True)
+class ShapeServerConfig:
+    """Settings of the shape server.
+
+    Attributes
+    ----------
+    schedule : ShapeSchedule
+        Initial schedule (a scenario preset's).
+    team, connect : str
+        Key namespace and router endpoint.
+    period_s : float
+        Period of the republication, s.
+    lease_ms : int
+        Zenoh transport lease, ms.
+    """
+
+    schedule: ShapeSchedule
+    team: str = "default"
+    connect: str = "tcp/127.0.0.1:7447"
+    period_s: float = 1.0
+    lease_ms: int = DEFAULT_LEASE_MS
+
+    def __post_init__(self) -> None:
+        keys.validate_team(self.team)
+        validate_endpoint(self.connect)
+        if not (math.isfinite(self.period_s) and 0.01 <= self.period_s <= 3600.0):
+            raise ValueError(f"ShapeServerConfig.period_s must be in [0.01, 3600], "
+                             f"got {self.period_s!r}")
+
+
+class _Server:
+    def __init__(self, config: ShapeServerConfig, session: zenoh.Session) -> None:
+        c = self.config = config
+        self.lock = threading.Lock()
+        self.schedule = c.schedule
+        self.seq = 0
+        self.team_time = 0.0
+        self.drops = DropCounter(_log)
+        self.pub = session.declare_publisher(keys.shape_key(c.team))
+        self.entities = [
+            session.declare_queryable(keys.shape_key(c.team), self._on_get),
+            session.declare_queryable(keys.shape_set_key(c.team), self._on_set),
+            session.declare_subscriber(keys.tick_key(c.team), self._on_tick),
+        ]
+
+    def payload(self) -> bytes:
+        with self.lock:
+            return schema.encode_shape(schema.ShapeMsg(self.seq, time.time(), self.schedule))
+
+    def publish(self) -> None:
+        self.pub.put(self.payload())
+
+    def _on_get(self, query: zenoh.Query) -> None:
+        query.reply(keys.shape_key(self.config.team), self.payload())
+
+    def _on_tick(self, sample: zenoh.Sample) -> None:
+        try:
+            tick = schema.decode_tick(sample.payload.to_bytes())
+        except schema.SchemaError as exc:
+            self.drops.reject("tick", exc)
+            return
+        with self.lock:
+            self.team_time = tick.t
+
+    def _on_set(self, query: zenoh.Query) -> None:
+        raw = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            req = schema.decode_shape_set(raw)
+            with self.lock:
+                new = retarget(self.schedule, self.team_time, a=req.a, b=req.b, m=req.m,
+                               star_offset=req.star_offset, ramp_s=req.ramp_s)
+                self.schedule, self.seq = new, self.seq + 1
+        except ValueError as exc:  # SchemaError or an invalid target
+            self.drops.reject("shape/set", exc)
+            query.reply_err(str(exc).encode())
+            return
+        _log.info("new schedule seq %d at t=%.3f s: %s", self.seq, new.t0, new)
+        payload = self.payload()
+        self.pub.put(payload)
+        query.reply(keys.shape_set_key(self.config.team), payload)
+
+
+def run_shape_server(config: ShapeServerConfig, *, stop: threading.Event | None = None) -> int:
+    """Serve the shape until ``stop`` is set (or SIGTERM/SIGINT in the main thread).
+
+    Returns
+    -------
+    int
+        Process exit code, 0 on a clean stop.
+    """
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+    c = config
+    with open_client(c.connect, lease_ms=c.lease_ms) as session:
+        server = _Server(c, session)
+        token = session.liveliness().declare_token(keys.alive_key(c.team, "shape", 0))
+        try:
+            while True:
+                server.publish()
+                if stop.wait(c.period_s):
+                    break
+        finally:
+            token.undeclare()
+    return 0

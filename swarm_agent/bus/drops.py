@@ -1,0 +1,45 @@
+"""Counting and rate-limited logging of dropped network messages."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+__all__ = ["DropCounter"]
+
+
+class DropCounter:
+    """Count rejected messages per channel and log them at a bounded rate.
+
+    Parameters
+    ----------
+    logger : logging.Logger
+        Where drops are reported (warning level).
+    interval_s : float
+        At most one log line per channel per interval; the line says how many were held back.
+    """
+
+    def __init__(self, logger: logging.Logger, *, interval_s: float = 5.0) -> None:
+        self._log = logger
+        self._interval = interval_s
+        self.counts: dict[str, int] = {}
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    @property
+    def total(self) -> int:
+        """All drops so far."""
+        return sum(self.counts.values())
+
+    def reject(self, channel: str, reason: object) -> None:
+        """Count one dropped message on ``channel`` and maybe log ``reason``."""
+        self.counts[channel] = self.counts.get(channel, 0) + 1
+        now = time.monotonic()
+        if now - self._last.get(channel, -math.inf) >= self._interval:
+            held = self._held.pop(channel, 0)
+            more = f" ({held} more since the last report)" if held else ""
+            self._log.warning("dropped %s message: %s%s", channel, reason, more)
+            self._last[channel] = now
+        else:
+            self._held[channel] = self._held.get(channel, 0) + 1

@@ -1,0 +1,93 @@
+"""``swarm run``: a distributed team, one OS process per robot (see :mod:`swarm_agent.launcher`).
+
+It takes ``swarm sim``'s options, checked by the same code, plus ``--mode``, ``--team``
+and ``--agent-rate``, and writes the same run-directory format.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from swarm_agent.bus.schema import MODES
+from swarm_agent.core import SCENARIOS
+
+# The option checks of ``swarm sim`` are reused so that both commands accept the same input.
+from .sim_cmd import _BadInputError, _config, report_rows
+
+__all__ = ["register"]
+
+
+def register(app: typer.Typer) -> None:
+    """Attach ``run`` to ``app``."""
+
+    @app.command("run")
+    def run(
+        scenario: Annotated[str, typer.Argument(help=f"Preset: {', '.join(SCENARIOS)}.")],
+        robots: Annotated[int | None, typer.Option(help="Team size [default: preset's].")] = None,
+        mode: Annotated[str, typer.Option(help="lockstep or realtime.")] = "lockstep",
+        duration: Annotated[
+            float | None, typer.Option(help="Run length, s [default: preset's].")] = None,
+        dt: Annotated[float, typer.Option(help="World step, s.")] = 0.05,
+        seed: Annotated[int, typer.Option(help="Seed of random starts.")] = 0,
+        gains: Annotated[str, typer.Option(help="fuzzy, fixed or oracle.")] = "fuzzy",
+        composition: Annotated[
+            str, typer.Option(help="paper, soft or position_first.")] = "paper",
+        heading: Annotated[str | None, typer.Option(
+            help="sigma2 heading: axis or bearing [default: ControllerParams'].")] = None,
+        out: Annotated[Path | None, typer.Option(
+            help="Run directory [default: runs/<scenario>-<timestamp>].")] = None,
+        quiet: Annotated[bool, typer.Option(
+            "--quiet", help="No progress bar; print only the run directory.")] = False,
+        no_figures: Annotated[bool, typer.Option(
+            "--no-figures", help="Skip the PNG figures and the GIF.")] = False,
+        rulebase: Annotated[Path | None, typer.Option(
+            help="TS rule base JSON [default: the shipped one].")] = None,
+        team: Annotated[str, typer.Option(help="Team namespace on the router.")] = "run",
+        agent_rate: Annotated[float, typer.Option(
+            help="Agents' loop rate in realtime mode, Hz.")] = 10.0,
+        logs: Annotated[Path | None, typer.Option(
+            help="Keep every process's output in this directory.")] = None,
+    ) -> None:
+        """Run a preset with one OS process per robot over an embedded Zenoh router."""
+        from swarm_agent.launcher import ChildFailedError, RunConfig, launch
+
+        from .common import fail
+
+        console = Console()
+        try:
+            if mode not in MODES:
+                raise _BadInputError(f"--mode must be one of {', '.join(MODES)}; got {mode!r}")
+            sim = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
+                          gains=gains, composition=composition, heading=heading, out=out,
+                          quiet=quiet, figures=not no_figures, rulebase=rulebase)
+            cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
+                            duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
+                            figures=sim.figures, rulebase=rulebase, team=team,
+                            agent_rate_hz=agent_rate)
+        except (_BadInputError, ValueError) as exc:
+            fail("swarm run", str(exc))
+        columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
+                   TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn())
+        try:
+            with Progress(*columns, console=console, disable=quiet, transient=True) as bar:
+                task = bar.add_task("run", total=round(cfg.duration / cfg.dt) + 1)
+                summary = launch(cfg, log_dir=logs,
+                                 progress=lambda k, total: bar.update(task, completed=k))
+        except ChildFailedError as exc:
+            fail("swarm run", str(exc), code=1)
+        except KeyboardInterrupt:
+            fail("swarm run", "interrupted; every process was stopped, no summary written",
+                 code=130)
+        if not quiet:
+            row = report_rows(summary, str(cfg.out))[0]
+            d = summary["distributed"]
+            console.print(f"abs error {row[7]} mm, rel error {row[8]} %, ticks p50 "
+                          f"{d['tick_ms']['p50']:.2f} ms p99 {d['tick_ms']['p99']:.2f} ms, "
+                          f"real-time factor {d['real_time_factor']:.2f}, missing commands "
+                          f"{d['missing_commands']}", highlight=False)
+        console.print(f"run directory: {cfg.out}", markup=False, highlight=False, soft_wrap=True)

@@ -1,0 +1,283 @@
+"""``swarm run``'s engine: a whole distributed team as separate OS processes.
+
+The launcher opens an embedded Zenoh router on a free loopback port, starts the shape
+server and one agent per robot, waits for their liveliness tokens, then starts the
+world-sim, which writes the run directory. Every child is a fresh interpreter started with
+``subprocess`` in its own session (never a fork of this process, which holds a live
+session) and watches this process's pid, so that it exits if the launcher dies. The end of
+the run, Ctrl-C, SIGTERM or the crash of any child tears the whole group down.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from .bus import keys, schema
+from .bus.session import LivelinessWatch, embedded_router
+from .config_io import params_to_dict
+from .core import ControllerParams, RobotParams, Scenario
+
+__all__ = ["ChildFailedError", "ProcessGroup", "RunConfig", "launch"]
+
+_log = logging.getLogger("swarm_agent.launcher")
+
+
+class ChildFailedError(RuntimeError):
+    """A child process exited early or the team did not come up in time."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Settings of a distributed run.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The preset.
+    robots : int
+        Team size (one agent process each).
+    mode : str
+        ``"lockstep"`` or ``"realtime"``.
+    duration, dt : float
+        Length of the run and the world's step, s.
+    seed : int
+        Seed of random starts.
+    params, robot : ControllerParams, RobotParams
+        Controller and robot settings (sent to every process in a config file).
+    out : Path
+        Run directory.
+    figures : bool
+        Draw figures and the GIF.
+    rulebase : Path or None
+        TS rule base file for the agents (None: the shipped one).
+    team : str
+        Key namespace.
+    agent_rate_hz : float
+        Agents' loop rate in real-time mode, Hz.
+    startup_timeout_s : float
+        Bound on the wait for every process's liveliness token, s.
+    """
+
+    scenario: Scenario
+    robots: int
+    out: Path
+    mode: str = "lockstep"
+    duration: float = 300.0
+    dt: float = 0.05
+    seed: int = 0
+    params: ControllerParams = field(default_factory=ControllerParams)
+    robot: RobotParams = field(default_factory=RobotParams)
+    figures: bool = True
+    rulebase: Path | None = None
+    team: str = "run"
+    agent_rate_hz: float = 10.0
+    startup_timeout_s: float = 120.0
+
+    def __post_init__(self) -> None:
+        keys.validate_team(self.team)
+        if self.mode not in schema.MODES:
+            raise ValueError(f"RunConfig.mode must be one of {schema.MODES}, got {self.mode!r}")
+        if not 2 <= self.robots <= 200:
+            raise ValueError(f"RunConfig.robots must be in [2, 200], got {self.robots}")
+        if not 0.0 < self.startup_timeout_s <= 3600.0:
+            raise ValueError("RunConfig.startup_timeout_s must be in (0, 3600]")
+
+
+class ProcessGroup:
+    """Children started in their own sessions, always torn down on exit.
+
+    Parameters
+    ----------
+    log_dir : Path
+        Each child's stdout and stderr go to ``log_dir / f"{name}.log"``.
+    """
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.children: dict[str, subprocess.Popen[bytes]] = {}
+        self._files: list[IO[bytes]] = []
+
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
+        """Start ``argv`` as a new session leader (its own process group)."""
+        fh = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed in stop())
+        self._files.append(fh)
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        self.children[name] = proc
+        return proc
+
+    def exited(self) -> dict[str, int]:
+        """Children that have exited, with their return codes."""
+        return {n: p.returncode for n, p in self.children.items() if p.poll() is not None}
+
+    def tail(self, name: str, lines: int = 15) -> str:
+        """Return the last lines of a child's output."""
+        try:
+            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.strip().splitlines()[-lines:])
+
+    def stop(self, *, grace_s: float = 5.0) -> None:
+        """SIGTERM every process group, then SIGKILL what is left after ``grace_s``."""
+        for proc in self.children.values():
+            _signal_group(proc, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for proc in self.children.values():
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _log.warning("pid %d ignored SIGTERM; killing its group", proc.pid)
+        for proc in self.children.values():
+            _signal_group(proc, signal.SIGKILL)  # also reaps grandchildren, if any
+            proc.wait()
+        for fh in self._files:
+            fh.close()
+        self._files.clear()
+
+    def __enter__(self) -> ProcessGroup:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _signal_group(proc: subprocess.Popen[bytes], sig: signal.Signals) -> None:
+    with contextlib.suppress(ProcessLookupError):  # the group is gone already
+        os.killpg(proc.pid, sig)
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into KeyboardInterrupt so that teardown runs in ``finally``."""
+    old = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _module(name: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", name, *args]
+
+
+def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = None,
+           log_dir: Path | None = None) -> dict[str, Any]:
+    """Run a distributed team and return the summary written to ``config.out``.
+
+    Parameters
+    ----------
+    config : RunConfig
+        Checked settings.
+    progress : callable, optional
+        Called as ``progress(step, total)`` from the team clock.
+    log_dir : Path, optional
+        Keep the children's logs here (default: a temporary directory, removed).
+
+    Returns
+    -------
+    dict
+        Content of ``summary.json``.
+
+    Raises
+    ------
+    ChildFailedError
+        If a child exits early or the team does not come up in time; the message holds the
+        tail of the failing child's output.
+    KeyboardInterrupt
+        On Ctrl-C or SIGTERM, after the teardown.
+    """
+    c = config
+    with tempfile.TemporaryDirectory(prefix="swarm-run-") as tmp:
+        logs = Path(log_dir) if log_dir is not None else Path(tmp)
+        logs.mkdir(parents=True, exist_ok=True)
+        with _sigterm_as_interrupt(), embedded_router() as router:
+            cfg_file = Path(tmp) / "team.json"
+            cfg_file.write_text(json.dumps({
+                "team": c.team, "connect": router.endpoint, **params_to_dict(c.params, c.robot),
+            }))
+            common = ["--config", str(cfg_file), "--parent-pid", str(os.getpid())]
+            total = round(c.duration / c.dt) + 1
+
+            def on_tick(sample: Any) -> None:
+                try:
+                    tick = schema.decode_tick(sample.payload.to_bytes())
+                except schema.SchemaError:
+                    return  # a monitor only: the world-sim counts what matters
+                if progress is not None:
+                    progress(min(tick.k + 1, total), total)
+
+            tick_sub = router.session.declare_subscriber(keys.tick_key(c.team), on_tick)
+            watch = LivelinessWatch(router.session, keys.alive_wildcard(c.team))
+            token = router.session.liveliness().declare_token(
+                keys.alive_key(c.team, "launcher", os.getpid()))
+            try:
+                with ProcessGroup(logs) as group:
+                    _run(c, group, watch, common)
+            finally:
+                token.undeclare()
+                watch.close()
+                tick_sub.undeclare()
+        from world_sim.rundir import read_summary
+
+        return read_summary(c.out)
+
+
+def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list[str]) -> None:
+    """Start the team, wait for it, run the world-sim to its end."""
+    group.start("shape-server", _module("shape_server.cli", "--scenario", c.scenario.name,
+                                        *common))
+    agent_args = ["--robots", str(c.robots), "--mode", c.mode, "--rate", str(c.agent_rate_hz)]
+    if c.rulebase is not None:
+        agent_args += ["--rulebase", str(c.rulebase)]
+    for i in range(c.robots):
+        group.start(f"agent-{i:02d}", _module("swarm_agent.cli.agent_cmd", "--id", str(i),
+                                              *agent_args, *common))
+
+    def crashed() -> str | None:
+        gone = group.exited()
+        if not gone:
+            return None
+        name, code = next(iter(gone.items()))
+        return f"{name} exited with code {code} during start-up:\n{group.tail(name)}"
+
+    want = [keys.alive_key(c.team, "shape", 0)]
+    want += [keys.alive_key(c.team, "agent", i) for i in range(c.robots)]
+    try:
+        watch.wait_for(want, timeout=c.startup_timeout_s, abort=crashed)
+    except (TimeoutError, RuntimeError) as exc:
+        raise ChildFailedError(str(exc)) from None
+    world = ["--scenario", c.scenario.name, "--robots", str(c.robots), "--mode", c.mode,
+             "--dt", repr(c.dt), "--duration", repr(c.duration), "--seed", str(c.seed),
+             "--out", str(c.out), "--wait-s", "30"]
+    if not c.figures:
+        world.append("--no-figures")
+    proc = group.start("world-sim", _module("world_sim.cli", *world, *common))
+    while True:
+        try:
+            code = proc.wait(timeout=0.2)
+        except subprocess.TimeoutExpired:
+            code = None
+        gone = {n: r for n, r in group.exited().items() if n != "world-sim"}
+        if gone:
+            name, rc = next(iter(gone.items()))
+            raise ChildFailedError(f"{name} exited with code {rc} during the run:\n"
+                                   f"{group.tail(name)}")
+        if code is not None:
+            if code != 0:
+                raise ChildFailedError(f"world-sim exited with code {code}:\n"
+                                       f"{group.tail('world-sim')}")
+            return

@@ -1,0 +1,49 @@
+"""Shared fixtures of the core tests: a ring-team input builder and a random rule base."""
+
+import numpy as np
+import pytest
+
+from swarm_agent.core import ControlInput, FuzzySystem, RuleBase, slot_angles
+
+#: Universes of the random rule base (m, m, rad and m/s).
+ERROR_UNIVERSE = (2.0, 2.0, np.pi)
+WHEEL_UNIVERSE = 2.2
+
+
+def _ring_input(q, *, obstacle=None, wheels=None, valid=True):
+    """ControlInput of an n-robot ring team: robot i's neighbours are i-1 and i+1 (mod n)."""
+    q = np.asarray(q, dtype=float)
+    n = q.shape[0]
+    phi = slot_angles(n)
+    prev, nxt = (np.arange(n) - 1) % n, (np.arange(n) + 1) % n
+    ok = np.full(n, bool(valid) and n > 1)
+    return ControlInput(
+        q=q,
+        wheels=np.zeros((n, 2)) if wheels is None else np.asarray(wheels, dtype=float),
+        phi=phi,
+        q_prev=q[prev],
+        phi_prev=phi[prev],
+        prev_valid=ok,
+        q_next=q[nxt],
+        phi_next=phi[nxt],
+        next_valid=ok,
+        obstacle=np.full((n, 2), np.nan) if obstacle is None else np.asarray(obstacle, float),
+    )
+
+
+@pytest.fixture(scope="session")
+def ring_input():
+    """Build the ControlInput of a ring team from its poses (see :func:`_ring_input`)."""
+    return _ring_input
+
+
+@pytest.fixture(scope="session")
+def random_rulebase():
+    """A seeded random rule base, for tests that need ``gains="fuzzy"`` but no identified one."""
+    rng = np.random.default_rng(9001)
+
+    def system():
+        return FuzzySystem(error_universe=ERROR_UNIVERSE, wheel_universe=WHEEL_UNIVERSE,
+                           coefficients=rng.uniform(-1.0, 2.0, size=(128, 3, 6)))
+
+    return RuleBase(lambda2=system(), lambda3=system(), meta={"source": "tests, random"})

@@ -1,0 +1,249 @@
+"""Wire protocol: key scheme, msgpack schemas, validation on receipt, drop counting."""
+
+import logging
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from shape_server.server import retarget
+from swarm_agent.agent import AgentConfig, build_input
+from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.core import ShapeSchedule, get_scenario, shape_state
+
+STATE = schema.StateMsg(3, 17, 0.85, 1.7e9, (1.0 / 3.0, -2.5, math.pi - 1e-12), (0.1, -2.2),
+                        2.0 * math.pi * 3 / 21)
+SENSED = schema.SensedMsg(3, 17, 0.85, 1.7e9, (0.1 + 0.2, 7.0), 5.0)
+DIAG = schema.CmdDiag((1.0, 2.0, 0.3), (0.1, -0.2, 0.03), (0.0, 1e-17, -3.0), (1.0, 1.0, 1.0),
+                      (0.5, 0.5, 0.5), (0.0, 0.2, 0.1), True, False, False, 1.2)
+CMD = schema.CmdMsg(3, 17, 0.85, 1.7e9, (0.123456789012345678, -1.5), 4, DIAG)
+SHAPE = schema.ShapeMsg(2, 1.7e9, get_scenario("S2").schedule)
+TICK = schema.TickMsg(17, 0.85, 1.7e9, 0.05, 21, "lockstep", False)
+HEALTH = schema.HealthMsg(3, "agent", 1.7e9, "ab" * 16, "realtime", {"state": 2},
+                          {"commands": 10}, {"step_p50_ms": 0.8})
+
+
+def _raw(msg_bytes):
+    return msgpack.unpackb(msg_bytes, raw=False)
+
+
+def _pack(d):
+    return msgpack.packb(d, use_bin_type=True)
+
+
+CASES = [
+    (schema.encode_state, schema.decode_state, STATE),
+    (schema.encode_sensed, schema.decode_sensed, SENSED),
+    (schema.encode_cmd, schema.decode_cmd, CMD),
+    (schema.encode_shape, schema.decode_shape, SHAPE),
+    (schema.encode_tick, schema.decode_tick, TICK),
+    (schema.encode_health, schema.decode_health, HEALTH),
+]
+
+
+@pytest.mark.parametrize(("enc", "dec", "msg"), CASES)
+def test_round_trip_is_bit_exact(enc, dec, msg):
+    assert dec(enc(msg)) == msg
+    assert _raw(enc(msg))["v"] == schema.SCHEMA_VERSION
+
+
+def test_floats_travel_as_float64():
+    payload = schema.encode_state(STATE)
+    assert b"\xcb" in payload  # msgpack float64 marker
+    assert b"\xca" not in payload  # never float32
+
+
+def test_sensed_nothing_in_range_and_cmd_without_diag():
+    empty = schema.SensedMsg(1, 0, 0.0, 1.0, None, 5.0)
+    assert schema.decode_sensed(schema.encode_sensed(empty)).obstacle is None
+    bare = CMD._replace(diag=None)
+    assert schema.decode_cmd(schema.encode_cmd(bare)).diag is None
+
+
+def test_non_finite_diagnostics_travel_as_nil():
+    d = DIAG._replace(raw_peak=math.inf, q_d=(math.nan, 1.0, 2.0))
+    back = schema.decode_cmd(schema.encode_cmd(CMD._replace(diag=d))).diag
+    assert math.isnan(back.raw_peak)
+    assert math.isnan(back.q_d[0])
+    assert back.q_d[1:] == (1.0, 2.0)
+
+
+@pytest.mark.parametrize("field", ["x_m", "y_m", "theta_rad", "v_l_m_s", "phi_rad", "t_s"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, "1.0", None, True, [1.0]])
+def test_state_rejects_non_finite_and_wrong_types(field, bad):
+    d = _raw(schema.encode_state(STATE))
+    d[field] = bad
+    with pytest.raises(schema.SchemaError, match=field):
+        schema.decode_state(_pack(d))
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("x_m", 2e5), ("theta_rad", 1e3), ("v_r_m_s", 25.0), ("id", -1), ("id", 10_000),
+    ("k", -3), ("k", 1.5), ("id", True),
+])
+def test_state_rejects_out_of_range(field, value):
+    d = _raw(schema.encode_state(STATE))
+    d[field] = value
+    with pytest.raises(schema.SchemaError):
+        schema.decode_state(_pack(d))
+
+
+@pytest.mark.parametrize(("enc", "dec", "msg"), CASES)
+@pytest.mark.parametrize("version", [0, 2, None, "1", True])
+def test_unknown_schema_version_is_rejected(enc, dec, msg, version):
+    d = _raw(enc(msg))
+    if version is None:
+        del d["v"]
+    else:
+        d["v"] = version
+    with pytest.raises(schema.SchemaError, match="version"):
+        dec(_pack(d))
+
+
+@pytest.mark.parametrize(("enc", "dec", "msg"), CASES)
+def test_missing_fields_are_rejected(enc, dec, msg):
+    d = _raw(enc(msg))
+    for key in list(d):
+        if key == "v":
+            continue
+        partial = {k: v for k, v in d.items() if k != key}
+        if dec is schema.decode_health and key in ("drops", "counters", "timing"):
+            dec(_pack(partial))  # optional maps
+            continue
+        if dec is schema.decode_cmd and key == "diag":
+            continue
+        with pytest.raises(schema.SchemaError):
+            dec(_pack(partial))
+
+
+@pytest.mark.parametrize("dec", [c[1] for c in CASES] + [schema.decode_shape_set])
+@pytest.mark.parametrize("payload", [
+    b"", b"\xc1", b"garbage that is not msgpack", _pack([1, 2, 3]), _pack(1.5),
+    _pack({1: 2}), b"\x00" * (schema.MAX_PAYLOAD + 1), _pack({"v": 1, "x": "a" * 5000}),
+    _pack({f"k{i}": i for i in range(100)} | {"v": 1}), _pack({"v": 1}),
+])
+def test_malformed_payloads_are_rejected(dec, payload):
+    with pytest.raises(schema.SchemaError):
+        dec(payload)
+
+
+def test_oversized_payload_is_rejected_before_parsing():
+    big = _pack({"v": 1, "pad": b"\x00" * schema.MAX_PAYLOAD})
+    with pytest.raises(schema.SchemaError, match="exceeds"):
+        schema.decode_state(big)
+
+
+def test_sensed_rejects_coordinates_without_a_hit_and_hits_without_coordinates():
+    d = _raw(schema.encode_sensed(SENSED))
+    d["found"] = False
+    with pytest.raises(schema.SchemaError, match="nil"):
+        schema.decode_sensed(_pack(d))
+    d = _raw(schema.encode_sensed(SENSED))
+    d["x_m"] = None
+    with pytest.raises(schema.SchemaError, match="x_m"):
+        schema.decode_sensed(_pack(d))
+
+
+def test_cmd_diag_is_validated():
+    d = _raw(schema.encode_cmd(CMD))
+    d["diag"]["lam2"] = [1.0, 2.0]
+    with pytest.raises(schema.SchemaError, match="lam2"):
+        schema.decode_cmd(_pack(d))
+    d = _raw(schema.encode_cmd(CMD))
+    d["diag"]["saturated"] = 1
+    with pytest.raises(schema.SchemaError, match="saturated"):
+        schema.decode_cmd(_pack(d))
+
+
+def test_shape_rejects_invalid_schedules():
+    d = _raw(schema.encode_shape(SHAPE))
+    d["schedule"]["a_i"] = -1.0
+    with pytest.raises(schema.SchemaError, match="a_i"):
+        schema.decode_shape(_pack(d))
+    d = _raw(schema.encode_shape(SHAPE))
+    d["schedule"]["bogus"] = 1.0
+    with pytest.raises(schema.SchemaError, match="bogus"):
+        schema.decode_shape(_pack(d))
+
+
+def test_shape_set_request_round_trip_and_ranges():
+    req = schema.ShapeSetRequest(8.0, 10.0, None, None, 30.0)
+    assert schema.decode_shape_set(schema.encode_shape_set(req)) == req
+    for bad in (schema.ShapeSetRequest(-1.0, None, None, None, 1.0),
+                schema.ShapeSetRequest(None, None, 0.0, None, 1.0),
+                schema.ShapeSetRequest(None, None, None, None, -1.0)):
+        with pytest.raises(schema.SchemaError):
+            schema.decode_shape_set(schema.encode_shape_set(bad))
+
+
+def test_drop_counter_counts_everything_and_logs_at_a_bounded_rate(caplog):
+    drops = DropCounter(logging.getLogger("test.drops"), interval_s=3600.0)
+    with caplog.at_level(logging.WARNING, logger="test.drops"):
+        for _ in range(50):
+            drops.reject("state", "bad")
+        drops.reject("cmd", "bad")
+    assert drops.counts == {"state": 50, "cmd": 1}
+    assert drops.total == 51
+    assert len(caplog.records) == 2  # one per channel per interval
+
+
+def test_key_scheme():
+    assert keys.robot_key("alpha", 3, "state") == "swarm/alpha/robot/3/state"
+    assert keys.parse_robot_key("swarm/alpha/robot/3/cmd") == ("alpha", 3, "cmd")
+    assert keys.parse_robot_key("swarm/alpha/robot/x/cmd") is None
+    assert keys.alive_key("alpha", "agent", 3) == "swarm/alpha/alive/agent/3"
+    assert keys.parse_alive_key("swarm/alpha/alive/agent/3") == ("alpha", "agent", "3")
+    assert keys.shape_set_key("a") == "swarm/a/shape/set"
+    for bad in ("", "a/b", "*", "**", "a b", "x" * 65, "$*"):
+        with pytest.raises(ValueError, match="team"):
+            keys.validate_team(bad)
+    with pytest.raises(ValueError, match="channel"):
+        keys.robot_key("a", 1, "everything")
+    with pytest.raises(ValueError, match="robot id"):
+        keys.robot_key("a", -1, "state")
+
+
+def test_agent_subscribes_to_five_keys_without_wildcards():
+    cfg = AgentConfig(robot_id=3, neighbors=(2, 4), team="alpha")
+    subs = cfg.subscriptions()
+    assert subs == ["swarm/alpha/robot/3/state", "swarm/alpha/robot/2/state",
+                    "swarm/alpha/robot/4/state", "swarm/alpha/robot/3/sensed",
+                    "swarm/alpha/shape"]
+    assert not any("*" in s for s in subs)
+    two = AgentConfig(robot_id=0, neighbors=(1, 1)).subscriptions()
+    assert len(two) == 4  # a team of two: both neighbours are the same robot
+
+
+def test_agent_config_validates():
+    with pytest.raises(ValueError, match="mode"):
+        AgentConfig(robot_id=0, neighbors=(1, 2), mode="fast")
+    with pytest.raises(ValueError, match="endpoint"):
+        AgentConfig(robot_id=0, neighbors=(1, 2), connect="localhost")
+    with pytest.raises(ValueError, match="rate_hz"):
+        AgentConfig(robot_id=0, neighbors=(1, 2), rate_hz=0.0)
+
+
+def test_build_input_marks_missing_data_invalid():
+    inp = build_input(STATE, None, STATE._replace(id=4), None)
+    assert not inp.prev_valid[0]
+    assert inp.next_valid[0]
+    assert np.all(np.isnan(inp.obstacle))
+    assert inp.q.shape == (1, 3)
+    hit = build_input(STATE, STATE, STATE, SENSED)
+    np.testing.assert_array_equal(hit.obstacle, [SENSED.obstacle])
+
+
+def test_retarget_is_continuous_and_reaches_the_targets():
+    s = get_scenario("S2").schedule
+    t = 37.0
+    new = retarget(s, t, a=6.0, m=1.5, ramp_s=10.0)
+    before, after = shape_state(s, t), shape_state(new, t)
+    for name in ("a", "b", "m", "star_offset", "center", "rotation"):
+        assert getattr(after, name) == pytest.approx(getattr(before, name), abs=1e-12)
+    end = shape_state(new, t + 10.0)
+    assert (end.a, end.b, end.m) == pytest.approx((6.0, before.b, 1.5))
+    assert new.profile == "linear"
+    assert retarget(s, t, b=3.0, ramp_s=0.0).profile == "step"
+    with pytest.raises(ValueError, match="ShapeSchedule"):
+        retarget(ShapeSchedule(), 0.0, m=50.0)

@@ -1,0 +1,156 @@
+"""``swarm sim`` and ``swarm report`` as real subprocesses, on real files."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from swarm_agent.cli import sim_cmd
+from swarm_agent.core import TABLE1_KEYS, per_robot_table1
+from world_sim.figures import FIGURE_NAMES
+from world_sim.rundir import read_run_dir, stack_columns
+
+SWARM = str(Path(sys.executable).with_name("swarm"))
+ROBOTS = 5
+
+
+def _swarm(*args, cwd=None, timeout=120):
+    return subprocess.run([SWARM, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd, check=False)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "s2"
+    done = _swarm("sim", "S2", "--robots", ROBOTS, "--duration", 10, "--gains", "fixed",
+                  "--out", out, "--quiet")
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    assert str(out) in done.stdout
+    return out
+
+
+def test_run_dir_holds_every_file(run_dir):
+    names = {p.name for p in run_dir.iterdir()}
+    expected = {f"robot_{i:02d}.csv" for i in range(ROBOTS)}
+    expected |= {"summary.json", "formation.gif", *FIGURE_NAMES}
+    assert expected <= names
+    assert not [n for n in names if n.startswith(".")]  # no temporary files left
+
+
+def test_summary_matches_the_logs(run_dir):
+    summary, logs = read_run_dir(run_dir)
+    assert summary["scenario"] == "S2"
+    assert summary["robots"] == ROBOTS
+    assert summary["duration_s"] == 10.0
+    assert summary["dt_s"] == 0.05
+    assert summary["samples"] == 201 == logs[0]["t"].size
+    assert summary["params"]["controller"]["gains"] == "fixed"
+    assert summary["code_version"].startswith("nsb-swarm ")
+    assert summary["saturation_events"] == int(sum(r["saturated"].sum() for r in logs))
+    assert summary["max_wheel_speed_mm_s"] <= 2200.0 + 1e-9
+    assert summary["collisions"] == 0
+    assert summary["min_separation_m"] > 0.5
+    per = per_robot_table1(stack_columns(logs, ("x", "y", "theta")),
+                           stack_columns(logs, ("x_d", "y_d", "theta_d")),
+                           stack_columns(logs, ("vL", "vR")))
+    for k in TABLE1_KEYS:
+        np.testing.assert_allclose(per[k], summary["per_robot"][k], rtol=1e-6, atol=1e-4)
+        assert summary["table1"][k] == pytest.approx(float(np.mean(per[k])), rel=1e-6, abs=1e-4)
+    activity = np.mean([r["task2"].mean() for r in logs])
+    assert summary["task_activity"]["task2"] == pytest.approx(activity)
+
+
+def test_figures_are_valid_images(run_dir):
+    for name in FIGURE_NAMES:
+        with Image.open(run_dir / name) as im:
+            assert im.format == "PNG"
+            im.verify()
+        with Image.open(run_dir / name) as im:
+            assert min(im.size) >= 300
+            # Not blank: a figure has many colours.
+            assert len(im.convert("RGB").getcolors(maxcolors=1 << 20) or []) > 10
+    with Image.open(run_dir / "formation.gif") as gif:
+        assert gif.format == "GIF"
+        assert 1 < gif.n_frames <= 100
+        assert max(gif.size) <= 600
+
+
+def test_report_shows_the_paper_row(run_dir):
+    done = _swarm("report", run_dir)
+    assert done.returncode == 0, done.stderr
+    for value in ("-395.7", "596.3", "-604.1", "383.7", "1986.0", "62.3"):
+        assert value in done.stdout
+    assert "difference" in done.stdout
+    md = _swarm("report", run_dir, run_dir, "--markdown")
+    assert md.returncode == 0, md.stderr
+    assert "| paper | -395.7 | 596.3 | -604.1 | 383.7 | 1986.0 | 62.3 | 3.1 |" in md.stdout
+    summary = json.loads((run_dir / "summary.json").read_text())
+    travelled = summary["table1"]["travelled_mm"]
+    assert f"{travelled:.1f}" in md.stdout
+    assert f"({100 * (travelled - 1986.0) / 1986.0:+.1f}%)" in md.stdout
+    assert md.stdout.count("| paper |") == 2
+
+
+def test_sim_prints_table_next_to_paper(tmp_path):
+    # Fuzzy gains with the shipped rule base (the default).
+    done = _swarm("sim", "S2", "--robots", 3, "--duration", 2,
+                  "--no-figures", "--out", tmp_path / "r")
+    assert done.returncode == 0, done.stderr
+    assert "1986.0" in done.stdout
+    assert "paper" in done.stdout
+    assert str(tmp_path / "r") in done.stdout
+    assert not (tmp_path / "r" / "trajectories.png").exists()
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["params"]["controller"]["gains"] == "fuzzy"
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["S9"], "unknown scenario"),
+        (["S2", "--robots", "0"], "--robots"),
+        (["S2", "--dt", "0"], "--dt"),
+        (["S2", "--duration", "-3"], "--duration"),
+        (["S2", "--gains", "adaptive"], "--gains must be one of fuzzy, fixed, oracle"),
+        (["S2", "--composition", "mixed"], "--composition must be one of"),
+        (["S2", "--heading", "north"], "--heading must be one of"),
+        (["S2", "--gains", "fuzzy", "--rulebase", "{tmp}/missing.json"], "rule base"),
+        (["S2", "--gains", "fuzzy", "--rulebase", "{tmp}/bad.json"], "rule base"),
+        (["S2", "--gains", "fixed", "--out", "{tmp}/bad.json/run"], "--out"),
+    ],
+)
+def test_bad_input_exits_2_without_traceback(tmp_path, args, needle):
+    (tmp_path / "bad.json").write_text("{not json")
+    args = [a.format(tmp=tmp_path) for a in args]
+    if "--out" not in args:
+        args += ["--out", str(tmp_path / "run")]
+    done = _swarm("sim", *args, "--quiet")
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    assert needle in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
+def test_report_of_bad_dirs_exits_2(tmp_path):
+    done = _swarm("report", tmp_path)
+    assert done.returncode == 2
+    assert "no summary.json" in done.stderr
+    (tmp_path / "summary.json").write_text("[1, 2")
+    done = _swarm("report", tmp_path)
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    assert "cannot read" in done.stderr
+
+
+def test_missing_shipped_rulebase_is_a_user_error(monkeypatch):
+    import swarm_agent.rulebase_io as rio
+
+    monkeypatch.setattr(rio, "DEFAULT_RULEBASE", "no-such-rulebase.json")
+    with pytest.raises(sim_cmd._BadInputError, match="swarm fuzzy identify"):
+        sim_cmd._rulebase("fuzzy", None)

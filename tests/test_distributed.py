@@ -1,0 +1,435 @@
+"""The distributed runtime: real processes on a real Zenoh router on loopback.
+
+Every wait is on a liveliness token, a message or a process exit, with a bound; every
+process is torn down in a fixture or a ``finally``, also when the test fails.
+"""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from shape_server.server import retarget
+from swarm_agent.bus import keys, schema
+from swarm_agent.bus.session import LivelinessWatch, embedded_router
+from swarm_agent.cli.shape_cmd import request_shape
+from swarm_agent.config_io import params_to_dict
+from swarm_agent.core import ControllerParams, RobotParams, get_scenario
+from swarm_agent.launcher import ProcessGroup
+from world_sim.engine import simulate
+from world_sim.rundir import read_run_dir
+from world_sim.summary import summarize
+
+pytestmark = pytest.mark.zenoh
+
+SWARM = str(Path(sys.executable).parent / "swarm")
+TOL = 1e-9  # the distributed run reproduces the in-process run to rounding of the summary
+STARTUP_S = 90.0  # bound on a team's start-up on a loaded 2-core machine
+
+
+def reference(scenario, robots, duration, *, dt=0.05, gains="fixed", seed=0):
+    """Summary of the in-process simulator for the same settings."""
+    from swarm_agent.rulebase_io import load_rulebase
+
+    sc = get_scenario(scenario)
+    params, robot = ControllerParams(gains=gains), RobotParams()
+    rb = load_rulebase() if gains == "fuzzy" else None
+    log = simulate(sc, robots=robots, duration=duration, dt=dt, seed=seed, params=params,
+                   robot=robot, rulebase=rb)
+    return summarize(log, scenario=sc, robots=robots, duration=duration, dt=dt, seed=seed,
+                     params=params, robot=robot)
+
+
+def assert_same_summary(ref, got, path=""):
+    """Every key of the in-process summary is in the distributed one, numbers within TOL."""
+    if isinstance(ref, dict):
+        for k, v in ref.items():
+            if k != "code_version":
+                assert k in got, f"{path}/{k} missing"
+                assert_same_summary(v, got[k], f"{path}/{k}")
+    elif isinstance(ref, list):
+        assert len(ref) == len(got), path
+        for i, (a, b) in enumerate(zip(ref, got, strict=True)):
+            assert_same_summary(a, b, f"{path}[{i}]")
+    elif isinstance(ref, float) and not isinstance(ref, bool):
+        assert got is not None, path
+        assert abs(ref - got) <= TOL, f"{path}: {ref!r} != {got!r}"
+    else:
+        assert ref == got, f"{path}: {ref!r} != {got!r}"
+
+
+def processes_of(parent_pid):
+    """Pids of live processes started with ``--parent-pid parent_pid`` (the run's children)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+            state = (entry / "stat").read_text().split(")")[-1].split()[0]
+        except OSError:
+            continue
+        mine = b"--parent-pid" in argv and argv[argv.index(b"--parent-pid") + 1] == str(
+            parent_pid).encode()
+        if mine and state != "Z":
+            found.append((int(entry.name), argv))
+    return found
+
+
+def wait_until(predicate, *, timeout, what):
+    """Poll a condition every 50 ms, bounded; for conditions no message announces."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.05)
+
+
+class Team:
+    """A shape server and agents of one team on a router, as real processes."""
+
+    def __init__(self, router, tmp_path, *, team, scenario, robots, mode="lockstep",
+                 gains="fixed"):
+        self.router, self.team, self.scenario, self.robots = router, team, scenario, robots
+        self.mode = mode
+        self.dir = tmp_path / team
+        self.dir.mkdir()
+        cfg = self.dir / "team.json"
+        tables = params_to_dict(ControllerParams(gains=gains), RobotParams())
+        cfg.write_text(json.dumps({"team": team, "connect": router.endpoint, **tables}))
+        self.common = ["--config", str(cfg)]
+        self.group = ProcessGroup(self.dir)
+
+    def start(self, watch):
+        py = [sys.executable, "-m"]
+        self.group.start("shape", [*py, "shape_server.cli", "--scenario", self.scenario,
+                                   *self.common])
+        for i in range(self.robots):
+            self.group.start(f"agent-{i}", [*py, "swarm_agent.cli.agent_cmd", "--id", str(i),
+                                            "--robots", str(self.robots), "--mode", self.mode,
+                                            *self.common])
+        want = [keys.alive_key(self.team, "shape", 0)]
+        want += [keys.alive_key(self.team, "agent", i) for i in range(self.robots)]
+        watch.wait_for(want, timeout=STARTUP_S, abort=self._crashed)
+
+    def _crashed(self):
+        gone = self.group.exited()
+        return f"children exited during start-up: {gone}" if gone else None
+
+    def start_world(self, out, *, duration, dt=0.05):
+        argv = [sys.executable, "-m", "world_sim.cli", "--scenario", self.scenario,
+                "--robots", str(self.robots), "--mode", self.mode, "--duration", repr(duration),
+                "--dt", repr(dt), "--out", str(out), "--no-figures", *self.common]
+        return self.group.start("world", argv)
+
+    def finish_world(self, proc, out, *, timeout):
+        code = proc.wait(timeout=timeout)
+        assert code == 0, self.group.tail("world")
+        return read_run_dir(out)
+
+
+@pytest.fixture
+def router():
+    with embedded_router() as r:
+        yield r
+
+
+@pytest.fixture
+def watch(router):
+    with LivelinessWatch(router.session, "swarm/**") as w:
+        yield w
+
+
+@pytest.fixture
+def teams():
+    made = []
+    yield made
+    for team in made:
+        team.group.stop()
+
+
+def _swarm_run(args, out, tmp_path, *, timeout):
+    done = subprocess.run([SWARM, "run", *args, "--out", str(out), "--quiet",
+                           "--logs", str(tmp_path / "logs")],
+                          capture_output=True, text=True, timeout=timeout, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return read_run_dir(out)
+
+
+# ------------------------------------------------------------------------- lockstep
+
+
+def test_lockstep_run_equals_in_process(tmp_path):
+    out = tmp_path / "run"
+    summary, logs = _swarm_run(["S2", "--robots", "5", "--duration", "15", "--gains", "fuzzy",
+                                "--no-figures"], out, tmp_path, timeout=240)
+    assert_same_summary(reference("S2", 5, 15.0, gains="fuzzy"), summary)
+    d = summary["distributed"]
+    assert d["missing_commands"] == 0
+    assert d["deadline_misses"] == 0
+    assert len(logs) == 5
+    assert len(logs[0]["t"]) == 301
+
+
+@pytest.mark.slow
+def test_lockstep_21_robots_full_s2_equals_in_process(tmp_path):
+    out = tmp_path / "run"
+    summary, _ = _swarm_run(["S2", "--robots", "21", "--gains", "fuzzy"], out, tmp_path,
+                            timeout=1800)
+    assert_same_summary(reference("S2", 21, 300.0, gains="fuzzy"), summary)
+    assert summary["distributed"]["missing_commands"] == 0
+
+
+# ------------------------------------------------------------------------- real time
+
+
+def _mean_error(logs, k):
+    return float(np.mean([math.hypot(g["x"][k] - g["x_d"][k], g["y"][k] - g["y_d"][k])
+                          for g in logs]))
+
+
+def test_realtime_run_converges(tmp_path):
+    out = tmp_path / "rt"
+    summary, logs = _swarm_run(["E5", "--mode", "realtime", "--duration", "12", "--dt", "0.05",
+                                "--gains", "fixed", "--no-figures"], out, tmp_path, timeout=240)
+    errs = [_mean_error(logs, k) for k in range(0, len(logs[0]["t"]), 40)]
+    assert errs[-1] < 0.25 < errs[0]
+    assert errs[-1] < 0.1 * errs[0]
+    d = summary["distributed"]
+    assert d["mode"] == "realtime"
+    assert 0.0 <= d["jitter_ms"]["p50"] < 20.0
+    assert 0.7 < d["real_time_factor"] < 1.05
+
+
+@pytest.mark.slow
+def test_realtime_s2_within_twice_the_lockstep_error(tmp_path):
+    lock, _ = _swarm_run(["S2", "--gains", "fuzzy", "--no-figures"], tmp_path / "lock",
+                         tmp_path, timeout=1800)
+    rt, _ = _swarm_run(["S2", "--mode", "realtime", "--gains", "fuzzy", "--no-figures"],
+                       tmp_path / "rt", tmp_path, timeout=1800)
+    assert rt["table1"]["abs_error_mm"] <= 2.0 * lock["table1"]["abs_error_mm"]
+
+
+# ------------------------------------------------------------------------- key expressions
+
+
+def test_agent_subscribes_only_to_what_it_needs(router, watch, tmp_path, teams):
+    team = Team(router, tmp_path, team="subs", scenario="S2", robots=21)
+    teams.append(team)
+    team.group.start("shape", [sys.executable, "-m", "shape_server.cli", "--scenario", "S2",
+                               *team.common])
+    got: dict[str, str] = {}
+    ready = threading.Event()
+
+    def on_diag(sample):
+        got["zid"] = schema.decode_health(sample.payload.to_bytes()).zid
+        ready.set()
+
+    sub = router.session.declare_subscriber(keys.robot_key("subs", 3, "diag"), on_diag)
+    try:
+        team.group.start("agent-3", [sys.executable, "-m", "swarm_agent.cli.agent_cmd",
+                                     "--id", "3", "--neighbors", "2,4", *team.common])
+        watch.wait_for([keys.alive_key("subs", "agent", 3)], timeout=STARTUP_S)
+        assert ready.wait(30.0), "no health report from the agent"
+    finally:
+        sub.undeclare()
+    admin = f"@/{router.session.zid()}/router/subscriber/**"
+    subscribed = set()
+    for reply in router.session.get(admin, timeout=5.0):
+        assert reply.ok is not None
+        entry = json.loads(reply.ok.payload.to_bytes())
+        if got["zid"] in entry["clients"]:
+            subscribed.add(str(reply.ok.key_expr).split("/router/subscriber/", 1)[1])
+    assert subscribed == {"swarm/subs/robot/3/state", "swarm/subs/robot/2/state",
+                          "swarm/subs/robot/4/state", "swarm/subs/robot/3/sensed",
+                          "swarm/subs/shape"}
+
+
+# ------------------------------------------------------------------------- live shape
+
+
+def test_live_shape_set_reshapes_a_running_team(router, watch, tmp_path, teams):
+    team = Team(router, tmp_path, team="reshape", scenario="S2", robots=4)
+    teams.append(team)
+    team.start(watch)
+    reached = threading.Event()
+
+    def on_tick(sample):
+        if schema.decode_tick(sample.payload.to_bytes()).t >= 10.0:
+            reached.set()
+
+    sub = router.session.declare_subscriber(keys.tick_key("reshape"), on_tick)
+    out = tmp_path / "reshape-run"
+    proc = team.start_world(out, duration=60.0, dt=0.1)
+    try:
+        assert reached.wait(120.0), "the run never reached t = 10 s"
+        new = request_shape(router.endpoint, "reshape",
+                            schema.ShapeSetRequest(5.0, None, None, None, 5.0), timeout=10.0)
+    finally:
+        sub.undeclare()
+    assert new.seq == 1
+    assert new.schedule.profile == "linear"
+    assert new.schedule.a_f == 5.0
+    assert 10.0 <= new.schedule.t0 < 60.0
+    shown = request_shape(router.endpoint, "reshape", None, timeout=10.0)
+    assert shown.schedule == new.schedule
+    summary, logs = team.finish_world(proc, out, timeout=240)
+    # Robot 0 sits at phi = 0, where the slot is (a, 0): the old schedule has a = 8.7 m here.
+    assert logs[0]["x_d"][-1] == pytest.approx(5.0)
+    assert logs[0]["x"][-1] == pytest.approx(5.0, abs=0.1)
+    assert summary["distributed"]["missing_commands"] == 0
+
+
+def test_shape_set_cli_reports_a_refusal(router, watch, tmp_path, teams):
+    team = Team(router, tmp_path, team="refuse", scenario="S2", robots=3)
+    teams.append(team)
+    team.group.start("shape", [sys.executable, "-m", "shape_server.cli", "--scenario", "S2",
+                               *team.common])
+    watch.wait_for([keys.alive_key("refuse", "shape", 0)], timeout=STARTUP_S)
+    ok = subprocess.run([SWARM, "shape", "set", "--a", "7", "--ramp-s", "3", "--team", "refuse",
+                         "--connect", router.endpoint], capture_output=True, text=True,
+                        timeout=60, check=False)
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads(ok.stdout)["schedule"]["a_f"] == 7.0
+    bad = subprocess.run([SWARM, "shape", "set", "--m", "50", "--team", "refuse", "--connect",
+                          router.endpoint], capture_output=True, text=True, timeout=60,
+                         check=False)
+    assert bad.returncode == 1
+    assert "refused" in bad.stderr
+
+
+# ------------------------------------------------------------------------- teams
+
+
+def test_two_teams_on_one_router_do_not_interfere(router, watch, tmp_path, teams):
+    a = Team(router, tmp_path, team="alpha", scenario="S2", robots=3)
+    b = Team(router, tmp_path, team="bravo", scenario="S4", robots=4)
+    teams += [a, b]
+    a.start(watch)
+    b.start(watch)
+    pa = a.start_world(tmp_path / "alpha-run", duration=10.0)
+    pb = b.start_world(tmp_path / "bravo-run", duration=10.0)
+    sa, _ = a.finish_world(pa, tmp_path / "alpha-run", timeout=240)
+    sb, _ = b.finish_world(pb, tmp_path / "bravo-run", timeout=240)
+    assert_same_summary(reference("S2", 3, 10.0), sa)
+    assert_same_summary(reference("S4", 4, 10.0), sb)
+    for s in (sa, sb):
+        assert s["distributed"]["world_drops"] == {}
+        assert set(s["distributed"]["agent_drops"].values()) == {0}
+
+
+# ------------------------------------------------------------------------- bad input
+
+
+def test_malformed_messages_on_every_channel_are_dropped_counted_and_survived(
+        router, watch, tmp_path, teams):
+    name, n = "noisy", 3
+    team = Team(router, tmp_path, team=name, scenario="S2", robots=n)
+    teams.append(team)
+    team.start(watch)
+    reached = threading.Event()
+
+    def on_tick(sample):
+        try:
+            if schema.decode_tick(sample.payload.to_bytes()).k >= 50:
+                reached.set()
+        except schema.SchemaError:
+            pass  # our own garbage on the tick channel
+
+    sub = router.session.declare_subscriber(keys.tick_key(name), on_tick)
+    out = tmp_path / "noisy-run"
+    proc = team.start_world(out, duration=30.0)
+    s = router.session
+    garbage = [b"", b"\xc1\xc1", b"{not msgpack", b"\x00" * 10_000,
+               msgpack.packb({"v": 99}), msgpack.packb({"v": 1, "x_m": float("nan")})]
+    state = msgpack.unpackb(schema.encode_state(schema.StateMsg(
+        0, 10**9, 1.0, 1.0, (0.0, 0.0, 0.0), (0.0, 0.0), 0.0)))
+    nan_state = msgpack.packb({**state, "x_m": float("nan")})
+    too_fast = schema.encode_cmd(schema.CmdMsg(1, 60, 3.0, 1.0, (15.0, 15.0), 0, None))
+    try:
+        assert reached.wait(120.0), "the run never reached tick 50"
+        for i in range(n):
+            for channel in keys.CHANNELS:
+                for payload in garbage:
+                    s.put(keys.robot_key(name, i, channel), payload)
+            s.put(keys.robot_key(name, i, "state"), nan_state)
+        s.put(keys.robot_key(name, 1, "cmd"), too_fast)
+        for payload in garbage:
+            s.put(keys.shape_key(name), payload)
+            s.put(keys.tick_key(name), payload)
+        with pytest.raises(RuntimeError, match="refused"):  # |star offset| >= a
+            request_shape(router.endpoint, name,
+                          schema.ShapeSetRequest(1.0, 1.0, None, 1.0, 1.0), timeout=5.0)
+        for reply in s.get(keys.shape_set_key(name), payload=b"\xc1", timeout=5.0):
+            assert reply.err is not None
+    finally:
+        sub.undeclare()
+    summary, _ = team.finish_world(proc, out, timeout=240)
+    assert_same_summary(reference("S2", n, 30.0), summary)  # nothing reached an actuator
+    d = summary["distributed"]
+    assert d["world_drops"]["cmd"] >= n * len(garbage) + 1
+    assert d["world_drops"]["diag"] >= n * len(garbage)
+    assert d["world_drops"]["shape"] >= len(garbage)
+    for i in range(n):  # own state, sensed, both neighbours' states and the shape
+        assert d["agent_drops"][str(i)] >= 4 * len(garbage)
+    assert team.group.exited() == {"world": 0}  # everyone else is still running
+    assert watch.alive() >= {keys.alive_key(name, "shape", 0),
+                             *(keys.alive_key(name, "agent", i) for i in range(n))}
+    assert "dropped tick message" in (team.dir / "shape.log").read_text()
+
+
+def test_retarget_request_with_impossible_values_is_refused_not_applied():
+    s = get_scenario("S4").schedule  # star offset 2 m: b = 1 m would make radii negative
+    with pytest.raises(ValueError, match="star_offset"):
+        retarget(s, 0.0, a=1.0, b=1.0)
+
+
+# ------------------------------------------------------------------------- teardown
+
+
+def _start_long_run(tmp_path):
+    proc = subprocess.Popen([SWARM, "run", "S2", "--robots", "4", "--duration", "3000",
+                             "--gains", "fixed", "--no-figures", "--quiet",
+                             "--out", str(tmp_path / "long")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    return proc
+
+
+def _is_world(argv):
+    return b"world_sim.cli" in argv
+
+
+@pytest.mark.parametrize("how", ["child-crash", "ctrl-c"])
+def test_teardown_leaves_no_orphans_and_no_summary(tmp_path, how):
+    proc = _start_long_run(tmp_path)
+    try:
+        wait_until(lambda: any(_is_world(a) for _, a in processes_of(proc.pid)), timeout=STARTUP_S,
+                   what="the world-sim to start")
+        kids = processes_of(proc.pid)
+        assert len(kids) == 1 + 4 + 1  # shape server, agents, world-sim
+        if how == "child-crash":
+            agent = next(p for p, a in kids if b"--id" in a and a[a.index(b"--id") + 1] == b"2")
+            os.kill(agent, signal.SIGKILL)
+        else:
+            proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == (1 if how == "child-crash" else 130)
+        assert (b"agent-02 exited" if how == "child-crash" else b"interrupted") in err
+        assert processes_of(proc.pid) == []
+        assert not (tmp_path / "long" / "summary.json").exists()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for pid, _ in processes_of(proc.pid):
+            os.kill(pid, signal.SIGKILL)

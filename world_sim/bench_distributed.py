@@ -1,0 +1,99 @@
+"""Measure the distributed runtime: tick time, real-time factor, RSS per agent, jitter.
+
+Run ``python -m world_sim.bench_distributed --robots 21 --duration 60`` and read the JSON it
+prints (docs/benchmarks.md records the figures). It runs ``swarm run`` in lockstep, then in
+real time, and samples the peak RSS (``VmHWM``) of every child process while they run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+from swarm_agent.core import ControllerParams, get_scenario
+from swarm_agent.launcher import RunConfig, launch
+
+__all__ = ["main", "measure"]
+
+
+def _children_rss_kib(parent: int) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+            status = (entry / "status").read_text()
+        except OSError:
+            continue
+        if b"--parent-pid" not in argv or argv[argv.index(b"--parent-pid") + 1] != str(
+                parent).encode():
+            continue
+        role = next((a.decode() for a in argv if a.startswith((b"swarm_agent.", b"world_sim.",
+                                                                b"shape_server."))), "?")
+        for line in status.splitlines():
+            if line.startswith("VmHWM:"):
+                out[f"{role}:{entry.name}"] = int(line.split()[1])
+    return out
+
+
+def measure(*, scenario: str, robots: int, duration: float, mode: str, gains: str
+            ) -> dict[str, Any]:
+    """Run one distributed run and return its timing and memory figures."""
+    peak: dict[str, int] = {}
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.wait(0.5):
+            for k, v in _children_rss_kib(os.getpid()).items():
+                peak[k] = max(peak.get(k, 0), v)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = RunConfig(scenario=get_scenario(scenario), robots=robots, out=Path(tmp) / "run",
+                        mode=mode, duration=duration, params=ControllerParams(gains=gains),
+                        figures=False, team=f"bench-{mode}")
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        try:
+            summary = launch(cfg)
+        finally:
+            done.set()
+            sampler.join()
+    d = summary["distributed"]
+    agents = [v for k, v in peak.items() if k.startswith("swarm_agent.")]
+    jitter = [h["timing"].get("jitter_p99_ms") for h in d["agent_health"].values()]
+    return {
+        "mode": mode, "robots": robots, "duration_s": duration, "gains": gains,
+        "tick_ms": d["tick_ms"], "wall_time_s": d["wall_time_s"],
+        "real_time_factor": d["real_time_factor"], "missing_commands": d["missing_commands"],
+        "abs_error_mm": summary["table1"]["abs_error_mm"],
+        "agent_peak_rss_mib": {"max": max(agents) / 1024, "mean": sum(agents) / len(agents) / 1024}
+        if agents else None,
+        "world_jitter_ms": d.get("jitter_ms"),
+        "agent_loop_jitter_p99_ms_max": max((j for j in jitter if j is not None), default=None),
+        "agent_step_p50_ms": [h["timing"].get("step_p50_ms") for h in d["agent_health"].values()
+                              ][:3],
+    }
+
+
+def main() -> None:
+    """Command-line entry point: print the figures of both modes as JSON."""
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--scenario", default="S2")
+    ap.add_argument("--robots", type=int, default=21)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--gains", default="fuzzy")
+    ap.add_argument("--modes", default="lockstep,realtime")
+    a = ap.parse_args()
+    res = [measure(scenario=a.scenario, robots=a.robots, duration=a.duration, mode=m,
+                   gains=a.gains) for m in a.modes.split(",")]
+    print(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,110 @@
+"""``world-sim``: the process that owns the true robot states (see :mod:`world_sim.process`)."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from swarm_agent.cli.common import fail, options, setup_logging, watch_parent
+from swarm_agent.config_io import params_from
+from swarm_agent.core import get_scenario
+
+from .process import WorldConfig, WorldResult, run_world
+
+__all__ = ["app", "main", "write_result"]
+
+_PROG = "world-sim"
+_ALLOWED = {"scenario", "robots", "mode", "rate_hz", "dt", "duration", "seed", "team",
+            "connect", "sensor_range", "deadline_s", "wait_agents_s", "cmd_timeout_s",
+            "lease_ms"}
+
+app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+
+
+def _config(opts: dict[str, Any]) -> WorldConfig:
+    if opts.get("scenario") is None:
+        raise ValueError("--scenario is required (or 'scenario' in the config file)")
+    sc = get_scenario(str(opts["scenario"]))
+    params, robot = params_from(opts)
+    dt = float(opts.get("dt", 0.05))
+    if opts.get("rate_hz") is not None:
+        rate = float(opts["rate_hz"])
+        if not rate > 0.0:
+            raise ValueError(f"--rate must be positive, got {rate}")
+        dt = 1.0 / rate
+    kw = {k: opts[k] for k in ("mode", "seed", "team", "connect", "sensor_range", "deadline_s",
+                               "wait_agents_s", "cmd_timeout_s", "lease_ms") if k in opts}
+    return WorldConfig(scenario=sc, robots=int(opts.get("robots", sc.robots)),
+                       duration=float(opts.get("duration", sc.duration)), dt=dt, params=params,
+                       robot=robot, **kw)
+
+
+def write_result(out: Path, result: WorldResult, config: WorldConfig, *,
+                 figures: bool) -> dict[str, Any]:
+    """Write a run directory in ``swarm sim``'s format; the summary is written last."""
+    from .rundir import code_version, write_run_dir
+    from .summary import summarize
+
+    c = config
+    summary = summarize(result.log, scenario=c.scenario, robots=c.robots, duration=c.duration,
+                        dt=c.dt, seed=c.seed, params=c.params, robot=c.robot,
+                        code_version=code_version(), extra={"distributed": result.stats})
+    write_run_dir(out, result.log, summary, figures=figures, gif=figures)
+    return summary
+
+
+@app.command()
+def world(
+    scenario: Annotated[str | None, typer.Option(help="Preset, e.g. S2.")] = None,
+    robots: Annotated[int | None, typer.Option(help="Team size [preset's].")] = None,
+    mode: Annotated[str | None, typer.Option(help="lockstep or realtime.")] = None,
+    rate: Annotated[float | None, typer.Option(help="Real-time step rate, Hz [1/dt].")] = None,
+    dt: Annotated[float | None, typer.Option(help="Step, s [0.05].")] = None,
+    duration: Annotated[float | None, typer.Option(help="Run length, s [preset's].")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of random starts [0].")] = None,
+    team: Annotated[str | None, typer.Option(help="Team namespace [default].")] = None,
+    connect: Annotated[str | None, typer.Option(help="Router endpoint.")] = None,
+    config: Annotated[Path | None, typer.Option(help="JSON or TOML config file.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Write a run directory here.")] = None,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip figures.")] = False,
+    deadline_s: Annotated[float | None, typer.Option(help="Lockstep tick deadline, s.")] = None,
+    wait_s: Annotated[float | None, typer.Option(help="Wait for agents, s [60].")] = None,
+    parent_pid: Annotated[int | None, typer.Option(
+        help="Exit when this parent process is gone (set by swarm run).")] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", help="Log at INFO level.")] = False,
+) -> None:
+    """Own the true robot states, integrate commands and emulate the range sensors."""
+    setup_logging(verbose)
+    flags = {"scenario": scenario, "robots": robots, "mode": mode, "rate_hz": rate, "dt": dt,
+             "duration": duration, "seed": seed, "team": team, "connect": connect,
+             "deadline_s": deadline_s, "wait_agents_s": wait_s}
+    try:
+        cfg = _config(options(config, flags, allowed=_ALLOWED))
+    except ValueError as exc:
+        fail(_PROG, str(exc))
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    watch_parent(parent_pid, stop)
+    try:
+        result = run_world(cfg, stop=stop)
+    except TimeoutError as exc:
+        fail(_PROG, str(exc), code=1)
+    if result is None:
+        fail(_PROG, "stopped before the end of the run; nothing was written", code=130)
+    if out is not None:
+        write_result(out, result, cfg, figures=not no_figures)
+        typer.echo(f"run directory: {out}")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,426 @@
+"""The world-sim process: true robot states on the Zenoh bus.
+
+It owns the poses, integrates each robot's wheel command with
+:func:`swarm_agent.core.integrate_unicycle` (the ``ideal`` backend), publishes every
+robot's state, and emulates each robot's range sensor by publishing, to that robot only,
+the closest robot within range. It records the same :class:`~world_sim.engine.TeamLog` as
+the in-process simulator, so that :func:`world_sim.summary.summarize` applies unchanged.
+
+Lockstep reproduces :func:`world_sim.engine.simulate` step for step: tick ``k`` is
+published, every live agent answers with its command for ``k`` (re-sent every
+``resend_s``), and the world advances; a command missing at the deadline is a stop.
+Real time steps at a fixed rate and applies each robot's latest command, a stop once it is
+older than ``cmd_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.bus.session import DEFAULT_LEASE_MS, LivelinessWatch, open_client
+from swarm_agent.core import (
+    ControllerParams,
+    RobotParams,
+    Scenario,
+    ShapeSchedule,
+    closest_robot,
+    integrate_unicycle,
+    pairwise_distances,
+    shape_state,
+    slot_angles,
+    slots,
+)
+
+from .engine import DEFAULT_SENSOR_RANGE, TeamLog, initial_poses
+
+__all__ = ["WorldConfig", "WorldResult", "run_world"]
+
+_log = logging.getLogger("world_sim.process")
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Settings of the world-sim process.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        Start rule and default schedule (until the shape server's arrives).
+    robots : int
+        Team size; agents ``0 .. robots - 1`` are expected.
+    mode : str
+        ``"lockstep"`` or ``"realtime"``.
+    duration, dt : float
+        Length of the run and the step, s (real time: ``dt = 1 / rate``).
+    seed : int
+        Seed of random starts.
+    team, connect : str
+        Key namespace and router endpoint.
+    params, robot : ControllerParams, RobotParams
+        Recorded in the summary; ``robot`` also gives the geometry.
+    sensor_range : float
+        Range of the emulated closest-robot sensor, m.
+    deadline_s : float
+        Lockstep: longest wait for a tick's commands, s.
+    resend_s : float
+        Lockstep: re-publish a tick's messages after this long without all answers, s.
+    wait_agents_s : float
+        Bound on the wait for every agent's liveliness token before tick 0, s.
+    cmd_timeout_s : float
+        Real time: a command older than this is replaced by a stop, s.
+    lease_ms : int
+        Zenoh transport lease, ms.
+    """
+
+    scenario: Scenario
+    robots: int
+    mode: str = "lockstep"
+    duration: float = 300.0
+    dt: float = 0.05
+    seed: int = 0
+    team: str = "default"
+    connect: str = "tcp/127.0.0.1:7447"
+    params: ControllerParams = field(default_factory=ControllerParams)
+    robot: RobotParams = field(default_factory=RobotParams)
+    sensor_range: float = DEFAULT_SENSOR_RANGE
+    deadline_s: float = 5.0
+    resend_s: float = 0.5
+    wait_agents_s: float = 60.0
+    cmd_timeout_s: float = 0.5
+    lease_ms: int = DEFAULT_LEASE_MS
+
+    def __post_init__(self) -> None:
+        keys.validate_team(self.team)
+        if not 2 <= self.robots <= keys.MAX_ROBOT_ID + 1:
+            raise ValueError(f"WorldConfig.robots must be in [2, {keys.MAX_ROBOT_ID + 1}], "
+                             f"got {self.robots!r}")
+        if self.mode not in schema.MODES:
+            raise ValueError(f"WorldConfig.mode must be one of {schema.MODES}, got {self.mode!r}")
+        for name, lo, hi in (("duration", 1e-6, 1e7), ("dt", 1e-4, 10.0),
+                             ("sensor_range", 0.0, 1e4), ("deadline_s", 1e-3, 3600.0),
+                             ("resend_s", 1e-3, 3600.0), ("wait_agents_s", 0.0, 3600.0),
+                             ("cmd_timeout_s", 1e-3, 3600.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"WorldConfig.{name} must be in [{lo}, {hi}], got {v!r}")
+
+
+@dataclass
+class WorldResult:
+    """A finished run: the log and the runtime statistics (JSON-ready)."""
+
+    log: TeamLog
+    stats: dict[str, Any]
+
+
+def _empty_log(T: int, n: int, dt: float) -> TeamLog:
+    return TeamLog(
+        t=(np.arange(T) * dt).astype(np.float64), q=np.empty((T, n, 3)), q_d=np.empty((T, n, 3)),
+        wheels=np.empty((T, n, 2)), sigma2_err=np.empty((T, n, 3)),
+        sigma3_err=np.empty((T, n, 3)), lam2=np.empty((T, n, 3)), lam3=np.empty((T, n, 3)),
+        contrib=np.empty((T, n, 3)), task1_active=np.empty((T, n), bool),
+        saturated=np.empty((T, n), bool), min_separation=np.empty(T),
+    )
+
+
+def _ms_stats(seconds: list[float]) -> dict[str, float]:
+    ms = np.asarray(seconds) * 1e3
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+            "max": float(ms.max())}
+
+
+class _World:
+    """Bus side of the world-sim: publishers, the command inbox, the latest shape."""
+
+    def __init__(self, config: WorldConfig, session: zenoh.Session) -> None:
+        c = self.config = config
+        self.session = session
+        self.drops = DropCounter(_log)
+        self.inbox: queue.Queue[tuple[str, bytes, float]] = queue.Queue()
+        n = c.robots
+        self.state_pub = [session.declare_publisher(keys.robot_key(c.team, i, "state"))
+                          for i in range(n)]
+        self.sensed_pub = [session.declare_publisher(keys.robot_key(c.team, i, "sensed"))
+                           for i in range(n)]
+        self.tick_pub = session.declare_publisher(keys.tick_key(c.team))
+        self.schedule: ShapeSchedule | None = None
+        self.agent_drops: dict[int, int] = {}
+        self.agent_health: dict[int, dict[str, Any]] = {}
+        self.subs = [
+            session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), self._cb),
+            session.declare_subscriber(keys.robot_wildcard(c.team, "diag"), self._cb),
+            session.declare_subscriber(keys.shape_key(c.team), self._cb),
+        ]
+        self.alive = LivelinessWatch(session, keys.alive_wildcard(c.team, "agent"),
+                                     on_change=lambda k, up: self.inbox.put(("alive", b"", 0.0)))
+
+    def _cb(self, sample: zenoh.Sample) -> None:
+        self.inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+
+    def live_agents(self) -> set[int]:
+        return {int(i) for i in self.alive.ids("agent") if i.isdigit()}
+
+    def handle(self, key: str, payload: bytes) -> schema.CmdMsg | None:
+        """Validate one message; return it if it is a command of a robot of this team."""
+        c = self.config
+        if key == "alive":
+            return None
+        if key == keys.shape_key(c.team):
+            try:
+                self.schedule = schema.decode_shape(payload).schedule
+            except schema.SchemaError as exc:
+                self.drops.reject("shape", exc)
+            return None
+        parts = keys.parse_robot_key(key)
+        if parts is None:
+            raise RuntimeError(f"message on unexpected key {key!r}")
+        _, rid, channel = parts
+        try:
+            if rid >= c.robots:
+                raise schema.SchemaError(f"robot id {rid} is not in a team of {c.robots}")
+            if channel == "diag":
+                h = schema.decode_health(payload)
+                timing = {k: v if math.isfinite(v) else None for k, v in h.timing.items()}
+                self.agent_health[rid] = {"drops": h.drops, "counters": h.counters,
+                                          "timing": timing}
+                return None
+            cmd = schema.decode_cmd(payload)
+            if cmd.id != rid:
+                raise schema.SchemaError(f"id {cmd.id} does not match key {key}")
+            limit = c.robot.wheel_max_speed * (1.0 + 1e-12)
+            if max(abs(cmd.wheels[0]), abs(cmd.wheels[1])) > limit:
+                raise schema.SchemaError(f"wheel speed beyond {c.robot.wheel_max_speed} m/s")
+        except schema.SchemaError as exc:
+            self.drops.reject(channel, exc)
+            return None
+        self.agent_drops[rid] = cmd.drops
+        return cmd
+
+    def wait_ready(self, stop: threading.Event) -> None:
+        """Wait for the shape and every agent's liveliness token (bounded)."""
+        c = self.config
+        deadline = time.monotonic() + c.wait_agents_s
+        want = set(range(c.robots))
+        while self.schedule is None or not want <= self.live_agents():
+            if stop.is_set():
+                return
+            if time.monotonic() > deadline:
+                missing = sorted(want - self.live_agents())
+                what = "no shape message" if self.schedule is None else f"agents {missing}"
+                raise TimeoutError(f"world-sim: {what} after {c.wait_agents_s} s")
+            if self.schedule is None:
+                for reply in self.session.get(keys.shape_key(c.team), timeout=0.5):
+                    if reply.ok is not None:
+                        self.inbox.put((keys.shape_key(c.team), reply.ok.payload.to_bytes(), 0.0))
+            try:
+                key, payload, _ = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.handle(key, payload)
+
+    def publish(self, k: int, t: float, q: np.ndarray, wheels: np.ndarray, phi: np.ndarray,
+                obstacle: np.ndarray, only: set[int] | None = None) -> None:
+        """Publish every robot's state, then each robot's sensed closest robot."""
+        c = self.config
+        stamp = time.time()
+        ids = range(c.robots) if only is None else sorted(only)
+        for i in ids:
+            self.state_pub[i].put(schema.encode_state(schema.StateMsg(
+                i, k, t, stamp, (q[i, 0], q[i, 1], q[i, 2]), (wheels[i, 0], wheels[i, 1]),
+                phi[i])))
+        for i in ids:
+            ob = None if not np.isfinite(obstacle[i, 0]) else (obstacle[i, 0], obstacle[i, 1])
+            self.sensed_pub[i].put(schema.encode_sensed(schema.SensedMsg(
+                i, k, t, stamp, ob, c.sensor_range)))
+
+    def tick(self, k: int, t: float, *, final: bool = False) -> None:
+        c = self.config
+        self.tick_pub.put(schema.encode_tick(schema.TickMsg(
+            k, t, time.time(), c.dt, c.robots, c.mode, final)))
+
+
+def _record(log: TeamLog, k: int, q: np.ndarray, cmd: np.ndarray,
+            diags: list[schema.CmdDiag | None], q_d_world: np.ndarray, contact: float,
+            D: np.ndarray) -> None:
+    """Store sample ``k`` as the in-process simulator does (NaN where no diagnostics)."""
+    log.q[k], log.wheels[k] = q, cmd
+    for i, g in enumerate(diags):
+        if g is None:
+            log.q_d[k, i] = q_d_world[i]
+            for arr in (log.sigma2_err, log.sigma3_err, log.lam2, log.lam3, log.contrib):
+                arr[k, i] = np.nan
+            log.task1_active[k, i] = log.saturated[k, i] = False
+            continue
+        log.q_d[k, i], log.sigma2_err[k, i] = g.q_d, g.sigma2_err
+        log.sigma3_err[k, i] = g.sigma3_err
+        log.lam2[k, i], log.lam3[k, i], log.contrib[k, i] = g.lam2, g.lam3, g.contrib
+        log.task1_active[k, i], log.saturated[k, i] = g.task1_active, g.saturated
+    log.min_separation[k] = D.min()
+    if log.min_separation[k] < contact:
+        ii, jj = np.nonzero(np.triu(contact > D, 1))
+        log.overlap_pairs.update(zip(ii.tolist(), jj.tolist(), strict=True))
+
+
+def _take_commands(world: _World, latest: dict[int, tuple[schema.CmdMsg, float]], *,
+                   until: float) -> None:
+    """Real time: handle messages until ``until``, and all queued ones if already late."""
+    while True:
+        left = until - time.monotonic()
+        try:
+            key, payload, recv = (world.inbox.get(timeout=left) if left > 0.0
+                                  else world.inbox.get_nowait())
+        except queue.Empty:
+            return
+        cmd = world.handle(key, payload)
+        if cmd is not None:
+            latest[cmd.id] = (cmd, recv)
+
+
+def _lockstep_wait(world: _World, k: int, resend: Callable[[], None],
+                   stats: dict[str, int], stop: threading.Event) -> dict[int, schema.CmdMsg]:
+    c = world.config
+    got: dict[int, schema.CmdMsg] = {}
+    start = time.monotonic()
+    deadline, next_resend = start + c.deadline_s, start + c.resend_s
+    while not stop.is_set():
+        pending = world.live_agents() - set(got)
+        pending &= set(range(c.robots))
+        if not pending:
+            break
+        now = time.monotonic()
+        if now >= deadline:
+            stats["deadline_misses"] += 1
+            break
+        if now >= next_resend:
+            stats["resends"] += 1
+            resend()
+            next_resend = now + c.resend_s
+        try:
+            key, payload, _ = world.inbox.get(timeout=min(deadline, next_resend) - now)
+        except queue.Empty:
+            continue
+        cmd = world.handle(key, payload)
+        if cmd is None:
+            continue
+        if cmd.k != k:
+            stats["late_commands"] += 1
+        else:
+            got.setdefault(cmd.id, cmd)
+    return got
+
+
+def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
+              progress: Callable[[int, int], None] | None = None) -> WorldResult | None:
+    """Run the world until the end of the scenario (or until ``stop`` is set).
+
+    Parameters
+    ----------
+    config : WorldConfig
+        Checked settings.
+    stop : threading.Event, optional
+        Set to abort; the run then returns None and nothing is recorded.
+    progress : callable, optional
+        Called as ``progress(step, total)``.
+
+    Returns
+    -------
+    WorldResult or None
+        The log and runtime statistics; None if stopped early.
+
+    Raises
+    ------
+    TimeoutError
+        If the shape or some agent is not there within ``config.wait_agents_s``.
+    """
+    stop = stop or threading.Event()
+    c = config
+    n, K = c.robots, round(c.duration / c.dt)
+    T = K + 1
+    q = initial_poses(c.scenario, n, seed=c.seed, robot=c.robot)
+    phi = slot_angles(n)
+    wheels = np.zeros((n, 2))
+    log = _empty_log(T, n, c.dt)
+    stats = {"deadline_misses": 0, "missing_commands": 0, "resends": 0, "late_commands": 0,
+             "stale_commands": 0}
+    tick_s: list[float] = []
+    jitter_s: list[float] = []
+    with open_client(c.connect, lease_ms=c.lease_ms) as session:
+        world = _World(c, session)
+        token = session.liveliness().declare_token(keys.alive_key(c.team, "world", 0))
+        try:
+            world.wait_ready(stop)
+            latest: dict[int, tuple[schema.CmdMsg, float]] = {}
+            wall0 = time.monotonic()
+            next_step = wall0
+            for k in range(T):
+                if stop.is_set():
+                    return None
+                t = k * c.dt
+                if c.mode == "realtime":
+                    _take_commands(world, latest, until=next_step)
+                    jitter_s.append(time.monotonic() - next_step)
+                    next_step += c.dt
+                t0 = time.monotonic()
+                D = pairwise_distances(q[:, :2])
+                obstacle, _ = closest_robot(q[:, :2], sensor_range=c.sensor_range, distances=D)
+                world.publish(k, t, q, wheels, phi, obstacle)
+                world.tick(k, t)
+                assert world.schedule is not None
+                st = slots(shape_state(world.schedule, t), phi, scale_floor=c.params.scale_floor)
+                q_d_world = np.concatenate([st.pos, st.theta[:, None]], axis=1)
+                cmd_arr = np.zeros((n, 2))
+                diags: list[schema.CmdDiag | None] = [None] * n
+                if c.mode == "lockstep":
+                    got = _lockstep_wait(
+                        world, k, functools.partial(world.publish, k, t, q, wheels, phi, obstacle),
+                        stats, stop)
+                    stats["missing_commands"] += n - len(got)
+                    for i, cmd in got.items():
+                        cmd_arr[i], diags[i] = cmd.wheels, cmd.diag
+                else:
+                    now = time.monotonic()
+                    for i in range(n):
+                        held = latest.get(i)
+                        if held is None or now - held[1] > c.cmd_timeout_s:
+                            stats["stale_commands" if held else "missing_commands"] += 1
+                            continue
+                        cmd_arr[i], diags[i] = held[0].wheels, held[0].diag
+                tick_s.append(time.monotonic() - t0)
+                _record(log, k, q, cmd_arr, diags, q_d_world, 2.0 * c.robot.radius, D)
+                if k < K:
+                    q = integrate_unicycle(q, cmd_arr, dt=c.dt, half_axle=c.robot.half_axle)
+                    wheels = cmd_arr
+                if progress is not None:
+                    progress(k + 1, T)
+            wall = time.monotonic() - wall0
+            world.tick(K, K * c.dt, final=True)
+            while not world.inbox.empty():  # late health reports and drop counts
+                key, payload, _ = world.inbox.get_nowait()
+                world.handle(key, payload)
+        finally:
+            token.undeclare()
+            world.alive.close()
+    out: dict[str, Any] = {
+        "transport": "zenoh", "mode": c.mode, "team": c.team, "steps": T,
+        "wall_time_s": wall, "real_time_factor": (K * c.dt) / wall if wall > 0 else None,
+        **stats,
+        "tick_ms": _ms_stats(tick_s),
+        "world_drops": dict(world.drops.counts),
+        "agent_drops": {str(i): v for i, v in sorted(world.agent_drops.items())},
+        "agent_health": {str(i): v for i, v in sorted(world.agent_health.items())},
+    }
+    if jitter_s:
+        out["jitter_ms"] = _ms_stats(jitter_s)
+    return WorldResult(log, out)
