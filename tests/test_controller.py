@@ -1,4 +1,7 @@
-"""Invariants of the whole controller: rest on the slots, convergence, batch = single robot."""
+"""Invariants of the whole controller: rest on the slots, convergence, batch = single robot.
+
+Also the hosts' helpers around it: emulated sensing and the Table 1 figures.
+"""
 
 import numpy as np
 import pytest
@@ -11,9 +14,12 @@ from swarm_agent.core import (
     control_step,
     get_scenario,
     integrate_unicycle,
+    pairwise_distances,
+    per_robot_table1,
     shape_state,
     slot_angles,
     slots,
+    team_table1,
     wrap_angle,
 )
 from world_sim.engine import simulate
@@ -180,3 +186,43 @@ def test_controller_params_validate_and_name_the_field():
     with pytest.raises(ValueError, match="wheel_max_speed"):
         RobotParams(wheel_max_speed=float("nan"))
     assert ControllerParams().replace(soft_alpha=0.25).soft_alpha == 0.25
+
+
+# --- the hosts' helpers: emulated sensing and the Table 1 figures ------------------------
+
+def test_closest_robot_known_answer():
+    p = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.5], [10.0, 0.0], [np.nan, 0.0]])
+    obstacle, index = closest_robot(p, sensor_range=5.0)
+    np.testing.assert_array_equal(index, [1, 2, 1, -1, -1])
+    np.testing.assert_array_equal(obstacle[:3], p[[1, 2, 1]])
+    assert np.all(np.isnan(obstacle[3:]))
+    D = pairwise_distances(p)
+    assert np.all(np.isinf(np.diag(D)))
+    np.testing.assert_allclose(D[0, 2], np.hypot(1.0, 0.5))
+    np.testing.assert_array_equal(D, D.T)
+    assert np.all(np.isinf(D[4]))
+    obstacle, index = closest_robot(p[:1], sensor_range=5.0)
+    np.testing.assert_array_equal(index, [-1])
+
+
+def test_table1_figures_known_answer():
+    # Robot 0 drives 1 m along x in 10 samples and ends 3 cm from its slot; robot 1 stays.
+    T = 11
+    q = np.zeros((T, 2, 3))
+    q[:, 0, 0] = np.linspace(0.0, 1.0, T)
+    q_d = q.copy()
+    q_d[-1, 0, 1] = 0.03
+    wheels = np.zeros((T, 2, 2))
+    wheels[:, 0] = [[0.1, 0.2]] * T
+    wheels[3, 0] = [-0.5, 0.7]
+    per = per_robot_table1(q, q_d, wheels)
+    np.testing.assert_allclose(per["travelled_mm"], [1000.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(per["abs_error_mm"], [30.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(per["rel_error_pct"][0], 3.0)
+    assert np.isnan(per["rel_error_pct"][1])  # nothing travelled
+    np.testing.assert_allclose(per["vL_min_mm_s"], [-500.0, 0.0])
+    np.testing.assert_allclose(per["vR_max_mm_s"], [700.0, 0.0])
+    team = team_table1(per)
+    assert team["travelled_mm"] == pytest.approx(500.0)
+    assert team["rel_error_pct"] == pytest.approx(3.0)  # NaN robots are left out
+    assert team_table1(per, robots=np.array([0]))["abs_error_mm"] == pytest.approx(30.0)

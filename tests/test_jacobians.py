@@ -49,7 +49,7 @@ def _offsets(rng, n, lo, hi):
 
 
 def _cases(seed):
-    """Yield (t, schedule, phi, slot set, q) batches of random configurations."""
+    """Yield (rng, t, schedule, phi, slot set, q): batches of random configurations."""
     rng = np.random.default_rng(seed)
     schedules = _schedules()
     for k in range(N_SHAPES):
@@ -117,8 +117,7 @@ def test_sigma2_jacobian_and_feedforward(heading_mode, heading_deadband):
         task = sigma2(q, slot, params=params)
         e = slot.pos - q[:, :2]
         raw = wrap(np.arctan2(e[:, 1], e[:, 0]) - q[:, 2])
-        keep = np.abs(np.abs(raw) - edge) > WRAP_MARGIN
-        keep &= np.abs(raw + edge) > WRAP_MARGIN
+        keep = np.abs(raw) < edge - WRAP_MARGIN  # the wrap is at -edge = +edge
         fd = _fd_jacobian(lambda qq, s=slot: sigma2(qq, s, params=params).sigma, q)
         np.testing.assert_allclose(task.J[keep], fd[keep], rtol=0, atol=ATOL_J)
         checked_q += int(keep.sum())
@@ -138,8 +137,8 @@ def test_sigma2_jacobian_and_feedforward(heading_mode, heading_deadband):
 
 
 def test_sigma2_paper_heading_row_is_the_bearing_error():
-    # With heading_deadband = 0 the third row is eq. (16) as written: wrap(beta - theta),
-    # with gradient [e_y, -e_x] / d^2 (eq. 17 has the opposite sign on its second entry).
+    # The third row is eq. (16) as written: wrap(beta - theta), with the gradient
+    # [e_y, -e_x, -d^2] / d^2 (eq. 17 has the opposite sign on its second entry).
     _, _, _, _, slot, q = next(_cases(303))
     task = sigma2(q, slot, params=ControllerParams(heading_mode="bearing", heading_deadband=0.0))
     e = slot.pos - q[:, :2]
@@ -234,3 +233,6 @@ def test_sigma3_missing_neighbours_add_no_error():
     none = np.zeros(q.shape[0], bool)
     task = sigma3(q, slot, stale, slot, stale, slot, prev_valid=none, next_valid=none)
     np.testing.assert_allclose(task.sigma, 0.0, atol=1e-12)
+    # ... and then it is constant: no Jacobian, no feedforward.
+    np.testing.assert_array_equal(task.J, 0.0)
+    np.testing.assert_array_equal(task.sigma_t, 0.0)

@@ -215,8 +215,9 @@ def control_step(
     n = inp.q.shape[0]
     if not all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in shape):
         # A non-finite shape reaches no wheel: every robot stops, flagged invalid.
-        neutral = {"a": 1.0, "b": 1.0, "m": 1.0, "center": (0.0, 0.0), "center_dot": (0.0, 0.0)}
-        shape = shape._replace(**{f: neutral.get(f, 0) for f in shape._fields if f != "t"})
+        shape = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes=0, center=(0.0, 0.0),
+                           rotation=0.0, a_dot=0.0, b_dot=0.0, m_dot=0.0, star_offset_dot=0.0,
+                           center_dot=(0.0, 0.0), rotation_rate=0.0)
         bad = np.ones(n, bool)
     fl = params.scale_floor
     s_own = slots(shape, inp.phi, scale_floor=fl)

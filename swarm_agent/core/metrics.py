@@ -49,6 +49,15 @@ def per_robot_table1(q: Array, q_d: Array, wheels: Array) -> dict[str, Array]:
 
 
 def team_table1(per_robot: dict[str, Array], robots: Array | None = None) -> dict[str, float]:
-    """Average per-robot figures over the team (or over a subset, e.g. hardware robots)."""
+    """Average per-robot figures over the team (or over a subset, e.g. hardware robots).
+
+    Non-finite entries (the relative error of a robot that did not move) are left out; a
+    figure with no finite entry is NaN.
+    """
     idx = slice(None) if robots is None else np.asarray(robots)
-    return {k: float(np.nanmean(v[idx])) for k, v in per_robot.items()}
+    out = {}
+    for k, v in per_robot.items():
+        sel = np.asarray(v[idx], dtype=float)
+        finite = sel[np.isfinite(sel)]
+        out[k] = float(finite.mean()) if finite.size else float("nan")
+    return out
