@@ -1,10 +1,10 @@
-# Two entry points for a fresh machine: `make demo` (main job) and `make test` (whole suite).
+# Two entry points for a fresh machine: `make demo` (main job) and `make test` (lint + fast tier).
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint sim bench clean
+.PHONY: demo test test-slow test-all lint sim bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -20,10 +20,13 @@ lint: $(STAMP)
 	$(BIN)/mypy swarm_agent world_sim shape_server
 
 test: lint
-	$(BIN)/pytest
-
-test-fast: lint
 	$(BIN)/pytest -m "not slow"
+
+test-slow: $(STAMP)
+	$(BIN)/pytest -m slow
+
+test-all: lint
+	$(BIN)/pytest
 
 bench: $(STAMP)
 	$(BIN)/python -m world_sim.bench
