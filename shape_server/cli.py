@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from swarm_agent.bus.session import BusConnectError
 from swarm_agent.cli.common import fail, options, setup_logging, watch_parent
 from swarm_agent.core import get_scenario
 
@@ -45,7 +46,11 @@ def serve(
         fail(_PROG, str(exc))
     stop = threading.Event()
     watch_parent(parent_pid, stop)
-    raise typer.Exit(code=run_shape_server(cfg, stop=stop))
+    try:
+        code = run_shape_server(cfg, stop=stop)
+    except BusConnectError as exc:
+        fail(_PROG, str(exc), code=1)
+    raise typer.Exit(code=code)
 
 
 def main() -> None:

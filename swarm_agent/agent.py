@@ -101,7 +101,8 @@ class AgentConfig:
         """Return the key expressions this agent subscribes to, without duplicates."""
         own = [keys.robot_key(self.team, self.robot_id, "state")]
         nb = [keys.robot_key(self.team, j, "state") for j in self.neighbors]
-        rest = [keys.robot_key(self.team, self.robot_id, "sensed"), keys.shape_key(self.team)]
+        rest = [keys.robot_key(self.team, self.robot_id, "sensed"), keys.shape_key(self.team),
+                keys.stop_key(self.team)]
         return list(dict.fromkeys(own + nb + rest))
 
 
@@ -148,8 +149,9 @@ class _Agent:
         self.sensed: _Held | None = None
         self.shape: schema.ShapeMsg | None = None
         self.answered: tuple[int, bytes] | None = None
+        self.estop = False
         self.counters = {"commands": 0, "resent": 0, "stale_own": 0, "stale_prev": 0,
-                         "stale_next": 0, "shape_updates": 0}
+                         "stale_next": 0, "shape_updates": 0, "estop": 0, "estop_commands": 0}
         self.step_s: deque[float] = deque(maxlen=2000)
         self.jitter_s: deque[float] = deque(maxlen=2000)
         self.cmd_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "cmd"))
@@ -165,6 +167,18 @@ class _Agent:
     def receive(self, key: str, payload: bytes, recv: float) -> bool:
         """Validate and store one message; True if it was this robot's own state."""
         c = self.config
+        if key == keys.stop_key(c.team):
+            try:
+                stop = schema.decode_stop(payload)
+            except schema.SchemaError as exc:
+                self.drops.reject("stop", exc)
+                return False
+            if stop.engaged != self.estop:
+                _log.warning("agent %d: emergency stop %s by %r (%s)", c.robot_id,
+                             "ENGAGED" if stop.engaged else "released", stop.source, stop.reason)
+            self.estop = stop.engaged
+            self.counters["estop"] = int(stop.engaged)
+            return False
         if key == keys.shape_key(c.team):
             try:
                 shape = schema.decode_shape(payload)
@@ -208,6 +222,9 @@ class _Agent:
                                  params=self.config.params, robot=self.config.robot,
                                  rulebase=self.rulebase)
         self.step_s.append(time.perf_counter() - t0)
+        if self.estop:  # latched emergency stop: the controller runs, the wheels do not
+            wheels = np.zeros_like(wheels)
+            self.counters["estop_commands"] += 1
         diag = schema.CmdDiag(
             q_d=tuple(d.q_d[0]), sigma2_err=tuple(d.sigma2_err[0]),
             sigma3_err=tuple(d.sigma3_err[0]), lam2=tuple(d.lam2[0]), lam3=tuple(d.lam3[0]),

@@ -251,7 +251,7 @@ def test_agent_subscribes_only_to_what_it_needs(router, watch, tmp_path, teams):
             subscribed.add(str(reply.ok.key_expr).split("/router/subscriber/", 1)[1])
     assert subscribed == {"swarm/subs/robot/3/state", "swarm/subs/robot/2/state",
                           "swarm/subs/robot/4/state", "swarm/subs/robot/3/sensed",
-                          "swarm/subs/shape"}
+                          "swarm/subs/shape", "swarm/subs/stop"}
 
 
 # ------------------------------------------------------------------------- live shape
@@ -305,6 +305,65 @@ def test_shape_set_cli_reports_a_refusal(router, watch, tmp_path, teams):
                          check=False)
     assert bad.returncode == 1
     assert "refused" in bad.stderr
+
+
+# ------------------------------------------------------------------------- emergency stop
+
+
+def test_swarm_stop_zeroes_every_wheel_until_released(router, watch, tmp_path, teams):
+    n = 4
+    team = Team(router, tmp_path, team="estop", scenario="S2", robots=n, mode="realtime")
+    teams.append(team)
+    team.start(watch)
+    started = threading.Event()
+    cmds: list[tuple[float, int, tuple[float, float]]] = []
+
+    def on_tick(sample):
+        if schema.decode_tick(sample.payload.to_bytes()).t >= 3.0:
+            started.set()
+
+    def on_cmd(sample):
+        c = schema.decode_cmd(sample.payload.to_bytes())
+        cmds.append((time.monotonic(), c.id, c.wheels))
+
+    subs = [router.session.declare_subscriber(keys.tick_key("estop"), on_tick),
+            router.session.declare_subscriber(keys.robot_wildcard("estop", "cmd"), on_cmd)]
+    out = tmp_path / "estop-run"
+    proc = team.start_world(out, duration=25.0, dt=0.1)
+    try:
+        assert started.wait(120.0), "the run never reached t = 3 s"
+        moving = [w for _, _, w in cmds]
+        assert max(abs(v) for w in moving for v in w) > 0.01  # the team was driving
+        stop = subprocess.run([SWARM, "stop", "--team", "estop", "--connect", router.endpoint,
+                               "--robots", str(n), "--wait-s", "30", "--reason", "test"],
+                              capture_output=True, text=True, timeout=90, check=False)
+        assert stop.returncode == 0, stop.stderr
+        assert f"{n} agent(s) acknowledged" in stop.stdout
+        acked = time.monotonic()
+        wait_until(lambda: sum(t > acked for t, _, _ in cmds) >= 4 * n, timeout=60,
+                   what="commands after the stop")
+        after = [w for t, _, w in cmds if t > acked]
+        assert all(w == (0.0, 0.0) for w in after)
+        rel = subprocess.run([SWARM, "stop", "--release", "--team", "estop", "--connect",
+                              router.endpoint, "--robots", str(n), "--wait-s", "30"],
+                             capture_output=True, text=True, timeout=90, check=False)
+        assert rel.returncode == 0, rel.stderr
+        released = time.monotonic()
+        wait_until(lambda: any(t > released and w != (0.0, 0.0) for t, _, w in cmds),
+                   timeout=60, what="a non-zero command after the release")
+    finally:
+        for sub in subs:
+            sub.undeclare()
+    summary, _ = team.finish_world(proc, out, timeout=240)
+    assert summary["distributed"]["estop_ticks"] > 0
+
+
+def test_swarm_stop_without_a_router_is_a_clear_error():
+    done = subprocess.run([SWARM, "stop", "--connect", "tcp/127.0.0.1:1", "--wait-s", "0"],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 1
+    assert "cannot reach a Zenoh router at tcp/127.0.0.1:1" in done.stderr
+    assert "Traceback" not in done.stderr
 
 
 # ------------------------------------------------------------------------- teams

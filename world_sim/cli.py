@@ -9,6 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
+from swarm_agent.bus.session import BusConnectError
 from swarm_agent.cli.common import fail, options, setup_logging, watch_parent
 from swarm_agent.config_io import params_from
 from swarm_agent.core import get_scenario
@@ -92,7 +93,7 @@ def world(
     watch_parent(parent_pid, stop)
     try:
         result = run_world(cfg, stop=stop)
-    except TimeoutError as exc:
+    except (TimeoutError, BusConnectError) as exc:
         fail(_PROG, str(exc), code=1)
     if result is None:
         fail(_PROG, "stopped before the end of the run; nothing was written", code=130)

@@ -158,7 +158,9 @@ class _World:
         self.schedule: ShapeSchedule | None = None
         self.agent_drops: dict[int, int] = {}
         self.agent_health: dict[int, dict[str, Any]] = {}
+        self.estop = False
         self.subs = [
+            session.declare_subscriber(keys.stop_key(c.team), self._cb),
             session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), self._cb),
             session.declare_subscriber(keys.robot_wildcard(c.team, "diag"), self._cb),
             session.declare_subscriber(keys.shape_key(c.team), self._cb),
@@ -176,6 +178,17 @@ class _World:
         """Validate one message; return it if it is a command of a robot of this team."""
         c = self.config
         if key == "alive":
+            return None
+        if key == keys.stop_key(c.team):
+            try:
+                stop = schema.decode_stop(payload)
+            except schema.SchemaError as exc:
+                self.drops.reject("stop", exc)
+                return None
+            if stop.engaged != self.estop:
+                _log.warning("world-sim: emergency stop %s by %r (%s)",
+                             "ENGAGED" if stop.engaged else "released", stop.source, stop.reason)
+            self.estop = stop.engaged
             return None
         if key == keys.shape_key(c.team):
             try:
@@ -353,7 +366,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
     wheels = np.zeros((n, 2))
     log = _empty_log(T, n, c.dt)
     stats = {"deadline_misses": 0, "missing_commands": 0, "resends": 0, "late_commands": 0,
-             "stale_commands": 0}
+             "stale_commands": 0, "estop_ticks": 0}
     tick_s: list[float] = []
     jitter_s: list[float] = []
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
@@ -397,6 +410,9 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                             stats["stale_commands" if held else "missing_commands"] += 1
                             continue
                         cmd_arr[i], diags[i] = held[0].wheels, held[0].diag
+                if world.estop:  # second line of defence: zero every wheel here too
+                    cmd_arr[:] = 0.0
+                    stats["estop_ticks"] += 1
                 tick_s.append(time.monotonic() - t0)
                 _record(log, k, q, cmd_arr, diags, q_d_world, 2.0 * c.robot.radius, D)
                 if k < K:

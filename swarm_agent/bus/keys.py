@@ -9,6 +9,7 @@ Every key lives under a team namespace so that several teams share one router::
     swarm/{team}/shape                shape server -> everyone (also a queryable)
     swarm/{team}/shape/set            queryable of the shape server (live reshaping)
     swarm/{team}/tick                 world-sim -> monitors (team clock)
+    swarm/{team}/stop                 operator -> everyone (emergency stop, latched)
     swarm/{team}/alive/{role}/{id}    liveliness tokens
 """
 
@@ -28,6 +29,7 @@ __all__ = [
     "robot_wildcard",
     "shape_key",
     "shape_set_key",
+    "stop_key",
     "tick_key",
     "validate_team",
 ]
@@ -95,6 +97,11 @@ def shape_key(team: str) -> str:
 def shape_set_key(team: str) -> str:
     """Key of the shape server's queryable that retargets the formation."""
     return f"swarm/{validate_team(team)}/shape/set"
+
+
+def stop_key(team: str) -> str:
+    """Key of the team's emergency stop (``swarm stop``)."""
+    return f"swarm/{validate_team(team)}/stop"
 
 
 def tick_key(team: str) -> str:

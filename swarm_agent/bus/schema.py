@@ -30,6 +30,7 @@ __all__ = [
     "ShapeMsg",
     "ShapeSetRequest",
     "StateMsg",
+    "StopMsg",
     "TickMsg",
     "decode_cmd",
     "decode_health",
@@ -37,6 +38,7 @@ __all__ = [
     "decode_shape",
     "decode_shape_set",
     "decode_state",
+    "decode_stop",
     "decode_tick",
     "encode_cmd",
     "encode_health",
@@ -44,6 +46,7 @@ __all__ = [
     "encode_shape",
     "encode_shape_set",
     "encode_state",
+    "encode_stop",
     "encode_tick",
 ]
 
@@ -149,6 +152,18 @@ class TickMsg(NamedTuple):
     robots: int
     mode: str
     final: bool
+
+
+class StopMsg(NamedTuple):
+    """The team's emergency stop (``swarm/{team}/stop``).
+
+    ``engaged`` True latches every receiver into zero wheel speeds; False releases it.
+    """
+
+    engaged: bool
+    stamp: float
+    source: str
+    reason: str
 
 
 class ShapeSetRequest(NamedTuple):
@@ -415,6 +430,22 @@ def decode_shape_set(payload: bytes) -> ShapeSetRequest:
 
     return ShapeSetRequest(opt("a_m", 1e-6, 1e4), opt("b_m", 1e-6, 1e4), opt("m", 0.05, 20.0),
                            opt("star_offset_m", -1e4, 1e4), _float(d, "ramp_s", 0.0, 1e6))
+
+
+# ---------------------------------------------------------------------------- stop
+
+
+def encode_stop(msg: StopMsg) -> bytes:
+    """Pack a :class:`StopMsg`."""
+    return _pack({"engaged": bool(msg.engaged), "stamp_s": float(msg.stamp),
+                  "source": msg.source[:_MAX_STR], "reason": msg.reason[:_MAX_STR]})
+
+
+def decode_stop(payload: bytes) -> StopMsg:
+    """Unpack and validate a stop payload; raises :class:`SchemaError`."""
+    d = _unpack(payload, "stop")
+    return StopMsg(_bool(d, "engaged"), _float(d, "stamp_s", 0.0, 1e11), _str(d, "source"),
+                   _str(d, "reason"))
 
 
 # ---------------------------------------------------------------------------- tick

@@ -25,6 +25,7 @@ from .keys import parse_alive_key
 
 __all__ = [
     "DEFAULT_LEASE_MS",
+    "BusConnectError",
     "LivelinessWatch",
     "Router",
     "client_config",
@@ -96,10 +97,25 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+class BusConnectError(RuntimeError):
+    """The router at an endpoint could not be reached."""
+
+
 @contextmanager
 def open_client(endpoint: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> Iterator[zenoh.Session]:
-    """Open a client session to ``endpoint``; closed on exit."""
-    with zenoh.open(client_config(endpoint, lease_ms=lease_ms)) as session:
+    """Open a client session to ``endpoint``; closed on exit.
+
+    Raises
+    ------
+    BusConnectError
+        If no router answers at ``endpoint``.
+    """
+    try:
+        session = zenoh.open(client_config(endpoint, lease_ms=lease_ms))
+    except zenoh.ZError as exc:
+        raise BusConnectError(f"cannot reach a Zenoh router at {endpoint} "
+                              f"({str(exc).split(' at ')[0]}); is it running?") from None
+    with session:
         yield session
 
 

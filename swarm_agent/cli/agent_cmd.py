@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from swarm_agent.agent import AgentConfig, run_agent
+from swarm_agent.bus.session import BusConnectError
 from swarm_agent.config_io import params_from
 
 from .common import fail, options, parse_ids, setup_logging, watch_parent
@@ -87,7 +88,7 @@ def agent(
     watch_parent(parent_pid, stop)
     try:
         code = run_agent(cfg, stop=stop)
-    except (TimeoutError, ValueError) as exc:
+    except (TimeoutError, ValueError, BusConnectError) as exc:
         fail(_PROG, str(exc), code=1)
     raise typer.Exit(code=code)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from . import fuzzy_cmd, run_cmd, shape_cmd, sim_cmd
+from . import fuzzy_cmd, run_cmd, shape_cmd, sim_cmd, stop_cmd
 
 app = typer.Typer(
     name="swarm",
@@ -17,3 +17,4 @@ sim_cmd.register(app)
 fuzzy_cmd.register(app)
 run_cmd.register(app)
 shape_cmd.register(app)
+stop_cmd.register(app)
