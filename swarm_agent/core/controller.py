@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .detour import detour_slots
 from .fuzzy import RuleBase
 from .kinematics import wheel_map, wheel_map_inv
 from .nsb import TaskVelocity, compose, task_velocity
@@ -164,6 +165,31 @@ def _no_closing(
     return out
 
 
+def _barrier(phi_dot: Array, q: Array, toward: Array, dist: Array, *, rate: float,
+             contact: float) -> Array:
+    """Closing-speed barrier on the closest robot (docs/interpretation.md).
+
+    The realised speed toward the obstacle is ``v cos(angle to it)``. Where it exceeds
+    ``rate * (d - contact)``, the forward speed ``v`` is cut to meet the bound and the turn
+    rate is kept, so ``max |wheel|`` = ``|v| + |w|`` can only fall. With ``rate * dt < 1``
+    the distance to a still obstacle never drops below ``contact``.
+    """
+    v = 0.5 * (phi_dot[:, 0] + phi_dot[:, 1])
+    w = 0.5 * (phi_dot[:, 0] - phi_dot[:, 1])
+    have = np.isfinite(dist) & (dist > 0.0)
+    cos_to = (np.cos(q[:, 2]) * toward[:, 0] + np.sin(q[:, 2]) * toward[:, 1]) / np.where(
+        have, dist, 1.0)
+    allowed = rate * np.maximum(np.where(have, dist, np.inf) - contact, 0.0)
+    closing = v * cos_to
+    # Where the bound binds, closing > allowed >= 0 gives |v cos| > 0: the division is safe.
+    cut = have & (closing > allowed)
+    v_cut = np.sign(v) * allowed / np.where(cut, np.abs(cos_to), 1.0)
+    v = np.where(cut, v_cut, v)
+    out = phi_dot.copy()
+    out[:, 0], out[:, 1] = v + w, v - w
+    return out
+
+
 def _task1_activation(
     obstacle: Array, q: Array, closing: Array, params: ControllerParams
 ) -> Array:
@@ -224,7 +250,12 @@ def control_step(
     s_prev = slots(shape, inp.phi_prev, scale_floor=fl)
     s_next = slots(shape, inp.phi_next, scale_floor=fl)
     T1 = sigma1(inp.q, inp.obstacle, params=params)
-    T2 = sigma2(inp.q, s_own, params=params)
+    s_track = s_own
+    if params.detour_clearance > 0.0:  # local-minimum escape (core/detour.py)
+        s_track, _ = detour_slots(inp.q, inp.obstacle, s_own, start=params.detour_start,
+                                  near=params.collision_activation,
+                                  clearance=params.detour_clearance)
+    T2 = sigma2(inp.q, s_track, params=params)
     T3 = sigma3(inp.q, s_own, inp.q_prev, s_prev, inp.q_next, s_next,
                 prev_valid=inp.prev_valid, next_valid=inp.next_valid,
                 heading_mode=params.heading_mode)
@@ -233,7 +264,7 @@ def control_step(
     e2, e3 = -T2.sigma, -T3.sigma
     # Heading fade near the slot: scaling the heading row of J2, its feedforward and its gain
     # by w(d) scales the solved theta_dot by w(d) (docs/interpretation.md).
-    w = heading_fade(inp.q, s_own, deadband=params.heading_deadband)
+    w = heading_fade(inp.q, s_track, deadband=params.heading_deadband)
     J2 = T2.J.copy()
     J2[:, 2, :2] *= w[:, None]
     row_w = np.stack([np.ones(n), np.ones(n), w], axis=1)
@@ -291,6 +322,9 @@ def control_step(
         lam3 = np.repeat((s * hi3)[:, None], 3, axis=1)
     phi_dot, contrib = command(lam2, lam3, tv1)
     phi_dot = _no_closing(phi_dot, inp, toward, dist, activation[:, 0], robot.half_axle)
+    if params.barrier_rate > 0.0:
+        phi_dot = _barrier(phi_dot, inp.q, toward, np.where(np.isfinite(inp.obstacle[:, 0]), dist, np.inf),
+                           rate=params.barrier_rate, contact=2.0 * robot.radius + params.barrier_margin)
     raw = np.where(bad[:, None], np.nan, phi_dot[:, :2])
     wheels, saturated, invalid = saturate(raw, limit=robot.wheel_max_speed)
     with np.errstate(invalid="ignore"):

@@ -107,6 +107,18 @@ class ControllerParams:
         fuzzy identification).
     saturation_margin : float
         The oracle keeps predicted wheel speeds below ``margin * wheel_max_speed``.
+    detour_clearance : float
+        Local-minimum escape (swarm_agent/core/detour.py): distance of the waypoint beside
+        the closest robot, m; 0 turns the escape off (the paper's controller).
+    detour_start : float
+        The escape starts blending in at this distance from the closest robot, m, and is
+        full at ``collision_activation``.
+    barrier_rate : float
+        Closing-speed barrier on the closest robot, 1/s: the realised speed toward it is at
+        most ``barrier_rate * (d - d_contact)``, with ``d_contact`` two footprint radii plus
+        ``barrier_margin``; 0 turns the barrier off.
+    barrier_margin : float
+        Clearance added to the footprint contact distance, m.
     """
 
     collision_distance: float = 0.55
@@ -127,6 +139,10 @@ class ControllerParams:
     soft_alpha: float = 0.5
     gains: str = "fuzzy"
     saturation_margin: float = 0.9
+    detour_clearance: float = 1.5
+    detour_start: float = 1.5
+    barrier_rate: float = 2.0
+    barrier_margin: float = 0.02
 
     def __post_init__(self) -> None:
         _check_range(self, "collision_distance", 0.0, 50.0, lo_open=True)
@@ -142,6 +158,10 @@ class ControllerParams:
         _check_range(self, "heading_deadband", 0.0, 10.0)
         _check_range(self, "soft_alpha", 0.0, 1.0)
         _check_range(self, "saturation_margin", 0.0, 1.0, lo_open=True)
+        _check_range(self, "detour_clearance", 0.0, 100.0)
+        _check_range(self, "barrier_rate", 0.0, 1e3)
+        _check_range(self, "barrier_margin", 0.0, 10.0)
+        _check_range(self, "detour_start", self.collision_activation, 200.0, lo_open=True)
         for name, allowed in (
             ("heading_mode", HEADING_MODES),
             ("composition", COMPOSITIONS),
