@@ -1,7 +1,8 @@
-"""In-process team simulator: the whole team in one process, on ideal kinematics.
+"""In-process team simulator: the whole team in one process.
 
 Pure numpy: it calls the same :func:`swarm_agent.core.control_step` as the agent process,
-vectorised over the team, and integrates eq. (1) exactly over each step.
+vectorised over the team. Each robot moves through its backend (:mod:`world_sim.backends`):
+``ideal`` integrates eq. (1) exactly over each step, ``pioneer`` emulates a Pioneer 3-DX.
 """
 
 from __future__ import annotations
@@ -20,14 +21,15 @@ from swarm_agent.core import (
     Scenario,
     closest_robot,
     control_step,
-    integrate_unicycle,
     pairwise_distances,
     shape_state,
     slot_angles,
     slots,
 )
 
-__all__ = ["TeamLog", "initial_poses", "ring_neighbours", "simulate"]
+from .backends import BackendTeam, parse_backends
+
+__all__ = ["TeamLog", "initial_poses", "ring_neighbours", "sensed_in_belief", "simulate"]
 
 Array = NDArray[np.float64]
 
@@ -55,6 +57,10 @@ class TeamLog:
     saturated: Array
     min_separation: Array
     overlap_pairs: set[tuple[int, int]] = field(default_factory=set)
+    #: (T, n, 3) poses the robots reported (odometry), where a backend's differ from ``q``.
+    q_reported: Array | None = None
+    #: (T, n, 2) wheel speeds the actuators ran at, where a backend's differ from ``wheels``.
+    wheels_applied: Array | None = None
 
 
 def ring_neighbours(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -102,6 +108,35 @@ def initial_poses(scenario: Scenario, n: int, *, seed: int, robot: RobotParams) 
     return np.concatenate([np.array(pos), theta[:, None]], axis=1)
 
 
+def sensed_in_belief(obstacle: Array, q_true: Array, q_rep: Array) -> Array:
+    """Carry sensed obstacles from the true frame into each robot's believed frame.
+
+    A range sensor measures the obstacle relative to the robot; the robot places it with its
+    own (odometric) pose. Rows where the believed pose equals the true one are unchanged.
+
+    Parameters
+    ----------
+    obstacle : ndarray of shape (n, 2)
+        Closest robots in world coordinates (NaN where none).
+    q_true, q_rep : ndarray of shape (n, 3)
+        True and reported poses.
+
+    Returns
+    -------
+    ndarray of shape (n, 2)
+    """
+    off = np.any(q_true != q_rep, axis=1)
+    if not off.any():
+        return obstacle
+    out = obstacle.copy()
+    d = q_rep[off, 2] - q_true[off, 2]
+    c, s = np.cos(d), np.sin(d)
+    rel = obstacle[off] - q_true[off, :2]
+    out[off, 0] = q_rep[off, 0] + c * rel[:, 0] - s * rel[:, 1]
+    out[off, 1] = q_rep[off, 1] + s * rel[:, 0] + c * rel[:, 1]
+    return out
+
+
 def simulate(
     scenario: Scenario,
     *,
@@ -115,6 +150,7 @@ def simulate(
     sensor_range: float = DEFAULT_SENSOR_RANGE,
     q0: Array | None = None,
     progress: Callable[[int, int], None] | None = None,
+    backends: BackendTeam | None = None,
 ) -> TeamLog:
     """Run a whole team in process.
 
@@ -138,6 +174,9 @@ def simulate(
         Start poses; default :func:`initial_poses`.
     progress : callable, optional
         Called as ``progress(step, total)``.
+    backends : BackendTeam, optional
+        The robots' backends; default every robot ``ideal``. Agents see the reported poses
+        and measured wheels; the log's ``q`` is the ground truth.
 
     Returns
     -------
@@ -150,10 +189,13 @@ def simulate(
         raise ValueError("dt and duration must be positive")
     n, K = robots, round(duration / dt)
     q = initial_poses(scenario, n, seed=seed, robot=robot) if q0 is None else np.array(q0, float)
+    team = backends or BackendTeam(parse_backends([], n), robot=robot, seed=seed)
+    if team.n != n:
+        raise ValueError(f"backends drive {team.n} robots, the team has {n}")
+    team.reset(q)
     phi = slot_angles(n)
     prev, nxt = ring_neighbours(n)
     valid = np.full(n, n > 1)
-    wheels = np.zeros((n, 2))
     T = K + 1
     log = TeamLog(
         t=np.arange(T, dtype=float) * dt, q=np.empty((T, n, 3)), q_d=np.empty((T, n, 3)),
@@ -162,13 +204,17 @@ def simulate(
         contrib=np.empty((T, n, 3)), task1_active=np.empty((T, n), bool),
         saturated=np.empty((T, n), bool), min_separation=np.empty(T),
     )
+    if not team.all_ideal:
+        log.q_reported, log.wheels_applied = np.empty((T, n, 3)), np.empty((T, n, 2))
     contact = 2.0 * robot.radius
     for k in range(T):
         t = k * dt
+        q, q_rep, wheels = team.true_pose(), team.pose(), team.wheels()
         D = pairwise_distances(q[:, :2])
         obstacle, _ = closest_robot(q[:, :2], sensor_range=sensor_range, distances=D)
-        inp = ControlInput(q=q, wheels=wheels, phi=phi, q_prev=q[prev], phi_prev=phi[prev],
-                           prev_valid=valid, q_next=q[nxt], phi_next=phi[nxt],
+        obstacle = sensed_in_belief(obstacle, q, q_rep)
+        inp = ControlInput(q=q_rep, wheels=wheels, phi=phi, q_prev=q_rep[prev], phi_prev=phi[prev],
+                           prev_valid=valid, q_next=q_rep[nxt], phi_next=phi[nxt],
                            next_valid=valid, obstacle=obstacle)
         cmd, diag = control_step(inp, shape_state(scenario.schedule, t), params=params,
                                  robot=robot, rulebase=rulebase)
@@ -181,8 +227,9 @@ def simulate(
             ii, jj = np.nonzero(np.triu(contact > D, 1))
             log.overlap_pairs.update(zip(ii.tolist(), jj.tolist(), strict=True))
         if k < K:
-            q = integrate_unicycle(q, cmd, dt=dt, half_axle=robot.half_axle)
-            wheels = cmd
+            team.apply(cmd, dt=dt)
+        if log.q_reported is not None and log.wheels_applied is not None:
+            log.q_reported[k], log.wheels_applied[k] = q_rep, team.applied()
         if progress is not None:
             progress(k + 1, T)
     return log

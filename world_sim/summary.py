@@ -24,6 +24,7 @@ from swarm_agent.core import (
     team_table1,
 )
 
+from .backends import BackendAssignment
 from .engine import TeamLog
 
 __all__ = ["ACTIVITY_THRESHOLD", "SUMMARY_VERSION", "paper_comparison", "summarize"]
@@ -66,6 +67,7 @@ def summarize(
     robot: RobotParams,
     code_version: str = "unknown",
     extra: dict[str, Any] | None = None,
+    backends: BackendAssignment | None = None,
 ) -> dict[str, Any]:
     """Build the content of ``summary.json`` from a run's log.
 
@@ -87,14 +89,19 @@ def summarize(
         Package version and ``git describe`` (see :func:`world_sim.rundir.code_version`).
     extra : dict, optional
         More JSON-ready keys, merged last (they may not replace a computed key).
+    backends : BackendAssignment, optional
+        The robots' backends. Robots on a hardware backend (anything but ``ideal``) are the
+        run's real robots; without any, the preset's ``hardware`` robots are.
 
     Returns
     -------
     dict
         JSON-ready: non-finite numbers are stored as ``None``. ``table1`` holds the team
         averages under :data:`~swarm_agent.core.TABLE1_KEYS` and ``per_robot`` the lists they
-        average. ``table1_hardware`` (E runs) averages over the robots that are real in the
-        paper, as its E rows do. ``saturation_events`` counts saturated (robot, step) samples,
+        average. ``table1_hardware`` (E runs) averages over the real robots, as the paper's
+        E rows do, and ``table1_simulated`` over the others; ``table1_hardware_odometry`` is
+        the same row from the poses the robots reported (the paper's E data were "collected
+        directly from the robots"). ``saturation_events`` counts saturated (robot, step) samples,
         ``collisions`` the distinct robot pairs whose footprints overlapped.
 
     Raises
@@ -119,14 +126,28 @@ def summarize(
         "table1": {k: _num(v) for k, v in team_table1(per).items()},
         "per_robot": {k: [_num(x) for x in per[k]] for k in TABLE1_KEYS},
     }
-    hw = [i for i in scenario.hardware if i < robots]
+    real = backends.non_ideal() if backends is not None else []
+    hw = real or [i for i in scenario.hardware if i < robots]
     if hw:
         out["hardware_robots"] = hw
         out["table1_hardware"] = {k: _num(v) for k, v in team_table1(per, np.array(hw)).items()}
+        sim = [i for i in range(robots) if i not in hw]
+        if sim:
+            out["simulated_robots"] = sim
+            out["table1_simulated"] = {k: _num(v)
+                                       for k, v in team_table1(per, np.array(sim)).items()}
+        if log.q_reported is not None:
+            per_odo = per_robot_table1(log.q_reported, log.q_d, log.wheels)
+            out["table1_hardware_odometry"] = {
+                k: _num(v) for k, v in team_table1(per_odo, np.array(hw)).items()}
+    if backends is not None:
+        out["backends"] = backends.describe()
+    applied = log.wheels if log.wheels_applied is None else log.wheels_applied
     pairs = sorted(log.overlap_pairs)
     out.update(
         saturation_events=int(np.count_nonzero(log.saturated)),
         max_wheel_speed_mm_s=_num(np.max(np.abs(log.wheels)) * 1e3),
+        max_applied_wheel_speed_mm_s=_num(np.max(np.abs(applied)) * 1e3),
         min_separation_m=_num(np.min(log.min_separation)),
         collisions=len(pairs),
         collision_pairs=[[int(i), int(j)] for i, j in pairs],
@@ -164,14 +185,18 @@ def paper_comparison(summary: dict[str, Any]) -> dict[str, Any]:
         ``label`` (which robots were averaged), ``run`` (dict of Table 1 keys to values),
         ``paper`` (the paper's row, or None), ``diff`` (run - paper, or None) and
         ``diff_pct`` (percent difference for travelled distance and absolute error).
-        E runs compare ``table1_hardware`` (the paper's E rows average the real robots).
+        E runs compare ``table1_hardware`` (the paper's E rows average the real robots);
+        ``simulated`` and ``odometry`` hold ``table1_simulated`` and
+        ``table1_hardware_odometry`` (or None).
     """
     hw = summary.get("table1_hardware")
     run: dict[str, float | None] = dict(hw if hw else summary["table1"])
     label = "hardware robots" if hw else "all robots"
     paper = summary.get("paper_table1")
+    more = {"simulated": summary.get("table1_simulated"),
+            "odometry": summary.get("table1_hardware_odometry")}
     if paper is None:
-        return {"label": label, "run": run, "paper": None, "diff": None, "diff_pct": None}
+        return {"label": label, "run": run, "paper": None, "diff": None, "diff_pct": None, **more}
     diff: dict[str, float | None] = {}
     pct: dict[str, float | None] = {}
     for k in TABLE1_KEYS:
@@ -179,4 +204,5 @@ def paper_comparison(summary: dict[str, Any]) -> dict[str, Any]:
         diff[k] = None if r is None else r - p
         if k in _PCT_KEYS:
             pct[k] = None if r is None or p == 0 else 100.0 * (r - p) / abs(p)
-    return {"label": label, "run": run, "paper": dict(paper), "diff": diff, "diff_pct": pct}
+    return {"label": label, "run": run, "paper": dict(paper), "diff": diff, "diff_pct": pct,
+            **more}

@@ -74,6 +74,9 @@ class SimConfig:
         Draw figures and the GIF.
     progress : bool
         Show a progress bar.
+    backends : tuple of str
+        ``--backend`` specs (see :mod:`world_sim.backends.team`); the preset's hardware
+        robots default to ``pioneer``.
     """
 
     scenario: Scenario
@@ -87,6 +90,7 @@ class SimConfig:
     out: Path
     figures: bool
     progress: bool
+    backends: tuple[str, ...] = ()
 
 
 def _choice(name: str, value: str, allowed: tuple[str, ...]) -> str:
@@ -129,7 +133,7 @@ def _writable_dir(out: Path) -> Path:
 def _config(
     scenario: str, *, robots: int | None, duration: float | None, dt: float, seed: int,
     gains: str, composition: str, heading: str | None, out: Path | None, quiet: bool,
-    figures: bool, rulebase: Path | None,
+    figures: bool, rulebase: Path | None, backends: list[str] | None = None,
 ) -> SimConfig:
     try:
         sc = get_scenario(scenario)
@@ -159,11 +163,18 @@ def _config(
         raise _BadInputError(str(exc)) from None
     rb = _rulebase(gains, rulebase)
     source = None if rb is None else str(rulebase or "shipped swarm_agent/core/data")
+    from world_sim.backends import default_specs, parse_backends
+
+    specs = tuple(default_specs(sc) if n == sc.robots else []) + tuple(backends or ())
+    try:
+        parse_backends(specs, n)
+    except ValueError as exc:
+        raise _BadInputError(f"--backend: {exc}") from None
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     target = Path("runs") / f"{sc.name}-{stamp}" if out is None else out
     return SimConfig(scenario=sc, robots=n, duration=length, dt=dt, seed=seed, params=params,
                      rulebase=rb, rulebase_source=source, out=_writable_dir(target),
-                     figures=figures, progress=not quiet)
+                     figures=figures, progress=not quiet, backends=specs)
 
 
 def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
@@ -186,6 +197,7 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
     _BadInputError
         If the start cannot be placed (too many robots for a random start).
     """
+    from world_sim.backends import BackendTeam, parse_backends
     from world_sim.engine import initial_poses, simulate
     from world_sim.rundir import code_version, write_run_dir
     from world_sim.summary import summarize
@@ -206,13 +218,19 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
             if step % 25 == 0 or step == total:
                 bar.update(task, completed=step)
 
+        assignment = parse_backends(c.backends, c.robots)
+        try:
+            team = BackendTeam(assignment, robot=robot, seed=c.seed)
+        except ValueError as exc:
+            raise _BadInputError(f"--backend: {exc}") from None
         log = simulate(c.scenario, robots=c.robots, duration=c.duration, dt=c.dt, seed=c.seed,
-                       params=c.params, robot=robot, rulebase=c.rulebase, q0=q0, progress=tick)
+                       params=c.params, robot=robot, rulebase=c.rulebase, q0=q0, progress=tick,
+                       backends=team)
         bar.update(task, description="writing the run directory")
         summary = summarize(log, scenario=c.scenario, robots=c.robots, duration=c.duration,
                             dt=c.dt, seed=c.seed, params=c.params, robot=robot,
                             code_version=code_version(),
-                            extra={"rulebase": c.rulebase_source})
+                            extra={"rulebase": c.rulebase_source}, backends=assignment)
         write_run_dir(c.out, log, summary, figures=c.figures, gif=c.figures)
     return summary
 
@@ -226,6 +244,9 @@ def _fmt(x: float | None, *, sign: bool = False, digits: int = 1) -> str:
 _HEADING_HELP = (f"sigma2 heading: {' or '.join(HEADING_MODES)} "
                  f"(default: {ControllerParams().heading_mode}).")
 _EXTRA_HEADINGS = ("sat. events", "collisions", "min sep. m")
+_BACKEND_HELP = ("Robots' backend, repeatable: KIND or IDS=KIND[:opt=value,...], e.g. "
+                 "--backend 0-2=pioneer:tracker_period=0.1 (ideal, pioneer; E1-E8 put their "
+                 "hardware robots on pioneer by default).")
 
 
 def report_rows(summary: dict[str, Any], name: str) -> list[list[str]]:
@@ -243,6 +264,11 @@ def report_rows(summary: dict[str, Any], name: str) -> list[list[str]]:
              *(_fmt(cmp["run"].get(k)) for k in TABLE1_KEYS),
              str(summary.get("saturation_events", "-")), str(summary.get("collisions", "-")),
              _fmt(sep, digits=3)]]
+    # Real robots are compared with the paper's E row; the odometry row is what the robots
+    # reported (as the paper's data), the simulated row is the rest of the team.
+    for key, label in (("odometry", "hardware, odometry"), ("simulated", "simulated robots")):
+        if cmp.get(key):
+            rows.append(["", label, *(_fmt(cmp[key].get(k)) for k in TABLE1_KEYS), "", "", ""])
     if cmp["paper"] is not None:
         rows.append(["", "paper", *(_fmt(cmp["paper"][k]) for k in TABLE1_KEYS), "", "", ""])
         diffs = []
@@ -302,13 +328,16 @@ def register(app: typer.Typer) -> None:
             "--no-figures", help="Skip the PNG figures and the GIF.")] = False,
         rulebase: Annotated[Path | None, typer.Option(
             help="TS rule base JSON (default: the shipped one).")] = None,
+        backend: Annotated[list[str] | None, typer.Option(
+            help=_BACKEND_HELP)] = None,
     ) -> None:
         """Run a preset (S1-S4, E1-E8) with the whole team in process."""
         console = Console()
         try:
             config = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                              gains=gains, composition=composition, heading=heading, out=out,
-                             quiet=quiet, figures=not no_figures, rulebase=rulebase)
+                             quiet=quiet, figures=not no_figures, rulebase=rulebase,
+                             backends=backend)
             summary = run_sim(config, console=console)
         except _BadInputError as exc:
             fail("swarm sim", str(exc))
