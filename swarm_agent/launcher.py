@@ -69,6 +69,8 @@ class RunConfig:
         Agents' loop rate in real-time mode, Hz.
     startup_timeout_s : float
         Bound on the wait for every process's liveliness token, s.
+    backends : tuple of str
+        ``--backend`` specs handed to the world-sim (:mod:`world_sim.backends`).
     """
 
     scenario: Scenario
@@ -85,6 +87,7 @@ class RunConfig:
     team: str = "run"
     agent_rate_hz: float = 10.0
     startup_timeout_s: float = 120.0
+    backends: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
@@ -265,6 +268,8 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
              "--out", str(c.out), "--wait-s", "30"]
     if not c.figures:
         world.append("--no-figures")
+    for spec in c.backends:
+        world += ["--backend", spec]
     proc = group.start("world-sim", _module("world_sim.cli", *world, *common))
     while True:
         try:

@@ -20,7 +20,7 @@ __all__ = ["app", "main", "write_result"]
 _PROG = "world-sim"
 _ALLOWED = {"scenario", "robots", "mode", "rate_hz", "dt", "duration", "seed", "team",
             "connect", "sensor_range", "deadline_s", "wait_agents_s", "cmd_timeout_s",
-            "lease_ms"}
+            "lease_ms", "backends"}
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
@@ -38,21 +38,41 @@ def _config(opts: dict[str, Any]) -> WorldConfig:
         dt = 1.0 / rate
     kw = {k: opts[k] for k in ("mode", "seed", "team", "connect", "sensor_range", "deadline_s",
                                "wait_agents_s", "cmd_timeout_s", "lease_ms") if k in opts}
+    specs = opts.get("backends", [])
+    if isinstance(specs, str) or not all(isinstance(x, str) for x in specs):
+        raise ValueError("'backends' must be a list of backend specs such as [\"0-2=pioneer\"]")
+    kw["backends"] = tuple(specs)
+    kw["mode"] = resolve_mode(opts.get("mode"), kw["backends"], int(opts.get("robots", sc.robots)))
     return WorldConfig(scenario=sc, robots=int(opts.get("robots", sc.robots)),
                        duration=float(opts.get("duration", sc.duration)), dt=dt, params=params,
                        robot=robot, **kw)
 
 
+def resolve_mode(mode: str | None, backends: tuple[str, ...], robots: int) -> str:
+    """``lockstep`` when every backend follows simulated time, ``realtime`` otherwise.
+
+    An explicit mode is kept (WorldConfig rejects lockstep with real robots).
+    """
+    from .backends import parse_backends
+
+    if mode not in (None, "auto"):
+        return str(mode)
+    kinds = parse_backends(backends, robots).kinds
+    return "realtime" if "ros2" in kinds else "lockstep"
+
+
 def write_result(out: Path, result: WorldResult, config: WorldConfig, *,
                  figures: bool) -> dict[str, Any]:
     """Write a run directory in ``swarm sim``'s format; the summary is written last."""
+    from .backends import parse_backends
     from .rundir import code_version, write_run_dir
     from .summary import summarize
 
     c = config
     summary = summarize(result.log, scenario=c.scenario, robots=c.robots, duration=c.duration,
                         dt=c.dt, seed=c.seed, params=c.params, robot=c.robot,
-                        code_version=code_version(), extra={"distributed": result.stats})
+                        code_version=code_version(), extra={"distributed": result.stats},
+                        backends=parse_backends(c.backends, c.robots))
     write_run_dir(out, result.log, summary, figures=figures, gif=figures)
     return summary
 
@@ -61,7 +81,8 @@ def write_result(out: Path, result: WorldResult, config: WorldConfig, *,
 def world(
     scenario: Annotated[str | None, typer.Option(help="Preset, e.g. S2.")] = None,
     robots: Annotated[int | None, typer.Option(help="Team size [preset's].")] = None,
-    mode: Annotated[str | None, typer.Option(help="lockstep or realtime.")] = None,
+    mode: Annotated[str | None, typer.Option(
+        help="lockstep, realtime or auto [auto: lockstep unless a ros2 robot is in].")] = None,
     rate: Annotated[float | None, typer.Option(help="Real-time step rate, Hz [1/dt].")] = None,
     dt: Annotated[float | None, typer.Option(help="Step, s [0.05].")] = None,
     duration: Annotated[float | None, typer.Option(help="Run length, s [preset's].")] = None,
@@ -76,12 +97,15 @@ def world(
     parent_pid: Annotated[int | None, typer.Option(
         help="Exit when this parent process is gone (set by swarm run).")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", help="Log at INFO level.")] = False,
+    backend: Annotated[list[str] | None, typer.Option(
+        help="Robots' backend, repeatable: KIND or IDS=KIND[:opt=value,...] "
+             "(ideal, pioneer, ros2), e.g. --backend 0-2=pioneer.")] = None,
 ) -> None:
     """Own the true robot states, integrate commands and emulate the range sensors."""
     setup_logging(verbose)
     flags = {"scenario": scenario, "robots": robots, "mode": mode, "rate_hz": rate, "dt": dt,
              "duration": duration, "seed": seed, "team": team, "connect": connect,
-             "deadline_s": deadline_s, "wait_agents_s": wait_s}
+             "deadline_s": deadline_s, "wait_agents_s": wait_s, "backends": backend or None}
     try:
         cfg = _config(options(config, flags, allowed=_ALLOWED))
     except ValueError as exc:

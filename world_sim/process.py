@@ -1,8 +1,9 @@
 """The world-sim process: true robot states on the Zenoh bus.
 
-It owns the poses, integrates each robot's wheel command with
-:func:`swarm_agent.core.integrate_unicycle` (the ``ideal`` backend), publishes every
-robot's state, and emulates each robot's range sensor by publishing, to that robot only,
+It owns the poses: each robot moves through its backend (:mod:`world_sim.backends`:
+``ideal`` integrates the wheel command exactly, ``pioneer`` emulates a Pioneer 3-DX,
+``ros2`` drives a real ROS 2 robot), publishes every robot's reported state, and
+emulates each robot's range sensor by publishing, to that robot only,
 the closest robot within range. It records the same :class:`~world_sim.engine.TeamLog` as
 the in-process simulator, so that :func:`world_sim.summary.summarize` applies unchanged.
 
@@ -36,14 +37,14 @@ from swarm_agent.core import (
     Scenario,
     ShapeSchedule,
     closest_robot,
-    integrate_unicycle,
     pairwise_distances,
     shape_state,
     slot_angles,
     slots,
 )
 
-from .engine import DEFAULT_SENSOR_RANGE, TeamLog, initial_poses
+from .backends import BackendTeam, parse_backends
+from .engine import DEFAULT_SENSOR_RANGE, TeamLog, initial_poses, sensed_in_belief
 
 __all__ = ["WorldConfig", "WorldResult", "run_world"]
 
@@ -82,6 +83,8 @@ class WorldConfig:
         Real time: a command older than this is replaced by a stop, s.
     lease_ms : int
         Zenoh transport lease, ms.
+    backends : tuple of str
+        ``--backend`` specs (:func:`world_sim.backends.parse_backends`); default all ideal.
     """
 
     scenario: Scenario
@@ -100,6 +103,7 @@ class WorldConfig:
     wait_agents_s: float = 60.0
     cmd_timeout_s: float = 0.5
     lease_ms: int = DEFAULT_LEASE_MS
+    backends: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
@@ -115,6 +119,10 @@ class WorldConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"WorldConfig.{name} must be in [{lo}, {hi}], got {v!r}")
+        team = parse_backends(self.backends, self.robots)
+        if self.mode == "lockstep" and "ros2" in team.kinds:
+            raise ValueError("WorldConfig.mode: a ros2 robot moves in wall-clock time; "
+                             "use mode 'realtime'")
 
 
 @dataclass
@@ -321,6 +329,17 @@ def _lockstep_wait(world: _World, k: int, resend: Callable[[], None],
     return got
 
 
+def _make_team(c: WorldConfig, session: zenoh.Session) -> BackendTeam:
+    """Build the robots' backends; ``ros2`` groups share the world's Zenoh session."""
+    assignment = parse_backends(c.backends, c.robots)
+    factory = None
+    if "ros2" in assignment.kinds:
+        from .ros2 import ros2_factory  # zenoh-dependent, imported only when used
+
+        factory = ros2_factory(session, cmd_timeout_s=c.cmd_timeout_s)
+    return BackendTeam(assignment, robot=c.robot, seed=c.seed, ros2_factory=factory)
+
+
 def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
               progress: Callable[[int, int], None] | None = None) -> WorldResult | None:
     """Run the world until the end of the scenario (or until ``stop`` is set).
@@ -348,9 +367,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
     c = config
     n, K = c.robots, round(c.duration / c.dt)
     T = K + 1
-    q = initial_poses(c.scenario, n, seed=c.seed, robot=c.robot)
+    q0 = initial_poses(c.scenario, n, seed=c.seed, robot=c.robot)
     phi = slot_angles(n)
-    wheels = np.zeros((n, 2))
     log = _empty_log(T, n, c.dt)
     stats = {"deadline_misses": 0, "missing_commands": 0, "resends": 0, "late_commands": 0,
              "stale_commands": 0}
@@ -358,6 +376,10 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
     jitter_s: list[float] = []
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
         world = _World(c, session)
+        team = _make_team(c, session)
+        team.reset(q0)
+        if not team.all_ideal:
+            log.q_reported, log.wheels_applied = np.empty((T, n, 3)), np.empty((T, n, 2))
         token = session.liveliness().declare_token(keys.alive_key(c.team, "world", 0))
         try:
             world.wait_ready(stop)
@@ -366,8 +388,10 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
             next_step = wall0
             for k in range(T):
                 if stop.is_set():
+                    team.stop()
                     return None
                 t = k * c.dt
+                q, q_rep, wheels = team.true_pose(), team.pose(), team.wheels()
                 if c.mode == "realtime":
                     _take_commands(world, latest, until=next_step)
                     jitter_s.append(time.monotonic() - next_step)
@@ -375,7 +399,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 t0 = time.monotonic()
                 D = pairwise_distances(q[:, :2])
                 obstacle, _ = closest_robot(q[:, :2], sensor_range=c.sensor_range, distances=D)
-                world.publish(k, t, q, wheels, phi, obstacle)
+                obstacle = sensed_in_belief(obstacle, q, q_rep)
+                world.publish(k, t, q_rep, wheels, phi, obstacle)
                 world.tick(k, t)
                 assert world.schedule is not None
                 st = slots(shape_state(world.schedule, t), phi, scale_floor=c.params.scale_floor)
@@ -384,7 +409,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 diags: list[schema.CmdDiag | None] = [None] * n
                 if c.mode == "lockstep":
                     got = _lockstep_wait(
-                        world, k, functools.partial(world.publish, k, t, q, wheels, phi, obstacle),
+                        world, k, functools.partial(world.publish, k, t, q_rep, wheels, phi,
+                                                    obstacle),
                         stats, stop)
                     stats["missing_commands"] += n - len(got)
                     for i, cmd in got.items():
@@ -400,8 +426,9 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 tick_s.append(time.monotonic() - t0)
                 _record(log, k, q, cmd_arr, diags, q_d_world, 2.0 * c.robot.radius, D)
                 if k < K:
-                    q = integrate_unicycle(q, cmd_arr, dt=c.dt, half_axle=c.robot.half_axle)
-                    wheels = cmd_arr
+                    team.apply(cmd_arr, dt=c.dt)
+                if log.q_reported is not None and log.wheels_applied is not None:
+                    log.q_reported[k], log.wheels_applied[k] = q_rep, team.applied()
                 if progress is not None:
                     progress(k + 1, T)
             wall = time.monotonic() - wall0
@@ -410,6 +437,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 key, payload, _ = world.inbox.get_nowait()
                 world.handle(key, payload)
         finally:
+            team.stop()
+            team.close()
             token.undeclare()
             world.alive.close()
     out: dict[str, Any] = {
@@ -420,6 +449,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         "world_drops": dict(world.drops.counts),
         "agent_drops": {str(i): v for i, v in sorted(world.agent_drops.items())},
         "agent_health": {str(i): v for i, v in sorted(world.agent_health.items())},
+        "backend_health": team.health(),
     }
     if jitter_s:
         out["jitter_ms"] = _ms_stats(jitter_s)

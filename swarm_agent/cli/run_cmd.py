@@ -29,7 +29,8 @@ def register(app: typer.Typer) -> None:
     def run(
         scenario: Annotated[str, typer.Argument(help=f"Preset: {', '.join(SCENARIOS)}.")],
         robots: Annotated[int | None, typer.Option(help="Team size [default: preset's].")] = None,
-        mode: Annotated[str, typer.Option(help="lockstep or realtime.")] = "lockstep",
+        mode: Annotated[str, typer.Option(
+            help="lockstep, realtime or auto (lockstep unless a ros2 robot is in).")] = "auto",
         duration: Annotated[
             float | None, typer.Option(help="Run length, s [default: preset's].")] = None,
         dt: Annotated[float, typer.Option(help="World step, s.")] = 0.05,
@@ -52,23 +53,30 @@ def register(app: typer.Typer) -> None:
             help="Agents' loop rate in realtime mode, Hz.")] = 10.0,
         logs: Annotated[Path | None, typer.Option(
             help="Keep every process's output in this directory.")] = None,
+        backend: Annotated[list[str] | None, typer.Option(
+            help="Robots' backend, repeatable: KIND or IDS=KIND[:opt=value,...] (ideal, "
+                 "pioneer, ros2); E1-E8 put their hardware robots on pioneer by default.")] = None,
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
+        from world_sim.cli import resolve_mode
 
         from .common import fail
 
         console = Console()
         try:
-            if mode not in MODES:
-                raise _BadInputError(f"--mode must be one of {', '.join(MODES)}; got {mode!r}")
+            if mode not in (*MODES, "auto"):
+                raise _BadInputError(f"--mode must be one of {', '.join(MODES)}, auto; "
+                                     f"got {mode!r}")
             sim = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                           gains=gains, composition=composition, heading=heading, out=out,
-                          quiet=quiet, figures=not no_figures, rulebase=rulebase)
+                          quiet=quiet, figures=not no_figures, rulebase=rulebase,
+                          backends=backend)
+            mode = resolve_mode(mode, sim.backends, sim.robots)
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,
-                            agent_rate_hz=agent_rate)
+                            agent_rate_hz=agent_rate, backends=sim.backends)
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
