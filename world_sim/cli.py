@@ -36,7 +36,7 @@ def _config(opts: dict[str, Any]) -> WorldConfig:
         if not rate > 0.0:
             raise ValueError(f"--rate must be positive, got {rate}")
         dt = 1.0 / rate
-    kw = {k: opts[k] for k in ("mode", "seed", "team", "connect", "sensor_range", "deadline_s",
+    kw: dict[str, Any] = {k: opts[k] for k in ("mode", "seed", "team", "connect", "sensor_range", "deadline_s",
                                "wait_agents_s", "cmd_timeout_s", "lease_ms") if k in opts}
     specs = opts.get("backends", [])
     if isinstance(specs, str) or not all(isinstance(x, str) for x in specs):

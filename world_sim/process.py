@@ -383,6 +383,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         token = session.liveliness().declare_token(keys.alive_key(c.team, "world", 0))
         try:
             world.wait_ready(stop)
+            team.wait_ready(c.wait_agents_s, stop)
+            team.reset(q0)
             latest: dict[int, tuple[schema.CmdMsg, float]] = {}
             wall0 = time.monotonic()
             next_step = wall0

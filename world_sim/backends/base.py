@@ -20,6 +20,7 @@ The module is pure numpy: no zenoh, no I/O.
 from __future__ import annotations
 
 import math
+import threading
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
@@ -120,12 +121,21 @@ class Backend(ABC):
         return {"kind": self.kind, "ids": list(self.ids), "stopped": self.stopped,
                 "rejected_commands": self.rejected_commands}
 
+    def ready(self) -> bool:
+        """True once the robots report (emulators: at once)."""
+        return True
+
+    def wait_ready(self, timeout: float, stop: threading.Event | None = None) -> None:
+        """Wait (bounded) until :meth:`ready`; emulators are ready at once."""
+        del timeout, stop
+
     def stop(self) -> None:
         """Command zero wheel speeds now; later :meth:`apply` calls are stops too."""
         self.stopped = True
 
-    def close(self) -> None:  # noqa: B027 (optional hook, nothing to release by default)
-        """Release resources (sessions, threads)."""
+    def close(self) -> None:
+        """Release resources (sessions, threads); nothing to release by default."""
+        return
 
     def _safe(self, wheels: Array) -> Array:
         """Validate a command: finite, within the saturation, zero once stopped."""

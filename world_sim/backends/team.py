@@ -11,6 +11,7 @@ Later specs win. Examples: ``ideal``, ``0-2=pioneer``, ``0-2=pioneer:tracker_per
 from __future__ import annotations
 
 import re
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -215,6 +216,11 @@ class BackendTeam:
     def health(self) -> list[dict[str, Any]]:
         """One report per backend group."""
         return [b.health() for b in self.backends]
+
+    def wait_ready(self, timeout: float, stop: threading.Event | None = None) -> None:
+        """Wait (bounded) until every backend reports; raises TimeoutError otherwise."""
+        for b in self.backends:
+            b.wait_ready(timeout, stop)
 
     def stop(self) -> None:
         """Stop every robot (zero wheel speeds)."""
