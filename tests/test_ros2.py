@@ -1,0 +1,197 @@
+"""ROS 2 robots over Zenoh: the wire format against rosbags, the deadman, a mixed team.
+
+The wire tests check our CDR codec and type hashes against ``rosbags`` (an independent
+implementation). The zenoh tests use a real router on loopback and real processes (the fake
+ROS 2 robot decodes with ``rosbags``); every process is torn down in a ``finally``.
+"""
+
+import json
+import math
+import struct
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from rosbags.typesys import Stores, get_typestore
+
+from swarm_agent.bus.session import embedded_router, open_client
+from swarm_agent.core import RobotParams, twist_to_wheels, wheels_to_twist
+from swarm_agent.launcher import ProcessGroup
+from world_sim.ros2 import Ros2Backend, wire
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+ROBOT = RobotParams()
+
+
+@pytest.mark.parametrize("name", sorted(wire.TYPES))
+def test_type_hashes_match_rosbags_rihs01(name):
+    assert wire.TYPES[name].rihs01 == TS.hash_rihs01(name)
+
+
+def test_twist_and_odometry_cdr_match_rosbags_byte_for_byte():
+    b = wire.encode_twist(0.7, -0.25)
+    m = TS.deserialize_cdr(b, "geometry_msgs/msg/Twist")
+    assert (m.linear.x, m.angular.z, m.linear.y, m.angular.x) == (0.7, -0.25, 0.0, 0.0)
+    assert bytes(TS.serialize_cdr(m, "geometry_msgs/msg/Twist")) == b
+    assert len(b) == 4 + 48 and b[:4] == b"\x00\x01\x00\x00"
+    o = wire.Odometry(12, 345, "odom", "base_link", (1.5, -2.0, 0.0), (0.0, 0.0, 0.6, 0.8),
+                      (0.3, 0.0, 0.0), (0.0, 0.0, -0.1))
+    enc = wire.encode_odometry(o)
+    m = TS.deserialize_cdr(enc, "nav_msgs/msg/Odometry")
+    assert m.header.frame_id == "odom" and m.child_frame_id == "base_link"
+    assert (m.pose.pose.position.x, m.pose.pose.orientation.z) == (1.5, 0.6)
+    assert bytes(TS.serialize_cdr(m, "nav_msgs/msg/Odometry")) == enc
+    assert wire.decode_odometry(enc) == o
+
+
+def test_bad_payloads_are_rejected_with_a_clear_error():
+    good = wire.encode_twist(0.1, 0.2)
+    for bad, what in ((good[:20], "truncated"), (b"\x01\x00" + good[2:], "header"),
+                      (wire.encode_twist(math.nan, 0.0), "non-finite"), (b"", "header")):
+        with pytest.raises(wire.WireError, match=what):
+            wire.decode_twist(bad)
+    with pytest.raises(wire.WireError, match="33"):
+        wire.decode_attachment(b"\x00" * 32)
+    with pytest.raises(wire.WireError, match="zero"):
+        wire.yaw_from_quaternion(0.0, 0.0, 0.0, 0.0)
+
+
+def test_keys_and_attachment_follow_rmw_zenoh():
+    k = wire.topic_key("/robot0/cmd_vel", "geometry_msgs/msg/Twist", domain=3)
+    assert k == ("3/robot0/cmd_vel/geometry_msgs::msg::dds_::Twist_/"
+                 "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a")
+    assert wire.topic_key("/robot0/odom/", "nav_msgs/msg/Odometry", fmt="bridge") == "robot0/odom"
+    with pytest.raises(ValueError, match="topic"):
+        wire.topic_key("/a/*/b", "geometry_msgs/msg/Twist")
+    a = wire.Attachment(7, 1_700_000_000_123_456_789, bytes(range(16)))
+    raw = wire.encode_attachment(a)
+    assert len(raw) == 33 and raw[16] == 16
+    assert struct.unpack_from("<qq", raw) == (7, 1_700_000_000_123_456_789)
+    assert wire.decode_attachment(raw) == a
+
+
+def test_twist_conversion_keeps_the_papers_sign_convention():
+    # eq. (1): theta_dot = (v_L - v_R) / (2 l); left faster turns counter-clockwise here,
+    # which is ROS's positive angular.z (REP 103).
+    v, w = wheels_to_twist(np.array(0.6), np.array(0.4), half_axle=ROBOT.half_axle)
+    assert float(v) == pytest.approx(0.5) and float(w) == pytest.approx(0.2 / (2 * ROBOT.half_axle))
+    left, right = twist_to_wheels(v, w, half_axle=ROBOT.half_axle)
+    assert (float(left), float(right)) == pytest.approx((0.6, 0.4))
+    assert wire.yaw_from_quaternion(0.0, 0.0, math.sin(0.4), math.cos(0.4)) == pytest.approx(0.8)
+
+
+# --------------------------------------------------------------------------- over zenoh
+
+@pytest.fixture
+def router():
+    with embedded_router() as r:
+        yield r
+
+
+@pytest.mark.zenoh
+def test_deadman_and_stop_send_a_zero_twist(router):
+    seen: list[tuple[float, float, float, int]] = []
+    got = threading.Condition()
+
+    def on_cmd(sample):
+        m = TS.deserialize_cdr(sample.payload.to_bytes(), "geometry_msgs/msg/Twist")
+        seq = struct.unpack_from("<q", sample.attachment.to_bytes())[0]
+        with got:
+            seen.append((time.monotonic(), m.linear.x, m.angular.z, seq))
+            got.notify_all()
+
+    def wait_for(pred, timeout=10.0):
+        with got:
+            assert got.wait_for(lambda: pred(seen), timeout=timeout), seen[-5:]
+
+    with open_client(router.endpoint) as session:
+        key = wire.topic_key("/robot4/cmd_vel", "geometry_msgs/msg/Twist")
+        sub = router.session.declare_subscriber(key, on_cmd)
+        b = Ros2Backend((4,), wheel_max_speed=2.2, half_axle=ROBOT.half_axle, session=session,
+                        options={"max_speed": "0.5"}, deadman_s=0.3)
+        try:
+            b.reset(np.zeros((1, 3)))
+            b.apply(np.array([[2.0, 1.0]]), dt=0.05)  # beyond max_speed: clipped to 0.5
+            wait_for(lambda s: any(x > 0 for _, x, _, _ in s))
+            first = next(r for r in seen if r[1] > 0)
+            assert first[1] == pytest.approx(0.5) and first[2] == pytest.approx(0.0)
+            sent = time.monotonic()
+            wait_for(lambda s: s[-1][0] > sent and s[-1][1] == 0.0 and s[-1][2] == 0.0)
+            zero_at = next(t for t, x, _, _ in seen if t > sent and x == 0.0)
+            assert zero_at - sent >= 0.3 - 0.05  # the deadman waits deadman_s, no less
+            assert b.deadman_stops >= 1
+            b.apply(np.array([[np.nan, 0.1]]), dt=0.05)  # non-finite: a stop, counted
+            assert b.rejected_commands == 1
+            n = len(seen)
+            b.stop()
+            wait_for(lambda s: len(s) > n)
+            assert all(x == 0.0 and w == 0.0 for _, x, w, _ in seen[n:])
+            b.apply(np.array([[0.4, 0.4]]), dt=0.05)  # after stop(): still zero
+            wait_for(lambda s: len(s) > n + 1)
+            assert all(x == 0.0 for _, x, _, _ in seen[n:])
+            seqs = [s for *_, s in seen]
+            assert seqs == sorted(seqs) and seqs[0] == 1
+        finally:
+            b.close()
+            sub.undeclare()
+
+
+def fake_robot(group, router, name, namespace, log):
+    return group.start(name, [sys.executable, "-m", "world_sim.ros2.fake_robot", "--connect",
+                              router.endpoint, "--namespace", namespace, "--log", str(log)])
+
+
+def check_commands(log, *, limit=2.2):
+    """Every command the fake robot decoded (with rosbags) is finite and within the limit."""
+    recs = [json.loads(line) for line in log.read_text().splitlines()]
+    assert recs and not [r for r in recs if "error" in r]
+    seqs = [r["attachment"]["seq"] for r in recs]
+    assert seqs == sorted(seqs)
+    for r in recs:
+        v, w = r["twist"][0], r["twist"][5]
+        left, right = twist_to_wheels(np.array(v), np.array(w), half_axle=ROBOT.half_axle)
+        assert max(abs(float(left)), abs(float(right))) <= limit + 1e-9
+    return recs
+
+
+@pytest.mark.zenoh
+def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
+    from test_distributed import STARTUP_S, Team
+    from world_sim.rundir import read_run_dir
+
+    from swarm_agent.bus.session import LivelinessWatch
+
+    group = ProcessGroup(tmp_path)
+    team = None
+    try:
+        with LivelinessWatch(router.session, "swarm/**") as watch:
+            log = tmp_path / "robot0.jsonl"
+            fake_robot(group, router, "fake0", "/robot0", log)
+            team = Team(router, tmp_path, team="mix", scenario="E6", robots=3, mode="realtime")
+            team.start(watch)
+            out = tmp_path / "run"
+            argv = [sys.executable, "-m", "world_sim.cli", "--scenario", "E6", "--robots", "3",
+                    "--duration", "15", "--out", str(out), "--no-figures", "--backend",
+                    "0=ros2", "--wait-s", str(STARTUP_S), *team.common]
+            world = team.group.start("world", argv)
+            assert world.wait(timeout=240) == 0, team.group.tail("world")
+        summary, logs = read_run_dir(out)
+        d = summary["distributed"]
+        assert d["mode"] == "realtime"
+        health = d["backend_health"]
+        ros = next(h for h in health if h["kind"] == "ros2")
+        assert ros["poses_received"][0] > 100 and not ros["rejected_messages"]
+        # Robot 0 is scored on what it reported; it stays on its moving slot.
+        err = [math.hypot(logs[0]["x"][k] - logs[0]["x_d"][k], logs[0]["y"][k] - logs[0]["y_d"][k])
+               for k in range(len(logs[0]["t"]))]
+        assert max(err[len(err) // 2:]) < 0.05
+        moved = math.hypot(logs[0]["x"][-1] - logs[0]["x"][0], logs[0]["y"][-1] - logs[0]["y"][0])
+        assert moved > 0.02  # the slot moved and the real robot followed
+        recs = check_commands(log)
+        assert recs[-1]["twist"] == [0.0] * 6  # the run ended with a stop
+    finally:
+        if team is not None:
+            team.group.stop()
+        group.stop()
