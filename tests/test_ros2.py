@@ -195,3 +195,46 @@ def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
         if team is not None:
             team.group.stop()
         group.stop()
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_21_robots_with_two_fake_ros2_robots_converge(router, tmp_path):
+    """2 fake ROS 2 robots among 19 simulated ones (E2's ellipse), real time, 21 agents."""
+    from test_distributed import STARTUP_S, Team
+    from world_sim.rundir import read_run_dir
+
+    from swarm_agent.bus.session import LivelinessWatch
+
+    group = ProcessGroup(tmp_path)
+    team = None
+    try:
+        with LivelinessWatch(router.session, "swarm/**") as watch:
+            logs_in = [tmp_path / f"robot{i}.jsonl" for i in (0, 1)]
+            for i, log in enumerate(logs_in):
+                fake_robot(group, router, f"fake{i}", f"/robot{i}", log)
+            team = Team(router, tmp_path, team="mix21", scenario="E2", robots=21, mode="realtime")
+            team.start(watch)
+            out = tmp_path / "run"
+            argv = [sys.executable, "-m", "world_sim.cli", "--scenario", "E2", "--robots", "21",
+                    "--duration", "40", "--out", str(out), "--no-figures", "--backend",
+                    "0-1=ros2", "--wait-s", str(STARTUP_S), *team.common]
+            world = team.group.start("world", argv)
+            assert world.wait(timeout=600) == 0, team.group.tail("world")
+        summary, logs = read_run_dir(out)
+        assert summary["hardware_robots"] == [0, 1]
+        assert summary["collisions"] == 0
+        # Converges: every robot ends near its moving slot (E2 starts on the slots and the
+        # ellipse turns from horizontal to vertical); the real robots as well as the rest.
+        assert summary["table1_hardware"]["abs_error_mm"] < 100.0
+        assert summary["table1_simulated"]["abs_error_mm"] < 100.0
+        for g in logs[:2]:
+            assert math.hypot(g["x"][-1] - g["x"][0], g["y"][-1] - g["y"][0]) > 0.1
+        for log in logs_in:
+            recs = check_commands(log)
+            assert recs[-1]["twist"] == [0.0] * 6
+            assert len(recs) > 400  # 40 s of 20 Hz commands, most of them delivered
+    finally:
+        if team is not None:
+            team.group.stop()
+        group.stop()
