@@ -82,7 +82,7 @@ def test_odometry_drift_is_seeded_and_bounded_by_mobilesim_error():
     assert not np.array_equal(a.pose(), other.pose())
     err = np.hypot(*(a.pose()[0, :2] - a.true_pose()[0, :2]))
     travelled = 0.45 * 20.0
-    assert 0.0 < err
+    assert err > 0.0
     # |e| <= 0.015 per unit (drift + noise) in distance and heading: a loose bound on the arc
     assert err <= 0.015 * travelled * 3
     exact = drive(1, odom_drift=0.0, odom_noise=0.0)
@@ -171,7 +171,40 @@ def test_pioneer_robots_report_odometry_and_keep_the_truth_in_the_log():
     log = simulate(sc, robots=3, duration=10.0, dt=DT, seed=0,
                    params=ControllerParams(gains="fixed"), robot=ROBOT, rulebase=None,
                    backends=team)
-    assert log.q_reported is not None and log.wheels_applied is not None
+    assert log.q_reported is not None
+    assert log.wheels_applied is not None
     assert not np.array_equal(log.q_reported[-1, 0], log.q[-1, 0])  # robot 0 drifts
     assert np.array_equal(log.q_reported[:, 1:], log.q[:, 1:])  # ideal robots do not
     assert np.abs(log.wheels_applied).max() <= ROBOT.wheel_max_speed
+
+
+@pytest.mark.parametrize("module", ["world_sim.backends", "world_sim.engine"])
+def test_pure_backends_do_not_import_zenoh(module):
+    import subprocess
+    import sys
+
+    code = f"import sys\nimport {module}\nprint('zenoh' in sys.modules, 'numpy' in sys.modules)\n"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=False)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["False", "True"]
+
+
+def test_world_sim_config_takes_backends_and_picks_the_mode(tmp_path):
+    import json
+
+    from swarm_agent.config_io import load_config_file
+    from world_sim.cli import _config
+
+    cfg = tmp_path / "world.json"
+    cfg.write_text(json.dumps({"scenario": "E6", "backends": ["ideal", "0-2=pioneer"]}))
+    w = _config(load_config_file(cfg))
+    assert w.backends == ("ideal", "0-2=pioneer")
+    assert w.mode == "lockstep"
+    assert _config({"scenario": "E6", "backends": ["0=ros2"]}).mode == "realtime"
+    with pytest.raises(ValueError, match="realtime"):
+        _config({"scenario": "E6", "backends": ["0=ros2"], "mode": "lockstep"})
+    with pytest.raises(ValueError, match="list of backend specs"):
+        _config({"scenario": "E6", "backends": "0=pioneer"})
+    with pytest.raises(ValueError, match="unknown backend"):
+        _config({"scenario": "E6", "backends": ["0=hover"]})

@@ -30,7 +30,7 @@ def _sim(tmp_path, name, *extra):
 
 
 def test_e_presets_put_their_hardware_robots_on_the_emulator(tmp_path):
-    out, s = _sim(tmp_path, "E6", "--duration", "4")
+    _out, s = _sim(tmp_path, "E6", "--duration", "4")
     assert s["backends"]["groups"] == [{"kind": "pioneer", "robots": [0, 1, 2], "options": {}}]
     assert s["hardware_robots"] == [0, 1, 2]
     assert set(s["table1_hardware_odometry"]) == set(TABLE1_KEYS)
@@ -41,7 +41,8 @@ def test_e_presets_put_their_hardware_robots_on_the_emulator(tmp_path):
 def test_report_splits_real_robots_from_simulated_ones(tmp_path):
     out, s = _sim(tmp_path, "E2", "--robots", "6", "--duration", "3", "--gains", "fixed",
                   "--backend", "0-2=pioneer:tracker_period=0.1")
-    assert s["hardware_robots"] == [0, 1, 2] and s["simulated_robots"] == [3, 4, 5]
+    assert s["hardware_robots"] == [0, 1, 2]
+    assert s["simulated_robots"] == [3, 4, 5]
     assert s["backends"]["groups"][0]["options"] == {"tracker_period": "0.1"}
     done = _swarm("report", out, "--markdown")
     assert done.returncode == 0, done.stderr
@@ -62,7 +63,8 @@ def test_bad_backend_is_one_clear_line(tmp_path, args, what):
     done = _swarm("sim", "E6", "--duration", "1", "--quiet", "--no-figures",
                   "--out", tmp_path / "bad", *args)
     assert done.returncode == 2
-    assert what in done.stderr and "Traceback" not in done.stderr
+    assert what in done.stderr
+    assert "Traceback" not in done.stderr
 
 
 def _accept(s):

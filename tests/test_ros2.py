@@ -35,12 +35,14 @@ def test_twist_and_odometry_cdr_match_rosbags_byte_for_byte():
     m = TS.deserialize_cdr(b, "geometry_msgs/msg/Twist")
     assert (m.linear.x, m.angular.z, m.linear.y, m.angular.x) == (0.7, -0.25, 0.0, 0.0)
     assert bytes(TS.serialize_cdr(m, "geometry_msgs/msg/Twist")) == b
-    assert len(b) == 4 + 48 and b[:4] == b"\x00\x01\x00\x00"
+    assert len(b) == 4 + 48
+    assert b[:4] == b"\x00\x01\x00\x00"
     o = wire.Odometry(12, 345, "odom", "base_link", (1.5, -2.0, 0.0), (0.0, 0.0, 0.6, 0.8),
                       (0.3, 0.0, 0.0), (0.0, 0.0, -0.1))
     enc = wire.encode_odometry(o)
     m = TS.deserialize_cdr(enc, "nav_msgs/msg/Odometry")
-    assert m.header.frame_id == "odom" and m.child_frame_id == "base_link"
+    assert m.header.frame_id == "odom"
+    assert m.child_frame_id == "base_link"
     assert (m.pose.pose.position.x, m.pose.pose.orientation.z) == (1.5, 0.6)
     assert bytes(TS.serialize_cdr(m, "nav_msgs/msg/Odometry")) == enc
     assert wire.decode_odometry(enc) == o
@@ -67,7 +69,8 @@ def test_keys_and_attachment_follow_rmw_zenoh():
         wire.topic_key("/a/*/b", "geometry_msgs/msg/Twist")
     a = wire.Attachment(7, 1_700_000_000_123_456_789, bytes(range(16)))
     raw = wire.encode_attachment(a)
-    assert len(raw) == 33 and raw[16] == 16
+    assert len(raw) == 33
+    assert raw[16] == 16
     assert struct.unpack_from("<qq", raw) == (7, 1_700_000_000_123_456_789)
     assert wire.decode_attachment(raw) == a
 
@@ -76,7 +79,8 @@ def test_twist_conversion_keeps_the_papers_sign_convention():
     # eq. (1): theta_dot = (v_L - v_R) / (2 l); left faster turns counter-clockwise here,
     # which is ROS's positive angular.z (REP 103).
     v, w = wheels_to_twist(np.array(0.6), np.array(0.4), half_axle=ROBOT.half_axle)
-    assert float(v) == pytest.approx(0.5) and float(w) == pytest.approx(0.2 / (2 * ROBOT.half_axle))
+    assert float(v) == pytest.approx(0.5)
+    assert float(w) == pytest.approx(0.2 / (2 * ROBOT.half_axle))
     left, right = twist_to_wheels(v, w, half_axle=ROBOT.half_axle)
     assert (float(left), float(right)) == pytest.approx((0.6, 0.4))
     assert wire.yaw_from_quaternion(0.0, 0.0, math.sin(0.4), math.cos(0.4)) == pytest.approx(0.8)
@@ -116,7 +120,8 @@ def test_deadman_and_stop_send_a_zero_twist(router):
             b.apply(np.array([[2.0, 1.0]]), dt=0.05)  # beyond max_speed: clipped to 0.5
             wait_for(lambda s: any(x > 0 for _, x, _, _ in s))
             first = next(r for r in seen if r[1] > 0)
-            assert first[1] == pytest.approx(0.5) and first[2] == pytest.approx(0.0)
+            assert first[1] == pytest.approx(0.5)
+            assert first[2] == pytest.approx(0.0)
             sent = time.monotonic()
             wait_for(lambda s: s[-1][0] > sent and s[-1][1] == 0.0 and s[-1][2] == 0.0)
             zero_at = next(t for t, x, _, _ in seen if t > sent and x == 0.0)
@@ -132,7 +137,8 @@ def test_deadman_and_stop_send_a_zero_twist(router):
             wait_for(lambda s: len(s) > n + 1)
             assert all(x == 0.0 for _, x, _, _ in seen[n:])
             seqs = [s for *_, s in seen]
-            assert seqs == sorted(seqs) and seqs[0] == 1
+            assert seqs == sorted(seqs)
+            assert seqs[0] == 1
         finally:
             b.close()
             sub.undeclare()
@@ -146,7 +152,8 @@ def fake_robot(group, router, name, namespace, log):
 def check_commands(log, *, limit=2.2):
     """Every command the fake robot decoded (with rosbags) is finite and within the limit."""
     recs = [json.loads(line) for line in log.read_text().splitlines()]
-    assert recs and not [r for r in recs if "error" in r]
+    assert recs
+    assert not [r for r in recs if "error" in r]
     seqs = [r["attachment"]["seq"] for r in recs]
     assert seqs == sorted(seqs)
     for r in recs:
@@ -159,9 +166,9 @@ def check_commands(log, *, limit=2.2):
 @pytest.mark.zenoh
 def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
     from test_distributed import STARTUP_S, Team
-    from world_sim.rundir import read_run_dir
 
     from swarm_agent.bus.session import LivelinessWatch
+    from world_sim.rundir import read_run_dir
 
     group = ProcessGroup(tmp_path)
     team = None
@@ -182,7 +189,8 @@ def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
         assert d["mode"] == "realtime"
         health = d["backend_health"]
         ros = next(h for h in health if h["kind"] == "ros2")
-        assert ros["poses_received"][0] > 100 and not ros["rejected_messages"]
+        assert ros["poses_received"][0] > 100
+        assert not ros["rejected_messages"]
         # Robot 0 is scored on what it reported; it stays on its moving slot.
         err = [math.hypot(logs[0]["x"][k] - logs[0]["x_d"][k], logs[0]["y"][k] - logs[0]["y_d"][k])
                for k in range(len(logs[0]["t"]))]
@@ -202,9 +210,9 @@ def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
 def test_21_robots_with_two_fake_ros2_robots_converge(router, tmp_path):
     """2 fake ROS 2 robots among 19 simulated ones (E2's ellipse), real time, 21 agents."""
     from test_distributed import STARTUP_S, Team
-    from world_sim.rundir import read_run_dir
 
     from swarm_agent.bus.session import LivelinessWatch
+    from world_sim.rundir import read_run_dir
 
     group = ProcessGroup(tmp_path)
     team = None
@@ -238,3 +246,74 @@ def test_21_robots_with_two_fake_ros2_robots_converge(router, tmp_path):
         if team is not None:
             team.group.stop()
         group.stop()
+
+
+def _odometry_bytes(x, y, yaw):
+    T = TS.types
+    msg = T["nav_msgs/msg/Odometry"](
+        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=2),
+                                        frame_id="odom"),
+        child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                                              w=math.cos(yaw / 2))),
+            covariance=np.zeros(36)),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0.2, y=0.0, z=0.0),
+                                               angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)),
+            covariance=np.zeros(36)))
+    return bytes(TS.serialize_cdr(msg, "nav_msgs/msg/Odometry"))
+
+
+@pytest.mark.zenoh
+def test_pose_sources_frames_and_formats(router):
+    T = TS.types
+    att = wire.encode_attachment(wire.Attachment(1, 0, bytes(16)))
+    with open_client(router.endpoint) as session:
+        odo = Ros2Backend((0,), wheel_max_speed=2.2, half_axle=ROBOT.half_axle, session=session)
+        bridge = Ros2Backend((1,), wheel_max_speed=2.2, half_axle=ROBOT.half_axle, session=session,
+                             options={"format": "bridge"})
+        mocap = Ros2Backend((2,), wheel_max_speed=2.2, half_axle=ROBOT.half_axle, session=session,
+                            options={"pose": "pose", "pose_topic": "mocap", "frame": "world"})
+        try:
+            start = np.array([[2.0, 1.0, math.pi / 2]])
+            for b in (odo, bridge, mocap):
+                b.reset(start)
+            pub = router.session.declare_publisher(odo.keys[0][1])
+            pub.put(_odometry_bytes(5.0, 5.0, 0.0))  # no attachment: rejected by rmw_zenoh form
+            pub.put(_odometry_bytes(5.0, 5.0, 0.0), attachment=att)
+            pub.put(_odometry_bytes(6.0, 5.0, 0.0), attachment=att)  # 1 m ahead in its frame
+            router.session.put(bridge.keys[0][1], _odometry_bytes(0.5, 0.0, 0.0))
+            assert bridge.keys[0][1] == "robot1/odom"
+            ps = T["geometry_msgs/msg/PoseStamped"](
+                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
+                                                frame_id="world"),
+                pose=T["geometry_msgs/msg/Pose"](
+                    position=T["geometry_msgs/msg/Point"](x=-1.0, y=3.0, z=0.0),
+                    orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=1.0, w=0.0)))
+            router.session.put(mocap.keys[0][1], bytes(TS.serialize_cdr(ps, "geometry_msgs/msg/PoseStamped")),
+                               attachment=att)
+            for b, n in ((odo, 2), (bridge, 1), (mocap, 1)):
+                deadline = time.monotonic() + 10.0
+                while sum(r.received for r in b._robots) < n:
+                    assert time.monotonic() < deadline, b.health()
+                    time.sleep(0.01)
+            assert odo.drops.counts == {"ros2-pose": 1}
+            # frame=odom: the reading at reset() is the start pose, later ones move relative
+            # to it (1 m ahead of a robot heading +y is +y in the team's frame).
+            odo.reset(start)
+            assert odo.pose()[0] == pytest.approx(start[0])
+            pub.put(_odometry_bytes(7.0, 5.0, 0.0), attachment=att)
+            deadline = time.monotonic() + 10.0
+            while odo._robots[0].received < 3:
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            assert odo.pose()[0] == pytest.approx([2.0, 2.0, math.pi / 2])
+            assert bridge.pose()[0] == pytest.approx(start[0])
+            assert bridge.wheels()[0] == pytest.approx([0.2, 0.2])
+            assert mocap.pose()[0] == pytest.approx([-1.0, 3.0, -math.pi], abs=1e-9)
+        finally:
+            for b in (odo, bridge, mocap):
+                b.close()

@@ -109,7 +109,7 @@ class _Robot:
         except wire.WireError as exc:
             self.drops.reject("ros2-pose", exc)
             return
-        pose = np.array([pos[0], pos[1], yaw])
+        pose = np.array([pos[0], pos[1], float(wrap_angle(yaw))])
         with self.lock:
             self.reading = (pose, np.array([lin[0], ang[2]]))
             self.received += 1
@@ -193,9 +193,16 @@ class Ros2Backend(Backend):
             time.sleep(0.02)
 
     def reset(self, q0: Array) -> None:
-        """Record the robots' start poses in the team's frame (anchors of ``frame=odom``)."""
+        """Record the robots' start poses in the team's frame.
+
+        With ``frame=odom`` the robot is taken to stand at ``q0`` now: its latest odometry
+        reading (or the first one to come) becomes the anchor of its odometry frame.
+        """
         self._start = np.array(q0, dtype=float).reshape(self.size, 3)
-        self._origin = [None] * self.size
+        self._origin = []
+        for r in self._robots:
+            with r.lock:
+                self._origin.append(None if r.reading is None else r.reading[0].copy())
 
     def _send(self, wheels: Array) -> None:
         v, omega = wheels_to_twist(wheels[:, 0], wheels[:, 1], half_axle=self.half_axle)
