@@ -36,6 +36,10 @@ def test_e_presets_put_their_hardware_robots_on_the_emulator(tmp_path):
     assert set(s["table1_hardware_odometry"]) == set(TABLE1_KEYS)
     assert "table1_simulated" not in s  # E5-E8: the 3 hardware robots alone
     assert s["max_applied_wheel_speed_mm_s"] <= WHEEL_MAX_MM_S
+    (health,) = s["backend_health"]
+    assert health["kind"] == "pioneer"
+    assert len(health["odometry_error_m"]) == 3
+    assert health["rejected_commands"] == 0
 
 
 def test_report_splits_real_robots_from_simulated_ones(tmp_path):

@@ -230,7 +230,9 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
         summary = summarize(log, scenario=c.scenario, robots=c.robots, duration=c.duration,
                             dt=c.dt, seed=c.seed, params=c.params, robot=robot,
                             code_version=code_version(),
-                            extra={"rulebase": c.rulebase_source}, backends=assignment)
+                            extra={"rulebase": c.rulebase_source,
+                                   "backend_health": team.health()},
+                            backends=assignment)
         write_run_dir(c.out, log, summary, figures=c.figures, gif=c.figures)
     return summary
 
