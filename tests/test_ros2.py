@@ -174,14 +174,14 @@ def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
     team = None
     try:
         with LivelinessWatch(router.session, "swarm/**") as watch:
-            log = tmp_path / "robot0.jsonl"
-            fake_robot(group, router, "fake0", "/robot0", log)
+            log = tmp_path / "robot1.jsonl"
+            fake_robot(group, router, "fake1", "/robot1", log)
             team = Team(router, tmp_path, team="mix", scenario="E6", robots=3, mode="realtime")
             team.start(watch)
             out = tmp_path / "run"
             argv = [sys.executable, "-m", "world_sim.cli", "--scenario", "E6", "--robots", "3",
                     "--duration", "15", "--out", str(out), "--no-figures", "--backend",
-                    "0=ros2", "--wait-s", str(STARTUP_S), *team.common]
+                    "1=ros2", "--wait-s", str(STARTUP_S), *team.common]
             world = team.group.start("world", argv)
             assert world.wait(timeout=240) == 0, team.group.tail("world")
         summary, logs = read_run_dir(out)
@@ -189,16 +189,27 @@ def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
         assert d["mode"] == "realtime"
         health = d["backend_health"]
         ros = next(h for h in health if h["kind"] == "ros2")
+        assert ros["ids"] == [1]
         assert ros["poses_received"][0] > 100
         assert not ros["rejected_messages"]
-        # Robot 0 is scored on what it reported; it stays on its moving slot.
-        err = [math.hypot(logs[0]["x"][k] - logs[0]["x_d"][k], logs[0]["y"][k] - logs[0]["y_d"][k])
-               for k in range(len(logs[0]["t"]))]
+        # Robot 1 is scored on what it reported; it stays on its moving slot.
+        g = logs[1]
+        err = [math.hypot(g["x"][k] - g["x_d"][k], g["y"][k] - g["y_d"][k])
+               for k in range(len(g["t"]))]
         assert max(err[len(err) // 2:]) < 0.05
-        moved = math.hypot(logs[0]["x"][-1] - logs[0]["x"][0], logs[0]["y"][-1] - logs[0]["y"][0])
+        moved = math.hypot(g["x"][-1] - g["x"][0], g["y"][-1] - g["y"][0])
         assert moved > 0.02  # the slot moved and the real robot followed
         recs = check_commands(log)
         assert recs[-1]["twist"] == [0.0] * 6  # the run ended with a stop
+        # Every Twist the robot decoded is one of robot 1's logged wheel commands, converted
+        # with eq. (1): nothing lost in the chain agent -> world-sim -> rmw_zenoh -> rosbags.
+        v_log, w_log = wheels_to_twist(np.asarray(g["vL"]), np.asarray(g["vR"]),
+                                       half_axle=ROBOT.half_axle)
+        moving = [r["twist"] for r in recs if any(r["twist"])]
+        assert len(moving) > 100
+        assert any(abs(t[5]) > 1e-3 for t in moving)  # it turns, so the sign of omega matters
+        for t in moving:
+            assert np.min(np.hypot(v_log - t[0], w_log - t[5])) < 1e-7
     finally:
         if team is not None:
             team.group.stop()
@@ -238,10 +249,16 @@ def test_21_robots_with_two_fake_ros2_robots_converge(router, tmp_path):
         assert summary["table1_simulated"]["abs_error_mm"] < 100.0
         for g in logs[:2]:
             assert math.hypot(g["x"][-1] - g["x"][0], g["y"][-1] - g["y"][0]) > 0.1
-        for log in logs_in:
+        for g, log in zip(logs[:2], logs_in, strict=True):
             recs = check_commands(log)
             assert recs[-1]["twist"] == [0.0] * 6
             assert len(recs) > 400  # 40 s of 20 Hz commands, most of them delivered
+            v_log, w_log = wheels_to_twist(np.asarray(g["vL"]), np.asarray(g["vR"]),
+                                           half_axle=ROBOT.half_axle)
+            for r in recs:
+                if any(r["twist"]):
+                    t = r["twist"]
+                    assert np.min(np.hypot(v_log - t[0], w_log - t[5])) < 1e-7
     finally:
         if team is not None:
             team.group.stop()
