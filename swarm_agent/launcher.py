@@ -71,6 +71,11 @@ class RunConfig:
         Bound on the wait for every process's liveliness token, s.
     backends : tuple of str
         ``--backend`` specs handed to the world-sim (:mod:`world_sim.backends`).
+    router_host : str
+        Address the embedded router listens on (``0.0.0.0`` lets real robots on the
+        network connect; the team's own processes still use loopback).
+    router_port : int or None
+        Its TCP port; a free one by default. Give one when ROS 2 robots must connect.
     """
 
     scenario: Scenario
@@ -88,6 +93,8 @@ class RunConfig:
     agent_rate_hz: float = 10.0
     startup_timeout_s: float = 120.0
     backends: tuple[str, ...] = ()
+    router_host: str = "127.0.0.1"
+    router_port: int | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
@@ -97,6 +104,8 @@ class RunConfig:
             raise ValueError(f"RunConfig.robots must be in [2, 200], got {self.robots}")
         if not 0.0 < self.startup_timeout_s <= 3600.0:
             raise ValueError("RunConfig.startup_timeout_s must be in (0, 3600]")
+        if self.router_port is not None and not 1 <= self.router_port <= 65535:
+            raise ValueError(f"RunConfig.router_port must be in [1, 65535], got {self.router_port}")
 
 
 class ProcessGroup:
@@ -207,10 +216,14 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
     with tempfile.TemporaryDirectory(prefix="swarm-run-") as tmp:
         logs = Path(log_dir) if log_dir is not None else Path(tmp)
         logs.mkdir(parents=True, exist_ok=True)
-        with _sigterm_as_interrupt(), embedded_router() as router:
+        with _sigterm_as_interrupt(), embedded_router(host=c.router_host,
+                                                      port=c.router_port) as router:
+            connect = router.endpoint
+            if c.router_host in ("0.0.0.0", "[::]"):  # listening everywhere: children use loopback
+                connect = "tcp/127.0.0.1:" + router.endpoint.rsplit(":", 1)[1]
             cfg_file = Path(tmp) / "team.json"
             cfg_file.write_text(json.dumps({
-                "team": c.team, "connect": router.endpoint, **params_to_dict(c.params, c.robot),
+                "team": c.team, "connect": connect, **params_to_dict(c.params, c.robot),
             }))
             common = ["--config", str(cfg_file), "--parent-pid", str(os.getpid())]
             total = round(c.duration / c.dt) + 1

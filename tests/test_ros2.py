@@ -11,6 +11,7 @@ import struct
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from world_sim.ros2 import Ros2Backend, wire
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 ROBOT = RobotParams()
+SWARM = str(Path(sys.executable).with_name("swarm"))
 
 
 @pytest.mark.parametrize("name", sorted(wire.TYPES))
@@ -144,9 +146,9 @@ def test_deadman_and_stop_send_a_zero_twist(router):
             sub.undeclare()
 
 
-def fake_robot(group, router, name, namespace, log):
+def fake_robot(group, endpoint, name, namespace, log):
     return group.start(name, [sys.executable, "-m", "world_sim.ros2.fake_robot", "--connect",
-                              router.endpoint, "--namespace", namespace, "--log", str(log)])
+                              endpoint, "--namespace", namespace, "--log", str(log)])
 
 
 def check_commands(log, *, limit=2.2):
@@ -164,32 +166,28 @@ def check_commands(log, *, limit=2.2):
 
 
 @pytest.mark.zenoh
-def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
-    from test_distributed import STARTUP_S, Team
-
-    from swarm_agent.bus.session import LivelinessWatch
+def test_swarm_run_mixes_a_fake_ros2_robot_with_emulated_ones(tmp_path):
+    """`swarm run E6 --backend 1=ros2`: robot 1 is a (fake) ROS 2 robot, 0 and 2 emulated."""
+    from swarm_agent.bus.session import free_tcp_port
     from world_sim.rundir import read_run_dir
 
+    port = free_tcp_port("127.0.0.1")
     group = ProcessGroup(tmp_path)
-    team = None
     try:
-        with LivelinessWatch(router.session, "swarm/**") as watch:
-            log = tmp_path / "robot1.jsonl"
-            fake_robot(group, router, "fake1", "/robot1", log)
-            team = Team(router, tmp_path, team="mix", scenario="E6", robots=3, mode="realtime")
-            team.start(watch)
-            out = tmp_path / "run"
-            argv = [sys.executable, "-m", "world_sim.cli", "--scenario", "E6", "--robots", "3",
-                    "--duration", "15", "--out", str(out), "--no-figures", "--backend",
-                    "1=ros2", "--wait-s", str(STARTUP_S), *team.common]
-            world = team.group.start("world", argv)
-            assert world.wait(timeout=240) == 0, team.group.tail("world")
+        log = tmp_path / "robot1.jsonl"
+        fake_robot(group, f"tcp/127.0.0.1:{port}", "fake1", "/robot1", log)
+        out = tmp_path / "run"
+        run = group.start("swarm-run", [SWARM, "run", "E6", "--robots", "3", "--duration", "15",
+                                        "--backend", "1=ros2", "--router-port", str(port),
+                                        "--out", str(out), "--quiet", "--no-figures"])
+        assert run.wait(timeout=300) == 0, group.tail("swarm-run")
         summary, logs = read_run_dir(out)
         d = summary["distributed"]
-        assert d["mode"] == "realtime"
-        health = d["backend_health"]
-        ros = next(h for h in health if h["kind"] == "ros2")
-        assert ros["ids"] == [1]
+        assert d["mode"] == "realtime"  # auto: a ros2 robot moves in wall-clock time
+        assert summary["hardware_robots"] == [0, 1, 2]
+        kinds = {g["kind"]: g["robots"] for g in summary["backends"]["groups"]}
+        assert kinds == {"pioneer": [0, 2], "ros2": [1]}
+        ros = next(h for h in d["backend_health"] if h["kind"] == "ros2")
         assert ros["poses_received"][0] > 100
         assert not ros["rejected_messages"]
         # Robot 1 is scored on what it reported; it stays on its moving slot.
@@ -197,8 +195,7 @@ def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
         err = [math.hypot(g["x"][k] - g["x_d"][k], g["y"][k] - g["y_d"][k])
                for k in range(len(g["t"]))]
         assert max(err[len(err) // 2:]) < 0.05
-        moved = math.hypot(g["x"][-1] - g["x"][0], g["y"][-1] - g["y"][0])
-        assert moved > 0.02  # the slot moved and the real robot followed
+        assert math.hypot(g["x"][-1] - g["x"][0], g["y"][-1] - g["y"][0]) > 0.02
         recs = check_commands(log)
         assert recs[-1]["twist"] == [0.0] * 6  # the run ended with a stop
         # Every Twist the robot decoded is one of robot 1's logged wheel commands, converted
@@ -211,8 +208,6 @@ def test_mixed_team_with_a_fake_ros2_robot_converges(router, tmp_path):
         for t in moving:
             assert np.min(np.hypot(v_log - t[0], w_log - t[5])) < 1e-7
     finally:
-        if team is not None:
-            team.group.stop()
         group.stop()
 
 
@@ -231,7 +226,7 @@ def test_21_robots_with_two_fake_ros2_robots_converge(router, tmp_path):
         with LivelinessWatch(router.session, "swarm/**") as watch:
             logs_in = [tmp_path / f"robot{i}.jsonl" for i in (0, 1)]
             for i, log in enumerate(logs_in):
-                fake_robot(group, router, f"fake{i}", f"/robot{i}", log)
+                fake_robot(group, router.endpoint, f"fake{i}", f"/robot{i}", log)
             team = Team(router, tmp_path, team="mix21", scenario="E2", robots=21, mode="realtime")
             team.start(watch)
             out = tmp_path / "run"

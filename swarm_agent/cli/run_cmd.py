@@ -56,6 +56,10 @@ def register(app: typer.Typer) -> None:
         backend: Annotated[list[str] | None, typer.Option(
             help="Robots' backend, repeatable: KIND or IDS=KIND[:opt=value,...] (ideal, "
                  "pioneer, ros2); E1-E8 put their hardware robots on pioneer by default.")] = None,
+        router_port: Annotated[int | None, typer.Option(
+            help="TCP port of the embedded router [a free one]; fix it for ROS 2 robots.")] = None,
+        router_host: Annotated[str, typer.Option(
+            help="Address the router listens on; 0.0.0.0 for robots on the network.")] = "127.0.0.1",
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
@@ -76,7 +80,8 @@ def register(app: typer.Typer) -> None:
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,
-                            agent_rate_hz=agent_rate, backends=sim.backends)
+                            agent_rate_hz=agent_rate, backends=sim.backends,
+                            router_host=router_host, router_port=router_port)
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),

@@ -58,12 +58,13 @@ def main(
     half_axle: Annotated[float, typer.Option(help="Half the wheel separation, m.")] = 0.1786,
     cmd_timeout: Annotated[float, typer.Option(help="Stop after this long without a command, s.")] = 0.5,
     log: Annotated[Path | None, typer.Option(help="Append received commands here (JSON lines).")] = None,
+    connect_wait: Annotated[float, typer.Option(help="Keep trying to reach the router this long, s.")] = 30.0,
 ) -> None:
     """Run one fake ROS 2 robot until SIGTERM/SIGINT."""
     import zenoh
     from rosbags.typesys import Stores, get_typestore
 
-    from swarm_agent.bus.session import open_client
+    from swarm_agent.bus.session import client_config
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     Odometry = ts.types["nav_msgs/msg/Odometry"]
@@ -109,7 +110,16 @@ def main(
                 out.write(json.dumps(rec) + "\n")
                 out.flush()
 
-    with open_client(connect) as session:
+    session = None
+    deadline = time.monotonic() + connect_wait
+    while session is None:  # the team's router may come up after the robot (bounded wait)
+        try:
+            session = zenoh.open(client_config(connect))
+        except zenoh.ZError:
+            if time.monotonic() > deadline or stop.wait(0.2):
+                print(f"fake_robot: no router at {connect} after {connect_wait} s", file=sys.stderr)
+                raise typer.Exit(code=1) from None
+    with session:
         sub = session.declare_subscriber(cmd_key, on_cmd)
         pub = session.declare_publisher(odom_key)
         gid = bytes(range(16))
