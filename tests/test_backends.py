@@ -208,3 +208,15 @@ def test_world_sim_config_takes_backends_and_picks_the_mode(tmp_path):
         _config({"scenario": "E6", "backends": "0=pioneer"})
     with pytest.raises(ValueError, match="unknown backend"):
         _config({"scenario": "E6", "backends": ["0=hover"]})
+
+
+def test_a_backend_with_its_own_sensors_replaces_the_emulated_reading():
+    team = BackendTeam(parse_backends(["ideal", "1=pioneer"], 3), robot=ROBOT)
+    emulated = np.array([[1.0, 1.0], [np.nan, np.nan], [3.0, 3.0]])
+    assert team.sensed(emulated) is emulated  # no backend has sensors: unchanged
+    pioneer = next(b for b in team.backends if b.kind == "pioneer")
+    pioneer.sensed = lambda: np.array([[9.0, 8.0]])  # a sonar reading of robot 1
+    got = team.sensed(emulated)
+    assert np.array_equal(got[1], [9.0, 8.0])
+    assert np.array_equal(got[[0, 2]], emulated[[0, 2]])
+    assert np.isnan(emulated[1]).all()  # the emulated array is not modified

@@ -213,6 +213,7 @@ def simulate(
         D = pairwise_distances(q[:, :2])
         obstacle, _ = closest_robot(q[:, :2], sensor_range=sensor_range, distances=D)
         obstacle = sensed_in_belief(obstacle, q, q_rep)
+        obstacle = team.sensed(obstacle)
         inp = ControlInput(q=q_rep, wheels=wheels, phi=phi, q_prev=q_rep[prev], phi_prev=phi[prev],
                            prev_valid=valid, q_next=q_rep[nxt], phi_next=phi[nxt],
                            next_valid=valid, obstacle=obstacle)

@@ -402,6 +402,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 D = pairwise_distances(q[:, :2])
                 obstacle, _ = closest_robot(q[:, :2], sensor_range=c.sensor_range, distances=D)
                 obstacle = sensed_in_belief(obstacle, q, q_rep)
+                obstacle = team.sensed(obstacle)
                 world.publish(k, t, q_rep, wheels, phi, obstacle)
                 world.tick(k, t)
                 assert world.schedule is not None

@@ -213,6 +213,17 @@ class BackendTeam:
         """Wheel speeds the actuators ran at (n, 2)."""
         return self._gather(lambda b: b.applied(), 2)
 
+    def sensed(self, emulated: Array) -> Array:
+        """Closest robots (n, 2): each backend's own sensing where it has some, else ``emulated``."""
+        out = emulated
+        for b, idx in zip(self.backends, self._idx, strict=True):
+            own = b.sensed()
+            if own is not None:
+                if out is emulated:
+                    out = emulated.copy()
+                out[idx] = own
+        return out
+
     def health(self) -> list[dict[str, Any]]:
         """One report per backend group."""
         return [b.health() for b in self.backends]
