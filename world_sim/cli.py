@@ -118,6 +118,8 @@ def world(
         result = run_world(cfg, stop=stop)
     except TimeoutError as exc:
         fail(_PROG, str(exc), code=1)
+    except ValueError as exc:  # a backend option only its backend can check (e.g. ros2 format)
+        fail(_PROG, f"--backend: {exc}")
     if result is None:
         fail(_PROG, "stopped before the end of the run; nothing was written", code=130)
     if out is not None:

@@ -393,11 +393,11 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                     team.stop()
                     return None
                 t = k * c.dt
-                q, q_rep, wheels = team.true_pose(), team.pose(), team.wheels()
                 if c.mode == "realtime":
                     _take_commands(world, latest, until=next_step)
                     jitter_s.append(time.monotonic() - next_step)
                     next_step += c.dt
+                q, q_rep, wheels = team.true_pose(), team.pose(), team.wheels()
                 t0 = time.monotonic()
                 D = pairwise_distances(q[:, :2])
                 obstacle, _ = closest_robot(q[:, :2], sensor_range=c.sensor_range, distances=D)
