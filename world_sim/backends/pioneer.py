@@ -3,7 +3,7 @@
 What it models, and where each number comes from (docs/hardware.md has the full list):
 
 * **Command latency** of one controller cycle: the command of step ``k`` drives the wheels
-  during step ``k + 1`` (ARIA's robot task cycle sends it in the next packet).
+  during step ``k + 1`` (a modelling choice, the figure of issue 4).
 * **Acceleration limits.** ARCOS recomposes a ``VEL2`` (wheel) command into translation and
   rotation, and applies the translational and rotational (de)accelerations to each
   (Pioneer 3 Operations Manual, "Robots in motion"). ARIA's ``p3dx.p`` leaves ``TransAccel``
