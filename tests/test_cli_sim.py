@@ -122,6 +122,10 @@ def test_sim_prints_table_next_to_paper(tmp_path):
         (["S2", "--gains", "fuzzy", "--rulebase", "{tmp}/missing.json"], "rule base"),
         (["S2", "--gains", "fuzzy", "--rulebase", "{tmp}/bad.json"], "rule base"),
         (["S2", "--gains", "fixed", "--out", "{tmp}/bad.json/run"], "--out"),
+        (["S2", "--param", "bogus=1"], "unknown controller setting 'bogus'"),
+        (["S2", "--param", "barrier_rate"], "NAME=VALUE"),
+        (["S2", "--param", "barrier_rate=fast"], "needs a number"),
+        (["S2", "--param", "detour_clearance=-1"], "detour_clearance must be in"),
     ],
 )
 def test_bad_input_exits_2_without_traceback(tmp_path, args, needle):
@@ -135,6 +139,16 @@ def test_bad_input_exits_2_without_traceback(tmp_path, args, needle):
     assert needle in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "run" / "summary.json").exists()
+
+
+def test_param_reaches_the_controller_and_the_summary(tmp_path):
+    done = _swarm("sim", "S2", "--robots", "3", "--duration", "1", "--gains", "fixed",
+                  "--param", "detour_clearance=0", "--param", "barrier-rate=3.5", "--quiet",
+                  "--no-figures", "--out", str(tmp_path / "r"))
+    assert done.returncode == 0, done.stderr
+    ctrl = json.loads((tmp_path / "r" / "summary.json").read_text())["params"]["controller"]
+    assert ctrl["detour_clearance"] == 0.0
+    assert ctrl["barrier_rate"] == 3.5
 
 
 def test_report_of_bad_dirs_exits_2(tmp_path):

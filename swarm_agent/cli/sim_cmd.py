@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import datetime
 from importlib import resources
@@ -130,10 +131,43 @@ def _writable_dir(out: Path) -> Path:
     return out
 
 
+def parse_params(items: Iterable[str]) -> dict[str, Any]:
+    """Parse ``NAME=VALUE`` controller settings (``--param``) into ControllerParams fields.
+
+    Raises
+    ------
+    _BadInputError
+        For an item without ``=``, an unknown field or a value of the wrong type.
+    """
+    import dataclasses
+
+    fields = {f.name: f for f in dataclasses.fields(ControllerParams)}
+    out: dict[str, Any] = {}
+    for item in items:
+        name, eq, text = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not eq:
+            raise _BadInputError(f"--param expects NAME=VALUE, got {item!r}")
+        if name not in fields:
+            raise _BadInputError(f"--param: unknown controller setting {name!r}; known: "
+                                 f"{', '.join(sorted(fields))}")
+        default = getattr(ControllerParams(), name)
+        if isinstance(default, str):
+            out[name] = text.strip()
+            continue
+        try:
+            value = float(text)
+        except ValueError:
+            raise _BadInputError(f"--param {name} needs a number, got {text!r}") from None
+        out[name] = value
+    return out
+
+
 def _config(
     scenario: str, *, robots: int | None, duration: float | None, dt: float, seed: int,
     gains: str, composition: str, heading: str | None, out: Path | None, quiet: bool,
     figures: bool, rulebase: Path | None, backends: list[str] | None = None,
+    param: list[str] | None = None,
 ) -> SimConfig:
     try:
         sc = get_scenario(scenario)
@@ -157,6 +191,7 @@ def _config(
     }
     if heading is not None:
         changes["heading_mode"] = _choice("heading", heading, HEADING_MODES)
+    changes.update(parse_params(param or ()))
     try:
         params = ControllerParams(**changes)
     except ValueError as exc:
@@ -332,6 +367,9 @@ def register(app: typer.Typer) -> None:
             help="TS rule base JSON (default: the shipped one).")] = None,
         backend: Annotated[list[str] | None, typer.Option(
             help=_BACKEND_HELP)] = None,
+        param: Annotated[list[str] | None, typer.Option(
+            help="Controller setting NAME=VALUE, repeatable, e.g. --param detour_clearance=0 "
+                 "(fields of ControllerParams, docs/interpretation.md).")] = None,
     ) -> None:
         """Run a preset (S1-S4, E1-E8) with the whole team in process."""
         console = Console()
@@ -339,7 +377,7 @@ def register(app: typer.Typer) -> None:
             config = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                              gains=gains, composition=composition, heading=heading, out=out,
                              quiet=quiet, figures=not no_figures, rulebase=rulebase,
-                             backends=backend)
+                             backends=backend, param=param)
             summary = run_sim(config, console=console)
         except _BadInputError as exc:
             fail("swarm sim", str(exc))
