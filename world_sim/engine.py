@@ -61,6 +61,9 @@ class TeamLog:
     q_reported: Array | None = None
     #: (T, n, 2) wheel speeds the actuators ran at, where a backend's differ from ``wheels``.
     wheels_applied: Array | None = None
+    #: (T, n, 3) gains a teacher controller chose in the same states (``simulate(teacher=)``).
+    lam2_teacher: Array | None = None
+    lam3_teacher: Array | None = None
 
 
 def ring_neighbours(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -151,6 +154,7 @@ def simulate(
     q0: Array | None = None,
     progress: Callable[[int, int], None] | None = None,
     backends: BackendTeam | None = None,
+    teacher: ControllerParams | None = None,
 ) -> TeamLog:
     """Run a whole team in process.
 
@@ -177,6 +181,10 @@ def simulate(
     backends : BackendTeam, optional
         The robots' backends; default every robot ``ideal``. Agents see the reported poses
         and measured wheels; the log's ``q`` is the ground truth.
+    teacher : ControllerParams, optional
+        A second controller (e.g. ``gains="oracle"``) evaluated in every visited state
+        without acting; its gains go to ``lam2_teacher`` and ``lam3_teacher`` (dataset
+        aggregation for the fuzzy identification, world_sim/identify.py).
 
     Returns
     -------
@@ -206,6 +214,8 @@ def simulate(
     )
     if not team.all_ideal:
         log.q_reported, log.wheels_applied = np.empty((T, n, 3)), np.empty((T, n, 2))
+    if teacher is not None:
+        log.lam2_teacher, log.lam3_teacher = np.empty((T, n, 3)), np.empty((T, n, 3))
     contact = 2.0 * robot.radius
     for k in range(T):
         t = k * dt
@@ -219,6 +229,10 @@ def simulate(
                            next_valid=valid, obstacle=obstacle)
         cmd, diag = control_step(inp, shape_state(scenario.schedule, t), params=params,
                                  robot=robot, rulebase=rulebase)
+        if teacher is not None and log.lam2_teacher is not None and log.lam3_teacher is not None:
+            _, taught = control_step(inp, shape_state(scenario.schedule, t), params=teacher,
+                                     robot=robot, rulebase=rulebase)
+            log.lam2_teacher[k], log.lam3_teacher[k] = taught.lam2, taught.lam3
         log.q[k], log.q_d[k], log.wheels[k] = q, diag.q_d, cmd
         log.sigma2_err[k], log.sigma3_err[k] = diag.sigma2_err, diag.sigma3_err
         log.lam2[k], log.lam3[k], log.contrib[k] = diag.lam2, diag.lam3, diag.contrib

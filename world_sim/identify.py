@@ -11,10 +11,16 @@ process of [16]"). This module regenerates them by a fixed, seeded procedure:
 3. Fit every rule's first-order consequent by regularised least squares on the TS
    regressors (firing strength times normalised inputs), pulling rules that see no data
    toward the mean gain.
+4. Dataset aggregation (DAgger): run the same scenarios closed-loop with the fitted fuzzy
+   gains, label every visited state with the oracle's gains (the oracle is evaluated in the
+   fuzzy loop's states, it does not act), add these samples and refit. Repeat
+   ``dagger_rounds`` times. The oracle alone never visits the states where the fitted
+   system over-asks (large errors with wheels near the limit); these rounds teach them.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -36,6 +42,8 @@ IDENTIFICATION_RUNS: tuple[tuple[str, int, float], ...] = (
 ERROR_UNIVERSE_2 = (30.0, 30.0, float(np.pi))
 ERROR_UNIVERSE_3 = (60.0, 60.0, float(np.pi))
 WHEEL_UNIVERSE = 2.0  # m/s: the paper's +-2000 mm/s
+#: Rounds of dataset aggregation after the oracle-only fit.
+DAGGER_ROUNDS = 2
 
 
 def fit_system(
@@ -111,6 +119,8 @@ def identify(
     dt: float = 0.1,
     stride: int = 5,
     runs: tuple[tuple[str, int, float], ...] = IDENTIFICATION_RUNS,
+    dagger_rounds: int = DAGGER_ROUNDS,
+    progress: Callable[[str], None] | None = None,
 ) -> RuleBase:
     """Regenerate the rule base; deterministic for fixed arguments.
 
@@ -126,6 +136,10 @@ def identify(
         Keep every ``stride``-th step of each run.
     runs : tuple
         ``(scenario, seed, duration)`` of each training run.
+    dagger_rounds : int
+        Rounds of dataset aggregation after the first fit (0: oracle runs only).
+    progress : callable, optional
+        Called with a line of text after each fit.
 
     Returns
     -------
@@ -135,25 +149,44 @@ def identify(
     p = (params or ControllerParams()).replace(gains="oracle")
     r = robot or RobotParams()
     e2, e3, wh, l2, l3 = [], [], [], [], []
-    for name, seed, duration in runs:
-        sc = get_scenario(name)
-        log = simulate(sc, robots=sc.robots, duration=duration, dt=dt, seed=seed, params=p,
-                       robot=r, rulebase=None)
-        now = np.concatenate([np.zeros((1, sc.robots, 2)), log.wheels[:-1]], axis=0)
-        sel = slice(0, None, stride)
-        e2.append(log.sigma2_err[sel].reshape(-1, 3))
-        e3.append(log.sigma3_err[sel].reshape(-1, 3))
-        wh.append(now[sel].reshape(-1, 2))
-        l2.append(log.lam2[sel].reshape(-1, 3))
-        l3.append(log.lam3[sel].reshape(-1, 3))
-    wheels = np.concatenate(wh)
-    sys2, st2 = fit_system(np.concatenate(e2), wheels, np.concatenate(l2),
-                           error_universe=ERROR_UNIVERSE_2, wheel_universe=WHEEL_UNIVERSE)
-    sys3, st3 = fit_system(np.concatenate(e3), wheels, np.concatenate(l3),
-                           error_universe=ERROR_UNIVERSE_3, wheel_universe=WHEEL_UNIVERSE)
+
+    def collect(rulebase: RuleBase | None) -> None:
+        for name, seed, duration in runs:
+            sc = get_scenario(name)
+            fuzzy = rulebase is not None
+            log = simulate(sc, robots=sc.robots, duration=duration, dt=dt, seed=seed,
+                           params=p.replace(gains="fuzzy") if fuzzy else p, robot=r,
+                           rulebase=rulebase, teacher=p if fuzzy else None)
+            lam2 = log.lam2_teacher if log.lam2_teacher is not None else log.lam2
+            lam3 = log.lam3_teacher if log.lam3_teacher is not None else log.lam3
+            now = np.concatenate([np.zeros((1, sc.robots, 2)), log.wheels[:-1]], axis=0)
+            sel = slice(0, None, stride)
+            e2.append(log.sigma2_err[sel].reshape(-1, 3))
+            e3.append(log.sigma3_err[sel].reshape(-1, 3))
+            wh.append(now[sel].reshape(-1, 2))
+            l2.append(lam2[sel].reshape(-1, 3))
+            l3.append(lam3[sel].reshape(-1, 3))
+
+    def fit() -> tuple[RuleBase, dict[str, float], dict[str, float]]:
+        wheels = np.concatenate(wh)
+        sys2, st2 = fit_system(np.concatenate(e2), wheels, np.concatenate(l2),
+                               error_universe=ERROR_UNIVERSE_2, wheel_universe=WHEEL_UNIVERSE)
+        sys3, st3 = fit_system(np.concatenate(e3), wheels, np.concatenate(l3),
+                               error_universe=ERROR_UNIVERSE_3, wheel_universe=WHEEL_UNIVERSE)
+        return RuleBase(lambda2=sys2, lambda3=sys3, meta={}), st2, st3
+
+    collect(None)
+    rb, st2, st3 = fit()
+    for rnd in range(dagger_rounds):
+        if progress is not None:
+            progress(f"round {rnd}: {st2['samples']} samples, rmse_x {st2['rmse_x']:.4f}")
+        collect(rb)
+        rb, st2, st3 = fit()
     meta: dict[str, Any] = {
-        "procedure": "closed-loop oracle runs, ridge least squares (world_sim/identify.py)",
+        "procedure": "closed-loop oracle runs, ridge least squares, dataset aggregation "
+                     "(world_sim/identify.py)",
         "runs": [list(x) for x in runs],
+        "dagger_rounds": dagger_rounds,
         "dt": dt,
         "stride": stride,
         "saturation_margin": p.saturation_margin,
@@ -163,4 +196,4 @@ def identify(
         "fit_lambda3": st3,
         "units": {"sigma2_xy": "m (scaled by A^-1)", "sigma_theta": "rad", "wheels": "m/s"},
     }
-    return RuleBase(lambda2=sys2, lambda3=sys3, meta=meta)
+    return RuleBase(lambda2=rb.lambda2, lambda3=rb.lambda3, meta=meta)
