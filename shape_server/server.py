@@ -30,6 +30,7 @@ _log = logging.getLogger("shape_server")
 def retarget(
     schedule: ShapeSchedule, t: float, *, a: float | None = None, b: float | None = None,
     m: float | None = None, star_offset: float | None = None, ramp_s: float = 30.0,
+    center_x: float | None = None, center_y: float | None = None, rotation: float | None = None,
 ) -> ShapeSchedule:
     """Build a schedule that starts from ``schedule``'s values at ``t`` and ramps to targets.
 
@@ -41,6 +42,10 @@ def retarget(
         Team time of the change, s; the new schedule's ``t0``.
     a, b, m, star_offset : float, optional
         Targets; None keeps the current value.
+    center_x, center_y, rotation : float, optional
+        New centre (m) and rotation (rad) at ``t``; None keeps the current value. They
+        change at once: a schedule ramps only a, b, m and the star offset. The centre's
+        velocity and the rotation rate are kept.
     ramp_s : float
         Length of the linear ramp, s; 0 switches at once (``"step"``).
 
@@ -66,8 +71,9 @@ def retarget(
         star_offset_i=st.star_offset, star_offset_f=pick(star_offset, st.star_offset),
         star_lobes=schedule.star_lobes, tau=ramp_s if ramp_s > 0.0 else 1.0, t0=t,
         profile="linear" if ramp_s > 0.0 else "step",
-        center_x=st.center[0], center_y=st.center[1], center_vx=schedule.center_vx,
-        center_vy=schedule.center_vy, rotation=st.rotation, rotation_rate=schedule.rotation_rate,
+        center_x=pick(center_x, st.center[0]), center_y=pick(center_y, st.center[1]),
+        center_vx=schedule.center_vx, center_vy=schedule.center_vy,
+        rotation=pick(rotation, st.rotation), rotation_rate=schedule.rotation_rate,
     )
 
 
@@ -141,7 +147,9 @@ class _Server:
             req = schema.decode_shape_set(raw)
             with self.lock:
                 new = retarget(self.schedule, self.team_time, a=req.a, b=req.b, m=req.m,
-                               star_offset=req.star_offset, ramp_s=req.ramp_s)
+                               star_offset=req.star_offset, ramp_s=req.ramp_s,
+                               center_x=req.center_x, center_y=req.center_y,
+                               rotation=req.rotation)
                 self.schedule, self.seq = new, self.seq + 1
         except ValueError as exc:  # SchemaError or an invalid target
             self.drops.reject("shape/set", exc)

@@ -167,13 +167,20 @@ class StopMsg(NamedTuple):
 
 
 class ShapeSetRequest(NamedTuple):
-    """Target values of a live reshaping (payload of a ``shape/set`` query)."""
+    """Target values of a live reshaping (payload of a ``shape/set`` query).
+
+    ``center_x``, ``center_y`` (m) and ``rotation`` (rad) move the shape at once (the
+    schedule has no ramp for them); None keeps a value.
+    """
 
     a: float | None
     b: float | None
     m: float | None
     star_offset: float | None
     ramp_s: float
+    center_x: float | None = None
+    center_y: float | None = None
+    rotation: float | None = None
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -417,8 +424,13 @@ def decode_shape(payload: bytes) -> ShapeMsg:
 
 def encode_shape_set(req: ShapeSetRequest) -> bytes:
     """Pack a :class:`ShapeSetRequest` (nil where a parameter keeps its value)."""
-    return _pack({"a_m": req.a, "b_m": req.b, "m": req.m, "star_offset_m": req.star_offset,
-                  "ramp_s": float(req.ramp_s)})
+    body: dict[str, Any] = {"a_m": req.a, "b_m": req.b, "m": req.m,
+                            "star_offset_m": req.star_offset, "ramp_s": float(req.ramp_s)}
+    for key, value in (("center_x_m", req.center_x), ("center_y_m", req.center_y),
+                       ("rotation_rad", req.rotation)):
+        if value is not None:  # absent, not nil: a request without them stays as before
+            body[key] = float(value)
+    return _pack(body)
 
 
 def decode_shape_set(payload: bytes) -> ShapeSetRequest:
@@ -429,7 +441,9 @@ def decode_shape_set(payload: bytes) -> ShapeSetRequest:
         return None if d.get(key) is None else _float(d, key, lo, hi)
 
     return ShapeSetRequest(opt("a_m", 1e-6, 1e4), opt("b_m", 1e-6, 1e4), opt("m", 0.05, 20.0),
-                           opt("star_offset_m", -1e4, 1e4), _float(d, "ramp_s", 0.0, 1e6))
+                           opt("star_offset_m", -1e4, 1e4), _float(d, "ramp_s", 0.0, 1e6),
+                           opt("center_x_m", -1e4, 1e4), opt("center_y_m", -1e4, 1e4),
+                           opt("rotation_rad", -_ANGLE, _ANGLE))
 
 
 # ---------------------------------------------------------------------------- stop

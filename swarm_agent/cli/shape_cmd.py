@@ -83,13 +83,18 @@ def register(app: typer.Typer) -> None:
         star_offset: Annotated[float | None, typer.Option(
             help="Target star offset d_o, m.")] = None,
         ramp_s: Annotated[float, typer.Option(help="Linear ramp length, s (0: at once).")] = 30.0,
+        center_x: Annotated[float | None, typer.Option(help="New centre x, m (at once).")] = None,
+        center_y: Annotated[float | None, typer.Option(help="New centre y, m (at once).")] = None,
+        rotation: Annotated[float | None, typer.Option(help="New rotation, rad (at once).")] = None,
         connect: _Connect = _DEFAULT_CONNECT, team: _Team = "run", timeout: _Timeout = 5.0,
     ) -> None:
         """Ramp the running formation from its current values to new ones."""
-        if a is None and b is None and m is None and star_offset is None:
-            fail("swarm shape set", "give at least one of --a, --b, --m, --star-offset")
+        if all(v is None for v in (a, b, m, star_offset, center_x, center_y, rotation)):
+            fail("swarm shape set", "give at least one of --a, --b, --m, --star-offset, "
+                 "--center-x, --center-y, --rotation")
         try:
-            req = schema.ShapeSetRequest(a, b, m, star_offset, ramp_s)
+            req = schema.ShapeSetRequest(a, b, m, star_offset, ramp_s, center_x, center_y,
+                                         rotation)
             show_schedule(request_shape(connect, keys.validate_team(team), req,
                                         timeout=timeout))
         except (RuntimeError, ValueError) as exc:

@@ -1,0 +1,73 @@
+"""``swarm console``: a local web page that watches and steers a team (see docs/console.md)."""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated
+
+import typer
+
+__all__ = ["main", "register"]
+
+_DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def _console(connect: str, team: str, host: str, port: int, max_fps: float, scenario: str,
+             robots: int, parent_pid: int | None, verbose: bool) -> None:
+    import threading
+
+    from swarm_agent.bus.session import BusConnectError
+    from swarm_agent.console import ConsoleConfig, run_console
+
+    from .common import fail, setup_logging, watch_parent
+
+    setup_logging(verbose)
+    try:
+        cfg = ConsoleConfig(connect=connect, team=team, host=host, port=port, max_fps=max_fps,
+                            scenario=scenario, robots=robots)
+    except ValueError as exc:
+        fail("swarm console", str(exc))
+    stop = threading.Event()
+    watch_parent(parent_pid, stop)
+
+    def ready(url: str) -> None:
+        print(f"console: {url} (team {team} via {connect})", flush=True)
+
+    try:
+        code = run_console(cfg, stop=stop, ready=ready)
+    except BusConnectError as exc:
+        fail("swarm console", str(exc), code=1)
+    except OSError as exc:  # the port is taken, or the host is not ours
+        fail("swarm console", f"cannot serve on {host}:{port}: {exc.strerror or exc}", code=1)
+    raise typer.Exit(code=code)
+
+
+def register(app: typer.Typer) -> None:
+    """Attach ``swarm console`` to ``app``."""
+
+    @app.command("console")
+    def console(
+        connect: Annotated[str, typer.Option(help="Router endpoint.")] = _DEFAULT_CONNECT,
+        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
+        port: Annotated[int, typer.Option(help="HTTP port of the page (0: a free one).")] = 8080,
+        host: Annotated[str, typer.Option(help="Address to serve on.")] = "127.0.0.1",
+        max_fps: Annotated[float, typer.Option(help="Most frames a second per browser.")] = 10.0,
+        scenario: Annotated[str, typer.Option(help="Preset the Start button runs.")] = "S2",
+        robots: Annotated[int, typer.Option(help="Team size the Start button runs.")] = 5,
+        parent_pid: Annotated[int | None, typer.Option(
+            help="Exit when this process is no longer the parent (swarm run --console).")] = None,
+        verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO.")] = False,
+    ) -> None:
+        """Serve the operator console: live view, shape controls, start/stop, emergency stop."""
+        _console(connect, team, host, port, max_fps, scenario, robots, parent_pid, verbose)
+
+
+def main() -> None:
+    """Entry point of ``python -m swarm_agent.cli.console_cmd`` (used by ``swarm run``)."""
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    register(app)
+    app(args=["console", *sys.argv[1:]])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,78 @@
+"""Zenoh side of the console: subscribe to a team like any client and feed a TeamView."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.bus.session import LivelinessWatch
+
+from .model import TeamView
+
+__all__ = ["TeamBridge"]
+
+_log = logging.getLogger("swarm_agent.console")
+
+
+class TeamBridge:
+    """Subscriptions of one team on an open session, decoded into ``view``.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        A client session (the console's own).
+    view : TeamView
+        Receives every valid message; invalid ones are dropped and counted.
+
+    Notes
+    -----
+    The console subscribes to the per-robot wildcards (``robot/*/state``, ``cmd``,
+    ``diag``), the shape, the tick, the stop and every liveliness token of the team. It
+    never publishes on those keys: controls go through ``swarm shape set`` and
+    ``swarm stop``'s functions.
+    """
+
+    def __init__(self, session: zenoh.Session, view: TeamView) -> None:
+        self.view = view
+        self.drops = DropCounter(_log)
+        team = view.team
+        handlers: list[tuple[str, str, Callable[[bytes], Any], Callable[[Any], None]]] = [
+            (keys.robot_wildcard(team, "state"), "state", schema.decode_state, view.on_state),
+            (keys.robot_wildcard(team, "cmd"), "cmd", schema.decode_cmd, view.on_cmd),
+            (keys.robot_wildcard(team, "diag"), "diag", schema.decode_health, view.on_health),
+            (keys.shape_key(team), "shape", schema.decode_shape, view.on_shape),
+            (keys.tick_key(team), "tick", schema.decode_tick, view.on_tick),
+            (keys.stop_key(team), "stop", schema.decode_stop, view.on_stop),
+        ]
+        self._subs = [session.declare_subscriber(key, self._handler(ch, dec, sink))
+                      for key, ch, dec, sink in handlers]
+        self._watch = LivelinessWatch(session, f"swarm/{team}/alive/**",
+                                      on_change=view.on_alive)
+        for key in self._watch.alive():  # history=True: tokens already up
+            view.on_alive(key, True)
+        for reply in session.get(keys.shape_key(team), timeout=2.0):  # the current shape
+            if reply.ok is not None:
+                self._handler("shape", schema.decode_shape, view.on_shape)(reply.ok)
+
+    def _handler(self, channel: str, decode: Callable[[bytes], Any],
+                 sink: Callable[[Any], None]) -> Callable[[zenoh.Sample], None]:
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode(sample.payload.to_bytes())
+            except schema.SchemaError as exc:
+                self.drops.reject(channel, exc)
+                self.view.on_drop()
+                return
+            sink(msg)
+
+        return cb
+
+    def close(self) -> None:
+        """Undeclare every subscription."""
+        for sub in self._subs:
+            sub.undeclare()
+        self._watch.close()

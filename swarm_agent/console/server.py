@@ -1,0 +1,342 @@
+"""The console's web server (aiohttp): the page, a WebSocket of frames, the controls.
+
+Frames are coalesced on the server: the broadcaster builds at most ``max_fps`` frames a
+second, and only when a message arrived since the last one. Each browser has its own
+sender that always sends the newest frame, so a slow browser skips frames instead of
+queueing them. Controls arrive on the same WebSocket as JSON and go through the
+functions of ``swarm shape set`` (:func:`~swarm_agent.cli.shape_cmd.request_shape`) and
+``swarm stop`` (:func:`~swarm_agent.cli.stop_cmd.send_stop`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import getpass
+import json
+import logging
+import math
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from aiohttp import WSMsgType, web
+
+from swarm_agent.bus import keys, schema
+from swarm_agent.bus.session import DEFAULT_LEASE_MS, LivelinessWatch, open_client, validate_endpoint
+from swarm_agent.core import SCENARIOS
+
+from .bridge import TeamBridge
+from .model import TeamView
+from .runner import TeamRunner
+
+__all__ = ["ConsoleConfig", "handle_control", "run_console"]
+
+_log = logging.getLogger("swarm_agent.console")
+STATIC = Path(__file__).resolve().parent / "static"
+_SHAPE_FIELDS = ("a", "b", "m", "star_offset", "center_x", "center_y", "rotation")
+
+
+@dataclass(frozen=True)
+class ConsoleConfig:
+    """Settings of the console.
+
+    Attributes
+    ----------
+    connect, team : str
+        Router endpoint and team namespace.
+    host, port : str, int
+        Where the page is served (loopback by default; port 0 picks a free one).
+    max_fps : float
+        Most frames a second sent to each browser.
+    scenario, robots : str, int
+        What the Start button launches.
+    stale_s : float
+        Age after which a robot's data shows as stale, s.
+    lease_ms : int
+        Zenoh transport lease, ms.
+    """
+
+    connect: str = "tcp/127.0.0.1:7447"
+    team: str = "run"
+    host: str = "127.0.0.1"
+    port: int = 8080
+    max_fps: float = 10.0
+    scenario: str = "S2"
+    robots: int = 5
+    stale_s: float = 0.5
+    lease_ms: int = DEFAULT_LEASE_MS
+
+    def __post_init__(self) -> None:
+        keys.validate_team(self.team)
+        validate_endpoint(self.connect)
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"ConsoleConfig.port must be in [0, 65535], got {self.port}")
+        if not (math.isfinite(self.max_fps) and 0.5 <= self.max_fps <= 60.0):
+            raise ValueError(f"ConsoleConfig.max_fps must be in [0.5, 60], got {self.max_fps}")
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"ConsoleConfig.scenario must be one of {tuple(SCENARIOS)}, "
+                             f"got {self.scenario!r}")
+        if not 2 <= self.robots <= 200:
+            raise ValueError(f"ConsoleConfig.robots must be in [2, 200], got {self.robots}")
+        if not (math.isfinite(self.stale_s) and 0.05 <= self.stale_s <= 60.0):
+            raise ValueError(f"ConsoleConfig.stale_s must be in [0.05, 60], got {self.stale_s}")
+
+
+def _number(msg: dict[str, Any], name: str) -> float | None:
+    """A finite number or None (absent, null or an empty field on the page)."""
+    x = msg.get(name)
+    if x is None or x == "":
+        return None
+    if isinstance(x, bool) or not isinstance(x, (int, float, str)):
+        raise ValueError(f"{name} must be a number, got {x!r}")
+    try:
+        v = float(x)
+    except ValueError:
+        raise ValueError(f"{name} must be a number, got {x!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {x!r}")
+    return v
+
+
+def shape_request(msg: dict[str, Any]) -> schema.ShapeSetRequest:
+    """Build and check a shape-set request from a control message of the page.
+
+    Raises
+    ------
+    ValueError
+        If a field is not a finite number, none is given, or the wire schema rejects a
+        value (the message names the field and its range).
+    """
+    values = {name: _number(msg, name) for name in _SHAPE_FIELDS}
+    if all(v is None for v in values.values()):
+        raise ValueError("give at least one of " + ", ".join(_SHAPE_FIELDS))
+    ramp = _number(msg, "ramp_s")
+    req = schema.ShapeSetRequest(values["a"], values["b"], values["m"], values["star_offset"],
+                                 30.0 if ramp is None else ramp, values["center_x"],
+                                 values["center_y"], values["rotation"])
+    return schema.decode_shape_set(schema.encode_shape_set(req))  # same checks as the server
+
+
+def handle_control(msg: Any, *, config: ConsoleConfig, view: TeamView,
+                   runner: TeamRunner) -> str:
+    """Carry out one control message of the page (blocking); return what happened.
+
+    Raises
+    ------
+    ValueError
+        Malformed request.
+    RuntimeError
+        The team refused or did not answer.
+    """
+    from swarm_agent.cli.shape_cmd import request_shape
+    from swarm_agent.cli.stop_cmd import send_stop
+
+    if not isinstance(msg, dict) or not isinstance(msg.get("op"), str):
+        raise ValueError("a control message is a JSON object with an 'op'")
+    op = msg["op"]
+    c = config
+    if op == "shape":
+        new = request_shape(c.connect, c.team, shape_request(msg), timeout=5.0)
+        s = new.schedule
+        return (f"shape seq {new.seq}: a {s.a_f:g}, b {s.b_f:g}, m {s.m_f:g}, star "
+                f"{s.star_offset_f:g} over {s.tau:g} s; centre ({s.center_x:g}, "
+                f"{s.center_y:g}), rotation {s.rotation:g}")
+    if op in ("estop", "release"):
+        engaged = op == "estop"
+        expect = len(view.alive_ids("agent"))
+        who = f"console {getpass.getuser()}@{socket.gethostname()}"
+        acked = send_stop(c.connect, c.team, engaged=engaged, source=who,
+                          reason="console e-stop" if engaged else "console release",
+                          wait_s=3.0 if expect else 0.0, expect=expect or None)
+        what = "engaged" if engaged else "released"
+        return f"stop {what}: {len(acked)} of {expect} agents acknowledged"
+    if op == "start":
+        scenario = msg.get("scenario") or c.scenario
+        robots = msg.get("robots") or c.robots
+        if scenario not in SCENARIOS:
+            raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
+        if isinstance(robots, bool) or not isinstance(robots, int):
+            raise ValueError(f"robots must be an integer, got {robots!r}")
+        view.reset()
+        return runner.start(scenario, robots)
+    if op == "stop_team":
+        return runner.stop()
+    raise ValueError(f"unknown op {op!r}")
+
+
+class _Client:
+    """One browser: the newest frame waits here for its sender."""
+
+    def __init__(self, ws: web.WebSocketResponse) -> None:
+        self.ws = ws
+        self.frame: str | None = None
+        self.ready = asyncio.Event()
+        self.sent = 0
+
+
+class _Console:
+    def __init__(self, config: ConsoleConfig, view: TeamView, runner: TeamRunner) -> None:
+        self.config, self.view, self.runner = config, view, runner
+        self.clients: set[_Client] = set()
+        self.stats = {"frames_built": 0, "frames_sent": 0, "frame_bytes": 0,
+                      "build_ms_max": 0.0, "build_ms_sum": 0.0}
+
+    def frame(self) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        f = self.view.snapshot()
+        f["console"] = {"owns_team": self.runner.running, "max_fps": self.config.max_fps,
+                        "scenario": self.config.scenario, "robots": self.config.robots}
+        ms = 1e3 * (time.perf_counter() - t0)
+        self.stats["build_ms_max"] = max(self.stats["build_ms_max"], ms)
+        self.stats["build_ms_sum"] += ms
+        self.stats["frames_built"] += 1
+        return f
+
+    async def broadcast(self) -> None:
+        period = 1.0 / self.config.max_fps
+        last = -1
+        while True:
+            await asyncio.sleep(period)
+            if not self.clients or self.view.version == last:
+                continue
+            last = self.view.version
+            text = json.dumps(self.frame(), allow_nan=False)
+            self.stats["frame_bytes"] = len(text)
+            for client in self.clients:
+                client.frame = text
+                client.ready.set()
+
+    async def sender(self, client: _Client) -> None:
+        while not client.ws.closed:
+            await client.ready.wait()
+            client.ready.clear()
+            if client.frame is not None:
+                await client.ws.send_str(client.frame)
+                client.sent += 1
+                self.stats["frames_sent"] += 1
+
+    async def index(self, request: web.Request) -> web.StreamResponse:
+        return web.FileResponse(STATIC / "index.html")
+
+    async def api_frame(self, request: web.Request) -> web.Response:
+        return web.json_response(self.frame())
+
+    async def api_stats(self, request: web.Request) -> web.Response:
+        return web.json_response({**self.stats, "clients": len(self.clients)})
+
+    async def websocket(self, request: web.Request) -> web.WebSocketResponse:
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=64 * 1024)
+        await ws.prepare(request)
+        client = _Client(ws)
+        client.frame = json.dumps(self.frame(), allow_nan=False)  # first frame at once
+        client.ready.set()
+        self.clients.add(client)
+        sender = asyncio.create_task(self.sender(client))
+        loop = asyncio.get_running_loop()
+        try:
+            async for raw in ws:
+                if raw.type != WSMsgType.TEXT:
+                    continue
+                op = None
+                try:
+                    msg = json.loads(raw.data)
+                    op = msg.get("op") if isinstance(msg, dict) else None
+                    text = await loop.run_in_executor(None, self._control, msg)
+                    reply = {"type": "reply", "op": op, "ok": True, "message": text}
+                except (ValueError, RuntimeError) as exc:  # JSONDecodeError is a ValueError
+                    reply = {"type": "reply", "op": op, "ok": False, "message": str(exc)}
+                _log.info("control %s: %s", op, reply["message"])
+                await ws.send_str(json.dumps(reply))
+        finally:
+            self.clients.discard(client)
+            sender.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await sender
+        return ws
+
+    def _control(self, msg: Any) -> str:
+        return handle_control(msg, config=self.config, view=self.view, runner=self.runner)
+
+    def app(self) -> web.Application:
+        app = web.Application()
+        app.router.add_get("/", self.index)
+        app.router.add_get("/api/frame", self.api_frame)
+        app.router.add_get("/api/stats", self.api_stats)
+        app.router.add_get("/ws", self.websocket)
+        app.router.add_static("/static/", STATIC)
+        return app
+
+
+async def _serve(console: _Console, stop: threading.Event,
+                 ready: Callable[[str], None] | None) -> None:
+    c = console.config
+    runner = web.AppRunner(console.app(), handle_signals=False, access_log=None)
+    await runner.setup()
+    site = web.TCPSite(runner, c.host, c.port)
+    await site.start()
+    port = c.port
+    server: Any = site._server  # an asyncio.Server: the bound port when port 0 was asked for
+    if server is not None and server.sockets:
+        port = server.sockets[0].getsockname()[1]
+    url = f"http://{c.host}:{port}/"
+    if ready is not None:
+        ready(url)
+    task = asyncio.create_task(console.broadcast())
+    try:
+        while not stop.is_set():
+            await asyncio.sleep(0.1)
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        for client in list(console.clients):
+            await client.ws.close()
+        await runner.cleanup()
+
+
+def run_console(config: ConsoleConfig, *, stop: threading.Event | None = None,
+                ready: Callable[[str], None] | None = None) -> int:
+    """Serve the console until ``stop`` is set (or SIGTERM/SIGINT in the main thread).
+
+    Parameters
+    ----------
+    config : ConsoleConfig
+        Checked settings.
+    stop : threading.Event, optional
+        Set to end the console.
+    ready : callable, optional
+        Called with the page's URL once the server listens.
+
+    Returns
+    -------
+    int
+        Exit code, 0 on a clean stop.
+
+    Raises
+    ------
+    BusConnectError
+        If no router answers at ``config.connect``.
+    """
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+    c = config
+    view = TeamView(c.team, stale_s=c.stale_s)
+    with open_client(c.connect, lease_ms=c.lease_ms) as session:
+        bridge = TeamBridge(session, view)
+        watch = LivelinessWatch(session, keys.alive_wildcard(c.team))
+        runner = TeamRunner(c.connect, c.team, watch)
+        try:
+            asyncio.run(_serve(_Console(c, view, runner), stop, ready))
+        finally:
+            runner.close()
+            watch.close()
+            bridge.close()
+    return 0
