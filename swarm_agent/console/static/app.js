@@ -111,6 +111,10 @@
     pending = null;
     if (f === null) return;
     drawn += 1;
+    if (drawn === 1) { // the Start button's defaults come from the console's options
+      $("start-scenario").value = f.console.scenario;
+      $("start-robots").value = f.console.robots;
+    }
     fitBox(f);
     $("team").textContent = "team " + f.team + (f.mode ? " (" + f.mode + ")" : "");
     $("clock").textContent = "t = " + fmt(f.t, 2) + " s" + (f.k === null ? "" : ", k = " + f.k) + (f.final ? " (final)" : "");
