@@ -69,6 +69,8 @@ class RunConfig:
         Agents' loop rate in real-time mode, Hz.
     startup_timeout_s : float
         Bound on the wait for every process's liveliness token, s.
+    console_port : int or None
+        Also serve the operator console (``swarm console``) for this run on this port.
     """
 
     scenario: Scenario
@@ -85,6 +87,7 @@ class RunConfig:
     team: str = "run"
     agent_rate_hz: float = 10.0
     startup_timeout_s: float = 120.0
+    console_port: int | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
@@ -226,6 +229,11 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                 keys.alive_key(c.team, "launcher", os.getpid()))
             try:
                 with ProcessGroup(logs) as group:
+                    if c.console_port is not None:
+                        group.start("console", _module(
+                            "swarm_agent.cli.console_cmd", "--connect", router.endpoint,
+                            "--team", c.team, "--port", str(c.console_port),
+                            "--parent-pid", str(os.getpid())))
                     _run(c, group, watch, common)
             finally:
                 token.undeclare()

@@ -29,7 +29,8 @@ class ConsoleProcess:
             text=True, start_new_session=True)
         self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.output: list[str] = []
-        threading.Thread(target=self._pump, daemon=True).start()
+        self._pump_thread = threading.Thread(target=self._pump, daemon=True)
+        self._pump_thread.start()
         self.url = self._wait_url(timeout)
 
     def _pump(self):
@@ -68,6 +69,8 @@ class ConsoleProcess:
             except subprocess.TimeoutExpired:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait()
+        self._pump_thread.join(timeout=10)  # EOF once the process is gone
+        self.proc.stdout.close()
 
 
 def wait_until(predicate, *, timeout, what, poll=0.1):

@@ -52,6 +52,9 @@ def register(app: typer.Typer) -> None:
             help="Agents' loop rate in realtime mode, Hz.")] = 10.0,
         logs: Annotated[Path | None, typer.Option(
             help="Keep every process's output in this directory.")] = None,
+        with_console: Annotated[bool, typer.Option(
+            "--console", help="Serve the operator console for this run (swarm console).")] = False,
+        console_port: Annotated[int, typer.Option(help="Port of the console's page.")] = 8080,
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
@@ -68,9 +71,13 @@ def register(app: typer.Typer) -> None:
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,
-                            agent_rate_hz=agent_rate)
+                            agent_rate_hz=agent_rate,
+                            console_port=console_port if with_console else None)
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
+        if with_console:
+            console.print(f"console: http://127.0.0.1:{console_port}/ (served for the length "
+                          "of the run)", markup=False, highlight=False)
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
                    TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn())
         try:

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -228,16 +229,28 @@ def team_of_recording(path: Path) -> str:
     ValueError
         If the file is not a recording of this project.
     """
-    with open(path, "rb") as fh:
-        for meta in make_reader(fh).iter_metadata():
-            if meta.name == "swarm" and "team" in meta.metadata:
-                return meta.metadata["team"]
+    try:
+        with open(path, "rb") as fh:
+            for meta in make_reader(fh).iter_metadata():
+                if meta.name == "swarm" and "team" in meta.metadata:
+                    return keys.validate_team(meta.metadata["team"])
+    except (McapError, EOFError) as exc:
+        raise ValueError(f"{path} is not a readable MCAP file: {exc}") from None
     raise ValueError(f"{path} has no 'swarm' metadata: not a swarm recording")
 
 
 def iter_raw(path: Path) -> Iterator[tuple[str, bytes, int]]:
-    """Yield ``(key, payload, log_time_ns)`` of every raw bus message, in log-time order."""
-    with open(path, "rb") as fh:
-        for _, channel, message in make_reader(fh).iter_messages(log_time_order=True):
-            if channel.message_encoding == RAW_ENCODING:
-                yield channel.topic, message.data, message.log_time
+    """Yield ``(key, payload, log_time_ns)`` of every raw bus message, in log-time order.
+
+    Raises
+    ------
+    ValueError
+        If the file is not a readable MCAP file.
+    """
+    try:
+        with open(path, "rb") as fh:
+            for _, channel, message in make_reader(fh).iter_messages(log_time_order=True):
+                if channel.message_encoding == RAW_ENCODING:
+                    yield channel.topic, message.data, message.log_time
+    except (McapError, EOFError) as exc:
+        raise ValueError(f"{path} is not a readable MCAP file: {exc}") from None
