@@ -66,7 +66,7 @@ def main() -> None:
     """Entry point of ``python -m swarm_agent.cli.console_cmd`` (used by ``swarm run``)."""
     app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
     register(app)
-    app(args=["console", *sys.argv[1:]])
+    app(args=sys.argv[1:])  # one command: typer makes it the root
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@
   let ws = null, pending = null, drawn = 0, box = null;
   window.consoleFrames = 0;   // frames received (tests read these)
   window.consoleReplies = [];
+  window.consoleRenderMs = []; // the last 500 render times (the benchmark reads them)
 
   function el(tag, attrs, parent) {
     const e = document.createElementNS(NS, tag);
@@ -110,6 +111,7 @@
     const f = pending;
     pending = null;
     if (f === null) return;
+    const started = performance.now();
     drawn += 1;
     if (drawn === 1) { // the Start button's defaults come from the console's options
       $("start-scenario").value = f.console.scenario;
@@ -176,6 +178,8 @@
     $("start").disabled = f.console.owns_team;
     $("stop-team").disabled = !f.console.owns_team;
     window.consoleDrawn = drawn;
+    window.consoleRenderMs.push(performance.now() - started);
+    if (window.consoleRenderMs.length > 500) window.consoleRenderMs.shift();
   }
 
   $("estop").onclick = () => send("estop");
