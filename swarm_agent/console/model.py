@@ -22,12 +22,13 @@ from swarm_agent.bus import schema
 from swarm_agent.bus.keys import parse_alive_key
 from swarm_agent.core import ShapeSchedule, pairwise_distances, shape_state, slots
 
-__all__ = ["CURVE_POINTS", "TRAIL_POINTS", "TeamView"]
+__all__ = ["CURVE_POINTS", "TRAIL_POINTS", "TRAIL_STEP_M", "TeamView"]
 
 #: Points of the drawn target curve.
 CURVE_POINTS = 180
-#: Poses kept per robot for its trail.
+#: Positions kept per robot for its trail, each at least TRAIL_STEP_M from the last.
 TRAIL_POINTS = 30
+TRAIL_STEP_M = 0.03
 #: A task "acts" when its wheel contribution exceeds this, m/s (as world_sim.summary).
 _ACTIVITY = 1e-9
 _SCALE_FLOOR = 0.05  # ControllerParams.scale_floor's default: the slot map the agents use
@@ -46,7 +47,8 @@ class _Robot:
     cmd: schema.CmdMsg | None = None
     cmd_recv: float = -math.inf
     health: schema.HealthMsg | None = None
-    trail: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=TRAIL_POINTS))
+    trail: deque[tuple[float, float]] = field(
+        default_factory=lambda: deque(maxlen=TRAIL_POINTS))
     saturated_before: bool = False
     saturation_events: int = 0
 
@@ -90,8 +92,10 @@ class TeamView:
         """A robot's state (``robot/{id}/state``)."""
         with self._lock:
             r = self._robot(msg.id)
-            if r.state is None or msg.k != r.state.k or msg.t < r.state.t:
-                r.trail.append((msg.q[0], msg.q[1]))
+            last = r.trail[-1] if r.trail else None
+            x, y = round(msg.q[0], 3), round(msg.q[1], 3)  # finite (validated); sent often
+            if last is None or math.dist(last, (x, y)) >= TRAIL_STEP_M:
+                r.trail.append((x, y))
             r.state, r.state_recv = msg, self._clock()
             self.version += 1
 
@@ -210,7 +214,7 @@ class TeamView:
             "stale": now - r.state_recv > self.stale_s,
             "pose": None if st is None else [_r(st.q[0]), _r(st.q[1]), _r(st.q[2])],
             "phi": None if st is None else st.phi,
-            "trail": [[_r(x), _r(y)] for x, y in r.trail],
+            "trail": list(r.trail),
             "wheels": None if cmd is None else [_r(cmd.wheels[0]), _r(cmd.wheels[1])],
             "cmd_stale": now - r.cmd_recv > self.stale_s,
             "saturated": bool(g is not None and g.saturated),

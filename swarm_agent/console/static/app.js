@@ -128,7 +128,9 @@
     for (const r of f.robots) {
       seen.add(r.id);
       const e = robotEls(r.id);
-      const state = !r.alive ? "lost" : r.stale ? "stale" : "alive";
+      // alive/lost from the agent's liveliness token; "untracked": fresh data but no token
+      // (a replay, or a robot driver that declares none)
+      const state = r.alive ? (r.stale ? "stale" : "alive") : (r.stale ? "lost" : "untracked");
       e.g.setAttribute("class", "robot " + state + (r.saturated ? " sat" : ""));
       e.row.className = state + (r.saturated ? " sat" : "");
       if (r.pose) {
