@@ -95,7 +95,9 @@ def test_console_in_chromium_start_reshape_estop_stop(tmp_path):
                                    > 0.05 for i in range(ROBOTS))
 
                     wait_until(moved, timeout=60, what="every robot marker to move")
-                    assert all("alive" in m["cls"] for m in _markers(page))
+                    page.wait_for_function(
+                        "Array.from(document.querySelectorAll('#robots g.robot')).every("
+                        "g => g.classList.contains('alive'))", timeout=30e3)
 
                     # Reshape from the page's form; robot 0's slot sits at (a, 0) at phi = 0.
                     before_all = _slots(page)
@@ -151,8 +153,11 @@ def test_console_in_chromium_start_reshape_estop_stop(tmp_path):
                     assert got["ok"], got["message"]
                     page.wait_for_function(
                         "window.consoleFrame.processes.agents === 0 && "
-                        "window.consoleFrame.robots.every(r => !r.alive)", timeout=30e3)
-                    assert all("lost" in m["cls"] for m in _markers(page))
+                        "window.consoleFrame.robots.every(r => !r.alive && r.stale)",
+                        timeout=30e3)
+                    page.wait_for_function(  # drawn on the next animation frame
+                        "Array.from(document.querySelectorAll('#robots g.robot')).every("
+                        "g => g.classList.contains('lost'))", timeout=30e3)
                 finally:
                     ctx.close()
         finally:

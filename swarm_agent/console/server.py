@@ -1,7 +1,8 @@
 """The console's web server (aiohttp): the page, a WebSocket of frames, the controls.
 
 Frames are coalesced on the server: the broadcaster builds at most ``max_fps`` frames a
-second, and only when a message arrived since the last one. Each browser has its own
+second, and only when a message arrived since the last one (or once a second, so that
+ages go on counting when the team falls silent). Each browser has its own
 sender that always sends the newest frame, so a slow browser skips frames instead of
 queueing them. Controls arrive on the same WebSocket as JSON and go through the
 functions of ``swarm shape set`` (:func:`~swarm_agent.cli.shape_cmd.request_shape`) and
@@ -144,8 +145,9 @@ def handle_control(msg: Any, *, config: ConsoleConfig, view: TeamView,
     if op == "shape":
         new = request_shape(c.connect, c.team, shape_request(msg), timeout=5.0)
         s = new.schedule
+        when = "at once" if s.profile == "step" else f"over {s.tau:g} s"
         return (f"shape seq {new.seq}: a {s.a_f:g}, b {s.b_f:g}, m {s.m_f:g}, star "
-                f"{s.star_offset_f:g} over {s.tau:g} s; centre ({s.center_x:g}, "
+                f"{s.star_offset_f:g} {when}; centre ({s.center_x:g}, "
                 f"{s.center_y:g}), rotation {s.rotation:g}")
     if op in ("estop", "release"):
         engaged = op == "estop"
@@ -200,12 +202,14 @@ class _Console:
 
     async def broadcast(self) -> None:
         period = 1.0 / self.config.max_fps
-        last = -1
+        last, sent_at = -1, 0.0
         while True:
             await asyncio.sleep(period)
-            if not self.clients or self.view.version == last:
+            now = time.monotonic()
+            # New messages, or a second without any: ages (stale, lost) still change.
+            if not self.clients or (self.view.version == last and now - sent_at < 1.0):
                 continue
-            last = self.view.version
+            last, sent_at = self.view.version, now
             text = json.dumps(self.frame(), allow_nan=False)
             self.stats["frame_bytes"] = len(text)
             for client in self.clients:
