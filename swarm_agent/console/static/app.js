@@ -133,6 +133,7 @@
       const state = r.alive ? (r.stale ? "stale" : "alive") : (r.stale ? "lost" : "untracked");
       e.g.setAttribute("class", "robot " + state + (r.saturated ? " sat" : ""));
       e.row.className = state + (r.saturated ? " sat" : "");
+      e.g.setAttribute("visibility", r.pose ? "visible" : "hidden"); // a command before any state
       if (r.pose) {
         e.g.setAttribute("transform", `translate(${r.pose[0]},${r.pose[1]})`);
         e.body.setAttribute("transform", `rotate(${(r.pose[2] * 180) / Math.PI})`);
