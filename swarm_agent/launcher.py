@@ -76,6 +76,8 @@ class RunConfig:
         network connect; the team's own processes still use loopback).
     router_port : int or None
         Its TCP port; a free one by default. Give one when ROS 2 robots must connect.
+    console_port : int or None
+        Also serve the operator console (``swarm console``) for this run on this port.
     """
 
     scenario: Scenario
@@ -95,6 +97,7 @@ class RunConfig:
     backends: tuple[str, ...] = ()
     router_host: str = "127.0.0.1"
     router_port: int | None = None
+    console_port: int | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
@@ -242,6 +245,11 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                 keys.alive_key(c.team, "launcher", os.getpid()))
             try:
                 with ProcessGroup(logs) as group:
+                    if c.console_port is not None:
+                        group.start("console", _module(
+                            "swarm_agent.cli.console_cmd", "--connect", router.endpoint,
+                            "--team", c.team, "--port", str(c.console_port),
+                            "--parent-pid", str(os.getpid())))
                     _run(c, group, watch, common)
             finally:
                 token.undeclare()

@@ -60,6 +60,9 @@ def register(app: typer.Typer) -> None:
             help="TCP port of the embedded router [a free one]; fix it for ROS 2 robots.")] = None,
         router_host: Annotated[str, typer.Option(
             help="Address the router listens on; 0.0.0.0 for robots on the network.")] = "127.0.0.1",
+        with_console: Annotated[bool, typer.Option(
+            "--console", help="Serve the operator console for this run (swarm console).")] = False,
+        console_port: Annotated[int, typer.Option(help="Port of the console's page.")] = 8080,
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
@@ -81,9 +84,13 @@ def register(app: typer.Typer) -> None:
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,
                             agent_rate_hz=agent_rate, backends=sim.backends,
-                            router_host=router_host, router_port=router_port)
+                            router_host=router_host, router_port=router_port,
+                            console_port=console_port if with_console else None)
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
+        if with_console:
+            console.print(f"console: http://127.0.0.1:{console_port}/ (served for the length "
+                          "of the run)", markup=False, highlight=False)
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
                    TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn())
         try:
