@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from .bus import keys, schema
-from .bus.session import LivelinessWatch, embedded_router
+from .bus.security import ENV_CA, ENV_CERT, ENV_KEY, TlsFiles, secure_router, tls_env
+from .bus.session import LivelinessWatch, Router, embedded_router
 from .config_io import params_to_dict
 from .core import ControllerParams, RobotParams, Scenario
 
@@ -69,6 +70,12 @@ class RunConfig:
         Agents' loop rate in real-time mode, Hz.
     startup_timeout_s : float
         Bound on the wait for every process's liveliness token, s.
+    secure : bool
+        Run the whole team under the secure profile (mutual TLS, access control by
+        certificate name; :mod:`swarm_agent.bus.security`).
+    cert_dir : Path or None
+        Certificates of the secure profile (``swarm deploy certs``); None creates a fresh
+        set in ``out / "certs"``.
     """
 
     scenario: Scenario
@@ -85,6 +92,8 @@ class RunConfig:
     team: str = "run"
     agent_rate_hz: float = 10.0
     startup_timeout_s: float = 120.0
+    secure: bool = False
+    cert_dir: Path | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
@@ -110,12 +119,17 @@ class ProcessGroup:
         self.children: dict[str, subprocess.Popen[bytes]] = {}
         self._files: list[IO[bytes]] = []
 
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
-        """Start ``argv`` as a new session leader (its own process group)."""
+    def start(self, name: str, argv: list[str],
+              env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+        """Start ``argv`` as a new session leader (its own process group).
+
+        ``env`` adds variables to this process's environment for the child.
+        """
         fh = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed in stop())
         self._files.append(fh)
+        child_env = None if env is None else {**os.environ, **env}
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+                                start_new_session=True, env=child_env)
         self.children[name] = proc
         return proc
 
@@ -204,7 +218,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
     with tempfile.TemporaryDirectory(prefix="swarm-run-") as tmp:
         logs = Path(log_dir) if log_dir is not None else Path(tmp)
         logs.mkdir(parents=True, exist_ok=True)
-        with _sigterm_as_interrupt(), embedded_router() as router:
+        env_for, router_cm = _profile(c)
+        with _sigterm_as_interrupt(), router_cm as router:
             cfg_file = Path(tmp) / "team.json"
             cfg_file.write_text(json.dumps({
                 "team": c.team, "connect": router.endpoint, **params_to_dict(c.params, c.robot),
@@ -226,7 +241,7 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                 keys.alive_key(c.team, "launcher", os.getpid()))
             try:
                 with ProcessGroup(logs) as group:
-                    _run(c, group, watch, common)
+                    _run(c, group, watch, common, env_for)
             finally:
                 token.undeclare()
                 watch.close()
@@ -236,16 +251,48 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
         return read_summary(c.out)
 
 
-def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list[str]) -> None:
+#: Children of an open run ignore any SWARM_TLS_* of the launcher's environment.
+_NO_TLS = {ENV_CA: "", ENV_CERT: "", ENV_KEY: ""}
+
+
+def _profile(c: RunConfig) -> tuple[Callable[[str], dict[str, str] | None],
+                                   contextlib.AbstractContextManager[Router]]:
+    """The router to run and each child's extra environment: open, or the secure profile."""
+    if not c.secure:
+        return (lambda cn: _NO_TLS), embedded_router()
+    from .deploy.certs import common_name, make_team_certs
+
+    if c.cert_dir is None:
+        cert_dir = Path(c.out) / "certs"
+        make_team_certs(cert_dir, team=c.team, robots=c.robots, overwrite=True)
+    else:
+        cert_dir = Path(c.cert_dir)
+    router_files = TlsFiles.in_dir(cert_dir, common_name("router", c.team)).check()
+
+    def env_for(cn: str) -> dict[str, str]:
+        return tls_env(TlsFiles.in_dir(cert_dir, cn).check())
+
+    for cn in ("world-sim", "shape-server"):
+        env_for(common_name(cn, c.team))
+    for i in range(c.robots):  # fail before anything starts if a certificate is missing
+        env_for(common_name("robot", c.team, i))
+    return env_for, secure_router(router_files, team=c.team, robots=c.robots)
+
+
+def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list[str],
+         env_for: Callable[[str], dict[str, str] | None]) -> None:
     """Start the team, wait for it, run the world-sim to its end."""
+    from .deploy.certs import common_name
+
     group.start("shape-server", _module("shape_server.cli", "--scenario", c.scenario.name,
-                                        *common))
+                                        *common), env_for(common_name("shape-server", c.team)))
     agent_args = ["--robots", str(c.robots), "--mode", c.mode, "--rate", str(c.agent_rate_hz)]
     if c.rulebase is not None:
         agent_args += ["--rulebase", str(c.rulebase)]
     for i in range(c.robots):
         group.start(f"agent-{i:02d}", _module("swarm_agent.cli.agent_cmd", "--id", str(i),
-                                              *agent_args, *common))
+                                              *agent_args, *common),
+                    env_for(common_name("robot", c.team, i)))
 
     def crashed() -> str | None:
         gone = group.exited()
@@ -265,7 +312,8 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
              "--out", str(c.out), "--wait-s", "30"]
     if not c.figures:
         world.append("--no-figures")
-    proc = group.start("world-sim", _module("world_sim.cli", *world, *common))
+    proc = group.start("world-sim", _module("world_sim.cli", *world, *common),
+                       env_for(common_name("world-sim", c.team)))
     while True:
         try:
             code = proc.wait(timeout=0.2)

@@ -105,13 +105,29 @@ class BusConnectError(RuntimeError):
 def open_client(endpoint: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> Iterator[zenoh.Session]:
     """Open a client session to ``endpoint``; closed on exit.
 
+    With ``SWARM_TLS_CA``, ``SWARM_TLS_CERT`` and ``SWARM_TLS_KEY`` set, the session uses
+    the secure profile (mutual TLS, ``tls/`` endpoint; :mod:`swarm_agent.bus.security`).
+
     Raises
     ------
     BusConnectError
-        If no router answers at ``endpoint``.
+        If no router answers at ``endpoint`` or the TLS files are unusable.
     """
+    from .security import secure_client_config, tls_from_env
+
     try:
-        session = zenoh.open(client_config(endpoint, lease_ms=lease_ms))
+        files = tls_from_env()
+    except ValueError as exc:
+        raise BusConnectError(str(exc)) from None
+    if files is None:
+        conf = client_config(endpoint, lease_ms=lease_ms)
+    else:
+        try:
+            conf = secure_client_config(endpoint, files, lease_ms=lease_ms)
+        except (ValueError, OSError) as exc:
+            raise BusConnectError(f"secure profile, {endpoint}: {exc}") from None
+    try:
+        session = zenoh.open(conf)
     except zenoh.ZError as exc:
         raise BusConnectError(f"cannot reach a Zenoh router at {endpoint} "
                               f"({str(exc).split(' at ')[0]}); is it running?") from None

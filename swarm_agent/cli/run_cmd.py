@@ -52,6 +52,11 @@ def register(app: typer.Typer) -> None:
             help="Agents' loop rate in realtime mode, Hz.")] = 10.0,
         logs: Annotated[Path | None, typer.Option(
             help="Keep every process's output in this directory.")] = None,
+        secure: Annotated[bool, typer.Option(
+            "--secure", help="Mutual TLS and access control by certificate name "
+            "(docs/security.md); certificates go to <out>/certs unless --cert-dir.")] = False,
+        cert_dir: Annotated[Path | None, typer.Option(
+            help="Certificates made by `swarm deploy certs` (implies --secure).")] = None,
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
@@ -68,7 +73,8 @@ def register(app: typer.Typer) -> None:
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,
-                            agent_rate_hz=agent_rate)
+                            agent_rate_hz=agent_rate, secure=secure or cert_dir is not None,
+                            cert_dir=cert_dir)
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
@@ -78,7 +84,7 @@ def register(app: typer.Typer) -> None:
                 task = bar.add_task("run", total=round(cfg.duration / cfg.dt) + 1)
                 summary = launch(cfg, log_dir=logs,
                                  progress=lambda k, total: bar.update(task, completed=k))
-        except ChildFailedError as exc:
+        except (ChildFailedError, FileNotFoundError, FileExistsError) as exc:
             fail("swarm run", str(exc), code=1)
         except KeyboardInterrupt:
             fail("swarm run", "interrupted; every process was stopped, no summary written",

@@ -1,0 +1,1 @@
+"""Deployment: certificates of the secure profile, docker-compose files."""
