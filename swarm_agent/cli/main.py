@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from . import fuzzy_cmd, run_cmd, shape_cmd, sim_cmd, stop_cmd
+from . import deploy_cmd, fuzzy_cmd, run_cmd, shape_cmd, sim_cmd, stop_cmd
 
 app = typer.Typer(
     name="swarm",
@@ -18,3 +18,4 @@ fuzzy_cmd.register(app)
 run_cmd.register(app)
 shape_cmd.register(app)
 stop_cmd.register(app)
+deploy_cmd.register(app)

@@ -1,0 +1,125 @@
+"""``swarm deploy``: certificates, docker-compose files and a stand-alone router."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+__all__ = ["register"]
+
+
+def register(app: typer.Typer) -> None:
+    """Attach the ``deploy`` command group to ``app``."""
+    from .common import fail
+
+    deploy = typer.Typer(help="Deployment: certificates, docker-compose, routers.",
+                         no_args_is_help=True)
+    app.add_typer(deploy, name="deploy")
+
+    @deploy.command("certs")
+    def certs(
+        robots: Annotated[int, typer.Option(help="Team size: one certificate per robot.")],
+        out: Annotated[Path, typer.Option(help="Directory of the CA and certificates.")] = Path(
+            "deploy/certs"),
+        team: Annotated[str, typer.Option(help="Team namespace (part of every name).")] = "run",
+        router_host: Annotated[list[str] | None, typer.Option(
+            help="Name or address clients dial for the router (repeatable) "
+                 "[default: localhost, 127.0.0.1, ::1, router].")] = None,
+        days: Annotated[int, typer.Option(help="Validity of the leaf certificates, days.")] = 365,
+        overwrite: Annotated[bool, typer.Option(
+            "--overwrite", help="Replace existing leaf certificates (the CA is kept).")] = False,
+        only: Annotated[str | None, typer.Option(
+            help="Issue (or re-issue, with --overwrite) this one common name only, "
+                 "e.g. robot-3.run (certificate rotation).")] = None,
+    ) -> None:
+        """Create a CA and one certificate per process: robots, world-sim, shape server, operator.
+
+        Private keys are written with mode 600. Keep ca.key off the robots.
+        """
+        from swarm_agent.deploy.certs import (
+            DEFAULT_ROUTER_HOSTS,
+            make_ca,
+            make_leaf,
+            make_team_certs,
+            roles,
+        )
+
+        hosts = tuple(router_host) if router_host else DEFAULT_ROUTER_HOSTS
+        try:
+            if not 1 <= days <= 36500:
+                raise ValueError(f"--days must be in [1, 36500], got {days}")
+            if only is not None:
+                allowed = {"router", *roles(team, robots)}
+                if only not in allowed:
+                    raise ValueError(f"--only must be one of the team's names, e.g. "
+                                     f"robot-0.{team}; got {only!r}")
+                if (out / f"{only}.pem").exists() and not overwrite:
+                    raise FileExistsError(f"{out / only}.pem exists (add --overwrite to rotate)")
+                if not (out / "ca.key").is_file():
+                    make_ca(out)
+                make_leaf(out, only, hosts=hosts if only == "router" else (), days=days)
+                typer.echo(f"issued {only} in {out}")
+                return
+            made = make_team_certs(out, team=team, robots=robots, router_hosts=hosts, days=days,
+                                   overwrite=overwrite)
+        except (ValueError, FileExistsError, OSError) as exc:
+            fail("swarm deploy certs", str(exc))
+        typer.echo(f"{len(made)} certificates and the CA in {out}: " + ", ".join(list(made)[:4])
+                   + (" ..." if len(made) > 4 else ""))
+
+    @deploy.command("compose")
+    def compose(
+        robots: Annotated[int, typer.Option(help="Number of agent services.")],
+        scenario: Annotated[str, typer.Option(help="Preset to run.")] = "S2",
+        team: Annotated[str, typer.Option(help="Team namespace.")] = "demo",
+        secure: Annotated[bool, typer.Option(
+            "--secure", help="Mutual TLS and access control (run `swarm deploy certs` into "
+            "<out>/certs first).")] = False,
+        router: Annotated[str, typer.Option(
+            help="zenohd (official eclipse/zenoh image, REST on 127.0.0.1:8000 when open) "
+                 "or python (this project's router).")] = "zenohd",
+        mode: Annotated[str, typer.Option(help="lockstep or realtime.")] = "lockstep",
+        out: Annotated[Path, typer.Option(help="Directory for docker-compose.yml and "
+                                               "router.json5.")] = Path("deploy/compose"),
+    ) -> None:
+        """Write a docker-compose file: router, shape server, world-sim and N agents."""
+        from swarm_agent.deploy.compose import write_compose
+
+        try:
+            write_compose(out, robots=robots, scenario=scenario, team=team, secure=secure,
+                          router=router, mode=mode)
+        except (ValueError, OSError) as exc:
+            fail("swarm deploy compose", str(exc))
+        typer.echo(f"wrote {out / 'docker-compose.yml'} and {out / 'router.json5'}")
+        if secure and not (out / "certs" / "ca.pem").is_file():
+            typer.echo(f"next: swarm deploy certs --robots {robots} --team {team} "
+                       f"--out {out / 'certs'}")
+
+    @deploy.command("router")
+    def router_cmd(
+        config: Annotated[Path | None, typer.Option(help="Zenoh JSON5 config file.")] = None,
+        listen: Annotated[list[str] | None, typer.Option(
+            help="Endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.")] = None,
+        connect: Annotated[list[str] | None, typer.Option(
+            help="Another router to link to (repeatable), e.g. the other site's.")] = None,
+        cert_dir: Annotated[Path | None, typer.Option(
+            help="Secure profile: certificates from `swarm deploy certs` (router.pem).")] = None,
+        team: Annotated[str, typer.Option(help="Team of the access control.")] = "run",
+        robots: Annotated[int | None, typer.Option(
+            help="Team size (secure profile).")] = None,
+    ) -> None:
+        """Run a Zenoh router in Python until SIGTERM (no plugins: use zenohd for REST)."""
+        from swarm_agent.deploy.router import build_config, run_router
+
+        try:
+            conf = build_config(config_file=config, listen=listen or [], connect=connect or [],
+                                cert_dir=cert_dir, team=team, robots=robots)
+        except (ValueError, OSError) as exc:
+            fail("swarm deploy router", str(exc))
+        try:
+            code = run_router(conf)
+        except Exception as exc:  # zenoh.ZError: the port is taken, a bad certificate...
+            fail("swarm deploy router", str(exc).split(" at ")[0], code=1)
+        raise typer.Exit(code)

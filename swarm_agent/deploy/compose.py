@@ -1,0 +1,183 @@
+"""docker-compose files for a team on one host.
+
+A router, the shape server, the world-sim and one container per agent, each connected to
+the router by an explicit endpoint (no scouting).
+
+The router is the official ``eclipse/zenoh`` image (``zenohd``) with the REST plugin for
+inspection, or (``router="python"``) this project's own image running ``swarm deploy router``
+(a Python router; plugins such as REST do not load there). In the secure profile every
+service gets only its own certificate and key (read-only file mounts), the endpoints are
+``tls/``, the router enforces :func:`swarm_agent.bus.security.acl_config`, and REST is off:
+the REST plugin talks to the router through its own local session, which the access control
+does not see, so it would let anyone who reaches its port publish.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from swarm_agent.bus import keys
+from swarm_agent.bus.security import ENV_CA, ENV_CERT, ENV_KEY, acl_config
+from swarm_agent.core import SCENARIOS
+
+from .certs import common_name
+
+__all__ = [
+    "IMAGE",
+    "ZENOHD_IMAGE",
+    "ComposeFiles",
+    "compose_document",
+    "router_config",
+    "write_compose",
+]
+
+#: The project's image (built from deploy/Dockerfile).
+IMAGE = "nsb-swarm:0.1.0"
+#: Official Zenoh router image, the same release as the Python binding.
+ZENOHD_IMAGE = "eclipse/zenoh:1.10.2"
+ROUTER_PORT = 7447
+REST_PORT = 8000
+_ROUTERS = ("zenohd", "python")
+
+
+class ComposeFiles(dict[str, str]):
+    """File name -> text of a compose deployment (``docker-compose.yml``, ``router.json5``)."""
+
+
+def router_config(*, robots: int, team: str, secure: bool, rest: bool) -> dict[str, Any]:
+    """Config of the compose file's router (JSON, read by zenohd and by ``swarm deploy router``)."""
+    proto = "tls" if secure else "tcp"
+    conf: dict[str, Any] = {
+        "mode": "router",
+        "listen": {"endpoints": [f"{proto}/0.0.0.0:{ROUTER_PORT}"]},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": 1000}}},
+    }
+    if secure:
+        cn = common_name("router", team)
+        conf["transport"]["link"]["tls"] = {
+            "root_ca_certificate": "/certs/ca.pem", "enable_mtls": True,
+            "listen_certificate": f"/certs/{cn}.pem", "listen_private_key": f"/certs/{cn}.key",
+            "connect_certificate": f"/certs/{cn}.pem", "connect_private_key": f"/certs/{cn}.key",
+            "verify_name_on_connect": True}
+        conf["access_control"] = acl_config(team, robots)
+    if rest:
+        conf["plugins"] = {"rest": {"http_port": REST_PORT}}
+    return conf
+
+
+def _tls(cn: str) -> tuple[dict[str, str], list[str]]:
+    env = {ENV_CA: "/certs/ca.pem", ENV_CERT: f"/certs/{cn}.pem", ENV_KEY: f"/certs/{cn}.key"}
+    vols = ["./certs/ca.pem:/certs/ca.pem:ro", f"./certs/{cn}.pem:/certs/{cn}.pem:ro",
+            f"./certs/{cn}.key:/certs/{cn}.key:ro"]
+    return env, vols
+
+
+def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
+                     secure: bool = False, router: str = "zenohd",
+                     mode: str = "lockstep") -> dict[str, Any]:
+    """The compose document (a dict; :func:`write_compose` writes it as YAML).
+
+    Parameters
+    ----------
+    robots : int
+        Number of agent services.
+    scenario : str
+        Preset the shape server and the world-sim run.
+    team : str
+        Key namespace.
+    secure : bool
+        Secure profile (``swarm deploy certs`` must have filled ``./certs``).
+    router : str
+        ``"zenohd"`` (official image, REST on port 8000 in the open profile) or ``"python"``.
+    mode : str
+        ``lockstep`` or ``realtime``.
+    """
+    keys.validate_team(team)
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
+    if not 2 <= robots <= 200:
+        raise ValueError(f"robots must be in [2, 200], got {robots}")
+    if router not in _ROUTERS:
+        raise ValueError(f"router must be one of {_ROUTERS}, got {router!r}")
+    if mode not in ("lockstep", "realtime"):
+        raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
+    endpoint = f"{'tls' if secure else 'tcp'}/router:{ROUTER_PORT}"
+    rest = router == "zenohd" and not secure
+    router_vols = ["./router.json5:/etc/zenoh/router.json5:ro"]
+    if secure:
+        cn = common_name("router", team)
+        router_vols += ["./certs/ca.pem:/certs/ca.pem:ro", f"./certs/{cn}.pem:/certs/{cn}.pem:ro",
+                        f"./certs/{cn}.key:/certs/{cn}.key:ro"]
+    router_svc: dict[str, Any]
+    if router == "zenohd":
+        router_svc = {"image": ZENOHD_IMAGE, "command": ["-c", "/etc/zenoh/router.json5"]}
+    else:
+        router_svc = {"image": IMAGE, "command": ["swarm", "deploy", "router", "--config",
+                                                  "/etc/zenoh/router.json5"]}
+    router_svc |= {"restart": "unless-stopped", "volumes": router_vols,
+                   "ports": [f"{ROUTER_PORT}:{ROUTER_PORT}"]}
+    if rest:
+        router_svc["ports"].append(f"127.0.0.1:{REST_PORT}:{REST_PORT}")
+
+    def service(cn: str, command: list[str], **extra: Any) -> dict[str, Any]:
+        svc: dict[str, Any] = {"image": IMAGE, "command": command, "depends_on": ["router"],
+                               "restart": "on-failure"}
+        if secure:
+            env, vols = _tls(cn)
+            svc["environment"] = env
+            svc["volumes"] = vols
+        for k, v in extra.items():  # volumes add up; anything else replaces
+            svc[k] = svc.get(k, []) + v if k == "volumes" else v
+        return svc
+
+    common = ["--team", team, "--connect", endpoint]
+    services: dict[str, Any] = {"router": router_svc}
+    services["shape-server"] = service(common_name("shape-server", team),
+                                       ["shape-server", "--scenario", scenario, *common])
+    for i in range(robots):
+        services[f"agent-{i}"] = service(common_name("robot", team, i), [
+            "swarm-agent", "--id", str(i), "--robots", str(robots), "--mode", mode, *common])
+    services["world-sim"] = service(
+        common_name("world-sim", team),
+        ["world-sim", "--scenario", scenario, "--robots", str(robots), "--mode", mode, *common,
+         "--out", f"/runs/{scenario}-{team}", "--wait-s", "300"],
+        volumes=["./runs:/runs"], restart="no",
+        depends_on=["router", "shape-server", *(f"agent-{i}" for i in range(robots))])
+    return {"services": services}
+
+
+_HEADER = """\
+# Generated by `swarm deploy compose {args}`; do not edit by hand
+# (tests/test_deploy.py keeps the checked-in example in sync with the generator).
+# Build the image once, from the repository's root:  docker build -t {image} -f deploy/Dockerfile .
+# then start the team from this folder:               docker-compose up
+# The world-sim writes its run directory to ./runs and exits; `docker-compose down` ends the rest.
+"""
+
+
+def write_compose(out_dir: Path, *, robots: int, scenario: str = "S2", team: str = "demo",
+                  secure: bool = False, router: str = "zenohd",
+                  mode: str = "lockstep") -> ComposeFiles:
+    """Write ``docker-compose.yml`` and ``router.json5`` to ``out_dir``; return their texts."""
+    doc = compose_document(robots=robots, scenario=scenario, team=team, secure=secure,
+                           router=router, mode=mode)
+    args = f"--robots {robots} --scenario {scenario} --team {team}"
+    args += " --secure" if secure else ""
+    args += f" --router {router}" if router != "zenohd" else ""
+    args += f" --mode {mode}" if mode != "lockstep" else ""
+    files = ComposeFiles()
+    files["docker-compose.yml"] = _HEADER.format(args=args, image=IMAGE) + yaml.safe_dump(
+        doc, sort_keys=False, default_flow_style=None, width=100)
+    rest = router == "zenohd" and not secure
+    files["router.json5"] = json.dumps(
+        router_config(robots=robots, team=team, secure=secure, rest=rest), indent=2) + "\n"
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        (out / name).write_text(text)
+    return files
