@@ -14,12 +14,14 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
 from cryptography import x509
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric import ec
+from test_distributed import assert_same_summary, reference
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.security import (
@@ -34,6 +36,7 @@ from swarm_agent.cli.shape_cmd import request_shape
 from swarm_agent.cli.stop_cmd import send_stop
 from swarm_agent.deploy.certs import make_leaf, make_team_certs, read_common_name
 from swarm_agent.launcher import ProcessGroup
+from world_sim.rundir import read_run_dir
 
 pytestmark = pytest.mark.zenoh
 
@@ -160,11 +163,15 @@ def test_plain_tcp_to_the_tls_port_fails(router):
     # A TLS handshake without a client certificate is refused by the server as well.
     ctx = ssl.create_default_context()
     ctx.check_hostname, ctx.verify_mode = False, ssl.CERT_NONE
-    with socket.create_connection((host, int(port)), timeout=10) as raw, \
-            pytest.raises(ssl.SSLError, match="CERTIFICATE_REQUIRED"):  # noqa: PT012
-        with ctx.wrap_socket(raw, server_hostname="router") as tls:
+    raw = socket.create_connection((host, int(port)), timeout=10)
+    tls = None
+    try:
+        with pytest.raises(ssl.SSLError, match="CERTIFICATE_REQUIRED"):  # noqa: PT012
+            tls = ctx.wrap_socket(raw, server_hostname="router")
             tls.sendall(b"\x00" * 16)
             tls.recv(1)
+    finally:
+        (tls or raw).close()
 
 
 def test_open_client_reports_bad_tls_settings(monkeypatch, tmp_path, router):
@@ -332,3 +339,39 @@ def test_stranger_certificate_may_do_nothing(certs, router, session_as):
     robot0.put(keys.robot_key(TEAM, 0, "diag"), b"marker")  # same router, after the forgeries
     wait(lambda k, p: p == b"marker")
     assert [p for _, p in seen] == [b"marker"]
+
+
+# ------------------------------------------------------------------------- a secured team
+
+SWARM = str(Path(sys.executable).parent / "swarm")
+
+
+def _run(args, out, tmp_path, *, timeout):
+    done = subprocess.run([SWARM, "run", *args, "--out", str(out), "--quiet", "--no-figures",
+                           "--logs", str(tmp_path / f"logs-{out.name}")],
+                          capture_output=True, text=True, timeout=timeout, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return read_run_dir(out)[0]
+
+
+def test_secured_small_team_gives_the_in_process_result(tmp_path):
+    # tests/test_distributed.py checks that the open run gives this same in-process summary.
+    summary = _run(["S2", "--robots", "3", "--duration", "5", "--gains", "fuzzy", "--secure",
+                    "--team", "s3"], tmp_path / "secure", tmp_path, timeout=240)
+    assert_same_summary(reference("S2", 3, 5.0, gains="fuzzy"), summary)
+    assert summary["distributed"]["missing_commands"] == 0
+    assert read_common_name(tmp_path / "secure" / "certs" / "robot-2.s3.pem") == "robot-2.s3"
+
+
+@pytest.mark.slow
+def test_secured_21_robot_run_equals_the_open_one(tmp_path):
+    args = ["S2", "--robots", "21", "--duration", "60", "--gains", "fuzzy"]
+    open_ = _run(args, tmp_path / "open", tmp_path, timeout=1200)
+    secure = _run([*args, "--secure"], tmp_path / "secure", tmp_path, timeout=1200)
+    ref = reference("S2", 21, 60.0, gains="fuzzy")
+    assert_same_summary(ref, open_)
+    assert_same_summary(ref, secure)
+    strip = ("distributed", "code_version", "created")
+    assert ({k: v for k, v in secure.items() if k not in strip}
+            == {k: v for k, v in open_.items() if k not in strip})
+    assert secure["distributed"]["missing_commands"] == 0
