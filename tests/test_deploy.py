@@ -22,7 +22,7 @@ from test_distributed import assert_same_summary, reference
 
 from swarm_agent.bus import keys
 from swarm_agent.bus.session import LivelinessWatch, free_tcp_port, open_client
-from swarm_agent.config_io import params_to_dict
+from swarm_agent.config_io import load_config_file, params_to_dict
 from swarm_agent.core import ControllerParams, RobotParams
 from swarm_agent.deploy.compose import compose_document, router_config, write_compose
 from swarm_agent.launcher import ProcessGroup
@@ -217,3 +217,30 @@ def test_two_linked_routers_carry_one_formation(tmp_path):
                 proc.kill()
                 proc.wait()
             proc.stdout.close()
+
+
+# ------------------------------------------------------------------------- systemd units
+
+
+def test_systemd_units_verify_with_this_installation(tmp_path):
+    analyze = shutil.which("systemd-analyze")
+    if analyze is None:
+        pytest.skip("systemd-analyze is not installed (Debian package systemd)")
+    bindir = str(Path(sys.executable).parent)
+    for unit in ("swarm-agent@.service", "swarm-router.service"):
+        text = (ROOT / "deploy" / "systemd" / unit).read_text()
+        (tmp_path / unit).write_text(text.replace("/opt/nsb-swarm/venv/bin", bindir))
+    units = [str(tmp_path / "swarm-agent@3.service"), str(tmp_path / "swarm-router.service")]
+    (tmp_path / "swarm-agent@3.service").symlink_to(tmp_path / "swarm-agent@.service")
+    done = subprocess.run([analyze, "verify", "--man=no", *units], capture_output=True,
+                          text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    broken = tmp_path / "broken" / "swarm-router.service"
+    broken.parent.mkdir()
+    broken.write_text((tmp_path / "swarm-router.service").read_text().replace(bindir, "/nope"))
+    bad = subprocess.run([analyze, "verify", "--man=no", str(broken)], capture_output=True,
+                         text=True, timeout=120, check=False)
+    assert bad.returncode != 0  # the check can fail
+    team = load_config_file(ROOT / "deploy" / "systemd" / "team.toml")
+    assert keys.validate_team(team["team"])
+    assert team["connect"].startswith("tls/")

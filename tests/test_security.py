@@ -31,7 +31,7 @@ from swarm_agent.bus.security import (
     secure_router,
     tls_env,
 )
-from swarm_agent.bus.session import BusConnectError, client_config, open_client
+from swarm_agent.bus.session import BusConnectError, LivelinessWatch, client_config, open_client
 from swarm_agent.cli.shape_cmd import request_shape
 from swarm_agent.cli.stop_cmd import send_stop
 from swarm_agent.deploy.certs import make_leaf, make_team_certs, read_common_name
@@ -375,3 +375,17 @@ def test_secured_21_robot_run_equals_the_open_one(tmp_path):
     assert ({k: v for k, v in secure.items() if k not in strip}
             == {k: v for k, v in open_.items() if k not in strip})
     assert secure["distributed"]["missing_commands"] == 0
+
+
+def test_robot_cannot_declare_another_robots_liveliness_token(certs, router, session_as):
+    observer = session_as(f"operator.{TEAM}")
+    with LivelinessWatch(observer, keys.alive_wildcard(TEAM)) as watch:
+        robot0 = session_as(f"robot-0.{TEAM}")
+        forged = robot0.liveliness().declare_token(keys.alive_key(TEAM, "agent", 5))
+        own = robot0.liveliness().declare_token(keys.alive_key(TEAM, "agent", 0))
+        try:
+            watch.wait_for([keys.alive_key(TEAM, "agent", 0)], timeout=WAIT_S)
+            assert keys.alive_key(TEAM, "agent", 5) not in watch.alive()
+        finally:
+            forged.undeclare()
+            own.undeclare()
