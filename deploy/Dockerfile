@@ -2,7 +2,10 @@
 # Build from the repository's root:   docker build -t nsb-swarm:0.1.0 -f deploy/Dockerfile .
 # tests/test_deploy.py stages exactly the files COPY'd below and runs the same install.sh in a
 # clean virtual environment, so a missing file or a broken install step fails the tests.
-FROM python:3.11-slim-bookworm
+# BASE: any Debian bookworm image with python3 and python3-venv (docs/deployment.md builds one
+# with debootstrap where no image registry is reachable).
+ARG BASE=python:3.11-slim-bookworm
+FROM ${BASE}
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \

@@ -57,17 +57,20 @@ def test_checked_in_example_is_what_the_generator_writes(name, tmp_path):
             f"{' --secure' if EXAMPLES[name]['secure'] else ''} --out deploy/{name}`")
 
 
-@pytest.mark.parametrize(("secure", "router"), [(False, "zenohd"), (True, "zenohd"),
-                                                 (False, "python"), (True, "python")])
-def test_compose_file_is_valid_against_the_compose_schema(secure, router, tmp_path):
+@pytest.mark.parametrize(("secure", "router", "host_network"), [
+    (False, "zenohd", False), (True, "zenohd", False), (False, "python", False),
+    (True, "python", True)])
+def test_compose_file_is_valid_against_the_compose_schema(secure, router, host_network,
+                                                          tmp_path):
     _need(SCHEMA)
-    write_compose(tmp_path, robots=5, scenario="S3", team="lab", secure=secure, router=router)
+    write_compose(tmp_path, robots=5, scenario="S3", team="lab", secure=secure, router=router,
+                  host_network=host_network)
     doc = yaml.safe_load((tmp_path / "docker-compose.yml").read_text())
     # The file says draft 2019-09 (with a trailing '#' that jsonschema does not recognise).
     validator = jsonschema.Draft201909Validator(json.loads(SCHEMA.read_text()))
     validator.validate(doc)
     bad = {**doc, "services": {**doc["services"], "router": {**doc["services"]["router"],
-                                                             "ports": "7447"}}}
+                                                             "restart": ["always"]}}}
     with pytest.raises(jsonschema.ValidationError):  # the check can fail
         validator.validate(bad)
     _need("docker-compose")

@@ -83,13 +83,16 @@ def register(app: typer.Typer) -> None:
         mode: Annotated[str, typer.Option(help="lockstep or realtime.")] = "lockstep",
         out: Annotated[Path, typer.Option(help="Directory for docker-compose.yml and "
                                                "router.json5.")] = Path("deploy/compose"),
+        host_network: Annotated[bool, typer.Option(
+            "--host-network", help="network_mode: host, every endpoint on 127.0.0.1 (engines "
+            "without bridge networking).")] = False,
     ) -> None:
         """Write a docker-compose file: router, shape server, world-sim and N agents."""
         from swarm_agent.deploy.compose import write_compose
 
         try:
             write_compose(out, robots=robots, scenario=scenario, team=team, secure=secure,
-                          router=router, mode=mode)
+                          router=router, mode=mode, host_network=host_network)
         except (ValueError, OSError) as exc:
             fail("swarm deploy compose", str(exc))
         typer.echo(f"wrote {out / 'docker-compose.yml'} and {out / 'router.json5'}")

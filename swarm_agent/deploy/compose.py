@@ -79,7 +79,7 @@ def _tls(cn: str) -> tuple[dict[str, str], list[str]]:
 
 def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
                      secure: bool = False, router: str = "zenohd",
-                     mode: str = "lockstep") -> dict[str, Any]:
+                     mode: str = "lockstep", host_network: bool = False) -> dict[str, Any]:
     """The compose document (a dict; :func:`write_compose` writes it as YAML).
 
     Parameters
@@ -96,6 +96,9 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
         ``"zenohd"`` (official image, REST on port 8000 in the open profile) or ``"python"``.
     mode : str
         ``lockstep`` or ``realtime``.
+    host_network : bool
+        Every service in the host's network namespace (``network_mode: host``), connected to
+        ``127.0.0.1:7447``: for hosts where the engine runs without bridge networking.
     """
     keys.validate_team(team)
     if scenario not in SCENARIOS:
@@ -106,7 +109,8 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
         raise ValueError(f"router must be one of {_ROUTERS}, got {router!r}")
     if mode not in ("lockstep", "realtime"):
         raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
-    endpoint = f"{'tls' if secure else 'tcp'}/router:{ROUTER_PORT}"
+    host = "127.0.0.1" if host_network else "router"
+    endpoint = f"{'tls' if secure else 'tcp'}/{host}:{ROUTER_PORT}"
     rest = router == "zenohd" and not secure
     router_vols = ["./router.json5:/etc/zenoh/router.json5:ro"]
     if secure:
@@ -119,14 +123,19 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
     else:
         router_svc = {"image": IMAGE, "command": ["swarm", "deploy", "router", "--config",
                                                   "/etc/zenoh/router.json5"]}
-    router_svc |= {"restart": "unless-stopped", "volumes": router_vols,
-                   "ports": [f"{ROUTER_PORT}:{ROUTER_PORT}"]}
-    if rest:
-        router_svc["ports"].append(f"127.0.0.1:{REST_PORT}:{REST_PORT}")
+    router_svc |= {"restart": "unless-stopped", "volumes": router_vols}
+    if host_network:
+        router_svc["network_mode"] = "host"
+    else:
+        router_svc["ports"] = [f"{ROUTER_PORT}:{ROUTER_PORT}"]
+        if rest:
+            router_svc["ports"].append(f"127.0.0.1:{REST_PORT}:{REST_PORT}")
 
     def service(cn: str, command: list[str], **extra: Any) -> dict[str, Any]:
         svc: dict[str, Any] = {"image": IMAGE, "command": command, "depends_on": ["router"],
                                "restart": "on-failure"}
+        if host_network:
+            svc["network_mode"] = "host"
         if secure:
             env, vols = _tls(cn)
             svc["environment"] = env
@@ -161,21 +170,26 @@ _HEADER = """\
 
 
 def write_compose(out_dir: Path, *, robots: int, scenario: str = "S2", team: str = "demo",
-                  secure: bool = False, router: str = "zenohd",
-                  mode: str = "lockstep") -> ComposeFiles:
+                  secure: bool = False, router: str = "zenohd", mode: str = "lockstep",
+                  host_network: bool = False) -> ComposeFiles:
     """Write ``docker-compose.yml`` and ``router.json5`` to ``out_dir``; return their texts."""
     doc = compose_document(robots=robots, scenario=scenario, team=team, secure=secure,
-                           router=router, mode=mode)
+                           router=router, mode=mode, host_network=host_network)
     args = f"--robots {robots} --scenario {scenario} --team {team}"
     args += " --secure" if secure else ""
     args += f" --router {router}" if router != "zenohd" else ""
     args += f" --mode {mode}" if mode != "lockstep" else ""
+    args += " --host-network" if host_network else ""
     files = ComposeFiles()
     files["docker-compose.yml"] = _HEADER.format(args=args, image=IMAGE) + yaml.safe_dump(
         doc, sort_keys=False, default_flow_style=None, width=100)
     rest = router == "zenohd" and not secure
-    files["router.json5"] = json.dumps(
-        router_config(robots=robots, team=team, secure=secure, rest=rest), indent=2) + "\n"
+    conf = router_config(robots=robots, team=team, secure=secure, rest=rest)
+    if host_network:  # the host's loopback only; the REST plugin too
+        conf["listen"]["endpoints"] = [f"{'tls' if secure else 'tcp'}/127.0.0.1:{ROUTER_PORT}"]
+        if rest:
+            conf["plugins"]["rest"]["http_port"] = f"127.0.0.1:{REST_PORT}"
+    files["router.json5"] = json.dumps(conf, indent=2) + "\n"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for name, text in files.items():
