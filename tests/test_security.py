@@ -389,3 +389,26 @@ def test_robot_cannot_declare_another_robots_liveliness_token(certs, router, ses
         finally:
             forged.undeclare()
             own.undeclare()
+
+
+def test_rotating_a_robots_certificate_keeps_it_connected(certs, router, tmp_path):
+    import shutil
+
+    d = tmp_path / "certs"
+    shutil.copytree(certs[0], d)
+    old = x509.load_pem_x509_certificate((d / "robot-3.sec.pem").read_bytes())
+    done = subprocess.run([SWARM, "deploy", "certs", "--robots", str(ROBOTS), "--team", TEAM,
+                           "--out", str(d), "--only", "robot-3.sec"],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2
+    assert "--overwrite" in done.stderr  # no silent replacement
+    done = subprocess.run([SWARM, "deploy", "certs", "--robots", str(ROBOTS), "--team", TEAM,
+                           "--out", str(d), "--only", "robot-3.sec", "--overwrite"],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 0, done.stderr
+    new = x509.load_pem_x509_certificate((d / "robot-3.sec.pem").read_bytes())
+    assert new.serial_number != old.serial_number
+    assert new.public_key().public_numbers() != old.public_key().public_numbers()
+    # The running router accepts the new certificate (same CA, same name, same rules).
+    s = zenoh.open(secure_client_config(router.endpoint, files(d, "robot-3.sec")))
+    s.close()
