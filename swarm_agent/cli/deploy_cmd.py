@@ -86,13 +86,15 @@ def register(app: typer.Typer) -> None:
         host_network: Annotated[bool, typer.Option(
             "--host-network", help="network_mode: host, every endpoint on 127.0.0.1 (engines "
             "without bridge networking).")] = False,
+        duration: Annotated[float | None, typer.Option(
+            help="World-sim run length, s [default: the preset's].")] = None,
     ) -> None:
         """Write a docker-compose file: router, shape server, world-sim and N agents."""
         from swarm_agent.deploy.compose import write_compose
 
         try:
             write_compose(out, robots=robots, scenario=scenario, team=team, secure=secure,
-                          router=router, mode=mode, host_network=host_network)
+                          router=router, mode=mode, host_network=host_network, duration=duration)
         except (ValueError, OSError) as exc:
             fail("swarm deploy compose", str(exc))
         typer.echo(f"wrote {out / 'docker-compose.yml'} and {out / 'router.json5'}")

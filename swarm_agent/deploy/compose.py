@@ -79,7 +79,8 @@ def _tls(cn: str) -> tuple[dict[str, str], list[str]]:
 
 def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
                      secure: bool = False, router: str = "zenohd",
-                     mode: str = "lockstep", host_network: bool = False) -> dict[str, Any]:
+                     mode: str = "lockstep", host_network: bool = False,
+                     duration: float | None = None) -> dict[str, Any]:
     """The compose document (a dict; :func:`write_compose` writes it as YAML).
 
     Parameters
@@ -99,6 +100,8 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
     host_network : bool
         Every service in the host's network namespace (``network_mode: host``), connected to
         ``127.0.0.1:7447``: for hosts where the engine runs without bridge networking.
+    duration : float, optional
+        Length of the world-sim's run, s (default: the preset's).
     """
     keys.validate_team(team)
     if scenario not in SCENARIOS:
@@ -107,6 +110,8 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
         raise ValueError(f"robots must be in [2, 200], got {robots}")
     if router not in _ROUTERS:
         raise ValueError(f"router must be one of {_ROUTERS}, got {router!r}")
+    if duration is not None and not 0.0 < duration <= 86_400.0:
+        raise ValueError(f"duration must be in (0, 86400] s, got {duration}")
     if mode not in ("lockstep", "realtime"):
         raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
     host = "127.0.0.1" if host_network else "router"
@@ -154,7 +159,8 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
     services["world-sim"] = service(
         common_name("world-sim", team),
         ["world-sim", "--scenario", scenario, "--robots", str(robots), "--mode", mode, *common,
-         "--out", f"/runs/{scenario}-{team}", "--wait-s", "300"],
+         "--out", f"/runs/{scenario}-{team}", "--wait-s", "300",
+         *(["--duration", repr(float(duration))] if duration is not None else [])],
         volumes=["./runs:/runs"], restart="no",
         depends_on=["router", "shape-server", *(f"agent-{i}" for i in range(robots))])
     return {"services": services}
@@ -171,15 +177,17 @@ _HEADER = """\
 
 def write_compose(out_dir: Path, *, robots: int, scenario: str = "S2", team: str = "demo",
                   secure: bool = False, router: str = "zenohd", mode: str = "lockstep",
-                  host_network: bool = False) -> ComposeFiles:
+                  host_network: bool = False, duration: float | None = None) -> ComposeFiles:
     """Write ``docker-compose.yml`` and ``router.json5`` to ``out_dir``; return their texts."""
     doc = compose_document(robots=robots, scenario=scenario, team=team, secure=secure,
-                           router=router, mode=mode, host_network=host_network)
+                           router=router, mode=mode, host_network=host_network,
+                           duration=duration)
     args = f"--robots {robots} --scenario {scenario} --team {team}"
     args += " --secure" if secure else ""
     args += f" --router {router}" if router != "zenohd" else ""
     args += f" --mode {mode}" if mode != "lockstep" else ""
     args += " --host-network" if host_network else ""
+    args += f" --duration {duration:g}" if duration is not None else ""
     files = ComposeFiles()
     files["docker-compose.yml"] = _HEADER.format(args=args, image=IMAGE) + yaml.safe_dump(
         doc, sort_keys=False, default_flow_style=None, width=100)
