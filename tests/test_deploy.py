@@ -21,9 +21,11 @@ import yaml
 from test_distributed import assert_same_summary, reference
 
 from swarm_agent.bus import keys
+from swarm_agent.bus.security import TlsFiles, tls_env
 from swarm_agent.bus.session import LivelinessWatch, free_tcp_port, open_client
 from swarm_agent.config_io import load_config_file, params_to_dict
 from swarm_agent.core import ControllerParams, RobotParams
+from swarm_agent.deploy.certs import make_team_certs
 from swarm_agent.deploy.compose import compose_document, router_config, write_compose
 from swarm_agent.launcher import ProcessGroup
 from world_sim.rundir import read_run_dir
@@ -171,16 +173,34 @@ class Lines:
         return line
 
 
-def test_two_linked_routers_carry_one_formation(tmp_path):
-    """Site A: router, shape server, agents 0-1. Site B: router linked to A, agents 2-3, world."""
+@pytest.mark.parametrize("secure", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_two_linked_routers_carry_one_formation(secure, tmp_path, monkeypatch):
+    """Site A: router, shape server, agents 0-1. Site B: router linked to A, agents 2-3, world.
+
+    Secure: both routers enforce the access control, and link to each other with their
+    ``router`` certificates over mutual TLS.
+    """
     team, robots, duration = "sites", 4, 5.0
     pa, pb = free_tcp_port(), free_tcp_port()
-    ea, eb = f"tcp/127.0.0.1:{pa}", f"tcp/127.0.0.1:{pb}"
+    proto = "tls" if secure else "tcp"
+    ea, eb = f"{proto}/127.0.0.1:{pa}", f"{proto}/127.0.0.1:{pb}"
+    env = {name: None for name in ("shape", "world", *(f"agent-{i}" for i in range(robots)))}
+    router_args = []
+    if secure:
+        certs = tmp_path / "certs"
+        make_team_certs(certs, team=team, robots=robots)
+        router_args = ["--cert-dir", str(certs), "--team", team, "--robots", str(robots)]
+        env = {"shape": f"shape-server.{team}", "world": f"world-sim.{team}",
+               **{f"agent-{i}": f"robot-{i}.{team}" for i in range(robots)}}
+        env = {k: tls_env(TlsFiles.in_dir(certs, cn)) for k, cn in env.items()}
+        for k, v in tls_env(TlsFiles.in_dir(certs, f"operator.{team}")).items():
+            monkeypatch.setenv(k, v)  # this process watches as the operator
     routers = []
     try:
         for argv in (["--listen", ea], ["--listen", eb, "--connect", ea]):
-            proc = subprocess.Popen([SWARM, "deploy", "router", *argv], stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, start_new_session=True)
+            proc = subprocess.Popen([SWARM, "deploy", "router", *argv, *router_args],
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
             routers.append(proc)
             assert re.match(r"ready zid=\w+", Lines(proc).next()), "router did not start"
         tables = params_to_dict(ControllerParams(gains="fuzzy"), RobotParams())
@@ -192,11 +212,12 @@ def test_two_linked_routers_carry_one_formation(tmp_path):
         with ProcessGroup(tmp_path) as group, open_client(eb) as watcher, \
                 LivelinessWatch(watcher, keys.alive_wildcard(team)) as watch:
             group.start("shape", [*py, "shape_server.cli", "--scenario", "S2",
-                                  "--config", str(cfg["a"])])
+                                  "--config", str(cfg["a"])], env["shape"])
             for i in range(robots):
                 site = "a" if i < 2 else "b"
                 group.start(f"agent-{i}", [*py, "swarm_agent.cli.agent_cmd", "--id", str(i),
-                                           "--robots", str(robots), "--config", str(cfg[site])])
+                                           "--robots", str(robots), "--config", str(cfg[site])],
+                            env[f"agent-{i}"])
             # Watched from site B: site A's tokens arrive through the router link.
             want = [keys.alive_key(team, "shape", 0)]
             want += [keys.alive_key(team, "agent", i) for i in range(robots)]
@@ -205,7 +226,8 @@ def test_two_linked_routers_carry_one_formation(tmp_path):
             out = tmp_path / "run"
             world = group.start("world", [*py, "world_sim.cli", "--scenario", "S2", "--robots",
                                           str(robots), "--duration", repr(duration), "--out",
-                                          str(out), "--no-figures", "--config", str(cfg["b"])])
+                                          str(out), "--no-figures", "--config", str(cfg["b"])],
+                                env["world"])
             assert world.wait(timeout=300) == 0, group.tail("world")
         summary, _ = read_run_dir(out)
         assert_same_summary(reference("S2", robots, duration, gains="fuzzy"), summary)
