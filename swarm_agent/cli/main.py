@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import typer
 
-from . import console_cmd, fuzzy_cmd, record_cmd, run_cmd, shape_cmd, sim_cmd, stop_cmd
+from . import (
+    console_cmd,
+    deploy_cmd,
+    fuzzy_cmd,
+    record_cmd,
+    run_cmd,
+    shape_cmd,
+    sim_cmd,
+    stop_cmd,
+)
 
 app = typer.Typer(
     name="swarm",
@@ -20,3 +29,4 @@ shape_cmd.register(app)
 stop_cmd.register(app)
 console_cmd.register(app)
 record_cmd.register(app)
+deploy_cmd.register(app)

@@ -63,6 +63,11 @@ def register(app: typer.Typer) -> None:
         with_console: Annotated[bool, typer.Option(
             "--console", help="Serve the operator console for this run (swarm console).")] = False,
         console_port: Annotated[int, typer.Option(help="Port of the console's page.")] = 8080,
+        secure: Annotated[bool, typer.Option(
+            "--secure", help="Mutual TLS and access control by certificate name "
+            "(docs/security.md); certificates go to <out>/certs unless --cert-dir.")] = False,
+        cert_dir: Annotated[Path | None, typer.Option(
+            help="Certificates made by `swarm deploy certs` (implies --secure).")] = None,
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
@@ -85,7 +90,8 @@ def register(app: typer.Typer) -> None:
                             figures=sim.figures, rulebase=rulebase, team=team,
                             agent_rate_hz=agent_rate, backends=sim.backends,
                             router_host=router_host, router_port=router_port,
-                            console_port=console_port if with_console else None)
+                            console_port=console_port if with_console else None,
+                            secure=secure or cert_dir is not None, cert_dir=cert_dir)
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
         if with_console:
@@ -98,7 +104,7 @@ def register(app: typer.Typer) -> None:
                 task = bar.add_task("run", total=round(cfg.duration / cfg.dt) + 1)
                 summary = launch(cfg, log_dir=logs,
                                  progress=lambda k, total: bar.update(task, completed=k))
-        except ChildFailedError as exc:
+        except (ChildFailedError, FileNotFoundError, FileExistsError) as exc:
             fail("swarm run", str(exc), code=1)
         except KeyboardInterrupt:
             fail("swarm run", "interrupted; every process was stopped, no summary written",
