@@ -1,6 +1,7 @@
 """Pure numpy/scipy core of the NSB formation controller (no messaging, no file I/O)."""
 
 from .controller import ControlInput, Diagnostics, control_step
+from .reference import reference_control_step
 from .fuzzy import FuzzySystem, RuleBase, memberships
 from .kinematics import (
     integrate_unicycle,
@@ -46,6 +47,7 @@ __all__ = [
     "Task",
     "closest_robot",
     "control_step",
+    "reference_control_step",
     "get_scenario",
     "integrate_unicycle",
     "memberships",

@@ -5,28 +5,30 @@ evaluates the three task functions and their Jacobians, adapts ``Lambda_2`` and
 ``Lambda_3`` (TS fuzzy, fixed, or the oracle that teaches the fuzzy system), composes the
 task velocities with eq. (8) and passes the result through the saturation guard. The agent
 process calls it with ``n = 1``, the in-process simulator with the team.
+
+The algebra is the closed-form kernel of :mod:`.kernel`, run on Python floats for one robot
+and on numpy columns for a team. The ``position_first`` ablation (a 4-row task 3) runs
+through the generic :func:`.reference.reference_control_step`, which is also the oracle the
+tests compare the kernel against.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import math
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .fuzzy import RuleBase
-from .kinematics import wheel_map, wheel_map_inv
-from .nsb import TaskVelocity, compose, task_velocity
+from .kernel import SCALAR, VECTOR, kernel
 from .params import ControllerParams, RobotParams
-from .saturation import saturate
-from .shapes import ShapeState, slots
-from .tasks import heading_fade, sigma1, sigma2, sigma3, smoothstep
+from .shapes import ShapeState
 
 __all__ = ["ControlInput", "Diagnostics", "control_step"]
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
-
 
 class ControlInput(NamedTuple):
     """What one robot knows at a control instant (batched over robots).
@@ -96,89 +98,108 @@ class Diagnostics(NamedTuple):
     raw_peak: Array
 
 
-def _finite_rows(a: Array) -> Array:
-    return np.all(np.isfinite(a), axis=-1)
+#: What a non-finite shape is replaced with: every robot stops, flagged invalid.
+_STOP_SHAPE = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes=0, center=(0.0, 0.0),
+                         rotation=0.0, a_dot=0.0, b_dot=0.0, m_dot=0.0, star_offset_dot=0.0,
+                         center_dot=(0.0, 0.0), rotation_rate=0.0)
 
 
-def _sanitize(inp: ControlInput) -> tuple[ControlInput, Array]:
-    """Replace non-finite inputs so that no NaN reaches the algebra."""
-    ok = _finite_rows(inp.q) & np.isfinite(inp.phi)
-    q = np.where(ok[:, None], inp.q, 0.0)
-    phi = np.where(ok, inp.phi, 0.0)
-    pv = np.asarray(inp.prev_valid, bool) & _finite_rows(inp.q_prev) & np.isfinite(inp.phi_prev)
-    nv = np.asarray(inp.next_valid, bool) & _finite_rows(inp.q_next) & np.isfinite(inp.phi_next)
-    clean = ControlInput(
-        q=q,
-        wheels=np.where(np.isfinite(inp.wheels), inp.wheels, 0.0),
-        phi=phi,
-        q_prev=np.where(pv[:, None], inp.q_prev, q),
-        phi_prev=np.where(pv, inp.phi_prev, phi),
-        prev_valid=pv,
-        q_next=np.where(nv[:, None], inp.q_next, q),
-        phi_next=np.where(nv, inp.phi_next, phi),
-        next_valid=nv,
-        obstacle=np.where(_finite_rows(inp.obstacle)[:, None], inp.obstacle, np.nan),
+def _shape_finite(shape: ShapeState) -> bool:
+    for v in shape:
+        if isinstance(v, tuple):
+            if not all(math.isfinite(float(u)) for u in v):
+                return False
+        elif not math.isfinite(float(v)):
+            return False
+    return True
+
+
+def _fin(v: list[float]) -> bool:
+    return all(math.isfinite(u) for u in v)
+
+
+def _step_one(inp: ControlInput, shape: ShapeState, bad: bool, params: ControllerParams,
+              robot: RobotParams, rulebase: RuleBase | None) -> tuple[Array, Diagnostics]:
+    """One robot on Python floats (the agent's hot path)."""
+    q = np.asarray(inp.q, dtype=float).ravel().tolist()
+    phi = float(np.asarray(inp.phi).ravel()[0])
+    if not (_fin(q) and math.isfinite(phi)):
+        q, phi, bad = [0.0, 0.0, 0.0], 0.0, True
+    wh = [u if math.isfinite(u) else 0.0 for u in np.asarray(inp.wheels, dtype=float).ravel().tolist()]
+    qp = np.asarray(inp.q_prev, dtype=float).ravel().tolist()
+    php = float(np.asarray(inp.phi_prev).ravel()[0])
+    pv = bool(np.asarray(inp.prev_valid).ravel()[0]) and _fin(qp) and math.isfinite(php)
+    if not pv:
+        qp, php = q, phi
+    qn = np.asarray(inp.q_next, dtype=float).ravel().tolist()
+    phn = float(np.asarray(inp.phi_next).ravel()[0])
+    nv = bool(np.asarray(inp.next_valid).ravel()[0]) and _fin(qn) and math.isfinite(phn)
+    if not nv:
+        qn, phn = q, phi
+    ob = np.asarray(inp.obstacle, dtype=float).ravel().tolist()
+    present = _fin(ob)
+    if not present:
+        ob = [0.0, 0.0]
+    o = kernel(SCALAR, (q[0], q[1], q[2]), (wh[0], wh[1]), phi, (qp[0], qp[1], qp[2]), php,
+               1.0 if pv else 0.0, (qn[0], qn[1], qn[2]), phn, 1.0 if nv else 0.0,
+               (ob[0], ob[1]), present, bad, shape, params, robot, rulebase)
+    diag = Diagnostics(
+        q_d=np.array([o.qd]), sigma2_err=np.array([o.e2]), sigma3_err=np.array([o.e3]),
+        lam2=np.array([o.lam2], dtype=float), lam3=np.array([o.lam3], dtype=float),
+        contrib=np.array([o.contrib]), task1_active=np.array([o.task1_active]),
+        saturated=np.array([o.saturated]), invalid=np.array([o.invalid]),
+        raw_peak=np.array([o.raw_peak]),
     )
-    return clean, ~ok
+    return np.array([[o.wl, o.wr]]), diag
 
 
-def _oracle_scale(a: Array, b: Array, vmax: float) -> Array:
-    """Largest ``s`` in [0, 1] with ``|a + s b| <= vmax`` on both wheels."""
-    s = np.ones(a.shape[0])
-    for j in range(2):
-        aj, bj = a[:, j], b[:, j]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            up = np.where(bj > 0.0, (vmax - aj) / bj, np.inf)
-            dn = np.where(bj < 0.0, (-vmax - aj) / bj, np.inf)
-        s = np.minimum(s, np.minimum(up, dn))
-    return np.clip(np.nan_to_num(s, nan=0.0), 0.0, 1.0)
-
-
-def _realisable(phi_dot: Array) -> Array:
-    """Keep the wheel part of a wheel-space velocity (the lateral entry is not realisable)."""
-    out = phi_dot.copy()
-    out[:, 2] = 0.0
+def _cols(values: tuple[Any, ...], n: int) -> Array:
+    out = np.empty((n, len(values)))
+    for j, v in enumerate(values):
+        out[:, j] = v
     return out
 
 
-def _no_closing(
-    phi_dot: Array, inp: ControlInput, toward: Array, dist: Array, h: Array, half_axle: float
-) -> Array:
-    """Realisability correction of task 1's priority (docs/interpretation.md).
+def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: ControllerParams,
+               robot: RobotParams, rulebase: RuleBase | None) -> tuple[Array, Diagnostics]:
+    """A team on numpy columns (the in-process simulator)."""
+    q = np.asarray(inp.q, dtype=float)
+    n = q.shape[0]
+    phi = np.asarray(inp.phi, dtype=float)
+    ok = np.isfinite(q).all(axis=1) & np.isfinite(phi)
+    if not ok.all():
+        q = np.where(ok[:, None], q, 0.0)
+        phi = np.where(ok, phi, 0.0)
+    wheels = np.asarray(inp.wheels, dtype=float)
+    if not np.isfinite(wheels).all():
+        wheels = np.where(np.isfinite(wheels), wheels, 0.0)
 
-    Eq. (8) guarantees that lower tasks do not disturb task 1 only if the lateral entry of
-    ``phi_dot`` were realised; dropping it can let them close in on the obstacle. Where task
-    1 is active (``h``) and the wheel command drives toward the obstacle, the forward speed
-    is scaled by ``1 - h * ahead``, where ``ahead`` goes from 0 for an obstacle more than
-    about 72 degrees off the direction of travel to 1 within about 25 degrees. The turn rate
-    is kept, so the bearing row can still turn the robot away.
-    """
-    v = 0.5 * (phi_dot[:, 0] + phi_dot[:, 1])
-    w = 0.5 * (phi_dot[:, 0] - phi_dot[:, 1])
-    heading = np.stack([np.cos(inp.q[:, 2]), np.sin(inp.q[:, 2])], axis=1)
-    cos_to = np.einsum("nj,nj->n", heading, toward) / np.where(dist > 0.0, dist, 1.0)
-    ahead = smoothstep((np.abs(cos_to) - 0.3) / 0.6)
-    v = np.where(v * cos_to > 0.0, v * (1.0 - h * ahead), v)
-    out = phi_dot.copy()
-    out[:, 0], out[:, 1] = v + w, v - w
-    return out
+    def neighbour(qn: Any, phin: Any, valid: Any) -> tuple[Array, Array, Array]:
+        qn = np.asarray(qn, dtype=float)
+        phin = np.asarray(phin, dtype=float)
+        v = np.asarray(valid, bool) & np.isfinite(qn).all(axis=1) & np.isfinite(phin)
+        if not v.all():
+            qn = np.where(v[:, None], qn, q)
+            phin = np.where(v, phin, phi)
+        return qn, phin, v.astype(float)
 
-
-def _task1_activation(
-    obstacle: Array, q: Array, closing: Array, params: ControllerParams
-) -> Array:
-    """Activation of task 1's rows from distance and closing speed.
-
-    ``closing`` is the speed (m/s) at which the lower-priority command alone would move the
-    robot toward the obstacle. The activation distance grows with it:
-    ``d_on = collision_activation + collision_headway * max(closing, 0)``; the rows are fully
-    on at ``collision_distance`` and below, off beyond ``d_on``, smooth in between.
-    """
-    d = np.linalg.norm(obstacle - q[:, :2], axis=1)
-    d = np.where(np.isfinite(d), d, np.inf)
-    d_on = params.collision_activation + params.collision_headway * np.maximum(closing, 0.0)
-    h = smoothstep((d_on - d) / (d_on - params.collision_distance))
-    return np.stack([h, h], axis=1)
+    qp, php, pv = neighbour(inp.q_prev, inp.phi_prev, inp.prev_valid)
+    qn, phn, nv = neighbour(inp.q_next, inp.phi_next, inp.next_valid)
+    ob = np.asarray(inp.obstacle, dtype=float)
+    present = np.isfinite(ob).all(axis=1)
+    ob = np.where(present[:, None], ob, 0.0)
+    bad = np.ones(n, bool) if bad_all else ~ok
+    with np.errstate(all="ignore"):
+        o = kernel(VECTOR, (q[:, 0], q[:, 1], q[:, 2]), (wheels[:, 0], wheels[:, 1]), phi,
+                   (qp[:, 0], qp[:, 1], qp[:, 2]), php, pv, (qn[:, 0], qn[:, 1], qn[:, 2]), phn, nv,
+                   (ob[:, 0], ob[:, 1]), present, bad, shape, params, robot, rulebase)
+    diag = Diagnostics(
+        q_d=_cols(o.qd, n), sigma2_err=_cols(o.e2, n), sigma3_err=_cols(o.e3, n),
+        lam2=_cols(o.lam2, n), lam3=_cols(o.lam3, n), contrib=_cols(o.contrib, n),
+        task1_active=np.asarray(o.task1_active, bool), saturated=np.asarray(o.saturated, bool),
+        invalid=np.asarray(o.invalid, bool), raw_peak=np.asarray(o.raw_peak, float),
+    )
+    return _cols((o.wl, o.wr), n), diag
 
 
 def control_step(
@@ -211,100 +232,16 @@ def control_step(
     diag : Diagnostics
         Task errors, gains, contributions and guard flags.
     """
-    inp, bad = _sanitize(inp)
-    n = inp.q.shape[0]
-    if not all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in shape):
+    if params.gains == "fuzzy" and rulebase is None:
+        raise ValueError("gains='fuzzy' needs a rulebase")
+    if params.composition == "position_first":
+        from .reference import reference_control_step
+
+        return reference_control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
+    bad = False
+    if not _shape_finite(shape):
         # A non-finite shape reaches no wheel: every robot stops, flagged invalid.
-        shape = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes=0, center=(0.0, 0.0),
-                           rotation=0.0, a_dot=0.0, b_dot=0.0, m_dot=0.0, star_offset_dot=0.0,
-                           center_dot=(0.0, 0.0), rotation_rate=0.0)
-        bad = np.ones(n, bool)
-    fl = params.scale_floor
-    s_own = slots(shape, inp.phi, scale_floor=fl)
-    s_prev = slots(shape, inp.phi_prev, scale_floor=fl)
-    s_next = slots(shape, inp.phi_next, scale_floor=fl)
-    T1 = sigma1(inp.q, inp.obstacle, params=params)
-    T2 = sigma2(inp.q, s_own, params=params)
-    T3 = sigma3(inp.q, s_own, inp.q_prev, s_prev, inp.q_next, s_next,
-                prev_valid=inp.prev_valid, next_valid=inp.next_valid,
-                heading_mode=params.heading_mode)
-    G = wheel_map(inp.q[:, 2], half_axle=robot.half_axle)
-    Gi = wheel_map_inv(inp.q[:, 2], half_axle=robot.half_axle)
-    e2, e3 = -T2.sigma, -T3.sigma
-    # Heading fade near the slot: scaling the heading row of J2, its feedforward and its gain
-    # by w(d) scales the solved theta_dot by w(d) (docs/interpretation.md).
-    w = heading_fade(inp.q, s_own, deadband=params.heading_deadband)
-    J2 = T2.J.copy()
-    J2[:, 2, :2] *= w[:, None]
-    row_w = np.stack([np.ones(n), np.ones(n), w], axis=1)
-
-    def command(lam2: Array, lam3: Array, tv1: TaskVelocity) -> tuple[Array, Array]:
-        rhs2 = row_w * (-T2.sigma_t + lam2 * e2)
-        rhs3 = -T3.sigma_t + lam3 * e3
-        if params.composition == "position_first":
-            tv2 = task_velocity(J2[:, :2], rhs2[:, :2], T2.activation[:, :2], G, Gi)
-            J3 = np.concatenate([J2[:, 2:], T3.J], axis=1)
-            r3 = np.concatenate([rhs2[:, 2:], rhs3], axis=1)
-            tv3 = task_velocity(J3, r3, np.ones((n, 4)), G, Gi)
-            return compose(tv1, tv2, tv3)
-        tv2 = task_velocity(J2, rhs2, T2.activation, G, Gi)
-        tv3 = task_velocity(T3.J, rhs3, T3.activation, G, Gi)
-        alpha = params.soft_alpha if params.composition == "soft" else 1.0
-        return compose(tv1, tv2, tv3, alpha2=alpha)
-
-    hi2, hi3, lo = params.tracking_gain_max, params.sync_gain_max, params.gain_min
-    if params.gains == "fuzzy":
-        if rulebase is None:
-            raise ValueError("gains='fuzzy' needs a rulebase")
-        lam2 = np.clip(rulebase.lambda2.evaluate(e2, inp.wheels), lo, hi2)
-        lam3 = np.clip(rulebase.lambda3.evaluate(e3, inp.wheels), lo, hi3)
-    elif params.gains == "fixed":
-        lam2 = np.full((n, 3), params.fixed_gain)
-        lam3 = np.full((n, 3), min(params.fixed_gain, hi3))
-    else:
-        lam2, lam3 = np.full((n, 3), hi2), np.full((n, 3), hi3)
-
-    # Task 1 acts only where it must (docs/interpretation.md): within d_TOL always, and in the
-    # band up to collision_activation only while the lower tasks would close the distance.
-    off = TaskVelocity(phi_dot=np.zeros((n, 3)), P=np.zeros((n, 3, 3)))
-    candidate, _ = command(lam2, lam3, off)
-    p_dot = np.einsum("nij,nj->ni", Gi, _realisable(candidate))[:, :2]
-    toward = np.nan_to_num(inp.obstacle - inp.q[:, :2])
-    dist = np.linalg.norm(toward, axis=1)
-    closing = np.einsum("nj,nj->n", toward, p_dot) / np.where(dist > 0.0, dist, 1.0)
-    activation = _task1_activation(inp.obstacle, inp.q, closing, params)
-    # The bearing row binds only while the obstacle is ahead (sigma_tilde_1b large); a row
-    # whose error is ~0 must not freeze the robot's rotation.
-    activation[:, 1] *= smoothstep((1.0 - T1.sigma[:, 1]) / 0.5)
-    tv1 = task_velocity(T1.J, params.collision_gain * (1.0 - T1.sigma), activation, G, Gi)
-    # Lambda_1 is scaled down where task 1 alone would exceed the saturation margin.
-    margin = params.saturation_margin * robot.wheel_max_speed
-    peak1 = np.max(np.abs(tv1.phi_dot[:, :2]), axis=1)
-    tv1 = tv1._replace(phi_dot=tv1.phi_dot * np.minimum(1.0, margin / np.maximum(peak1, 1e-12))[:, None])
-
-    if params.gains == "oracle":  # largest common scale of the gain bounds under the margin
-        a, _ = command(np.zeros((n, 3)), np.zeros((n, 3)), tv1)
-        full, _ = command(lam2, lam3, tv1)
-        s = _oracle_scale(a, full - a, margin)
-        s = np.maximum(s, lo / max(hi2, 1e-12))
-        lam2 = np.repeat((s * hi2)[:, None], 3, axis=1)
-        lam3 = np.repeat((s * hi3)[:, None], 3, axis=1)
-    phi_dot, contrib = command(lam2, lam3, tv1)
-    phi_dot = _no_closing(phi_dot, inp, toward, dist, activation[:, 0], robot.half_axle)
-    raw = np.where(bad[:, None], np.nan, phi_dot[:, :2])
-    wheels, saturated, invalid = saturate(raw, limit=robot.wheel_max_speed)
-    with np.errstate(invalid="ignore"):
-        raw_peak = np.max(np.abs(np.nan_to_num(phi_dot[:, :2], nan=np.inf)), axis=1)
-    diag = Diagnostics(
-        q_d=np.concatenate([s_own.pos, s_own.theta[:, None]], axis=1),
-        sigma2_err=e2,
-        sigma3_err=e3,
-        lam2=lam2,
-        lam3=lam3,
-        contrib=contrib,
-        task1_active=activation[:, 0] > 0.0,
-        saturated=saturated,
-        invalid=invalid,
-        raw_peak=raw_peak,
-    )
-    return wheels, diag
+        shape, bad = _STOP_SHAPE, True
+    if np.shape(inp.q)[0] == 1:
+        return _step_one(inp, shape, bad, params, robot, rulebase)
+    return _step_team(inp, shape, bad, params, robot, rulebase)

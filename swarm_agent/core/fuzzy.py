@@ -77,6 +77,21 @@ class FuzzySystem:
             raise ValueError("coefficients must be finite")
         if len(self.error_universe) != 3 or min(self.error_universe) <= 0.0 or self.wheel_universe <= 0.0:
             raise ValueError("universes must be positive")
+        # Tables of the fast evaluators (not fields: equality and repr ignore them).
+        U = [float(u) for u in self.error_universe] + [float(self.wheel_universe)] * 2
+        peaks = [np.linspace(-u, u, 2 if k < 3 else 4) for k, u in enumerate(U)]
+        flat = np.ascontiguousarray(np.asarray(self.coefficients, dtype=float).reshape(N_RULES, 18))
+        # blocks[i][j]: the 32 rules that can fire when the wheel inputs lie in the i-th and
+        # j-th interval of their partitions, rows in the order (e0, e1, e2, vL, vR).
+        c6 = flat.reshape(2, 2, 2, 4, 4, 18)
+        blocks = [[np.ascontiguousarray(c6[:, :, :, i:i + 2, j:j + 2, :].reshape(32, 18))
+                   for j in range(3)] for i in range(3)]
+        object.__setattr__(self, "_U", U)
+        object.__setattr__(self, "_peaks", [[float(v) for v in p] for p in peaks])
+        object.__setattr__(self, "_widths", [float(p[1] - p[0]) for p in peaks])
+        object.__setattr__(self, "_flat", flat)
+        object.__setattr__(self, "_blocks", blocks)
+        object.__setattr__(self, "_Uarr", np.array(U)[:, None])
 
     def regressors(self, errors: Array, wheels: Array) -> tuple[Array, Array]:
         """Firing strengths and normalised regressors.
@@ -119,6 +134,71 @@ class FuzzySystem:
         """
         w, x1 = self.regressors(errors, wheels)
         return np.einsum("nr,rkj,nj->nk", w, self.coefficients, x1)
+
+    def evaluate_columns(self, e0: Array, e1: Array, e2: Array, vl: Array, vr: Array) -> tuple[Array, Array, Array]:
+        """:meth:`evaluate` on input columns of shape (n,), with one matrix product.
+
+        The rule weights are the outer product of the five membership vectors; the consequents
+        are contracted as ``(w @ C.reshape(128, 18)) . [x, 1]``. Same result as
+        :meth:`evaluate` up to the order of summation.
+        """
+        xs = (e0, e1, e2, vl, vr)
+        n = np.shape(e0)[0]
+        x = np.empty((5, n))
+        for k in range(5):
+            x[k] = xs[k]
+        xc = np.clip(np.nan_to_num(x), -self._Uarr, self._Uarr)
+        m = []
+        for k in range(5):
+            pk = np.asarray(self._peaks[k])
+            m.append(np.maximum(0.0, 1.0 - np.abs(xc[k][:, None] - pk[None, :]) / self._widths[k]))
+        w = (m[0][:, :, None] * m[1][:, None, :]).reshape(n, 4)
+        w = (w[:, :, None] * m[2][:, None, :]).reshape(n, 8)
+        w = (w[:, :, None] * m[3][:, None, :]).reshape(n, 32)
+        w = (w[:, :, None] * m[4][:, None, :]).reshape(n, N_RULES)
+        x1 = np.empty((n, 6))
+        x1[:, :5] = (xc / self._Uarr).T
+        x1[:, 5] = 1.0
+        out = np.einsum("nkj,nj->nk", (w @ self._flat).reshape(n, 3, 6), x1)
+        return out[:, 0], out[:, 1], out[:, 2]
+
+    def evaluate_scalar(self, e0: float, e1: float, e2: float, vl: float, vr: float) -> tuple[float, float, float]:
+        """:meth:`evaluate` for one robot on Python floats.
+
+        With triangular sets on a uniform partition at most two sets of each input fire, so at
+        most 32 of the 128 rules; only those are summed (one 32 x 18 product).
+        """
+        U, peaks, widths = self._U, self._peaks, self._widths
+        xs = (e0, e1, e2, vl, vr)
+        mem = []
+        xn = []
+        lo_idx = []
+        for k in range(5):
+            v = xs[k]
+            u = U[k]
+            if v != v:
+                v = 0.0
+            v = -u if v < -u else (u if v > u else v)
+            xn.append(v / u)
+            pk = peaks[k]
+            i = 0 if k < 3 else (0 if v < pk[1] else (1 if v < pk[2] else 2))
+            wd = widths[k]
+            ma = 1.0 - abs(v - pk[i]) / wd
+            mb = 1.0 - abs(v - pk[i + 1]) / wd
+            mem.append((ma if ma > 0.0 else 0.0, mb if mb > 0.0 else 0.0))
+            lo_idx.append(i)
+        (a0, a1), (b0, b1), (c0, c1), (d0, d1), (f0, f1) = mem
+        de = (d0 * f0, d0 * f1, d1 * f0, d1 * f1)
+        w = []
+        for ea in (a0, a1):
+            for eb in (b0, b1):
+                ab = ea * eb
+                for ec in (c0, c1):
+                    abc = ab * ec
+                    w.extend((abc * de[0], abc * de[1], abc * de[2], abc * de[3]))
+        out = (np.array(w) @ self._blocks[lo_idx[3]][lo_idx[4]]).reshape(3, 6) @ np.array([*xn, 1.0])
+        r = out.tolist()
+        return r[0], r[1], r[2]
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-ready description."""

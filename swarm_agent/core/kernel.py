@@ -1,0 +1,460 @@
+"""Closed-form kernel of the controller, written once for two back-ends.
+
+The controller's algebra is small: 2x3 and 3x3 Jacobians with a known structure. Generic
+batched linear algebra (``np.linalg.pinv``, 3x3 projector matrices) costs far more in numpy's
+per-call overhead than in arithmetic, above all for the agent's single robot. This module
+writes the whole step, eqs. (5)-(19) and the guards of ``docs/interpretation.md``, as
+element-wise arithmetic on the components of each vector, and runs that one text on
+
+* :data:`SCALAR`: Python floats and :mod:`math`, for one robot (the agent's hot path), and
+* :data:`VECTOR`: numpy arrays of shape ``(n,)``, for a team (the in-process simulator).
+
+The closed forms (docs/benchmarks.md, "Where the time went"):
+
+* task 2 and task 3: the row-normalised Jacobians are block lower triangular
+  (``[[A, 0], [r, j]]`` with ``A`` 2x2), always invertible for task 2, all rows live or all
+  dead for task 3; ``J^+ = J^-1`` is a 2x2 inverse and one back-substitution. ``P2 = G J2^-1
+  J2 G^-1`` is the identity, so ``N2 = (1 - alpha2) I`` exactly.
+* task 1: two rows, each live or dead; ``J^+ = J^T (J J^T)^-1`` with the 2x2 Gram matrix
+  (dead rows get a unit diagonal and a zero row, which gives ``pinv``'s zero column).
+* ``N1 v = v - G J1^+ H1 J1 G^-1 v`` is applied to vectors, never formed as a matrix.
+
+:func:`swarm_agent.core.reference.reference_control_step` keeps the generic version; the
+tests check that both agree to rounding on random configurations.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .fuzzy import FuzzySystem, RuleBase
+from .params import ControllerParams, RobotParams
+from .shapes import ShapeState
+
+__all__ = ["SCALAR", "VECTOR", "KernelOut", "kernel"]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_HALF_PI = 0.5 * math.pi
+
+
+class _Scalar:
+    """Python floats and :mod:`math`: each operation costs tens of nanoseconds."""
+
+    cos = staticmethod(math.cos)
+    sin = staticmethod(math.sin)
+    sqrt = staticmethod(math.sqrt)
+    atan2 = staticmethod(math.atan2)
+    log = staticmethod(math.log)
+    copysign = staticmethod(math.copysign)
+
+    @staticmethod
+    def exp(x: float) -> float:
+        return math.exp(x if x < 700.0 else 700.0)
+
+    @staticmethod
+    def where(c: Any, a: Any, b: Any) -> Any:
+        return a if c else b
+
+    @staticmethod
+    def maximum(a: Any, b: Any) -> Any:
+        return a if a >= b else b
+
+    @staticmethod
+    def minimum(a: Any, b: Any) -> Any:
+        return a if a <= b else b
+
+    @staticmethod
+    def both(a: Any, b: Any) -> Any:
+        return a and b
+
+    @staticmethod
+    def invalid(bad: bool, a: float, b: float) -> bool:
+        return bad or not (math.isfinite(a) and math.isfinite(b))
+
+    @staticmethod
+    def fuzzy(system: FuzzySystem, e0: Any, e1: Any, e2: Any, vl: Any, vr: Any) -> tuple[Any, Any, Any]:
+        return system.evaluate_scalar(e0, e1, e2, vl, vr)
+
+
+class _Vector:
+    """numpy arrays of shape ``(n,)``: each operation costs about a microsecond for small n."""
+
+    cos = staticmethod(np.cos)
+    sin = staticmethod(np.sin)
+    sqrt = staticmethod(np.sqrt)
+    atan2 = staticmethod(np.arctan2)
+    log = staticmethod(np.log)
+    copysign = staticmethod(np.copysign)
+    where = staticmethod(np.where)
+    maximum = staticmethod(np.maximum)
+    minimum = staticmethod(np.minimum)
+    both = staticmethod(np.logical_and)
+
+    @staticmethod
+    def invalid(bad: Any, a: Any, b: Any) -> Any:
+        return bad | ~(np.isfinite(a) & np.isfinite(b))
+
+    @staticmethod
+    def exp(x: Any) -> Any:
+        return np.exp(np.minimum(x, 700.0))
+
+    @staticmethod
+    def fuzzy(system: FuzzySystem, e0: Any, e1: Any, e2: Any, vl: Any, vr: Any) -> tuple[Any, Any, Any]:
+        return system.evaluate_columns(e0, e1, e2, vl, vr)
+
+
+SCALAR = _Scalar()
+VECTOR = _Vector()
+
+
+class KernelOut(NamedTuple):
+    """Components of the kernel's result (floats or arrays of shape (n,))."""
+
+    wl: Any
+    wr: Any
+    qd: tuple[Any, Any, Any]
+    e2: tuple[Any, Any, Any]
+    e3: tuple[Any, Any, Any]
+    lam2: tuple[Any, Any, Any]
+    lam3: tuple[Any, Any, Any]
+    contrib: tuple[Any, Any, Any]
+    task1_active: Any
+    saturated: Any
+    invalid: Any
+    raw_peak: Any
+
+
+def _slot(xp: Any, sh: ShapeState, fl: float, cr: float, sr: float, phi: Any, vel: bool) -> tuple[Any, ...]:
+    """Slot of eq. (11) with eq. (22): position, velocity, theta, guarded scales and rates."""
+    c = xp.cos(phi)
+    s = xp.sin(phi)
+    m = sh.m
+    C = xp.copysign(abs(c) ** m, c)
+    S = xp.copysign(abs(s) ** m, s)
+    lobes = sh.star_lobes
+    star: Any = xp.cos(lobes * phi) if lobes else 0.0
+    do = sh.star_offset
+    ae = sh.a + do * star
+    be = sh.b + do * star
+    lx = C * ae
+    ly = S * be
+    cx, cy = sh.center
+    px = cx + (lx * cr - ly * sr)
+    py = cy + (lx * sr + ly * cr)
+    held_c = abs(C) < fl
+    held_s = abs(S) < fl
+    Cg = xp.where(held_c, xp.where(C < 0.0, -fl, fl), C)
+    Sg = xp.where(held_s, xp.where(S < 0.0, -fl, fl), S)
+    if not vel:
+        return px, py, Cg, Sg
+    md = sh.m_dot
+    if md != 0.0:
+        Cd = C * xp.log(xp.where(c != 0.0, abs(c), 1.0)) * md
+        Sd = S * xp.log(xp.where(s != 0.0, abs(s), 1.0)) * md
+    else:
+        Cd = Sd = 0.0 * c
+    aed = sh.a_dot + sh.star_offset_dot * star
+    bed = sh.b_dot + sh.star_offset_dot * star
+    lxd = Cd * ae + C * aed
+    lyd = Sd * be + S * bed
+    cvx, cvy = sh.center_dot
+    rr = sh.rotation_rate
+    vx = cvx + (lxd * cr - lyd * sr)
+    vy = cvy + (lxd * sr + lyd * cr)
+    if rr != 0.0:
+        vx = cvx + (lx * (rr * -sr) + ly * (rr * -cr)) + (lxd * cr - lyd * sr)
+        vy = cvy + (lx * (rr * cr) + ly * (rr * -sr)) + (lxd * sr + lyd * cr)
+    Cgd = xp.where(held_c, 0.0, Cd)
+    Sgd = xp.where(held_s, 0.0, Sd)
+    return px, py, Cg, Sg, vx, vy, Cgd, Sgd
+
+
+def _wrap(a: Any, axis: bool) -> Any:
+    if axis:
+        return (a + _HALF_PI) % _PI - _HALF_PI
+    return (a + _PI) % _TWO_PI - _PI
+
+
+def _smoothstep(xp: Any, x: Any) -> Any:
+    x = xp.minimum(xp.maximum(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def kernel(
+    xp: Any,
+    q: tuple[Any, Any, Any],
+    wheels: tuple[Any, Any],
+    phi: Any,
+    q_prev: tuple[Any, Any, Any],
+    phi_prev: Any,
+    pv: Any,
+    q_next: tuple[Any, Any, Any],
+    phi_next: Any,
+    nv: Any,
+    obstacle: tuple[Any, Any],
+    present: Any,
+    bad: Any,
+    sh: ShapeState,
+    params: ControllerParams,
+    robot: RobotParams,
+    rulebase: RuleBase | None,
+) -> KernelOut:
+    """One control step on components; inputs already finite (see ``controller._sanitize``).
+
+    ``pv``, ``nv`` are 1.0 / 0.0 (neighbour fresh), ``present`` a bool (obstacle sensed; its
+    coordinates are finite placeholders otherwise), ``bad`` a bool (own input was not finite).
+    The composition is ``"paper"`` or ``"soft"``.
+    """
+    where, maximum, minimum, sqrt = xp.where, xp.maximum, xp.minimum, xp.sqrt
+    x, y, th = q
+    vl, vr = wheels
+    axis = params.heading_mode == "axis"
+    fl = params.scale_floor
+    rot = sh.rotation
+    cr, sr = math.cos(rot), math.sin(rot)
+    rr = sh.rotation_rate
+
+    # --- slots and the synchronisation terms (eqs. 11, 14) ---------------------------------
+    px, py, Cg, Sg, vx, vy, Cgd, Sgd = _slot(xp, sh, fl, cr, sr, phi, True)
+    theta_d = phi + rot
+    ex = px - x
+    ey = py - y
+    lx = ex * cr + ey * sr
+    ly = ex * -sr + ey * cr
+    scx = lx / Cg
+    scy = ly / Sg
+    own_th = _wrap(theta_d - th, axis)
+
+    def sync(qn: tuple[Any, Any, Any], phin: Any) -> tuple[Any, Any, Any]:
+        nx, ny, nth = qn
+        npx, npy, nCg, nSg = _slot(xp, sh, fl, cr, sr, phin, False)
+        nex = npx - nx
+        ney = npy - ny
+        return ((nex * cr + ney * sr) / nCg, (nex * -sr + ney * cr) / nSg,
+                _wrap(phin + rot - nth, axis))
+
+    p0, p1, p2 = sync(q_prev, phi_prev)
+    n0, n1, n2 = sync(q_next, phi_next)
+    pvb = pv > 0.0
+    nvb = nv > 0.0
+    p0, p1, p2 = where(pvb, p0, scx), where(pvb, p1, scy), where(pvb, p2, own_th)
+    n0, n1, n2 = where(nvb, n0, scx), where(nvb, n1, scy), where(nvb, n2, own_th)
+    s30 = 2.0 * scx - p0 - n0
+    s31 = 2.0 * scy - p1 - n1
+    s32 = _wrap(2.0 * own_th - p2 - n2, axis)
+    k = pv + nv
+
+    # --- sigma2 (eq. 16) and its heading fade ----------------------------------------------
+    d2 = ex * ex + ey * ey
+    at_slot = d2 <= 1e-24
+    safe = where(at_slot, 1.0, d2)
+    raw = where(at_slot, 0.0, _wrap(xp.atan2(ey, ex) - th, axis))
+    j20 = where(at_slot, 0.0, ey / safe)
+    j21 = where(at_slot, 0.0, -ex / safe)
+    ltx = (vx * cr + vy * sr) + rr * ly
+    lty = (vx * -sr + vy * cr) + rr * -lx
+    st0 = ltx / Cg - lx * Cgd / Cg**2
+    st1 = lty / Sg - ly * Sgd / Sg**2
+    st2 = -(j20 * vx + j21 * vy)
+    den = d2 + params.heading_deadband**2
+    w = where(den > 0.0, d2 / where(den > 0.0, den, 1.0), 0.0)
+    e20, e21, e22 = -scx, -scy, -raw
+    e30, e31, e32 = -s30, -s31, -s32
+
+    # Normalised rows of J2: [[a00, a01, 0], [a10, a11, 0], [b0, b1, b2]] (fade applied).
+    r00, r01 = -cr / Cg, -sr / Cg
+    r10, r11 = -(-sr) / Sg, -cr / Sg
+    r20, r21 = j20 * w, j21 * w
+    m20 = sqrt(r00 * r00 + r01 * r01)
+    m21 = sqrt(r10 * r10 + r11 * r11)
+    m22 = sqrt(r20 * r20 + r21 * r21 + 1.0)
+    a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
+    b0, b1, b2 = r20 / m22, r21 / m22, -1.0 / m22
+    det2 = a00 * a11 - a01 * a10
+    # J3 = -k diag(R^T / [C, S], 1): normalised rows do not depend on k (all live iff k > 0).
+    live3 = k > 0.0
+    ks = where(live3, k, 1.0)
+    t00, t01 = (-ks * cr) / Cg, (-ks * sr) / Cg
+    t10, t11 = (-ks * -sr) / Sg, (-ks * cr) / Sg
+    m30 = sqrt(t00 * t00 + t01 * t01)
+    m31 = sqrt(t10 * t10 + t11 * t11)
+    m32 = ks
+    c00, c01, c10, c11 = t00 / m30, t01 / m30, t10 / m31, t11 / m31
+    det3 = c00 * c11 - c01 * c10
+    s3t0, s3t1, s3t2 = k * st0, k * st1, k * rr
+
+    cth, sth = xp.cos(th), xp.sin(th)
+    hl = robot.half_axle
+    gl = 0.5 / hl
+    hc, hs = 0.5 * cth, 0.5 * sth
+
+    def G(q0: Any, q1: Any, q2: Any) -> tuple[Any, Any, Any]:
+        u = cth * q0 + sth * q1
+        return u + hl * q2, u + -hl * q2, -sth * q0 + cth * q1
+
+    def Gi(v0: Any, v1: Any, v2: Any) -> tuple[Any, Any, Any]:
+        return (hc * v0 + hc * v1 + -sth * v2, hs * v0 + hs * v1 + cth * v2, gl * v0 + -gl * v1)
+
+    alpha = params.soft_alpha if params.composition == "soft" else 1.0
+    keep3 = 1.0 - alpha
+
+    def lower(l20: Any, l21: Any, l22: Any, l30: Any, l31: Any, l32: Any) -> tuple[Any, ...]:
+        """Tasks 2 and 3 in wheel space: phi_dot_2 and N2 phi_dot_3 = (1 - alpha2) phi_dot_3."""
+        y0 = (-st0 + l20 * e20) / m20
+        y1 = (-st1 + l21 * e21) / m21
+        y2 = (w * (-st2 + l22 * e22)) / m22
+        u0 = (a11 * y0 - a01 * y1) / det2
+        u1 = (a00 * y1 - a10 * y0) / det2
+        u2 = (y2 - b0 * u0 - b1 * u1) / b2
+        f = G(u0, u1, u2)
+        if keep3 == 0.0:
+            z = 0.0 * f[0]
+            return f, (z, z, z)
+        z0 = (-s3t0 + l30 * e30) / m30
+        z1 = (-s3t1 + l31 * e31) / m31
+        z2 = (-s3t2 + l32 * e32) / m32
+        v0 = (c11 * z0 - c01 * z1) / det3
+        v1 = (c00 * z1 - c10 * z0) / det3
+        v2 = -z2
+        g = G(v0, v1, v2)
+        return f, tuple(where(live3, keep3 * gj, 0.0) for gj in g)
+
+    # --- gains ------------------------------------------------------------------------------
+    hi2, hi3, lo = params.tracking_gain_max, params.sync_gain_max, params.gain_min
+    if params.gains == "fuzzy":
+        if rulebase is None:
+            raise ValueError("gains='fuzzy' needs a rulebase")
+        g2 = xp.fuzzy(rulebase.lambda2, e20, e21, e22, vl, vr)
+        g3 = xp.fuzzy(rulebase.lambda3, e30, e31, e32, vl, vr)
+        lam2 = tuple(minimum(maximum(g, lo), hi2) for g in g2)
+        lam3 = tuple(minimum(maximum(g, lo), hi3) for g in g3)
+    elif params.gains == "fixed":
+        fg = params.fixed_gain
+        lam2 = (fg, fg, fg)
+        lam3 = (min(fg, hi3),) * 3
+    else:
+        lam2, lam3 = (hi2,) * 3, (hi3,) * 3
+
+    # --- task 1's activation from the closing speed of the lower tasks -----------------------
+    f2, f3 = lower(*lam2, *lam3)
+    cand0 = f2[0] + f3[0]
+    cand1 = f2[1] + f3[1]
+    pdx = hc * cand0 + hc * cand1
+    pdy = hs * cand0 + hs * cand1
+    ox, oy = obstacle
+    tx = where(present, ox - x, 0.0)
+    ty = where(present, oy - y, 0.0)
+    dist = sqrt(tx * tx + ty * ty)
+    dsafe = where(dist > 0.0, dist, 1.0)
+    closing = (tx * pdx + ty * pdy) / dsafe
+    dtol = params.collision_distance
+    d_on = params.collision_activation + params.collision_headway * maximum(closing, 0.0)
+    dact = where(present, dist, math.inf)
+    h = _smoothstep(xp, (d_on - dact) / (d_on - dtol))
+
+    # --- sigma1 (eq. 9) -----------------------------------------------------------------------
+    dx = where(present, ox - x, 1e3)
+    dy = where(present, oy - y, 1e3)
+    dd2 = maximum(dx * dx + dy * dy, 1e-18)
+    dd = sqrt(dd2)
+    alpha1 = _wrap(xp.atan2(dy, dx) - th, False)
+    k1, k2 = params.sigmoid_gain_distance, params.sigmoid_gain_angle
+    s1 = 1.0 / (1.0 + xp.exp(-(k1 * (dd - dtol))))
+    s2 = 1.0 / (1.0 + xp.exp(-(k2 * (abs(alpha1) - params.collision_angle))))
+    ds1 = k1 * s1 * (1.0 - s1)
+    ds2 = k2 * s2 * (1.0 - s2) * where(alpha1 < 0.0, -1.0, 1.0)
+    q00, q01 = -ds1 * dx / dd, -ds1 * dy / dd
+    q10, q11, q12 = ds2 * dy / dd2, -ds2 * dx / dd2, -ds2
+    h0 = h
+    h1 = h * _smoothstep(xp, (1.0 - s2) / 0.5)
+    nq0 = sqrt(q00 * q00 + q01 * q01)
+    nq1 = sqrt(q10 * q10 + q11 * q11 + q12 * q12)
+    live0 = xp.both(nq0 > 1e-300, h0 > 0.0)
+    live1 = xp.both(nq1 > 1e-300, h1 > 0.0)
+    sq0 = where(live0, nq0, 1.0)
+    sq1 = where(live1, nq1, 1.0)
+    i00, i01 = where(live0, q00 / sq0, 0.0), where(live0, q01 / sq0, 0.0)
+    i10, i11, i12 = where(live1, q10 / sq1, 0.0), where(live1, q11 / sq1, 0.0), where(live1, q12 / sq1, 0.0)
+    gain1 = params.collision_gain
+    y10 = where(live0, h0 * (gain1 * (1.0 - s1)) / sq0, 0.0)
+    y11 = where(live1, h1 * (gain1 * (1.0 - s2)) / sq1, 0.0)
+    # pinv of the two live-masked rows through their Gram matrix.
+    g00 = where(live0, i00 * i00 + i01 * i01, 1.0)
+    g11 = where(live1, i10 * i10 + i11 * i11 + i12 * i12, 1.0)
+    g01 = i00 * i10 + i01 * i11
+    gdet = g00 * g11 - g01 * g01
+    gdet = where(gdet != 0.0, gdet, 1.0)
+    M00, M01, M11 = g11 / gdet, -g01 / gdet, g00 / gdet
+
+    def jp1(a0: Any, a1: Any) -> tuple[Any, Any, Any]:
+        z0 = M00 * a0 + M01 * a1
+        z1 = M01 * a0 + M11 * a1
+        return z0 * i00 + z1 * i10, z0 * i01 + z1 * i11, z1 * i12
+
+    t1 = G(*jp1(y10, y11))
+    margin = params.saturation_margin * robot.wheel_max_speed
+    peak1 = maximum(abs(t1[0]), abs(t1[1]))
+    sc1 = minimum(1.0, margin / maximum(peak1, 1e-12))
+    t1 = (t1[0] * sc1, t1[1] * sc1, t1[2] * sc1)
+
+    def N1(v: tuple[Any, Any, Any]) -> tuple[Any, Any, Any]:
+        g0, g1, g2 = Gi(*v)
+        a0 = h0 * (i00 * g0 + i01 * g1)
+        a1 = h1 * (i10 * g0 + i11 * g1 + i12 * g2)
+        p = G(*jp1(a0, a1))
+        return v[0] - p[0], v[1] - p[1], v[2] - p[2]
+
+    def command(l2: tuple[Any, ...], l3: tuple[Any, ...]) -> tuple[tuple[Any, ...], ...]:
+        fa, fb = lower(*l2, *l3)
+        c2 = N1(fa)
+        c3 = fb if keep3 == 0.0 else N1(fb)  # N1 0 = 0
+        out = (t1[0] + c2[0] + c3[0], t1[1] + c2[1] + c3[1], t1[2] + c2[2] + c3[2])
+        return out, c2, c3
+
+    if params.gains == "oracle":  # largest common scale of the gain bounds under the margin
+        zero = (0.0, 0.0, 0.0)
+        a_cmd, _, _ = command(zero, zero)
+        full, _, _ = command(lam2, lam3)
+        s: Any = 1.0
+        for j in range(2):
+            aj, bj = a_cmd[j], full[j] - a_cmd[j]
+            up = where(bj > 0.0, (margin - aj) / where(bj > 0.0, bj, 1.0), math.inf)
+            dn = where(bj < 0.0, (-margin - aj) / where(bj < 0.0, bj, 1.0), math.inf)
+            s = minimum(s, minimum(up, dn))
+        s = where(s == s, s, 0.0)
+        s = minimum(maximum(s, 0.0), 1.0)
+        s = maximum(s, lo / max(hi2, 1e-12))
+        lam2 = (s * hi2,) * 3
+        lam3 = (s * hi3,) * 3
+    phi_dot, c2, c3 = command(lam2, lam3)
+
+    # --- realisability of task 1's priority (no closing in on the obstacle) -------------------
+    v = 0.5 * (phi_dot[0] + phi_dot[1])
+    om = 0.5 * (phi_dot[0] - phi_dot[1])
+    cos_to = (cth * tx + sth * ty) / dsafe
+    ahead = _smoothstep(xp, (abs(cos_to) - 0.3) / 0.6)
+    v = where(v * cos_to > 0.0, v * (1.0 - h0 * ahead), v)
+    o0, o1 = v + om, v - om
+
+    # --- saturation guard --------------------------------------------------------------------
+    limit = robot.wheel_max_speed
+    invalid = xp.invalid(bad, o0, o1)
+    w0 = where(invalid, 0.0, o0)
+    w1 = where(invalid, 0.0, o1)
+    peak = maximum(abs(w0), abs(w1))
+    saturated = peak > limit
+    scale = where(saturated, limit / where(saturated, peak, 1.0), 1.0)
+    w0 = minimum(maximum(w0 * scale, -limit), limit)
+    w1 = minimum(maximum(w1 * scale, -limit), limit)
+    raw_peak = maximum(where(o0 == o0, abs(o0), math.inf), where(o1 == o1, abs(o1), math.inf))
+    contrib = (sqrt(t1[0] * t1[0] + t1[1] * t1[1]), sqrt(c2[0] * c2[0] + c2[1] * c2[1]),
+               sqrt(c3[0] * c3[0] + c3[1] * c3[1]))
+    return KernelOut(
+        wl=w0, wr=w1, qd=(px, py, theta_d), e2=(e20, e21, e22), e3=(e30, e31, e32),
+        lam2=lam2, lam3=lam3, contrib=contrib, task1_active=h0 > 0.0, saturated=saturated,
+        invalid=invalid, raw_peak=raw_peak,
+    )
