@@ -1,7 +1,6 @@
 """Pure numpy/scipy core of the NSB formation controller (no messaging, no file I/O)."""
 
 from .controller import ControlInput, Diagnostics, control_step
-from .reference import reference_control_step
 from .fuzzy import FuzzySystem, RuleBase, memberships
 from .kinematics import (
     integrate_unicycle,
@@ -13,6 +12,7 @@ from .kinematics import (
 )
 from .metrics import per_robot_table1, team_table1
 from .params import COMPOSITIONS, GAIN_MODES, ControllerParams, RobotParams
+from .reference import reference_control_step
 from .saturation import saturate
 from .scenarios import PAPER_TABLE1, SCENARIOS, TABLE1_KEYS, Scenario, get_scenario
 from .sensing import closest_robot, pairwise_distances
@@ -47,13 +47,13 @@ __all__ = [
     "Task",
     "closest_robot",
     "control_step",
-    "reference_control_step",
     "get_scenario",
     "integrate_unicycle",
     "memberships",
     "min_slot_spacing",
     "pairwise_distances",
     "per_robot_table1",
+    "reference_control_step",
     "saturate",
     "shape_state",
     "sigma1",

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .fuzzy import RuleBase
-from .kernel import SCALAR, VECTOR, kernel
+from .kernel import SCALAR, VECTOR, KernelOut, kernel
 from .params import ControllerParams, RobotParams
 from .shapes import ShapeState
 
@@ -118,39 +118,57 @@ def _fin(v: list[float]) -> bool:
     return all(math.isfinite(u) for u in v)
 
 
+def _row(a: Any) -> list[Any]:
+    """First row of an input field as Python values (one ``tolist``, no copies)."""
+    if not isinstance(a, np.ndarray):
+        a = np.asarray(a)
+    r = a.tolist()
+    return r[0] if a.ndim > 1 else r
+
+
 def _step_one(inp: ControlInput, shape: ShapeState, bad: bool, params: ControllerParams,
               robot: RobotParams, rulebase: RuleBase | None) -> tuple[Array, Diagnostics]:
     """One robot on Python floats (the agent's hot path)."""
-    q = np.asarray(inp.q, dtype=float).ravel().tolist()
-    phi = float(np.asarray(inp.phi).ravel()[0])
+    q = [float(u) for u in _row(inp.q)]
+    phi = float(_row(inp.phi)[0])
     if not (_fin(q) and math.isfinite(phi)):
         q, phi, bad = [0.0, 0.0, 0.0], 0.0, True
-    wh = [u if math.isfinite(u) else 0.0 for u in np.asarray(inp.wheels, dtype=float).ravel().tolist()]
-    qp = np.asarray(inp.q_prev, dtype=float).ravel().tolist()
-    php = float(np.asarray(inp.phi_prev).ravel()[0])
-    pv = bool(np.asarray(inp.prev_valid).ravel()[0]) and _fin(qp) and math.isfinite(php)
+    wh = [u if math.isfinite(u) else 0.0 for u in (float(v) for v in _row(inp.wheels))]
+    qp = [float(u) for u in _row(inp.q_prev)]
+    php = float(_row(inp.phi_prev)[0])
+    pv = bool(_row(inp.prev_valid)[0]) and _fin(qp) and math.isfinite(php)
     if not pv:
         qp, php = q, phi
-    qn = np.asarray(inp.q_next, dtype=float).ravel().tolist()
-    phn = float(np.asarray(inp.phi_next).ravel()[0])
-    nv = bool(np.asarray(inp.next_valid).ravel()[0]) and _fin(qn) and math.isfinite(phn)
+    qn = [float(u) for u in _row(inp.q_next)]
+    phn = float(_row(inp.phi_next)[0])
+    nv = bool(_row(inp.next_valid)[0]) and _fin(qn) and math.isfinite(phn)
     if not nv:
         qn, phn = q, phi
-    ob = np.asarray(inp.obstacle, dtype=float).ravel().tolist()
+    ob = [float(u) for u in _row(inp.obstacle)]
     present = _fin(ob)
     if not present:
         ob = [0.0, 0.0]
-    o = kernel(SCALAR, (q[0], q[1], q[2]), (wh[0], wh[1]), phi, (qp[0], qp[1], qp[2]), php,
-               1.0 if pv else 0.0, (qn[0], qn[1], qn[2]), phn, 1.0 if nv else 0.0,
-               (ob[0], ob[1]), present, bad, shape, params, robot, rulebase)
+    try:
+        o = kernel(SCALAR, (q[0], q[1], q[2]), (wh[0], wh[1]), phi, (qp[0], qp[1], qp[2]), php,
+                   1.0 if pv else 0.0, (qn[0], qn[1], qn[2]), phn, 1.0 if nv else 0.0,
+                   (ob[0], ob[1]), present, bad, shape, params, robot, rulebase)
+    except (ArithmeticError, ValueError):
+        # Python floats raise where numpy would return inf or NaN (e.g. a shape exponent
+        # that overflows |cos phi|^m): the same outcome as the guard's, a stop flagged invalid.
+        nan = math.nan
+        o = KernelOut(wl=0.0, wr=0.0, qd=(nan,) * 3, e2=(nan,) * 3, e3=(nan,) * 3, lam2=(nan,) * 3,
+                      lam3=(nan,) * 3, contrib=(nan,) * 3, task1_active=False, saturated=False,
+                      invalid=True, raw_peak=math.inf)
+    # One buffer for every float output, one for the flags; the fields are views of them.
+    f = np.array([[o.wl, o.wr, *o.qd, *o.e2, *o.e3, *o.lam2, *o.lam3, *o.contrib, o.raw_peak]],
+                 dtype=float)
+    b = np.array([[o.task1_active, o.saturated, o.invalid]], dtype=bool)
     diag = Diagnostics(
-        q_d=np.array([o.qd]), sigma2_err=np.array([o.e2]), sigma3_err=np.array([o.e3]),
-        lam2=np.array([o.lam2], dtype=float), lam3=np.array([o.lam3], dtype=float),
-        contrib=np.array([o.contrib]), task1_active=np.array([o.task1_active]),
-        saturated=np.array([o.saturated]), invalid=np.array([o.invalid]),
-        raw_peak=np.array([o.raw_peak]),
+        q_d=f[:, 2:5], sigma2_err=f[:, 5:8], sigma3_err=f[:, 8:11], lam2=f[:, 11:14],
+        lam3=f[:, 14:17], contrib=f[:, 17:20], task1_active=b[:, 0], saturated=b[:, 1],
+        invalid=b[:, 2], raw_peak=f[:, 20],
     )
-    return np.array([[o.wl, o.wr]]), diag
+    return f[:, 0:2], diag
 
 
 def _cols(values: tuple[Any, ...], n: int) -> Array:

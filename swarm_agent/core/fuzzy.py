@@ -15,7 +15,7 @@ only evaluates it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -69,6 +69,17 @@ class FuzzySystem:
     error_universe: tuple[float, float, float]
     wheel_universe: float
     coefficients: Array
+    # Tables of the fast evaluators, filled in __post_init__ (not compared, not shown).
+    _U: list[float] = field(init=False, repr=False, compare=False)
+    _peaks: list[list[float]] = field(init=False, repr=False, compare=False)
+    _widths: list[float] = field(init=False, repr=False, compare=False)
+    _flat: Array = field(init=False, repr=False, compare=False)
+    _blocks: list[list[Array]] = field(init=False, repr=False, compare=False)
+    _Uarr: Array = field(init=False, repr=False, compare=False)
+    _pe: Array = field(init=False, repr=False, compare=False)
+    _we: Array = field(init=False, repr=False, compare=False)
+    _pw: Array = field(init=False, repr=False, compare=False)
+    _ww: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if np.shape(self.coefficients) != (N_RULES, 3, 6):
@@ -92,6 +103,10 @@ class FuzzySystem:
         object.__setattr__(self, "_flat", flat)
         object.__setattr__(self, "_blocks", blocks)
         object.__setattr__(self, "_Uarr", np.array(U)[:, None])
+        object.__setattr__(self, "_pe", np.array(peaks[:3])[:, None, :])
+        object.__setattr__(self, "_we", np.array([p[1] - p[0] for p in peaks[:3]])[:, None, None])
+        object.__setattr__(self, "_pw", np.array(peaks[3:])[:, None, :])
+        object.__setattr__(self, "_ww", np.array([p[1] - p[0] for p in peaks[3:]])[:, None, None])
 
     def regressors(self, errors: Array, wheels: Array) -> tuple[Array, Array]:
         """Firing strengths and normalised regressors.
@@ -142,24 +157,19 @@ class FuzzySystem:
         are contracted as ``(w @ C.reshape(128, 18)) . [x, 1]``. Same result as
         :meth:`evaluate` up to the order of summation.
         """
-        xs = (e0, e1, e2, vl, vr)
         n = np.shape(e0)[0]
         x = np.empty((5, n))
-        for k in range(5):
-            x[k] = xs[k]
-        xc = np.clip(np.nan_to_num(x), -self._Uarr, self._Uarr)
-        m = []
-        for k in range(5):
-            pk = np.asarray(self._peaks[k])
-            m.append(np.maximum(0.0, 1.0 - np.abs(xc[k][:, None] - pk[None, :]) / self._widths[k]))
-        w = (m[0][:, :, None] * m[1][:, None, :]).reshape(n, 4)
-        w = (w[:, :, None] * m[2][:, None, :]).reshape(n, 8)
-        w = (w[:, :, None] * m[3][:, None, :]).reshape(n, 32)
-        w = (w[:, :, None] * m[4][:, None, :]).reshape(n, N_RULES)
-        x1 = np.empty((n, 6))
-        x1[:, :5] = (xc / self._Uarr).T
-        x1[:, 5] = 1.0
-        out = np.einsum("nkj,nj->nk", (w @ self._flat).reshape(n, 3, 6), x1)
+        x[0], x[1], x[2], x[3], x[4] = e0, e1, e2, vl, vr
+        U = self._Uarr
+        xc = np.minimum(np.maximum(np.where(x == x, x, 0.0), -U), U)
+        me = np.maximum(0.0, 1.0 - np.abs(xc[:3, :, None] - self._pe) / self._we)
+        mw = np.maximum(0.0, 1.0 - np.abs(xc[3:, :, None] - self._pw) / self._ww)
+        w = (me[0][:, :, None] * me[1][:, None, :]).reshape(n, 4)
+        w = (w[:, :, None] * me[2][:, None, :]).reshape(n, 8, 1)
+        w = (w * (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)).reshape(n, N_RULES)
+        x1 = np.ones((n, 6, 1))
+        x1[:, :5, 0] = (xc / U).T
+        out = ((w @ self._flat).reshape(n, 3, 6) @ x1)[:, :, 0]
         return out[:, 0], out[:, 1], out[:, 2]
 
     def evaluate_scalar(self, e0: float, e1: float, e2: float, vl: float, vr: float) -> tuple[float, float, float]:
@@ -189,7 +199,7 @@ class FuzzySystem:
             lo_idx.append(i)
         (a0, a1), (b0, b1), (c0, c1), (d0, d1), (f0, f1) = mem
         de = (d0 * f0, d0 * f1, d1 * f0, d1 * f1)
-        w = []
+        w: list[float] = []
         for ea in (a0, a1):
             for eb in (b0, b1):
                 ab = ea * eb
@@ -228,6 +238,74 @@ class RuleBase:
     lambda2: FuzzySystem
     lambda3: FuzzySystem
     meta: dict[str, Any]
+    _pair: list[list[Array]] | None = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        a, b = self.lambda2, self.lambda3
+        pair = None
+        if a.wheel_universe == b.wheel_universe:
+            # pair[i][j]: block-diagonal (64, 36) table of both systems' 32 candidate rules.
+            pair = []
+            for i in range(3):
+                row = []
+                for j in range(3):
+                    t = np.zeros((64, 36))
+                    t[:32, :18] = a._blocks[i][j]
+                    t[32:, 18:] = b._blocks[i][j]
+                    row.append(t)
+                pair.append(row)
+        object.__setattr__(self, "_pair", pair)
+
+    def evaluate_scalar_pair(
+        self, e2: tuple[float, float, float], e3: tuple[float, float, float], vl: float, vr: float
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """Both systems for one robot on Python floats, sharing the wheel memberships.
+
+        Returns ``lambda2`` and ``lambda3`` (before clipping), as
+        :meth:`FuzzySystem.evaluate_scalar` of each system would, with one 64 x 36 product.
+        """
+        if self._pair is None:
+            return (self.lambda2.evaluate_scalar(*e2, vl, vr), self.lambda3.evaluate_scalar(*e3, vl, vr))
+        a = self.lambda2
+        wu, pw, ww = a._U[3], a._peaks[3], a._widths[3]
+        wx = []
+        wm = []
+        wi = []
+        for v in (vl, vr):
+            if v != v:
+                v = 0.0
+            v = -wu if v < -wu else (wu if v > wu else v)
+            wx.append(v / wu)
+            i = 0 if v < pw[1] else (1 if v < pw[2] else 2)
+            ma = 1.0 - abs(v - pw[i]) / ww
+            mb = 1.0 - abs(v - pw[i + 1]) / ww
+            wm.append((ma if ma > 0.0 else 0.0, mb if mb > 0.0 else 0.0))
+            wi.append(i)
+        (d0, d1), (f0, f1) = wm
+        de = (d0 * f0, d0 * f1, d1 * f0, d1 * f1)
+        w: list[float] = []
+        xs = []
+        for sysm, e in ((a, e2), (self.lambda3, e3)):
+            U, pk, wd = sysm._U, sysm._peaks, sysm._widths
+            m = []
+            for k in range(3):
+                v = e[k]
+                u = U[k]
+                if v != v:
+                    v = 0.0
+                v = -u if v < -u else (u if v > u else v)
+                xs.append(v / u)
+                ma = 1.0 - abs(v - pk[k][0]) / wd[k]
+                mb = 1.0 - abs(v - pk[k][1]) / wd[k]
+                m.append((ma if ma > 0.0 else 0.0, mb if mb > 0.0 else 0.0))
+            ab = [ea * eb for ea in m[0] for eb in m[1]]
+            w += [r * t for r in [u * ec for u in ab for ec in m[2]] for t in de]
+        o = (np.array(w) @ self._pair[wi[0]][wi[1]]).tolist()
+        x3, x4 = wx
+        res = [o[i] * xs[j] + o[i + 1] * xs[j + 1] + o[i + 2] * xs[j + 2] + o[i + 3] * x3
+               + o[i + 4] * x4 + o[i + 5]
+               for i, j in ((0, 0), (6, 0), (12, 0), (18, 3), (24, 3), (30, 3))]
+        return (res[0], res[1], res[2]), (res[3], res[4], res[5])
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-ready description."""

@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .fuzzy import FuzzySystem, RuleBase
+from .fuzzy import RuleBase
 from .params import ControllerParams, RobotParams
 from .shapes import ShapeState
 
@@ -43,6 +43,8 @@ _HALF_PI = 0.5 * math.pi
 
 class _Scalar:
     """Python floats and :mod:`math`: each operation costs tens of nanoseconds."""
+
+    batched = False
 
     cos = staticmethod(math.cos)
     sin = staticmethod(math.sin)
@@ -72,16 +74,22 @@ class _Scalar:
         return a and b
 
     @staticmethod
+    def any(c: Any) -> bool:
+        return bool(c)
+
+    @staticmethod
     def invalid(bad: bool, a: float, b: float) -> bool:
         return bad or not (math.isfinite(a) and math.isfinite(b))
 
     @staticmethod
-    def fuzzy(system: FuzzySystem, e0: Any, e1: Any, e2: Any, vl: Any, vr: Any) -> tuple[Any, Any, Any]:
-        return system.evaluate_scalar(e0, e1, e2, vl, vr)
+    def fuzzy(rb: RuleBase, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
+        return rb.evaluate_scalar_pair(e2, e3, vl, vr)
 
 
 class _Vector:
     """numpy arrays of shape ``(n,)``: each operation costs about a microsecond for small n."""
+
+    batched = True
 
     cos = staticmethod(np.cos)
     sin = staticmethod(np.sin)
@@ -93,6 +101,7 @@ class _Vector:
     maximum = staticmethod(np.maximum)
     minimum = staticmethod(np.minimum)
     both = staticmethod(np.logical_and)
+    any = staticmethod(np.any)
 
     @staticmethod
     def invalid(bad: Any, a: Any, b: Any) -> Any:
@@ -103,8 +112,9 @@ class _Vector:
         return np.exp(np.minimum(x, 700.0))
 
     @staticmethod
-    def fuzzy(system: FuzzySystem, e0: Any, e1: Any, e2: Any, vl: Any, vr: Any) -> tuple[Any, Any, Any]:
-        return system.evaluate_columns(e0, e1, e2, vl, vr)
+    def fuzzy(rb: RuleBase, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
+        return (rb.lambda2.evaluate_columns(e2[0], e2[1], e2[2], vl, vr),
+                rb.lambda3.evaluate_columns(e3[0], e3[1], e3[2], vl, vr))
 
 
 SCALAR = _Scalar()
@@ -219,26 +229,42 @@ def kernel(
     rr = sh.rotation_rate
 
     # --- slots and the synchronisation terms (eqs. 11, 14) ---------------------------------
-    px, py, Cg, Sg, vx, vy, Cgd, Sgd = _slot(xp, sh, fl, cr, sr, phi, True)
+    if xp.batched:  # own, previous and next robot's slots in one pass over 3n entries
+        n = phi.shape[0]
+        PHI = np.concatenate([phi, phi_prev, phi_next])
+        X = np.concatenate([x, q_prev[0], q_next[0]])
+        Y = np.concatenate([y, q_prev[1], q_next[1]])
+        TH = np.concatenate([th, q_prev[2], q_next[2]])
+        PX, PY, CG, SG, VX, VY, CGD, SGD = _slot(xp, sh, fl, cr, sr, PHI, True)
+        EX, EY = PX - X, PY - Y
+        LX, LY = EX * cr + EY * sr, EX * -sr + EY * cr
+        SCX, SCY, DTH = LX / CG, LY / SG, _wrap(PHI + rot - TH, axis)
+        o, b_, c_ = slice(0, n), slice(n, 2 * n), slice(2 * n, 3 * n)
+        px, py, Cg, Sg, vx, vy, Cgd, Sgd = PX[o], PY[o], CG[o], SG[o], VX[o], VY[o], CGD[o], SGD[o]
+        ex, ey, lx, ly, scx, scy, own_th = EX[o], EY[o], LX[o], LY[o], SCX[o], SCY[o], DTH[o]
+        p0, p1, p2 = SCX[b_], SCY[b_], DTH[b_]
+        n0, n1, n2 = SCX[c_], SCY[c_], DTH[c_]
+    else:
+        px, py, Cg, Sg, vx, vy, Cgd, Sgd = _slot(xp, sh, fl, cr, sr, phi, True)
+        ex = px - x
+        ey = py - y
+        lx = ex * cr + ey * sr
+        ly = ex * -sr + ey * cr
+        scx = lx / Cg
+        scy = ly / Sg
+        own_th = _wrap(phi + rot - th, axis)
+
+        def sync(qn: tuple[Any, Any, Any], phin: Any) -> tuple[Any, Any, Any]:
+            nx, ny, nth = qn
+            npx, npy, nCg, nSg = _slot(xp, sh, fl, cr, sr, phin, False)
+            nex = npx - nx
+            ney = npy - ny
+            return ((nex * cr + ney * sr) / nCg, (nex * -sr + ney * cr) / nSg,
+                    _wrap(phin + rot - nth, axis))
+
+        p0, p1, p2 = sync(q_prev, phi_prev)
+        n0, n1, n2 = sync(q_next, phi_next)
     theta_d = phi + rot
-    ex = px - x
-    ey = py - y
-    lx = ex * cr + ey * sr
-    ly = ex * -sr + ey * cr
-    scx = lx / Cg
-    scy = ly / Sg
-    own_th = _wrap(theta_d - th, axis)
-
-    def sync(qn: tuple[Any, Any, Any], phin: Any) -> tuple[Any, Any, Any]:
-        nx, ny, nth = qn
-        npx, npy, nCg, nSg = _slot(xp, sh, fl, cr, sr, phin, False)
-        nex = npx - nx
-        ney = npy - ny
-        return ((nex * cr + ney * sr) / nCg, (nex * -sr + ney * cr) / nSg,
-                _wrap(phin + rot - nth, axis))
-
-    p0, p1, p2 = sync(q_prev, phi_prev)
-    n0, n1, n2 = sync(q_next, phi_next)
     pvb = pv > 0.0
     nvb = nv > 0.0
     p0, p1, p2 = where(pvb, p0, scx), where(pvb, p1, scy), where(pvb, p2, own_th)
@@ -257,8 +283,8 @@ def kernel(
     j21 = where(at_slot, 0.0, -ex / safe)
     ltx = (vx * cr + vy * sr) + rr * ly
     lty = (vx * -sr + vy * cr) + rr * -lx
-    st0 = ltx / Cg - lx * Cgd / Cg**2
-    st1 = lty / Sg - ly * Sgd / Sg**2
+    st0 = ltx / Cg - lx * Cgd / (Cg * Cg)
+    st1 = lty / Sg - ly * Sgd / (Sg * Sg)
     st2 = -(j20 * vx + j21 * vy)
     den = d2 + params.heading_deadband**2
     w = where(den > 0.0, d2 / where(den > 0.0, den, 1.0), 0.0)
@@ -267,7 +293,7 @@ def kernel(
 
     # Normalised rows of J2: [[a00, a01, 0], [a10, a11, 0], [b0, b1, b2]] (fade applied).
     r00, r01 = -cr / Cg, -sr / Cg
-    r10, r11 = -(-sr) / Sg, -cr / Sg
+    r10, r11 = sr / Sg, -cr / Sg
     r20, r21 = j20 * w, j21 * w
     m20 = sqrt(r00 * r00 + r01 * r01)
     m21 = sqrt(r10 * r10 + r11 * r11)
@@ -328,8 +354,7 @@ def kernel(
     if params.gains == "fuzzy":
         if rulebase is None:
             raise ValueError("gains='fuzzy' needs a rulebase")
-        g2 = xp.fuzzy(rulebase.lambda2, e20, e21, e22, vl, vr)
-        g3 = xp.fuzzy(rulebase.lambda3, e30, e31, e32, vl, vr)
+        g2, g3 = xp.fuzzy(rulebase, (e20, e21, e22), (e30, e31, e32), vl, vr)
         lam2 = tuple(minimum(maximum(g, lo), hi2) for g in g2)
         lam3 = tuple(minimum(maximum(g, lo), hi3) for g in g3)
     elif params.gains == "fixed":
@@ -356,60 +381,67 @@ def kernel(
     dact = where(present, dist, math.inf)
     h = _smoothstep(xp, (d_on - dact) / (d_on - dtol))
 
-    # --- sigma1 (eq. 9) -----------------------------------------------------------------------
-    dx = where(present, ox - x, 1e3)
-    dy = where(present, oy - y, 1e3)
-    dd2 = maximum(dx * dx + dy * dy, 1e-18)
-    dd = sqrt(dd2)
-    alpha1 = _wrap(xp.atan2(dy, dx) - th, False)
-    k1, k2 = params.sigmoid_gain_distance, params.sigmoid_gain_angle
-    s1 = 1.0 / (1.0 + xp.exp(-(k1 * (dd - dtol))))
-    s2 = 1.0 / (1.0 + xp.exp(-(k2 * (abs(alpha1) - params.collision_angle))))
-    ds1 = k1 * s1 * (1.0 - s1)
-    ds2 = k2 * s2 * (1.0 - s2) * where(alpha1 < 0.0, -1.0, 1.0)
-    q00, q01 = -ds1 * dx / dd, -ds1 * dy / dd
-    q10, q11, q12 = ds2 * dy / dd2, -ds2 * dx / dd2, -ds2
-    h0 = h
-    h1 = h * _smoothstep(xp, (1.0 - s2) / 0.5)
-    nq0 = sqrt(q00 * q00 + q01 * q01)
-    nq1 = sqrt(q10 * q10 + q11 * q11 + q12 * q12)
-    live0 = xp.both(nq0 > 1e-300, h0 > 0.0)
-    live1 = xp.both(nq1 > 1e-300, h1 > 0.0)
-    sq0 = where(live0, nq0, 1.0)
-    sq1 = where(live1, nq1, 1.0)
-    i00, i01 = where(live0, q00 / sq0, 0.0), where(live0, q01 / sq0, 0.0)
-    i10, i11, i12 = where(live1, q10 / sq1, 0.0), where(live1, q11 / sq1, 0.0), where(live1, q12 / sq1, 0.0)
-    gain1 = params.collision_gain
-    y10 = where(live0, h0 * (gain1 * (1.0 - s1)) / sq0, 0.0)
-    y11 = where(live1, h1 * (gain1 * (1.0 - s2)) / sq1, 0.0)
-    # pinv of the two live-masked rows through their Gram matrix.
-    g00 = where(live0, i00 * i00 + i01 * i01, 1.0)
-    g11 = where(live1, i10 * i10 + i11 * i11 + i12 * i12, 1.0)
-    g01 = i00 * i10 + i01 * i11
-    gdet = g00 * g11 - g01 * g01
-    gdet = where(gdet != 0.0, gdet, 1.0)
-    M00, M01, M11 = g11 / gdet, -g01 / gdet, g00 / gdet
-
-    def jp1(a0: Any, a1: Any) -> tuple[Any, Any, Any]:
-        z0 = M00 * a0 + M01 * a1
-        z1 = M01 * a0 + M11 * a1
-        return z0 * i00 + z1 * i10, z0 * i01 + z1 * i11, z1 * i12
-
-    t1 = G(*jp1(y10, y11))
     margin = params.saturation_margin * robot.wheel_max_speed
-    peak1 = maximum(abs(t1[0]), abs(t1[1]))
-    sc1 = minimum(1.0, margin / maximum(peak1, 1e-12))
-    t1 = (t1[0] * sc1, t1[1] * sc1, t1[2] * sc1)
+    h0 = h
+    if xp.any(h > 0.0):
+        # --- sigma1 (eq. 9) -------------------------------------------------------------------
+        dx = where(present, ox - x, 1e3)
+        dy = where(present, oy - y, 1e3)
+        dd2 = maximum(dx * dx + dy * dy, 1e-18)
+        dd = sqrt(dd2)
+        alpha1 = _wrap(xp.atan2(dy, dx) - th, False)
+        k1, k2 = params.sigmoid_gain_distance, params.sigmoid_gain_angle
+        s1 = 1.0 / (1.0 + xp.exp(-(k1 * (dd - dtol))))
+        s2 = 1.0 / (1.0 + xp.exp(-(k2 * (abs(alpha1) - params.collision_angle))))
+        ds1 = k1 * s1 * (1.0 - s1)
+        ds2 = k2 * s2 * (1.0 - s2) * where(alpha1 < 0.0, -1.0, 1.0)
+        q00, q01 = -ds1 * dx / dd, -ds1 * dy / dd
+        q10, q11, q12 = ds2 * dy / dd2, -ds2 * dx / dd2, -ds2
+        h1 = h * _smoothstep(xp, (1.0 - s2) / 0.5)
+        nq0 = sqrt(q00 * q00 + q01 * q01)
+        nq1 = sqrt(q10 * q10 + q11 * q11 + q12 * q12)
+        live0 = xp.both(nq0 > 1e-300, h0 > 0.0)
+        live1 = xp.both(nq1 > 1e-300, h1 > 0.0)
+        sq0 = where(live0, nq0, 1.0)
+        sq1 = where(live1, nq1, 1.0)
+        i00, i01 = where(live0, q00 / sq0, 0.0), where(live0, q01 / sq0, 0.0)
+        i10, i11, i12 = where(live1, q10 / sq1, 0.0), where(live1, q11 / sq1, 0.0), where(live1, q12 / sq1, 0.0)
+        gain1 = params.collision_gain
+        y10 = where(live0, h0 * (gain1 * (1.0 - s1)) / sq0, 0.0)
+        y11 = where(live1, h1 * (gain1 * (1.0 - s2)) / sq1, 0.0)
+        # pinv of the two live-masked rows through their Gram matrix.
+        g00 = where(live0, i00 * i00 + i01 * i01, 1.0)
+        g11 = where(live1, i10 * i10 + i11 * i11 + i12 * i12, 1.0)
+        g01 = i00 * i10 + i01 * i11
+        gdet = g00 * g11 - g01 * g01
+        gdet = where(gdet != 0.0, gdet, 1.0)
+        M00, M01, M11 = g11 / gdet, -g01 / gdet, g00 / gdet
 
-    def N1(v: tuple[Any, Any, Any]) -> tuple[Any, Any, Any]:
-        g0, g1, g2 = Gi(*v)
-        a0 = h0 * (i00 * g0 + i01 * g1)
-        a1 = h1 * (i10 * g0 + i11 * g1 + i12 * g2)
-        p = G(*jp1(a0, a1))
-        return v[0] - p[0], v[1] - p[1], v[2] - p[2]
+        def jp1(a0: Any, a1: Any) -> tuple[Any, Any, Any]:
+            z0 = M00 * a0 + M01 * a1
+            z1 = M01 * a0 + M11 * a1
+            return z0 * i00 + z1 * i10, z0 * i01 + z1 * i11, z1 * i12
 
-    def command(l2: tuple[Any, ...], l3: tuple[Any, ...]) -> tuple[tuple[Any, ...], ...]:
-        fa, fb = lower(*l2, *l3)
+        t1 = G(*jp1(y10, y11))
+        peak1 = maximum(abs(t1[0]), abs(t1[1]))
+        sc1 = minimum(1.0, margin / maximum(peak1, 1e-12))
+        t1 = (t1[0] * sc1, t1[1] * sc1, t1[2] * sc1)
+
+        def N1(v: tuple[Any, Any, Any]) -> tuple[Any, Any, Any]:
+            g0, g1, g2 = Gi(*v)
+            a0 = h0 * (i00 * g0 + i01 * g1)
+            a1 = h1 * (i10 * g0 + i11 * g1 + i12 * g2)
+            p = G(*jp1(a0, a1))
+            return v[0] - p[0], v[1] - p[1], v[2] - p[2]
+
+    else:  # task 1 is off for every robot: phi_dot_1 = 0 and N1 = I exactly
+        z = 0.0 * h
+        t1 = (z, z, z)
+
+        def N1(v: tuple[Any, Any, Any]) -> tuple[Any, Any, Any]:
+            return v
+
+    def command(fa: tuple[Any, ...], fb: tuple[Any, ...]) -> tuple[tuple[Any, ...], ...]:
         c2 = N1(fa)
         c3 = fb if keep3 == 0.0 else N1(fb)  # N1 0 = 0
         out = (t1[0] + c2[0] + c3[0], t1[1] + c2[1] + c3[1], t1[2] + c2[2] + c3[2])
@@ -417,8 +449,8 @@ def kernel(
 
     if params.gains == "oracle":  # largest common scale of the gain bounds under the margin
         zero = (0.0, 0.0, 0.0)
-        a_cmd, _, _ = command(zero, zero)
-        full, _, _ = command(lam2, lam3)
+        a_cmd, _, _ = command(*lower(*zero, *zero))
+        full, _, _ = command(f2, f3)
         s: Any = 1.0
         for j in range(2):
             aj, bj = a_cmd[j], full[j] - a_cmd[j]
@@ -430,7 +462,8 @@ def kernel(
         s = maximum(s, lo / max(hi2, 1e-12))
         lam2 = (s * hi2,) * 3
         lam3 = (s * hi3,) * 3
-    phi_dot, c2, c3 = command(lam2, lam3)
+        f2, f3 = lower(*lam2, *lam3)
+    phi_dot, c2, c3 = command(f2, f3)  # the candidate's task 2 and 3 terms are reused
 
     # --- realisability of task 1's priority (no closing in on the obstacle) -------------------
     v = 0.5 * (phi_dot[0] + phi_dot[1])
