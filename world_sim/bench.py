@@ -1,15 +1,27 @@
-"""Benchmarks of the core: one controller step and a whole in-process S2 run.
+"""Benchmark suite: the controller step, the in-process simulator and the distributed runtime.
 
-Run with ``python -m world_sim.bench [--quick]``; prints a table and a JSON line. Figures are
-medians over repeats with the spread (min-max); compare them as ratios within one run.
+``swarm bench [--quick] [--json FILE]`` (or ``python -m world_sim.bench``) runs it, prints a
+table and writes flat JSON: each figure's median under its key and ``[min, max]`` of the
+repeats under ``<key>_spread``. Where two things are compared (the closed-form kernel and the
+generic reference controller) they are measured in the same run and reported as a ratio.
+
+The regression guard (:func:`check`) compares a run with the figures recorded in
+``docs/benchmarks.md`` (the fenced ``json`` block after "Recorded figures") and fails only
+on a gross regression: more than ``factor`` (3) times slower.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import platform
+import re
+import statistics
 import sys
 import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -19,63 +31,196 @@ from swarm_agent.core import (
     RobotParams,
     control_step,
     get_scenario,
+    reference_control_step,
     shape_state,
 )
 from swarm_agent.rulebase_io import load_rulebase
 
 from .engine import simulate
 
+__all__ = ["BASELINE", "check", "machine", "main", "recorded", "run"]
 
-def _controller_step_us(repeats: int) -> list[float]:
-    rb, p, r = load_rulebase(), ControllerParams(), RobotParams()
-    shape = shape_state(get_scenario("S2").schedule, 30.0)
-    inp = ControlInput(q=np.array([[9.0, 0.1, 1.5]]), wheels=np.zeros((1, 2)), phi=np.zeros(1),
-                       q_prev=np.array([[8.0, -2.0, 1.2]]), phi_prev=np.array([-0.3]),
-                       prev_valid=np.ones(1, bool), q_next=np.array([[8.0, 2.0, 1.8]]),
-                       phi_next=np.array([0.3]), next_valid=np.ones(1, bool),
-                       obstacle=np.array([[9.5, 0.5]]))
+#: Where the recorded figures live (a fenced ``json`` block in the benchmark notes).
+BASELINE = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
+
+#: Figures where larger is better; every other figure is a time or a size.
+HIGHER_IS_BETTER = ("sim_rtf_", "sim_robot_steps_per_s_", "controller_speedup", "lockstep_rtf_")
+
+
+def _one_robot_input(obstacle: bool) -> ControlInput:
+    """The agent's input: robot 0 of S2 near its slot, two neighbours, optionally a robot 0.64 m away."""
+    return ControlInput(q=np.array([[9.0, 0.1, 1.5]]), wheels=np.array([[0.1, 0.12]]),
+                        phi=np.zeros(1), q_prev=np.array([[8.0, -2.0, 1.2]]),
+                        phi_prev=np.array([-0.3]), prev_valid=np.ones(1, bool),
+                        q_next=np.array([[8.0, 2.0, 1.8]]), phi_next=np.array([0.3]),
+                        next_valid=np.ones(1, bool),
+                        obstacle=np.array([[9.5, 0.5]]) if obstacle else np.full((1, 2), np.nan))
+
+
+def _per_call_us(fn: Callable[[], Any], calls: int, repeats: int) -> list[float]:
     out = []
     for _ in range(repeats):
-        n = 300
         t0 = time.perf_counter()
-        for _ in range(n):
-            control_step(inp, shape, params=p, robot=r, rulebase=rb)
-        out.append((time.perf_counter() - t0) / n * 1e6)
+        for _ in range(calls):
+            fn()
+        out.append((time.perf_counter() - t0) / calls * 1e6)
     return out
 
 
-def _sim_s2_s(repeats: int, duration: float) -> list[float]:
+def _controller(quick: bool) -> dict[str, list[float]]:
+    rb, r = load_rulebase(), RobotParams()
+    shape = shape_state(get_scenario("S2").schedule, 30.0)
+    res: dict[str, list[float]] = {}
+    reps = 5 if quick else 9
+    for name, gains, obstacle in (("controller_step_us", "fuzzy", True),
+                                  ("controller_step_us_free", "fuzzy", False),
+                                  ("controller_step_us_fixed", "fixed", True)):
+        def step(p: ControllerParams = ControllerParams(gains=gains),
+                 inp: ControlInput = _one_robot_input(obstacle)) -> None:
+            control_step(inp, shape, params=p, robot=r, rulebase=rb)
+
+        res[name] = _per_call_us(step, 400, reps)
+    p = ControllerParams()
+    inp = _one_robot_input(True)
+    ref, fast = [], []
+    for _ in range(reps):  # interleaved, so that both see the same load
+        ref += _per_call_us(lambda: reference_control_step(inp, shape, params=p, robot=r,
+                                                           rulebase=rb), 40, 1)
+        fast += _per_call_us(lambda: control_step(inp, shape, params=p, robot=r, rulebase=rb),
+                             400, 1)
+    res["controller_step_us_reference"] = ref
+    res["controller_speedup"] = [a / b for a, b in zip(ref, fast, strict=True)]
+    return res
+
+
+def _sim(quick: bool) -> dict[str, list[float]]:
     rb, p, r = load_rulebase(), ControllerParams(), RobotParams()
     sc = get_scenario("S2")
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        simulate(sc, robots=21, duration=duration, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)
-        out.append(time.perf_counter() - t0)
+    res: dict[str, list[float]] = {}
+    # (robots, simulated seconds, repeats): the 21-robot case is the whole S2 run.
+    cases = ((21, 30.0, 3), (100, 10.0, 3), (1000, 1.0, 3)) if quick else \
+        ((21, 300.0, 3), (100, 60.0, 3), (1000, 10.0, 3))
+    for n, duration, reps in cases:
+        walls = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            simulate(sc, robots=n, duration=duration, dt=0.05, seed=0, params=p, robot=r,
+                     rulebase=rb)
+            walls.append(time.perf_counter() - t0)
+        steps = round(duration / 0.05) + 1
+        res[f"sim_wall_s_{n}"] = walls
+        res[f"sim_rtf_{n}"] = [duration / w for w in walls]
+        res[f"sim_robot_steps_per_s_{n}"] = [n * steps / w for w in walls]
+        res[f"sim_duration_s_{n}"] = [duration]
+    return res
+
+
+def _distributed(agents: list[int], duration: float) -> dict[str, list[float]]:
+    from .bench_distributed import measure
+
+    res: dict[str, list[float]] = {}
+    for n in agents:
+        lock = measure(scenario="S2", robots=n, duration=duration, mode="lockstep", gains="fuzzy")
+        res[f"lockstep_tick_ms_p50_{n}"] = [lock["tick_ms"]["p50"]]
+        res[f"lockstep_tick_ms_p99_{n}"] = [lock["tick_ms"]["p99"]]
+        res[f"lockstep_rtf_{n}"] = [lock["real_time_factor"]]
+        if lock["agent_peak_rss_mib"]:
+            res[f"agent_rss_mb_{n}"] = [lock["agent_peak_rss_mib"]["max"] * 1.048576]
+        rt = measure(scenario="S2", robots=n, duration=duration, mode="realtime", gains="fuzzy")
+        if rt["agent_loop_jitter_p99_ms_max"] is not None:
+            res[f"realtime_jitter_ms_p99_{n}"] = [rt["agent_loop_jitter_p99_ms_max"]]
+        for key in ("agent_miss_pct_max", "agent_cpu_pct_mean", "bytes_per_msg", "bytes_per_tick"):
+            if rt.get(key) is not None:
+                res[f"realtime_{key}_{n}"] = [rt[key]]
+        if rt["agent_peak_rss_mib"]:
+            res[f"agent_rss_mb_realtime_{n}"] = [rt["agent_peak_rss_mib"]["max"] * 1.048576]
+    rss = [v[0] for k, v in res.items() if k.startswith("agent_rss_mb_")]
+    if rss:
+        res["agent_rss_mb"] = [max(rss)]
+    return res
+
+
+def machine() -> dict[str, Any]:
+    """Cores, CPU model, Python and numpy versions, and the load average at the start."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cores": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
+            "numpy": np.__version__, "platform": platform.platform(),
+            "loadavg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+
+
+def run(*, quick: bool, distributed: list[int] | None = None, duration: float = 30.0,
+        log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the suite; return flat figures (median, ``_spread``) and ``machine``."""
+    raw: dict[str, list[float]] = {}
+    started = time.time()
+    for name, part in (("controller", lambda: _controller(quick)), ("simulator", lambda: _sim(quick))):
+        if log:
+            log(f"benchmark: {name}")
+        raw.update(part())
+    if distributed:
+        if log:
+            log(f"benchmark: distributed ({', '.join(map(str, distributed))} agents)")
+        raw.update(_distributed(distributed, duration))
+    out: dict[str, Any] = {"quick": quick, "machine": machine()}
+    for k, v in raw.items():
+        out[k] = float(statistics.median(v))
+        if len(v) > 1:
+            out[f"{k}_spread"] = [float(min(v)), float(max(v))]
+    out["bench_wall_s"] = time.time() - started
     return out
+
+
+def recorded(path: Path = BASELINE, *, quick: bool = True) -> dict[str, float]:
+    """Figures recorded in the benchmark notes: the ``json`` block after "Recorded figures"."""
+    text = path.read_text()
+    label = "quick" if quick else "full"
+    m = re.search(rf"<!-- bench-{label} -->\s*```json\s*(\{{.*?\}})\s*```", text, re.S)
+    if m is None:
+        raise ValueError(f"{path}: no '<!-- bench-{label} -->' json block")
+    data = json.loads(m.group(1))
+    return {k: float(v) for k, v in data.items() if isinstance(v, (int, float))}
+
+
+def check(result: dict[str, Any], baseline: dict[str, float], *, factor: float = 3.0) -> list[str]:
+    """Gross regressions of ``result`` against ``baseline``: a figure ``factor`` times worse."""
+    bad = []
+    for key, ref in baseline.items():
+        if key.endswith("_spread") or key not in result or ref <= 0.0:
+            continue
+        new = float(result[key])
+        higher = key.startswith(HIGHER_IS_BETTER)
+        worse = new * factor < ref if higher else new > factor * ref
+        if worse:
+            bad.append(f"{key}: {new:.4g} against {ref:.4g} recorded ({'higher' if higher else 'lower'}"
+                       f" is better, limit {factor:g}x)")
+    return bad
+
+
+def table(res: dict[str, Any]) -> list[str]:
+    """Lines of the printed table: figure, median, spread."""
+    lines = []
+    for k, v in res.items():
+        if k.endswith("_spread") or not isinstance(v, float):
+            continue
+        sp = res.get(f"{k}_spread")
+        lines.append(f"{k:40s} {v:14.4g}" + (f"   [{sp[0]:.4g} .. {sp[1]:.4g}]" if sp else ""))
+    return lines
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Run the benchmarks and print the figures."""
-    quick = "--quick" in (argv if argv is not None else sys.argv[1:])
-    steps = _controller_step_us(3 if quick else 5)
-    duration = 30.0 if quick else 300.0
-    sims = _sim_s2_s(1 if quick else 3, duration)
-    rtf = [duration / s for s in sims]
-    res = {
-        "controller_step_us": float(np.median(steps)),
-        "controller_step_us_spread": [float(min(steps)), float(max(steps))],
-        "sim_s2_21_wall_s": float(np.median(sims)),
-        "sim_s2_21_duration_s": duration,
-        "sim_rtf_21": float(np.median(rtf)),
-        "machine": {"python": platform.python_version(), "numpy": np.__version__,
-                    "cpu": platform.processor() or platform.machine()},
-    }
-    print(f"controller step (1 robot): {res['controller_step_us']:.0f} us "
-          f"(spread {min(steps):.0f}-{max(steps):.0f})")
-    print(f"in-process S2, 21 robots, {duration:.0f} s at dt=0.05: {res['sim_s2_21_wall_s']:.2f} s wall, "
-          f"real-time factor {res['sim_rtf_21']:.0f}")
-    print(json.dumps(res))
+    """``python -m world_sim.bench [--quick] [--json FILE]``: see ``swarm bench --help``."""
+    args = sys.argv[1:] if argv is None else argv
+    res = run(quick="--quick" in args, log=lambda s: print(s, file=sys.stderr))
+    print("\n".join(table(res)))
+    if "--json" in args:
+        Path(args[args.index("--json") + 1]).write_text(json.dumps(res, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -57,6 +57,44 @@ class TeamLog:
     overlap_pairs: set[tuple[int, int]] = field(default_factory=set)
 
 
+#: Above this team size the engine senses with a k-d tree instead of all n^2 distances.
+DENSE_MAX = 256
+
+
+def _sense_large(pos: Array, sensor_range: float, contact: float
+                 ) -> tuple[Array, float, NDArray[np.intp] | None]:
+    """Closest robot in range, minimum separation and overlapping pairs (coded ``i * n + j``).
+
+    O(n log n) with a k-d tree, for teams above :data:`DENSE_MAX`.
+
+    Same answers as :func:`~swarm_agent.core.closest_robot` on
+    :func:`~swarm_agent.core.pairwise_distances` for finite positions; among robots at exactly
+    the same distance the lowest index is taken, as ``argmin`` does, when at most four robots
+    tie.
+    """
+    from scipy.spatial import cKDTree
+
+    n = pos.shape[0]
+    tree = cKDTree(pos)
+    d, idx = tree.query(pos, k=min(n, 5))
+    own = idx == np.arange(n)[:, None]
+    d = np.where(own, np.inf, d)
+    # Smallest distance, ties to the lowest index: sort by (distance, index).
+    order = np.lexsort((idx, d), axis=1)[:, 0]
+    rows = np.arange(n)
+    j, dj = idx[rows, order], d[rows, order]
+    hit = dj <= sensor_range
+    obstacle = np.where(hit[:, None], pos[j], np.nan)
+    sep = float(dj.min())
+    pairs = None
+    if sep < contact:
+        cand = tree.query_pairs(contact, output_type="ndarray")
+        diff = pos[cand[:, 0]] - pos[cand[:, 1]]
+        cand = np.sort(cand[np.sqrt(np.einsum("ij,ij->i", diff, diff)) < contact], axis=1)
+        pairs = cand[:, 0] * n + cand[:, 1]  # strict, as the dense test; coded i * n + j
+    return obstacle, sep, pairs
+
+
 def ring_neighbours(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Indices of robot ``i``'s ring neighbours ``i-1`` and ``i+1`` (mod n)."""
     idx = np.arange(n)
@@ -163,10 +201,22 @@ def simulate(
         saturated=np.empty((T, n), bool), min_separation=np.empty(T),
     )
     contact = 2.0 * robot.radius
+    seen = np.empty(0, dtype=np.intp)  # overlapping pairs of a large team, coded i * n + j
     for k in range(T):
         t = k * dt
-        D = pairwise_distances(q[:, :2])
-        obstacle, _ = closest_robot(q[:, :2], sensor_range=sensor_range, distances=D)
+        if n > DENSE_MAX:
+            obstacle, sep, codes = _sense_large(q[:, :2], sensor_range, contact)
+            pairs = None
+            if codes is not None:
+                seen = np.union1d(seen, codes)
+        else:
+            D = pairwise_distances(q[:, :2])
+            obstacle, _ = closest_robot(q[:, :2], sensor_range=sensor_range, distances=D)
+            sep = D.min() if n > 1 else np.inf
+            pairs = None
+            if n > 1 and sep < contact:
+                ii, jj = np.nonzero(np.triu(contact > D, 1))
+                pairs = zip(ii.tolist(), jj.tolist(), strict=True)
         inp = ControlInput(q=q, wheels=wheels, phi=phi, q_prev=q[prev], phi_prev=phi[prev],
                            prev_valid=valid, q_next=q[nxt], phi_next=phi[nxt],
                            next_valid=valid, obstacle=obstacle)
@@ -176,13 +226,13 @@ def simulate(
         log.sigma2_err[k], log.sigma3_err[k] = diag.sigma2_err, diag.sigma3_err
         log.lam2[k], log.lam3[k], log.contrib[k] = diag.lam2, diag.lam3, diag.contrib
         log.task1_active[k], log.saturated[k] = diag.task1_active, diag.saturated
-        log.min_separation[k] = D.min() if n > 1 else np.inf
-        if n > 1 and log.min_separation[k] < contact:
-            ii, jj = np.nonzero(np.triu(contact > D, 1))
-            log.overlap_pairs.update(zip(ii.tolist(), jj.tolist(), strict=True))
+        log.min_separation[k] = sep
+        if pairs is not None:
+            log.overlap_pairs.update(pairs)
         if k < K:
             q = integrate_unicycle(q, cmd, dt=dt, half_axle=robot.half_axle)
             wheels = cmd
         if progress is not None:
             progress(k + 1, T)
+    log.overlap_pairs.update((int(c) // n, int(c) % n) for c in seen.tolist())
     return log

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from . import fuzzy_cmd, run_cmd, shape_cmd, sim_cmd
+from . import bench_cmd, fuzzy_cmd, run_cmd, shape_cmd, sim_cmd
 
 app = typer.Typer(
     name="swarm",
@@ -17,3 +17,4 @@ sim_cmd.register(app)
 fuzzy_cmd.register(app)
 run_cmd.register(app)
 shape_cmd.register(app)
+bench_cmd.register(app)

@@ -27,6 +27,8 @@ Array = NDArray[np.float64]
 ERROR_SETS = ("N", "P")
 WHEEL_SETS = ("VN", "N", "P", "VP")
 N_RULES = 2 * 2 * 2 * 4 * 4
+#: Row block of the rule-weight product in :meth:`FuzzySystem.evaluate_columns`.
+_GEMM_ROWS = 128
 
 
 def memberships(x: Array, universe: float, n_sets: int) -> Array:
@@ -169,7 +171,14 @@ class FuzzySystem:
         w = (w * (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)).reshape(n, N_RULES)
         x1 = np.ones((n, 6, 1))
         x1[:, :5, 0] = (xc / U).T
-        out = ((w @ self._flat).reshape(n, 3, 6) @ x1)[:, :, 0]
+        if n <= _GEMM_ROWS:
+            g = w @ self._flat
+        else:  # in row blocks: a large product would go multi-threaded in BLAS, which on a
+            # loaded 2-core machine costs 10x more than it saves (docs/benchmarks.md)
+            g = np.empty((n, 18))
+            for i in range(0, n, _GEMM_ROWS):
+                np.matmul(w[i:i + _GEMM_ROWS], self._flat, out=g[i:i + _GEMM_ROWS])
+        out = (g.reshape(n, 3, 6) @ x1)[:, :, 0]
         return out[:, 0], out[:, 1], out[:, 2]
 
     def evaluate_scalar(self, e0: float, e1: float, e2: float, vl: float, vr: float) -> tuple[float, float, float]:

@@ -14,7 +14,6 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import expit
 
 from .kinematics import wrap_angle
 from .params import ControllerParams
@@ -49,6 +48,11 @@ class Task(NamedTuple):
 def wrap_half(angle: Array) -> Array:
     """Wrap angles to [-pi/2, pi/2): an axis has no front or back."""
     return (np.asarray(angle, dtype=float) + 0.5 * np.pi) % np.pi - 0.5 * np.pi
+
+
+def expit(x: Array) -> Array:
+    """Logistic function ``1 / (1 + exp(-x))`` (scipy's ``expit``, without importing scipy)."""
+    return 1.0 / (1.0 + np.exp(np.minimum(-np.asarray(x, dtype=float), 700.0)))
 
 
 def smoothstep(x: Array) -> Array:
