@@ -100,6 +100,8 @@ def _sim(quick: bool) -> dict[str, list[float]]:
     # (robots, simulated seconds, repeats): the 21-robot case is the whole S2 run.
     cases = ((21, 30.0, 3), (100, 10.0, 3), (1000, 1.0, 3)) if quick else \
         ((21, 300.0, 3), (100, 60.0, 3), (1000, 10.0, 3))
+    # Warm-up, untimed: first calls, and the k-d tree's import (scipy) used above 256 robots.
+    simulate(sc, robots=300, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)
     for n, duration, reps in cases:
         walls = []
         for _ in range(reps):
