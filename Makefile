@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow test-all lint sim bench clean
+.PHONY: demo test test-slow test-all lint sim bench bench-guard clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -29,7 +29,10 @@ test-all: lint
 	$(BIN)/pytest
 
 bench: $(STAMP)
-	$(BIN)/python -m world_sim.bench
+	$(BIN)/swarm bench --json bench.json
+
+bench-guard: $(STAMP)
+	$(BIN)/swarm bench --quick
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

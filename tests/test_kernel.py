@@ -95,7 +95,8 @@ def test_kernel_agrees_without_neighbours_and_with_bad_input(random_rulebase):
                        next_valid=np.arange(8) % 2 == 0)
     ref = reference_control_step(inp, shape, params=params, robot=ROBOT, rulebase=random_rulebase)
     fast = control_step(inp, shape, params=params, robot=ROBOT, rulebase=random_rulebase)
-    assert fast[1].invalid[1] and not fast[1].invalid[0]
+    assert fast[1].invalid[1]
+    assert not fast[1].invalid[0]
     np.testing.assert_array_equal(fast[0][1], 0.0)
     keep = np.arange(8) != 1  # robot 1's diagnostics are those of a zeroed pose in both
     _assert_agree((fast[0][keep], fast[1]._replace(**{k: getattr(fast[1], k)[keep] for k in FLOATS + FLAGS})),
@@ -139,7 +140,7 @@ def test_large_team_sensing_matches_the_dense_one():
         ob2, sep, codes = _sense_large(pos, 2.0, 0.5)
         np.testing.assert_array_equal(ob2, obstacle)
         assert sep == D.min()
-        ii, jj = np.nonzero(np.triu(0.5 > D, 1))
+        ii, jj = np.nonzero(np.triu(D < 0.5, 1))
         assert {(int(c) // n, int(c) % n) for c in codes} == set(zip(ii.tolist(), jj.tolist(), strict=True))
 
 
@@ -152,3 +153,32 @@ def test_regression_guard_flags_only_gross_regressions():
     low = dict(ok, sim_rtf_21=ref["sim_rtf_21"] / 3.5)
     assert [m.split(":")[0] for m in check(slow, ref)] == ["controller_step_us"]
     assert [m.split(":")[0] for m in check(low, ref)] == ["sim_rtf_21"]
+
+
+def test_swarm_bench_quick_writes_json_and_the_guard_fails_on_a_regression(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    # A baseline 1000x better than anything this code can do: the guard must fail (exit 1),
+    # after printing the table and writing the JSON.
+    base = tmp_path / "notes.md"
+    base.write_text('<!-- bench-quick -->\n```json\n{"controller_step_us": 0.001, '
+                    '"sim_rtf_21": 1e6}\n```\n')
+    out = tmp_path / "bench.json"
+    swarm = str(Path(sys.executable).parent / "swarm")
+    cmd = [swarm, "bench", "--quick", "--json", str(out), "--baseline", str(base)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 1, proc.stderr
+    assert "controller_step_us" in proc.stderr
+    assert "sim_rtf_21" in proc.stderr
+    res = json.loads(out.read_text())
+    for key in ("controller_step_us", "sim_rtf_21", "sim_rtf_100", "sim_rtf_1000"):
+        assert res[key] > 0.0
+        assert len(res[f"{key}_spread"]) == 2
+    assert res["machine"]["cores"] >= 1
+    # The same run against its own figures passes.
+    base.write_text('<!-- bench-quick -->\n```json\n' + json.dumps(
+        {k: res[k] for k in ("controller_step_us", "sim_rtf_21")}) + '\n```\n')
+    assert check(res, recorded(base)) == []

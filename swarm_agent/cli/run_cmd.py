@@ -68,7 +68,10 @@ def register(app: typer.Typer) -> None:
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,
-                            agent_rate_hz=agent_rate)
+                            agent_rate_hz=agent_rate,
+                            # every agent imports numpy and opens a session: on 2 cores a
+                            # 100-robot team needs minutes to come up (docs/benchmarks.md)
+                            startup_timeout_s=max(120.0, 3.0 * sim.robots))
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
