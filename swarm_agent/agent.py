@@ -149,7 +149,7 @@ class _Agent:
         self.shape: schema.ShapeMsg | None = None
         self.answered: tuple[int, bytes] | None = None
         self.counters = {"commands": 0, "resent": 0, "stale_own": 0, "stale_prev": 0,
-                         "stale_next": 0, "shape_updates": 0}
+                         "stale_next": 0, "shape_updates": 0, "missed_cycles": 0}
         self.step_s: deque[float] = deque(maxlen=2000)
         self.jitter_s: deque[float] = deque(maxlen=2000)
         self.cmd_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "cmd"))
@@ -370,7 +370,9 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
                     agent.realtime(now)
                     next_cycle += period
                     if next_cycle < now:  # overran: skip missed cycles, keep the phase
-                        next_cycle += period * math.ceil((now - next_cycle) / period)
+                        skipped = math.ceil((now - next_cycle) / period)
+                        agent.counters["missed_cycles"] += skipped
+                        next_cycle += period * skipped
             agent.health()
         finally:
             token.undeclare()

@@ -12,6 +12,7 @@ import json
 import os
 import tempfile
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -42,21 +43,36 @@ def _children_rss_kib(parent: int) -> dict[str, int]:
     return out
 
 
-def measure(*, scenario: str, robots: int, duration: float, mode: str, gains: str
-            ) -> dict[str, Any]:
+def _cpu_s(pid: str) -> float | None:
+    """User + system CPU time of a process so far, s."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def measure(*, scenario: str, robots: int, duration: float, mode: str, gains: str,
+            rate_hz: float = 10.0) -> dict[str, Any]:
     """Run one distributed run and return its timing and memory figures."""
     peak: dict[str, int] = {}
+    cpu: dict[str, list[tuple[float, float]]] = {}  # (wall, cpu) samples per process
     done = threading.Event()
 
     def sample() -> None:
         while not done.wait(0.5):
+            now = time.monotonic()
             for k, v in _children_rss_kib(os.getpid()).items():
                 peak[k] = max(peak.get(k, 0), v)
+                used = _cpu_s(k.rsplit(":", 1)[1])
+                if used is not None:
+                    cpu.setdefault(k, []).append((now, used))
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = RunConfig(scenario=get_scenario(scenario), robots=robots, out=Path(tmp) / "run",
                         mode=mode, duration=duration, params=ControllerParams(gains=gains),
-                        figures=False, team=f"bench-{mode}")
+                        figures=False, team=f"bench-{mode}", agent_rate_hz=rate_hz,
+                        startup_timeout_s=max(120.0, 3.0 * robots))
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
         try:
@@ -67,6 +83,15 @@ def measure(*, scenario: str, robots: int, duration: float, mode: str, gains: st
     d = summary["distributed"]
     agents = [v for k, v in peak.items() if k.startswith("swarm_agent.")]
     jitter = [h["timing"].get("jitter_p99_ms") for h in d["agent_health"].values()]
+    # CPU share of each agent over the second half of its samples (start-up left out).
+    shares = []
+    for k, smp in cpu.items():
+        (t0, c0), (t1, c1) = smp[len(smp) // 2], smp[-1]
+        if k.startswith("swarm_agent.") and t1 - t0 > 2.0:
+            shares.append(100.0 * (c1 - c0) / (t1 - t0))
+    cycles = max(1.0, duration * rate_hz)
+    missed = [100.0 * h["counters"].get("missed_cycles", 0) / cycles
+              for h in d["agent_health"].values() if "missed_cycles" in h.get("counters", {})]
     return {
         "mode": mode, "robots": robots, "duration_s": duration, "gains": gains,
         "tick_ms": d["tick_ms"], "wall_time_s": d["wall_time_s"],
@@ -78,6 +103,8 @@ def measure(*, scenario: str, robots: int, duration: float, mode: str, gains: st
         "agent_loop_jitter_p99_ms_max": max((j for j in jitter if j is not None), default=None),
         "agent_step_p50_ms": [h["timing"].get("step_p50_ms") for h in d["agent_health"].values()
                               ][:3],
+        "agent_cpu_pct_mean": sum(shares) / len(shares) if shares else None,
+        "agent_miss_pct_max": (max(missed) if missed else None) if mode == "realtime" else None,
     }
 
 

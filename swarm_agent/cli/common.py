@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 import typer
-from rich.console import Console
 
 from swarm_agent.config_io import load_config_file, merge_options
 
@@ -18,6 +17,8 @@ __all__ = ["fail", "options", "parse_ids", "setup_logging", "watch_parent"]
 
 def fail(prog: str, message: str, *, code: int = 2) -> NoReturn:
     """Print one error line on stderr and exit (2: bad input, 1: runtime failure)."""
+    from rich.console import Console  # here, not at import: agent processes never load rich
+
     Console(stderr=True, highlight=False, soft_wrap=True).print(
         f"{prog}: error: {message}", markup=False)
     raise typer.Exit(code=code)
