@@ -131,7 +131,7 @@ def _distributed(agents: list[int], duration: float) -> dict[str, list[float]]:
         rt = measure(scenario="S2", robots=n, duration=duration, mode="realtime", gains="fuzzy")
         if rt["agent_loop_jitter_p99_ms_max"] is not None:
             res[f"realtime_jitter_ms_p99_{n}"] = [rt["agent_loop_jitter_p99_ms_max"]]
-        for key in ("agent_miss_pct_max", "agent_cpu_pct_mean", "bytes_per_msg", "bytes_per_tick"):
+        for key in ("agent_miss_pct_max", "agent_cpu_pct_mean"):
             if rt.get(key) is not None:
                 res[f"realtime_{key}_{n}"] = [rt[key]]
         if rt["agent_peak_rss_mib"]:
@@ -166,6 +166,10 @@ def run(*, quick: bool, distributed: list[int] | None = None, duration: float = 
         if log:
             log(f"benchmark: {name}")
         raw.update(part())
+    from .bench_distributed import wire_bytes
+
+    for n in (21, 100):
+        raw.update({k: [float(v)] for k, v in wire_bytes(n).items()})
     if distributed:
         if log:
             log(f"benchmark: distributed ({', '.join(map(str, distributed))} agents)")

@@ -124,3 +124,27 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def wire_bytes(robots: int) -> dict[str, float]:
+    """Payload sizes of one tick's messages, from the real encoders (zenoh framing excluded).
+
+    Per lockstep tick the world-sim publishes one state and one sensed message per robot and
+    one tick message; each agent publishes one command (with its diagnostics). The router
+    delivers each state to three agents (the robot and its two ring neighbours), each sensed
+    message to its robot and each command to the world-sim.
+    """
+    from swarm_agent.bus import schema
+
+    state = len(schema.encode_state(schema.StateMsg(3, 1234, 61.7, 1.7e9, (8.123456, -2.5, 1.2),
+                                                    (0.51, -0.49), 0.2991993)))
+    sensed = len(schema.encode_sensed(schema.SensedMsg(3, 1234, 61.7, 1.7e9, (7.9, -2.1), 5.0)))
+    diag = schema.CmdDiag((8.1, -2.4, 1.3), (0.01, 0.02, 0.03), (0.0, 0.01, 0.02), (1.0, 1.1, 1.2),
+                          (0.5, 0.6, 0.7), (0.0, 0.3, 0.0), False, False, False, 0.6)
+    cmd = len(schema.encode_cmd(schema.CmdMsg(3, 1234, 61.7, 1.7e9, (0.51, -0.49), 0, diag)))
+    tick = len(schema.encode_tick(schema.TickMsg(1234, 61.7, 1.7e9, 0.05, robots, "lockstep", False)))
+    published = robots * (state + sensed + cmd) + tick
+    delivered = robots * (3 * state + sensed + cmd)
+    return {"bytes_state": state, "bytes_sensed": sensed, "bytes_cmd": cmd, "bytes_tick": tick,
+            f"bytes_published_per_tick_{robots}": published,
+            f"bytes_delivered_per_tick_{robots}": delivered}
