@@ -44,7 +44,8 @@ __all__ = ["BASELINE", "check", "machine", "main", "recorded", "run"]
 BASELINE = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
 
 #: Figures where larger is better; every other figure is a time or a size.
-HIGHER_IS_BETTER = ("sim_rtf_", "sim_robot_steps_per_s_", "controller_speedup", "lockstep_rtf_")
+HIGHER_IS_BETTER = ("sim_rtf_", "sim_robot_steps_per_s_", "controller_speedup", "sim_speedup",
+                    "lockstep_rtf_")
 
 
 def _one_robot_input(obstacle: bool) -> ControlInput:
@@ -114,6 +115,22 @@ def _sim(quick: bool) -> dict[str, list[float]]:
         res[f"sim_rtf_{n}"] = [duration / w for w in walls]
         res[f"sim_robot_steps_per_s_{n}"] = [n * steps / w for w in walls]
         res[f"sim_duration_s_{n}"] = [duration]
+    # The same 21-robot run (30 s) with the generic reference controller, interleaved.
+    from . import engine
+
+    ref: list[float] = []
+    fast: list[float] = []
+    for _ in range(2):
+        for impl, out in ((reference_control_step, ref), (control_step, fast)):
+            engine.control_step = impl
+            try:
+                t0 = time.perf_counter()
+                simulate(sc, robots=21, duration=30.0, dt=0.05, seed=0, params=p, robot=r,
+                         rulebase=rb)
+                out.append(time.perf_counter() - t0)
+            finally:
+                engine.control_step = control_step
+    res["sim_speedup_21"] = [a / b for a, b in zip(ref, fast, strict=True)]
     return res
 
 
