@@ -115,17 +115,18 @@ def _sim(quick: bool) -> dict[str, list[float]]:
         res[f"sim_rtf_{n}"] = [duration / w for w in walls]
         res[f"sim_robot_steps_per_s_{n}"] = [n * steps / w for w in walls]
         res[f"sim_duration_s_{n}"] = [duration]
-    # The same 21-robot run (30 s) with the generic reference controller, interleaved.
+    # The same 21-robot run with the generic reference controller, interleaved pairs.
     from . import engine
 
     ref: list[float] = []
     fast: list[float] = []
-    for _ in range(2):
+    span = 10.0 if quick else 30.0
+    for _ in range(2 if quick else 3):
         for impl, out in ((reference_control_step, ref), (control_step, fast)):
             engine.control_step = impl
             try:
                 t0 = time.perf_counter()
-                simulate(sc, robots=21, duration=30.0, dt=0.05, seed=0, params=p, robot=r,
+                simulate(sc, robots=21, duration=span, dt=0.05, seed=0, params=p, robot=r,
                          rulebase=rb)
                 out.append(time.perf_counter() - t0)
             finally:
