@@ -7,8 +7,9 @@ on random configurations, and the ``position_first`` ablation still runs through
 It implements the loop of the paper's Fig. 2 for a batch of robots: it
 evaluates the three task functions and their Jacobians, adapts ``Lambda_2`` and
 ``Lambda_3`` (TS fuzzy, fixed, or the oracle that teaches the fuzzy system), composes the
-task velocities with eq. (8) and passes the result through the saturation guard. The agent
-process calls it with ``n = 1``, the in-process simulator with the team.
+task velocities with eq. (8) and passes the result through the saturation guard, as
+``control_step`` does. Any change to the controller's behaviour goes into both files;
+``tests/test_kernel.py`` fails when they drift apart.
 """
 
 from __future__ import annotations
