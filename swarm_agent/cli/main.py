@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from . import (
+    bench_cmd,
     console_cmd,
     deploy_cmd,
     fuzzy_cmd,
@@ -30,3 +31,4 @@ stop_cmd.register(app)
 console_cmd.register(app)
 record_cmd.register(app)
 deploy_cmd.register(app)
+bench_cmd.register(app)

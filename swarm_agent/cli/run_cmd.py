@@ -91,7 +91,10 @@ def register(app: typer.Typer) -> None:
                             agent_rate_hz=agent_rate, backends=sim.backends,
                             router_host=router_host, router_port=router_port,
                             console_port=console_port if with_console else None,
-                            secure=secure or cert_dir is not None, cert_dir=cert_dir)
+                            secure=secure or cert_dir is not None, cert_dir=cert_dir,
+                            # every agent imports numpy and opens a session: on 2 cores a
+                            # 100-robot team needs minutes to come up (docs/benchmarks.md)
+                            startup_timeout_s=max(120.0, 3.0 * sim.robots))
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
         if with_console:

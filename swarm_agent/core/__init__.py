@@ -12,6 +12,7 @@ from .kinematics import (
 )
 from .metrics import per_robot_table1, team_table1
 from .params import COMPOSITIONS, GAIN_MODES, ControllerParams, RobotParams
+from .reference import reference_control_step
 from .saturation import saturate
 from .scenarios import PAPER_TABLE1, SCENARIOS, TABLE1_KEYS, Scenario, get_scenario
 from .sensing import closest_robot, pairwise_distances
@@ -52,6 +53,7 @@ __all__ = [
     "min_slot_spacing",
     "pairwise_distances",
     "per_robot_table1",
+    "reference_control_step",
     "saturate",
     "shape_state",
     "sigma1",
