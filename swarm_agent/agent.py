@@ -231,7 +231,7 @@ class _Agent:
             sigma3_err=tuple(d.sigma3_err[0]), lam2=tuple(d.lam2[0]), lam3=tuple(d.lam3[0]),
             contrib=tuple(d.contrib[0]), task1_active=bool(d.task1_active[0]),
             saturated=bool(d.saturated[0]), invalid=bool(d.invalid[0]),
-            raw_peak=float(d.raw_peak[0]))
+            raw_peak=float(d.raw_peak[0]), gain_bounded=bool(d.gain_bounded[0]))
         self.counters["commands"] += 1
         return schema.encode_cmd(schema.CmdMsg(
             self.config.robot_id, k, t, time.time(), (float(wheels[0, 0]), float(wheels[0, 1])),

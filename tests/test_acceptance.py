@@ -44,10 +44,21 @@ def test_reproduction_meets_issue_targets(name: str) -> None:
         assert not log.overlap_pairs
 
 
-@pytest.mark.xfail(strict=True, reason="S1 random starts: saturation events with fuzzy gains and "
-                   "robots stuck in local minima of task 1 (docs/results.md, open work)")
 def test_s1_meets_issue_targets() -> None:
     table, log = _run("S1")
+    assert table["abs_error_mm"] <= PAPER_TABLE1["S1"][5]
+    assert int(log.saturated.sum()) == 0
+    assert float(np.abs(log.wheels).max()) <= RobotParams().wheel_max_speed
+    assert not log.overlap_pairs
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_s1_other_random_starts_converge_without_contact(seed: int) -> None:
+    # The escape and the barrier are not tuned to seed 0: other starts converge as well.
+    sc = get_scenario("S1")
+    log = simulate(sc, robots=21, duration=sc.duration, dt=0.05, seed=seed,
+                   params=ControllerParams(), robot=RobotParams(), rulebase=load_rulebase())
+    table = team_table1(per_robot_table1(log.q, log.q_d, log.wheels))
     assert table["abs_error_mm"] <= PAPER_TABLE1["S1"][5]
     assert int(log.saturated.sum()) == 0
     assert not log.overlap_pairs

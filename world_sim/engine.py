@@ -61,6 +61,8 @@ class TeamLog:
     q_reported: Array | None = None
     #: (T, n, 2) wheel speeds the actuators ran at, where a backend's differ from ``wheels``.
     wheels_applied: Array | None = None
+    #: (T, n) the feasibility bound scaled the adapted gains (``ControllerParams.gain_bound``).
+    gain_bounded: Array | None = None
     #: (T, n, 3) gains a teacher controller chose in the same states (``simulate(teacher=)``).
     lam2_teacher: Array | None = None
     lam3_teacher: Array | None = None
@@ -252,6 +254,7 @@ def simulate(
     )
     if not team.all_ideal:
         log.q_reported, log.wheels_applied = np.empty((T, n, 3)), np.empty((T, n, 2))
+    log.gain_bounded = np.zeros((T, n), bool)
     if teacher is not None:
         log.lam2_teacher, log.lam3_teacher = np.empty((T, n, 3)), np.empty((T, n, 3))
     contact = 2.0 * robot.radius
@@ -287,6 +290,7 @@ def simulate(
         log.sigma2_err[k], log.sigma3_err[k] = diag.sigma2_err, diag.sigma3_err
         log.lam2[k], log.lam3[k], log.contrib[k] = diag.lam2, diag.lam3, diag.contrib
         log.task1_active[k], log.saturated[k] = diag.task1_active, diag.saturated
+        log.gain_bounded[k] = diag.gain_bounded
         log.min_separation[k] = sep
         if pairs is not None:
             log.overlap_pairs.update(pairs)

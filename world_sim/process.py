@@ -140,6 +140,7 @@ def _empty_log(T: int, n: int, dt: float) -> TeamLog:
         sigma3_err=np.empty((T, n, 3)), lam2=np.empty((T, n, 3)), lam3=np.empty((T, n, 3)),
         contrib=np.empty((T, n, 3)), task1_active=np.empty((T, n), bool),
         saturated=np.empty((T, n), bool), min_separation=np.empty(T),
+        gain_bounded=np.zeros((T, n), bool),
     )
 
 
@@ -283,11 +284,15 @@ def _record(log: TeamLog, k: int, q: np.ndarray, cmd: np.ndarray,
             for arr in (log.sigma2_err, log.sigma3_err, log.lam2, log.lam3, log.contrib):
                 arr[k, i] = np.nan
             log.task1_active[k, i] = log.saturated[k, i] = False
+            if log.gain_bounded is not None:
+                log.gain_bounded[k, i] = False
             continue
         log.q_d[k, i], log.sigma2_err[k, i] = g.q_d, g.sigma2_err
         log.sigma3_err[k, i] = g.sigma3_err
         log.lam2[k, i], log.lam3[k, i], log.contrib[k, i] = g.lam2, g.lam3, g.contrib
         log.task1_active[k, i], log.saturated[k, i] = g.task1_active, g.saturated
+        if log.gain_bounded is not None:
+            log.gain_bounded[k, i] = g.gain_bounded
     log.min_separation[k] = D.min()
     if log.min_separation[k] < contact:
         ii, jj = np.nonzero(np.triu(contact > D, 1))

@@ -146,6 +146,8 @@ def summarize(
     pairs = sorted(log.overlap_pairs)
     out.update(
         saturation_events=int(np.count_nonzero(log.saturated)),
+        gain_bound_events=int(np.count_nonzero(log.gain_bounded)) if log.gain_bounded is not None
+        else None,
         max_wheel_speed_mm_s=_num(np.max(np.abs(log.wheels)) * 1e3),
         max_applied_wheel_speed_mm_s=_num(np.max(np.abs(applied)) * 1e3),
         min_separation_m=_num(np.min(log.min_separation)),

@@ -107,6 +107,7 @@ class CmdDiag(NamedTuple):
     saturated: bool
     invalid: bool
     raw_peak: float
+    gain_bounded: bool = False
 
 
 class CmdMsg(NamedTuple):
@@ -344,6 +345,7 @@ def encode_cmd(msg: CmdMsg) -> bytes:
                for name in ("q_d", "sigma2_err", "sigma3_err", "lam2", "lam3", "contrib")},
             "task1_active": bool(g.task1_active), "saturated": bool(g.saturated),
             "invalid": bool(g.invalid), "raw_peak_m_s": _nil(g.raw_peak),
+            "gain_bounded": bool(g.gain_bounded),
         }
     return _pack(body)
 
@@ -370,6 +372,7 @@ def decode_cmd(payload: bytes) -> CmdMsg:
             saturated=_bool(raw, "saturated"),
             invalid=_bool(raw, "invalid"),
             raw_peak=_float(raw, "raw_peak_m_s", 0.0, 1e12, nil=True),
+            gain_bounded=_bool(raw, "gain_bounded") if "gain_bounded" in raw else False,
         )
     return CmdMsg(i, k, t, stamp, w, drops, diag)
 

@@ -152,6 +152,12 @@ def parse_params(items: Iterable[str]) -> dict[str, Any]:
             raise _BadInputError(f"--param: unknown controller setting {name!r}; known: "
                                  f"{', '.join(sorted(fields))}")
         default = getattr(ControllerParams(), name)
+        if isinstance(default, bool):
+            word = text.strip().lower()
+            if word not in ("true", "false", "1", "0", "on", "off"):
+                raise _BadInputError(f"--param {name} needs true or false, got {text!r}")
+            out[name] = word in ("true", "1", "on")
+            continue
         if isinstance(default, str):
             out[name] = text.strip()
             continue

@@ -82,6 +82,8 @@ class Diagnostics(NamedTuple):
         The guard scaled the command down.
     invalid : ndarray of shape (n,) of bool
         Input or output was not finite; the command is a stop.
+    gain_bounded : ndarray of shape (n,) of bool
+        The feasibility bound scaled the adapted gains down (``params.gain_bound``).
     raw_peak : ndarray of shape (n,)
         ``max(|v_L|, |v_R|)`` before the guard, m/s.
     """
@@ -96,6 +98,7 @@ class Diagnostics(NamedTuple):
     saturated: BoolArray
     invalid: BoolArray
     raw_peak: Array
+    gain_bounded: BoolArray
 
 
 #: What a non-finite shape is replaced with: every robot stops, flagged invalid.
@@ -158,15 +161,15 @@ def _step_one(inp: ControlInput, shape: ShapeState, bad: bool, params: Controlle
         nan = math.nan
         o = KernelOut(wl=0.0, wr=0.0, qd=(nan,) * 3, e2=(nan,) * 3, e3=(nan,) * 3, lam2=(nan,) * 3,
                       lam3=(nan,) * 3, contrib=(nan,) * 3, task1_active=False, saturated=False,
-                      invalid=True, raw_peak=math.inf)
+                      invalid=True, raw_peak=math.inf, gain_bounded=False)
     # One buffer for every float output, one for the flags; the fields are views of them.
     f = np.array([[o.wl, o.wr, *o.qd, *o.e2, *o.e3, *o.lam2, *o.lam3, *o.contrib, o.raw_peak]],
                  dtype=float)
-    b = np.array([[o.task1_active, o.saturated, o.invalid]], dtype=bool)
+    b = np.array([[o.task1_active, o.saturated, o.invalid, o.gain_bounded]], dtype=bool)
     diag = Diagnostics(
         q_d=f[:, 2:5], sigma2_err=f[:, 5:8], sigma3_err=f[:, 8:11], lam2=f[:, 11:14],
         lam3=f[:, 14:17], contrib=f[:, 17:20], task1_active=b[:, 0], saturated=b[:, 1],
-        invalid=b[:, 2], raw_peak=f[:, 20],
+        invalid=b[:, 2], raw_peak=f[:, 20], gain_bounded=b[:, 3],
     )
     return f[:, 0:2], diag
 
@@ -216,6 +219,7 @@ def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: Cont
         lam2=_cols(o.lam2, n), lam3=_cols(o.lam3, n), contrib=_cols(o.contrib, n),
         task1_active=np.asarray(o.task1_active, bool), saturated=np.asarray(o.saturated, bool),
         invalid=np.asarray(o.invalid, bool), raw_peak=np.asarray(o.raw_peak, float),
+        gain_bounded=np.broadcast_to(np.asarray(o.gain_bounded, bool), (n,)).copy(),
     )
     return _cols((o.wl, o.wr), n), diag
 

@@ -136,6 +136,7 @@ class KernelOut(NamedTuple):
     saturated: Any
     invalid: Any
     raw_peak: Any
+    gain_bounded: Any
 
 
 def _slot(xp: Any, sh: ShapeState, fl: float, cr: float, sr: float, phi: Any, vel: bool) -> tuple[Any, ...]:
@@ -485,10 +486,8 @@ def kernel(
         out = (t1[0] + c2[0] + c3[0], t1[1] + c2[1] + c3[1], t1[2] + c2[2] + c3[2])
         return out, c2, c3
 
-    if params.gains == "oracle":  # largest common scale of the gain bounds under the margin
-        zero = (0.0, 0.0, 0.0)
-        a_cmd, _, _ = command(*lower(*zero, *zero))
-        full, _, _ = command(f2, f3)
+    def feasible(full: tuple[Any, ...], a_cmd: tuple[Any, ...]) -> Any:
+        """Largest s in [0, 1] with |a + s (full - a)| <= margin on both wheels."""
         s: Any = 1.0
         for j in range(2):
             aj, bj = a_cmd[j], full[j] - a_cmd[j]
@@ -496,11 +495,25 @@ def kernel(
             dn = where(bj < 0.0, (-margin - aj) / where(bj < 0.0, bj, 1.0), math.inf)
             s = minimum(s, minimum(up, dn))
         s = where(s == s, s, 0.0)
-        s = minimum(maximum(s, 0.0), 1.0)
-        s = maximum(s, lo / max(hi2, 1e-12))
-        lam2 = (s * hi2,) * 3
-        lam3 = (s * hi3,) * 3
-        f2, f3 = lower(*lam2, *lam3)
+        return minimum(maximum(s, 0.0), 1.0)
+
+    bounded: Any = False
+    if params.gains == "oracle" or params.gain_bound:
+        zero = (0.0, 0.0, 0.0)
+        a_cmd, _, _ = command(*lower(*zero, *zero))
+        full, _, _ = command(f2, f3)
+        s = feasible(full, a_cmd)
+        if params.gains == "oracle":  # largest common scale of the gain bounds under the margin
+            s = maximum(s, lo / max(hi2, 1e-12))
+            lam2 = (s * hi2,) * 3
+            lam3 = (s * hi3,) * 3
+            f2, f3 = lower(*lam2, *lam3)
+        else:  # feasibility bound of the adapted gains
+            bounded = s < 1.0
+            if xp.any(bounded):
+                lam2 = tuple(g * s for g in lam2)
+                lam3 = tuple(g * s for g in lam3)
+                f2, f3 = lower(*lam2, *lam3)
     phi_dot, c2, c3 = command(f2, f3)  # the candidate's task 2 and 3 terms are reused
 
     # --- realisability of task 1's priority (no closing in on the obstacle) -------------------
@@ -533,5 +546,5 @@ def kernel(
     return KernelOut(
         wl=w0, wr=w1, qd=(px_slot, py_slot, theta_d), e2=(e20, e21, e22), e3=(e30, e31, e32),
         lam2=lam2, lam3=lam3, contrib=contrib, task1_active=h0 > 0.0, saturated=saturated,
-        invalid=invalid, raw_peak=raw_peak,
+        invalid=invalid, raw_peak=raw_peak, gain_bounded=bounded,
     )

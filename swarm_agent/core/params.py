@@ -119,6 +119,12 @@ class ControllerParams:
         ``barrier_margin``; 0 turns the barrier off.
     barrier_margin : float
         Clearance added to the footprint contact distance, m.
+    gain_bound : bool
+        Feasibility bound on the adapted gains (beyond the paper): where the fuzzy (or fixed)
+        gains would compose a command above ``saturation_margin * wheel_max_speed``, both
+        Lambda_2 and Lambda_3 are scaled by the largest common factor that keeps it inside
+        (closed form: the command is affine in that factor). Counted as ``gain_bounded``.
+        False: the paper's TS gains alone, which the saturation guard then clips.
     """
 
     collision_distance: float = 0.55
@@ -143,6 +149,7 @@ class ControllerParams:
     detour_start: float = 1.5
     barrier_rate: float = 2.0
     barrier_margin: float = 0.02
+    gain_bound: bool = True
 
     def __post_init__(self) -> None:
         _check_range(self, "collision_distance", 0.0, 50.0, lo_open=True)
@@ -161,6 +168,8 @@ class ControllerParams:
         _check_range(self, "detour_clearance", 0.0, 100.0)
         _check_range(self, "barrier_rate", 0.0, 1e3)
         _check_range(self, "barrier_margin", 0.0, 10.0)
+        if not isinstance(self.gain_bound, bool):
+            raise ValueError(f"ControllerParams.gain_bound must be true or false, got {self.gain_bound!r}")
         _check_range(self, "detour_start", self.collision_activation, 200.0, lo_open=True)
         for name, allowed in (
             ("heading_mode", HEADING_MODES),

@@ -256,6 +256,13 @@ def reference_control_step(
         s = np.maximum(s, lo / max(hi2, 1e-12))
         lam2 = np.repeat((s * hi2)[:, None], 3, axis=1)
         lam3 = np.repeat((s * hi3)[:, None], 3, axis=1)
+    bounded = np.zeros(n, bool)
+    if params.gains != "oracle" and params.gain_bound:  # feasibility bound of the gains
+        a, _ = command(np.zeros((n, 3)), np.zeros((n, 3)), tv1)
+        full, _ = command(lam2, lam3, tv1)
+        s = _oracle_scale(a, full - a, margin)
+        bounded = s < 1.0
+        lam2, lam3 = lam2 * s[:, None], lam3 * s[:, None]
     phi_dot, contrib = command(lam2, lam3, tv1)
     phi_dot = _no_closing(phi_dot, inp, toward, dist, activation[:, 0], robot.half_axle)
     if params.barrier_rate > 0.0:
@@ -276,5 +283,6 @@ def reference_control_step(
         saturated=saturated,
         invalid=invalid,
         raw_peak=raw_peak,
+        gain_bounded=bounded,
     )
     return wheels, diag

@@ -1,0 +1,60 @@
+"""The feasibility bound of the adapted gains (ControllerParams.gain_bound).
+
+Far from their slots, TS or fixed gains ask for more than the wheels give; the bound scales
+Lambda_2 and Lambda_3 by the largest common factor that keeps the composed command inside
+``saturation_margin * wheel_max_speed``, so the saturation guard has nothing left to clip.
+"""
+
+import numpy as np
+import pytest
+
+from swarm_agent.core import ControlInput, ControllerParams, RobotParams, ShapeSchedule, control_step, shape_state
+from swarm_agent.core.reference import reference_control_step
+
+ROBOT = RobotParams()
+SHAPE = shape_state(ShapeSchedule(a_i=8.0, a_f=8.0, b_i=10.0, b_f=10.0, profile="step"), 0.0)
+
+
+def _far_team(rng, n):
+    q = np.column_stack([rng.uniform(-30.0, 30.0, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    phi = 2.0 * np.pi * np.arange(n) / n
+    prev, nxt = (np.arange(n) - 1) % n, (np.arange(n) + 1) % n
+    return ControlInput(q=q, wheels=rng.uniform(-2.0, 2.0, (n, 2)), phi=phi, q_prev=q[prev],
+                        phi_prev=phi[prev], prev_valid=np.ones(n, bool), q_next=q[nxt],
+                        phi_next=phi[nxt], next_valid=np.ones(n, bool),
+                        obstacle=np.full((n, 2), np.nan))
+
+
+@pytest.mark.parametrize("composition", ["paper", "soft"])
+def test_bound_removes_saturation_that_fixed_gains_cause(composition):
+    rng = np.random.default_rng(7)
+    inp = _far_team(rng, 200)
+    unbounded = ControllerParams(gains="fixed", fixed_gain=2.0, composition=composition,
+                                 gain_bound=False)
+    w0, d0 = control_step(inp, SHAPE, params=unbounded, robot=ROBOT)
+    assert d0.saturated.sum() > 50  # far slots: the plain gains saturate most robots
+    bounded = unbounded.replace(gain_bound=True)
+    w1, d1 = control_step(inp, SHAPE, params=bounded, robot=ROBOT)
+    assert not d1.saturated.any()
+    assert np.array_equal(d1.gain_bounded, d0.saturated | d1.gain_bounded)
+    margin = bounded.saturation_margin * ROBOT.wheel_max_speed
+    assert np.abs(w1).max() <= margin + 1e-9
+    # Where it acts, it scales both gain vectors by one factor in (0, 1).
+    s = d1.lam2[d1.gain_bounded, 0] / 2.0
+    assert np.all((s > 0.0) & (s < 1.0))
+    np.testing.assert_allclose(d1.lam3[d1.gain_bounded, 0], s * 1.0, rtol=1e-12)
+    ref_w, ref_d = reference_control_step(inp, SHAPE, params=bounded, robot=ROBOT)
+    np.testing.assert_allclose(w1, ref_w, rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(d1.gain_bounded, ref_d.gain_bounded)
+
+
+def test_bound_leaves_feasible_commands_alone():
+    rng = np.random.default_rng(8)
+    inp = _far_team(rng, 50)
+    near = inp._replace(q=np.column_stack([8.0 * np.cos(inp.phi), 10.0 * np.sin(inp.phi),
+                                           inp.phi + np.pi / 2]) + rng.normal(0, 0.05, (50, 3)))
+    p = ControllerParams(gains="fixed")
+    w_on, d_on = control_step(near, SHAPE, params=p, robot=ROBOT)
+    w_off, _ = control_step(near, SHAPE, params=p.replace(gain_bound=False), robot=ROBOT)
+    assert not d_on.gain_bounded.any()
+    np.testing.assert_array_equal(w_on, w_off)
