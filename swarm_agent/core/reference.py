@@ -119,7 +119,7 @@ def _barrier(phi_dot: Array, q: Array, toward: Array, dist: Array, *, rate: floa
     closing = v * cos_to
     # Where the bound binds, closing > allowed >= 0 gives |v cos| > 0: the division is safe.
     cut = have & (closing > allowed)
-    v_cut = np.sign(v) * allowed / np.where(cut, np.abs(cos_to), 1.0)
+    v_cut = np.sign(v) * np.where(cut, allowed, 0.0) / np.where(cut, np.abs(cos_to), 1.0)
     v = np.where(cut, v_cut, v)
     out = phi_dot.copy()
     out[:, 0], out[:, 1] = v + w, v - w
