@@ -20,6 +20,7 @@ import signal
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -27,7 +28,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import zenoh
 
-from .bus import DropCounter, keys, schema
+from .bus import DropCounter, keys, membership, schema
+from .bus.faults import FaultInjector, parse_faults
 from .bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
 from .core import ControlInput, ControllerParams, RobotParams, RuleBase, control_step, shape_state
 
@@ -66,6 +68,11 @@ class AgentConfig:
         TS rule base file for ``gains="fuzzy"`` (None: the shipped one).
     lease_ms : int
         Zenoh transport lease, ms.
+    shape_stale_s : float
+        The shape is reported stale (``counters.shape_stale``) once no shape message has
+        arrived for this long, s; the agent keeps using the last one.
+    faults : str or None
+        Fault injection on received messages (:mod:`swarm_agent.bus.faults` spec), for tests.
     """
 
     robot_id: int
@@ -81,8 +88,12 @@ class AgentConfig:
     robot: RobotParams = field(default_factory=RobotParams)
     rulebase: Path | None = None
     lease_ms: int = DEFAULT_LEASE_MS
+    shape_stale_s: float = 3.0
+    faults: str | None = None
 
     def __post_init__(self) -> None:
+        if self.faults is not None:
+            parse_faults(self.faults)  # raises ValueError with the reason
         keys.robot_key(self.team, self.robot_id, "state")  # validates team and id
         if len(self.neighbors) != 2:
             raise ValueError(f"AgentConfig.neighbors must hold 2 ids, got {self.neighbors!r}")
@@ -92,7 +103,8 @@ class AgentConfig:
         if self.mode not in schema.MODES:
             raise ValueError(f"AgentConfig.mode must be one of {schema.MODES}, got {self.mode!r}")
         for name, lo, hi in (("rate_hz", 0.1, 1000.0), ("stale_s", 1e-3, 60.0),
-                             ("ready_timeout_s", 0.1, 3600.0), ("health_period_s", 0.05, 3600.0)):
+                             ("ready_timeout_s", 0.1, 3600.0), ("health_period_s", 0.05, 3600.0),
+                             ("shape_stale_s", 0.01, 3600.0)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"AgentConfig.{name} must be in [{lo}, {hi}], got {v!r}")
@@ -102,7 +114,7 @@ class AgentConfig:
         own = [keys.robot_key(self.team, self.robot_id, "state")]
         nb = [keys.robot_key(self.team, j, "state") for j in self.neighbors]
         rest = [keys.robot_key(self.team, self.robot_id, "sensed"), keys.shape_key(self.team),
-                keys.stop_key(self.team)]
+                keys.stop_key(self.team), membership.roster_key(self.team)]
         return list(dict.fromkeys(own + nb + rest))
 
 
@@ -151,16 +163,31 @@ class _Agent:
         self.answered: tuple[int, bytes] | None = None
         self.estop = False
         self.counters = {"commands": 0, "resent": 0, "stale_own": 0, "stale_prev": 0,
-                         "stale_next": 0, "shape_updates": 0, "estop": 0, "estop_commands": 0}
+                         "stale_next": 0, "shape_updates": 0, "estop": 0, "estop_commands": 0,
+                         "lagging_prev": 0, "lagging_next": 0, "shape_stale": 0,
+                         "roster_seq": 0, "relinks": 0, "reordered": 0,
+                         "prev_id": c.neighbors[0], "next_id": c.neighbors[1]}
+        self.neighbors = c.neighbors
+        self.shape_recv = -math.inf
+        self.roster_seq = -1
+        self.injector = FaultInjector(parse_faults(c.faults)) if c.faults else None
         self.step_s: deque[float] = deque(maxlen=2000)
         self.jitter_s: deque[float] = deque(maxlen=2000)
         self.cmd_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "cmd"))
         self.diag_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "diag"))
-        self.subs = [session.declare_subscriber(k, self._callback(k)) for k in c.subscriptions()]
+        self.subs = {k: session.declare_subscriber(k, self._callback(k)) for k in c.subscriptions()}
 
     def _callback(self, key: str) -> Any:
+        def deliver(payload: bytes) -> None:
+            self.inbox.put((key, payload, time.monotonic()))
+
+        put: Callable[[bytes], None] = deliver
+        if self.injector is not None:
+            parts = keys.parse_robot_key(key)
+            put = self.injector.wrap(parts[2] if parts else key.rsplit("/", 1)[-1], put)
+
         def cb(sample: zenoh.Sample) -> None:
-            self.inbox.put((key, sample.payload.to_bytes(), time.monotonic()))
+            put(sample.payload.to_bytes())
         return cb
 
     # -------------------------------------------------------------- receipt
@@ -188,6 +215,15 @@ class _Agent:
             if self.shape is None or shape.schedule != self.shape.schedule:
                 self.counters["shape_updates"] += 1
             self.shape = shape
+            self.shape_recv = recv
+            return False
+        if key == membership.roster_key(c.team):
+            try:
+                roster = membership.decode_roster(payload)
+            except schema.SchemaError as exc:
+                self.drops.reject("roster", exc)
+                return False
+            self.apply_roster(roster)
             return False
         parts = keys.parse_robot_key(key)
         if parts is None:  # cannot happen: we only subscribe to known keys
@@ -203,16 +239,55 @@ class _Agent:
             return False
         held = _Held(msg, recv)
         if channel == "sensed":
-            self.sensed = held
+            if not self._older(self.sensed, held):
+                self.sensed = held
             return False
-        if rid == c.neighbors[0]:
+        if rid == c.robot_id and self._older(self.own, held):
+            return False
+        if rid == self.neighbors[0] and not self._older(self.prev, held):
             self.prev = held
-        if rid == c.neighbors[1]:
+        if rid == self.neighbors[1] and not self._older(self.next, held):
             self.next = held
         if rid == c.robot_id:
             self.own = held
             return True
         return False
+
+    def _older(self, held: _Held | None, new: _Held) -> bool:
+        """True if ``new`` is older than the fresh data already held (a reordered message)."""
+        if held is None or new.msg.k >= held.msg.k or new.msg.id != held.msg.id:
+            return False
+        if new.recv - held.recv > self.config.stale_s:  # the held data is stale: a new run
+            return False
+        self.counters["reordered"] += 1
+        return True
+
+    def apply_roster(self, msg: membership.RosterMsg) -> None:
+        """Re-link to the ring neighbours the roster gives (subscribing to their states)."""
+        c = self.config
+        if msg.seq == self.roster_seq:
+            return
+        self.roster_seq = msg.seq
+        self.counters["roster_seq"] = msg.seq
+        if c.robot_id >= msg.roster.n:
+            self.drops.reject("roster", f"robot {c.robot_id} is not in a team of {msg.roster.n}")
+            return
+        new = msg.roster.neighbours(c.robot_id)
+        if new == self.neighbors:
+            return
+        own = keys.robot_key(c.team, c.robot_id, "state")
+        old_keys = {keys.robot_key(c.team, j, "state") for j in self.neighbors} - {own}
+        new_keys = {keys.robot_key(c.team, j, "state") for j in new} - {own}
+        for k in old_keys - new_keys:
+            self.subs.pop(k).undeclare()
+        for k in sorted(new_keys - old_keys):
+            self.subs[k] = self.session.declare_subscriber(k, self._callback(k))
+        _log.warning("agent %d: roster %d, ring neighbours %s -> %s", c.robot_id, msg.seq,
+                     self.neighbors, new)
+        self.neighbors = new
+        self.prev = self.next = None  # never use the old neighbours' data for the new links
+        self.counters["relinks"] += 1
+        self.counters["prev_id"], self.counters["next_id"] = new
 
     # -------------------------------------------------------------- control
     def _compute(self, inp: ControlInput, t: float, k: int) -> bytes:
@@ -270,13 +345,19 @@ class _Agent:
             return
 
         def fresh(h: _Held | None, name: str) -> Any:
-            if h is not None and now - h.recv <= stale:
-                return h.msg
-            self.counters[name] += 1
-            return None
+            if h is None or now - h.recv > stale:
+                self.counters["stale_" + name] += 1
+                return None
+            if self.own is not None and self.own.msg.t - h.msg.t > stale:
+                # arrived recently but describes the past (a delayed link): still stale
+                self.counters["lagging_" + name] += 1
+                return None
+            return h.msg
 
-        prev, nxt = fresh(self.prev, "stale_prev"), fresh(self.next, "stale_next")
+        prev, nxt = fresh(self.prev, "prev"), fresh(self.next, "next")
         sensed = self.sensed.msg if self.sensed and now - self.sensed.recv <= stale else None
+        if sensed is not None and self.own.msg.t - sensed.t > stale:
+            sensed = None
         inp = build_input(self.own.msg, prev, nxt, sensed)
         t = self.own.msg.t + (now - self.own.recv)
         self.cmd_pub.put(self._compute(inp, t, self.own.msg.k))
@@ -287,6 +368,11 @@ class _Agent:
         def pct(d: deque[float], p: float) -> float:
             return float(np.percentile(np.asarray(d), p) * 1e3) if d else math.nan
 
+        stale_shape = time.monotonic() - self.shape_recv > self.config.shape_stale_s
+        if stale_shape and not self.counters["shape_stale"]:
+            _log.warning("agent %d: no shape message for %.1f s; keeping the last one",
+                         self.config.robot_id, self.config.shape_stale_s)
+        self.counters["shape_stale"] = int(stale_shape)
         timing = {"step_p50_ms": pct(self.step_s, 50), "step_p99_ms": pct(self.step_s, 99),
                   "jitter_p50_ms": pct(self.jitter_s, 50),
                   "jitter_p99_ms": pct(self.jitter_s, 99)}
@@ -391,4 +477,6 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
             agent.health()
         finally:
             token.undeclare()
+            if agent.injector is not None:
+                agent.injector.close()
     return 0

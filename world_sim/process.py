@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.bus import DropCounter, keys, membership, schema
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, LivelinessWatch, open_client
 from swarm_agent.core import (
     ControllerParams,
@@ -42,6 +42,7 @@ from swarm_agent.core import (
     slot_angles,
     slots,
 )
+from swarm_agent.core.roster import ROSTER_POLICIES, Roster, make_roster
 
 from .engine import DEFAULT_SENSOR_RANGE, TeamLog, initial_poses
 
@@ -82,6 +83,11 @@ class WorldConfig:
         Real time: a command older than this is replaced by a stop, s.
     lease_ms : int
         Zenoh transport lease, ms.
+    roster_policy : str
+        Slots once agents are missing: ``"respace"`` or ``"hold"``
+        (:mod:`swarm_agent.core.roster`).
+    roster_period_s : float
+        The roster is re-published at least this often, s (and at once on a change).
     """
 
     scenario: Scenario
@@ -100,9 +106,14 @@ class WorldConfig:
     wait_agents_s: float = 60.0
     cmd_timeout_s: float = 0.5
     lease_ms: int = DEFAULT_LEASE_MS
+    roster_policy: str = "respace"
+    roster_period_s: float = 1.0
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
+        if self.roster_policy not in ROSTER_POLICIES:
+            raise ValueError(f"WorldConfig.roster_policy must be one of {ROSTER_POLICIES}, "
+                             f"got {self.roster_policy!r}")
         if not 2 <= self.robots <= keys.MAX_ROBOT_ID + 1:
             raise ValueError(f"WorldConfig.robots must be in [2, {keys.MAX_ROBOT_ID + 1}], "
                              f"got {self.robots!r}")
@@ -111,7 +122,7 @@ class WorldConfig:
         for name, lo, hi in (("duration", 1e-6, 1e7), ("dt", 1e-4, 10.0),
                              ("sensor_range", 0.0, 1e4), ("deadline_s", 1e-3, 3600.0),
                              ("resend_s", 1e-3, 3600.0), ("wait_agents_s", 0.0, 3600.0),
-                             ("cmd_timeout_s", 1e-3, 3600.0)):
+                             ("cmd_timeout_s", 1e-3, 3600.0), ("roster_period_s", 0.01, 3600.0)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"WorldConfig.{name} must be in [{lo}, {hi}], got {v!r}")
@@ -155,6 +166,11 @@ class _World:
         self.sensed_pub = [session.declare_publisher(keys.robot_key(c.team, i, "sensed"))
                            for i in range(n)]
         self.tick_pub = session.declare_publisher(keys.tick_key(c.team))
+        self.roster_pub = session.declare_publisher(membership.roster_key(c.team))
+        self.roster = Roster(n, tuple(range(n)), c.roster_policy)
+        self.roster_seq = 0
+        self.roster_sent = -math.inf
+        self.roster_events: list[dict[str, Any]] = []
         self.schedule: ShapeSchedule | None = None
         self.agent_drops: dict[int, int] = {}
         self.agent_health: dict[int, dict[str, Any]] = {}
@@ -242,6 +258,28 @@ class _World:
             except queue.Empty:
                 continue
             self.handle(key, payload)
+
+    def update_roster(self, k: int, t: float, wall0: float) -> bool:
+        """Re-derive the roster from the live tokens; publish it on a change or when due.
+
+        Returns True if the live set changed (the slot angles may have moved).
+        """
+        c = self.config
+        live = make_roster(c.robots, self.live_agents(), c.roster_policy)
+        changed = live.live != self.roster.live
+        now = time.monotonic()
+        if changed:
+            self.roster, self.roster_seq = live, self.roster_seq + 1
+            self.roster_events.append({"seq": self.roster_seq, "k": k, "t_s": t,
+                                       "wall_s": now - wall0, "live": list(live.live)})
+            gone = sorted(set(range(c.robots)) - set(live.live))
+            _log.warning("world-sim: roster %d at t=%.2f s: %d live, missing %s",
+                         self.roster_seq, t, len(live.live), gone)
+        if changed or now - self.roster_sent >= c.roster_period_s:
+            self.roster_pub.put(membership.encode_roster(membership.RosterMsg(
+                self.roster_seq, k, t, time.time(), self.roster)))
+            self.roster_sent = now
+        return changed
 
     def publish(self, k: int, t: float, q: np.ndarray, wheels: np.ndarray, phi: np.ndarray,
                 obstacle: np.ndarray, only: set[int] | None = None) -> None:
@@ -366,7 +404,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
     wheels = np.zeros((n, 2))
     log = _empty_log(T, n, c.dt)
     stats = {"deadline_misses": 0, "missing_commands": 0, "resends": 0, "late_commands": 0,
-             "stale_commands": 0, "estop_ticks": 0}
+             "stale_commands": 0, "estop_ticks": 0, "dead_robot_ticks": 0}
     tick_s: list[float] = []
     jitter_s: list[float] = []
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
@@ -381,6 +419,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 if stop.is_set():
                     return None
                 t = k * c.dt
+                if world.update_roster(k, t, wall0):
+                    phi = world.roster.phis()
                 if c.mode == "realtime":
                     _take_commands(world, latest, until=next_step)
                     jitter_s.append(time.monotonic() - next_step)
@@ -404,8 +444,13 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                         cmd_arr[i], diags[i] = cmd.wheels, cmd.diag
                 else:
                     now = time.monotonic()
+                    live = set(world.roster.live)
                     for i in range(n):
                         held = latest.get(i)
+                        if i not in live:  # its token is gone: stop it at once
+                            latest.pop(i, None)
+                            stats["dead_robot_ticks"] += 1
+                            continue
                         if held is None or now - held[1] > c.cmd_timeout_s:
                             stats["stale_commands" if held else "missing_commands"] += 1
                             continue
@@ -436,6 +481,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         "world_drops": dict(world.drops.counts),
         "agent_drops": {str(i): v for i, v in sorted(world.agent_drops.items())},
         "agent_health": {str(i): v for i, v in sorted(world.agent_health.items())},
+        "roster_policy": c.roster_policy,
+        "roster_events": world.roster_events,
     }
     if jitter_s:
         out["jitter_ms"] = _ms_stats(jitter_s)

@@ -19,7 +19,7 @@ __all__ = ["app", "main"]
 
 _PROG = "swarm-agent"
 _ALLOWED = {"id", "neighbors", "team", "connect", "robots", "mode", "rate_hz", "stale_s",
-            "ready_timeout_s", "rulebase", "lease_ms"}
+            "ready_timeout_s", "rulebase", "lease_ms", "faults", "shape_stale_s"}
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
@@ -44,7 +44,8 @@ def _config(flags: dict[str, object], config: Path | None) -> AgentConfig:
         raise ValueError(f"--neighbors needs exactly two ids; got {nb}")
     params, robot = params_from(opts)
     extra = {k: opts[k] for k in ("team", "connect", "mode", "rate_hz", "stale_s",
-                                  "ready_timeout_s", "lease_ms") if k in opts}
+                                  "ready_timeout_s", "lease_ms", "faults", "shape_stale_s")
+             if k in opts}
     rb = opts.get("rulebase")
     return AgentConfig(robot_id=rid, neighbors=(nb[0], nb[1]), params=params, robot=robot,
                        rulebase=None if rb is None else Path(rb), **extra)
@@ -66,6 +67,9 @@ def agent(
     gains: Annotated[str | None, typer.Option(help="fuzzy, fixed or oracle.")] = None,
     composition: Annotated[str | None, typer.Option(help="paper, soft, position_first.")] = None,
     rulebase: Annotated[Path | None, typer.Option(help="TS rule base JSON.")] = None,
+    faults: Annotated[str | None, typer.Option(
+        help="Inject faults on received messages, e.g. '*:drop=0.2,delay_ms=100,jitter_ms=50,seed=1'"
+             " (see swarm_agent/bus/faults.py).")] = None,
     parent_pid: Annotated[int | None, typer.Option(
         help="Exit when this parent process is gone (set by swarm run).")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", help="Log at INFO level.")] = False,
@@ -75,7 +79,7 @@ def agent(
     flags: dict[str, object] = {
         "id": robot_id, "neighbors": neighbors, "team": team, "connect": connect,
         "robots": robots, "mode": mode, "rate_hz": rate, "stale_s": stale_s,
-        "rulebase": None if rulebase is None else str(rulebase),
+        "rulebase": None if rulebase is None else str(rulebase), "faults": faults,
     }
     try:
         cfg = _config(flags, config)

@@ -1,0 +1,174 @@
+"""Fault tolerance on real processes and a real router: robots die, freeze, rejoin.
+
+Measured figures are printed and appended to ``$FAULT_FIGURES`` (JSON lines) when that
+variable is set, which is how docs/reliability.md was filled.
+"""
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from faultkit import STARTUP_S, FaultTeam, Recorder, position_errors, wait_until, write_figures
+from swarm_agent.bus import keys
+from swarm_agent.bus.session import LivelinessWatch, embedded_router
+
+pytestmark = pytest.mark.zenoh
+
+
+def _figures(name, **values):
+    print(f"FIGURES {name}: {values}")
+    dest = os.environ.get("FAULT_FIGURES")
+    if dest:
+        write_figures(Path(dest), {"fault": name, **values})
+
+
+@pytest.fixture
+def router():
+    with embedded_router() as r:
+        yield r
+
+
+@pytest.fixture
+def watch(router):
+    with LivelinessWatch(router.session, "swarm/**") as w:
+        yield w
+
+
+@pytest.fixture
+def teams():
+    made = []
+    yield made
+    for team in made:
+        team.group.stop()
+
+
+@pytest.fixture
+def recorders():
+    made = []
+    yield made
+    for r in made:
+        r.close()
+
+
+def _wait_team_time(rec, t, *, timeout=180.0):
+    wait_until(lambda: rec.team_time() >= t, timeout=timeout, what=f"team time {t} s")
+
+
+def _wait_live(rec, since, live, *, timeout=30.0):
+    def seen():
+        return next((t for t, got in rec.live_at(since) if got == tuple(live)), None)
+    wait_until(lambda: seen() is not None, timeout=timeout, what=f"a roster with live={live}")
+    return seen()
+
+
+def _wait_links(rec, rid, prev, nxt, since, *, timeout=30.0):
+    def ok():
+        c = rec.last_counters(rid, since)
+        return c is not None and (c["prev_id"], c["next_id"]) == (prev, nxt)
+    wait_until(ok, timeout=timeout, what=f"agent {rid} linked to ({prev}, {nxt})")
+    return time.monotonic()
+
+
+def _recovery_s(t, err, t_from, tol):
+    """Team time from ``t_from`` until the max error of the given robots stays below ``tol``."""
+    after = t >= t_from
+    bad = np.nonzero(after & (err.max(axis=1) >= tol))[0]
+    if bad.size == 0:
+        return 0.0
+    last = bad[-1] + 1
+    return float(t[last] - t_from) if last < len(t) else float("inf")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", ["respace", "hold"])
+def test_sigkill_agent_relinks_respaces_and_rejoins(router, watch, tmp_path, teams, recorders,
+                                                    policy):
+    n, victim, name = 5, 2, f"kill-{policy}"
+    team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n)
+    teams.append(team)
+    rec = Recorder(router.session, name)
+    recorders.append(rec)
+    team.start(watch)
+    out = tmp_path / "run"
+    proc = team.start_world(out, duration=70.0, extra=["--roster-policy", policy])
+    _wait_team_time(rec, 8.0)
+    os.kill(team.group.children[f"agent-{victim}"].pid, signal.SIGKILL)
+    killed = time.monotonic()
+    seen = _wait_live(rec, killed, [0, 1, 3, 4])
+    linked = max(_wait_links(rec, 1, 0, 3, killed), _wait_links(rec, 3, 1, 4, killed))
+    k_dead = next(m.k for t, m in rec.rosters if t >= killed and victim not in m.roster.live)
+    _wait_team_time(rec, 35.0)
+    team.start_agent(victim, name=f"agent-{victim}-again")
+    restarted = time.monotonic()
+    back = _wait_live(rec, restarted, range(n), timeout=STARTUP_S)
+    _wait_links(rec, 1, 0, 2, restarted)
+    _wait_links(rec, 3, 2, 4, restarted)
+    k_back = next(m.k for t, m in rec.rosters if t >= restarted and victim in m.roster.live)
+    summary, logs = team.finish_world(proc, out, timeout=240)
+    t = logs[0]["t"]
+    d = summary["distributed"]
+    assert d["roster_policy"] == policy
+    assert [e["live"] for e in d["roster_events"]] == [[0, 1, 3, 4], list(range(n))]
+    # The dead robot's backend got zero wheels from the tick its token vanished until it rejoined.
+    dead = slice(k_dead, k_back)
+    assert np.all(logs[victim]["vL"][dead] == 0.0)
+    assert np.all(logs[victim]["vR"][dead] == 0.0)
+    survivors = [0, 1, 3, 4]
+    err4 = position_errors(logs, survivors)
+    err5 = position_errors(logs)
+    t_dead, t_back = t[k_dead], t[k_back]
+    # The survivors' slots moved (respace) or stayed (hold); either way they converge again.
+    phi_span = {"respace": [0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi],
+                "hold": [2 * np.pi * i / n for i in survivors]}[policy]
+    before_back = k_back - 5
+    for j, i in enumerate(survivors):
+        ang = np.arctan2(logs[i]["y_d"][before_back] / 10.0, logs[i]["x_d"][before_back] / 8.0)
+        assert ang % (2 * np.pi) == pytest.approx(phi_span[j], abs=0.35), (i, ang)
+    assert err4[before_back].max() < 0.3
+    assert err5[-1].max() < 0.3
+    rec_dead = _recovery_s(t[:before_back], err4[:before_back], t_dead, 0.3)
+    rec_back = _recovery_s(t, err5, t_back, 0.3)
+    assert rec_dead < 30.0
+    assert rec_back < 30.0
+    _figures(f"sigkill agent ({policy})", detection_s=round(seen - killed, 3),
+             relink_s=round(linked - killed, 3), rejoin_detect_s=round(back - restarted, 3),
+             recovery_after_death_s=rec_dead, recovery_after_rejoin_s=rec_back,
+             final_max_error_m=float(err5[-1].max()), abs_error_mm=summary["table1"]["abs_error_mm"])
+
+
+
+
+@pytest.mark.slow
+def test_sigstop_agent_is_detected_gone_then_back(router, watch, tmp_path, teams, recorders):
+    n, victim, name = 4, 1, "freeze"
+    team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n)
+    teams.append(team)
+    rec = Recorder(router.session, name)
+    recorders.append(rec)
+    team.start(watch)
+    out = tmp_path / "run"
+    proc = team.start_world(out, duration=40.0)
+    _wait_team_time(rec, 5.0)
+    pid = team.group.children[f"agent-{victim}"].pid
+    os.kill(pid, signal.SIGSTOP)
+    frozen = time.monotonic()
+    try:
+        gone = _wait_live(rec, frozen, [0, 2, 3])
+        _wait_links(rec, 0, 3, 2, frozen)
+        _wait_team_time(rec, rec.team_time() + 3.0)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    resumed = time.monotonic()
+    back = _wait_live(rec, resumed, range(n))
+    _wait_links(rec, 0, 3, 1, resumed)
+    summary, logs = team.finish_world(proc, out, timeout=240)
+    assert [e["live"] for e in summary["distributed"]["roster_events"]] == [[0, 2, 3], [0, 1, 2, 3]]
+    err = position_errors(logs)
+    assert err[-1].max() < 0.3
+    assert 0.3 < gone - frozen < 5.0  # the 1 s lease, not the 10 s default
+    _figures("sigstop/sigcont agent", detection_s=round(gone - frozen, 3),
+             back_s=round(back - resumed, 3), final_max_error_m=float(err[-1].max()))
