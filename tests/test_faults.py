@@ -6,6 +6,8 @@ variable is set, which is how docs/reliability.md was filled.
 
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -14,7 +16,7 @@ import pytest
 
 from faultkit import STARTUP_S, FaultTeam, Recorder, position_errors, wait_until, write_figures
 from swarm_agent.bus import keys
-from swarm_agent.bus.session import LivelinessWatch, embedded_router
+from swarm_agent.bus.session import LivelinessWatch, embedded_router, free_tcp_port, open_client
 
 pytestmark = pytest.mark.zenoh
 
@@ -172,3 +174,75 @@ def test_sigstop_agent_is_detected_gone_then_back(router, watch, tmp_path, teams
     assert 0.3 < gone - frozen < 5.0  # the 1 s lease, not the 10 s default
     _figures("sigstop/sigcont agent", detection_s=round(gone - frozen, 3),
              back_s=round(back - resumed, 3), final_max_error_m=float(err[-1].max()))
+
+
+# ------------------------------------------------------------------------- router restart
+
+
+class StandaloneRouter:
+    """``python -m swarm_agent.router_cmd`` on a fixed loopback port, restartable."""
+
+    def __init__(self, endpoint, log):
+        self.endpoint, self.log, self.proc = endpoint, log, None
+
+    def start(self):
+        with self.log.open("ab") as err:
+            self.proc = subprocess.Popen([sys.executable, "-m", "swarm_agent.router_cmd",
+                                          "--listen", self.endpoint], stdout=subprocess.PIPE,
+                                         stderr=err, text=True)
+        line = self.proc.stdout.readline()  # "router ready on ..." once it listens
+        assert "router ready" in line, line
+
+    def kill(self):
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+        if self.proc is not None:
+            self.proc.wait()
+            self.proc.stdout.close()
+
+
+@pytest.mark.slow
+def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders):
+    n, name = 4, "reroute"
+    router = StandaloneRouter(f"tcp/127.0.0.1:{free_tcp_port()}", tmp_path / "router.log")
+    router.start()
+    try:
+        with open_client(router.endpoint) as session:
+            team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n)
+            teams.append(team)
+            rec = Recorder(session, name)
+            recorders.append(rec)
+            with LivelinessWatch(session, "swarm/**") as watch:
+                team.start(watch)
+                out = tmp_path / "run"
+                proc = team.start_world(out, duration=40.0)
+                _wait_team_time(rec, 8.0)
+                router.kill()
+                down = time.monotonic()
+                wait_until(lambda: not watch.alive(), timeout=10, what="the tokens to vanish")
+                time.sleep(2.0)  # the outage itself: the router stays down for 2 s
+                router.start()
+                restarted = time.monotonic()
+                want = {keys.alive_key(name, "agent", i) for i in range(n)}
+                wait_until(lambda: want <= watch.alive(), timeout=60,
+                           what="every agent back on the restarted router")
+                back = time.monotonic()
+                t_back = rec.team_time()
+                wait_until(lambda: rec.team_time() > t_back + 1.0, timeout=60,
+                           what="ticks after the restart")
+                ticks_back = time.monotonic()
+                summary, logs = team.finish_world(proc, out, timeout=240)
+        assert team.group.exited() == {"world": 0}  # nobody else died of the outage
+    finally:
+        router.kill()
+    gaps = summary["distributed"]["router_gaps"]
+    assert len(gaps) == 1, gaps
+    assert 1.5 < gaps[0]["wall_s"] < 30.0
+    assert 8.0 <= gaps[0]["t_s"] < gaps[0]["until_t_s"] < 40.0
+    err = position_errors(logs)
+    assert err[-1].max() < 0.3
+    _figures("router restart (2 s outage)", outage_s=round(restarted - down, 3),
+             reconnect_after_restart_s=round(back - restarted, 3),
+             ticks_after_restart_s=round(ticks_back - restarted, 3),
+             gap_in_summary_s=round(gaps[0]["wall_s"], 3),
+             final_max_error_m=float(err[-1].max()))

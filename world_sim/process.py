@@ -171,6 +171,9 @@ class _World:
         self.roster_seq = 0
         self.roster_sent = -math.inf
         self.roster_events: list[dict[str, Any]] = []
+        self.link_checked = -math.inf
+        self.link_down: dict[str, float] | None = None
+        self.link_gaps: list[dict[str, float]] = []
         self.schedule: ShapeSchedule | None = None
         self.agent_drops: dict[int, int] = {}
         self.agent_health: dict[int, dict[str, Any]] = {}
@@ -265,9 +268,21 @@ class _World:
         Returns True if the live set changed (the slot angles may have moved).
         """
         c = self.config
+        now = time.monotonic()
+        if now - self.link_checked >= 0.25:  # is the router there? (gaps go to the summary)
+            self.link_checked = now
+            up = bool(list(self.session.info.routers_zid()))
+            if not up and self.link_down is None:
+                self.link_down = {"t_s": t, "wall": now}
+                _log.warning("world-sim: lost the router at t=%.2f s", t)
+            elif up and self.link_down is not None:
+                gap = {"t_s": self.link_down["t_s"], "until_t_s": t,
+                       "wall_s": now - self.link_down["wall"]}
+                self.link_gaps.append(gap)
+                self.link_down = None
+                _log.warning("world-sim: router back after %.2f s", gap["wall_s"])
         live = make_roster(c.robots, self.live_agents(), c.roster_policy)
         changed = live.live != self.roster.live
-        now = time.monotonic()
         if changed:
             self.roster, self.roster_seq = live, self.roster_seq + 1
             self.roster_events.append({"seq": self.roster_seq, "k": k, "t_s": t,
@@ -483,6 +498,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         "agent_health": {str(i): v for i, v in sorted(world.agent_health.items())},
         "roster_policy": c.roster_policy,
         "roster_events": world.roster_events,
+        "router_gaps": world.link_gaps + ([{"t_s": world.link_down["t_s"], "until_t_s": None,
+                                            "wall_s": None}] if world.link_down else []),
     }
     if jitter_s:
         out["jitter_ms"] = _ms_stats(jitter_s)

@@ -39,6 +39,10 @@ __all__ = [
 #: Transport lease, ms: a frozen peer is declared dead after about this long.
 DEFAULT_LEASE_MS = 1000
 
+#: Client reconnection back-off after the router is lost, ms (zenoh's default: 1000 to 4000).
+#: Clients reconnect on their own and zenoh re-declares their subscribers and tokens.
+RECONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}
+
 _ENDPOINT_RE = re.compile(r"(tcp|udp|tls|quic|unixsock-stream|ws)/[^\s]+")
 
 
@@ -73,7 +77,8 @@ def client_config(endpoint: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.C
     zenoh.Config
         Client mode, multicast scouting off.
     """
-    conf = {"mode": "client", "connect": {"endpoints": [validate_endpoint(endpoint)]},
+    conf = {"mode": "client", "connect": {"endpoints": [validate_endpoint(endpoint)],
+                                          "retry": RECONNECT_RETRY},
             **_common(lease_ms)}
     return zenoh.Config.from_json5(json.dumps(conf))
 
