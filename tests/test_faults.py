@@ -246,3 +246,48 @@ def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders):
              ticks_after_restart_s=round(ticks_back - restarted, 3),
              gap_in_summary_s=round(gaps[0]["wall_s"], 3),
              final_max_error_m=float(err[-1].max()))
+
+
+# ------------------------------------------------------------------------- shape server, world-sim
+
+
+def test_shape_server_then_world_sim_die(router, watch, tmp_path, teams, recorders):
+    n, name = 3, "orphans"
+    team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n)
+    teams.append(team)
+    rec = Recorder(router.session, name)
+    recorders.append(rec)
+    team.start(watch)
+    proc = team.start_world(tmp_path / "run", duration=600.0)
+    _wait_team_time(rec, 3.0)
+    team.group.children["shape"].kill()
+    shape_killed = time.monotonic()
+
+    def stale_everywhere():
+        got = [rec.last_counters(i, shape_killed) for i in range(n)]
+        return all(c is not None and c["shape_stale"] == 1 for c in got)
+
+    wait_until(stale_everywhere, timeout=30, what="every agent to report a stale shape")
+    stale_seen = time.monotonic()
+    wait_until(lambda: sum(t > stale_seen for t, _ in rec.cmds) >= 10 * n, timeout=30,
+               what="commands on the last shape")
+    assert all(np.isfinite(c.wheels).all() for _, c in rec.cmds)
+    assert all(c.diag is not None for t, c in rec.cmds if t > stale_seen)  # still controlling
+    # World-sim dies: the agents see their own state go stale and command zero.
+    proc.kill()
+    proc.wait()
+    world_killed = time.monotonic()
+    wait_until(lambda: any(t > world_killed and c.wheels == (0.0, 0.0) for t, c in rec.cmds),
+               timeout=30, what="a stop command after the world-sim died")
+    first_zero = min(t for t, c in rec.cmds if t > world_killed and c.wheels == (0.0, 0.0))
+    settle = first_zero + 1.0  # every agent's own state is stale by then
+    wait_until(lambda: sum(t > settle for t, _ in rec.cmds) >= 10 * n, timeout=30,
+               what="a second of commands after the world-sim died")
+    late = [c for t, c in rec.cmds if t > settle]
+    assert late, "agents went silent instead of commanding stops"
+    assert all(c.wheels == (0.0, 0.0) for c in late)
+    assert set(team.group.exited()) == {"world", "shape"}  # the agents survived both
+    _figures("shape server dies", stale_reported_s=round(stale_seen - shape_killed, 3),
+             shape_stale_s_setting=3.0)
+    _figures("world-sim dies", first_stop_s=round(first_zero - world_killed, 3),
+             nonzero_after_settle=sum(c.wheels != (0.0, 0.0) for c in late))
