@@ -170,7 +170,8 @@ class _Agent:
         self.neighbors = c.neighbors
         self.shape_recv = -math.inf
         self.roster_seq = -1
-        self.injector = FaultInjector(parse_faults(c.faults)) if c.faults else None
+        self.injector = (FaultInjector(parse_faults(c.faults), salt=c.robot_id) if c.faults
+                         else None)
         self.step_s: deque[float] = deque(maxlen=2000)
         self.jitter_s: deque[float] = deque(maxlen=2000)
         self.cmd_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "cmd"))
@@ -373,6 +374,9 @@ class _Agent:
             _log.warning("agent %d: no shape message for %.1f s; keeping the last one",
                          self.config.robot_id, self.config.shape_stale_s)
         self.counters["shape_stale"] = int(stale_shape)
+        if self.injector is not None:
+            self.counters["fault_dropped"] = sum(self.injector.dropped.values())
+            self.counters["fault_passed"] = sum(self.injector.delivered.values())
         timing = {"step_p50_ms": pct(self.step_s, 50), "step_p99_ms": pct(self.step_s, 99),
                   "jitter_p50_ms": pct(self.jitter_s, 50),
                   "jitter_p99_ms": pct(self.jitter_s, 99)}

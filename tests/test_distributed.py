@@ -251,7 +251,7 @@ def test_agent_subscribes_only_to_what_it_needs(router, watch, tmp_path, teams):
             subscribed.add(str(reply.ok.key_expr).split("/router/subscriber/", 1)[1])
     assert subscribed == {"swarm/subs/robot/3/state", "swarm/subs/robot/2/state",
                           "swarm/subs/robot/4/state", "swarm/subs/robot/3/sensed",
-                          "swarm/subs/shape", "swarm/subs/stop"}
+                          "swarm/subs/shape", "swarm/subs/stop", "swarm/subs/roster"}
 
 
 # ------------------------------------------------------------------------- live shape

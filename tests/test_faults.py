@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from faultkit import STARTUP_S, FaultTeam, Recorder, position_errors, wait_until, write_figures
+
 from swarm_agent.bus import keys
 from swarm_agent.bus.session import LivelinessWatch, embedded_router, free_tcp_port, open_client
 
@@ -291,3 +291,47 @@ def test_shape_server_then_world_sim_die(router, watch, tmp_path, teams, recorde
              shape_stale_s_setting=3.0)
     _figures("world-sim dies", first_stop_s=round(first_zero - world_killed, 3),
              nonzero_after_settle=sum(c.wheels != (0.0, 0.0) for c in late))
+
+
+# ------------------------------------------------------------------------- lossy, slow links
+
+LOSSY = "*:drop=0.2,delay_ms=100,jitter_ms=50,seed=11"
+
+
+@pytest.mark.slow
+def test_s2_converges_with_20_percent_loss_and_100ms_jittered_delay(router, watch, tmp_path,
+                                                                    teams):
+    n, duration = 5, 90.0
+    clean = FaultTeam(router.endpoint, tmp_path, team="clean", scenario="S2", robots=n)
+    lossy = FaultTeam(router.endpoint, tmp_path, team="lossy", scenario="S2", robots=n,
+                      agent_args=["--faults", LOSSY])
+    teams += [clean, lossy]
+    clean.start(watch)
+    lossy.start(watch)
+    pc = clean.start_world(tmp_path / "clean-run", duration=duration)
+    pl = lossy.start_world(tmp_path / "lossy-run", duration=duration,
+                           extra=["--faults", LOSSY.replace("*", "cmd")])
+    sc, lc = clean.finish_world(pc, tmp_path / "clean-run", timeout=400)
+    sl, ll = lossy.finish_world(pl, tmp_path / "lossy-run", timeout=400)
+    ec, el = position_errors(lc), position_errors(ll)
+    assert el[-1].max() < 0.3  # converged despite the faults
+    d = sl["distributed"]
+    health = d["agent_health"]
+    dropped = sum(h["counters"]["fault_dropped"] for h in health.values())
+    passed = sum(h["counters"]["fault_passed"] for h in health.values())
+    assert 0.17 < dropped / (dropped + passed) < 0.23  # the injector did drop 20 %
+    assert "fault_dropped" not in sc["distributed"]["agent_health"]["0"]["counters"]
+    assert sum(h["counters"]["reordered"] for h in health.values()) > 0  # jitter reorders
+    abs_c, abs_l = sc["table1"]["abs_error_mm"], sl["table1"]["abs_error_mm"]
+    assert abs_l < 5.0 * abs_c + 50.0
+    _figures("20 % loss, 100 +- 50 ms delay (S2, 5 robots, 90 s, real time)",
+             abs_error_mm_clean=abs_c, abs_error_mm_lossy=abs_l,
+             final_max_error_m_clean=float(ec[-1].max()),
+             final_max_error_m_lossy=float(el[-1].max()),
+             stale_commands_lossy=d["stale_commands"],
+             injected_drop_fraction=dropped / (dropped + passed),
+             reordered=sum(h["counters"]["reordered"] for h in health.values()),
+             lagging=sum(h["counters"]["lagging_prev"] + h["counters"]["lagging_next"]
+                         for h in health.values()),
+             stale=sum(h["counters"]["stale_prev"] + h["counters"]["stale_next"]
+                       for h in health.values()))

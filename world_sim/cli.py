@@ -21,7 +21,7 @@ __all__ = ["app", "main", "write_result"]
 _PROG = "world-sim"
 _ALLOWED = {"scenario", "robots", "mode", "rate_hz", "dt", "duration", "seed", "team",
             "connect", "sensor_range", "deadline_s", "wait_agents_s", "cmd_timeout_s",
-            "lease_ms", "roster_policy"}
+            "lease_ms", "roster_policy", "faults"}
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
@@ -38,7 +38,7 @@ def _config(opts: dict[str, Any]) -> WorldConfig:
             raise ValueError(f"--rate must be positive, got {rate}")
         dt = 1.0 / rate
     kw = {k: opts[k] for k in ("mode", "seed", "team", "connect", "sensor_range", "deadline_s",
-                               "wait_agents_s", "cmd_timeout_s", "lease_ms", "roster_policy")
+                               "wait_agents_s", "cmd_timeout_s", "lease_ms", "roster_policy", "faults")
           if k in opts}
     return WorldConfig(scenario=sc, robots=int(opts.get("robots", sc.robots)),
                        duration=float(opts.get("duration", sc.duration)), dt=dt, params=params,
@@ -75,6 +75,8 @@ def world(
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip figures.")] = False,
     deadline_s: Annotated[float | None, typer.Option(help="Lockstep tick deadline, s.")] = None,
     wait_s: Annotated[float | None, typer.Option(help="Wait for agents, s [60].")] = None,
+    faults: Annotated[str | None, typer.Option(
+        help="Inject faults on received commands, e.g. 'cmd:drop=0.2,delay_ms=100,jitter_ms=50'.")] = None,
     roster_policy: Annotated[str | None, typer.Option(
         help="Slots once agents are missing: respace (close the gap) or hold [respace].")] = None,
     parent_pid: Annotated[int | None, typer.Option(
@@ -85,7 +87,8 @@ def world(
     setup_logging(verbose)
     flags = {"scenario": scenario, "robots": robots, "mode": mode, "rate_hz": rate, "dt": dt,
              "duration": duration, "seed": seed, "team": team, "connect": connect,
-             "deadline_s": deadline_s, "wait_agents_s": wait_s, "roster_policy": roster_policy}
+             "deadline_s": deadline_s, "wait_agents_s": wait_s, "roster_policy": roster_policy,
+             "faults": faults}
     try:
         cfg = _config(options(config, flags, allowed=_ALLOWED))
     except ValueError as exc:

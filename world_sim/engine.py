@@ -6,7 +6,7 @@ vectorised over the team, and integrates eq. (1) exactly over each step.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +26,7 @@ from swarm_agent.core import (
     slot_angles,
     slots,
 )
+from swarm_agent.core.roster import make_roster
 
 __all__ = ["TeamLog", "initial_poses", "ring_neighbours", "simulate"]
 
@@ -115,6 +116,8 @@ def simulate(
     sensor_range: float = DEFAULT_SENSOR_RANGE,
     q0: Array | None = None,
     progress: Callable[[int, int], None] | None = None,
+    outages: Sequence[tuple[int, float, float]] = (),
+    roster_policy: str = "respace",
 ) -> TeamLog:
     """Run a whole team in process.
 
@@ -138,6 +141,12 @@ def simulate(
         Start poses; default :func:`initial_poses`.
     progress : callable, optional
         Called as ``progress(step, total)``.
+    outages : sequence of (robot, t_down, t_up)
+        Robot ``robot`` is dead (zero wheels, out of the ring) for ``t_down <= t < t_up``,
+        as when its agent process dies; the others re-link and re-space under
+        ``roster_policy`` (:mod:`swarm_agent.core.roster`), as the distributed runtime does.
+    roster_policy : str
+        ``"respace"`` or ``"hold"``.
 
     Returns
     -------
@@ -163,8 +172,16 @@ def simulate(
         saturated=np.empty((T, n), bool), min_separation=np.empty(T),
     )
     contact = 2.0 * robot.radius
+    dead: frozenset[int] = frozenset()
     for k in range(T):
         t = k * dt
+        if outages:
+            now_dead = frozenset(r for r, a, b in outages if a <= t < b)
+            if now_dead != dead:
+                dead = now_dead
+                roster = make_roster(n, set(range(n)) - dead, roster_policy)
+                phi, (prev, nxt) = roster.phis(), roster.links()
+                valid = np.full(n, len(roster.live) > 1)
         D = pairwise_distances(q[:, :2])
         obstacle, _ = closest_robot(q[:, :2], sensor_range=sensor_range, distances=D)
         inp = ControlInput(q=q, wheels=wheels, phi=phi, q_prev=q[prev], phi_prev=phi[prev],
@@ -172,6 +189,8 @@ def simulate(
                            next_valid=valid, obstacle=obstacle)
         cmd, diag = control_step(inp, shape_state(scenario.schedule, t), params=params,
                                  robot=robot, rulebase=rulebase)
+        if dead:
+            cmd[sorted(dead)] = 0.0
         log.q[k], log.q_d[k], log.wheels[k] = q, diag.q_d, cmd
         log.sigma2_err[k], log.sigma3_err[k] = diag.sigma2_err, diag.sigma3_err
         log.lam2[k], log.lam3[k], log.contrib[k] = diag.lam2, diag.lam3, diag.contrib

@@ -29,6 +29,7 @@ import numpy as np
 import zenoh
 
 from swarm_agent.bus import DropCounter, keys, membership, schema
+from swarm_agent.bus.faults import FaultInjector, parse_faults
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, LivelinessWatch, open_client
 from swarm_agent.core import (
     ControllerParams,
@@ -88,6 +89,8 @@ class WorldConfig:
         (:mod:`swarm_agent.core.roster`).
     roster_period_s : float
         The roster is re-published at least this often, s (and at once on a change).
+    faults : str or None
+        Fault injection on received commands (:mod:`swarm_agent.bus.faults`; channel ``cmd``).
     """
 
     scenario: Scenario
@@ -108,9 +111,12 @@ class WorldConfig:
     lease_ms: int = DEFAULT_LEASE_MS
     roster_policy: str = "respace"
     roster_period_s: float = 1.0
+    faults: str | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
+        if self.faults is not None:
+            parse_faults(self.faults)  # raises ValueError with the reason
         if self.roster_policy not in ROSTER_POLICIES:
             raise ValueError(f"WorldConfig.roster_policy must be one of {ROSTER_POLICIES}, "
                              f"got {self.roster_policy!r}")
@@ -178,9 +184,11 @@ class _World:
         self.agent_drops: dict[int, int] = {}
         self.agent_health: dict[int, dict[str, Any]] = {}
         self.estop = False
+        self.injector = FaultInjector(parse_faults(c.faults), salt=10**6) if c.faults else None
+        on_cmd = self.injector.wrap("cmd", self._cb) if self.injector is not None else self._cb
         self.subs = [
             session.declare_subscriber(keys.stop_key(c.team), self._cb),
-            session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), self._cb),
+            session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), on_cmd),
             session.declare_subscriber(keys.robot_wildcard(c.team, "diag"), self._cb),
             session.declare_subscriber(keys.shape_key(c.team), self._cb),
         ]
@@ -488,6 +496,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         finally:
             token.undeclare()
             world.alive.close()
+            if world.injector is not None:
+                world.injector.close()
     out: dict[str, Any] = {
         "transport": "zenoh", "mode": c.mode, "team": c.team, "steps": T,
         "wall_time_s": wall, "real_time_factor": (K * c.dt) / wall if wall > 0 else None,

@@ -91,11 +91,14 @@ class FaultInjector:
     ----------
     spec : dict of str to ChannelFaults
         Faults per channel (``"*"``: default).
+    salt : int
+        Mixed into every channel's seed (e.g. the robot id), so that receivers given the
+        same spec draw different patterns.
     """
 
-    def __init__(self, spec: dict[str, ChannelFaults]) -> None:
+    def __init__(self, spec: dict[str, ChannelFaults], *, salt: int = 0) -> None:
         self.spec = dict(spec)
-        self._rng = {ch: np.random.default_rng(f.seed) for ch, f in self.spec.items()}
+        self._rng = {ch: np.random.default_rng([f.seed, salt]) for ch, f in self.spec.items()}
         self.dropped: dict[str, int] = {}
         self.delivered: dict[str, int] = {}
         self._heap: list[tuple[float, int, Callable[[], None]]] = []
