@@ -10,6 +10,7 @@ import typer
 
 from swarm_agent.bus.session import BusConnectError
 from swarm_agent.cli.common import fail, options, setup_logging, watch_parent
+from swarm_agent.config_io import params_from
 from swarm_agent.core import get_scenario
 
 from .server import ShapeServerConfig, run_shape_server
@@ -41,7 +42,9 @@ def serve(
         if opts.get("scenario") is None:
             raise ValueError("--scenario is required (or 'scenario' in the config file)")
         kw = {k: opts[k] for k in ("team", "connect", "period_s", "lease_ms") if k in opts}
-        cfg = ShapeServerConfig(schedule=get_scenario(str(opts["scenario"])).schedule, **kw)
+        sc = get_scenario(str(opts["scenario"]))
+        _, robot = params_from(opts)
+        cfg = ShapeServerConfig(schedule=sc.schedule, robots=sc.robots, radius=robot.radius, **kw)
     except ValueError as exc:
         fail(_PROG, str(exc))
     stop = threading.Event()

@@ -20,7 +20,8 @@ import zenoh
 
 from swarm_agent.bus import DropCounter, keys, schema
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
-from swarm_agent.core import ShapeSchedule, shape_state
+from swarm_agent.core import RobotParams, ShapeSchedule, shape_state
+from swarm_agent.core.feasibility import spacing_report
 
 __all__ = ["ShapeServerConfig", "retarget", "run_shape_server"]
 
@@ -85,6 +86,10 @@ class ShapeServerConfig:
         Period of the republication, s.
     lease_ms : int
         Zenoh transport lease, ms.
+    robots : int
+        Team size assumed for the feasibility check until a tick tells the real one.
+    radius : float
+        Robot footprint radius, m, for the feasibility check.
     """
 
     schedule: ShapeSchedule
@@ -92,6 +97,8 @@ class ShapeServerConfig:
     connect: str = "tcp/127.0.0.1:7447"
     period_s: float = 1.0
     lease_ms: int = DEFAULT_LEASE_MS
+    robots: int = 21
+    radius: float = RobotParams().radius
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
@@ -108,6 +115,7 @@ class _Server:
         self.schedule = c.schedule
         self.seq = 0
         self.team_time = 0.0
+        self.robots = c.robots
         self.drops = DropCounter(_log)
         self.pub = session.declare_publisher(keys.shape_key(c.team))
         self.entities = [
@@ -134,6 +142,7 @@ class _Server:
             return
         with self.lock:
             self.team_time = tick.t
+            self.robots = tick.robots
 
     def _on_set(self, query: zenoh.Query) -> None:
         raw = query.payload.to_bytes() if query.payload is not None else b""
@@ -148,9 +157,16 @@ class _Server:
             query.reply_err(str(exc).encode())
             return
         _log.info("new schedule seq %d at t=%.3f s: %s", self.seq, new.t0, new)
+        report = spacing_report(new, max(self.robots, 1), t_from=new.t0,
+                                t_to=new.t0 + (new.tau if new.profile != "step" else 0.0),
+                                radius=self.config.radius)
+        warning = None if report.feasible else report.warning()
+        if warning is not None:
+            _log.warning("shape seq %d: %s", self.seq, warning)
         payload = self.payload()
         self.pub.put(payload)
-        query.reply(keys.shape_set_key(self.config.team), payload)
+        query.reply(keys.shape_set_key(self.config.team), payload,
+                    attachment=None if warning is None else warning.encode())
 
 
 def run_shape_server(config: ShapeServerConfig, *, stop: threading.Event | None = None) -> int:

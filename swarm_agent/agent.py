@@ -99,6 +99,9 @@ class AgentConfig:
             raise ValueError(f"AgentConfig.neighbors must hold 2 ids, got {self.neighbors!r}")
         for j in self.neighbors:
             keys.robot_key(self.team, j, "state")
+        if self.robot_id in self.neighbors:
+            raise ValueError(f"robot {self.robot_id} cannot be its own neighbour; give two other ids "
+                             f"(got neighbours {self.neighbors})")
         validate_endpoint(self.connect)
         if self.mode not in schema.MODES:
             raise ValueError(f"AgentConfig.mode must be one of {schema.MODES}, got {self.mode!r}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
@@ -92,6 +93,8 @@ class RunConfig:
             raise ValueError(f"RunConfig.mode must be one of {schema.MODES}, got {self.mode!r}")
         if not 2 <= self.robots <= 200:
             raise ValueError(f"RunConfig.robots must be in [2, 200], got {self.robots}")
+        if not (math.isfinite(self.agent_rate_hz) and 0.1 <= self.agent_rate_hz <= 1000.0):
+            raise ValueError(f"--agent-rate must be in [0.1, 1000] Hz, got {self.agent_rate_hz}")
         if not 0.0 < self.startup_timeout_s <= 3600.0:
             raise ValueError("RunConfig.startup_timeout_s must be in (0, 3600]")
 
@@ -262,7 +265,7 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
         raise ChildFailedError(str(exc)) from None
     world = ["--scenario", c.scenario.name, "--robots", str(c.robots), "--mode", c.mode,
              "--dt", repr(c.dt), "--duration", repr(c.duration), "--seed", str(c.seed),
-             "--out", str(c.out), "--wait-s", "30"]
+             "--out", str(c.out), "--wait-s", "30", "--force"]  # `swarm run` checked --out
     if not c.figures:
         world.append("--no-figures")
     proc = group.start("world-sim", _module("world_sim.cli", *world, *common))

@@ -300,9 +300,9 @@ def test_shape_set_cli_reports_a_refusal(router, watch, tmp_path, teams):
                         timeout=60, check=False)
     assert ok.returncode == 0, ok.stderr
     assert json.loads(ok.stdout)["schedule"]["a_f"] == 7.0
-    bad = subprocess.run([SWARM, "shape", "set", "--m", "50", "--team", "refuse", "--connect",
-                          router.endpoint], capture_output=True, text=True, timeout=60,
-                         check=False)
+    bad = subprocess.run([SWARM, "shape", "set", "--a", "1", "--b", "1", "--star-offset", "1",
+                          "--team", "refuse", "--connect", router.endpoint],
+                         capture_output=True, text=True, timeout=60, check=False)
     assert bad.returncode == 1
     assert "refused" in bad.stderr
 

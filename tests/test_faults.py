@@ -17,6 +17,7 @@ from faultkit import STARTUP_S, FaultTeam, Recorder, position_errors, wait_until
 
 from swarm_agent.bus import keys
 from swarm_agent.bus.session import LivelinessWatch, embedded_router, free_tcp_port, open_client
+from world_sim.rundir import LOG_COLUMNS
 
 pytestmark = pytest.mark.zenoh
 
@@ -273,10 +274,25 @@ def test_shape_server_then_world_sim_die(router, watch, tmp_path, teams, recorde
                what="commands on the last shape")
     assert all(np.isfinite(c.wheels).all() for _, c in rec.cmds)
     assert all(c.diag is not None for t, c in rec.cmds if t > stale_seen)  # still controlling
-    # World-sim dies: the agents see their own state go stale and command zero.
+    # World-sim dies (SIGKILL, the writer of the robot logs): the agents see their own state
+    # go stale and command zero; the logs stay parseable and lose at most the last second.
     proc.kill()
     proc.wait()
     world_killed = time.monotonic()
+    with rec.lock:
+        k_last = max(m.k for _, m in rec.ticks)  # the last tick published before death
+    rows = []
+    for i in range(n):
+        path = tmp_path / "run" / f"robot_{i:02d}.csv"
+        header = path.read_text().splitlines()[0].split(",")
+        assert tuple(header) == LOG_COLUMNS
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        assert data.shape[1] == len(LOG_COLUMNS)
+        assert np.allclose(data[:, 0], np.arange(len(data)) * 0.1)  # whole rows, in order
+        rows.append(len(data))
+    assert not (tmp_path / "run" / "summary.json").exists()
+    lost = k_last + 1 - min(rows)
+    assert 0 <= lost <= 1.0 / 0.1 + 2  # at most the last second (plus the tick in flight)
     wait_until(lambda: any(t > world_killed and c.wheels == (0.0, 0.0) for t, c in rec.cmds),
                timeout=30, what="a stop command after the world-sim died")
     first_zero = min(t for t, c in rec.cmds if t > world_killed and c.wheels == (0.0, 0.0))
@@ -290,6 +306,7 @@ def test_shape_server_then_world_sim_die(router, watch, tmp_path, teams, recorde
     _figures("shape server dies", stale_reported_s=round(stale_seen - shape_killed, 3),
              shape_stale_s_setting=3.0)
     _figures("world-sim dies", first_stop_s=round(first_zero - world_killed, 3),
+             log_rows_lost=lost, log_rows_written=min(rows), log_seconds_lost=lost * 0.1,
              nonzero_after_settle=sum(c.wheels != (0.0, 0.0) for c in late))
 
 

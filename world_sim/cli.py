@@ -15,6 +15,8 @@ from swarm_agent.config_io import params_from
 from swarm_agent.core import get_scenario
 
 from .process import WorldConfig, WorldResult, run_world
+from .rundir import existing_run
+from .streamlog import StreamLogs
 
 __all__ = ["app", "main", "write_result"]
 
@@ -73,6 +75,7 @@ def world(
     config: Annotated[Path | None, typer.Option(help="JSON or TOML config file.")] = None,
     out: Annotated[Path | None, typer.Option(help="Write a run directory here.")] = None,
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip figures.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite a run already in --out.")] = False,
     deadline_s: Annotated[float | None, typer.Option(help="Lockstep tick deadline, s.")] = None,
     wait_s: Annotated[float | None, typer.Option(help="Wait for agents, s [60].")] = None,
     faults: Annotated[str | None, typer.Option(
@@ -91,16 +94,24 @@ def world(
              "faults": faults}
     try:
         cfg = _config(options(config, flags, allowed=_ALLOWED))
+        found = None if out is None or force else existing_run(out)
+        if found:
+            raise ValueError(f"--out {out} already holds a run ({found}); pass --force to "
+                             "overwrite it, or choose another directory")
     except ValueError as exc:
         fail(_PROG, str(exc))
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     watch_parent(parent_pid, stop)
+    stream = StreamLogs(out, cfg.robots) if out is not None else None
     try:
-        result = run_world(cfg, stop=stop)
+        result = run_world(cfg, stop=stop, on_sample=None if stream is None else stream.append)
     except (TimeoutError, BusConnectError) as exc:
         fail(_PROG, str(exc), code=1)
+    finally:
+        if stream is not None:
+            stream.close()
     if result is None:
         fail(_PROG, "stopped before the end of the run; nothing was written", code=130)
     if out is not None:

@@ -396,7 +396,8 @@ def _lockstep_wait(world: _World, k: int, resend: Callable[[], None],
 
 
 def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
-              progress: Callable[[int, int], None] | None = None) -> WorldResult | None:
+              progress: Callable[[int, int], None] | None = None,
+              on_sample: Callable[[TeamLog, int], None] | None = None) -> WorldResult | None:
     """Run the world until the end of the scenario (or until ``stop`` is set).
 
     Parameters
@@ -407,6 +408,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         Set to abort; the run then returns None and nothing is recorded.
     progress : callable, optional
         Called as ``progress(step, total)``.
+    on_sample : callable, optional
+        Called as ``on_sample(log, k)`` once sample ``k`` is recorded (streaming logs).
 
     Returns
     -------
@@ -483,6 +486,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                     stats["estop_ticks"] += 1
                 tick_s.append(time.monotonic() - t0)
                 _record(log, k, q, cmd_arr, diags, q_d_world, 2.0 * c.robot.radius, D)
+                if on_sample is not None:
+                    on_sample(log, k)
                 if k < K:
                     q = integrate_unicycle(q, cmd_arr, dt=c.dt, half_axle=c.robot.half_axle)
                     wheels = cmd_arr

@@ -32,6 +32,7 @@ __all__ = [
     "LOG_COLUMNS",
     "SUMMARY_NAME",
     "code_version",
+    "existing_run",
     "read_run_dir",
     "read_summary",
     "stack_columns",
@@ -46,12 +47,24 @@ LOG_COLUMNS = (
     "l2x", "l2y", "l2th", "l3x", "l3y", "l3th",
     "task1", "task2", "task3", "saturated",
 )
-_FLAG_COLUMNS = 4
+_FLAG_COLUMNS = FLAG_COLUMNS = 4
 SUMMARY_NAME = "summary.json"
 GIF_NAME = "formation.gif"
 _LOG_RE = re.compile(r"robot_(\d+)\.csv")
 #: 10 significant digits: 1e-8 m at 10 m, far below the Table 1 resolution of 0.1 mm.
-_FLOAT_FMT = "%.10g"
+_FLOAT_FMT = FLOAT_FMT = "%.10g"
+
+
+def existing_run(out: Path) -> str | None:
+    """Describe the run already in ``out`` (a summary or robot logs), or None if there is none."""
+    out = Path(out)
+    if not out.is_dir():
+        return None
+    found = [SUMMARY_NAME] if (out / SUMMARY_NAME).exists() else []
+    logs = sum(1 for p in out.glob("robot_*.csv") if _LOG_RE.fullmatch(p.name))
+    if logs:
+        found.append(f"{logs} robot log(s)")
+    return ", ".join(found) or None
 
 
 def code_version() -> str:
@@ -72,13 +85,18 @@ def code_version() -> str:
     return f"nsb-swarm {version}, git {describe}"
 
 
-def _robot_table(log: TeamLog, i: int) -> NDArray[np.float64]:
-    acts = np.asarray(log.contrib[:, i, 1:]) > ACTIVITY_THRESHOLD
+def robot_table(log: TeamLog, i: int, rows: slice = slice(None)) -> NDArray[np.float64]:
+    """Robot ``i``'s log rows (columns :data:`LOG_COLUMNS`), all or a slice of samples."""
+    r = rows
+    acts = np.asarray(log.contrib[r, i, 1:]) > ACTIVITY_THRESHOLD
     return np.column_stack([
-        log.t, log.q[:, i], log.q_d[:, i], log.wheels[:, i],
-        log.sigma2_err[:, i], log.sigma3_err[:, i], log.lam2[:, i], log.lam3[:, i],
-        log.task1_active[:, i], acts, log.saturated[:, i],
+        log.t[r], log.q[r, i], log.q_d[r, i], log.wheels[r, i],
+        log.sigma2_err[r, i], log.sigma3_err[r, i], log.lam2[r, i], log.lam3[r, i],
+        log.task1_active[r, i], acts, log.saturated[r, i],
     ]).astype(float)
+
+
+_robot_table = robot_table
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -131,9 +149,16 @@ def write_run_dir(
         if m and int(m.group(1)) >= n:
             old.unlink()
     fmt = [_FLOAT_FMT] * (len(LOG_COLUMNS) - _FLAG_COLUMNS) + ["%d"] * _FLAG_COLUMNS
-    for i in range(n):
-        np.savetxt(out / f"robot_{i:02d}.csv", _robot_table(log, i), fmt=fmt, delimiter=",",
-                   header=",".join(LOG_COLUMNS), comments="")
+    for i in range(n):  # each through a temporary file and a rename: never half a log
+        path = out / f"robot_{i:02d}.csv"
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            np.savetxt(tmp, _robot_table(log, i), fmt=fmt, delimiter=",",
+                       header=",".join(LOG_COLUMNS), comments="")
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     if figures or gif:
         from . import figures as fig  # matplotlib is imported only when drawing
 

@@ -52,6 +52,8 @@ def register(app: typer.Typer) -> None:
             help="Agents' loop rate in realtime mode, Hz.")] = 10.0,
         logs: Annotated[Path | None, typer.Option(
             help="Keep every process's output in this directory.")] = None,
+        force: Annotated[bool, typer.Option(
+            "--force", help="Overwrite a run already in --out.")] = False,
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
@@ -64,7 +66,8 @@ def register(app: typer.Typer) -> None:
                 raise _BadInputError(f"--mode must be one of {', '.join(MODES)}; got {mode!r}")
             sim = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                           gains=gains, composition=composition, heading=heading, out=out,
-                          quiet=quiet, figures=not no_figures, rulebase=rulebase)
+                          quiet=quiet, figures=not no_figures, rulebase=rulebase,
+                          force=force)
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,

@@ -6,8 +6,10 @@ import json
 from typing import Annotated
 
 import typer
+from rich.console import Console
 
 from swarm_agent.bus import keys, schema
+from swarm_agent.bus.session import validate_endpoint
 
 __all__ = ["register", "request_shape"]
 
@@ -19,6 +21,12 @@ _Timeout = Annotated[float, typer.Option(help="Reply timeout, s.")]
 
 def request_shape(connect: str, team: str, req: schema.ShapeSetRequest | None, *,
                   timeout: float) -> schema.ShapeMsg:
+    """Ask a team's shape server for its schedule, or to retarget it (see :func:`request_shape_full`)."""
+    return request_shape_full(connect, team, req, timeout=timeout)[0]
+
+
+def request_shape_full(connect: str, team: str, req: schema.ShapeSetRequest | None, *,
+                       timeout: float) -> tuple[schema.ShapeMsg, str | None]:
     """Ask a team's shape server for its schedule, or to retarget it.
 
     Parameters
@@ -36,6 +44,8 @@ def request_shape(connect: str, team: str, req: schema.ShapeSetRequest | None, *
     -------
     ShapeMsg
         The (new) schedule.
+    str or None
+        The server's warning (an infeasible but accepted shape), if any.
 
     Raises
     ------
@@ -49,7 +59,9 @@ def request_shape(connect: str, team: str, req: schema.ShapeSetRequest | None, *
     with open_client(connect) as session:
         for reply in session.get(key, payload=payload, timeout=timeout):
             if reply.ok is not None:
-                return schema.decode_shape(reply.ok.payload.to_bytes())
+                att = reply.ok.attachment
+                warning = None if att is None else att.to_bytes().decode(errors="replace")[:1000]
+                return schema.decode_shape(reply.ok.payload.to_bytes()), warning
             if reply.err is not None:
                 raise RuntimeError(f"shape server refused: {reply.err.payload.to_bytes().decode()}")
     raise RuntimeError(f"no shape server answered on {key} via {connect} within {timeout} s")
@@ -88,9 +100,19 @@ def register(app: typer.Typer) -> None:
         """Ramp the running formation from its current values to new ones."""
         if a is None and b is None and m is None and star_offset is None:
             fail("swarm shape set", "give at least one of --a, --b, --m, --star-offset")
+        try:  # check the request as the server will, before connecting: bad input exits 2
+            validate_endpoint(connect)
+            keys.validate_team(team)
+            req = schema.decode_shape_set(schema.encode_shape_set(
+                schema.ShapeSetRequest(a, b, m, star_offset, ramp_s)))
+        except ValueError as exc:
+            fail("swarm shape set", f"{exc} (allowed: --a and --b in [1e-6, 1e4] m, --m in "
+                 "[0.05, 20], --star-offset in [-1e4, 1e4] m, --ramp-s in [0, 1e6] s)")
         try:
-            req = schema.ShapeSetRequest(a, b, m, star_offset, ramp_s)
-            show_schedule(request_shape(connect, keys.validate_team(team), req,
-                                        timeout=timeout))
+            msg, warning = request_shape_full(connect, team, req, timeout=timeout)
+            if warning is not None:
+                Console(stderr=True, highlight=False, soft_wrap=True).print(
+                    f"swarm shape set: warning: {warning}", markup=False)
+            show_schedule(msg)
         except (RuntimeError, ValueError) as exc:
             fail("swarm shape set", str(exc), code=1)

@@ -115,7 +115,14 @@ def _rulebase(gains: str, path: Path | None) -> RuleBase | None:
         raise _BadInputError(f"{exc} (--rulebase needs a JSON rule base file)") from None
 
 
-def _writable_dir(out: Path) -> Path:
+def _writable_dir(out: Path, *, force: bool = False) -> Path:
+    if not force:
+        from world_sim.rundir import existing_run
+
+        found = existing_run(out)
+        if found:
+            raise _BadInputError(f"--out {out} already holds a run ({found}); pass --force to "
+                                 "overwrite it, or choose another directory")
     try:
         out.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=out):
@@ -129,7 +136,7 @@ def _writable_dir(out: Path) -> Path:
 def _config(
     scenario: str, *, robots: int | None, duration: float | None, dt: float, seed: int,
     gains: str, composition: str, heading: str | None, out: Path | None, quiet: bool,
-    figures: bool, rulebase: Path | None,
+    figures: bool, rulebase: Path | None, force: bool = False,
 ) -> SimConfig:
     try:
         sc = get_scenario(scenario)
@@ -162,7 +169,8 @@ def _config(
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     target = Path("runs") / f"{sc.name}-{stamp}" if out is None else out
     return SimConfig(scenario=sc, robots=n, duration=length, dt=dt, seed=seed, params=params,
-                     rulebase=rb, rulebase_source=source, out=_writable_dir(target),
+                     rulebase=rb, rulebase_source=source,
+                     out=_writable_dir(target, force=force),
                      figures=figures, progress=not quiet)
 
 
@@ -302,13 +310,16 @@ def register(app: typer.Typer) -> None:
             "--no-figures", help="Skip the PNG figures and the GIF.")] = False,
         rulebase: Annotated[Path | None, typer.Option(
             help="TS rule base JSON (default: the shipped one).")] = None,
+        force: Annotated[bool, typer.Option(
+            "--force", help="Overwrite a run already in --out.")] = False,
     ) -> None:
         """Run a preset (S1-S4, E1-E8) with the whole team in process."""
         console = Console()
         try:
             config = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                              gains=gains, composition=composition, heading=heading, out=out,
-                             quiet=quiet, figures=not no_figures, rulebase=rulebase)
+                             quiet=quiet, figures=not no_figures, rulebase=rulebase,
+                             force=force)
             summary = run_sim(config, console=console)
         except _BadInputError as exc:
             fail("swarm sim", str(exc))

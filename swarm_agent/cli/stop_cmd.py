@@ -11,6 +11,7 @@ from typing import Annotated
 import typer
 
 from swarm_agent.bus import keys, schema
+from swarm_agent.bus.session import validate_endpoint
 
 __all__ = ["register", "send_stop"]
 
@@ -98,6 +99,11 @@ def register(app: typer.Typer) -> None:
             fail("swarm stop", f"--wait-s must be in [0, 600], got {wait_s}")
         if robots is not None and robots < 1:
             fail("swarm stop", f"--robots must be >= 1, got {robots}")
+        try:
+            validate_endpoint(connect)
+            keys.validate_team(team)
+        except ValueError as exc:
+            fail("swarm stop", f"--connect/--team: {exc}")
         try:
             acked = send_stop(connect, team, engaged=not release, reason=reason,
                               wait_s=wait_s, expect=robots)
