@@ -1,0 +1,139 @@
+"""Bad command lines and config files exit 2 with a clear message; legal but infeasible shapes warn."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm_agent.bus import keys
+from swarm_agent.bus.session import LivelinessWatch, embedded_router
+from swarm_agent.core import ControllerParams, RobotParams, ShapeSchedule, get_scenario
+from swarm_agent.core.feasibility import spacing_report
+from swarm_agent.core.scenarios import Scenario
+from swarm_agent.launcher import ProcessGroup
+from world_sim.engine import simulate
+
+BIN = Path(sys.executable).parent
+
+
+def _run(argv, timeout=120):
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, check=False,
+                          stdin=subprocess.DEVNULL)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cfg")
+    (d / "broken.json").write_text("{not json")
+    (d / "typo.json").write_text(json.dumps({"robots": 3, "robts": 4}))
+    (d / "neg.toml").write_text("rate_hz = -2.0\nid = 1\nrobots = 3\n")
+    return d
+
+
+CASES = [
+    # (argv after the program, the words the message must hold)
+    (["swarm-agent", "--id", "-1", "--robots", "3"], "robot id must be an integer in [0, 9999]"),
+    (["swarm-agent", "--id", "2", "--neighbors", "2,3"], "cannot be its own neighbour"),
+    (["swarm-agent", "--id", "5", "--robots", "3"], "ids must be below --robots 3"),
+    (["swarm-agent", "--id", "1", "--robots", "3", "--rate", "-5"], "rate_hz must be in [0.1"),
+    (["swarm-agent", "--config", "{d}/neg.toml"], "rate_hz must be in [0.1"),
+    (["swarm-agent", "--id", "1", "--robots", "3", "--config", "{d}/missing.json"],
+     "cannot read config file"),
+    (["swarm-agent", "--id", "1", "--robots", "3", "--config", "{d}/broken.json"],
+     "cannot read config file"),
+    (["swarm-agent", "--id", "1", "--robots", "3", "--config", "{d}"], "Is a directory"),
+    (["swarm-agent", "--id", "1", "--robots", "3", "--faults", "state:drop=3"],
+     "fault drop must be in [0.0, 1.0]"),
+    (["world-sim", "--scenario", "S9"], "unknown scenario 'S9'; choose one of S1"),
+    (["world-sim", "--scenario", "S2", "--rate", "-1"], "--rate must be positive"),
+    (["world-sim", "--scenario", "S2", "--roster-policy", "shrink"], "one of ('respace', 'hold')"),
+    (["world-sim", "--scenario", "S2", "--config", "{d}/typo.json"],
+     "unknown config option(s) ['robts']; allowed:"),
+    (["shape-server", "--scenario", "nope"], "unknown scenario 'nope'"),
+    (["swarm", "run", "S2", "--agent-rate", "-1"], "--agent-rate must be in [0.1, 1000]"),
+    (["swarm", "run", "S2", "--mode", "fast"], "--mode must be one of lockstep, realtime"),
+    (["swarm", "sim", "S2", "--dt", "-1"], "--dt must be a positive number"),
+    (["swarm", "stop", "--connect", "nonsense"], "endpoint must look like 'tcp/HOST:PORT'"),
+    (["swarm", "shape", "set", "--a", "-1", "--connect", "tcp/127.0.0.1:1"],
+     "a_m must be finite and in [1e-06"),
+    (["swarm", "shape", "set", "--m", "0", "--connect", "tcp/127.0.0.1:1"], "allowed: --a and --b"),
+]
+
+
+@pytest.mark.parametrize(("argv", "words"), CASES, ids=[" ".join(c[0][:3]) for c in CASES])
+def test_bad_input_exits_2_with_a_clear_message(files, argv, words):
+    argv = [str(BIN / argv[0]), *(a.replace("{d}", str(files)) for a in argv[1:])]
+    done = _run(argv)
+    out = done.stdout + done.stderr
+    assert done.returncode == 2, out
+    assert words in out, out
+    assert "Traceback" not in out
+
+
+def test_run_dir_is_never_overwritten_without_force(tmp_path):
+    out = tmp_path / "run"
+    first = _run([str(BIN / "swarm"), "sim", "S2", "--robots", "3", "--duration", "1",
+                  "--gains", "fixed", "--no-figures", "--quiet", "--out", str(out)])
+    assert first.returncode == 0, first.stderr
+    stamp = (out / "summary.json").stat().st_mtime_ns
+    again = _run([str(BIN / "swarm"), "sim", "S2", "--robots", "3", "--duration", "2",
+                  "--gains", "fixed", "--no-figures", "--quiet", "--out", str(out)])
+    assert again.returncode == 2
+    assert "already holds a run" in again.stderr
+    assert "--force" in again.stderr
+    assert "Traceback" not in again.stderr
+    assert (out / "summary.json").stat().st_mtime_ns == stamp
+    forced = _run([str(BIN / "swarm"), "sim", "S2", "--robots", "3", "--duration", "2",
+                   "--gains", "fixed", "--no-figures", "--quiet", "--out", str(out), "--force"])
+    assert forced.returncode == 0, forced.stderr
+    assert json.loads((out / "summary.json").read_text())["duration_s"] == 2.0
+
+
+# ---------------------------------------------------------------------------- infeasible shapes
+
+
+def test_spacing_report_names_the_minimum_spacing():
+    s = get_scenario("S2").schedule
+    ok = spacing_report(s, 21, t_from=0.0, t_to=300.0, radius=0.25)
+    assert ok.feasible
+    tight = spacing_report(ShapeSchedule(a_i=1.0, a_f=1.0, b_i=1.2, b_f=1.2), 21, t_from=0.0,
+                           t_to=0.0, radius=0.25)
+    assert not tight.feasible
+    assert f"{tight.min_spacing_m:.3f} m" in tight.warning()
+    assert "minimum slot spacing" in tight.warning()
+
+
+def test_collision_avoidance_keeps_priority_on_an_infeasible_shape():
+    s = ShapeSchedule(a_i=8.0, a_f=1.0, b_i=10.0, b_f=1.2, tau=10.0)
+    rep = spacing_report(s, 21, t_from=0.0, t_to=40.0, radius=RobotParams().radius)
+    assert rep.min_spacing_m < 0.7 * rep.footprint_m  # the slots overlap by far
+    log = simulate(Scenario("X", "shrink", s, 21, 40.0), robots=21, duration=40.0, dt=0.05,
+                   seed=0, params=ControllerParams(gains="fixed"), robot=RobotParams(),
+                   rulebase=None)
+    # Task 1 acts for most robots at the end and keeps them far apart than their slots.
+    assert log.task1_active[-1].mean() > 0.5
+    assert log.min_separation[-200:].min() > rep.min_spacing_m + 0.1
+    assert np.isfinite(log.wheels).all()
+    assert np.abs(log.wheels).max() <= RobotParams().wheel_max_speed + 1e-12
+
+
+@pytest.mark.zenoh
+def test_infeasible_shape_change_is_accepted_with_a_warning(tmp_path):
+    with embedded_router() as router, LivelinessWatch(router.session, "swarm/**") as watch, \
+            ProcessGroup(tmp_path) as group:
+        group.start("shape", [sys.executable, "-m", "shape_server.cli", "--scenario", "S2",
+                              "--team", "tight", "--connect", router.endpoint])
+        watch.wait_for([keys.alive_key("tight", "shape", 0)], timeout=120)
+        done = _run([str(BIN / "swarm"), "shape", "set", "--a", "1", "--b", "1.2", "--ramp-s", "0",
+                     "--team", "tight", "--connect", router.endpoint])
+        assert done.returncode == 0, done.stderr
+        assert json.loads(done.stdout)["schedule"]["a_f"] == 1.0  # accepted
+        assert "warning: infeasible shape for 21 robots: the minimum slot spacing is" in done.stderr
+        fine = _run([str(BIN / "swarm"), "shape", "set", "--a", "9", "--b", "10", "--ramp-s", "0",
+                     "--team", "tight", "--connect", router.endpoint])
+        assert fine.returncode == 0, fine.stderr
+        assert "warning" not in fine.stderr
+    assert "minimum slot spacing" in (tmp_path / "shape.log").read_text()
