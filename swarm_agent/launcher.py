@@ -27,9 +27,11 @@ from pathlib import Path
 from typing import IO, Any
 
 from .bus import keys, schema
+from .bus.faults import parse_faults
 from .bus.session import LivelinessWatch, embedded_router
 from .config_io import params_to_dict
 from .core import ControllerParams, RobotParams, Scenario
+from .core.roster import ROSTER_POLICIES
 
 __all__ = ["ChildFailedError", "ProcessGroup", "RunConfig", "launch"]
 
@@ -70,6 +72,11 @@ class RunConfig:
         Agents' loop rate in real-time mode, Hz.
     startup_timeout_s : float
         Bound on the wait for every process's liveliness token, s.
+    roster_policy : str
+        Slots once agents are missing: ``"respace"`` or ``"hold"``.
+    faults : str or None
+        Fault injection spec (:mod:`swarm_agent.bus.faults`) for every agent and, on
+        ``cmd``, the world-sim.
     """
 
     scenario: Scenario
@@ -86,6 +93,8 @@ class RunConfig:
     team: str = "run"
     agent_rate_hz: float = 10.0
     startup_timeout_s: float = 120.0
+    roster_policy: str = "respace"
+    faults: str | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
@@ -95,6 +104,11 @@ class RunConfig:
             raise ValueError(f"RunConfig.robots must be in [2, 200], got {self.robots}")
         if not (math.isfinite(self.agent_rate_hz) and 0.1 <= self.agent_rate_hz <= 1000.0):
             raise ValueError(f"--agent-rate must be in [0.1, 1000] Hz, got {self.agent_rate_hz}")
+        if self.roster_policy not in ROSTER_POLICIES:
+            raise ValueError(f"--roster-policy must be one of {', '.join(ROSTER_POLICIES)}, "
+                             f"got {self.roster_policy!r}")
+        if self.faults is not None:
+            parse_faults(self.faults)
         if not 0.0 < self.startup_timeout_s <= 3600.0:
             raise ValueError("RunConfig.startup_timeout_s must be in (0, 3600]")
 
@@ -246,6 +260,8 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
     agent_args = ["--robots", str(c.robots), "--mode", c.mode, "--rate", str(c.agent_rate_hz)]
     if c.rulebase is not None:
         agent_args += ["--rulebase", str(c.rulebase)]
+    if c.faults is not None:
+        agent_args += ["--faults", c.faults]
     for i in range(c.robots):
         group.start(f"agent-{i:02d}", _module("swarm_agent.cli.agent_cmd", "--id", str(i),
                                               *agent_args, *common))
@@ -266,6 +282,9 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
     world = ["--scenario", c.scenario.name, "--robots", str(c.robots), "--mode", c.mode,
              "--dt", repr(c.dt), "--duration", repr(c.duration), "--seed", str(c.seed),
              "--out", str(c.out), "--wait-s", "30", "--force"]  # `swarm run` checked --out
+    world += ["--roster-policy", c.roster_policy]
+    if c.faults is not None:
+        world += ["--faults", c.faults]
     if not c.figures:
         world.append("--no-figures")
     proc = group.start("world-sim", _module("world_sim.cli", *world, *common))

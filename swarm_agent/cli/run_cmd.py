@@ -54,6 +54,10 @@ def register(app: typer.Typer) -> None:
             help="Keep every process's output in this directory.")] = None,
         force: Annotated[bool, typer.Option(
             "--force", help="Overwrite a run already in --out.")] = False,
+        roster_policy: Annotated[str, typer.Option(
+            help="Slots once agents are missing: respace or hold.")] = "respace",
+        faults: Annotated[str | None, typer.Option(
+            help="Inject faults, e.g. '*:drop=0.2,delay_ms=100,jitter_ms=50,seed=1'.")] = None,
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
@@ -71,7 +75,8 @@ def register(app: typer.Typer) -> None:
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,
-                            agent_rate_hz=agent_rate)
+                            agent_rate_hz=agent_rate, roster_policy=roster_policy,
+                            faults=faults)
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
