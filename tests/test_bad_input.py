@@ -33,37 +33,46 @@ def files(tmp_path_factory):
     return d
 
 
-CASES = [
-    # (argv after the program, the words the message must hold)
+# (argv, the words the message must hold): the fast tier covers each kind of error once
+FAST_CASES = [
     (["swarm-agent", "--id", "-1", "--robots", "3"], "robot id must be an integer in [0, 9999]"),
     (["swarm-agent", "--id", "2", "--neighbors", "2,3"], "cannot be its own neighbour"),
-    (["swarm-agent", "--id", "5", "--robots", "3"], "ids must be below --robots 3"),
     (["swarm-agent", "--id", "1", "--robots", "3", "--rate", "-5"], "rate_hz must be in [0.1"),
-    (["swarm-agent", "--config", "{d}/neg.toml"], "rate_hz must be in [0.1"),
     (["swarm-agent", "--id", "1", "--robots", "3", "--config", "{d}/missing.json"],
      "cannot read config file"),
-    (["swarm-agent", "--id", "1", "--robots", "3", "--config", "{d}/broken.json"],
-     "cannot read config file"),
     (["swarm-agent", "--id", "1", "--robots", "3", "--config", "{d}"], "Is a directory"),
-    (["swarm-agent", "--id", "1", "--robots", "3", "--faults", "state:drop=3"],
-     "fault drop must be in [0.0, 1.0]"),
     (["world-sim", "--scenario", "S9"], "unknown scenario 'S9'; choose one of S1"),
     (["world-sim", "--scenario", "S2", "--rate", "-1"], "--rate must be positive"),
-    (["world-sim", "--scenario", "S2", "--roster-policy", "shrink"], "one of ('respace', 'hold')"),
     (["world-sim", "--scenario", "S2", "--config", "{d}/typo.json"],
      "unknown config option(s) ['robts']; allowed:"),
-    (["shape-server", "--scenario", "nope"], "unknown scenario 'nope'"),
     (["swarm", "run", "S2", "--agent-rate", "-1"], "--agent-rate must be in [0.1, 1000]"),
-    (["swarm", "run", "S2", "--mode", "fast"], "--mode must be one of lockstep, realtime"),
-    (["swarm", "sim", "S2", "--dt", "-1"], "--dt must be a positive number"),
     (["swarm", "stop", "--connect", "nonsense"], "endpoint must look like 'tcp/HOST:PORT'"),
     (["swarm", "shape", "set", "--a", "-1", "--connect", "tcp/127.0.0.1:1"],
      "a_m must be finite and in [1e-06"),
+]
+SLOW_CASES = [
+    (["swarm-agent", "--id", "5", "--robots", "3"], "ids must be below --robots 3"),
+    (["swarm-agent", "--config", "{d}/neg.toml"], "rate_hz must be in [0.1"),
+    (["swarm-agent", "--id", "1", "--robots", "3", "--config", "{d}/broken.json"],
+     "cannot read config file"),
+    (["swarm-agent", "--id", "1", "--robots", "3", "--faults", "state:drop=3"],
+     "fault drop must be in [0.0, 1.0]"),
+    (["world-sim", "--scenario", "S2", "--roster-policy", "shrink"], "one of ('respace', 'hold')"),
+    (["shape-server", "--scenario", "nope"], "unknown scenario 'nope'"),
+    (["swarm", "run", "S2", "--mode", "fast"], "--mode must be one of lockstep, realtime"),
+    (["swarm", "run", "S2", "--roster-policy", "x"], "--roster-policy must be one of respace"),
+    (["swarm", "sim", "S2", "--dt", "-1"], "--dt must be a positive number"),
     (["swarm", "shape", "set", "--m", "0", "--connect", "tcp/127.0.0.1:1"], "allowed: --a and --b"),
 ]
+CASES = [*FAST_CASES, *(pytest.param(*c, marks=pytest.mark.slow) for c in SLOW_CASES)]
 
 
-@pytest.mark.parametrize(("argv", "words"), CASES, ids=[" ".join(c[0][:3]) for c in CASES])
+def _id(case):
+    argv = case.values[0] if hasattr(case, "values") else case[0]
+    return " ".join(argv[:4])
+
+
+@pytest.mark.parametrize(("argv", "words"), CASES, ids=[_id(c) for c in CASES])
 def test_bad_input_exits_2_with_a_clear_message(files, argv, words):
     argv = [str(BIN / argv[0]), *(a.replace("{d}", str(files)) for a in argv[1:])]
     done = _run(argv)

@@ -97,7 +97,7 @@ def test_sigkill_agent_relinks_respaces_and_rejoins(router, watch, tmp_path, tea
     recorders.append(rec)
     team.start(watch)
     out = tmp_path / "run"
-    proc = team.start_world(out, duration=70.0, extra=["--roster-policy", policy])
+    proc = team.start_world(out, duration=60.0, extra=["--roster-policy", policy])
     _wait_team_time(rec, 8.0)
     os.kill(team.group.children[f"agent-{victim}"].pid, signal.SIGKILL)
     killed = time.monotonic()
@@ -113,6 +113,8 @@ def test_sigkill_agent_relinks_respaces_and_rejoins(router, watch, tmp_path, tea
     k_back = next(m.k for t, m in rec.rosters if t >= restarted and victim in m.roster.live)
     summary, logs = team.finish_world(proc, out, timeout=240)
     t = logs[0]["t"]
+    lost_rows = round(60.0 / 0.1) + 1 - min(len(g["t"]) for g in logs)
+    assert lost_rows == 0  # every robot's log is complete, the dead one's too
     d = summary["distributed"]
     assert d["roster_policy"] == policy
     assert [e["live"] for e in d["roster_events"]] == [[0, 1, 3, 4], list(range(n))]
@@ -140,7 +142,8 @@ def test_sigkill_agent_relinks_respaces_and_rejoins(router, watch, tmp_path, tea
     _figures(f"sigkill agent ({policy})", detection_s=round(seen - killed, 3),
              relink_s=round(linked - killed, 3), rejoin_detect_s=round(back - restarted, 3),
              recovery_after_death_s=rec_dead, recovery_after_rejoin_s=rec_back,
-             final_max_error_m=float(err5[-1].max()), abs_error_mm=summary["table1"]["abs_error_mm"])
+             final_max_error_m=float(err5[-1].max()), abs_error_mm=summary["table1"]["abs_error_mm"],
+             log_rows_lost=lost_rows)
 
 
 
@@ -236,6 +239,8 @@ def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders):
         assert team.group.exited() == {"world": 0}  # nobody else died of the outage
     finally:
         router.kill()
+    lost_rows = round(40.0 / 0.1) + 1 - min(len(g["t"]) for g in logs)
+    assert lost_rows == 0
     gaps = summary["distributed"]["router_gaps"]
     assert len(gaps) == 1, gaps
     assert 1.5 < gaps[0]["wall_s"] < 30.0
@@ -245,13 +250,14 @@ def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders):
     _figures("router restart (2 s outage)", outage_s=round(restarted - down, 3),
              reconnect_after_restart_s=round(back - restarted, 3),
              ticks_after_restart_s=round(ticks_back - restarted, 3),
-             gap_in_summary_s=round(gaps[0]["wall_s"], 3),
+             gap_in_summary_s=round(gaps[0]["wall_s"], 3), log_rows_lost=lost_rows,
              final_max_error_m=float(err[-1].max()))
 
 
 # ------------------------------------------------------------------------- shape server, world-sim
 
 
+@pytest.mark.slow
 def test_shape_server_then_world_sim_die(router, watch, tmp_path, teams, recorders):
     n, name = 3, "orphans"
     team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n)

@@ -239,10 +239,10 @@ def _check(tmp_path, per_channel, examples, duration, label):
 
 
 def test_fuzz_every_subscriber_briefly(tmp_path):
-    _check(tmp_path, per_channel=300, examples=40, duration=25.0, label="fast tier")
+    _check(tmp_path, per_channel=300, examples=40, duration=15.0, label="fast tier")
 
 
 @pytest.mark.slow
 def test_fuzz_every_subscriber_10000_per_channel(tmp_path):
     # 5,000 raw + 5,000 numpy mutations + 600 hypothesis examples = 10,600 per channel
-    _check(tmp_path, per_channel=5000, examples=600, duration=150.0, label="slow tier")
+    _check(tmp_path, per_channel=5000, examples=600, duration=100.0, label="slow tier")
