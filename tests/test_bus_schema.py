@@ -204,15 +204,15 @@ def test_key_scheme():
         keys.robot_key("a", -1, "state")
 
 
-def test_agent_subscribes_to_five_keys_without_wildcards():
+def test_agent_subscribes_to_seven_keys_without_wildcards():
     cfg = AgentConfig(robot_id=3, neighbors=(2, 4), team="alpha")
     subs = cfg.subscriptions()
     assert subs == ["swarm/alpha/robot/3/state", "swarm/alpha/robot/2/state",
                     "swarm/alpha/robot/4/state", "swarm/alpha/robot/3/sensed",
-                    "swarm/alpha/shape"]
+                    "swarm/alpha/shape", "swarm/alpha/stop", "swarm/alpha/roster"]
     assert not any("*" in s for s in subs)
     two = AgentConfig(robot_id=0, neighbors=(1, 1)).subscriptions()
-    assert len(two) == 4  # a team of two: both neighbours are the same robot
+    assert len(two) == 6  # a team of two: both neighbours are the same robot
 
 
 def test_agent_config_validates():
