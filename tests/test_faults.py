@@ -358,3 +358,32 @@ def test_s2_converges_with_20_percent_loss_and_100ms_jittered_delay(router, watc
                          for h in health.values()),
              stale=sum(h["counters"]["stale_prev"] + h["counters"]["stale_next"]
                        for h in health.values()))
+
+
+# ------------------------------------------------------------------------- lockstep
+
+
+def test_lockstep_run_survives_a_sigkilled_agent(router, watch, tmp_path, teams, recorders):
+    n, victim, name = 4, 2, "lockkill"
+    team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n,
+                     mode="lockstep")
+    teams.append(team)
+    rec = Recorder(router.session, name)
+    recorders.append(rec)
+    team.start(watch)
+    out = tmp_path / "run"
+    proc = team.start_world(out, duration=40.0)
+    _wait_team_time(rec, 3.0)
+    os.kill(team.group.children[f"agent-{victim}"].pid, signal.SIGKILL)
+    summary, logs = team.finish_world(proc, out, timeout=240)
+    d = summary["distributed"]
+    events = d["roster_events"]
+    assert [e["live"] for e in events] == [[0, 1, 3]]
+    assert d["deadline_misses"] == 0  # the world never waited for the dead agent's deadline
+    k_dead = events[0]["k"]
+    assert np.all(logs[victim]["vL"][k_dead:] == 0.0)
+    assert np.all(logs[victim]["vR"][k_dead:] == 0.0)
+    err = position_errors(logs, [0, 1, 3])
+    assert err[-1].max() < 0.3  # the three survivors re-spaced and converged
+    _figures("sigkill agent (lockstep, respace)", k_dead=k_dead, resends=d["resends"],
+             final_max_error_m=float(err[-1].max()), deadline_misses=d["deadline_misses"])
