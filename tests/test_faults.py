@@ -206,13 +206,15 @@ class StandaloneRouter:
 
 
 @pytest.mark.slow
-def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders):
-    n, name = 4, "reroute"
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders, mode):
+    n, name = 4, f"reroute-{mode}"
     router = StandaloneRouter(f"tcp/127.0.0.1:{free_tcp_port()}", tmp_path / "router.log")
     router.start()
     try:
         with open_client(router.endpoint) as session:
-            team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n)
+            team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n,
+                             mode=mode)
             teams.append(team)
             rec = Recorder(session, name)
             recorders.append(rec)
@@ -244,10 +246,14 @@ def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders):
     gaps = summary["distributed"]["router_gaps"]
     assert len(gaps) == 1, gaps
     assert 1.5 < gaps[0]["wall_s"] < 30.0
-    assert 8.0 <= gaps[0]["t_s"] < gaps[0]["until_t_s"] < 40.0
+    if mode == "realtime":  # the world's clock runs on; the robots stood still meanwhile
+        assert 8.0 <= gaps[0]["t_s"] < gaps[0]["until_t_s"] < 40.0
+    else:  # lockstep holds the clock while nobody can answer (within a tick or two)
+        assert 8.0 <= gaps[0]["t_s"] <= gaps[0]["until_t_s"] <= gaps[0]["t_s"] + 0.25
+        assert summary["distributed"]["paused_s"] > 1.0
     err = position_errors(logs)
     assert err[-1].max() < 0.3
-    _figures("router restart (2 s outage)", outage_s=round(restarted - down, 3),
+    _figures(f"router restart (2 s outage, {mode})", outage_s=round(restarted - down, 3),
              reconnect_after_restart_s=round(back - restarted, 3),
              ticks_after_restart_s=round(ticks_back - restarted, 3),
              gap_in_summary_s=round(gaps[0]["wall_s"], 3), log_rows_lost=lost_rows,

@@ -304,6 +304,26 @@ class _World:
             self.roster_sent = now
         return changed
 
+    def hold_clock(self, k: int, t: float, wall0: float, stop: threading.Event) -> None:
+        """Lockstep: wait (bounded by ``wait_agents_s``) until the router and an agent are back.
+
+        Raises
+        ------
+        TimeoutError
+            If neither comes back in time.
+        """
+        c = self.config
+        deadline = time.monotonic() + c.wait_agents_s
+        while (self.link_down or not self.roster.live) and not stop.is_set():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"world-sim: no router or no live agent for {c.wait_agents_s} s")
+            try:
+                key, payload, _ = self.inbox.get(timeout=0.1)
+                self.handle(key, payload)
+            except queue.Empty:
+                pass
+            self.update_roster(k, t, wall0)
+
     def publish(self, k: int, t: float, q: np.ndarray, wheels: np.ndarray, phi: np.ndarray,
                 obstacle: np.ndarray, only: set[int] | None = None) -> None:
         """Publish every robot's state, then each robot's sensed closest robot."""
@@ -431,6 +451,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
     log = _empty_log(T, n, c.dt)
     stats = {"deadline_misses": 0, "missing_commands": 0, "resends": 0, "late_commands": 0,
              "stale_commands": 0, "estop_ticks": 0, "dead_robot_ticks": 0}
+    paused_s = 0.0
+    phi_seq = 0  # roster seq that ``phi`` was derived from
     tick_s: list[float] = []
     jitter_s: list[float] = []
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
@@ -445,8 +467,14 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 if stop.is_set():
                     return None
                 t = k * c.dt
-                if world.update_roster(k, t, wall0):
-                    phi = world.roster.phis()
+                if c.mode == "lockstep" and (world.link_down or not world.roster.live):
+                    # nobody can answer (router lost, or every agent gone): hold the clock
+                    paused = time.monotonic()
+                    world.hold_clock(k, t, wall0, stop)
+                    paused_s += time.monotonic() - paused
+                world.update_roster(k, t, wall0)
+                if world.roster_seq != phi_seq:  # the live set changed: the slots may move
+                    phi, phi_seq = world.roster.phis(), world.roster_seq
                 if c.mode == "realtime":
                     _take_commands(world, latest, until=next_step)
                     jitter_s.append(time.monotonic() - next_step)
@@ -511,6 +539,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         "world_drops": dict(world.drops.counts),
         "agent_drops": {str(i): v for i, v in sorted(world.agent_drops.items())},
         "agent_health": {str(i): v for i, v in sorted(world.agent_health.items())},
+        "paused_s": paused_s,
         "roster_policy": c.roster_policy,
         "roster_events": world.roster_events,
         "router_gaps": world.link_gaps + ([{"t_s": world.link_down["t_s"], "until_t_s": None,
