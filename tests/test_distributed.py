@@ -251,7 +251,7 @@ def test_agent_subscribes_only_to_what_it_needs(router, watch, tmp_path, teams):
             subscribed.add(str(reply.ok.key_expr).split("/router/subscriber/", 1)[1])
     assert subscribed == {"swarm/subs/robot/3/state", "swarm/subs/robot/2/state",
                           "swarm/subs/robot/4/state", "swarm/subs/robot/3/sensed",
-                          "swarm/subs/shape", "swarm/subs/stop"}
+                          "swarm/subs/shape", "swarm/subs/stop", "swarm/subs/roster"}
 
 
 # ------------------------------------------------------------------------- live shape
@@ -300,9 +300,9 @@ def test_shape_set_cli_reports_a_refusal(router, watch, tmp_path, teams):
                         timeout=60, check=False)
     assert ok.returncode == 0, ok.stderr
     assert json.loads(ok.stdout)["schedule"]["a_f"] == 7.0
-    bad = subprocess.run([SWARM, "shape", "set", "--m", "50", "--team", "refuse", "--connect",
-                          router.endpoint], capture_output=True, text=True, timeout=60,
-                         check=False)
+    bad = subprocess.run([SWARM, "shape", "set", "--a", "1", "--b", "1", "--star-offset", "1",
+                          "--team", "refuse", "--connect", router.endpoint],
+                         capture_output=True, text=True, timeout=60, check=False)
     assert bad.returncode == 1
     assert "refused" in bad.stderr
 

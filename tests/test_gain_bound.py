@@ -31,7 +31,7 @@ def test_bound_removes_saturation_that_fixed_gains_cause(composition):
     inp = _far_team(rng, 200)
     unbounded = ControllerParams(gains="fixed", fixed_gain=2.0, composition=composition,
                                  gain_bound=False)
-    w0, d0 = control_step(inp, SHAPE, params=unbounded, robot=ROBOT)
+    _, d0 = control_step(inp, SHAPE, params=unbounded, robot=ROBOT)
     assert d0.saturated.sum() > 50  # far slots: the plain gains saturate most robots
     bounded = unbounded.replace(gain_bound=True)
     w1, d1 = control_step(inp, SHAPE, params=bounded, robot=ROBOT)

@@ -15,13 +15,15 @@ from swarm_agent.config_io import params_from
 from swarm_agent.core import get_scenario
 
 from .process import WorldConfig, WorldResult, run_world
+from .rundir import existing_run
+from .streamlog import StreamLogs
 
 __all__ = ["app", "main", "write_result"]
 
 _PROG = "world-sim"
 _ALLOWED = {"scenario", "robots", "mode", "rate_hz", "dt", "duration", "seed", "team",
             "connect", "sensor_range", "deadline_s", "wait_agents_s", "cmd_timeout_s",
-            "lease_ms", "backends"}
+            "lease_ms", "backends", "roster_policy", "faults"}
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
@@ -38,7 +40,8 @@ def _config(opts: dict[str, Any]) -> WorldConfig:
             raise ValueError(f"--rate must be positive, got {rate}")
         dt = 1.0 / rate
     kw: dict[str, Any] = {k: opts[k] for k in ("mode", "seed", "team", "connect", "sensor_range", "deadline_s",
-                               "wait_agents_s", "cmd_timeout_s", "lease_ms") if k in opts}
+                               "wait_agents_s", "cmd_timeout_s", "lease_ms", "roster_policy",
+                               "faults") if k in opts}
     specs = opts.get("backends", [])
     if isinstance(specs, str) or not all(isinstance(x, str) for x in specs):
         raise ValueError("'backends' must be a list of backend specs such as [\"0-2=pioneer\"]")
@@ -93,8 +96,13 @@ def world(
     config: Annotated[Path | None, typer.Option(help="JSON or TOML config file.")] = None,
     out: Annotated[Path | None, typer.Option(help="Write a run directory here.")] = None,
     no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip figures.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite a run already in --out.")] = False,
     deadline_s: Annotated[float | None, typer.Option(help="Lockstep tick deadline, s.")] = None,
     wait_s: Annotated[float | None, typer.Option(help="Wait for agents, s [60].")] = None,
+    faults: Annotated[str | None, typer.Option(
+        help="Inject faults on received commands, e.g. 'cmd:drop=0.2,delay_ms=100,jitter_ms=50'.")] = None,
+    roster_policy: Annotated[str | None, typer.Option(
+        help="Slots once agents are missing: respace (close the gap) or hold [respace].")] = None,
     parent_pid: Annotated[int | None, typer.Option(
         help="Exit when this parent process is gone (set by swarm run).")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", help="Log at INFO level.")] = False,
@@ -106,21 +114,30 @@ def world(
     setup_logging(verbose)
     flags = {"scenario": scenario, "robots": robots, "mode": mode, "rate_hz": rate, "dt": dt,
              "duration": duration, "seed": seed, "team": team, "connect": connect,
-             "deadline_s": deadline_s, "wait_agents_s": wait_s, "backends": backend or None}
+             "deadline_s": deadline_s, "wait_agents_s": wait_s, "backends": backend or None,
+             "roster_policy": roster_policy, "faults": faults}
     try:
         cfg = _config(options(config, flags, allowed=_ALLOWED))
+        found = None if out is None or force else existing_run(out)
+        if found:
+            raise ValueError(f"--out {out} already holds a run ({found}); pass --force to "
+                             "overwrite it, or choose another directory")
     except ValueError as exc:
         fail(_PROG, str(exc))
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     watch_parent(parent_pid, stop)
+    stream = StreamLogs(out, cfg.robots) if out is not None else None
     try:
-        result = run_world(cfg, stop=stop)
+        result = run_world(cfg, stop=stop, on_sample=None if stream is None else stream.append)
     except (TimeoutError, BusConnectError) as exc:
         fail(_PROG, str(exc), code=1)
     except ValueError as exc:  # a backend option only its backend can check (e.g. ros2 format)
         fail(_PROG, f"--backend: {exc}")
+    finally:
+        if stream is not None:
+            stream.close()
     if result is None:
         fail(_PROG, "stopped before the end of the run; nothing was written", code=130)
     if out is not None:

@@ -7,7 +7,7 @@ vectorised over the team. Each robot moves through its backend (:mod:`world_sim.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +26,7 @@ from swarm_agent.core import (
     slot_angles,
     slots,
 )
+from swarm_agent.core.roster import make_roster
 
 from .backends import BackendTeam, parse_backends
 
@@ -195,6 +196,8 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     backends: BackendTeam | None = None,
     teacher: ControllerParams | None = None,
+    outages: Sequence[tuple[int, float, float]] = (),
+    roster_policy: str = "respace",
 ) -> TeamLog:
     """Run a whole team in process.
 
@@ -225,6 +228,12 @@ def simulate(
         A second controller (e.g. ``gains="oracle"``) evaluated in every visited state
         without acting; its gains go to ``lam2_teacher`` and ``lam3_teacher`` (dataset
         aggregation for the fuzzy identification, world_sim/identify.py).
+    outages : sequence of (robot, t_down, t_up)
+        Robot ``robot`` is dead (zero wheels, out of the ring) for ``t_down <= t < t_up``,
+        as when its agent process dies; the others re-link and re-space under
+        ``roster_policy`` (:mod:`swarm_agent.core.roster`), as the distributed runtime does.
+    roster_policy : str
+        ``"respace"`` or ``"hold"``.
 
     Returns
     -------
@@ -259,8 +268,16 @@ def simulate(
         log.lam2_teacher, log.lam3_teacher = np.empty((T, n, 3)), np.empty((T, n, 3))
     contact = 2.0 * robot.radius
     seen = np.empty(0, dtype=np.intp)  # overlapping pairs of a large team, coded i * n + j
+    dead: frozenset[int] = frozenset()
     for k in range(T):
         t = k * dt
+        if outages:
+            now_dead = frozenset(r for r, a, b in outages if a <= t < b)
+            if now_dead != dead:
+                dead = now_dead
+                roster = make_roster(n, set(range(n)) - dead, roster_policy)
+                phi, (prev, nxt) = roster.phis(), roster.links()
+                valid = np.full(n, len(roster.live) > 1)
         q, q_rep, wheels = team.true_pose(), team.pose(), team.wheels()
         if n > DENSE_MAX:
             obstacle, sep, codes = _sense_large(q[:, :2], sensor_range, contact)
@@ -282,6 +299,8 @@ def simulate(
                            next_valid=valid, obstacle=obstacle)
         cmd, diag = control_step(inp, shape_state(scenario.schedule, t), params=params,
                                  robot=robot, rulebase=rulebase)
+        if dead:
+            cmd[sorted(dead)] = 0.0
         if teacher is not None and log.lam2_teacher is not None and log.lam3_teacher is not None:
             _, taught = control_step(inp, shape_state(scenario.schedule, t), params=teacher,
                                      robot=robot, rulebase=rulebase)

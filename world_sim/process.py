@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.bus import DropCounter, keys, membership, schema
+from swarm_agent.bus.faults import FaultInjector, parse_faults
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, LivelinessWatch, open_client
 from swarm_agent.core import (
     ControllerParams,
@@ -42,6 +43,7 @@ from swarm_agent.core import (
     slot_angles,
     slots,
 )
+from swarm_agent.core.roster import ROSTER_POLICIES, Roster, make_roster
 
 from .backends import BackendTeam, parse_backends
 from .engine import DEFAULT_SENSOR_RANGE, TeamLog, initial_poses, sensed_in_belief
@@ -85,6 +87,13 @@ class WorldConfig:
         Zenoh transport lease, ms.
     backends : tuple of str
         ``--backend`` specs (:func:`world_sim.backends.parse_backends`); default all ideal.
+    roster_policy : str
+        Slots once agents are missing: ``"respace"`` or ``"hold"``
+        (:mod:`swarm_agent.core.roster`).
+    roster_period_s : float
+        The roster is re-published at least this often, s (and at once on a change).
+    faults : str or None
+        Fault injection on received commands (:mod:`swarm_agent.bus.faults`; channel ``cmd``).
     """
 
     scenario: Scenario
@@ -104,9 +113,17 @@ class WorldConfig:
     cmd_timeout_s: float = 0.5
     lease_ms: int = DEFAULT_LEASE_MS
     backends: tuple[str, ...] = ()
+    roster_policy: str = "respace"
+    roster_period_s: float = 1.0
+    faults: str | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
+        if self.faults is not None:
+            parse_faults(self.faults)  # raises ValueError with the reason
+        if self.roster_policy not in ROSTER_POLICIES:
+            raise ValueError(f"WorldConfig.roster_policy must be one of {ROSTER_POLICIES}, "
+                             f"got {self.roster_policy!r}")
         if not 2 <= self.robots <= keys.MAX_ROBOT_ID + 1:
             raise ValueError(f"WorldConfig.robots must be in [2, {keys.MAX_ROBOT_ID + 1}], "
                              f"got {self.robots!r}")
@@ -115,7 +132,7 @@ class WorldConfig:
         for name, lo, hi in (("duration", 1e-6, 1e7), ("dt", 1e-4, 10.0),
                              ("sensor_range", 0.0, 1e4), ("deadline_s", 1e-3, 3600.0),
                              ("resend_s", 1e-3, 3600.0), ("wait_agents_s", 0.0, 3600.0),
-                             ("cmd_timeout_s", 1e-3, 3600.0)):
+                             ("cmd_timeout_s", 1e-3, 3600.0), ("roster_period_s", 0.01, 3600.0)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"WorldConfig.{name} must be in [{lo}, {hi}], got {v!r}")
@@ -164,13 +181,23 @@ class _World:
         self.sensed_pub = [session.declare_publisher(keys.robot_key(c.team, i, "sensed"))
                            for i in range(n)]
         self.tick_pub = session.declare_publisher(keys.tick_key(c.team))
+        self.roster_pub = session.declare_publisher(membership.roster_key(c.team))
+        self.roster = Roster(n, tuple(range(n)), c.roster_policy)
+        self.roster_seq = 0
+        self.roster_sent = -math.inf
+        self.roster_events: list[dict[str, Any]] = []
+        self.link_checked = -math.inf
+        self.link_down: dict[str, float] | None = None
+        self.link_gaps: list[dict[str, float]] = []
         self.schedule: ShapeSchedule | None = None
         self.agent_drops: dict[int, int] = {}
         self.agent_health: dict[int, dict[str, Any]] = {}
         self.estop = False
+        self.injector = FaultInjector(parse_faults(c.faults), salt=10**6) if c.faults else None
+        on_cmd = self.injector.wrap("cmd", self._cb) if self.injector is not None else self._cb
         self.subs = [
             session.declare_subscriber(keys.stop_key(c.team), self._cb),
-            session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), self._cb),
+            session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), on_cmd),
             session.declare_subscriber(keys.robot_wildcard(c.team, "diag"), self._cb),
             session.declare_subscriber(keys.shape_key(c.team), self._cb),
         ]
@@ -251,6 +278,60 @@ class _World:
             except queue.Empty:
                 continue
             self.handle(key, payload)
+
+    def update_roster(self, k: int, t: float, wall0: float) -> bool:
+        """Re-derive the roster from the live tokens; publish it on a change or when due.
+
+        Returns True if the live set changed (the slot angles may have moved).
+        """
+        c = self.config
+        now = time.monotonic()
+        if now - self.link_checked >= 0.25:  # is the router there? (gaps go to the summary)
+            self.link_checked = now
+            up = bool(list(self.session.info.routers_zid()))
+            if not up and self.link_down is None:
+                self.link_down = {"t_s": t, "wall": now}
+                _log.warning("world-sim: lost the router at t=%.2f s", t)
+            elif up and self.link_down is not None:
+                gap = {"t_s": self.link_down["t_s"], "until_t_s": t,
+                       "wall_s": now - self.link_down["wall"]}
+                self.link_gaps.append(gap)
+                self.link_down = None
+                _log.warning("world-sim: router back after %.2f s", gap["wall_s"])
+        live = make_roster(c.robots, self.live_agents(), c.roster_policy)
+        changed = live.live != self.roster.live
+        if changed:
+            self.roster, self.roster_seq = live, self.roster_seq + 1
+            self.roster_events.append({"seq": self.roster_seq, "k": k, "t_s": t,
+                                       "wall_s": now - wall0, "live": list(live.live)})
+            gone = sorted(set(range(c.robots)) - set(live.live))
+            _log.warning("world-sim: roster %d at t=%.2f s: %d live, missing %s",
+                         self.roster_seq, t, len(live.live), gone)
+        if changed or now - self.roster_sent >= c.roster_period_s:
+            self.roster_pub.put(membership.encode_roster(membership.RosterMsg(
+                self.roster_seq, k, t, time.time(), self.roster)))
+            self.roster_sent = now
+        return changed
+
+    def hold_clock(self, k: int, t: float, wall0: float, stop: threading.Event) -> None:
+        """Lockstep: wait (bounded by ``wait_agents_s``) until the router and an agent are back.
+
+        Raises
+        ------
+        TimeoutError
+            If neither comes back in time.
+        """
+        c = self.config
+        deadline = time.monotonic() + c.wait_agents_s
+        while (self.link_down or not self.roster.live) and not stop.is_set():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"world-sim: no router or no live agent for {c.wait_agents_s} s")
+            try:
+                key, payload, _ = self.inbox.get(timeout=0.1)
+                self.handle(key, payload)
+            except queue.Empty:
+                pass
+            self.update_roster(k, t, wall0)
 
     def publish(self, k: int, t: float, q: np.ndarray, wheels: np.ndarray, phi: np.ndarray,
                 obstacle: np.ndarray, only: set[int] | None = None) -> None:
@@ -359,7 +440,8 @@ def _make_team(c: WorldConfig, session: zenoh.Session) -> BackendTeam:
 
 
 def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
-              progress: Callable[[int, int], None] | None = None) -> WorldResult | None:
+              progress: Callable[[int, int], None] | None = None,
+              on_sample: Callable[[TeamLog, int], None] | None = None) -> WorldResult | None:
     """Run the world until the end of the scenario (or until ``stop`` is set).
 
     Parameters
@@ -370,6 +452,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         Set to abort; the run then returns None and nothing is recorded.
     progress : callable, optional
         Called as ``progress(step, total)``.
+    on_sample : callable, optional
+        Called as ``on_sample(log, k)`` once sample ``k`` is recorded (streaming logs).
 
     Returns
     -------
@@ -389,7 +473,9 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
     phi = slot_angles(n)
     log = _empty_log(T, n, c.dt)
     stats = {"deadline_misses": 0, "missing_commands": 0, "resends": 0, "late_commands": 0,
-             "stale_commands": 0, "estop_ticks": 0}
+             "stale_commands": 0, "estop_ticks": 0, "dead_robot_ticks": 0}
+    paused_s = 0.0
+    phi_seq = 0  # roster seq that ``phi`` was derived from
     tick_s: list[float] = []
     jitter_s: list[float] = []
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
@@ -411,6 +497,14 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                     team.stop()
                     return None
                 t = k * c.dt
+                if c.mode == "lockstep" and (world.link_down or not world.roster.live):
+                    # nobody can answer (router lost, or every agent gone): hold the clock
+                    paused = time.monotonic()
+                    world.hold_clock(k, t, wall0, stop)
+                    paused_s += time.monotonic() - paused
+                world.update_roster(k, t, wall0)
+                if world.roster_seq != phi_seq:  # the live set changed: the slots may move
+                    phi, phi_seq = world.roster.phis(), world.roster_seq
                 if c.mode == "realtime":
                     _take_commands(world, latest, until=next_step)
                     jitter_s.append(time.monotonic() - next_step)
@@ -438,8 +532,13 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                         cmd_arr[i], diags[i] = cmd.wheels, cmd.diag
                 else:
                     now = time.monotonic()
+                    live = set(world.roster.live)
                     for i in range(n):
                         held = latest.get(i)
+                        if i not in live:  # its token is gone: stop it at once
+                            latest.pop(i, None)
+                            stats["dead_robot_ticks"] += 1
+                            continue
                         if held is None or now - held[1] > c.cmd_timeout_s:
                             stats["stale_commands" if held else "missing_commands"] += 1
                             continue
@@ -449,6 +548,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                     stats["estop_ticks"] += 1
                 tick_s.append(time.monotonic() - t0)
                 _record(log, k, q, cmd_arr, diags, q_d_world, 2.0 * c.robot.radius, D)
+                if on_sample is not None:
+                    on_sample(log, k)
                 if k < K:
                     team.apply(cmd_arr, dt=c.dt)
                 if log.q_reported is not None and log.wheels_applied is not None:
@@ -465,6 +566,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
             team.close()
             token.undeclare()
             world.alive.close()
+            if world.injector is not None:
+                world.injector.close()
     out: dict[str, Any] = {
         "transport": "zenoh", "mode": c.mode, "team": c.team, "steps": T,
         "wall_time_s": wall, "real_time_factor": (K * c.dt) / wall if wall > 0 else None,
@@ -474,6 +577,11 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         "agent_drops": {str(i): v for i, v in sorted(world.agent_drops.items())},
         "agent_health": {str(i): v for i, v in sorted(world.agent_health.items())},
         "backend_health": team.health(),
+        "paused_s": paused_s,
+        "roster_policy": c.roster_policy,
+        "roster_events": world.roster_events,
+        "router_gaps": world.link_gaps + ([{"t_s": world.link_down["t_s"], "until_t_s": None,
+                                            "wall_s": None}] if world.link_down else []),
     }
     if jitter_s:
         out["jitter_ms"] = _ms_stats(jitter_s)

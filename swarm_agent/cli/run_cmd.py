@@ -68,6 +68,12 @@ def register(app: typer.Typer) -> None:
             "(docs/security.md); certificates go to <out>/certs unless --cert-dir.")] = False,
         cert_dir: Annotated[Path | None, typer.Option(
             help="Certificates made by `swarm deploy certs` (implies --secure).")] = None,
+        force: Annotated[bool, typer.Option(
+            "--force", help="Overwrite a run already in --out.")] = False,
+        roster_policy: Annotated[str, typer.Option(
+            help="Slots once agents are missing: respace or hold.")] = "respace",
+        faults: Annotated[str | None, typer.Option(
+            help="Inject faults, e.g. '*:drop=0.2,delay_ms=100,jitter_ms=50,seed=1'.")] = None,
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
@@ -83,7 +89,7 @@ def register(app: typer.Typer) -> None:
             sim = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                           gains=gains, composition=composition, heading=heading, out=out,
                           quiet=quiet, figures=not no_figures, rulebase=rulebase,
-                          backends=backend)
+                          backends=backend, force=force)
             mode = resolve_mode(mode, sim.backends, sim.robots)
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
@@ -92,6 +98,7 @@ def register(app: typer.Typer) -> None:
                             router_host=router_host, router_port=router_port,
                             console_port=console_port if with_console else None,
                             secure=secure or cert_dir is not None, cert_dir=cert_dir,
+                            roster_policy=roster_policy, faults=faults,
                             # every agent imports numpy and opens a session: on 2 cores a
                             # 100-robot team needs minutes to come up (docs/benchmarks.md)
                             startup_timeout_s=max(120.0, 3.0 * sim.robots))
