@@ -5,6 +5,8 @@ team) must agree with ``reference_control_step`` (batched ``np.linalg.pinv`` and
 projectors) to rounding on random configurations, shapes and gain modes.
 """
 
+import zlib
+
 import numpy as np
 import pytest
 
@@ -64,9 +66,11 @@ def _assert_agree(fast, ref, i=None, *, atol=1e-10):
 @pytest.mark.parametrize("gains", ["fuzzy", "fixed", "oracle"])
 @pytest.mark.parametrize("composition", ["paper", "soft"])
 @pytest.mark.parametrize("heading", ["axis", "bearing"])
-def test_kernel_agrees_with_the_reference(gains, composition, heading, random_rulebase):
-    rng = np.random.default_rng(hash((gains, composition, heading)) % 2**32)
-    params = ControllerParams(gains=gains, composition=composition, heading_mode=heading)
+@pytest.mark.parametrize("bound", [True, False])
+def test_kernel_agrees_with_the_reference(gains, composition, heading, bound, random_rulebase):
+    rng = np.random.default_rng(zlib.crc32(f"{gains}-{composition}-{heading}".encode()))
+    params = ControllerParams(gains=gains, composition=composition, heading_mode=heading,
+                              gain_bound=bound)
     rb = random_rulebase if gains == "fuzzy" else None
     active = saturated = 0
     for _ in range(12):
@@ -79,8 +83,8 @@ def test_kernel_agrees_with_the_reference(gains, composition, heading, random_ru
         active += int(ref[1].task1_active.sum())
         saturated += int(ref[1].saturated.sum())
     assert active > 20  # the cases exercise task 1 ...
-    if gains != "oracle":
-        assert saturated > 0  # ... and the saturation guard (the oracle keeps below it)
+    if gains != "oracle" and not bound:
+        assert saturated > 0  # ... and the saturation guard (the oracle and the bound keep below it)
 
 
 def test_kernel_agrees_without_neighbours_and_with_bad_input(random_rulebase):

@@ -43,7 +43,7 @@ ERROR_UNIVERSE_2 = (30.0, 30.0, float(np.pi))
 ERROR_UNIVERSE_3 = (60.0, 60.0, float(np.pi))
 WHEEL_UNIVERSE = 2.0  # m/s: the paper's +-2000 mm/s
 #: Rounds of dataset aggregation after the oracle-only fit.
-DAGGER_ROUNDS = 2
+DAGGER_ROUNDS = 0
 
 
 def fit_system(

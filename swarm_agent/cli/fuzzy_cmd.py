@@ -7,14 +7,19 @@ from pathlib import Path
 import typer
 
 
-def _identify(out: Path | None, check: bool) -> None:
+def _identify(out: Path | None, check: bool, dagger_rounds: int | None = None) -> None:
     from importlib import resources
 
-    from world_sim.identify import identify
+    from world_sim.identify import DAGGER_ROUNDS, identify
 
     from ..rulebase_io import DEFAULT_RULEBASE, dump_rulebase
 
-    text = dump_rulebase(identify())
+    rounds = DAGGER_ROUNDS if dagger_rounds is None else dagger_rounds
+    if check and rounds != DAGGER_ROUNDS:
+        typer.echo(f"error: --check compares the default procedure ({DAGGER_ROUNDS} rounds)", err=True)
+        raise typer.Exit(2)
+    text = dump_rulebase(identify(dagger_rounds=rounds,
+                                  progress=lambda line: typer.echo(line, err=True)))
     shipped = Path(str(resources.files("swarm_agent.core").joinpath("data", DEFAULT_RULEBASE)))
     if check:
         same = shipped.exists() and shipped.read_text() == text
@@ -40,8 +45,12 @@ def register(app: typer.Typer) -> None:
     def identify_cmd(
         out: Path | None = typer.Option(None, "--out", help="Write here instead of the shipped file."),
         check: bool = typer.Option(False, "--check", help="Only compare with the shipped file."),
+        dagger_rounds: int | None = typer.Option(
+            None, "--dagger-rounds", min=0, max=10,
+            help="Rounds of dataset aggregation after the oracle fit (default: the shipped "
+                 "procedure's, docs/fuzzy.md)."),
     ) -> None:
         """Regenerate the rule base from the seeded oracle runs (docs/fuzzy.md)."""
-        _identify(out, check)
+        _identify(out, check, dagger_rounds)
 
     app.add_typer(fuzzy, name="fuzzy")

@@ -436,7 +436,8 @@ def kernel(
         ds2 = k2 * s2 * (1.0 - s2) * where(alpha1 < 0.0, -1.0, 1.0)
         q00, q01 = -ds1 * dx / dd, -ds1 * dy / dd
         q10, q11, q12 = ds2 * dy / dd2, -ds2 * dx / dd2, -ds2
-        h1 = h * _smoothstep(xp, (1.0 - s2) / 0.5)
+        # the bearing row binds only while the lower tasks drive toward the obstacle
+        h1 = h * _smoothstep(xp, (1.0 - s2) / 0.5) * _smoothstep(xp, (closing + 0.05) / 0.1)
         nq0 = sqrt(q00 * q00 + q01 * q01)
         nq1 = sqrt(q10 * q10 + q11 * q11 + q12 * q12)
         live0 = xp.both(nq0 > 1e-300, h0 > 0.0)

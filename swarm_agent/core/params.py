@@ -146,7 +146,7 @@ class ControllerParams:
     gains: str = "fuzzy"
     saturation_margin: float = 0.9
     detour_clearance: float = 1.5
-    detour_start: float = 1.5
+    detour_start: float = 2.5
     barrier_rate: float = 2.0
     barrier_margin: float = 0.02
     gain_bound: bool = True

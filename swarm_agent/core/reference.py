@@ -151,27 +151,11 @@ def reference_control_step(
     robot: RobotParams,
     rulebase: RuleBase | None = None,
 ) -> tuple[Array, Diagnostics]:
-    """Compute wheel commands for a batch of robots, eqs. (5)-(19) and section 4.
+    """The generic version of :func:`swarm_agent.core.controller.control_step`.
 
-    Parameters
-    ----------
-    inp : ControlInput
-        Each robot's own state, its two neighbours and its closest sensed robot.
-    shape : ShapeState
-        Formation parameters at the current time.
-    params : ControllerParams
-        Controller settings (composition, gain mode, task parameters).
-    robot : RobotParams
-        Geometry and saturation.
-    rulebase : RuleBase, optional
-        TS rule base; required when ``params.gains == "fuzzy"``.
-
-    Returns
-    -------
-    wheels : ndarray of shape (n, 2)
-        ``[v_L, v_R]`` in m/s, always finite and within ``robot.wheel_max_speed``.
-    diag : Diagnostics
-        Task errors, gains, contributions and guard flags.
+    Same arguments, same results (to rounding): batched ``np.linalg.pinv`` and explicit
+    projectors where the kernel uses closed forms. The tests' oracle for the kernel, and the
+    implementation of ``composition="position_first"``.
     """
     inp, bad = _sanitize(inp)
     n = inp.q.shape[0]
@@ -242,7 +226,7 @@ def reference_control_step(
     activation = _task1_activation(inp.obstacle, inp.q, closing, params)
     # The bearing row binds only while the obstacle is ahead (sigma_tilde_1b large); a row
     # whose error is ~0 must not freeze the robot's rotation.
-    activation[:, 1] *= smoothstep((1.0 - T1.sigma[:, 1]) / 0.5)
+    activation[:, 1] *= smoothstep((1.0 - T1.sigma[:, 1]) / 0.5) * smoothstep((closing + 0.05) / 0.1)
     tv1 = task_velocity(T1.J, params.collision_gain * (1.0 - T1.sigma), activation, G, Gi)
     # Lambda_1 is scaled down where task 1 alone would exceed the saturation margin.
     margin = params.saturation_margin * robot.wheel_max_speed
