@@ -155,8 +155,9 @@ def test_live_record_matches_the_runs_logs(tmp_path):
     assert {t.k for t in ticks} == set(range(T))
     assert ticks[-1].final
     topics = {t for t, *_ in _read(out)}
-    assert {"/robot/0/pose", "/robot/0/diag", "/robot/0/health", "/team/scene",
-            "/team/shape"} <= topics
+    # The shape comes from the recorder's query at start; health reports (1 s period) may
+    # not fall inside a lockstep run this short, so they are not required here.
+    assert {"/robot/0/pose", "/robot/0/diag", "/team/scene", "/team/shape"} <= topics
 
 
 @pytest.mark.zenoh

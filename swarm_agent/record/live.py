@@ -59,6 +59,11 @@ def record_team(connect: str, team: str, out: Path, *, stop: threading.Event,
         writer = McapTeamWriter(fh, team)
         sub = session.declare_subscriber(f"swarm/{team}/**", on_sample)
         try:
+            # The shape is published on change and periodically: ask for the current one so
+            # that a recording started mid-run has it from the start.
+            for reply in session.get(keys.shape_key(team), timeout=2.0):
+                if reply.ok is not None:
+                    inbox.put((keys.shape_key(team), reply.ok.payload.to_bytes(), time.time_ns()))
             if ready is not None:
                 ready()
             final = False
