@@ -297,7 +297,10 @@ def test_pose_sources_frames_and_formats(router):
             pub.put(_odometry_bytes(5.0, 5.0, 0.0))  # no attachment: rejected by rmw_zenoh form
             pub.put(_odometry_bytes(5.0, 5.0, 0.0), attachment=att)
             pub.put(_odometry_bytes(6.0, 5.0, 0.0), attachment=att)  # 1 m ahead in its frame
-            router.session.put(bridge.keys[0][1], _odometry_bytes(0.5, 0.0, 0.0))
+            def put_bridge():
+                router.session.put(bridge.keys[0][1], _odometry_bytes(0.5, 0.0, 0.0))
+
+            put_bridge()
             assert bridge.keys[0][1] == "robot1/odom"
             ps = T["geometry_msgs/msg/PoseStamped"](
                 header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
@@ -305,12 +308,22 @@ def test_pose_sources_frames_and_formats(router):
                 pose=T["geometry_msgs/msg/Pose"](
                     position=T["geometry_msgs/msg/Point"](x=-1.0, y=3.0, z=0.0),
                     orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=1.0, w=0.0)))
-            router.session.put(mocap.keys[0][1], bytes(TS.serialize_cdr(ps, "geometry_msgs/msg/PoseStamped")),
-                               attachment=att)
-            for b, n in ((odo, 2), (bridge, 1), (mocap, 1)):
+            def put_mocap():
+                router.session.put(mocap.keys[0][1],
+                                   bytes(TS.serialize_cdr(ps, "geometry_msgs/msg/PoseStamped")),
+                                   attachment=att)
+
+            put_mocap()
+            # A put can reach the router before a fresh subscriber's declaration does: the
+            # idempotent pose readings are re-sent until they arrive (bounded).
+            for b, n, again in ((odo, 2, None), (bridge, 1, put_bridge), (mocap, 1, put_mocap)):
                 deadline = time.monotonic() + 10.0
+                resend = time.monotonic() + 0.5
                 while sum(r.received for r in b._robots) < n:
                     assert time.monotonic() < deadline, b.health()
+                    if again is not None and time.monotonic() > resend:
+                        again()
+                        resend = time.monotonic() + 0.5
                     time.sleep(0.01)
             assert odo.drops.counts == {"ros2-pose": 1}
             # frame=odom: the reading at reset() is the start pose, later ones move relative
