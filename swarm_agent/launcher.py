@@ -88,6 +88,9 @@ class RunConfig:
     cert_dir : Path or None
         Certificates of the secure profile (``swarm deploy certs``); None creates a fresh
         set in ``out / "certs"``.
+    keep_going : bool
+        Keep the run going when an agent process exits (the world-sim stops that robot and
+        the ring re-links, docs/reliability.md); without it any child's exit aborts the run.
     roster_policy : str
         Slots once agents are missing: ``"respace"`` or ``"hold"``.
     faults : str or None
@@ -115,6 +118,7 @@ class RunConfig:
     console_port: int | None = None
     secure: bool = False
     cert_dir: Path | None = None
+    keep_going: bool = False
     roster_policy: str = "respace"
     faults: str | None = None
 
@@ -366,12 +370,19 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
         world += ["--backend", spec]
     proc = group.start("world-sim", _module("world_sim.cli", *world, *common),
                        env_for(common_name("world-sim", c.team)))
+    lost: set[str] = set()
     while True:
         try:
             code = proc.wait(timeout=0.2)
         except subprocess.TimeoutExpired:
             code = None
         gone = {n: r for n, r in group.exited().items() if n != "world-sim"}
+        if c.keep_going:
+            for name in sorted(n for n in gone if n.startswith("agent-") and n not in lost):
+                lost.add(name)
+                _log.warning("%s exited with code %s; the run goes on without it",
+                             name, gone[name])
+            gone = {n: r for n, r in gone.items() if not n.startswith("agent-")}
         if gone:
             name, rc = next(iter(gone.items()))
             raise ChildFailedError(f"{name} exited with code {rc} during the run:\n"

@@ -492,3 +492,35 @@ def test_teardown_leaves_no_orphans_and_no_summary(tmp_path, how):
             proc.wait()
         for pid, _ in processes_of(proc.pid):
             os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_keep_going_survives_an_agent_death_and_respaces(tmp_path):
+    out = tmp_path / "kg"
+    proc = subprocess.Popen([SWARM, "run", "S2", "--robots", "5", "--duration", "30", "--dt", "0.1",
+                             "--mode", "realtime", "--gains", "fixed", "--keep-going",
+                             "--no-figures", "--quiet", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        wait_until(lambda: any(_is_world(a) for _, a in processes_of(proc.pid)), timeout=STARTUP_S,
+                   what="the world-sim to start")
+        # The world-sim's first roster follows its readiness; give the run 5 s of team time.
+        wait_until(lambda: (out / "robot_00.csv").exists()
+                   and len((out / "robot_00.csv").read_text().splitlines()) > 50,
+                   timeout=120, what="five seconds of logged run")
+        agent = next(p for p, a in processes_of(proc.pid)
+                     if b"--id" in a and a[a.index(b"--id") + 1] == b"2")
+        os.kill(agent, signal.SIGKILL)
+        _, err = proc.communicate(timeout=240)
+        assert proc.returncode == 0, err[-2000:]
+        assert b"agent-02 exited" in err
+        summary = json.loads((out / "summary.json").read_text())
+        events = summary["distributed"]["roster_events"]
+        assert any(2 not in e.get("live", [2]) for e in events), events
+        assert processes_of(proc.pid) == []
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for pid, _ in processes_of(proc.pid):
+            os.kill(pid, signal.SIGKILL)

@@ -70,6 +70,9 @@ def register(app: typer.Typer) -> None:
             help="Certificates made by `swarm deploy certs` (implies --secure).")] = None,
         force: Annotated[bool, typer.Option(
             "--force", help="Overwrite a run already in --out.")] = False,
+        keep_going: Annotated[bool, typer.Option(
+            "--keep-going", help="Go on when an agent process dies (its robot stops, the ring "
+            "re-links; docs/reliability.md) instead of aborting the run.")] = False,
         roster_policy: Annotated[str, typer.Option(
             help="Slots once agents are missing: respace or hold.")] = "respace",
         faults: Annotated[str | None, typer.Option(
@@ -98,7 +101,7 @@ def register(app: typer.Typer) -> None:
                             router_host=router_host, router_port=router_port,
                             console_port=console_port if with_console else None,
                             secure=secure or cert_dir is not None, cert_dir=cert_dir,
-                            roster_policy=roster_policy, faults=faults,
+                            roster_policy=roster_policy, faults=faults, keep_going=keep_going,
                             # every agent imports numpy and opens a session: on 2 cores a
                             # 100-robot team needs minutes to come up (docs/benchmarks.md)
                             startup_timeout_s=max(120.0, 3.0 * sim.robots))
