@@ -47,3 +47,33 @@ def random_rulebase():
                            coefficients=rng.uniform(-1.0, 2.0, size=(128, 3, 6)))
 
     return RuleBase(lambda2=system(), lambda3=system(), meta={"source": "tests, random"})
+
+
+# ----------------------------------------------------------------- real-router fixtures
+
+
+@pytest.fixture
+def router():
+    """A Zenoh router on a free loopback port, in this process (closed after the test)."""
+    from swarm_agent.bus.session import embedded_router
+
+    with embedded_router() as r:
+        yield r
+
+
+@pytest.fixture
+def watch(router):
+    """Liveliness watch on every token under ``swarm/**`` of ``router``."""
+    from swarm_agent.bus.session import LivelinessWatch
+
+    with LivelinessWatch(router.session, "swarm/**") as w:
+        yield w
+
+
+@pytest.fixture
+def teams():
+    """Teams a test starts; each team's processes are stopped afterwards, pass or fail."""
+    made = []
+    yield made
+    for team in made:
+        team.group.stop()

@@ -20,7 +20,6 @@ import pytest
 
 from shape_server.server import retarget
 from swarm_agent.bus import keys, schema
-from swarm_agent.bus.session import LivelinessWatch, embedded_router
 from swarm_agent.cli.shape_cmd import request_shape
 from swarm_agent.config_io import params_to_dict
 from swarm_agent.core import ControllerParams, RobotParams, get_scenario
@@ -135,26 +134,6 @@ class Team:
         code = proc.wait(timeout=timeout)
         assert code == 0, self.group.tail("world")
         return read_run_dir(out)
-
-
-@pytest.fixture
-def router():
-    with embedded_router() as r:
-        yield r
-
-
-@pytest.fixture
-def watch(router):
-    with LivelinessWatch(router.session, "swarm/**") as w:
-        yield w
-
-
-@pytest.fixture
-def teams():
-    made = []
-    yield made
-    for team in made:
-        team.group.stop()
 
 
 def _swarm_run(args, out, tmp_path, *, timeout):

@@ -16,7 +16,7 @@ import pytest
 from faultkit import STARTUP_S, FaultTeam, Recorder, position_errors, wait_until, write_figures
 
 from swarm_agent.bus import keys
-from swarm_agent.bus.session import LivelinessWatch, embedded_router, free_tcp_port, open_client
+from swarm_agent.bus.session import LivelinessWatch, free_tcp_port, open_client
 from world_sim.rundir import LOG_COLUMNS
 
 pytestmark = pytest.mark.zenoh
@@ -27,26 +27,6 @@ def _figures(name, **values):
     dest = os.environ.get("FAULT_FIGURES")
     if dest:
         write_figures(Path(dest), {"fault": name, **values})
-
-
-@pytest.fixture
-def router():
-    with embedded_router() as r:
-        yield r
-
-
-@pytest.fixture
-def watch(router):
-    with LivelinessWatch(router.session, "swarm/**") as w:
-        yield w
-
-
-@pytest.fixture
-def teams():
-    made = []
-    yield made
-    for team in made:
-        team.group.stop()
 
 
 @pytest.fixture

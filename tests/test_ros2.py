@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from swarm_agent.bus.session import embedded_router, open_client
+from swarm_agent.bus.session import open_client
 from swarm_agent.core import RobotParams, twist_to_wheels, wheels_to_twist
 from swarm_agent.launcher import ProcessGroup
 from world_sim.ros2 import Ros2Backend, wire
@@ -89,12 +89,6 @@ def test_twist_conversion_keeps_the_papers_sign_convention():
 
 
 # --------------------------------------------------------------------------- over zenoh
-
-@pytest.fixture
-def router():
-    with embedded_router() as r:
-        yield r
-
 
 @pytest.mark.zenoh
 def test_deadman_and_stop_send_a_zero_twist(router):
