@@ -161,12 +161,16 @@ def test_bad_controls_are_refused_and_the_console_keeps_serving():
 
 @pytest.mark.slow
 @pytest.mark.zenoh
-def test_swarm_run_console_serves_the_run(tmp_path):
+@pytest.mark.parametrize("secure", [False, True], ids=["open", "secure"])
+def test_swarm_run_console_serves_the_run(tmp_path, secure):
+    # Under --secure the console connects over mutual TLS with the operator's certificate,
+    # and the router's access control lets the operator watch the whole team.
     port = free_tcp_port()
     proc = subprocess.Popen([SWARM, "run", "E5", "--robots", "3", "--duration", "20",
                              "--mode", "realtime", "--dt", "0.1", "--no-figures", "--quiet",
                              "--console", "--console-port", str(port), "--out",
-                             str(tmp_path / "run"), "--team", "withconsole"],
+                             str(tmp_path / "run"), "--team", "withconsole",
+                             *(["--secure"] if secure else [])],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     url = f"http://127.0.0.1:{port}/"
