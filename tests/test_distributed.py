@@ -417,6 +417,10 @@ def test_malformed_messages_on_every_channel_are_dropped_counted_and_survived(
     assert d["world_drops"]["cmd"] >= n * len(garbage) + 1
     assert d["world_drops"]["diag"] >= n * len(garbage)
     assert d["world_drops"]["shape"] >= len(garbage)
+    for i in range(n):  # counted per sender too: each robot's cmd and diag keys
+        assert d["world_drops_by_source"][f"robot/{i}/cmd"] >= len(garbage)
+        assert d["world_drops_by_source"][f"robot/{i}/diag"] >= len(garbage)
+    assert d["world_drops_by_source"]["robot/1/cmd"] >= len(garbage) + 1  # + the too-fast one
     for i in range(n):  # own state, sensed, both neighbours' states and the shape
         assert d["agent_drops"][str(i)] >= 4 * len(garbage)
     assert team.group.exited() == {"world": 0}  # everyone else is still running

@@ -193,6 +193,7 @@ class _World:
         self.agent_drops: dict[int, int] = {}
         self.agent_health: dict[int, dict[str, Any]] = {}
         self.estop = False
+        self.drops_by_source: dict[str, int] = {}
         self.injector = FaultInjector(parse_faults(c.faults), salt=10**6) if c.faults else None
         on_cmd = self.injector.wrap("cmd", self._cb) if self.injector is not None else self._cb
         self.subs = [
@@ -253,6 +254,8 @@ class _World:
                 raise schema.SchemaError(f"wheel speed beyond {c.robot.wheel_max_speed} m/s")
         except schema.SchemaError as exc:
             self.drops.reject(channel, exc)
+            src = f"robot/{rid}/{channel}"  # the key names its sender's robot: per-source count
+            self.drops_by_source[src] = self.drops_by_source.get(src, 0) + 1
             return None
         self.agent_drops[rid] = cmd.drops
         return cmd
@@ -574,6 +577,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
         **stats,
         "tick_ms": _ms_stats(tick_s),
         "world_drops": dict(world.drops.counts),
+        "world_drops_by_source": dict(sorted(world.drops_by_source.items())),
         "agent_drops": {str(i): v for i, v in sorted(world.agent_drops.items())},
         "agent_health": {str(i): v for i, v in sorted(world.agent_health.items())},
         "backend_health": team.health(),
