@@ -336,3 +336,53 @@ def test_pose_sources_frames_and_formats(router):
         finally:
             for b in (odo, bridge, mocap):
                 b.close()
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_a_ros2_robot_stops_on_its_own_when_the_world_sim_dies(router, watch, tmp_path, teams):
+    """Issue 6: the world-sim is SIGKILLed mid-run; the robot's own deadman stops it."""
+    import signal
+
+    from test_distributed import Team
+
+    team = Team(router, tmp_path, team="dead", scenario="E6", robots=3, mode="realtime")
+    teams.append(team)
+    log = tmp_path / "robot1.jsonl"
+    fake_robot(team.group, router.endpoint, "fake1", "/robot1", log)
+    team.start(watch)
+    world = team.group.start("world", [
+        sys.executable, "-m", "world_sim.cli", "--scenario", "E6", "--robots", "3",
+        "--mode", "realtime", "--duration", "120", "--dt", "0.1", "--backend", "1=ros2",
+        "--out", str(tmp_path / "run"), "--no-figures", *team.common])
+    odom: list[tuple[float, tuple[float, ...], tuple[float, ...]]] = []
+
+    def on_odom(sample):
+        o = wire.decode_odometry(sample.payload.to_bytes())
+        odom.append((time.monotonic(), o.position, o.linear + o.angular))
+
+    sub = router.session.declare_subscriber(
+        wire.topic_key("/robot1/odom", "nav_msgs/msg/Odometry"), on_odom)
+    try:
+        deadline = time.monotonic() + 120.0
+        while not (log.exists() and len(log.read_text().splitlines()) > 30):  # commands flow
+            assert time.monotonic() < deadline, team.group.tail("world")
+            assert world.poll() is None, team.group.tail("world")
+            time.sleep(0.1)
+        world.send_signal(signal.SIGKILL)
+        world.wait(timeout=30)
+        killed = time.monotonic()
+        deadline = killed + 30.0
+        while not [o for o in odom if o[0] > killed + 1.5]:
+            assert time.monotonic() < deadline, "no odometry after the world-sim died"
+            time.sleep(0.1)
+    finally:
+        sub.undeclare()
+    recs = check_commands(log)
+    assert any(any(r["twist"]) for r in recs)  # it was driving before the kill
+    # Within the robot's 0.5 s command timeout (plus a period), it stands still.
+    still = [o for o in odom if o[0] > killed + 1.0]
+    assert still, "no odometry 1 s after the kill"
+    assert all(v == (0.0,) * 6 for _, _, v in still)
+    first, last = still[0][1], still[-1][1]
+    assert math.hypot(last[0] - first[0], last[1] - first[1]) == 0.0
