@@ -17,6 +17,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from faultkit import wait_until
 
 from shape_server.server import retarget
 from swarm_agent.bus import keys, schema
@@ -82,15 +83,6 @@ def processes_of(parent_pid):
         if mine and state != "Z":
             found.append((int(entry.name), argv))
     return found
-
-
-def wait_until(predicate, *, timeout, what):
-    """Poll a condition every 50 ms, bounded; for conditions no message announces."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.05)
 
 
 class Team:
