@@ -330,7 +330,8 @@ def test_s2_converges_with_20_percent_loss_and_100ms_jittered_delay(router, watc
     passed = sum(h["counters"]["fault_passed"] for h in health.values())
     assert 0.17 < dropped / (dropped + passed) < 0.23  # the injector did drop 20 %
     assert "fault_dropped" not in sc["distributed"]["agent_health"]["0"]["counters"]
-    assert sum(h["counters"]["reordered"] for h in health.values()) > 0  # jitter reorders
+    # Reordering is reported, not required: at 10 Hz (100 ms apart) a 100 +- 50 ms delay
+    # can swap two messages only at the extremes of the jitter.
     abs_c, abs_l = sc["table1"]["abs_error_mm"], sl["table1"]["abs_error_mm"]
     assert abs_l < 5.0 * abs_c + 50.0
     _figures("20 % loss, 100 +- 50 ms delay (S2, 5 robots, 90 s, real time)",
