@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/swarm run S2 --robots 21 --out runs/demo-S2
+	$(BIN)/swarm run S2 --robots 21 --out runs/demo-S2 --force
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
