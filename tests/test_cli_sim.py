@@ -168,3 +168,12 @@ def test_missing_shipped_rulebase_is_a_user_error(monkeypatch):
     monkeypatch.setattr(rio, "DEFAULT_RULEBASE", "no-such-rulebase.json")
     with pytest.raises(sim_cmd._BadInputError, match="swarm fuzzy identify"):
         sim_cmd._rulebase("fuzzy", None)
+
+
+def test_run_takes_the_same_param_option_and_checks_it_first(tmp_path):
+    done = _swarm("run", "S2", "--robots", "3", "--param", "detour_clearance=-2",
+                  "--out", str(tmp_path / "r"))
+    assert done.returncode == 2
+    assert "detour_clearance must be in" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "r" / "summary.json").exists()

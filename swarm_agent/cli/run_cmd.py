@@ -53,6 +53,9 @@ def register(app: typer.Typer) -> None:
             help="Agents' loop rate in realtime mode, Hz.")] = 10.0,
         logs: Annotated[Path | None, typer.Option(
             help="Keep every process's output in this directory.")] = None,
+        param: Annotated[list[str] | None, typer.Option(
+            help="Controller setting NAME=VALUE, repeatable, as for `swarm sim` "
+                 "(fields of ControllerParams).")] = None,
         backend: Annotated[list[str] | None, typer.Option(
             help="Robots' backend, repeatable: KIND or IDS=KIND[:opt=value,...] (ideal, "
                  "pioneer, ros2); E1-E8 put their hardware robots on pioneer by default.")] = None,
@@ -92,7 +95,7 @@ def register(app: typer.Typer) -> None:
             sim = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                           gains=gains, composition=composition, heading=heading, out=out,
                           quiet=quiet, figures=not no_figures, rulebase=rulebase,
-                          backends=backend, force=force)
+                          backends=backend, force=force, param=param)
             mode = resolve_mode(mode, sim.backends, sim.robots)
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
