@@ -39,7 +39,7 @@ from typing import Any
 import zenoh
 
 from . import keys
-from .session import DEFAULT_LEASE_MS, Router, free_tcp_port, validate_endpoint
+from .session import DEFAULT_LEASE_MS, Router, router_on_port, validate_endpoint
 
 __all__ = [
     "ENV_CA",
@@ -291,17 +291,11 @@ def secure_router(files: TlsFiles, *, team: str, robots: int, host: str = "127.0
     Router
         The session and ``tls/{host}:{port}``.
     """
-    last: Exception | None = None
-    for _ in range(1 if port is not None else 5):
-        endpoint = f"tls/{host}:{port if port is not None else free_tcp_port(host)}"
+    def config_for(endpoint: str) -> zenoh.Config:
         conf = secure_router_config([endpoint], files, team=team, robots=robots,
                                     connect=connect, lease_ms=lease_ms)
-        try:
-            session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
-        except zenoh.ZError as exc:  # the port was taken between probe and bind
-            last = exc
-            continue
-        with session:
-            yield Router(session, endpoint)
-        return
-    raise RuntimeError(f"cannot start a secure zenoh router on {host}: {last}")
+        return zenoh.Config.from_json5(json.dumps(conf))
+
+    with router_on_port(config_for, scheme="tls", host=host, port=port,
+                        what="a secure zenoh router") as router:
+        yield router

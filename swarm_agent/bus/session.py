@@ -33,6 +33,7 @@ __all__ = [
     "free_tcp_port",
     "open_client",
     "router_config",
+    "router_on_port",
     "validate_endpoint",
 ]
 
@@ -168,18 +169,36 @@ def embedded_router(
     Router
         The session and ``tcp/{host}:{port}``.
     """
+    with router_on_port(lambda ep: router_config(ep, lease_ms=lease_ms), scheme="tcp",
+                        host=host, port=port, what="an embedded zenoh router") as router:
+        yield router
+
+
+@contextmanager
+def router_on_port(config_for: Callable[[str], zenoh.Config], *, scheme: str, host: str,
+                   port: int | None, what: str) -> Iterator[Router]:
+    """Open a router session on ``{scheme}/{host}:{port}``, a free port if None.
+
+    A free port is retried a few times, since another process may take it between the
+    probe and the bind; ``config_for(endpoint)`` builds the session's config.
+
+    Raises
+    ------
+    RuntimeError
+        If no attempt could bind.
+    """
     last: Exception | None = None
     for _ in range(1 if port is not None else 5):
-        endpoint = f"tcp/{host}:{port if port is not None else free_tcp_port(host)}"
+        endpoint = f"{scheme}/{host}:{port if port is not None else free_tcp_port(host)}"
         try:
-            session = zenoh.open(router_config(endpoint, lease_ms=lease_ms))
+            session = zenoh.open(config_for(endpoint))
         except zenoh.ZError as exc:  # the port was taken between probe and bind
             last = exc
             continue
         with session:
             yield Router(session, endpoint)
         return
-    raise RuntimeError(f"cannot start an embedded zenoh router on {host}: {last}")
+    raise RuntimeError(f"cannot start {what} on {host}: {last}")
 
 
 class LivelinessWatch:
