@@ -499,23 +499,27 @@ def kernel(
         return minimum(maximum(s, 0.0), 1.0)
 
     bounded: Any = False
+    composed = None  # command(f2, f3), when already computed for the current f2, f3
     if params.gains == "oracle" or params.gain_bound:
         zero = (0.0, 0.0, 0.0)
         a_cmd, _, _ = command(*lower(*zero, *zero))
-        full, _, _ = command(f2, f3)
-        s = feasible(full, a_cmd)
+        composed = command(f2, f3)
+        s = feasible(composed[0], a_cmd)
         if params.gains == "oracle":  # largest common scale of the gain bounds under the margin
             s = maximum(s, lo / max(hi2, 1e-12))
             lam2 = (s * hi2,) * 3
             lam3 = (s * hi3,) * 3
             f2, f3 = lower(*lam2, *lam3)
+            composed = None
         else:  # feasibility bound of the adapted gains
             bounded = s < 1.0
             if xp.any(bounded):
                 lam2 = tuple(g * s for g in lam2)
                 lam3 = tuple(g * s for g in lam3)
                 f2, f3 = lower(*lam2, *lam3)
-    phi_dot, c2, c3 = command(f2, f3)  # the candidate's task 2 and 3 terms are reused
+                composed = None
+    # the candidate's task 2 and 3 terms are reused
+    phi_dot, c2, c3 = command(f2, f3) if composed is None else composed
 
     # --- realisability of task 1's priority (no closing in on the obstacle) -------------------
     v = 0.5 * (phi_dot[0] + phi_dot[1])
