@@ -1,6 +1,6 @@
 """Pure numpy/scipy core of the NSB formation controller (no messaging, no file I/O)."""
 
-from .controller import ControlInput, Diagnostics, control_step
+from .controller import ControlInput, Diagnostics, control_step, control_step_one
 from .fuzzy import FuzzySystem, RuleBase, memberships
 from .kinematics import (
     integrate_unicycle,
@@ -47,6 +47,7 @@ __all__ = [
     "Task",
     "closest_robot",
     "control_step",
+    "control_step_one",
     "get_scenario",
     "integrate_unicycle",
     "memberships",

@@ -20,12 +20,14 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from . import jit
+from ._kernel_scalar import kernel as scalar_kernel
 from .fuzzy import RuleBase
-from .kernel import SCALAR, VECTOR, KernelOut, kernel
+from .kernel import VECTOR, KernelOut, kernel
 from .params import ControllerParams, RobotParams
 from .shapes import ShapeState
 
-__all__ = ["ControlInput", "Diagnostics", "control_step"]
+__all__ = ["ControlInput", "Diagnostics", "KernelOut", "control_step", "control_step_one"]
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -117,8 +119,140 @@ def _shape_finite(shape: ShapeState) -> bool:
     return True
 
 
-def _fin(v: list[float]) -> bool:
-    return all(math.isfinite(u) for u in v)
+_NAN3 = (math.nan, math.nan, math.nan)
+#: The kernel's result for a step that raised: a stop, flagged invalid.
+_FAILED = KernelOut(wl=0.0, wr=0.0, qd=_NAN3, e2=_NAN3, e3=_NAN3, lam2=_NAN3, lam3=_NAN3,
+                    contrib=_NAN3, task1_active=False, saturated=False, invalid=True,
+                    raw_peak=math.inf, gain_bounded=False)
+
+
+def _pose(v: Any) -> tuple[float, float, float] | None:
+    """``(x, y, theta)`` as floats, or None if not three finite numbers."""
+    try:
+        x, y, th = float(v[0]), float(v[1]), float(v[2])
+    except (TypeError, ValueError, IndexError):
+        return None
+    if x - x == 0.0 and y - y == 0.0 and th - th == 0.0:  # all finite
+        return x, y, th
+    return None
+
+
+def _angle(v: Any) -> float | None:
+    try:
+        a = float(v)
+    except (TypeError, ValueError):
+        return None
+    return a if a - a == 0.0 else None
+
+
+def control_step_one(
+    q: Any,
+    wheels: Any,
+    phi: Any,
+    prev: tuple[Any, Any] | None,
+    nxt: tuple[Any, Any] | None,
+    obstacle: Any,
+    shape: ShapeState,
+    *,
+    params: ControllerParams,
+    robot: RobotParams,
+    rulebase: RuleBase | None = None,
+) -> KernelOut:
+    """One robot on Python floats: the agent's hot path, no arrays in or out.
+
+    Same step as :func:`control_step` for ``n = 1`` (``control_step`` calls this).
+
+    Parameters
+    ----------
+    q, wheels, phi
+        Own pose ``(x, y, theta)``, wheel speeds ``(v_L, v_R)`` in m/s and slot angle.
+    prev, nxt
+        ``(pose, phi)`` of each ring neighbour, or None where its data is not fresh.
+    obstacle
+        ``(x, y)`` of the closest sensed robot, or None.
+    shape, params, robot, rulebase
+        As for :func:`control_step`.
+
+    Returns
+    -------
+    KernelOut
+        Floats; ``wl``, ``wr`` are always finite and within ``robot.wheel_max_speed``. Any
+        non-finite input gives a stop flagged ``invalid`` (a non-finite neighbour or obstacle
+        is treated as absent).
+    """
+    if params.gains == "fuzzy" and rulebase is None:
+        raise ValueError("gains='fuzzy' needs a rulebase")
+    if params.composition == "position_first":
+        inp = _one_input(q, wheels, phi, prev, nxt, obstacle)
+        wh, d = control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
+        return _kernel_out(wh, d)
+    bad = False
+    if not _shape_finite(shape):
+        shape, bad = _STOP_SHAPE, True
+    own = _pose(q)
+    ph = _angle(phi)
+    if own is None or ph is None:
+        own, ph, bad = (0.0, 0.0, 0.0), 0.0, True
+    try:
+        vl, vr = float(wheels[0]), float(wheels[1])
+    except (TypeError, ValueError, IndexError):
+        vl = vr = math.nan
+    vl = vl if vl - vl == 0.0 else 0.0
+    vr = vr if vr - vr == 0.0 else 0.0
+    qp = qn = None
+    php = phn = None
+    if prev is not None:
+        qp, php = _pose(prev[0]), _angle(prev[1])
+    if nxt is not None:
+        qn, phn = _pose(nxt[0]), _angle(nxt[1])
+    pv = qp is not None and php is not None
+    nv = qn is not None and phn is not None
+    if not pv:
+        qp, php = own, ph
+    if not nv:
+        qn, phn = own, ph
+    ob = (0.0, 0.0)
+    present = False
+    if obstacle is not None:
+        try:
+            ox, oy = float(obstacle[0]), float(obstacle[1])
+        except (TypeError, ValueError, IndexError):
+            ox = oy = math.nan
+        if ox - ox == 0.0 and oy - oy == 0.0:
+            ob, present = (ox, oy), True
+    try:
+        return scalar_kernel(own, (vl, vr), ph, qp, php, 1.0 if pv else 0.0, qn, phn,  # type: ignore[arg-type]
+                             1.0 if nv else 0.0, ob, present, bad, shape, params, robot, rulebase)
+    except (ArithmeticError, ValueError):
+        # Python floats raise where numpy would return inf or NaN (e.g. a shape exponent
+        # that overflows |cos phi|^m): the same outcome as the guard's, a stop flagged invalid.
+        return _FAILED
+
+
+def _one_input(q: Any, wheels: Any, phi: Any, prev: tuple[Any, Any] | None,
+               nxt: tuple[Any, Any] | None, obstacle: Any) -> ControlInput:
+    def nb(v: tuple[Any, Any] | None) -> tuple[Array, Array, BoolArray]:
+        if v is None:
+            return np.full((1, 3), np.nan), np.full(1, np.nan), np.zeros(1, bool)
+        return (np.asarray(v[0], dtype=float).reshape(1, 3), np.asarray([v[1]], dtype=float),
+                np.ones(1, bool))
+    (qp, php, pv), (qn, phn, nv) = nb(prev), nb(nxt)
+    ob = np.full((1, 2), np.nan) if obstacle is None else np.asarray(obstacle, dtype=float).reshape(1, 2)
+    return ControlInput(q=np.asarray(q, dtype=float).reshape(1, 3),
+                        wheels=np.asarray(wheels, dtype=float).reshape(1, 2),
+                        phi=np.asarray([phi], dtype=float), q_prev=qp, phi_prev=php, prev_valid=pv,
+                        q_next=qn, phi_next=phn, next_valid=nv, obstacle=ob)
+
+
+def _kernel_out(wheels: Array, d: Diagnostics) -> KernelOut:
+    def t3(a: Array) -> tuple[float, float, float]:
+        r = a[0].tolist()
+        return r[0], r[1], r[2]
+    return KernelOut(wl=float(wheels[0, 0]), wr=float(wheels[0, 1]), qd=t3(d.q_d),
+                     e2=t3(d.sigma2_err), e3=t3(d.sigma3_err), lam2=t3(d.lam2), lam3=t3(d.lam3),
+                     contrib=t3(d.contrib), task1_active=bool(d.task1_active[0]),
+                     saturated=bool(d.saturated[0]), invalid=bool(d.invalid[0]),
+                     raw_peak=float(d.raw_peak[0]), gain_bounded=bool(d.gain_bounded[0]))
 
 
 def _row(a: Any) -> list[Any]:
@@ -129,39 +263,13 @@ def _row(a: Any) -> list[Any]:
     return r[0] if a.ndim > 1 else r
 
 
-def _step_one(inp: ControlInput, shape: ShapeState, bad: bool, params: ControllerParams,
-              robot: RobotParams, rulebase: RuleBase | None) -> tuple[Array, Diagnostics]:
-    """One robot on Python floats (the agent's hot path)."""
-    q = [float(u) for u in _row(inp.q)]
-    phi = float(_row(inp.phi)[0])
-    if not (_fin(q) and math.isfinite(phi)):
-        q, phi, bad = [0.0, 0.0, 0.0], 0.0, True
-    wh = [u if math.isfinite(u) else 0.0 for u in (float(v) for v in _row(inp.wheels))]
-    qp = [float(u) for u in _row(inp.q_prev)]
-    php = float(_row(inp.phi_prev)[0])
-    pv = bool(_row(inp.prev_valid)[0]) and _fin(qp) and math.isfinite(php)
-    if not pv:
-        qp, php = q, phi
-    qn = [float(u) for u in _row(inp.q_next)]
-    phn = float(_row(inp.phi_next)[0])
-    nv = bool(_row(inp.next_valid)[0]) and _fin(qn) and math.isfinite(phn)
-    if not nv:
-        qn, phn = q, phi
-    ob = [float(u) for u in _row(inp.obstacle)]
-    present = _fin(ob)
-    if not present:
-        ob = [0.0, 0.0]
-    try:
-        o = kernel(SCALAR, (q[0], q[1], q[2]), (wh[0], wh[1]), phi, (qp[0], qp[1], qp[2]), php,
-                   1.0 if pv else 0.0, (qn[0], qn[1], qn[2]), phn, 1.0 if nv else 0.0,
-                   (ob[0], ob[1]), present, bad, shape, params, robot, rulebase)
-    except (ArithmeticError, ValueError):
-        # Python floats raise where numpy would return inf or NaN (e.g. a shape exponent
-        # that overflows |cos phi|^m): the same outcome as the guard's, a stop flagged invalid.
-        nan = math.nan
-        o = KernelOut(wl=0.0, wr=0.0, qd=(nan,) * 3, e2=(nan,) * 3, e3=(nan,) * 3, lam2=(nan,) * 3,
-                      lam3=(nan,) * 3, contrib=(nan,) * 3, task1_active=False, saturated=False,
-                      invalid=True, raw_peak=math.inf, gain_bounded=False)
+def _step_one(inp: ControlInput, params: ControllerParams, robot: RobotParams,
+              rulebase: RuleBase | None, shape: ShapeState) -> tuple[Array, Diagnostics]:
+    """One robot given as arrays: :func:`control_step_one` on the first rows."""
+    prev = (_row(inp.q_prev), _row(inp.phi_prev)[0]) if _row(inp.prev_valid)[0] else None
+    nxt = (_row(inp.q_next), _row(inp.phi_next)[0]) if _row(inp.next_valid)[0] else None
+    o = control_step_one(_row(inp.q), _row(inp.wheels), _row(inp.phi)[0], prev, nxt,
+                         _row(inp.obstacle), shape, params=params, robot=robot, rulebase=rulebase)
     # One buffer for every float output, one for the flags; the fields are views of them.
     f = np.array([[o.wl, o.wr, *o.qd, *o.e2, *o.e3, *o.lam2, *o.lam3, *o.contrib, o.raw_peak]],
                  dtype=float)
@@ -210,6 +318,13 @@ def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: Cont
     present = np.isfinite(ob).all(axis=1)
     ob = np.where(present[:, None], ob, 0.0)
     bad = np.ones(n, bool) if bad_all else ~ok
+    if jit.enabled(False):
+        f, fl = jit.team_step(q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad, shape,
+                              params, robot, rulebase)
+        return f[:, 0:2], Diagnostics(
+            q_d=f[:, 2:5], sigma2_err=f[:, 5:8], sigma3_err=f[:, 8:11], lam2=f[:, 11:14],
+            lam3=f[:, 14:17], contrib=f[:, 17:20], task1_active=fl[:, 0], saturated=fl[:, 1],
+            invalid=fl[:, 2], raw_peak=f[:, 20], gain_bounded=fl[:, 3])
     with np.errstate(all="ignore"):
         o = kernel(VECTOR, (q[:, 0], q[:, 1], q[:, 2]), (wheels[:, 0], wheels[:, 1]), phi,
                    (qp[:, 0], qp[:, 1], qp[:, 2]), php, pv, (qn[:, 0], qn[:, 1], qn[:, 2]), phn, nv,
@@ -260,10 +375,10 @@ def control_step(
         from .reference import reference_control_step
 
         return reference_control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
+    if np.shape(inp.q)[0] == 1:
+        return _step_one(inp, params, robot, rulebase, shape)
     bad = False
     if not _shape_finite(shape):
         # A non-finite shape reaches no wheel: every robot stops, flagged invalid.
         shape, bad = _STOP_SHAPE, True
-    if np.shape(inp.q)[0] == 1:
-        return _step_one(inp, shape, bad, params, robot, rulebase)
     return _step_team(inp, shape, bad, params, robot, rulebase)

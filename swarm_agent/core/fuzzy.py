@@ -248,6 +248,9 @@ class RuleBase:
     lambda3: FuzzySystem
     meta: dict[str, Any]
     _pair: list[list[Array]] | None = field(init=False, repr=False, compare=False)
+    _Uarr: Array = field(init=False, repr=False, compare=False)
+    _pe: Array = field(init=False, repr=False, compare=False)
+    _we: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a, b = self.lambda2, self.lambda3
@@ -264,6 +267,48 @@ class RuleBase:
                     row.append(t)
                 pair.append(row)
         object.__setattr__(self, "_pair", pair)
+        # stacked inputs of evaluate_columns_pair: e2 (3), e3 (3), vL, vR
+        object.__setattr__(self, "_Uarr", np.concatenate([a._Uarr[:3], b._Uarr[:3], a._Uarr[3:]]))
+        object.__setattr__(self, "_pe", np.concatenate([a._pe, b._pe]))
+        object.__setattr__(self, "_we", np.concatenate([a._we, b._we]))
+
+    def evaluate_columns_pair(
+        self, e2: tuple[Array, Array, Array], e3: tuple[Array, Array, Array], vl: Array, vr: Array
+    ) -> tuple[tuple[Array, Array, Array], tuple[Array, Array, Array]]:
+        """Both systems on input columns, sharing the clipping and the wheel memberships.
+
+        Same values as :meth:`FuzzySystem.evaluate_columns` of each system (the same
+        element-wise operations, on stacked inputs), with about half the numpy calls.
+        """
+        a, b = self.lambda2, self.lambda3
+        if self._pair is None:
+            return a.evaluate_columns(*e2, vl, vr), b.evaluate_columns(*e3, vl, vr)
+        n = np.shape(vl)[0]
+        x = np.empty((8, n))
+        x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7] = *e2, *e3, vl, vr
+        U = self._Uarr
+        xc = np.minimum(np.maximum(np.where(x == x, x, 0.0), -U), U)
+        me = np.maximum(0.0, 1.0 - np.abs(xc[:6, :, None] - self._pe) / self._we)
+        mw = np.maximum(0.0, 1.0 - np.abs(xc[6:, :, None] - a._pw) / a._ww)
+        de = (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)
+        xn = xc / U
+        out = []
+        for s, fs in ((0, a), (3, b)):
+            w = (me[s][:, :, None] * me[s + 1][:, None, :]).reshape(n, 4)
+            w = (w[:, :, None] * me[s + 2][:, None, :]).reshape(n, 8, 1)
+            w = (w * de).reshape(n, N_RULES)
+            x1 = np.ones((n, 6, 1))
+            x1[:, :3, 0] = xn[s:s + 3].T
+            x1[:, 3:5, 0] = xn[6:].T
+            if n <= _GEMM_ROWS:
+                g = w @ fs._flat
+            else:  # row blocks, as in FuzzySystem.evaluate_columns
+                g = np.empty((n, 18))
+                for i in range(0, n, _GEMM_ROWS):
+                    np.matmul(w[i:i + _GEMM_ROWS], fs._flat, out=g[i:i + _GEMM_ROWS])
+            o = (g.reshape(n, 3, 6) @ x1)[:, :, 0]
+            out.append((o[:, 0], o[:, 1], o[:, 2]))
+        return out[0], out[1]
 
     def evaluate_scalar_pair(
         self, e2: tuple[float, float, float], e3: tuple[float, float, float], vl: float, vr: float
@@ -277,44 +322,68 @@ class RuleBase:
             return (self.lambda2.evaluate_scalar(*e2, vl, vr), self.lambda3.evaluate_scalar(*e3, vl, vr))
         a = self.lambda2
         wu, pw, ww = a._U[3], a._peaks[3], a._widths[3]
-        wx = []
-        wm = []
-        wi = []
-        for v in (vl, vr):
-            if v != v:
-                v = 0.0
-            v = -wu if v < -wu else (wu if v > wu else v)
-            wx.append(v / wu)
-            i = 0 if v < pw[1] else (1 if v < pw[2] else 2)
-            ma = 1.0 - abs(v - pw[i]) / ww
-            mb = 1.0 - abs(v - pw[i + 1]) / ww
-            wm.append((ma if ma > 0.0 else 0.0, mb if mb > 0.0 else 0.0))
-            wi.append(i)
-        (d0, d1), (f0, f1) = wm
-        de = (d0 * f0, d0 * f1, d1 * f0, d1 * f1)
+        p1, p2 = pw[1], pw[2]
+        # wheel memberships: interval index and the two grades (loops unrolled, same arithmetic)
+        if vl != vl:
+            vl = 0.0
+        elif vl < -wu:
+            vl = -wu
+        elif vl > wu:
+            vl = wu
+        il = 0 if vl < p1 else (1 if vl < p2 else 2)
+        d0 = 1.0 - abs(vl - pw[il]) / ww
+        d1 = 1.0 - abs(vl - pw[il + 1]) / ww
+        if vr != vr:
+            vr = 0.0
+        elif vr < -wu:
+            vr = -wu
+        elif vr > wu:
+            vr = wu
+        ir = 0 if vr < p1 else (1 if vr < p2 else 2)
+        f0 = 1.0 - abs(vr - pw[ir]) / ww
+        f1 = 1.0 - abs(vr - pw[ir + 1]) / ww
+        if d0 < 0.0:
+            d0 = 0.0
+        if d1 < 0.0:
+            d1 = 0.0
+        if f0 < 0.0:
+            f0 = 0.0
+        if f1 < 0.0:
+            f1 = 0.0
+        de0, de1, de2, de3 = d0 * f0, d0 * f1, d1 * f0, d1 * f1
         w: list[float] = []
-        xs = []
-        for sysm, e in ((a, e2), (self.lambda3, e3)):
-            U, pk, wd = sysm._U, sysm._peaks, sysm._widths
-            m = []
-            for k in range(3):
+        xs: list[float] = []
+        for U, pk, wd, e in ((a._U, a._peaks, a._widths, e2),
+                             (self.lambda3._U, self.lambda3._peaks, self.lambda3._widths, e3)):
+            m: list[float] = []
+            for k in (0, 1, 2):
                 v = e[k]
                 u = U[k]
                 if v != v:
                     v = 0.0
-                v = -u if v < -u else (u if v > u else v)
+                elif v < -u:
+                    v = -u
+                elif v > u:
+                    v = u
                 xs.append(v / u)
                 ma = 1.0 - abs(v - pk[k][0]) / wd[k]
                 mb = 1.0 - abs(v - pk[k][1]) / wd[k]
-                m.append((ma if ma > 0.0 else 0.0, mb if mb > 0.0 else 0.0))
-            ab = [ea * eb for ea in m[0] for eb in m[1]]
-            w += [r * t for r in [u * ec for u in ab for ec in m[2]] for t in de]
-        o = (np.array(w) @ self._pair[wi[0]][wi[1]]).tolist()
-        x3, x4 = wx
-        res = [o[i] * xs[j] + o[i + 1] * xs[j + 1] + o[i + 2] * xs[j + 2] + o[i + 3] * x3
-               + o[i + 4] * x4 + o[i + 5]
-               for i, j in ((0, 0), (6, 0), (12, 0), (18, 3), (24, 3), (30, 3))]
-        return (res[0], res[1], res[2]), (res[3], res[4], res[5])
+                m.append(ma if ma > 0.0 else 0.0)
+                m.append(mb if mb > 0.0 else 0.0)
+            a0, a1, b0, b1, c0, c1 = m
+            for ab in (a0 * b0, a0 * b1, a1 * b0, a1 * b1):
+                abc = ab * c0
+                w += (abc * de0, abc * de1, abc * de2, abc * de3)
+                abc = ab * c1
+                w += (abc * de0, abc * de1, abc * de2, abc * de3)
+        o = (np.array(w) @ self._pair[il][ir]).tolist()
+        x3, x4 = vl / wu, vr / wu
+        return ((o[0] * xs[0] + o[1] * xs[1] + o[2] * xs[2] + o[3] * x3 + o[4] * x4 + o[5],
+                 o[6] * xs[0] + o[7] * xs[1] + o[8] * xs[2] + o[9] * x3 + o[10] * x4 + o[11],
+                 o[12] * xs[0] + o[13] * xs[1] + o[14] * xs[2] + o[15] * x3 + o[16] * x4 + o[17]),
+                (o[18] * xs[3] + o[19] * xs[4] + o[20] * xs[5] + o[21] * x3 + o[22] * x4 + o[23],
+                 o[24] * xs[3] + o[25] * xs[4] + o[26] * xs[5] + o[27] * x3 + o[28] * x4 + o[29],
+                 o[30] * xs[3] + o[31] * xs[4] + o[32] * xs[5] + o[33] * x3 + o[34] * x4 + o[35]))
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-ready description."""

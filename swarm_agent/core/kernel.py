@@ -113,8 +113,7 @@ class _Vector:
 
     @staticmethod
     def fuzzy(rb: RuleBase, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
-        return (rb.lambda2.evaluate_columns(e2[0], e2[1], e2[2], vl, vr),
-                rb.lambda3.evaluate_columns(e3[0], e3[1], e3[2], vl, vr))
+        return rb.evaluate_columns_pair(e2, e3, vl, vr)
 
 
 SCALAR = _Scalar()
@@ -160,8 +159,9 @@ def _slot(xp: Any, sh: ShapeState, fl: float, cr: float, sr: float, phi: Any, ve
     held_s = abs(S) < fl
     Cg = xp.where(held_c, xp.where(C < 0.0, -fl, fl), C)
     Sg = xp.where(held_s, xp.where(S < 0.0, -fl, fl), S)
-    if not vel:
-        return px, py, Cg, Sg
+    if not vel:  # position only; the rates are not evaluated (zeros keep one return type)
+        z = 0.0 * c
+        return px, py, Cg, Sg, z, z, z, z
     md = sh.m_dot
     if md != 0.0:
         Cd = C * xp.log(xp.where(c != 0.0, abs(c), 1.0)) * md
@@ -257,7 +257,7 @@ def kernel(
 
         def sync(qn: tuple[Any, Any, Any], phin: Any) -> tuple[Any, Any, Any]:
             nx, ny, nth = qn
-            npx, npy, nCg, nSg = _slot(xp, sh, fl, cr, sr, phin, False)
+            npx, npy, nCg, nSg, _, _, _, _ = _slot(xp, sh, fl, cr, sr, phin, False)
             nex = npx - nx
             ney = npy - ny
             return ((nex * cr + ney * sr) / nCg, (nex * -sr + ney * cr) / nSg,
@@ -277,7 +277,9 @@ def kernel(
     px_slot, py_slot = px, py  # reported; task 2 may track a detour point (core/detour.py)
 
     ox, oy = obstacle
-    sync_st: tuple[Any, Any] | None = None
+    detoured = False  # whether task 2 tracks a detour point (then sigma3 keeps the slot's feed-forward)
+    sync0: Any = 0.0
+    sync1: Any = 0.0
     if params.detour_clearance > 0.0:
         clr = params.detour_clearance
         dox = where(present, ox - x, 0.0)
@@ -297,8 +299,9 @@ def kernel(
         blend = where(have_o, near * behind * blocked, 0.0)
         if xp.any(blend > 0.0):
             # sigma3's feedforward stays that of the true slot
-            sync_st = (((vx * cr + vy * sr) + rr * ly) / Cg - lx * Cgd / (Cg * Cg),
-                       ((vx * -sr + vy * cr) + rr * -lx) / Sg - ly * Sgd / (Sg * Sg))
+            detoured = True
+            sync0 = ((vx * cr + vy * sr) + rr * ly) / Cg - lx * Cgd / (Cg * Cg)
+            sync1 = ((vx * -sr + vy * cr) + rr * -lx) / Sg - ly * Sgd / (Sg * Sg)
             side = where(lateral > 0.05, 1.0, -1.0)
             px = px + blend * ((x + clr * side * -uy) - px)
             py = py + blend * ((y + clr * side * ux) - py)
@@ -347,10 +350,10 @@ def kernel(
     m32 = ks
     c00, c01, c10, c11 = t00 / m30, t01 / m30, t10 / m31, t11 / m31
     det3 = c00 * c11 - c01 * c10
-    if sync_st is None:
-        s3t0, s3t1 = k * st0, k * st1
+    if detoured:
+        s3t0, s3t1 = k * sync0, k * sync1
     else:
-        s3t0, s3t1 = k * sync_st[0], k * sync_st[1]
+        s3t0, s3t1 = k * st0, k * st1
     s3t2 = k * rr
 
     cth, sth = xp.cos(th), xp.sin(th)
@@ -387,7 +390,8 @@ def kernel(
         v1 = (c00 * z1 - c10 * z0) / det3
         v2 = -z2
         g = G(v0, v1, v2)
-        return f, tuple(where(live3, keep3 * gj, 0.0) for gj in g)
+        return f, (where(live3, keep3 * g[0], 0.0), where(live3, keep3 * g[1], 0.0),
+                   where(live3, keep3 * g[2], 0.0))
 
     # --- gains ------------------------------------------------------------------------------
     hi2, hi3, lo = params.tracking_gain_max, params.sync_gain_max, params.gain_min
@@ -395,17 +399,20 @@ def kernel(
         if rulebase is None:
             raise ValueError("gains='fuzzy' needs a rulebase")
         g2, g3 = xp.fuzzy(rulebase, (e20, e21, e22), (e30, e31, e32), vl, vr)
-        lam2 = tuple(minimum(maximum(g, lo), hi2) for g in g2)
-        lam3 = tuple(minimum(maximum(g, lo), hi3) for g in g3)
+        lam2 = (minimum(maximum(g2[0], lo), hi2), minimum(maximum(g2[1], lo), hi2),
+                minimum(maximum(g2[2], lo), hi2))
+        lam3 = (minimum(maximum(g3[0], lo), hi3), minimum(maximum(g3[1], lo), hi3),
+                minimum(maximum(g3[2], lo), hi3))
     elif params.gains == "fixed":
         fg = params.fixed_gain
         lam2 = (fg, fg, fg)
-        lam3 = (min(fg, hi3),) * 3
+        fg3 = min(fg, hi3)
+        lam3 = (fg3, fg3, fg3)
     else:
-        lam2, lam3 = (hi2,) * 3, (hi3,) * 3
+        lam2, lam3 = (hi2, hi2, hi2), (hi3, hi3, hi3)
 
     # --- task 1's activation from the closing speed of the lower tasks -----------------------
-    f2, f3 = lower(*lam2, *lam3)
+    f2, f3 = lower(lam2[0], lam2[1], lam2[2], lam3[0], lam3[1], lam3[2])
     cand0 = f2[0] + f3[0]
     cand1 = f2[1] + f3[1]
     pdx = hc * cand0 + hc * cand1
@@ -422,7 +429,8 @@ def kernel(
 
     margin = params.saturation_margin * robot.wheel_max_speed
     h0 = h
-    if xp.any(h > 0.0):
+    t1_on = xp.any(h > 0.0)
+    if t1_on:
         # --- sigma1 (eq. 9) -------------------------------------------------------------------
         dx = where(present, ox - x, 1e3)
         dy = where(present, oy - y, 1e3)
@@ -457,29 +465,27 @@ def kernel(
         gdet = where(gdet != 0.0, gdet, 1.0)
         M00, M01, M11 = g11 / gdet, -g01 / gdet, g00 / gdet
 
-        def jp1(a0: Any, a1: Any) -> tuple[Any, Any, Any]:
-            z0 = M00 * a0 + M01 * a1
-            z1 = M01 * a0 + M11 * a1
-            return z0 * i00 + z1 * i10, z0 * i01 + z1 * i11, z1 * i12
-
-        t1 = G(*jp1(y10, y11))
+        z0 = M00 * y10 + M01 * y11  # J1^+ y1 through the Gram matrix
+        z1 = M01 * y10 + M11 * y11
+        t1 = G(z0 * i00 + z1 * i10, z0 * i01 + z1 * i11, z1 * i12)
         peak1 = maximum(abs(t1[0]), abs(t1[1]))
         sc1 = minimum(1.0, margin / maximum(peak1, 1e-12))
         t1 = (t1[0] * sc1, t1[1] * sc1, t1[2] * sc1)
-
-        def N1(v: tuple[Any, Any, Any]) -> tuple[Any, Any, Any]:
-            g0, g1, g2 = Gi(*v)
-            a0 = h0 * (i00 * g0 + i01 * g1)
-            a1 = h1 * (i10 * g0 + i11 * g1 + i12 * g2)
-            p = G(*jp1(a0, a1))
-            return v[0] - p[0], v[1] - p[1], v[2] - p[2]
-
     else:  # task 1 is off for every robot: phi_dot_1 = 0 and N1 = I exactly
         z = 0.0 * h
         t1 = (z, z, z)
+        h1 = i00 = i01 = i10 = i11 = i12 = M00 = M01 = M11 = z
 
-        def N1(v: tuple[Any, Any, Any]) -> tuple[Any, Any, Any]:
+    def N1(v: tuple[Any, Any, Any]) -> tuple[Any, Any, Any]:
+        if not t1_on:
             return v
+        g0, g1, g2 = Gi(v[0], v[1], v[2])
+        a0 = h0 * (i00 * g0 + i01 * g1)
+        a1 = h1 * (i10 * g0 + i11 * g1 + i12 * g2)
+        z0 = M00 * a0 + M01 * a1
+        z1 = M01 * a0 + M11 * a1
+        p = G(z0 * i00 + z1 * i10, z0 * i01 + z1 * i11, z1 * i12)
+        return v[0] - p[0], v[1] - p[1], v[2] - p[2]
 
     def command(fa: tuple[Any, ...], fb: tuple[Any, ...]) -> tuple[tuple[Any, ...], ...]:
         c2 = N1(fa)
@@ -499,27 +505,31 @@ def kernel(
         return minimum(maximum(s, 0.0), 1.0)
 
     bounded: Any = False
-    composed = None  # command(f2, f3), when already computed for the current f2, f3
+    recompose = True  # whether command(f2, f3) is still to be composed for the current gains
     if params.gains == "oracle" or params.gain_bound:
-        zero = (0.0, 0.0, 0.0)
-        a_cmd, _, _ = command(*lower(*zero, *zero))
+        fa0, fb0 = lower(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
+        a_cmd, _, _ = command(fa0, fb0)
         composed = command(f2, f3)
+        recompose = False
         s = feasible(composed[0], a_cmd)
         if params.gains == "oracle":  # largest common scale of the gain bounds under the margin
             s = maximum(s, lo / max(hi2, 1e-12))
-            lam2 = (s * hi2,) * 3
-            lam3 = (s * hi3,) * 3
-            f2, f3 = lower(*lam2, *lam3)
-            composed = None
+            s2h, s3h = s * hi2, s * hi3
+            lam2 = (s2h, s2h, s2h)
+            lam3 = (s3h, s3h, s3h)
+            f2, f3 = lower(s2h, s2h, s2h, s3h, s3h, s3h)
+            recompose = True
         else:  # feasibility bound of the adapted gains
             bounded = s < 1.0
             if xp.any(bounded):
-                lam2 = tuple(g * s for g in lam2)
-                lam3 = tuple(g * s for g in lam3)
-                f2, f3 = lower(*lam2, *lam3)
-                composed = None
+                lam2 = (lam2[0] * s, lam2[1] * s, lam2[2] * s)
+                lam3 = (lam3[0] * s, lam3[1] * s, lam3[2] * s)
+                f2, f3 = lower(lam2[0], lam2[1], lam2[2], lam3[0], lam3[1], lam3[2])
+                recompose = True
     # the candidate's task 2 and 3 terms are reused
-    phi_dot, c2, c3 = command(f2, f3) if composed is None else composed
+    if recompose:
+        composed = command(f2, f3)
+    phi_dot, c2, c3 = composed
 
     # --- realisability of task 1's priority (no closing in on the obstacle) -------------------
     v = 0.5 * (phi_dot[0] + phi_dot[1])

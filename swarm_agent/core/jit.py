@@ -1,0 +1,260 @@
+"""Optional compiled back-end: the float kernel of :mod:`._kernel_scalar` through numba.
+
+numba is an optional dependency (``pip install 'nsb-swarm[jit]'``). When it is importable
+and :func:`enabled` says so, the in-process simulator runs a team as a compiled loop of the
+one-robot kernel instead of numpy columns. The text compiled is the generated float kernel
+(itself generated from :mod:`.kernel`), with three substitutions numba needs:
+
+* the parameters (frozen dataclasses) are passed as namedtuples of their scalar fields;
+* the rule base is passed as a tuple of arrays, evaluated by :func:`_fuzzy_pair`, the same
+  arithmetic as :meth:`.fuzzy.RuleBase.evaluate_scalar_pair` with the 64 x 36 product as a
+  loop (so results agree with the Python kernel to rounding, not bit for bit);
+* the helpers ``_slot``, ``_wrap``, ``_smoothstep``, ``_exp`` are compiled too.
+
+Compiled code is cached on disk (numba's ``cache=True``, in ``__pycache__`` or
+``NUMBA_CACHE_DIR``); the first run compiles, which ``swarm bench`` measures
+(``jit_compile_s``, ``jit_load_s``). Importing numba costs about 65 MB of memory, so the
+agent process never does it unless asked (``SWARM_JIT=1``).
+
+``SWARM_JIT=1`` (or ``swarm sim --jit``) turns it on for teams (``n > 1``); unset or ``0``,
+the numpy back-end runs, which is the reference for every figure in ``docs/results.md``.
+Division by zero and overflow follow numpy's rules (``error_model="numpy"``): they give
+inf or NaN, which the saturation guard turns into a stop flagged invalid.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import importlib.util
+import os
+import types
+from functools import cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import _kernel_scalar as _ks
+from .fuzzy import RuleBase
+from .params import ControllerParams, RobotParams
+from .shapes import ShapeState
+
+__all__ = ["available", "enabled", "team_step"]
+
+Array = NDArray[np.float64]
+#: Columns of the float output of :func:`team_step`.
+FLOAT_COLS = 21
+#: Columns of the flag output: task1_active, saturated, invalid, gain_bounded.
+FLAG_COLS = 4
+
+
+def available() -> bool:
+    """Whether numba can be imported (without importing it)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def enabled(default: bool) -> bool:
+    """Whether to use the compiled back-end: ``SWARM_JIT`` if set, else ``default`` and numba present."""
+    v = os.environ.get("SWARM_JIT", "").strip().lower()
+    if v in ("0", "false", "no", "off"):
+        return False
+    if v in ("1", "true", "yes", "on"):
+        if not available():
+            raise RuntimeError("SWARM_JIT=1 but numba is not installed: pip install 'nsb-swarm[jit]'")
+        return True
+    if v:
+        raise ValueError(f"SWARM_JIT must be 0 or 1, got {v!r}")
+    return default and available()
+
+
+def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
+    """:meth:`RuleBase.evaluate_scalar_pair` on the tables of :func:`_rulebase_tables`."""
+    pair, pw, wu, ww, U, PK, WD = rb
+    if vl != vl:
+        vl = 0.0
+    elif vl < -wu:
+        vl = -wu
+    elif vl > wu:
+        vl = wu
+    il = 0 if vl < pw[1] else (1 if vl < pw[2] else 2)
+    d0 = max(1.0 - abs(vl - pw[il]) / ww, 0.0)
+    d1 = max(1.0 - abs(vl - pw[il + 1]) / ww, 0.0)
+    if vr != vr:
+        vr = 0.0
+    elif vr < -wu:
+        vr = -wu
+    elif vr > wu:
+        vr = wu
+    ir = 0 if vr < pw[1] else (1 if vr < pw[2] else 2)
+    f0 = max(1.0 - abs(vr - pw[ir]) / ww, 0.0)
+    f1 = max(1.0 - abs(vr - pw[ir + 1]) / ww, 0.0)
+    de = (d0 * f0, d0 * f1, d1 * f0, d1 * f1)
+    e = (e2[0], e2[1], e2[2], e3[0], e3[1], e3[2])
+    xs = np.empty(6)
+    m = np.empty(12)
+    for k in range(6):
+        v = e[k]
+        u = U[k]
+        if v != v:
+            v = 0.0
+        elif v < -u:
+            v = -u
+        elif v > u:
+            v = u
+        xs[k] = v / u
+        m[2 * k] = max(1.0 - abs(v - PK[k, 0]) / WD[k], 0.0)
+        m[2 * k + 1] = max(1.0 - abs(v - PK[k, 1]) / WD[k], 0.0)
+    M = pair[il, ir]
+    o = np.zeros(36)
+    for s in range(2):
+        b = 6 * s
+        r = 32 * s
+        for ia in range(2):
+            for ib in range(2):
+                ab = m[b + ia] * m[b + 2 + ib]
+                for ic in range(2):
+                    abc = ab * m[b + 4 + ic]
+                    for j in range(4):
+                        wr = abc * de[j]
+                        if wr != 0.0:
+                            for c in range(36):
+                                o[c] += wr * M[r, c]
+                        r += 1
+    x3, x4 = vl / wu, vr / wu
+    g = np.empty(6)
+    for i in range(6):
+        j = 3 * (i // 3)
+        c = 6 * i
+        g[i] = (o[c] * xs[j] + o[c + 1] * xs[j + 1] + o[c + 2] * xs[j + 2] + o[c + 3] * x3
+                + o[c + 4] * x4 + o[c + 5])
+    return (g[0], g[1], g[2]), (g[3], g[4], g[5])
+
+
+def _team(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array, qn: Array,
+          phn: Array, nv: Array, ob: Array, present: Any, bad: Any, sh: Any, params: Any,
+          robot: Any, rb: Any, fout: Array, bout: Any) -> None:
+    """The one-robot kernel over a team (compiled; inputs sanitised by the caller)."""
+    for i in range(q.shape[0]):
+        o = _kernel((q[i, 0], q[i, 1], q[i, 2]), (wheels[i, 0], wheels[i, 1]), phi[i],
+                    (qp[i, 0], qp[i, 1], qp[i, 2]), php[i], pv[i], (qn[i, 0], qn[i, 1], qn[i, 2]),
+                    phn[i], nv[i], (ob[i, 0], ob[i, 1]), present[i], bad[i], sh, params, robot, rb)
+        f = fout[i]
+        f[0], f[1] = o.wl, o.wr
+        f[2], f[3], f[4] = o.qd
+        f[5], f[6], f[7] = o.e2
+        f[8], f[9], f[10] = o.e3
+        f[11], f[12], f[13] = o.lam2
+        f[14], f[15], f[16] = o.lam3
+        f[17], f[18], f[19] = o.contrib
+        f[20] = o.raw_peak
+        bout[i, 0], bout[i, 1] = o.task1_active, o.saturated
+        bout[i, 2], bout[i, 3] = o.invalid, o.gain_bounded
+
+
+_kernel: Any = None
+
+
+@cache
+def _compiled() -> Any:
+    """Compile (or load from numba's cache) the team loop; the first call takes seconds."""
+    global _kernel
+    import numba
+
+    def jit(fn: Any, g: dict[str, Any]) -> Any:
+        return numba.njit(cache=True, error_model="numpy")(
+            types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__))
+
+    g = dict(vars(_ks))
+    for name in ("_max", "_min", "_exp", "_wrap", "_smoothstep", "_slot"):
+        g[name] = jit(getattr(_ks, name), g)
+    g["_fuzzy"] = numba.njit(cache=True, error_model="numpy")(_fuzzy_pair)
+    _kernel = jit(_ks.kernel, g)
+    return numba.njit(cache=True, error_model="numpy")(_team)
+
+
+def _scalar_fields(cls: type) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls) if f.type in ("bool", "int", "float", "str")]
+
+
+# Module-level record types, so that numba's on-disk cache finds them again in a new process.
+_ParamsRecord = collections.namedtuple("_ParamsRecord", _scalar_fields(ControllerParams))  # type: ignore[misc]
+_RobotRecord = collections.namedtuple("_RobotRecord", _scalar_fields(RobotParams))  # type: ignore[misc]
+
+
+def _as_record(obj: Any, cls: Any) -> Any:
+    """A frozen dataclass as a namedtuple of its scalar fields (numba cannot take dataclasses)."""
+    vals = [getattr(obj, k) for k in cls._fields]
+    return cls(*(float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in vals))
+
+
+@cache
+def _params_record(params: ControllerParams) -> Any:
+    return _as_record(params, _ParamsRecord)
+
+
+@cache
+def _robot_record(robot: RobotParams) -> Any:
+    return _as_record(robot, _RobotRecord)
+
+
+_NO_RULES = (np.zeros((3, 3, 64, 36)), np.array([-1.0, -1 / 3, 1 / 3, 1.0]), 1.0, 2 / 3,
+             np.ones(6), np.tile([-1.0, 1.0], (6, 1)), np.full(6, 2.0))
+
+
+def _rulebase_tables(rb: RuleBase | None) -> Any:
+    if rb is None:
+        return _NO_RULES
+    return _tables(id(rb), rb)
+
+
+_TABLES: dict[int, tuple[RuleBase, Any]] = {}
+
+
+def _tables(key: int, rb: RuleBase) -> Any:
+    hit = _TABLES.get(key)
+    if hit is not None and hit[0] is rb:
+        return hit[1]
+    a, b = rb.lambda2, rb.lambda3
+    if rb._pair is None:
+        raise ValueError("the compiled back-end needs both TS systems on one wheel universe")
+    pw = a._peaks[3]
+    t = (np.array(rb._pair), np.array(pw, dtype=float), float(a._U[3]), float(a._widths[3]),
+         np.array(a._U[:3] + b._U[:3], dtype=float),
+         np.array([p for p in a._peaks[:3]] + [p for p in b._peaks[:3]], dtype=float),
+         np.array(a._widths[:3] + b._widths[:3], dtype=float))
+    _TABLES[key] = (rb, t)
+    return t
+
+
+def _shape_record(s: ShapeState) -> ShapeState:
+    """The shape with the field types the compiled kernel was compiled for."""
+    return ShapeState(float(s.t), float(s.a), float(s.b), float(s.m), float(s.star_offset),
+                      int(s.star_lobes), (float(s.center[0]), float(s.center[1])),
+                      float(s.rotation), float(s.a_dot), float(s.b_dot), float(s.m_dot),
+                      float(s.star_offset_dot), (float(s.center_dot[0]), float(s.center_dot[1])),
+                      float(s.rotation_rate))
+
+
+def team_step(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array, qn: Array,
+              phn: Array, nv: Array, ob: Array, present: Any, bad: Any, shape: ShapeState,
+              params: ControllerParams, robot: RobotParams,
+              rulebase: RuleBase | None) -> tuple[Array, Any]:
+    """The compiled kernel on a sanitised team; ``(floats (n, 21), flags (n, 4))``."""
+    if params.gains == "fuzzy" and rulebase is None:
+        raise ValueError("gains='fuzzy' needs a rulebase")
+    n = q.shape[0]
+    fout = np.empty((n, FLOAT_COLS))
+    bout = np.empty((n, FLAG_COLS), dtype=np.bool_)
+    sh = _shape_record(shape)
+    _compiled()(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(wheels, dtype=float),
+                np.ascontiguousarray(phi, dtype=float), np.ascontiguousarray(qp, dtype=float),
+                np.ascontiguousarray(php, dtype=float), np.ascontiguousarray(pv, dtype=float),
+                np.ascontiguousarray(qn, dtype=float), np.ascontiguousarray(phn, dtype=float),
+                np.ascontiguousarray(nv, dtype=float), np.ascontiguousarray(ob, dtype=float),
+                np.ascontiguousarray(present, dtype=np.bool_), np.ascontiguousarray(bad, dtype=np.bool_),
+                sh, _params_record(params), _robot_record(robot), _rulebase_tables(rulebase),
+                fout, bout)
+    return fout, bout
+
+

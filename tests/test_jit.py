@@ -1,0 +1,173 @@
+"""The generated float kernel, the float entry point and the optional compiled back-end.
+
+* ``_kernel_scalar.py`` is generated from ``kernel.py``; it must be up to date.
+* ``control_step_one`` (the agent's hot path, floats in and out) is ``control_step`` for one
+  robot, and turns any bad input into a stop flagged invalid.
+* ``SWARM_JIT=1`` runs a team through the numba-compiled float kernel; it must agree with
+  the generic reference controller as the numpy back-end does, and keep every wheel finite
+  and under the limit whatever the input. numba is the optional ``jit`` extra (in the test
+  extra, so CI runs these).
+"""
+
+import math
+import subprocess
+import sys
+import zlib
+
+import numpy as np
+import pytest
+
+from swarm_agent.core import (
+    ControlInput,
+    ControllerParams,
+    RobotParams,
+    _gen_scalar,
+    control_step,
+    control_step_one,
+    get_scenario,
+    jit,
+    reference_control_step,
+    shape_state,
+)
+from tests.test_kernel import _assert_agree, _random_case
+from world_sim.engine import simulate
+
+ROBOT = RobotParams()
+
+
+def test_generated_float_kernel_is_up_to_date():
+    assert _gen_scalar.TARGET.read_text() == _gen_scalar.generate(), (
+        "run python -m swarm_agent.core._gen_scalar after editing kernel.py")
+    out = subprocess.run([sys.executable, "-m", "swarm_agent.core._gen_scalar", "--check"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_float_entry_point_is_control_step_for_one_robot(random_rulebase):
+    rng = np.random.default_rng(11)
+    params = ControllerParams()
+    for _ in range(6):
+        inp, shape = _random_case(rng, 6)
+        ref = control_step(inp, shape, params=params, robot=ROBOT, rulebase=random_rulebase)
+        for i in range(6):
+            o = control_step_one(
+                inp.q[i], inp.wheels[i], inp.phi[i],
+                (inp.q_prev[i], inp.phi_prev[i]) if inp.prev_valid[i] else None,
+                (inp.q_next[i], inp.phi_next[i]) if inp.next_valid[i] else None,
+                None if np.isnan(inp.obstacle[i, 0]) else inp.obstacle[i], shape,
+                params=params, robot=ROBOT, rulebase=random_rulebase)
+            np.testing.assert_allclose([o.wl, o.wr], ref[0][i], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(o.lam2, ref[1].lam2[i], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(o.qd, ref[1].q_d[i], rtol=0, atol=1e-12)
+            assert o.task1_active == ref[1].task1_active[i]
+
+
+@pytest.mark.parametrize("bad", [
+    {"q": (math.nan, 0.0, 0.0)}, {"q": None}, {"q": ("x", 1.0, 2.0)}, {"q": (1.0, 2.0)},
+    {"phi": math.inf}, {"phi": "north"}, {"wheels": (math.nan, 1e308)},
+])
+def test_float_entry_point_turns_bad_input_into_a_stop(bad, random_rulebase):
+    shape = shape_state(get_scenario("S2").schedule, 10.0)
+    args = {"q": (9.0, 0.1, 1.5), "wheels": (0.1, 0.1), "phi": 0.0}
+    args.update(bad)
+    o = control_step_one(args["q"], args["wheels"], args["phi"], ((8.0, -2.0, 1.2), -0.3),
+                         ((8.0, 2.0, 1.8), float("nan")), ("a", 1), shape,
+                         params=ControllerParams(), robot=ROBOT, rulebase=random_rulebase)
+    assert math.isfinite(o.wl)
+    assert math.isfinite(o.wr)
+    assert abs(o.wl) <= ROBOT.wheel_max_speed
+    assert abs(o.wr) <= ROBOT.wheel_max_speed
+    if "wheels" in bad:  # bad wheel readings are read as zero: the step itself is valid
+        assert not o.invalid
+    else:
+        assert o.invalid
+        assert o.wl == 0.0
+        assert o.wr == 0.0
+
+
+# ----------------------------------------------------------------- the compiled back-end
+numba_present = pytest.mark.skipif(not jit.available(), reason="numba (the 'jit' extra) is not installed")
+
+
+@pytest.fixture
+def use_jit(monkeypatch):
+    monkeypatch.setenv("SWARM_JIT", "1")
+
+
+def test_swarm_jit_values_are_checked(monkeypatch):
+    monkeypatch.setenv("SWARM_JIT", "maybe")
+    with pytest.raises(ValueError, match="SWARM_JIT must be 0 or 1"):
+        jit.enabled(True)
+    monkeypatch.setenv("SWARM_JIT", "0")
+    assert not jit.enabled(True)
+    monkeypatch.delenv("SWARM_JIT")
+    assert not jit.enabled(False)
+
+
+@numba_present
+@pytest.mark.parametrize("gains", ["fuzzy", "fixed", "oracle"])
+@pytest.mark.parametrize("composition", ["paper", "soft"])
+@pytest.mark.parametrize("heading", ["axis", "bearing"])
+def test_compiled_team_agrees_with_the_reference(gains, composition, heading, random_rulebase,
+                                                  use_jit):
+    rng = np.random.default_rng(zlib.crc32(f"jit-{gains}-{composition}-{heading}".encode()))
+    params = ControllerParams(gains=gains, composition=composition, heading_mode=heading)
+    rb = random_rulebase if gains == "fuzzy" else None
+    active = 0
+    for _ in range(8):
+        inp, shape = _random_case(rng, 16)
+        ref = reference_control_step(inp, shape, params=params, robot=ROBOT, rulebase=rb)
+        _assert_agree(control_step(inp, shape, params=params, robot=ROBOT, rulebase=rb), ref)
+        active += int(ref[1].task1_active.sum())
+    assert active > 10
+
+
+@numba_present
+def test_compiled_team_stops_robots_on_bad_input(random_rulebase, use_jit):
+    rng = np.random.default_rng(4)
+    inp, shape = _random_case(rng, 8)
+    q = inp.q.copy()
+    q[1, 0] = np.nan
+    q[2, 2] = np.inf
+    wheels = inp.wheels.copy()
+    wheels[3] = [np.nan, 1e300]
+    ob = inp.obstacle.copy()
+    ob[4] = [np.inf, 0.0]
+    inp = inp._replace(q=q, wheels=wheels, obstacle=ob)
+    w, d = control_step(inp, shape, params=ControllerParams(), robot=ROBOT, rulebase=random_rulebase)
+    assert d.invalid[1]
+    assert d.invalid[2]
+    assert not d.invalid[0]
+    np.testing.assert_array_equal(w[1:3], 0.0)
+    assert np.isfinite(w).all()
+    assert np.abs(w).max() <= ROBOT.wheel_max_speed
+    # a shape whose exponent overflows |cos phi|^m, and a non-finite one: still no bad wheel
+    for s in (shape._replace(m=1e6), shape._replace(a=math.nan)):
+        w, d = control_step(inp, s, params=ControllerParams(), robot=ROBOT, rulebase=random_rulebase)
+        assert np.isfinite(w).all()
+        assert np.abs(w).max() <= ROBOT.wheel_max_speed
+
+
+@numba_present
+def test_compiled_simulation_follows_the_numpy_one(monkeypatch):
+    from swarm_agent.rulebase_io import load_rulebase
+
+    kw = dict(robots=21, duration=20.0, dt=0.05, seed=0, params=ControllerParams(),
+              robot=ROBOT, rulebase=load_rulebase())
+    monkeypatch.setenv("SWARM_JIT", "0")
+    ref = simulate(get_scenario("S2"), **kw)
+    monkeypatch.setenv("SWARM_JIT", "1")
+    fast = simulate(get_scenario("S2"), **kw)
+    assert np.abs(fast.q - ref.q).max() < 1e-9
+    np.testing.assert_array_equal(fast.saturated, ref.saturated)
+
+
+def test_one_robot_never_goes_through_the_compiled_team(monkeypatch, random_rulebase):
+    """The agent's path stays pure Python (numba costs ~65 MB per process)."""
+    monkeypatch.setenv("SWARM_JIT", "1")
+    calls = []
+    monkeypatch.setattr(jit, "team_step", lambda *a, **k: calls.append(1))
+    inp, shape = _random_case(np.random.default_rng(1), 4)
+    one = ControlInput(*(np.asarray(f)[:1] for f in inp))
+    control_step(one, shape, params=ControllerParams(), robot=ROBOT, rulebase=random_rulebase)
+    assert calls == []
