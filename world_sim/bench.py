@@ -12,6 +12,7 @@ on a gross regression: more than ``factor`` (3) times slower.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -19,7 +20,7 @@ import re
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,7 @@ from swarm_agent.core import (
     ControllerParams,
     RobotParams,
     control_step,
+    control_step_one,
     get_scenario,
     reference_control_step,
     shape_state,
@@ -77,10 +79,15 @@ def _controller(quick: bool) -> dict[str, list[float]]:
                                   ("controller_step_us_free", "fuzzy", False),
                                   ("controller_step_us_fixed", "fixed", True)):
         def step(p: ControllerParams = ControllerParams(gains=gains),
-                 inp: ControlInput = _one_robot_input(obstacle)) -> None:
-            control_step(inp, shape, params=p, robot=r, rulebase=rb)
+                 ob: tuple[float, float] | None = (9.5, 0.5) if obstacle else None) -> None:
+            # the agent's call: its own state, two neighbours and the sensed robot as floats
+            control_step_one((9.0, 0.1, 1.5), (0.1, 0.12), 0.0, ((8.0, -2.0, 1.2), -0.3),
+                             ((8.0, 2.0, 1.8), 0.3), ob, shape, params=p, robot=r, rulebase=rb)
 
         res[name] = _per_call_us(step, 400, reps)
+    arr = _one_robot_input(True)
+    res["controller_step_us_arrays"] = _per_call_us(
+        lambda: control_step(arr, shape, params=ControllerParams(), robot=r, rulebase=rb), 400, reps)
     p = ControllerParams()
     inp = _one_robot_input(True)
     ref, fast = [], []
@@ -95,12 +102,22 @@ def _controller(quick: bool) -> dict[str, list[float]]:
 
 
 def _sim(quick: bool) -> dict[str, list[float]]:
+    with _jit_env("0"):
+        res = _sim_numpy(quick)
+    res.update(_sim_jit(_SIM_CASES[quick]))
+    return res
+
+
+#: (robots, simulated seconds, repeats) of the in-process runs; the 21-robot full case is S2 whole.
+_SIM_CASES = {True: ((21, 30.0, 3), (100, 10.0, 3), (1000, 1.0, 3)),
+              False: ((21, 300.0, 3), (100, 60.0, 3), (1000, 10.0, 3))}
+
+
+def _sim_numpy(quick: bool) -> dict[str, list[float]]:
     rb, p, r = load_rulebase(), ControllerParams(), RobotParams()
     sc = get_scenario("S2")
     res: dict[str, list[float]] = {}
-    # (robots, simulated seconds, repeats): the 21-robot case is the whole S2 run.
-    cases = ((21, 30.0, 3), (100, 10.0, 3), (1000, 1.0, 3)) if quick else \
-        ((21, 300.0, 3), (100, 60.0, 3), (1000, 10.0, 3))
+    cases = _SIM_CASES[quick]
     # Warm-up, untimed: first calls, and the k-d tree's import (scipy) used above 256 robots.
     simulate(sc, robots=300, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)
     for n, duration, reps in cases:
@@ -133,6 +150,72 @@ def _sim(quick: bool) -> dict[str, list[float]]:
                 engine.control_step = control_step
     res["sim_speedup_21"] = [a / b for a, b in zip(ref, fast, strict=True)]
     return res
+
+
+#: A new process: import, then a first compiled step (compiles, or loads numba's cache).
+_JIT_PROBE = """
+import os, time
+os.environ["SWARM_JIT"] = "1"
+from swarm_agent.core import ControllerParams, RobotParams, get_scenario
+from swarm_agent.rulebase_io import load_rulebase
+from world_sim.engine import simulate
+args = dict(robots=21, duration=0.05, dt=0.05, seed=0, params=ControllerParams(), robot=RobotParams(),
+            rulebase=load_rulebase())
+os.environ["SWARM_JIT"] = "0"
+simulate(get_scenario("S2"), **args)
+os.environ["SWARM_JIT"] = "1"
+t0 = time.perf_counter()
+simulate(get_scenario("S2"), **args)
+print(time.perf_counter() - t0)
+"""
+
+
+def _sim_jit(cases: tuple[tuple[int, float, int], ...]) -> dict[str, list[float]]:
+    """The compiled back-end (numba, optional): start-up, then the same runs as above."""
+    from swarm_agent.core import jit
+
+    if not jit.available():
+        return {}
+    import subprocess
+    import tempfile
+
+    res: dict[str, list[float]] = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for key in ("jit_compile_s", "jit_load_s"):  # an empty cache, then the one just written
+            out = subprocess.run([sys.executable, "-c", _JIT_PROBE], env=env, capture_output=True,
+                                 text=True, timeout=600, check=True)
+            res[key] = [float(out.stdout.split()[-1])]
+    rb, p, r = load_rulebase(), ControllerParams(), RobotParams()
+    sc = get_scenario("S2")
+    with _jit_env("1"):
+        simulate(sc, robots=21, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)
+        for n, duration, reps in cases:
+            walls = []
+            for _ in range(reps):
+                t0 = time.perf_counter()
+                simulate(sc, robots=n, duration=duration, dt=0.05, seed=0, params=p, robot=r,
+                         rulebase=rb)
+                walls.append(time.perf_counter() - t0)
+            res[f"sim_wall_s_{n}_jit"] = walls
+            res[f"sim_rtf_{n}_jit"] = [duration / w for w in walls]
+            res[f"sim_robot_steps_per_s_{n}_jit"] = [n * (round(duration / 0.05) + 1) / w
+                                                     for w in walls]
+    return res
+
+
+@contextlib.contextmanager
+def _jit_env(value: str) -> Iterator[None]:
+    """``SWARM_JIT=value`` for the block (the numpy figures are numpy whatever the caller set)."""
+    old = os.environ.get("SWARM_JIT")
+    os.environ["SWARM_JIT"] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("SWARM_JIT", None)
+        else:
+            os.environ["SWARM_JIT"] = old
 
 
 def _distributed(agents: list[int], duration: float) -> dict[str, list[float]]:

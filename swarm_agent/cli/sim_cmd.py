@@ -8,6 +8,7 @@ wrong and what is allowed; it never shows a traceback.
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from swarm_agent.core import (
     Scenario,
     get_scenario,
 )
+from swarm_agent.core.jit import enabled as jit_enabled
 from swarm_agent.core.params import HEADING_MODES
 
 from .common import fail
@@ -280,7 +282,8 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
                             dt=c.dt, seed=c.seed, params=c.params, robot=robot,
                             code_version=code_version(),
                             extra={"rulebase": c.rulebase_source,
-                                   "backend_health": team.health()},
+                                   "backend_health": team.health(),
+                                   "team_kernel": "numba" if jit_enabled(False) else "numpy"},
                             backends=assignment)
         write_run_dir(c.out, log, summary, figures=c.figures, gif=c.figures)
     return summary
@@ -386,10 +389,19 @@ def register(app: typer.Typer) -> None:
                  "(fields of ControllerParams, docs/interpretation.md).")] = None,
         force: Annotated[bool, typer.Option(
             "--force", help="Overwrite a run already in --out.")] = False,
+        jit: Annotated[bool, typer.Option(
+            "--jit", help="Compiled team kernel (numba, the 'jit' extra; same as SWARM_JIT=1). "
+                          "The first run compiles for ~10 s, later runs load the cache.")] = False,
     ) -> None:
         """Run a preset (S1-S4, E1-E8) with the whole team in process."""
         console = Console()
         try:
+            if jit:
+                from swarm_agent.core import jit as jit_backend
+
+                if not jit_backend.available():
+                    raise _BadInputError("--jit needs numba: pip install 'nsb-swarm[jit]'")
+                os.environ["SWARM_JIT"] = "1"
             config = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                              gains=gains, composition=composition, heading=heading, out=out,
                              quiet=quiet, figures=not no_figures, rulebase=rulebase,
