@@ -116,22 +116,8 @@ _SIM_CASES = {True: ((21, 30.0, 3), (100, 10.0, 3), (1000, 1.0, 3)),
 def _sim_numpy(quick: bool) -> dict[str, list[float]]:
     rb, p, r = load_rulebase(), ControllerParams(), RobotParams()
     sc = get_scenario("S2")
-    res: dict[str, list[float]] = {}
-    cases = _SIM_CASES[quick]
-    # Warm-up, untimed: first calls, and the k-d tree's import (scipy) used above 256 robots.
-    simulate(sc, robots=300, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)
-    for n, duration, reps in cases:
-        walls = []
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            simulate(sc, robots=n, duration=duration, dt=0.05, seed=0, params=p, robot=r,
-                     rulebase=rb)
-            walls.append(time.perf_counter() - t0)
-        steps = round(duration / 0.05) + 1
-        res[f"sim_wall_s_{n}"] = walls
-        res[f"sim_rtf_{n}"] = [duration / w for w in walls]
-        res[f"sim_robot_steps_per_s_{n}"] = [n * steps / w for w in walls]
-        res[f"sim_duration_s_{n}"] = [duration]
+    res = _sim_runs(_SIM_CASES[quick], "")
+    res.update({f"sim_duration_s_{n}": [d] for n, d, _ in _SIM_CASES[quick]})
     # The same 21-robot run with the generic reference controller, interleaved pairs.
     from . import engine
 
@@ -186,21 +172,30 @@ def _sim_jit(cases: tuple[tuple[int, float, int], ...]) -> dict[str, list[float]
             out = subprocess.run([sys.executable, "-c", _JIT_PROBE], env=env, capture_output=True,
                                  text=True, timeout=600, check=True)
             res[key] = [float(out.stdout.split()[-1])]
+    with _jit_env("1"):
+        res.update(_sim_runs(cases, "_jit"))
+    return res
+
+
+def _sim_runs(cases: tuple[tuple[int, float, int], ...], suffix: str) -> dict[str, list[float]]:
+    """Wall time, real-time factor and robot-steps per second of S2 for each case."""
     rb, p, r = load_rulebase(), ControllerParams(), RobotParams()
     sc = get_scenario("S2")
-    with _jit_env("1"):
-        simulate(sc, robots=21, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)
-        for n, duration, reps in cases:
-            walls = []
-            for _ in range(reps):
-                t0 = time.perf_counter()
-                simulate(sc, robots=n, duration=duration, dt=0.05, seed=0, params=p, robot=r,
-                         rulebase=rb)
-                walls.append(time.perf_counter() - t0)
-            res[f"sim_wall_s_{n}_jit"] = walls
-            res[f"sim_rtf_{n}_jit"] = [duration / w for w in walls]
-            res[f"sim_robot_steps_per_s_{n}_jit"] = [n * (round(duration / 0.05) + 1) / w
-                                                     for w in walls]
+    # Warm-up, untimed: first calls (or compilation), and the k-d tree's import (scipy) used
+    # above 256 robots.
+    simulate(sc, robots=300, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)
+    res: dict[str, list[float]] = {}
+    for n, duration, reps in cases:
+        walls = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            simulate(sc, robots=n, duration=duration, dt=0.05, seed=0, params=p, robot=r,
+                     rulebase=rb)
+            walls.append(time.perf_counter() - t0)
+        steps = round(duration / 0.05) + 1
+        res[f"sim_wall_s_{n}{suffix}"] = walls
+        res[f"sim_rtf_{n}{suffix}"] = [duration / w for w in walls]
+        res[f"sim_robot_steps_per_s_{n}{suffix}"] = [n * steps / w for w in walls]
     return res
 
 

@@ -54,6 +54,37 @@ def memberships(x: Array, universe: float, n_sets: int) -> Array:
     return np.maximum(0.0, 1.0 - np.abs(xc[:, None] - peaks[None, :]) / width)
 
 
+def error_grades(v: float, u: float, p0: float, p1: float, wd: float) -> tuple[float, float, float]:
+    """An error input on two sets: ``v`` clipped to ``[-u, u]`` (NaN read as 0), its two grades.
+
+    Plain float code, shared by :meth:`RuleBase.evaluate_scalar_pair` and the compiled
+    back-end (:mod:`.jit` compiles this same function).
+    """
+    if v != v:
+        v = 0.0
+    elif v < -u:
+        v = -u
+    elif v > u:
+        v = u
+    ma = 1.0 - abs(v - p0) / wd
+    mb = 1.0 - abs(v - p1) / wd
+    return v, (ma if ma > 0.0 else 0.0), (mb if mb > 0.0 else 0.0)
+
+
+def wheel_grades(v: float, u: float, pw: Any, ww: float) -> tuple[float, int, float, float]:
+    """A wheel input on four sets (peaks ``pw``): clipped ``v``, the interval it is in, its two grades."""
+    if v != v:
+        v = 0.0
+    elif v < -u:
+        v = -u
+    elif v > u:
+        v = u
+    i = 0 if v < pw[1] else (1 if v < pw[2] else 2)
+    ma = 1.0 - abs(v - pw[i]) / ww
+    mb = 1.0 - abs(v - pw[i + 1]) / ww
+    return v, i, (ma if ma > 0.0 else 0.0), (mb if mb > 0.0 else 0.0)
+
+
 @dataclass(frozen=True)
 class FuzzySystem:
     """One TS system: 5 inputs, 3 outputs, 128 rules.
@@ -320,56 +351,20 @@ class RuleBase:
         """
         if self._pair is None:
             return (self.lambda2.evaluate_scalar(*e2, vl, vr), self.lambda3.evaluate_scalar(*e3, vl, vr))
-        a = self.lambda2
+        a, b = self.lambda2, self.lambda3
         wu, pw, ww = a._U[3], a._peaks[3], a._widths[3]
-        p1, p2 = pw[1], pw[2]
-        # wheel memberships: interval index and the two grades (loops unrolled, same arithmetic)
-        if vl != vl:
-            vl = 0.0
-        elif vl < -wu:
-            vl = -wu
-        elif vl > wu:
-            vl = wu
-        il = 0 if vl < p1 else (1 if vl < p2 else 2)
-        d0 = 1.0 - abs(vl - pw[il]) / ww
-        d1 = 1.0 - abs(vl - pw[il + 1]) / ww
-        if vr != vr:
-            vr = 0.0
-        elif vr < -wu:
-            vr = -wu
-        elif vr > wu:
-            vr = wu
-        ir = 0 if vr < p1 else (1 if vr < p2 else 2)
-        f0 = 1.0 - abs(vr - pw[ir]) / ww
-        f1 = 1.0 - abs(vr - pw[ir + 1]) / ww
-        if d0 < 0.0:
-            d0 = 0.0
-        if d1 < 0.0:
-            d1 = 0.0
-        if f0 < 0.0:
-            f0 = 0.0
-        if f1 < 0.0:
-            f1 = 0.0
+        vl, il, d0, d1 = wheel_grades(vl, wu, pw, ww)
+        vr, ir, f0, f1 = wheel_grades(vr, wu, pw, ww)
         de0, de1, de2, de3 = d0 * f0, d0 * f1, d1 * f0, d1 * f1
         w: list[float] = []
         xs: list[float] = []
-        for U, pk, wd, e in ((a._U, a._peaks, a._widths, e2),
-                             (self.lambda3._U, self.lambda3._peaks, self.lambda3._widths, e3)):
+        for U, pk, wd, e in ((a._U, a._peaks, a._widths, e2), (b._U, b._peaks, b._widths, e3)):
             m: list[float] = []
             for k in (0, 1, 2):
-                v = e[k]
-                u = U[k]
-                if v != v:
-                    v = 0.0
-                elif v < -u:
-                    v = -u
-                elif v > u:
-                    v = u
-                xs.append(v / u)
-                ma = 1.0 - abs(v - pk[k][0]) / wd[k]
-                mb = 1.0 - abs(v - pk[k][1]) / wd[k]
-                m.append(ma if ma > 0.0 else 0.0)
-                m.append(mb if mb > 0.0 else 0.0)
+                v, ma, mb = error_grades(e[k], U[k], pk[k][0], pk[k][1], wd[k])
+                xs.append(v / U[k])
+                m.append(ma)
+                m.append(mb)
             a0, a1, b0, b1, c0, c1 = m
             for ab in (a0 * b0, a0 * b1, a1 * b0, a1 * b1):
                 abc = ab * c0

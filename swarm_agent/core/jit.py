@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _kernel_scalar as _ks
-from .fuzzy import RuleBase
+from .fuzzy import RuleBase, error_grades, wheel_grades
 from .params import ControllerParams, RobotParams
 from .shapes import ShapeState
 
@@ -71,40 +71,15 @@ def enabled(default: bool) -> bool:
 def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
     """:meth:`RuleBase.evaluate_scalar_pair` on the tables of :func:`_rulebase_tables`."""
     pair, pw, wu, ww, U, PK, WD = rb
-    if vl != vl:
-        vl = 0.0
-    elif vl < -wu:
-        vl = -wu
-    elif vl > wu:
-        vl = wu
-    il = 0 if vl < pw[1] else (1 if vl < pw[2] else 2)
-    d0 = max(1.0 - abs(vl - pw[il]) / ww, 0.0)
-    d1 = max(1.0 - abs(vl - pw[il + 1]) / ww, 0.0)
-    if vr != vr:
-        vr = 0.0
-    elif vr < -wu:
-        vr = -wu
-    elif vr > wu:
-        vr = wu
-    ir = 0 if vr < pw[1] else (1 if vr < pw[2] else 2)
-    f0 = max(1.0 - abs(vr - pw[ir]) / ww, 0.0)
-    f1 = max(1.0 - abs(vr - pw[ir + 1]) / ww, 0.0)
+    vl, il, d0, d1 = _wheel_grades(vl, wu, pw, ww)
+    vr, ir, f0, f1 = _wheel_grades(vr, wu, pw, ww)
     de = (d0 * f0, d0 * f1, d1 * f0, d1 * f1)
     e = (e2[0], e2[1], e2[2], e3[0], e3[1], e3[2])
     xs = np.empty(6)
     m = np.empty(12)
     for k in range(6):
-        v = e[k]
-        u = U[k]
-        if v != v:
-            v = 0.0
-        elif v < -u:
-            v = -u
-        elif v > u:
-            v = u
-        xs[k] = v / u
-        m[2 * k] = max(1.0 - abs(v - PK[k, 0]) / WD[k], 0.0)
-        m[2 * k + 1] = max(1.0 - abs(v - PK[k, 1]) / WD[k], 0.0)
+        v, m[2 * k], m[2 * k + 1] = _error_grades(e[k], U[k], PK[k, 0], PK[k, 1], WD[k])
+        xs[k] = v / U[k]
     M = pair[il, ir]
     o = np.zeros(36)
     for s in range(2):
@@ -153,6 +128,8 @@ def _team(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array,
 
 
 _kernel: Any = None
+_wheel_grades: Any = wheel_grades  # replaced by their compiled versions in _compiled()
+_error_grades: Any = error_grades
 
 
 @cache
@@ -168,6 +145,9 @@ def _compiled() -> Any:
     g = dict(vars(_ks))
     for name in ("_max", "_min", "_exp", "_wrap", "_smoothstep", "_slot"):
         g[name] = jit(getattr(_ks, name), g)
+    global _wheel_grades, _error_grades
+    _wheel_grades = numba.njit(cache=True, error_model="numpy")(wheel_grades)
+    _error_grades = numba.njit(cache=True, error_model="numpy")(error_grades)
     g["_fuzzy"] = numba.njit(cache=True, error_model="numpy")(_fuzzy_pair)
     _kernel = jit(_ks.kernel, g)
     return numba.njit(cache=True, error_model="numpy")(_team)
