@@ -54,18 +54,20 @@ def memberships(x: Array, universe: float, n_sets: int) -> Array:
     return np.maximum(0.0, 1.0 - np.abs(xc[:, None] - peaks[None, :]) / width)
 
 
+def clip_input(v: float, u: float) -> float:
+    """An input clipped to its universe ``[-u, u]``, NaN read as 0."""
+    if v != v:
+        return 0.0
+    return -u if v < -u else (u if v > u else v)
+
+
 def error_grades(v: float, u: float, p0: float, p1: float, wd: float) -> tuple[float, float, float]:
     """An error input on two sets: ``v`` clipped to ``[-u, u]`` (NaN read as 0), its two grades.
 
     Plain float code, shared by :meth:`RuleBase.evaluate_scalar_pair` and the compiled
     back-end (:mod:`.jit` compiles this same function).
     """
-    if v != v:
-        v = 0.0
-    elif v < -u:
-        v = -u
-    elif v > u:
-        v = u
+    v = clip_input(v, u)
     ma = 1.0 - abs(v - p0) / wd
     mb = 1.0 - abs(v - p1) / wd
     return v, (ma if ma > 0.0 else 0.0), (mb if mb > 0.0 else 0.0)
@@ -73,12 +75,7 @@ def error_grades(v: float, u: float, p0: float, p1: float, wd: float) -> tuple[f
 
 def wheel_grades(v: float, u: float, pw: Any, ww: float) -> tuple[float, int, float, float]:
     """A wheel input on four sets (peaks ``pw``): clipped ``v``, the interval it is in, its two grades."""
-    if v != v:
-        v = 0.0
-    elif v < -u:
-        v = -u
-    elif v > u:
-        v = u
+    v = clip_input(v, u)
     i = 0 if v < pw[1] else (1 if v < pw[2] else 2)
     ma = 1.0 - abs(v - pw[i]) / ww
     mb = 1.0 - abs(v - pw[i + 1]) / ww

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _kernel_scalar as _ks
-from .fuzzy import RuleBase, error_grades, wheel_grades
+from .fuzzy import RuleBase, clip_input, error_grades, wheel_grades
 from .params import ControllerParams, RobotParams
 from .shapes import ShapeState
 
@@ -146,8 +146,9 @@ def _compiled() -> Any:
     for name in ("_max", "_min", "_exp", "_wrap", "_smoothstep", "_slot"):
         g[name] = jit(getattr(_ks, name), g)
     global _wheel_grades, _error_grades
-    _wheel_grades = numba.njit(cache=True, error_model="numpy")(wheel_grades)
-    _error_grades = numba.njit(cache=True, error_model="numpy")(error_grades)
+    fg = {"clip_input": numba.njit(cache=True)(clip_input)}
+    _wheel_grades = jit(wheel_grades, fg)
+    _error_grades = jit(error_grades, fg)
     g["_fuzzy"] = numba.njit(cache=True, error_model="numpy")(_fuzzy_pair)
     _kernel = jit(_ks.kernel, g)
     return numba.njit(cache=True, error_model="numpy")(_team)
