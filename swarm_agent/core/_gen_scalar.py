@@ -30,7 +30,7 @@ __all__ = ["generate", "main"]
 SOURCE = Path(__file__).with_name("kernel.py")
 TARGET = Path(__file__).with_name("_kernel_scalar.py")
 #: Functions of kernel.py carried over (in this order).
-FUNCTIONS = ("_slot", "_wrap", "_smoothstep", "kernel")
+FUNCTIONS = ("_slot", "_wrap", "_clip", "_smoothstep", "kernel")
 #: ``xp.<name>`` -> a module-level name of the generated file.
 RENAMED = {"cos": "_cos", "sin": "_sin", "sqrt": "_sqrt", "atan2": "_atan2", "log": "_log",
            "copysign": "_copysign", "exp": "_exp", "fuzzy": "_fuzzy"}
@@ -125,7 +125,13 @@ class _Specialise(ast.NodeTransformer):
     @staticmethod
     def _pick(a: ast.expr, b: ast.expr, op: ast.cmpop, helper: str) -> ast.expr:
         """``a if a OP b else b`` for plain names and constants, else the helper (one evaluation each)."""
-        if all(isinstance(e, ast.Name | ast.Constant) for e in (a, b)):
+        def simple(e: ast.expr) -> bool:  # evaluating it twice costs nothing and changes nothing
+            if isinstance(e, ast.UnaryOp) and isinstance(e.op, ast.USub):
+                e = e.operand
+            return isinstance(e, ast.Name | ast.Constant) or (
+                isinstance(e, ast.Subscript) and isinstance(e.value, ast.Name)
+                and isinstance(e.slice, ast.Constant))
+        if simple(a) and simple(b):
             return ast.IfExp(ast.Compare(a, [op], [b]), a, b)
         return ast.Call(ast.Name(helper, ast.Load()), [a, b], [])
 

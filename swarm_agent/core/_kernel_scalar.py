@@ -94,8 +94,15 @@ def _wrap(a: Any, axis: bool) -> Any:
     return (a + _PI) % _TWO_PI - _PI
 
 
+def _clip(x: Any, lo: Any, hi: Any) -> Any:
+    """``min(max(x, lo), hi)``; one statement per bound, so that the float rewrite inlines both."""
+    x = x if x >= lo else lo
+    return x if x <= hi else hi
+
+
 def _smoothstep(x: Any) -> Any:
-    x = _min(x if x >= 0.0 else 0.0, 1.0)
+    x = x if x >= 0.0 else 0.0
+    x = x if x <= 1.0 else 1.0
     return x * x * (3.0 - 2.0 * x)
 
 
@@ -251,8 +258,8 @@ def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: t
         if rulebase is None:
             raise ValueError("gains='fuzzy' needs a rulebase")
         g2, g3 = _fuzzy(rulebase, (e20, e21, e22), (e30, e31, e32), vl, vr)
-        lam2 = (_min(_max(g2[0], lo), hi2), _min(_max(g2[1], lo), hi2), _min(_max(g2[2], lo), hi2))
-        lam3 = (_min(_max(g3[0], lo), hi3), _min(_max(g3[1], lo), hi3), _min(_max(g3[2], lo), hi3))
+        lam2 = (_clip(g2[0], lo, hi2), _clip(g2[1], lo, hi2), _clip(g2[2], lo, hi2))
+        lam3 = (_clip(g3[0], lo, hi3), _clip(g3[1], lo, hi3), _clip(g3[2], lo, hi3))
     elif params.gains == 'fixed':
         fg = params.fixed_gain
         lam2 = (fg, fg, fg)
@@ -345,7 +352,7 @@ def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: t
             dn = (-margin - aj) / (bj if bj < 0.0 else 1.0) if bj < 0.0 else math.inf
             s = _min(s, up if up <= dn else dn)
         s = s if s == s else 0.0
-        return _min(s if s >= 0.0 else 0.0, 1.0)
+        return _clip(s, 0.0, 1.0)
     bounded: Any = False
     recompose = True
     if params.gains == 'oracle' or params.gain_bound:
@@ -390,8 +397,8 @@ def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: t
     peak = _max(abs(w0), abs(w1))
     saturated = peak > limit
     scale = limit / (peak if saturated else 1.0) if saturated else 1.0
-    w0 = _min(_max(w0 * scale, -limit), limit)
-    w1 = _min(_max(w1 * scale, -limit), limit)
+    w0 = _clip(w0 * scale, -limit, limit)
+    w1 = _clip(w1 * scale, -limit, limit)
     raw_peak = _max(abs(o0) if o0 == o0 else math.inf, abs(o1) if o1 == o1 else math.inf)
     contrib = (_sqrt(t1[0] * t1[0] + t1[1] * t1[1]), _sqrt(c2[0] * c2[0] + c2[1] * c2[1]), _sqrt(c3[0] * c3[0] + c3[1] * c3[1]))
     return KernelOut(wl=w0, wr=w1, qd=(px_slot, py_slot, theta_d), e2=(e20, e21, e22), e3=(e30, e31, e32), lam2=lam2, lam3=lam3, contrib=contrib, task1_active=h0 > 0.0, saturated=saturated, invalid=invalid, raw_peak=raw_peak, gain_bounded=bounded)

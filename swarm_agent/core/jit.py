@@ -143,7 +143,7 @@ def _compiled() -> Any:
             types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__))
 
     g = dict(vars(_ks))
-    for name in ("_max", "_min", "_exp", "_wrap", "_smoothstep", "_slot"):
+    for name in ("_max", "_min", "_exp", "_wrap", "_clip", "_smoothstep", "_slot"):
         g[name] = jit(getattr(_ks, name), g)
     global _wheel_grades, _error_grades
     fg = {"clip_input": numba.njit(cache=True)(clip_input)}

@@ -190,8 +190,15 @@ def _wrap(a: Any, axis: bool) -> Any:
     return (a + _PI) % _TWO_PI - _PI
 
 
+def _clip(xp: Any, x: Any, lo: Any, hi: Any) -> Any:
+    """``min(max(x, lo), hi)``; one statement per bound, so that the float rewrite inlines both."""
+    x = xp.maximum(x, lo)
+    return xp.minimum(x, hi)
+
+
 def _smoothstep(xp: Any, x: Any) -> Any:
-    x = xp.minimum(xp.maximum(x, 0.0), 1.0)
+    x = xp.maximum(x, 0.0)
+    x = xp.minimum(x, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
 
@@ -399,10 +406,8 @@ def kernel(
         if rulebase is None:
             raise ValueError("gains='fuzzy' needs a rulebase")
         g2, g3 = xp.fuzzy(rulebase, (e20, e21, e22), (e30, e31, e32), vl, vr)
-        lam2 = (minimum(maximum(g2[0], lo), hi2), minimum(maximum(g2[1], lo), hi2),
-                minimum(maximum(g2[2], lo), hi2))
-        lam3 = (minimum(maximum(g3[0], lo), hi3), minimum(maximum(g3[1], lo), hi3),
-                minimum(maximum(g3[2], lo), hi3))
+        lam2 = (_clip(xp, g2[0], lo, hi2), _clip(xp, g2[1], lo, hi2), _clip(xp, g2[2], lo, hi2))
+        lam3 = (_clip(xp, g3[0], lo, hi3), _clip(xp, g3[1], lo, hi3), _clip(xp, g3[2], lo, hi3))
     elif params.gains == "fixed":
         fg = params.fixed_gain
         lam2 = (fg, fg, fg)
@@ -502,7 +507,7 @@ def kernel(
             dn = where(bj < 0.0, (-margin - aj) / where(bj < 0.0, bj, 1.0), math.inf)
             s = minimum(s, minimum(up, dn))
         s = where(s == s, s, 0.0)
-        return minimum(maximum(s, 0.0), 1.0)
+        return _clip(xp, s, 0.0, 1.0)
 
     bounded: Any = False
     recompose = True  # whether command(f2, f3) is still to be composed for the current gains
@@ -553,8 +558,8 @@ def kernel(
     peak = maximum(abs(w0), abs(w1))
     saturated = peak > limit
     scale = where(saturated, limit / where(saturated, peak, 1.0), 1.0)
-    w0 = minimum(maximum(w0 * scale, -limit), limit)
-    w1 = minimum(maximum(w1 * scale, -limit), limit)
+    w0 = _clip(xp, w0 * scale, -limit, limit)
+    w1 = _clip(xp, w1 * scale, -limit, limit)
     raw_peak = maximum(where(o0 == o0, abs(o0), math.inf), where(o1 == o1, abs(o1), math.inf))
     contrib = (sqrt(t1[0] * t1[0] + t1[1] * t1[1]), sqrt(c2[0] * c2[0] + c2[1] * c2[1]),
                sqrt(c3[0] * c3[0] + c3[1] * c3[1]))
