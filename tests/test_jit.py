@@ -16,6 +16,7 @@ import zlib
 
 import numpy as np
 import pytest
+from test_kernel import _assert_agree, _random_case
 
 from swarm_agent.core import (
     ControlInput,
@@ -29,7 +30,6 @@ from swarm_agent.core import (
     reference_control_step,
     shape_state,
 )
-from tests.test_kernel import _assert_agree, _random_case
 from world_sim.engine import simulate
 
 ROBOT = RobotParams()
