@@ -171,3 +171,20 @@ def test_one_robot_never_goes_through_the_compiled_team(monkeypatch, random_rule
     one = ControlInput(*(np.asarray(f)[:1] for f in inp))
     control_step(one, shape, params=ControllerParams(), robot=ROBOT, rulebase=random_rulebase)
     assert calls == []
+
+
+def test_a_rule_base_the_compiled_kernel_cannot_take_runs_on_numpy(monkeypatch):
+    from swarm_agent.core.fuzzy import FuzzySystem, RuleBase
+
+    rng = np.random.default_rng(2)
+    odd = RuleBase(  # two wheel universes: no shared 64 x 36 table
+        lambda2=FuzzySystem(error_universe=(1.0, 1.0, 1.0), wheel_universe=2.2,
+                            coefficients=rng.uniform(0, 1, (128, 3, 6))),
+        lambda3=FuzzySystem(error_universe=(1.0, 1.0, 1.0), wheel_universe=1.0,
+                            coefficients=rng.uniform(0, 1, (128, 3, 6))), meta={})
+    assert not jit.supports(odd)
+    monkeypatch.setenv("SWARM_JIT", "1")
+    inp, shape = _random_case(rng, 5)
+    w, d = control_step(inp, shape, params=ControllerParams(), robot=ROBOT, rulebase=odd)
+    ref = reference_control_step(inp, shape, params=ControllerParams(), robot=ROBOT, rulebase=odd)
+    _assert_agree((w, d), ref)

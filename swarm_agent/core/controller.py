@@ -318,7 +318,7 @@ def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: Cont
     present = np.isfinite(ob).all(axis=1)
     ob = np.where(present[:, None], ob, 0.0)
     bad = np.ones(n, bool) if bad_all else ~ok
-    if jit.enabled(False):
+    if jit.enabled(False) and jit.supports(rulebase):  # else the numpy columns below
         f, fl = jit.team_step(q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad, shape,
                               params, robot, rulebase)
         return f[:, 0:2], Diagnostics(

@@ -40,7 +40,7 @@ from .fuzzy import RuleBase, clip_input, error_grades, wheel_grades
 from .params import ControllerParams, RobotParams
 from .shapes import ShapeState
 
-__all__ = ["available", "enabled", "team_step"]
+__all__ = ["available", "enabled", "supports", "team_step"]
 
 Array = NDArray[np.float64]
 #: Columns of the float output of :func:`team_step`.
@@ -66,6 +66,11 @@ def enabled(default: bool) -> bool:
     if v:
         raise ValueError(f"SWARM_JIT must be 0 or 1, got {v!r}")
     return default and available()
+
+
+def supports(rulebase: RuleBase | None) -> bool:
+    """Whether the compiled kernel can evaluate this rule base (both systems on one wheel universe)."""
+    return rulebase is None or rulebase._pair is not None
 
 
 def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
