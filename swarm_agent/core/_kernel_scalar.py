@@ -401,4 +401,4 @@ def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: t
     w1 = _clip(w1 * scale, -limit, limit)
     raw_peak = _max(abs(o0) if o0 == o0 else math.inf, abs(o1) if o1 == o1 else math.inf)
     contrib = (_sqrt(t1[0] * t1[0] + t1[1] * t1[1]), _sqrt(c2[0] * c2[0] + c2[1] * c2[1]), _sqrt(c3[0] * c3[0] + c3[1] * c3[1]))
-    return KernelOut(wl=w0, wr=w1, qd=(px_slot, py_slot, theta_d), e2=(e20, e21, e22), e3=(e30, e31, e32), lam2=lam2, lam3=lam3, contrib=contrib, task1_active=h0 > 0.0, saturated=saturated, invalid=invalid, raw_peak=raw_peak, gain_bounded=bounded)
+    return KernelOut(w0, w1, (px_slot, py_slot, theta_d), (e20, e21, e22), (e30, e31, e32), lam2, lam3, contrib, h0 > 0.0, saturated, invalid, raw_peak, bounded)

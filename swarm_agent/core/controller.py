@@ -110,13 +110,16 @@ _STOP_SHAPE = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes
 
 
 def _shape_finite(shape: ShapeState) -> bool:
-    for v in shape:
-        if isinstance(v, tuple):
-            if not all(math.isfinite(float(u)) for u in v):
-                return False
-        elif not math.isfinite(float(v)):
-            return False
-    return True
+    """Every field finite: ``0 * x`` is 0 for a finite ``x`` and NaN for inf or NaN."""
+    s = shape
+    try:
+        z = (0.0 * s.t + 0.0 * s.a + 0.0 * s.b + 0.0 * s.m + 0.0 * s.star_offset
+             + 0.0 * s.star_lobes + 0.0 * s.center[0] + 0.0 * s.center[1] + 0.0 * s.rotation
+             + 0.0 * s.a_dot + 0.0 * s.b_dot + 0.0 * s.m_dot + 0.0 * s.star_offset_dot
+             + 0.0 * s.center_dot[0] + 0.0 * s.center_dot[1] + 0.0 * s.rotation_rate)
+    except (TypeError, IndexError, OverflowError):
+        return False
+    return bool(z == 0.0)
 
 
 _NAN3 = (math.nan, math.nan, math.nan)

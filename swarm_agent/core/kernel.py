@@ -563,8 +563,6 @@ def kernel(
     raw_peak = maximum(where(o0 == o0, abs(o0), math.inf), where(o1 == o1, abs(o1), math.inf))
     contrib = (sqrt(t1[0] * t1[0] + t1[1] * t1[1]), sqrt(c2[0] * c2[0] + c2[1] * c2[1]),
                sqrt(c3[0] * c3[0] + c3[1] * c3[1]))
-    return KernelOut(
-        wl=w0, wr=w1, qd=(px_slot, py_slot, theta_d), e2=(e20, e21, e22), e3=(e30, e31, e32),
-        lam2=lam2, lam3=lam3, contrib=contrib, task1_active=h0 > 0.0, saturated=saturated,
-        invalid=invalid, raw_peak=raw_peak, gain_bounded=bounded,
-    )
+    # positional, in the order of KernelOut's fields (keywords cost a microsecond per step)
+    return KernelOut(w0, w1, (px_slot, py_slot, theta_d), (e20, e21, e22), (e30, e31, e32),
+                     lam2, lam3, contrib, h0 > 0.0, saturated, invalid, raw_peak, bounded)
