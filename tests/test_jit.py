@@ -188,3 +188,25 @@ def test_a_rule_base_the_compiled_kernel_cannot_take_runs_on_numpy(monkeypatch):
     w, d = control_step(inp, shape, params=ControllerParams(), robot=ROBOT, rulebase=odd)
     ref = reference_control_step(inp, shape, params=ControllerParams(), robot=ROBOT, rulebase=odd)
     _assert_agree((w, d), ref)
+
+
+def test_float_rewrite_rules():
+    src = ("def f(xp, a, b, c):\n"
+           "    if xp.batched:\n        return xp.sum(a)\n"
+           "    m = xp.maximum(a, b)\n    n = xp.minimum(a + b, c[0])\n"
+           "    return xp.where(a > b, m, n), xp.both(a, b), xp.sqrt(c[1])\n")
+    body = _gen_scalar.generate(src, ("f",)).split("def f", 1)[1]
+    assert "xp" not in body
+    assert "sum" not in body  # the batched branch is gone
+    assert "m = a if a >= b else b" in body
+    assert "_min(a + b, c[0])" in body  # a computed argument goes through the helper, once
+    assert "m if a > b else n" in body
+    assert "a and b" in body
+    assert "_sqrt(c[1])" in body
+    ns: dict = {}
+    exec(compile(_gen_scalar.HEADER.split("from .fuzzy")[0] + "import math\n_sqrt = math.sqrt\n"
+                 "def _min(a, b):\n    return a if a <= b else b\n" + "def f" + body, "f", "exec"), ns)
+    assert ns["f"](2.0, 1.0, (5.0, 4.0)) == (2.0, 1.0, 2.0)
+    assert ns["f"](1.0, 2.0, (2.5, 9.0)) == (2.5, 2.0, 3.0)
+    with pytest.raises(ValueError, match="no float rewrite"):
+        _gen_scalar.generate("def g(xp, a):\n    return xp.fancy(a)\n", ("g",))

@@ -94,9 +94,16 @@ class _Specialise(ast.NodeTransformer):
         return node
 
     def visit_If(self, node: ast.If) -> ast.AST | list[ast.stmt]:
+        node.test = self.visit(node.test)
+        if isinstance(node.test, ast.Constant):  # e.g. ``if xp.batched``: keep one branch only
+            kept = node.body if node.test.value else node.orelse
+            out: list[ast.stmt] = []
+            for stmt in kept:
+                r = self.visit(stmt)
+                if r is not None:
+                    out.extend(r if isinstance(r, list) else [r])
+            return out or [ast.Pass()]
         self.generic_visit(node)
-        if isinstance(node.test, ast.Constant):
-            return list(node.body if node.test.value else node.orelse) or [ast.Pass()]
         return node
 
     def visit_Assign(self, node: ast.Assign) -> ast.AST | None:
@@ -172,13 +179,13 @@ class _Specialise(ast.NodeTransformer):
         return node
 
 
-def generate() -> str:
-    """Source text of ``_kernel_scalar.py`` for the current ``kernel.py``."""
-    tree = ast.parse(SOURCE.read_text())
+def generate(source: str | None = None, functions: tuple[str, ...] = FUNCTIONS) -> str:
+    """Source text of ``_kernel_scalar.py`` for the current ``kernel.py`` (or ``source``)."""
+    tree = ast.parse(SOURCE.read_text() if source is None else source)
     funcs = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
     t = _Specialise()
     out = [HEADER]
-    for name in FUNCTIONS:
+    for name in functions:
         fn = t.visit(funcs[name])
         ast.fix_missing_locations(fn)
         out.append("\n\n" + ast.unparse(fn) + "\n")
