@@ -10,6 +10,7 @@
 """
 
 import math
+import os
 import subprocess
 import sys
 import zlib
@@ -210,3 +211,24 @@ def test_float_rewrite_rules():
     assert ns["f"](1.0, 2.0, (2.5, 9.0)) == (2.5, 2.0, 3.0)
     with pytest.raises(ValueError, match="no float rewrite"):
         _gen_scalar.generate("def g(xp, a):\n    return xp.fancy(a)\n", ("g",))
+
+
+@numba_present
+def test_compiled_kernel_is_cached_and_loaded_by_a_new_process(tmp_path):
+    """The first process compiles into NUMBA_CACHE_DIR, the second loads it; same answers."""
+    probe = (
+        "import os, numpy as np\n"
+        "os.environ['SWARM_JIT'] = '1'\n"
+        "from swarm_agent.core import ControllerParams, RobotParams, get_scenario\n"
+        "from swarm_agent.rulebase_io import load_rulebase\n"
+        "from world_sim.engine import simulate\n"
+        "log = simulate(get_scenario('S2'), robots=5, duration=1.0, dt=0.05, seed=0,\n"
+        "               params=ControllerParams(), robot=RobotParams(), rulebase=load_rulebase())\n"
+        "print(repr(float(np.abs(log.q).sum())))\n")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    outs = [subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True,
+                           timeout=300) for _ in range(2)]
+    for o in outs:
+        assert o.returncode == 0, o.stderr[-2000:]
+    assert outs[0].stdout == outs[1].stdout
+    assert any(tmp_path.rglob("*.nbc"))  # the cache was written where it was told

@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _kernel_scalar as _ks
+from . import fuzzy
 from .fuzzy import RuleBase, clip_input, error_grades, wheel_grades
 from .params import ControllerParams, RobotParams
 from .shapes import ShapeState
@@ -151,7 +152,8 @@ def _compiled() -> Any:
     for name in ("_max", "_min", "_exp", "_wrap", "_clip", "_smoothstep", "_slot"):
         g[name] = jit(getattr(_ks, name), g)
     global _wheel_grades, _error_grades
-    fg = {"clip_input": numba.njit(cache=True)(clip_input)}
+    fg = dict(vars(fuzzy))  # the module's globals (numba's cache needs its __name__) ...
+    fg["clip_input"] = numba.njit(cache=True)(clip_input)  # ... with the helper compiled
     _wheel_grades = jit(wheel_grades, fg)
     _error_grades = jit(error_grades, fg)
     g["_fuzzy"] = numba.njit(cache=True, error_model="numpy")(_fuzzy_pair)
@@ -232,15 +234,41 @@ def team_step(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Ar
     n = q.shape[0]
     fout = np.empty((n, FLOAT_COLS))
     bout = np.empty((n, FLAG_COLS), dtype=np.bool_)
-    sh = _shape_record(shape)
-    _compiled()(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(wheels, dtype=float),
-                np.ascontiguousarray(phi, dtype=float), np.ascontiguousarray(qp, dtype=float),
-                np.ascontiguousarray(php, dtype=float), np.ascontiguousarray(pv, dtype=float),
-                np.ascontiguousarray(qn, dtype=float), np.ascontiguousarray(phn, dtype=float),
-                np.ascontiguousarray(nv, dtype=float), np.ascontiguousarray(ob, dtype=float),
-                np.ascontiguousarray(present, dtype=np.bool_), np.ascontiguousarray(bad, dtype=np.bool_),
-                sh, _params_record(params), _robot_record(robot), _rulebase_tables(rulebase),
-                fout, bout)
+    arrays = (np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(wheels, dtype=float),
+              np.ascontiguousarray(phi, dtype=float), np.ascontiguousarray(qp, dtype=float),
+              np.ascontiguousarray(php, dtype=float), np.ascontiguousarray(pv, dtype=float),
+              np.ascontiguousarray(qn, dtype=float), np.ascontiguousarray(phn, dtype=float),
+              np.ascontiguousarray(nv, dtype=float), np.ascontiguousarray(ob, dtype=float),
+              np.ascontiguousarray(present, dtype=np.bool_),
+              np.ascontiguousarray(bad, dtype=np.bool_))
+    P, R = _params_record(params), _robot_record(robot)
+    args = (*arrays, _shape_record(shape), P, R, _rulebase_tables(rulebase), fout, bout)
+    _call(args, (type(P), tuple(map(type, P)), tuple(map(type, R)),
+                 all(a.flags.writeable for a in arrays)))
     return fout, bout
 
 
+#: Compiled entry points by the argument types they were compiled for (see :func:`_call`).
+_ENTRY: dict[Any, Any] = {}
+
+
+def _call(args: tuple[Any, ...], key: Any) -> None:
+    """Call the compiled team loop, skipping numba's per-call type resolution when it can.
+
+    numba's dispatcher types every argument on every call, which for the three namedtuples
+    costs more than the 21 robots' arithmetic. Every argument here is built by
+    :func:`team_step` with fixed types (C-contiguous float or bool arrays, the records), so
+    the entry point compiled for the first call's types is reused for calls whose record
+    field types match; anything else goes through the dispatcher.
+    """
+    ep = _ENTRY.get(key)
+    if ep is not None:
+        ep(*args)
+        return
+    fn = _compiled()
+    fn(*args)  # compiles, or loads numba's cache, for these types
+    if key[-1]:  # writeable arrays only (a read-only array has a numba type of its own)
+        sig = tuple(fn.typeof_pyval(a) for a in args)
+        ov = fn.overloads.get(sig)
+        if ov is not None:
+            _ENTRY[key] = ov.entry_point
