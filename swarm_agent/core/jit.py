@@ -244,7 +244,7 @@ def team_step(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Ar
     P, R = _params_record(params), _robot_record(robot)
     args = (*arrays, _shape_record(shape), P, R, _rulebase_tables(rulebase), fout, bout)
     _call(args, (type(P), tuple(map(type, P)), tuple(map(type, R)),
-                 all(a.flags.writeable for a in arrays)))
+                 tuple(a.ndim for a in arrays), all(a.flags.writeable for a in arrays)))
     return fout, bout
 
 
