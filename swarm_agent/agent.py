@@ -1,7 +1,8 @@
 """One robot's process: the decentralized controller on the Zenoh bus.
 
-The agent subscribes to exactly five key expressions (its own state, its two ring
-neighbours' states, its sensed-closest-robot channel and the shape), publishes its wheel
+The agent subscribes to exactly seven key expressions (its own state, its two ring
+neighbours' states, its sensed-closest-robot channel, the shape, the stop and the roster;
+the world-sim carries the sensed reading inside the robot's own state), publishes its wheel
 command and its health report, and declares a liveliness token once it has the shape. It
 calls :func:`swarm_agent.core.control_step` with ``n = 1``, the same function the
 in-process simulator calls for the whole team.
@@ -9,6 +10,13 @@ in-process simulator calls for the whole team.
 In lockstep mode it answers tick ``k`` as soon as it holds its own state, both neighbours'
 states and its sensed message for ``k``. In real-time mode it runs its own loop at
 ``rate_hz`` on the latest data, and treats data older than ``stale_s`` as lost.
+
+Threads: the data messages (states, sensed) are decoded and stored in zenoh's receive
+thread, under the agent's lock (``zenoh.handlers.Callback(..., indirect=False)``: no Python
+thread per subscriber, no queue hop). In lockstep the message that completes a tick's inputs
+also computes and publishes the answer there, so a tick costs the agent no thread wake-up.
+The rare control messages (shape, stop, roster) go through a queue to the main thread, which
+re-links subscribers, publishes the health report and, in real time, runs the loop.
 """
 
 from __future__ import annotations
@@ -149,7 +157,13 @@ def build_input(own: schema.StateMsg, prev: schema.StateMsg | None, nxt: schema.
 
 
 class _Agent:
-    """State of a running agent (not thread-safe: the main loop owns it)."""
+    """State of a running agent; whoever touches it holds ``lock``.
+
+    zenoh's receiving thread (data messages) and the main thread (control messages, health,
+    the real-time loop) share it. Subscribers are declared and undeclared only by the main
+    thread and never under the lock (:meth:`relink`), so that zenoh's thread, which may be
+    waiting for the lock, never has to finish first.
+    """
 
     def __init__(self, config: AgentConfig, session: zenoh.Session,
                  rulebase: RuleBase | None) -> None:
@@ -157,7 +171,12 @@ class _Agent:
         self.session = session
         self.rulebase = rulebase
         self.drops = DropCounter(_log)
+        #: Guards everything below: zenoh's receive thread and the main thread share it.
+        self.lock = threading.Lock()
+        #: Control messages (shape, stop, roster) for the main thread.
         self.inbox: queue.Queue[tuple[str, bytes, float]] = queue.Queue()
+        #: An exception raised while handling data in zenoh's thread, re-raised by the main loop.
+        self.failure: BaseException | None = None
         self.own: _Held | None = None
         self.prev: _Held | None = None
         self.next: _Held | None = None
@@ -174,6 +193,8 @@ class _Agent:
         self.neighbors = c.neighbors
         self.shape_recv = -math.inf
         self.roster_seq = -1
+        #: Subscriber changes (keys to undeclare, keys to declare) waiting for :meth:`relink`.
+        self.pending_relink: list[tuple[set[str], set[str]]] = []
         self.injector = (FaultInjector(parse_faults(c.faults), salt=c.robot_id) if c.faults
                          else None)
         self.step_s: deque[float] = deque(maxlen=2000)
@@ -183,17 +204,36 @@ class _Agent:
         self.subs = {k: session.declare_subscriber(k, self._callback(k)) for k in c.subscriptions()}
 
     def _callback(self, key: str) -> Any:
-        def deliver(payload: bytes) -> None:
+        parts = keys.parse_robot_key(key)
+
+        def queued(payload: bytes) -> None:
             self.inbox.put((key, payload, time.monotonic()))
 
-        put: Callable[[bytes], None] = deliver
+        def direct(payload: bytes) -> None:
+            self.on_data(key, payload, time.monotonic())
+
+        put: Callable[[bytes], None] = direct if parts is not None else queued
         if self.injector is not None:
-            parts = keys.parse_robot_key(key)
             put = self.injector.wrap(parts[2] if parts else key.rsplit("/", 1)[-1], put)
 
         def cb(sample: zenoh.Sample) -> None:
             put(sample.payload.to_bytes())
-        return cb
+        return zenoh.handlers.Callback(cb, indirect=False)
+
+    def on_data(self, key: str, payload: bytes, recv: float) -> None:
+        """Handle a state or sensed message in the receiving thread (lockstep: maybe answer).
+
+        An unexpected exception is kept in ``failure`` for the main loop to raise: the
+        receiving thread must not die silently, and the process must not go on half-broken.
+        """
+        try:
+            with self.lock:
+                own = self.receive(key, payload, recv)
+                if self.config.mode == "lockstep":
+                    self.lockstep(own)
+        except Exception as exc:  # re-raised in the main thread
+            _log.exception("agent %d: failure while handling %s", self.config.robot_id, key)
+            self.failure = self.failure or exc
 
     # -------------------------------------------------------------- receipt
     def receive(self, key: str, payload: bytes, recv: float) -> bool:
@@ -255,6 +295,9 @@ class _Agent:
             self.next = held
         if rid == c.robot_id:
             self.own = held
+            if msg.sensed is not None:  # the reading rides in the state: no sensed message
+                self.sensed = _Held(schema.SensedMsg(msg.id, msg.k, msg.t, msg.stamp,
+                                                     *msg.sensed), recv)
             return True
         return False
 
@@ -283,16 +326,29 @@ class _Agent:
         own = keys.robot_key(c.team, c.robot_id, "state")
         old_keys = {keys.robot_key(c.team, j, "state") for j in self.neighbors} - {own}
         new_keys = {keys.robot_key(c.team, j, "state") for j in new} - {own}
-        for k in old_keys - new_keys:
-            self.subs.pop(k).undeclare()
-        for k in sorted(new_keys - old_keys):
-            self.subs[k] = self.session.declare_subscriber(k, self._callback(k))
+        self.pending_relink.append((old_keys - new_keys, new_keys - old_keys))
         _log.warning("agent %d: roster %d, ring neighbours %s -> %s", c.robot_id, msg.seq,
                      self.neighbors, new)
         self.neighbors = new
         self.prev = self.next = None  # never use the old neighbours' data for the new links
         self.counters["relinks"] += 1
         self.counters["prev_id"], self.counters["next_id"] = new
+
+    def relink(self) -> None:
+        """Undeclare and declare the state subscribers :meth:`apply_roster` asked for.
+
+        Called by the main thread without the lock. Until it runs, a message from an old
+        neighbour is ignored (its id is no longer a neighbour's); the new neighbours' states
+        arrive once subscribed.
+        """
+        while self.pending_relink:
+            gone, added = self.pending_relink.pop(0)
+            for k in gone:
+                if k in self.subs:
+                    self.subs.pop(k).undeclare()
+            for k in sorted(added):
+                if k not in self.subs:
+                    self.subs[k] = self.session.declare_subscriber(k, self._callback(k))
 
     # -------------------------------------------------------------- control
     def _compute(self, inp: ControlInput, t: float, k: int) -> bytes:
@@ -405,15 +461,23 @@ class _Agent:
             self.drain(timeout=0.1)
 
     def drain(self, *, timeout: float) -> bool:
-        """Handle queued messages (waiting up to ``timeout`` for the first); True if any."""
+        """Handle queued control messages (waiting up to ``timeout`` for the first).
+
+        Returns True if any was handled. Re-raises a failure of the receiving thread.
+        """
+        if self.failure is not None:
+            raise RuntimeError(f"agent {self.config.robot_id}: message handling failed: "
+                               f"{self.failure!r}") from self.failure
         try:
             item = self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
         except queue.Empty:
             return False
         while True:
-            own = self.receive(*item)
-            if self.config.mode == "lockstep":
-                self.lockstep(own)
+            with self.lock:
+                own = self.receive(*item)
+                if self.config.mode == "lockstep":  # a shape may complete a tick
+                    self.lockstep(own)
+            self.relink()
             try:
                 item = self.inbox.get_nowait()
             except queue.Empty:
@@ -469,7 +533,8 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
             while not stop.is_set():
                 now = time.monotonic()
                 if now >= next_health:
-                    agent.health()
+                    with agent.lock:
+                        agent.health()
                     next_health = now + c.health_period_s
                 if c.mode == "lockstep":
                     agent.drain(timeout=min(0.1, max(0.0, next_health - now)))
@@ -477,14 +542,16 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
                 agent.drain(timeout=max(0.0, min(next_cycle, next_health) - now))
                 now = time.monotonic()
                 if now >= next_cycle:
-                    agent.jitter_s.append(now - next_cycle)
-                    agent.realtime(now)
+                    with agent.lock:
+                        agent.jitter_s.append(now - next_cycle)
+                        agent.realtime(now)
                     next_cycle += period
                     if next_cycle < now:  # overran: skip missed cycles, keep the phase
                         skipped = math.ceil((now - next_cycle) / period)
                         agent.counters["missed_cycles"] += skipped
                         next_cycle += period * skipped
-            agent.health()
+            with agent.lock:
+                agent.health()
         finally:
             token.undeclare()
             if agent.injector is not None:

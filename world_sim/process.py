@@ -12,6 +12,12 @@ published, every live agent answers with its command for ``k`` (re-sent every
 ``resend_s``), and the world advances; a command missing at the deadline is a stop.
 Real time steps at a fixed rate and applies each robot's latest command, a stop once it is
 older than ``cmd_timeout_s``.
+
+Threads: every received message is validated and stored in zenoh's receiving thread, under
+the world's condition variable (``zenoh.handlers.Callback(..., indirect=False)``), and the
+live agents are tracked from liveliness changes, not re-parsed per message. In lockstep the
+main thread sleeps until the last live agent's command for the tick arrives (one wake-up
+per tick, not one per command).
 """
 
 from __future__ import annotations
@@ -19,7 +25,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import queue
 import threading
 import time
 from collections.abc import Callable
@@ -168,18 +173,28 @@ def _ms_stats(seconds: list[float]) -> dict[str, float]:
 
 
 class _World:
-    """Bus side of the world-sim: publishers, the command inbox, the latest shape."""
+    """Bus side of the world-sim: publishers, the received commands, the latest shape.
+
+    Zenoh's receiving thread and the main thread share it; both hold ``cond`` (its lock)
+    while they touch it.
+    """
 
     def __init__(self, config: WorldConfig, session: zenoh.Session) -> None:
         c = self.config = config
         self.session = session
         self.drops = DropCounter(_log)
-        self.inbox: queue.Queue[tuple[str, bytes, float]] = queue.Queue()
+        #: Guards the state below; notified when a tick's commands are complete, on a
+        #: liveliness change and on a failure of the receiving thread.
+        self.cond = threading.Condition()
+        self.live: set[int] = set()  # ids of the live agents' tokens
+        self.want_k: int | None = None  # lockstep: the tick whose commands are collected
+        self.got: dict[int, schema.CmdMsg] = {}  # lockstep: commands for ``want_k``
+        self.late_commands = 0  # lockstep: commands for another tick (ignored)
+        self.latest: dict[int, tuple[schema.CmdMsg, float]] = {}  # real time: latest, arrival
+        self.failure: BaseException | None = None
         n = c.robots
         self.state_pub = [session.declare_publisher(keys.robot_key(c.team, i, "state"))
                           for i in range(n)]
-        self.sensed_pub = [session.declare_publisher(keys.robot_key(c.team, i, "sensed"))
-                           for i in range(n)]
         self.tick_pub = session.declare_publisher(keys.tick_key(c.team))
         self.roster_pub = session.declare_publisher(membership.roster_key(c.team))
         self.roster = Roster(n, tuple(range(n)), c.roster_policy)
@@ -196,26 +211,71 @@ class _World:
         self.drops_by_source: dict[str, int] = {}
         self.injector = FaultInjector(parse_faults(c.faults), salt=10**6) if c.faults else None
         on_cmd = self.injector.wrap("cmd", self._cb) if self.injector is not None else self._cb
+
+        def direct(cb: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback[zenoh.Sample]:
+            return zenoh.handlers.Callback(cb, indirect=False)
+
         self.subs = [
-            session.declare_subscriber(keys.stop_key(c.team), self._cb),
-            session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), on_cmd),
-            session.declare_subscriber(keys.robot_wildcard(c.team, "diag"), self._cb),
-            session.declare_subscriber(keys.shape_key(c.team), self._cb),
+            session.declare_subscriber(keys.stop_key(c.team), direct(self._cb)),
+            session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), direct(on_cmd)),
+            session.declare_subscriber(keys.robot_wildcard(c.team, "diag"), direct(self._cb)),
+            session.declare_subscriber(keys.shape_key(c.team), direct(self._cb)),
         ]
         self.alive = LivelinessWatch(session, keys.alive_wildcard(c.team, "agent"),
-                                     on_change=lambda k, up: self.inbox.put(("alive", b"", 0.0)))
+                                     on_change=self._alive_changed)
 
     def _cb(self, sample: zenoh.Sample) -> None:
-        self.inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+        self.receive(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
+
+    def _alive_changed(self, key: str, up: bool) -> None:
+        parts = keys.parse_alive_key(key)
+        if parts is None or parts[1] != "agent" or not parts[2].isdigit():
+            return
+        with self.cond:
+            (self.live.add if up else self.live.discard)(int(parts[2]))
+            self.cond.notify_all()
 
     def live_agents(self) -> set[int]:
-        return {int(i) for i in self.alive.ids("agent") if i.isdigit()}
+        with self.cond:
+            return set(self.live)
+
+    def receive(self, key: str, payload: bytes, recv: float) -> None:
+        """Handle one message (any thread): store a command where the main loop looks.
+
+        An unexpected exception is kept in ``failure`` and re-raised by the main thread.
+        """
+        try:
+            with self.cond:
+                cmd = self.handle(key, payload)
+                if cmd is None:
+                    return
+                if self.config.mode == "realtime":
+                    self.latest[cmd.id] = (cmd, recv)
+                elif cmd.k != self.want_k:
+                    self.late_commands += 1
+                elif cmd.id not in self.got:
+                    self.got[cmd.id] = cmd
+                    if not self.pending():
+                        self.cond.notify_all()
+        except Exception as exc:  # re-raised in the main thread
+            _log.exception("world-sim: failure while handling %s", key)
+            with self.cond:
+                self.failure = self.failure or exc
+                self.cond.notify_all()
+
+    def pending(self) -> set[int]:
+        """Lockstep: live robots whose command for ``want_k`` is missing (hold ``cond``)."""
+        return {i for i in self.live if i < self.config.robots and i not in self.got}
+
+    def check(self) -> None:
+        """Re-raise a failure of the receiving thread in the caller's thread."""
+        if self.failure is not None:
+            raise RuntimeError(f"world-sim: message handling failed: {self.failure!r}") \
+                from self.failure
 
     def handle(self, key: str, payload: bytes) -> schema.CmdMsg | None:
         """Validate one message; return it if it is a command of a robot of this team."""
         c = self.config
-        if key == "alive":
-            return None
         if key == keys.stop_key(c.team):
             try:
                 stop = schema.decode_stop(payload)
@@ -275,12 +335,10 @@ class _World:
             if self.schedule is None:
                 for reply in self.session.get(keys.shape_key(c.team), timeout=0.5):
                     if reply.ok is not None:
-                        self.inbox.put((keys.shape_key(c.team), reply.ok.payload.to_bytes(), 0.0))
-            try:
-                key, payload, _ = self.inbox.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            self.handle(key, payload)
+                        self.receive(keys.shape_key(c.team), reply.ok.payload.to_bytes(), 0.0)
+            with self.cond:
+                self.check()
+                self.cond.wait(0.1)
 
     def update_roster(self, k: int, t: float, wall0: float) -> bool:
         """Re-derive the roster from the live tokens; publish it on a change or when due.
@@ -329,27 +387,25 @@ class _World:
         while (self.link_down or not self.roster.live) and not stop.is_set():
             if time.monotonic() > deadline:
                 raise TimeoutError(f"world-sim: no router or no live agent for {c.wait_agents_s} s")
-            try:
-                key, payload, _ = self.inbox.get(timeout=0.1)
-                self.handle(key, payload)
-            except queue.Empty:
-                pass
+            with self.cond:
+                self.check()
+                self.cond.wait(0.1)
             self.update_roster(k, t, wall0)
 
     def publish(self, k: int, t: float, q: np.ndarray, wheels: np.ndarray, phi: np.ndarray,
                 obstacle: np.ndarray, only: set[int] | None = None) -> None:
-        """Publish every robot's state, then each robot's sensed closest robot."""
+        """Publish every robot's state, each carrying its sensed closest robot (one put each)."""
         c = self.config
         stamp = time.time()
         ids = range(c.robots) if only is None else sorted(only)
+        qs, ws, obs, ph = q.tolist(), wheels.tolist(), obstacle.tolist(), phi.tolist()
         for i in ids:
+            ob = obs[i]
+            reading = schema.Reading(None if not math.isfinite(ob[0]) else (ob[0], ob[1]),
+                                     c.sensor_range)
+            qi, wi = qs[i], ws[i]
             self.state_pub[i].put(schema.encode_state(schema.StateMsg(
-                i, k, t, stamp, (q[i, 0], q[i, 1], q[i, 2]), (wheels[i, 0], wheels[i, 1]),
-                phi[i])))
-        for i in ids:
-            ob = None if not np.isfinite(obstacle[i, 0]) else (obstacle[i, 0], obstacle[i, 1])
-            self.sensed_pub[i].put(schema.encode_sensed(schema.SensedMsg(
-                i, k, t, stamp, ob, c.sensor_range)))
+                i, k, t, stamp, (qi[0], qi[1], qi[2]), (wi[0], wi[1]), ph[i], reading)))
 
     def tick(self, k: int, t: float, *, final: bool = False) -> None:
         c = self.config
@@ -358,12 +414,16 @@ class _World:
 
 
 def _record(log: TeamLog, k: int, q: np.ndarray, cmd: np.ndarray,
-            diags: list[schema.CmdDiag | None], q_d_world: np.ndarray, contact: float,
+            diags: list[schema.CmdDiag | None], q_d_world: np.ndarray | None, contact: float,
             D: np.ndarray) -> None:
-    """Store sample ``k`` as the in-process simulator does (NaN where no diagnostics)."""
+    """Store sample ``k`` as the in-process simulator does (NaN where no diagnostics).
+
+    ``q_d_world`` (the slots) is needed, and given, only where a robot sent no diagnostics.
+    """
     log.q[k], log.wheels[k] = q, cmd
     for i, g in enumerate(diags):
         if g is None:
+            assert q_d_world is not None
             log.q_d[k, i] = q_d_world[i]
             for arr in (log.sigma2_err, log.sigma3_err, log.lam2, log.lam3, log.contrib):
                 arr[k, i] = np.nan
@@ -383,51 +443,38 @@ def _record(log: TeamLog, k: int, q: np.ndarray, cmd: np.ndarray,
         log.overlap_pairs.update(zip(ii.tolist(), jj.tolist(), strict=True))
 
 
-def _take_commands(world: _World, latest: dict[int, tuple[schema.CmdMsg, float]], *,
-                   until: float) -> None:
-    """Real time: handle messages until ``until``, and all queued ones if already late."""
-    while True:
-        left = until - time.monotonic()
-        try:
-            key, payload, recv = (world.inbox.get(timeout=left) if left > 0.0
-                                  else world.inbox.get_nowait())
-        except queue.Empty:
-            return
-        cmd = world.handle(key, payload)
-        if cmd is not None:
-            latest[cmd.id] = (cmd, recv)
+def _sleep_until(world: _World, until: float, stop: threading.Event) -> None:
+    """Real time: wait for the next step (commands are stored as they arrive)."""
+    with world.cond:
+        while not stop.is_set():
+            world.check()
+            left = until - time.monotonic()
+            if left <= 0.0:
+                return
+            world.cond.wait(min(left, 0.1))
 
 
-def _lockstep_wait(world: _World, k: int, resend: Callable[[], None],
+def _lockstep_wait(world: _World, resend: Callable[[], None],
                    stats: dict[str, int], stop: threading.Event) -> dict[int, schema.CmdMsg]:
+    """Wait until every live agent answered ``world.want_k`` (bounded; re-sends on the way)."""
     c = world.config
-    got: dict[int, schema.CmdMsg] = {}
     start = time.monotonic()
     deadline, next_resend = start + c.deadline_s, start + c.resend_s
-    while not stop.is_set():
-        pending = world.live_agents() - set(got)
-        pending &= set(range(c.robots))
-        if not pending:
-            break
-        now = time.monotonic()
-        if now >= deadline:
-            stats["deadline_misses"] += 1
-            break
-        if now >= next_resend:
-            stats["resends"] += 1
-            resend()
-            next_resend = now + c.resend_s
-        try:
-            key, payload, _ = world.inbox.get(timeout=min(deadline, next_resend) - now)
-        except queue.Empty:
-            continue
-        cmd = world.handle(key, payload)
-        if cmd is None:
-            continue
-        if cmd.k != k:
-            stats["late_commands"] += 1
-        else:
-            got.setdefault(cmd.id, cmd)
+    with world.cond:
+        while not stop.is_set():
+            world.check()
+            if not world.pending():
+                break
+            now = time.monotonic()
+            if now >= deadline:
+                stats["deadline_misses"] += 1
+                break
+            if now >= next_resend:
+                stats["resends"] += 1
+                resend()
+                next_resend = now + c.resend_s
+            world.cond.wait(min(deadline, next_resend, now + 0.5) - now)
+        got, world.want_k, world.got = world.got, None, {}
     return got
 
 
@@ -492,7 +539,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
             world.wait_ready(stop)
             team.wait_ready(c.wait_agents_s, stop)
             team.reset(q0)
-            latest: dict[int, tuple[schema.CmdMsg, float]] = {}
+            latest = world.latest
             wall0 = time.monotonic()
             next_step = wall0
             for k in range(T):
@@ -509,7 +556,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 if world.roster_seq != phi_seq:  # the live set changed: the slots may move
                     phi, phi_seq = world.roster.phis(), world.roster_seq
                 if c.mode == "realtime":
-                    _take_commands(world, latest, until=next_step)
+                    _sleep_until(world, next_step, stop)
                     jitter_s.append(time.monotonic() - next_step)
                     next_step += c.dt
                 q, q_rep, wheels = team.true_pose(), team.pose(), team.wheels()
@@ -518,17 +565,18 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 obstacle, _ = closest_robot(q[:, :2], sensor_range=c.sensor_range, distances=D)
                 obstacle = sensed_in_belief(obstacle, q, q_rep)
                 obstacle = team.sensed(obstacle)
+                if c.mode == "lockstep":
+                    with world.cond:  # before the states go out: answers may come at once
+                        world.want_k, world.got = k, {}
                 world.publish(k, t, q_rep, wheels, phi, obstacle)
                 world.tick(k, t)
                 assert world.schedule is not None
-                st = slots(shape_state(world.schedule, t), phi, scale_floor=c.params.scale_floor)
-                q_d_world = np.concatenate([st.pos, st.theta[:, None]], axis=1)
                 cmd_arr = np.zeros((n, 2))
                 diags: list[schema.CmdDiag | None] = [None] * n
                 if c.mode == "lockstep":
                     got = _lockstep_wait(
-                        world, k, functools.partial(world.publish, k, t, q_rep, wheels, phi,
-                                                    obstacle),
+                        world, functools.partial(world.publish, k, t, q_rep, wheels, phi,
+                                                 obstacle),
                         stats, stop)
                     stats["missing_commands"] += n - len(got)
                     for i, cmd in got.items():
@@ -536,16 +584,22 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                 else:
                     now = time.monotonic()
                     live = set(world.roster.live)
-                    for i in range(n):
-                        held = latest.get(i)
-                        if i not in live:  # its token is gone: stop it at once
-                            latest.pop(i, None)
-                            stats["dead_robot_ticks"] += 1
-                            continue
-                        if held is None or now - held[1] > c.cmd_timeout_s:
-                            stats["stale_commands" if held else "missing_commands"] += 1
-                            continue
-                        cmd_arr[i], diags[i] = held[0].wheels, held[0].diag
+                    with world.cond:
+                        for i in range(n):
+                            held = latest.get(i)
+                            if i not in live:  # its token is gone: stop it at once
+                                latest.pop(i, None)
+                                stats["dead_robot_ticks"] += 1
+                                continue
+                            if held is None or now - held[1] > c.cmd_timeout_s:
+                                stats["stale_commands" if held else "missing_commands"] += 1
+                                continue
+                            cmd_arr[i], diags[i] = held[0].wheels, held[0].diag
+                q_d_world = None
+                if any(g is None for g in diags):  # the slots stand in for missing diagnostics
+                    st = slots(shape_state(world.schedule, t), phi,
+                               scale_floor=c.params.scale_floor)
+                    q_d_world = np.concatenate([st.pos, st.theta[:, None]], axis=1)
                 if world.estop:  # second line of defence: zero every wheel here too
                     cmd_arr[:] = 0.0
                     stats["estop_ticks"] += 1
@@ -561,9 +615,8 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                     progress(k + 1, T)
             wall = time.monotonic() - wall0
             world.tick(K, K * c.dt, final=True)
-            while not world.inbox.empty():  # late health reports and drop counts
-                key, payload, _ = world.inbox.get_nowait()
-                world.handle(key, payload)
+            with world.cond:
+                stats["late_commands"] = world.late_commands
         finally:
             team.stop()
             team.close()

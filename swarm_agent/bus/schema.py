@@ -25,6 +25,7 @@ __all__ = [
     "CmdDiag",
     "CmdMsg",
     "HealthMsg",
+    "Reading",
     "SchemaError",
     "SensedMsg",
     "ShapeMsg",
@@ -71,8 +72,20 @@ class SchemaError(ValueError):
     """A payload that does not match its schema."""
 
 
+class Reading(NamedTuple):
+    """A range-sensor reading: the closest robot within ``range_m`` (None: nothing in range)."""
+
+    obstacle: Pair | None
+    range_m: float
+
+
 class StateMsg(NamedTuple):
-    """A robot's true state at tick ``k`` (``swarm/{team}/robot/{id}/state``)."""
+    """A robot's true state at tick ``k`` (``swarm/{team}/robot/{id}/state``).
+
+    ``sensed`` optionally carries the robot's own range-sensor reading for the same tick, in
+    place of a separate :class:`SensedMsg` (one message fewer per robot and tick); the
+    world-sim always sends it. None: the reading travels on ``.../sensed``.
+    """
 
     id: int
     k: int
@@ -81,6 +94,7 @@ class StateMsg(NamedTuple):
     q: Triple
     wheels: Pair
     phi: float
+    sensed: Reading | None = None
 
 
 class SensedMsg(NamedTuple):
@@ -210,8 +224,9 @@ def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
     return data
 
 
-def _float(d: dict[str, Any], key: str, lo: float, hi: float, *, nil: bool = False) -> float:
-    x = d.get(key)
+def _number(x: Any, key: str, lo: float, hi: float, nil: bool) -> float:
+    if type(x) is float and lo <= x <= hi:  # the common case, fast (NaN fails the compare)
+        return x
     if x is None and nil:
         return math.nan
     if isinstance(x, bool) or not isinstance(x, (int, float)):
@@ -220,6 +235,10 @@ def _float(d: dict[str, Any], key: str, lo: float, hi: float, *, nil: bool = Fal
     if not (math.isfinite(x) and lo <= x <= hi):
         raise SchemaError(f"{key} must be finite and in [{lo}, {hi}], got {x!r}")
     return x
+
+
+def _float(d: dict[str, Any], key: str, lo: float, hi: float, *, nil: bool = False) -> float:
+    return _number(d.get(key), key, lo, hi, nil)
 
 
 def _int(d: dict[str, Any], key: str, lo: int, hi: int) -> int:
@@ -248,9 +267,8 @@ def _triple(d: dict[str, Any], key: str, lo: float, hi: float) -> Triple:
     x = d.get(key)
     if not isinstance(x, list) or len(x) != 3:
         raise SchemaError(f"{key} must be a list of 3 numbers")
-    tmp = {str(j): v for j, v in enumerate(x)}
-    a, b, c = (_float(tmp, str(j), lo, hi, nil=True) for j in range(3))
-    return a, b, c
+    return (_number(x[0], f"{key}[0]", lo, hi, True), _number(x[1], f"{key}[1]", lo, hi, True),
+            _number(x[2], f"{key}[2]", lo, hi, True))
 
 
 def _num_map(d: dict[str, Any], key: str, *, integer: bool) -> dict[str, Any]:
@@ -279,14 +297,33 @@ def _head(d: dict[str, Any]) -> tuple[int, int, float, float]:
 # ---------------------------------------------------------------------------- state
 
 
+def _encode_reading(r: Reading) -> dict[str, Any]:
+    ob = r.obstacle
+    return {"found": ob is not None, "x_m": None if ob is None else float(ob[0]),
+            "y_m": None if ob is None else float(ob[1]), "range_m": float(r.range_m)}
+
+
+def _decode_reading(d: dict[str, Any]) -> Reading:
+    found = _bool(d, "found")
+    range_m = _float(d, "range_m", 0.0, 1e4)
+    if found:
+        return Reading((_float(d, "x_m", -_POS, _POS), _float(d, "y_m", -_POS, _POS)), range_m)
+    if d.get("x_m") is not None or d.get("y_m") is not None:
+        raise SchemaError("x_m and y_m must be nil when found is false")
+    return Reading(None, range_m)
+
+
 def encode_state(msg: StateMsg) -> bytes:
-    """Pack a :class:`StateMsg`."""
-    return _pack({
+    """Pack a :class:`StateMsg` (with the ``sensed`` map when it carries a reading)."""
+    body: dict[str, Any] = {
         "id": int(msg.id), "k": int(msg.k), "t_s": float(msg.t), "stamp_s": float(msg.stamp),
         "x_m": float(msg.q[0]), "y_m": float(msg.q[1]), "theta_rad": float(msg.q[2]),
         "v_l_m_s": float(msg.wheels[0]), "v_r_m_s": float(msg.wheels[1]),
         "phi_rad": float(msg.phi),
-    })
+    }
+    if msg.sensed is not None:
+        body["sensed"] = _encode_reading(msg.sensed)
+    return _pack(body)
 
 
 def decode_state(payload: bytes) -> StateMsg:
@@ -296,7 +333,16 @@ def decode_state(payload: bytes) -> StateMsg:
     q = (_float(d, "x_m", -_POS, _POS), _float(d, "y_m", -_POS, _POS),
          _float(d, "theta_rad", -_ANGLE, _ANGLE))
     w = (_float(d, "v_l_m_s", -_WHEEL, _WHEEL), _float(d, "v_r_m_s", -_WHEEL, _WHEEL))
-    return StateMsg(i, k, t, stamp, q, w, _float(d, "phi_rad", -_ANGLE, _ANGLE))
+    raw = d.get("sensed")
+    reading = None
+    if raw is not None:
+        if not isinstance(raw, dict) or len(raw) > _MAX_DICT:
+            raise SchemaError("sensed must be a map")
+        try:
+            reading = _decode_reading(raw)
+        except SchemaError as exc:
+            raise SchemaError(f"sensed: {exc}") from None
+    return StateMsg(i, k, t, stamp, q, w, _float(d, "phi_rad", -_ANGLE, _ANGLE), reading)
 
 
 # ---------------------------------------------------------------------------- sensed
@@ -304,12 +350,9 @@ def decode_state(payload: bytes) -> StateMsg:
 
 def encode_sensed(msg: SensedMsg) -> bytes:
     """Pack a :class:`SensedMsg`; ``found`` is false and x, y nil when nothing is in range."""
-    found = msg.obstacle is not None
-    ob = msg.obstacle if msg.obstacle is not None else (None, None)
     return _pack({
         "id": int(msg.id), "k": int(msg.k), "t_s": float(msg.t), "stamp_s": float(msg.stamp),
-        "found": found, "x_m": None if ob[0] is None else float(ob[0]),
-        "y_m": None if ob[1] is None else float(ob[1]), "range_m": float(msg.range_m),
+        **_encode_reading(Reading(msg.obstacle, msg.range_m)),
     })
 
 
@@ -317,15 +360,8 @@ def decode_sensed(payload: bytes) -> SensedMsg:
     """Unpack and validate a sensed payload; raises :class:`SchemaError`."""
     d = _unpack(payload, "sensed")
     i, k, t, stamp = _head(d)
-    found = _bool(d, "found")
-    range_m = _float(d, "range_m", 0.0, 1e4)
-    if found:
-        ob: Pair | None = (_float(d, "x_m", -_POS, _POS), _float(d, "y_m", -_POS, _POS))
-    else:
-        if d.get("x_m") is not None or d.get("y_m") is not None:
-            raise SchemaError("x_m and y_m must be nil when found is false")
-        ob = None
-    return SensedMsg(i, k, t, stamp, ob, range_m)
+    r = _decode_reading(d)
+    return SensedMsg(i, k, t, stamp, r.obstacle, r.range_m)
 
 
 # ---------------------------------------------------------------------------- cmd

@@ -10,6 +10,7 @@ session.
 from __future__ import annotations
 
 import json
+import os
 import re
 import socket
 import threading
@@ -34,17 +35,37 @@ __all__ = [
     "open_client",
     "router_config",
     "router_on_port",
+    "use_lean_runtime",
     "validate_endpoint",
 ]
 
 #: Transport lease, ms: a frozen peer is declared dead after about this long.
 DEFAULT_LEASE_MS = 1000
 
+#: zenoh runtime of a lean client (``ZENOH_RUNTIME``, RON syntax, read once per process when
+#: zenoh starts its runtimes): every runtime is handed over to one ``app`` runtime with one
+#: worker thread. An agent then runs 4 zenoh threads instead of 8 and spends about a quarter
+#: less CPU per received message (docs/benchmarks.md, "Distributed").
+LEAN_RUNTIME = ("(app: (worker_threads: 1), acc: (handover: app), tx: (handover: app), "
+                "rx: (handover: app), net: (handover: app))")
+
 #: Client reconnection back-off after the router is lost, ms (zenoh's default: 1000 to 4000).
 #: Clients reconnect on their own and zenoh re-declares their subscribers and tokens.
 RECONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}
 
 _ENDPOINT_RE = re.compile(r"(tcp|udp|tls|quic|unixsock-stream|ws)/[^\s]+")
+
+
+def use_lean_runtime() -> bool:
+    """Select :data:`LEAN_RUNTIME` for this process unless ``ZENOH_RUNTIME`` is already set.
+
+    Must run before the process opens its first session (zenoh reads the variable once).
+    Returns True if it set the variable.
+    """
+    if os.environ.get("ZENOH_RUNTIME"):
+        return False
+    os.environ["ZENOH_RUNTIME"] = LEAN_RUNTIME
+    return True
 
 
 def validate_endpoint(endpoint: str) -> str:

@@ -1,27 +1,30 @@
-"""``swarm-agent``: one robot's process (see :mod:`swarm_agent.agent`)."""
+"""``swarm-agent``: one robot's process (see :mod:`swarm_agent.agent`).
+
+This entry point parses its command line with :mod:`argparse`, not typer: typer builds its
+parameter converters with pydantic, which costs every agent process about 12 MiB of
+resident memory (docs/benchmarks.md, "Distributed"), and a team runs one agent per robot.
+"""
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import sys
 import threading
 from pathlib import Path
-from typing import Annotated
-
-import typer
+from typing import NoReturn
 
 from swarm_agent.agent import AgentConfig, run_agent
-from swarm_agent.bus.session import BusConnectError
+from swarm_agent.bus.session import BusConnectError, use_lean_runtime
 from swarm_agent.config_io import params_from
 
-from .common import fail, options, parse_ids, setup_logging, watch_parent
+from .common import options, parse_ids, setup_logging, watch_parent
 
-__all__ = ["app", "main"]
+__all__ = ["main", "parser"]
 
 _PROG = "swarm-agent"
 _ALLOWED = {"id", "neighbors", "team", "connect", "robots", "mode", "rate_hz", "stale_s",
             "ready_timeout_s", "rulebase", "lease_ms", "faults", "shape_stale_s"}
-
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
 
 def _config(flags: dict[str, object], config: Path | None) -> AgentConfig:
@@ -51,55 +54,59 @@ def _config(flags: dict[str, object], config: Path | None) -> AgentConfig:
                        rulebase=None if rb is None else Path(rb), **extra)
 
 
-@app.command()
-def agent(
-    robot_id: Annotated[int | None, typer.Option("--id", help="This robot's id.")] = None,
-    neighbors: Annotated[str | None, typer.Option(
-        help="Ring neighbours I,J [default: id-1,id+1 mod --robots].")] = None,
-    team: Annotated[str | None, typer.Option(help="Team namespace [default: default].")] = None,
-    connect: Annotated[str | None, typer.Option(
-        help="Router endpoint [default: tcp/127.0.0.1:7447].")] = None,
-    config: Annotated[Path | None, typer.Option(help="JSON or TOML config file.")] = None,
-    robots: Annotated[int | None, typer.Option(help="Team size (checks ids).")] = None,
-    mode: Annotated[str | None, typer.Option(help="lockstep or realtime.")] = None,
-    rate: Annotated[float | None, typer.Option(help="Real-time loop rate, Hz [10].")] = None,
-    stale_s: Annotated[float | None, typer.Option(help="Data older than this is lost, s.")] = None,
-    gains: Annotated[str | None, typer.Option(help="fuzzy, fixed or oracle.")] = None,
-    composition: Annotated[str | None, typer.Option(help="paper, soft, position_first.")] = None,
-    rulebase: Annotated[Path | None, typer.Option(help="TS rule base JSON.")] = None,
-    faults: Annotated[str | None, typer.Option(
-        help="Inject faults on received messages, e.g. '*:drop=0.2,delay_ms=100,jitter_ms=50,seed=1'"
-             " (see swarm_agent/bus/faults.py).")] = None,
-    parent_pid: Annotated[int | None, typer.Option(
-        help="Exit when this parent process is gone (set by swarm run).")] = None,
-    verbose: Annotated[bool, typer.Option("--verbose", help="Log at INFO level.")] = False,
-) -> None:
-    """Run one robot's decentralized NSB controller on the Zenoh bus."""
-    setup_logging(verbose)
+def parser() -> argparse.ArgumentParser:
+    """The command line of ``swarm-agent``."""
+    ap = argparse.ArgumentParser(
+        prog=_PROG, description="Run one robot's decentralized NSB controller on the Zenoh bus.")
+    ap.add_argument("--id", dest="robot_id", type=int, help="This robot's id.")
+    ap.add_argument("--neighbors", help="Ring neighbours I,J [default: id-1,id+1 mod --robots].")
+    ap.add_argument("--team", help="Team namespace [default: default].")
+    ap.add_argument("--connect", help="Router endpoint [default: tcp/127.0.0.1:7447].")
+    ap.add_argument("--config", type=Path, help="JSON or TOML config file.")
+    ap.add_argument("--robots", type=int, help="Team size (checks ids).")
+    ap.add_argument("--mode", help="lockstep or realtime.")
+    ap.add_argument("--rate", type=float, help="Real-time loop rate, Hz [10].")
+    ap.add_argument("--stale-s", type=float, help="Data older than this is lost, s.")
+    ap.add_argument("--gains", help="fuzzy, fixed or oracle.")
+    ap.add_argument("--composition", help="paper, soft, position_first.")
+    ap.add_argument("--rulebase", type=Path, help="TS rule base JSON.")
+    ap.add_argument("--faults", help="Inject faults on received messages, e.g. "
+                    "'*:drop=0.2,delay_ms=100,jitter_ms=50,seed=1' (see swarm_agent/bus/faults.py).")
+    ap.add_argument("--parent-pid", type=int,
+                    help="Exit when this parent process is gone (set by swarm run).")
+    ap.add_argument("--verbose", action="store_true", help="Log at INFO level.")
+    return ap
+
+
+def _fail(message: str, code: int) -> NoReturn:
+    print(f"{_PROG}: error: {message}", file=sys.stderr)
+    raise SystemExit(code)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point; exits 2 on bad input, 1 on a runtime failure."""
+    a = parser().parse_args(argv)
+    setup_logging(a.verbose)
     flags: dict[str, object] = {
-        "id": robot_id, "neighbors": neighbors, "team": team, "connect": connect,
-        "robots": robots, "mode": mode, "rate_hz": rate, "stale_s": stale_s,
-        "rulebase": None if rulebase is None else str(rulebase), "faults": faults,
+        "id": a.robot_id, "neighbors": a.neighbors, "team": a.team, "connect": a.connect,
+        "robots": a.robots, "mode": a.mode, "rate_hz": a.rate, "stale_s": a.stale_s,
+        "rulebase": None if a.rulebase is None else str(a.rulebase), "faults": a.faults,
     }
     try:
-        cfg = _config(flags, config)
-        if gains is not None or composition is not None:
-            changes = {k: v for k, v in (("gains", gains), ("composition", composition)) if v}
+        cfg = _config(flags, a.config)
+        if a.gains is not None or a.composition is not None:
+            changes = {k: v for k, v in (("gains", a.gains), ("composition", a.composition)) if v}
             cfg = dataclasses.replace(cfg, params=cfg.params.replace(**changes))
     except ValueError as exc:
-        fail(_PROG, str(exc))
+        _fail(str(exc), 2)
+    use_lean_runtime()  # before the first session: one zenoh worker thread per agent
     stop = threading.Event()
-    watch_parent(parent_pid, stop)
+    watch_parent(a.parent_pid, stop)
     try:
         code = run_agent(cfg, stop=stop)
     except (TimeoutError, ValueError, BusConnectError) as exc:
-        fail(_PROG, str(exc), code=1)
-    raise typer.Exit(code=code)
-
-
-def main() -> None:
-    """Console-script entry point."""
-    app()
+        _fail(str(exc), 1)
+    raise SystemExit(code)
 
 
 if __name__ == "__main__":

@@ -8,8 +8,6 @@ import threading
 from pathlib import Path
 from typing import Any, NoReturn
 
-import typer
-
 from swarm_agent.config_io import load_config_file, merge_options
 
 __all__ = ["fail", "options", "parse_ids", "setup_logging", "watch_parent"]
@@ -17,7 +15,8 @@ __all__ = ["fail", "options", "parse_ids", "setup_logging", "watch_parent"]
 
 def fail(prog: str, message: str, *, code: int = 2) -> NoReturn:
     """Print one error line on stderr and exit (2: bad input, 1: runtime failure)."""
-    from rich.console import Console  # here, not at import: agent processes never load rich
+    import typer  # here, not at import: the agent's entry point does not load typer
+    from rich.console import Console  # nor rich
 
     Console(stderr=True, highlight=False, soft_wrap=True).print(
         f"{prog}: error: {message}", markup=False)
