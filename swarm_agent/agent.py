@@ -156,6 +156,18 @@ def build_input(own: schema.StateMsg, prev: schema.StateMsg | None, nxt: schema.
                         next_valid=vn, obstacle=np.array([ob], dtype=float))
 
 
+def _percentile(ordered: list[float], p: float) -> float:
+    """``numpy.percentile(x, p)`` (linear interpolation) of the sorted, non-empty ``ordered``.
+
+    Plain Python on purpose: numpy's first ``percentile`` call costs an agent process about
+    1.5 MiB of resident memory (docs/benchmarks.md), for 2000 numbers once a second.
+    """
+    pos = (len(ordered) - 1) * p / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+
+
 class _Agent:
     """State of a running agent; whoever touches it holds ``lock``.
 
@@ -427,7 +439,7 @@ class _Agent:
     def health(self) -> None:
         """Publish the health report."""
         def pct(d: deque[float], p: float) -> float:
-            return float(np.percentile(np.asarray(d), p) * 1e3) if d else math.nan
+            return _percentile(sorted(d), p) * 1e3 if d else math.nan
 
         stale_shape = time.monotonic() - self.shape_recv > self.config.shape_stale_s
         if stale_shape and not self.counters["shape_stale"]:
