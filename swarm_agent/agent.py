@@ -11,10 +11,13 @@ In lockstep mode it answers tick ``k`` as soon as it holds its own state, both n
 states and its sensed message for ``k``. In real-time mode it runs its own loop at
 ``rate_hz`` on the latest data, and treats data older than ``stale_s`` as lost.
 
-Threads: the data messages (states, sensed) are decoded and stored in zenoh's receive
-thread, under the agent's lock (``zenoh.handlers.Callback(..., indirect=False)``: no Python
-thread per subscriber, no queue hop). In lockstep the message that completes a tick's inputs
-also computes and publishes the answer there, so a tick costs the agent no thread wake-up.
+Threads: in lockstep the data messages (states, sensed) are decoded and stored in zenoh's
+receiving thread, under the agent's lock (``zenoh.handlers.Callback(..., indirect=False)``:
+no Python thread per subscriber, no queue hop), and the message that completes a tick's
+inputs also computes and publishes the answer there, so a tick costs the agent no thread
+wake-up. In real time the data messages wait in a ring channel per subscriber (zenoh's own
+buffer, no Python on arrival) and the loop takes them at each cycle: the world publishes
+twice as often as the agent's loop runs, and a message costs Python time once, in a batch.
 The rare control messages (shape, stop, roster) go through a queue to the main thread, which
 re-links subscribers, publishes the health report and, in real time, runs the loop.
 """
@@ -44,6 +47,10 @@ from .core import ControlInput, ControllerParams, RobotParams, RuleBase, control
 __all__ = ["AgentConfig", "build_input", "run_agent"]
 
 _log = logging.getLogger("swarm_agent.agent")
+
+#: Real time: messages a data subscriber's ring channel holds between two loop cycles; the
+#: world publishes about two per cycle, so only a flood overflows it (the oldest go first).
+RING_SIZE = 16
 
 
 @dataclass(frozen=True)
@@ -211,9 +218,29 @@ class _Agent:
                          else None)
         self.step_s: deque[float] = deque(maxlen=2000)
         self.jitter_s: deque[float] = deque(maxlen=2000)
+        self.control_keys = {keys.stop_key(c.team): "stop", keys.shape_key(c.team): "shape",
+                             membership.roster_key(c.team): "roster"}
+        #: Real time without fault injection: data subscribers are ring channels, polled.
+        self.polled = c.mode == "realtime" and self.injector is None
         self.cmd_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "cmd"))
         self.diag_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "diag"))
-        self.subs = {k: session.declare_subscriber(k, self._callback(k)) for k in c.subscriptions()}
+        self.subs: dict[str, Any] = {}
+        self.rings: dict[str, tuple[int, str, Any]] = {}  # key -> (id, channel, subscriber)
+        for k in c.subscriptions():
+            self._subscribe(k)
+
+    def _subscribe(self, key: str) -> None:
+        parts = keys.parse_robot_key(key)
+        if parts is not None and self.polled:
+            sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(RING_SIZE))
+            self.rings[key] = (parts[1], parts[2], sub)
+        else:
+            sub = self.session.declare_subscriber(key, self._callback(key))
+        self.subs[key] = sub
+
+    def _unsubscribe(self, key: str) -> None:
+        self.rings.pop(key, None)
+        self.subs.pop(key).undeclare()
 
     def _callback(self, key: str) -> Any:
         parts = keys.parse_robot_key(key)
@@ -222,7 +249,8 @@ class _Agent:
             self.inbox.put((key, payload, time.monotonic()))
 
         def direct(payload: bytes) -> None:
-            self.on_data(key, payload, time.monotonic())
+            assert parts is not None
+            self.on_data(key, parts[1], parts[2], payload, time.monotonic())
 
         put: Callable[[bytes], None] = direct if parts is not None else queued
         if self.injector is not None:
@@ -232,7 +260,7 @@ class _Agent:
             put(sample.payload.to_bytes())
         return zenoh.handlers.Callback(cb, indirect=False)
 
-    def on_data(self, key: str, payload: bytes, recv: float) -> None:
+    def on_data(self, key: str, rid: int, channel: str, payload: bytes, recv: float) -> None:
         """Handle a state or sensed message in the receiving thread (lockstep: maybe answer).
 
         An unexpected exception is kept in ``failure`` for the main loop to raise: the
@@ -240,7 +268,7 @@ class _Agent:
         """
         try:
             with self.lock:
-                own = self.receive(key, payload, recv)
+                own = self._receive_data(key, rid, channel, payload, recv)
                 if self.config.mode == "lockstep":
                     self.lockstep(own)
         except Exception as exc:  # re-raised in the main thread
@@ -248,10 +276,29 @@ class _Agent:
             self.failure = self.failure or exc
 
     # -------------------------------------------------------------- receipt
+    def poll(self, now: float) -> int:
+        """Real time: take every message waiting in the ring channels; return how many.
+
+        Their age counts from ``now`` (the cycle that takes them): at most one loop period
+        later than their arrival.
+        """
+        n = 0
+        for key, (rid, channel, sub) in self.rings.items():
+            while (sample := sub.try_recv()) is not None:
+                self._receive_data(key, rid, channel, sample.payload.to_bytes(), now)
+                n += 1
+        return n
+
     def receive(self, key: str, payload: bytes, recv: float) -> bool:
         """Validate and store one message; True if it was this robot's own state."""
         c = self.config
-        if key == keys.stop_key(c.team):
+        control = self.control_keys.get(key)
+        if control is None:
+            parts = keys.parse_robot_key(key)
+            if parts is None:  # cannot happen: we only subscribe to known keys
+                raise RuntimeError(f"message on unexpected key {key!r}")
+            return self._receive_data(key, parts[1], parts[2], payload, recv)
+        if control == "stop":
             try:
                 stop = schema.decode_stop(payload)
             except schema.SchemaError as exc:
@@ -263,7 +310,7 @@ class _Agent:
             self.estop = stop.engaged
             self.counters["estop"] = int(stop.engaged)
             return False
-        if key == keys.shape_key(c.team):
+        if control == "shape":
             try:
                 shape = schema.decode_shape(payload)
             except schema.SchemaError as exc:
@@ -274,18 +321,18 @@ class _Agent:
             self.shape = shape
             self.shape_recv = recv
             return False
-        if key == membership.roster_key(c.team):
-            try:
-                roster = membership.decode_roster(payload)
-            except schema.SchemaError as exc:
-                self.drops.reject("roster", exc)
-                return False
-            self.apply_roster(roster)
+        try:
+            roster = membership.decode_roster(payload)
+        except schema.SchemaError as exc:
+            self.drops.reject("roster", exc)
             return False
-        parts = keys.parse_robot_key(key)
-        if parts is None:  # cannot happen: we only subscribe to known keys
-            raise RuntimeError(f"message on unexpected key {key!r}")
-        _, rid, channel = parts
+        self.apply_roster(roster)
+        return False
+
+    def _receive_data(self, key: str, rid: int, channel: str, payload: bytes,
+                      recv: float) -> bool:
+        """A state or sensed message from robot ``rid``; True if it was this robot's state."""
+        c = self.config
         try:
             msg: Any = (schema.decode_state(payload) if channel == "state"
                         else schema.decode_sensed(payload))
@@ -357,10 +404,10 @@ class _Agent:
             gone, added = self.pending_relink.pop(0)
             for k in gone:
                 if k in self.subs:
-                    self.subs.pop(k).undeclare()
+                    self._unsubscribe(k)
             for k in sorted(added):
                 if k not in self.subs:
-                    self.subs[k] = self.session.declare_subscriber(k, self._callback(k))
+                    self._subscribe(k)
 
     # -------------------------------------------------------------- control
     def _compute(self, inp: ControlInput, t: float, k: int) -> bytes:
@@ -556,6 +603,7 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
                 if now >= next_cycle:
                     with agent.lock:
                         agent.jitter_s.append(now - next_cycle)
+                        agent.poll(now)
                         agent.realtime(now)
                     next_cycle += period
                     if next_cycle < now:  # overran: skip missed cycles, keep the phase
