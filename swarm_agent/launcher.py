@@ -96,6 +96,9 @@ class RunConfig:
     faults : str or None
         Fault injection spec (:mod:`swarm_agent.bus.faults`) for every agent and, on
         ``cmd``, the world-sim.
+    agent_nice : int
+        Niceness the agent processes add to their own (0-19): with many agents on few
+        cores, the router and the world-sim, which every robot waits for, keep their pace.
     """
 
     scenario: Scenario
@@ -121,9 +124,12 @@ class RunConfig:
     keep_going: bool = False
     roster_policy: str = "respace"
     faults: str | None = None
+    agent_nice: int = 0
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
+        if not (isinstance(self.agent_nice, int) and 0 <= self.agent_nice <= 19):
+            raise ValueError(f"--agent-nice must be an integer in [0, 19], got {self.agent_nice!r}")
         if self.mode not in schema.MODES:
             raise ValueError(f"RunConfig.mode must be one of {schema.MODES}, got {self.mode!r}")
         if not 2 <= self.robots <= 200:
@@ -336,6 +342,8 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
     group.start("shape-server", _module("shape_server.cli", "--scenario", c.scenario.name,
                                         *common), env_for(common_name("shape-server", c.team)))
     agent_args = ["--robots", str(c.robots), "--mode", c.mode, "--rate", str(c.agent_rate_hz)]
+    if c.agent_nice:
+        agent_args += ["--nice", str(c.agent_nice)]
     if c.rulebase is not None:
         agent_args += ["--rulebase", str(c.rulebase)]
     if c.faults is not None:

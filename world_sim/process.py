@@ -215,12 +215,21 @@ class _World:
         def direct(cb: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback[zenoh.Sample]:
             return zenoh.handlers.Callback(cb, indirect=False)
 
-        self.subs = [
-            session.declare_subscriber(keys.stop_key(c.team), direct(self._cb)),
-            session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), direct(on_cmd)),
-            session.declare_subscriber(keys.robot_wildcard(c.team, "diag"), direct(self._cb)),
-            session.declare_subscriber(keys.shape_key(c.team), direct(self._cb)),
-        ]
+        # Real time without fault injection: commands and health reports wait in ring
+        # channels (no Python per arrival) and each step takes them in one batch.
+        self.rings: list[Any] = []
+        if c.mode == "realtime" and self.injector is None:
+            self.rings = [session.declare_subscriber(keys.robot_wildcard(c.team, ch),
+                                                     zenoh.handlers.RingChannel(8 * n + 64))
+                          for ch in ("cmd", "diag")]
+            self.subs = list(self.rings)
+        else:
+            self.subs = [
+                session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), direct(on_cmd)),
+                session.declare_subscriber(keys.robot_wildcard(c.team, "diag"), direct(self._cb)),
+            ]
+        self.subs += [session.declare_subscriber(keys.stop_key(c.team), direct(self._cb)),
+                      session.declare_subscriber(keys.shape_key(c.team), direct(self._cb))]
         self.alive = LivelinessWatch(session, keys.alive_wildcard(c.team, "agent"),
                                      on_change=self._alive_changed)
 
@@ -262,6 +271,16 @@ class _World:
             with self.cond:
                 self.failure = self.failure or exc
                 self.cond.notify_all()
+
+    def poll(self) -> None:
+        """Real time: take the commands and health reports waiting in the ring channels.
+
+        A command's age counts from now: at most one step later than its arrival.
+        """
+        now = time.monotonic()
+        for ring in self.rings:
+            while (sample := ring.try_recv()) is not None:
+                self.receive(str(sample.key_expr), sample.payload.to_bytes(), now)
 
     def pending(self) -> set[int]:
         """Lockstep: live robots whose command for ``want_k`` is missing (hold ``cond``)."""
@@ -444,14 +463,15 @@ def _record(log: TeamLog, k: int, q: np.ndarray, cmd: np.ndarray,
 
 
 def _sleep_until(world: _World, until: float, stop: threading.Event) -> None:
-    """Real time: wait for the next step (commands are stored as they arrive)."""
+    """Real time: wait for the next step, then take the commands that arrived meanwhile."""
     with world.cond:
         while not stop.is_set():
             world.check()
             left = until - time.monotonic()
             if left <= 0.0:
-                return
+                break
             world.cond.wait(min(left, 0.1))
+    world.poll()
 
 
 def _lockstep_wait(world: _World, resend: Callable[[], None],

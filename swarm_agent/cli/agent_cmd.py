@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import threading
 from pathlib import Path
@@ -74,6 +75,9 @@ def parser() -> argparse.ArgumentParser:
                     "'*:drop=0.2,delay_ms=100,jitter_ms=50,seed=1' (see swarm_agent/bus/faults.py).")
     ap.add_argument("--parent-pid", type=int,
                     help="Exit when this parent process is gone (set by swarm run).")
+    ap.add_argument("--nice", type=int, default=0,
+                    help="Lower this process's scheduling priority by N (0-19), e.g. so that "
+                         "the router and the world-sim keep their pace on a shared machine [0].")
     ap.add_argument("--verbose", action="store_true", help="Log at INFO level.")
     return ap
 
@@ -97,8 +101,12 @@ def main(argv: list[str] | None = None) -> None:
         if a.gains is not None or a.composition is not None:
             changes = {k: v for k, v in (("gains", a.gains), ("composition", a.composition)) if v}
             cfg = dataclasses.replace(cfg, params=cfg.params.replace(**changes))
+        if not 0 <= a.nice <= 19:
+            raise ValueError(f"--nice must be in [0, 19], got {a.nice}")
     except ValueError as exc:
         _fail(str(exc), 2)
+    if a.nice:
+        os.nice(a.nice)
     use_lean_runtime()  # before the first session: one zenoh worker thread per agent
     stop = threading.Event()
     watch_parent(a.parent_pid, stop)

@@ -51,6 +51,9 @@ def register(app: typer.Typer) -> None:
         team: Annotated[str, typer.Option(help="Team namespace on the router.")] = "run",
         agent_rate: Annotated[float, typer.Option(
             help="Agents' loop rate in realtime mode, Hz.")] = 10.0,
+        agent_nice: Annotated[int, typer.Option(
+            help="Agents run at this niceness (0-19), so that the router and the world-sim "
+                 "keep their pace with many agents on few cores.")] = 0,
         logs: Annotated[Path | None, typer.Option(
             help="Keep every process's output in this directory.")] = None,
         param: Annotated[list[str] | None, typer.Option(
@@ -100,7 +103,8 @@ def register(app: typer.Typer) -> None:
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,
-                            agent_rate_hz=agent_rate, backends=sim.backends,
+                            agent_rate_hz=agent_rate, agent_nice=agent_nice,
+                            backends=sim.backends,
                             router_host=router_host, router_port=router_port,
                             console_port=console_port if with_console else None,
                             secure=secure or cert_dir is not None, cert_dir=cert_dir,
