@@ -57,6 +57,8 @@ SLOW_CASES = [
      "cannot read config file"),
     (["swarm-agent", "--id", "1", "--robots", "3", "--faults", "state:drop=3"],
      "fault drop must be in [0.0, 1.0]"),
+    (["swarm-agent", "--id", "1", "--robots", "3", "--nice", "40"], "--nice must be in [0, 19]"),
+    (["swarm", "run", "S2", "--agent-nice", "-1"], "--agent-nice must be an integer in [0, 19]"),
     (["world-sim", "--scenario", "S2", "--roster-policy", "shrink"], "one of ('respace', 'hold')"),
     (["shape-server", "--scenario", "nope"], "unknown scenario 'nope'"),
     (["swarm", "run", "S2", "--mode", "fast"], "--mode must be one of lockstep, realtime"),

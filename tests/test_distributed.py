@@ -223,6 +223,15 @@ def test_agent_subscribes_only_to_what_it_needs(router, watch, tmp_path, teams):
     assert subscribed == {"swarm/subs/robot/3/state", "swarm/subs/robot/2/state",
                           "swarm/subs/robot/4/state", "swarm/subs/robot/3/sensed",
                           "swarm/subs/shape", "swarm/subs/stop", "swarm/subs/roster"}
+    # the lean agent process: no typer/pydantic loaded, zenoh's runtimes handed over to one
+    # ("app") runtime, no Python thread per subscriber (docs/benchmarks.md, "Distributed")
+    pid = team.group.children["agent-3"].pid
+    maps = Path(f"/proc/{pid}/maps").read_text()
+    assert "pydantic_core" not in maps and "zenoh.abi3.so" in maps
+    names = [Path(t, "comm").read_text().strip() for t in Path(f"/proc/{pid}/task").iterdir()]
+    assert any(n.startswith("app-") for n in names), names
+    assert not any(n.startswith(("rx-", "tx-", "net-", "acc-")) for n in names), names
+    assert len(names) <= 6, names  # main, zenoh's worker and blocking threads; was 16
 
 
 # ------------------------------------------------------------------------- live shape

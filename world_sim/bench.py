@@ -144,16 +144,25 @@ def _distributed(agents: list[int], duration: float) -> dict[str, list[float]]:
         res[f"lockstep_tick_ms_p50_{n}"] = [lock["tick_ms"]["p50"]]
         res[f"lockstep_tick_ms_p99_{n}"] = [lock["tick_ms"]["p99"]]
         res[f"lockstep_rtf_{n}"] = [lock["real_time_factor"]]
+        for role, ms in lock.get("cpu_ms_per_tick", {}).items():  # CPU per tick, per process
+            res[f"lockstep_cpu_ms_per_tick_{role}_{n}"] = [ms]
         if lock["agent_peak_rss_mib"]:
             res[f"agent_rss_mb_{n}"] = [lock["agent_peak_rss_mib"]["max"] * 1.048576]
         rt = measure(scenario="S2", robots=n, duration=duration, mode="realtime", gains="fuzzy")
         if rt["agent_loop_jitter_p99_ms_max"] is not None:
             res[f"realtime_jitter_ms_p99_{n}"] = [rt["agent_loop_jitter_p99_ms_max"]]
+        if rt.get("world_jitter_ms"):
+            res[f"realtime_world_jitter_ms_p99_{n}"] = [rt["world_jitter_ms"]["p99"]]
         for key in ("agent_miss_pct_max", "agent_cpu_pct_mean"):
             if rt.get(key) is not None:
                 res[f"realtime_{key}_{n}"] = [rt[key]]
+        for role, pct in rt.get("cpu_pct", {}).items():
+            if role != "agent":
+                res[f"realtime_cpu_pct_{role}_{n}"] = [pct]
         if rt["agent_peak_rss_mib"]:
             res[f"agent_rss_mb_realtime_{n}"] = [rt["agent_peak_rss_mib"]["max"] * 1.048576]
+        if rt.get("agent_pss_mib_mean"):
+            res[f"agent_pss_mb_realtime_{n}"] = [rt["agent_pss_mib_mean"] * 1.048576]
     rss = [v[0] for k, v in res.items() if k.startswith("agent_rss_mb_")]
     if rss:
         res["agent_rss_mb"] = [max(rss)]

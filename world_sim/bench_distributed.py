@@ -1,8 +1,11 @@
-"""Measure the distributed runtime: tick time, real-time factor, RSS per agent, jitter.
+"""Measure the distributed runtime: tick time, real-time factor, CPU and memory per process.
 
 Run ``python -m world_sim.bench_distributed --robots 21 --duration 60`` and read the JSON it
 prints (docs/benchmarks.md records the figures). It runs ``swarm run`` in lockstep, then in
-real time, and samples the peak RSS (``VmHWM``) of every child process while they run.
+real time, samples the peak RSS (``VmHWM``) and the proportional set size (``Pss``, shared
+pages divided among the processes that map them) of every child process while they run,
+and reads every process's CPU time (``/proc/<pid>/stat``) at a quarter and at three
+quarters of the run, so that start-up is left out of the CPU figures.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import tempfile
 import threading
 import time
@@ -19,28 +23,41 @@ from typing import Any
 from swarm_agent.core import ControllerParams, get_scenario
 from swarm_agent.launcher import RunConfig, launch
 
-__all__ = ["main", "measure"]
+__all__ = ["main", "measure", "wire_bytes"]
+
+_ROLES = (b"swarm_agent.", b"world_sim.", b"shape_server.")
 
 
-def _children_rss_kib(parent: int) -> dict[str, int]:
-    out: dict[str, int] = {}
+def _children(parent: int) -> dict[str, str]:
+    """``{pid: role}`` of the processes started by the launcher ``parent``, and itself."""
+    out = {str(parent): "router"}  # the launcher hosts the embedded router
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
             argv = (entry / "cmdline").read_bytes().split(b"\0")
-            status = (entry / "status").read_text()
         except OSError:
             continue
         if b"--parent-pid" not in argv or argv[argv.index(b"--parent-pid") + 1] != str(
                 parent).encode():
             continue
-        role = next((a.decode() for a in argv if a.startswith((b"swarm_agent.", b"world_sim.",
-                                                                b"shape_server."))), "?")
-        for line in status.splitlines():
-            if line.startswith("VmHWM:"):
-                out[f"{role}:{entry.name}"] = int(line.split()[1])
+        role = next((a.decode() for a in argv if a.startswith(_ROLES)), "?")
+        out[entry.name] = {"swarm_agent.cli.agent_cmd": "agent", "world_sim.cli": "world",
+                           "shape_server.cli": "shape"}.get(role, role)
     return out
+
+
+def _memory_kib(pid: str) -> tuple[int, int] | None:
+    """Peak RSS (``VmHWM``) and current PSS of a process, KiB."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+        rollup = Path(f"/proc/{pid}/smaps_rollup").read_text()
+    except OSError:
+        return None
+    hwm = next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM:"))
+    pss = next((int(line.split()[1]) for line in rollup.splitlines() if line.startswith("Pss:")),
+               0)
+    return hwm, pss
 
 
 def _cpu_s(pid: str) -> float | None:
@@ -52,60 +69,121 @@ def _cpu_s(pid: str) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _cpu_snapshot(parent: int) -> dict[str, tuple[str, float]]:
+    out = {}
+    for pid, role in _children(parent).items():
+        used = _cpu_s(pid)
+        if used is not None:
+            out[pid] = (role, used)
+    return out
+
+
 def measure(*, scenario: str, robots: int, duration: float, mode: str, gains: str,
-            rate_hz: float = 10.0) -> dict[str, Any]:
-    """Run one distributed run and return its timing and memory figures."""
+            rate_hz: float = 10.0, agent_nice: int = 0) -> dict[str, Any]:
+    """Run one distributed run and return its timing, CPU and memory figures."""
     peak: dict[str, int] = {}
-    cpu: dict[str, list[tuple[float, float]]] = {}  # (wall, cpu) samples per process
+    pss: dict[str, int] = {}
+    roles: dict[str, str] = {}
     done = threading.Event()
+    marks: dict[float, tuple[int, float, dict[str, tuple[str, float]]]] = {}
 
     def sample() -> None:
         while not done.wait(0.5):
-            now = time.monotonic()
-            for k, v in _children_rss_kib(os.getpid()).items():
-                peak[k] = max(peak.get(k, 0), v)
-                used = _cpu_s(k.rsplit(":", 1)[1])
-                if used is not None:
-                    cpu.setdefault(k, []).append((now, used))
+            for pid, role in _children(os.getpid()).items():
+                mem = _memory_kib(pid)
+                if mem is not None:
+                    roles[pid] = role
+                    peak[pid] = max(peak.get(pid, 0), mem[0])
+                    pss[pid] = max(pss.get(pid, 0), mem[1])
+
+    def progress(k: int, total: int) -> None:
+        for frac in (0.25, 0.75):
+            if frac not in marks and k >= int(total * frac):
+                marks[frac] = (k, time.monotonic(), _cpu_snapshot(os.getpid()))
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = RunConfig(scenario=get_scenario(scenario), robots=robots, out=Path(tmp) / "run",
                         mode=mode, duration=duration, params=ControllerParams(gains=gains),
                         figures=False, team=f"bench-{mode}", agent_rate_hz=rate_hz,
-                        startup_timeout_s=max(120.0, 3.0 * robots))
+                        agent_nice=agent_nice, startup_timeout_s=max(120.0, 3.0 * robots))
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
         try:
-            summary = launch(cfg)
+            summary = launch(cfg, progress=progress)
         finally:
             done.set()
             sampler.join()
     d = summary["distributed"]
-    agents = [v for k, v in peak.items() if k.startswith("swarm_agent.")]
-    jitter = [h["timing"].get("jitter_p99_ms") for h in d["agent_health"].values()]
-    # CPU share of each agent over the second half of its samples (start-up left out).
-    shares = []
-    for k, smp in cpu.items():
-        (t0, c0), (t1, c1) = smp[len(smp) // 2], smp[-1]
-        if k.startswith("swarm_agent.") and t1 - t0 > 2.0:
-            shares.append(100.0 * (c1 - c0) / (t1 - t0))
+    agents = [pid for pid, role in roles.items() if role == "agent"]
+    health = d["agent_health"].values()
+    jitter = [h["timing"].get("jitter_p99_ms") for h in health]
     cycles = max(1.0, duration * rate_hz)
     missed = [100.0 * h["counters"].get("missed_cycles", 0) / cycles
-              for h in d["agent_health"].values() if "missed_cycles" in h.get("counters", {})]
+              for h in health if "missed_cycles" in h.get("counters", {})]
+    cpu: dict[str, Any] = {}
+    if 0.25 in marks and 0.75 in marks:
+        (k0, t0, c0), (k1, t1, c1) = marks[0.25], marks[0.75]
+        ticks, wall = max(1, k1 - k0), t1 - t0
+        by_role: dict[str, list[float]] = {}
+        for pid, (role, used) in c1.items():
+            if pid in c0:
+                by_role.setdefault(role, []).append(used - c0[pid][1])
+        # CPU time per tick (ms) and share of one core (%), per process of each role
+        cpu = {"cpu_ms_per_tick": {r: 1e3 * statistics.mean(v) / ticks for r, v in by_role.items()},
+               "cpu_pct": {r: 100.0 * statistics.mean(v) / wall for r, v in by_role.items()},
+               "cpu_ms_per_tick_all": 1e3 * sum(map(sum, by_role.values())) / ticks,
+               "cpu_window_ticks": ticks}
+    agent_cpu = cpu.get("cpu_pct", {}).get("agent")
     return {
         "mode": mode, "robots": robots, "duration_s": duration, "gains": gains,
+        "agent_nice": agent_nice, "loadavg_start_end": None,
         "tick_ms": d["tick_ms"], "wall_time_s": d["wall_time_s"],
         "real_time_factor": d["real_time_factor"], "missing_commands": d["missing_commands"],
+        "stale_commands": d.get("stale_commands"), "deadline_misses": d.get("deadline_misses"),
         "abs_error_mm": summary["table1"]["abs_error_mm"],
-        "agent_peak_rss_mib": {"max": max(agents) / 1024, "mean": sum(agents) / len(agents) / 1024}
+        "agent_peak_rss_mib": {"max": max(peak[p] for p in agents) / 1024,
+                               "mean": statistics.mean(peak[p] for p in agents) / 1024}
         if agents else None,
+        "agent_pss_mib_mean": statistics.mean(pss[p] for p in agents) / 1024 if agents else None,
         "world_jitter_ms": d.get("jitter_ms"),
         "agent_loop_jitter_p99_ms_max": max((j for j in jitter if j is not None), default=None),
-        "agent_step_p50_ms": [h["timing"].get("step_p50_ms") for h in d["agent_health"].values()
-                              ][:3],
-        "agent_cpu_pct_mean": sum(shares) / len(shares) if shares else None,
+        "agent_step_p50_ms": statistics.median(
+            h["timing"]["step_p50_ms"] for h in health
+            if h["timing"].get("step_p50_ms") is not None) if health else None,
+        **cpu,
+        "agent_cpu_pct_mean": agent_cpu,
         "agent_miss_pct_max": (max(missed) if missed else None) if mode == "realtime" else None,
     }
+
+
+def wire_bytes(robots: int) -> dict[str, float]:
+    """Payload sizes of one tick's messages, from the real encoders (zenoh framing excluded).
+
+    Per lockstep tick the world-sim publishes one state per robot, carrying the robot's
+    sensed closest robot, and one tick message; each agent publishes one command (with its
+    diagnostics). The router delivers each state to three agents (the robot and its two
+    ring neighbours), each command to the world-sim and the tick to the launcher and the
+    shape server. ``bytes_sensed`` is the separate sensed message a robot driver may still
+    send (docs/protocol.md); the world-sim no longer does.
+    """
+    from swarm_agent.bus import schema
+
+    reading = schema.Reading((7.9, -2.1), 5.0)
+    state = len(schema.encode_state(schema.StateMsg(3, 1234, 61.7, 1.7e9, (8.123456, -2.5, 1.2),
+                                                    (0.51, -0.49), 0.2991993, reading)))
+    sensed = len(schema.encode_sensed(schema.SensedMsg(3, 1234, 61.7, 1.7e9, (7.9, -2.1), 5.0)))
+    diag = schema.CmdDiag((8.1, -2.4, 1.3), (0.01, 0.02, 0.03), (0.0, 0.01, 0.02), (1.0, 1.1, 1.2),
+                          (0.5, 0.6, 0.7), (0.0, 0.3, 0.0), False, False, False, 0.6)
+    cmd = len(schema.encode_cmd(schema.CmdMsg(3, 1234, 61.7, 1.7e9, (0.51, -0.49), 0, diag)))
+    tick = len(schema.encode_tick(schema.TickMsg(1234, 61.7, 1.7e9, 0.05, robots, "lockstep",
+                                                 False)))
+    published = robots * (state + cmd) + tick
+    delivered = robots * (3 * state + cmd) + 2 * tick
+    return {"bytes_state": state, "bytes_sensed": sensed, "bytes_cmd": cmd, "bytes_tick": tick,
+            f"messages_published_per_tick_{robots}": 2 * robots + 1,
+            f"messages_delivered_per_tick_{robots}": 4 * robots + 2,
+            f"bytes_published_per_tick_{robots}": published,
+            f"bytes_delivered_per_tick_{robots}": delivered}
 
 
 def main() -> None:
@@ -116,35 +194,17 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--gains", default="fuzzy")
     ap.add_argument("--modes", default="lockstep,realtime")
+    ap.add_argument("--agent-nice", type=int, default=0)
     a = ap.parse_args()
-    res = [measure(scenario=a.scenario, robots=a.robots, duration=a.duration, mode=m,
-                   gains=a.gains) for m in a.modes.split(",")]
+    res = []
+    for m in a.modes.split(","):
+        load0 = os.getloadavg()[0]
+        r = measure(scenario=a.scenario, robots=a.robots, duration=a.duration, mode=m,
+                    gains=a.gains, agent_nice=a.agent_nice)
+        r["loadavg_start_end"] = [load0, os.getloadavg()[0]]
+        res.append(r)
     print(json.dumps(res, indent=1))
 
 
 if __name__ == "__main__":
     main()
-
-
-def wire_bytes(robots: int) -> dict[str, float]:
-    """Payload sizes of one tick's messages, from the real encoders (zenoh framing excluded).
-
-    Per lockstep tick the world-sim publishes one state and one sensed message per robot and
-    one tick message; each agent publishes one command (with its diagnostics). The router
-    delivers each state to three agents (the robot and its two ring neighbours), each sensed
-    message to its robot and each command to the world-sim.
-    """
-    from swarm_agent.bus import schema
-
-    state = len(schema.encode_state(schema.StateMsg(3, 1234, 61.7, 1.7e9, (8.123456, -2.5, 1.2),
-                                                    (0.51, -0.49), 0.2991993)))
-    sensed = len(schema.encode_sensed(schema.SensedMsg(3, 1234, 61.7, 1.7e9, (7.9, -2.1), 5.0)))
-    diag = schema.CmdDiag((8.1, -2.4, 1.3), (0.01, 0.02, 0.03), (0.0, 0.01, 0.02), (1.0, 1.1, 1.2),
-                          (0.5, 0.6, 0.7), (0.0, 0.3, 0.0), False, False, False, 0.6)
-    cmd = len(schema.encode_cmd(schema.CmdMsg(3, 1234, 61.7, 1.7e9, (0.51, -0.49), 0, diag)))
-    tick = len(schema.encode_tick(schema.TickMsg(1234, 61.7, 1.7e9, 0.05, robots, "lockstep", False)))
-    published = robots * (state + sensed + cmd) + tick
-    delivered = robots * (3 * state + sensed + cmd)
-    return {"bytes_state": state, "bytes_sensed": sensed, "bytes_cmd": cmd, "bytes_tick": tick,
-            f"bytes_published_per_tick_{robots}": published,
-            f"bytes_delivered_per_tick_{robots}": delivered}

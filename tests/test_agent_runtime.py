@@ -1,0 +1,224 @@
+"""The agent's message path: the sensed reading in the state, callbacks, ring channels, failures.
+
+In-process agents on a real router on loopback (``_Agent`` with a real zenoh session); the
+process-level checks (lean imports, zenoh threads) are in tests/test_distributed.py.
+"""
+
+import math
+import random
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from swarm_agent.agent import RING_SIZE, AgentConfig, _Agent, _percentile
+from swarm_agent.bus import keys, schema
+from swarm_agent.bus.session import LEAN_RUNTIME, embedded_router, open_client, use_lean_runtime
+from swarm_agent.core import ControllerParams, get_scenario
+
+pytestmark = pytest.mark.zenoh
+
+SHAPE = schema.ShapeMsg(0, 1.0, get_scenario("S2").schedule)
+
+
+def _state(i, k, *, reading=None, n=21):
+    ph = 2 * math.pi * i / n
+    return schema.StateMsg(i, k, 0.05 * k, 1.0, (8 * math.cos(ph), 8 * math.sin(ph), ph + 1.5),
+                           (0.1, 0.1), ph, reading)
+
+
+# ---------------------------------------------------------------------------- pure parts
+
+
+def test_percentile_matches_numpy():
+    rng = random.Random(3)
+    for n in (1, 2, 3, 10, 2000):
+        x = [rng.expovariate(1.0) for _ in range(n)]
+        for p in (0, 1, 37.5, 50, 99, 100):
+            assert _percentile(sorted(x), p) == pytest.approx(float(np.percentile(x, p)),
+                                                              rel=1e-12, abs=0.0)
+
+
+def test_lean_runtime_keeps_a_runtime_the_user_chose(monkeypatch):
+    monkeypatch.setenv("ZENOH_RUNTIME", "(rx: (worker_threads: 2))")
+    assert not use_lean_runtime()
+    assert __import__("os").environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 2))"
+    monkeypatch.setenv("ZENOH_RUNTIME", "")  # empty would make zenoh panic: replaced
+    assert use_lean_runtime()
+    assert __import__("os").environ["ZENOH_RUNTIME"] == LEAN_RUNTIME
+    monkeypatch.delenv("ZENOH_RUNTIME")
+    assert use_lean_runtime()
+
+
+def test_state_carries_the_sensed_reading_bit_exactly():
+    for reading in (schema.Reading((0.1 + 0.2, -7.0), 5.0), schema.Reading(None, 2.5), None):
+        msg = _state(3, 17, reading=reading)
+        assert schema.decode_state(schema.encode_state(msg)) == msg
+
+
+@pytest.mark.parametrize(("sensed", "words"), [
+    ("x", "sensed must be a map"),
+    ({"found": False, "x_m": 1.0, "y_m": None, "range_m": 5.0}, "sensed: x_m and y_m must be nil"),
+    ({"found": True, "x_m": 1.0, "y_m": None, "range_m": 5.0}, "sensed: y_m must be a number"),
+    ({"found": 1, "x_m": None, "y_m": None, "range_m": 5.0}, "sensed: found must be a boolean"),
+    ({"found": False, "x_m": None, "y_m": None, "range_m": -1.0}, "sensed: range_m must be"),
+    ({"found": True, "x_m": math.nan, "y_m": 0.0, "range_m": 5.0}, "sensed: x_m must be finite"),
+])
+def test_state_with_a_bad_reading_is_rejected(sensed, words):
+    import msgpack
+
+    d = msgpack.unpackb(schema.encode_state(_state(3, 17)))
+    with pytest.raises(schema.SchemaError, match=words.replace("(", r"\(")):
+        schema.decode_state(msgpack.packb({**d, "sensed": sensed}))
+
+
+# ---------------------------------------------------------------------------- live agents
+
+
+@pytest.fixture(scope="module")
+def bus():
+    with embedded_router() as r, open_client(r.endpoint) as s:
+        yield r, s
+
+
+def _agent(bus, team, mode, **kw):
+    r, s = bus
+    a = _Agent(AgentConfig(robot_id=1, neighbors=(0, 2), connect=r.endpoint, mode=mode,
+                           team=team, params=ControllerParams(gains="fixed"), **kw), s, None)
+    a.shape = SHAPE
+    return a
+
+
+def _cmds(session, team):
+    """Commands of robot 1 as they arrive (list), and an event set on each."""
+    got, ev = [], threading.Event()
+
+    def on_cmd(sample):
+        got.append(schema.decode_cmd(sample.payload.to_bytes()))
+        ev.set()
+
+    return got, ev, session.declare_subscriber(keys.robot_key(team, 1, "cmd"), on_cmd)
+
+
+def _wait(cond, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.01)
+
+
+def test_lockstep_answers_from_the_reading_in_its_own_state(bus):
+    _, s = bus
+    a = _agent(bus, "ls-reading", "lockstep")
+    got, _, sub = _cmds(s, "ls-reading")
+    try:
+        for i in (0, 2):
+            s.put(keys.robot_key("ls-reading", i, "state"), schema.encode_state(_state(i, 5)))
+        assert a.counters["commands"] == 0  # own state still missing
+        own = _state(1, 5, reading=schema.Reading((8.3, 1.0), 5.0))
+        s.put(keys.robot_key("ls-reading", 1, "state"), schema.encode_state(own))
+        _wait(lambda: got)  # answered in zenoh's thread, no sensed message needed
+        assert got[0].k == 5 and a.counters["commands"] == 1
+        assert a.sensed is not None and a.sensed.msg.obstacle == (8.3, 1.0)
+        assert max(abs(w) for w in got[0].wheels) <= 2.2
+    finally:
+        sub.undeclare()
+        for sub_ in a.subs.values():
+            sub_.undeclare()
+
+
+def test_lockstep_still_takes_a_separate_sensed_message(bus):
+    """A robot driver may publish its sonar on .../sensed (docs/protocol.md)."""
+    _, s = bus
+    a = _agent(bus, "ls-sensed", "lockstep")
+    got, _, sub = _cmds(s, "ls-sensed")
+    try:
+        for i in (0, 2, 1):  # no reading in any state
+            s.put(keys.robot_key("ls-sensed", i, "state"), schema.encode_state(_state(i, 9)))
+        _wait(lambda: a.own is not None and a.own.msg.k == 9 and a.next is not None)
+        time.sleep(0.2)
+        assert not got  # waits for the sensed message of tick 9
+        s.put(keys.robot_key("ls-sensed", 1, "sensed"),
+              schema.encode_sensed(schema.SensedMsg(1, 9, 0.45, 1.0, None, 5.0)))
+        _wait(lambda: got)
+        assert got[0].k == 9
+    finally:
+        sub.undeclare()
+        for sub_ in a.subs.values():
+            sub_.undeclare()
+
+
+def test_bad_data_in_zenohs_thread_is_counted_and_a_failure_reaches_the_main_loop(bus):
+    _, s = bus
+    a = _agent(bus, "ls-fail", "lockstep")
+    try:
+        s.put(keys.robot_key("ls-fail", 0, "state"), b"\xc1garbage")
+        s.put(keys.robot_key("ls-fail", 2, "state"), schema.encode_state(_state(3, 1)))  # wrong id
+        _wait(lambda: a.drops.counts.get("state", 0) == 2)
+        assert a.failure is None
+        a.drain(timeout=0.0)  # nothing wrong: returns
+
+        def broken(*_args):
+            raise ZeroDivisionError("boom")
+
+        a.lockstep = broken  # an unexpected error while handling data in zenoh's thread
+        s.put(keys.robot_key("ls-fail", 1, "state"), schema.encode_state(_state(1, 2)))
+        _wait(lambda: a.failure is not None)
+        with pytest.raises(RuntimeError, match="message handling failed"):
+            a.drain(timeout=0.0)
+    finally:
+        for sub_ in a.subs.values():
+            sub_.undeclare()
+
+
+def test_realtime_takes_data_from_ring_channels_once_per_cycle(bus):
+    _, s = bus
+    a = _agent(bus, "rt-ring", "realtime")
+    got, ev, sub = _cmds(s, "rt-ring")
+    try:
+        assert set(a.rings) == {keys.robot_key("rt-ring", i, ch)
+                                for i, ch in ((1, "state"), (0, "state"), (2, "state"),
+                                              (1, "sensed"))}
+        for k in (1, 2):
+            for i in (0, 2, 1):
+                s.put(keys.robot_key("rt-ring", i, "state"),
+                      schema.encode_state(_state(i, k, reading=schema.Reading(None, 5.0)
+                                                 if i == 1 else None)))
+        s.put(keys.robot_key("rt-ring", 0, "state"), b"\xc1")  # counted when taken
+        time.sleep(0.3)
+        assert a.own is None  # nothing is handled on arrival
+        taken = 0
+        deadline = time.monotonic() + 20.0
+        while taken < 7 and time.monotonic() < deadline:
+            with a.lock:
+                taken += a.poll(time.monotonic())
+            time.sleep(0.02)
+        assert taken == 7
+        assert a.own.msg.k == 2 and a.prev.msg.k == 2 and a.next.msg.k == 2
+        assert a.drops.counts["state"] == 1
+        with a.lock:
+            a.realtime(time.monotonic())
+        assert ev.wait(20.0)
+        assert got[0].k == 2 and got[0].diag is not None
+    finally:
+        sub.undeclare()
+        for sub_ in a.subs.values():
+            sub_.undeclare()
+
+
+def test_realtime_ring_keeps_the_newest_when_flooded(bus):
+    _, s = bus
+    a = _agent(bus, "rt-flood", "realtime")
+    try:
+        key = keys.robot_key("rt-flood", 0, "state")
+        for k in range(1, 3 * RING_SIZE + 1):
+            s.put(key, schema.encode_state(_state(0, k)))
+        time.sleep(0.5)
+        with a.lock:
+            taken = a.poll(time.monotonic())
+        assert 1 <= taken <= RING_SIZE
+        _wait(lambda: a.poll(time.monotonic()) == 0 and a.prev.msg.k == 3 * RING_SIZE)
+    finally:
+        for sub_ in a.subs.values():
+            sub_.undeclare()
