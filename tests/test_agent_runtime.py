@@ -119,8 +119,10 @@ def test_lockstep_answers_from_the_reading_in_its_own_state(bus):
         own = _state(1, 5, reading=schema.Reading((8.3, 1.0), 5.0))
         s.put(keys.robot_key("ls-reading", 1, "state"), schema.encode_state(own))
         _wait(lambda: got)  # answered in zenoh's thread, no sensed message needed
-        assert got[0].k == 5 and a.counters["commands"] == 1
-        assert a.sensed is not None and a.sensed.msg.obstacle == (8.3, 1.0)
+        assert got[0].k == 5
+        assert a.counters["commands"] == 1
+        assert a.sensed is not None
+        assert a.sensed.msg.obstacle == (8.3, 1.0)
         assert max(abs(w) for w in got[0].wheels) <= 2.2
     finally:
         sub.undeclare()
@@ -195,12 +197,15 @@ def test_realtime_takes_data_from_ring_channels_once_per_cycle(bus):
                 taken += a.poll(time.monotonic())
             time.sleep(0.02)
         assert taken == 7
-        assert a.own.msg.k == 2 and a.prev.msg.k == 2 and a.next.msg.k == 2
+        assert a.own.msg.k == 2
+        assert a.prev.msg.k == 2
+        assert a.next.msg.k == 2
         assert a.drops.counts["state"] == 1
         with a.lock:
             a.realtime(time.monotonic())
         assert ev.wait(20.0)
-        assert got[0].k == 2 and got[0].diag is not None
+        assert got[0].k == 2
+        assert got[0].diag is not None
     finally:
         sub.undeclare()
         for sub_ in a.subs.values():

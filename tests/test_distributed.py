@@ -227,7 +227,8 @@ def test_agent_subscribes_only_to_what_it_needs(router, watch, tmp_path, teams):
     # ("app") runtime, no Python thread per subscriber (docs/benchmarks.md, "Distributed")
     pid = team.group.children["agent-3"].pid
     maps = Path(f"/proc/{pid}/maps").read_text()
-    assert "pydantic_core" not in maps and "zenoh.abi3.so" in maps
+    assert "pydantic_core" not in maps
+    assert "zenoh.abi3.so" in maps
     names = [Path(t, "comm").read_text().strip() for t in Path(f"/proc/{pid}/task").iterdir()]
     assert any(n.startswith("app-") for n in names), names
     assert not any(n.startswith(("rx-", "tx-", "net-", "acc-")) for n in names), names
