@@ -13,11 +13,12 @@ published, every live agent answers with its command for ``k`` (re-sent every
 Real time steps at a fixed rate and applies each robot's latest command, a stop once it is
 older than ``cmd_timeout_s``.
 
-Threads: every received message is validated and stored in zenoh's receiving thread, under
-the world's condition variable (``zenoh.handlers.Callback(..., indirect=False)``), and the
-live agents are tracked from liveliness changes, not re-parsed per message. In lockstep the
-main thread sleeps until the last live agent's command for the tick arrives (one wake-up
-per tick, not one per command).
+Threads: in lockstep every received message is validated and stored in zenoh's receiving
+thread, under the world's condition variable (``zenoh.handlers.Callback(...,
+indirect=False)``), and the main thread sleeps until the last live agent's command for the
+tick arrives (one wake-up per tick, not one per command). In real time the commands and
+health reports wait in zenoh ring channels and each step takes them in one batch. The live
+agents are tracked from liveliness changes, not re-parsed per message.
 """
 
 from __future__ import annotations
