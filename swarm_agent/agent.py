@@ -49,8 +49,9 @@ __all__ = ["AgentConfig", "build_input", "run_agent"]
 _log = logging.getLogger("swarm_agent.agent")
 
 #: Real time: messages a data subscriber's ring channel holds between two loop cycles; the
-#: world publishes about two per cycle, so only a flood overflows it (the oldest go first).
-RING_SIZE = 16
+#: world publishes about two per cycle, so only a flood overflows it (the oldest go first,
+#: uncounted: ``counters.ring_full`` counts the cycles that found a ring full).
+RING_SIZE = 64
 
 
 @dataclass(frozen=True)
@@ -207,7 +208,7 @@ class _Agent:
                          "stale_next": 0, "shape_updates": 0, "estop": 0, "estop_commands": 0,
                          "missed_cycles": 0,
                          "lagging_prev": 0, "lagging_next": 0, "shape_stale": 0,
-                         "roster_seq": 0, "relinks": 0, "reordered": 0,
+                         "roster_seq": 0, "relinks": 0, "reordered": 0, "ring_full": 0,
                          "prev_id": c.neighbors[0], "next_id": c.neighbors[1]}
         self.neighbors = c.neighbors
         self.shape_recv = -math.inf
@@ -284,9 +285,13 @@ class _Agent:
         """
         n = 0
         for key, (rid, channel, sub) in self.rings.items():
+            taken = 0
             while (sample := sub.try_recv()) is not None:
                 self._receive_data(key, rid, channel, sample.payload.to_bytes(), now)
-                n += 1
+                taken += 1
+            if taken >= RING_SIZE:  # full: older messages may have been dropped uncounted
+                self.counters["ring_full"] += 1
+            n += taken
         return n
 
     def receive(self, key: str, payload: bytes, recv: float) -> bool:

@@ -223,6 +223,7 @@ def test_realtime_ring_keeps_the_newest_when_flooded(bus):
         with a.lock:
             taken = a.poll(time.monotonic())
         assert 1 <= taken <= RING_SIZE
+        assert a.counters["ring_full"] == (1 if taken == RING_SIZE else 0)
         _wait(lambda: a.poll(time.monotonic()) == 0 and a.prev.msg.k == 3 * RING_SIZE)
     finally:
         for sub_ in a.subs.values():

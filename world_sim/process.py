@@ -219,9 +219,11 @@ class _World:
         # Real time without fault injection: commands and health reports wait in ring
         # channels (no Python per arrival) and each step takes them in one batch.
         self.rings: list[Any] = []
+        self.ring_size = 8 * n + 64  # a step normally brings n / 2 commands, n / 20 reports
+        self.ring_full = 0  # steps that found a ring full (older messages lost uncounted)
         if c.mode == "realtime" and self.injector is None:
             self.rings = [session.declare_subscriber(keys.robot_wildcard(c.team, ch),
-                                                     zenoh.handlers.RingChannel(8 * n + 64))
+                                                     zenoh.handlers.RingChannel(self.ring_size))
                           for ch in ("cmd", "diag")]
             self.subs = list(self.rings)
         else:
@@ -280,8 +282,12 @@ class _World:
         """
         now = time.monotonic()
         for ring in self.rings:
+            taken = 0
             while (sample := ring.try_recv()) is not None:
                 self.receive(str(sample.key_expr), sample.payload.to_bytes(), now)
+                taken += 1
+            if taken >= self.ring_size:
+                self.ring_full += 1
 
     def pending(self) -> set[int]:
         """Lockstep: live robots whose command for ``want_k`` is missing (hold ``cond``)."""
@@ -544,6 +550,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
     phi = slot_angles(n)
     log = _empty_log(T, n, c.dt)
     stats = {"deadline_misses": 0, "missing_commands": 0, "resends": 0, "late_commands": 0,
+             "ring_full": 0,
              "stale_commands": 0, "estop_ticks": 0, "dead_robot_ticks": 0}
     paused_s = 0.0
     phi_seq = 0  # roster seq that ``phi`` was derived from
@@ -638,6 +645,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
             world.tick(K, K * c.dt, final=True)
             with world.cond:
                 stats["late_commands"] = world.late_commands
+            stats["ring_full"] = world.ring_full
         finally:
             team.stop()
             team.close()
