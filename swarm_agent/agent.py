@@ -1,7 +1,8 @@
 """One robot's process: the decentralized controller on the Zenoh bus.
 
-The agent subscribes to exactly five key expressions (its own state, its two ring
-neighbours' states, its sensed-closest-robot channel and the shape), publishes its wheel
+The agent subscribes to exactly seven key expressions (its own state, its two ring
+neighbours' states, its sensed-closest-robot channel, the shape, the stop and the roster;
+the world-sim carries the sensed reading inside the robot's own state), publishes its wheel
 command and its health report, and declares a liveliness token once it has the shape. It
 calls :func:`swarm_agent.core.control_step` with ``n = 1``, the same function the
 in-process simulator calls for the whole team.
@@ -9,6 +10,16 @@ in-process simulator calls for the whole team.
 In lockstep mode it answers tick ``k`` as soon as it holds its own state, both neighbours'
 states and its sensed message for ``k``. In real-time mode it runs its own loop at
 ``rate_hz`` on the latest data, and treats data older than ``stale_s`` as lost.
+
+Threads: in lockstep the data messages (states, sensed) are decoded and stored in zenoh's
+receiving thread, under the agent's lock (``zenoh.handlers.Callback(..., indirect=False)``:
+no Python thread per subscriber, no queue hop), and the message that completes a tick's
+inputs also computes and publishes the answer there, so a tick costs the agent no thread
+wake-up. In real time the data messages wait in a ring channel per subscriber (zenoh's own
+buffer, no Python on arrival) and the loop takes them at each cycle: the world publishes
+twice as often as the agent's loop runs, and a message costs Python time once, in a batch.
+The rare control messages (shape, stop, roster) go through a queue to the main thread, which
+re-links subscribers, publishes the health report and, in real time, runs the loop.
 """
 
 from __future__ import annotations
@@ -36,6 +47,11 @@ from .core import ControlInput, ControllerParams, RobotParams, RuleBase, control
 __all__ = ["AgentConfig", "build_input", "run_agent"]
 
 _log = logging.getLogger("swarm_agent.agent")
+
+#: Real time: messages a data subscriber's ring channel holds between two loop cycles; the
+#: world publishes about two per cycle, so only a flood overflows it (the oldest go first,
+#: uncounted: ``counters.ring_full`` counts the cycles that found a ring full).
+RING_SIZE = 64
 
 
 @dataclass(frozen=True)
@@ -148,8 +164,26 @@ def build_input(own: schema.StateMsg, prev: schema.StateMsg | None, nxt: schema.
                         next_valid=vn, obstacle=np.array([ob], dtype=float))
 
 
+def _percentile(ordered: list[float], p: float) -> float:
+    """``numpy.percentile(x, p)`` (linear interpolation) of the sorted, non-empty ``ordered``.
+
+    Plain Python on purpose: numpy's first ``percentile`` call costs an agent process about
+    1.5 MiB of resident memory (docs/benchmarks.md), for 2000 numbers once a second.
+    """
+    pos = (len(ordered) - 1) * p / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+
+
 class _Agent:
-    """State of a running agent (not thread-safe: the main loop owns it)."""
+    """State of a running agent; whoever touches it holds ``lock``.
+
+    zenoh's receiving thread (data messages) and the main thread (control messages, health,
+    the real-time loop) share it. Subscribers are declared and undeclared only by the main
+    thread and never under the lock (:meth:`relink`), so that zenoh's thread, which may be
+    waiting for the lock, never has to finish first.
+    """
 
     def __init__(self, config: AgentConfig, session: zenoh.Session,
                  rulebase: RuleBase | None) -> None:
@@ -157,7 +191,12 @@ class _Agent:
         self.session = session
         self.rulebase = rulebase
         self.drops = DropCounter(_log)
+        #: Guards everything below: zenoh's receive thread and the main thread share it.
+        self.lock = threading.Lock()
+        #: Control messages (shape, stop, roster) for the main thread.
         self.inbox: queue.Queue[tuple[str, bytes, float]] = queue.Queue()
+        #: An exception raised while handling data in zenoh's thread, re-raised by the main loop.
+        self.failure: BaseException | None = None
         self.own: _Held | None = None
         self.prev: _Held | None = None
         self.next: _Held | None = None
@@ -169,37 +208,102 @@ class _Agent:
                          "stale_next": 0, "shape_updates": 0, "estop": 0, "estop_commands": 0,
                          "missed_cycles": 0,
                          "lagging_prev": 0, "lagging_next": 0, "shape_stale": 0,
-                         "roster_seq": 0, "relinks": 0, "reordered": 0,
+                         "roster_seq": 0, "relinks": 0, "reordered": 0, "ring_full": 0,
                          "prev_id": c.neighbors[0], "next_id": c.neighbors[1]}
         self.neighbors = c.neighbors
         self.shape_recv = -math.inf
         self.roster_seq = -1
+        #: Subscriber changes (keys to undeclare, keys to declare) waiting for :meth:`relink`.
+        self.pending_relink: list[tuple[set[str], set[str]]] = []
         self.injector = (FaultInjector(parse_faults(c.faults), salt=c.robot_id) if c.faults
                          else None)
         self.step_s: deque[float] = deque(maxlen=2000)
         self.jitter_s: deque[float] = deque(maxlen=2000)
+        self.control_keys = {keys.stop_key(c.team): "stop", keys.shape_key(c.team): "shape",
+                             membership.roster_key(c.team): "roster"}
+        #: Real time without fault injection: data subscribers are ring channels, polled.
+        self.polled = c.mode == "realtime" and self.injector is None
         self.cmd_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "cmd"))
         self.diag_pub = session.declare_publisher(keys.robot_key(c.team, c.robot_id, "diag"))
-        self.subs = {k: session.declare_subscriber(k, self._callback(k)) for k in c.subscriptions()}
+        self.subs: dict[str, Any] = {}
+        self.rings: dict[str, tuple[int, str, Any]] = {}  # key -> (id, channel, subscriber)
+        for k in c.subscriptions():
+            self._subscribe(k)
+
+    def _subscribe(self, key: str) -> None:
+        parts = keys.parse_robot_key(key)
+        if parts is not None and self.polled:
+            sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(RING_SIZE))
+            self.rings[key] = (parts[1], parts[2], sub)
+        else:
+            sub = self.session.declare_subscriber(key, self._callback(key))
+        self.subs[key] = sub
+
+    def _unsubscribe(self, key: str) -> None:
+        self.rings.pop(key, None)
+        self.subs.pop(key).undeclare()
 
     def _callback(self, key: str) -> Any:
-        def deliver(payload: bytes) -> None:
+        parts = keys.parse_robot_key(key)
+
+        def queued(payload: bytes) -> None:
             self.inbox.put((key, payload, time.monotonic()))
 
-        put: Callable[[bytes], None] = deliver
+        def direct(payload: bytes) -> None:
+            assert parts is not None
+            self.on_data(key, parts[1], parts[2], payload, time.monotonic())
+
+        put: Callable[[bytes], None] = direct if parts is not None else queued
         if self.injector is not None:
-            parts = keys.parse_robot_key(key)
             put = self.injector.wrap(parts[2] if parts else key.rsplit("/", 1)[-1], put)
 
         def cb(sample: zenoh.Sample) -> None:
             put(sample.payload.to_bytes())
-        return cb
+        return zenoh.handlers.Callback(cb, indirect=False)
+
+    def on_data(self, key: str, rid: int, channel: str, payload: bytes, recv: float) -> None:
+        """Handle a state or sensed message in the receiving thread (lockstep: maybe answer).
+
+        An unexpected exception is kept in ``failure`` for the main loop to raise: the
+        receiving thread must not die silently, and the process must not go on half-broken.
+        """
+        try:
+            with self.lock:
+                own = self._receive_data(key, rid, channel, payload, recv)
+                if self.config.mode == "lockstep":
+                    self.lockstep(own)
+        except Exception as exc:  # re-raised in the main thread
+            _log.exception("agent %d: failure while handling %s", self.config.robot_id, key)
+            self.failure = self.failure or exc
 
     # -------------------------------------------------------------- receipt
+    def poll(self, now: float) -> int:
+        """Real time: take every message waiting in the ring channels; return how many.
+
+        Their age counts from ``now`` (the cycle that takes them): at most one loop period
+        later than their arrival.
+        """
+        n = 0
+        for key, (rid, channel, sub) in self.rings.items():
+            taken = 0
+            while (sample := sub.try_recv()) is not None:
+                self._receive_data(key, rid, channel, sample.payload.to_bytes(), now)
+                taken += 1
+            if taken >= RING_SIZE:  # full: older messages may have been dropped uncounted
+                self.counters["ring_full"] += 1
+            n += taken
+        return n
+
     def receive(self, key: str, payload: bytes, recv: float) -> bool:
         """Validate and store one message; True if it was this robot's own state."""
         c = self.config
-        if key == keys.stop_key(c.team):
+        control = self.control_keys.get(key)
+        if control is None:
+            parts = keys.parse_robot_key(key)
+            if parts is None:  # cannot happen: we only subscribe to known keys
+                raise RuntimeError(f"message on unexpected key {key!r}")
+            return self._receive_data(key, parts[1], parts[2], payload, recv)
+        if control == "stop":
             try:
                 stop = schema.decode_stop(payload)
             except schema.SchemaError as exc:
@@ -211,7 +315,7 @@ class _Agent:
             self.estop = stop.engaged
             self.counters["estop"] = int(stop.engaged)
             return False
-        if key == keys.shape_key(c.team):
+        if control == "shape":
             try:
                 shape = schema.decode_shape(payload)
             except schema.SchemaError as exc:
@@ -222,18 +326,18 @@ class _Agent:
             self.shape = shape
             self.shape_recv = recv
             return False
-        if key == membership.roster_key(c.team):
-            try:
-                roster = membership.decode_roster(payload)
-            except schema.SchemaError as exc:
-                self.drops.reject("roster", exc)
-                return False
-            self.apply_roster(roster)
+        try:
+            roster = membership.decode_roster(payload)
+        except schema.SchemaError as exc:
+            self.drops.reject("roster", exc)
             return False
-        parts = keys.parse_robot_key(key)
-        if parts is None:  # cannot happen: we only subscribe to known keys
-            raise RuntimeError(f"message on unexpected key {key!r}")
-        _, rid, channel = parts
+        self.apply_roster(roster)
+        return False
+
+    def _receive_data(self, key: str, rid: int, channel: str, payload: bytes,
+                      recv: float) -> bool:
+        """A state or sensed message from robot ``rid``; True if it was this robot's state."""
+        c = self.config
         try:
             msg: Any = (schema.decode_state(payload) if channel == "state"
                         else schema.decode_sensed(payload))
@@ -255,6 +359,9 @@ class _Agent:
             self.next = held
         if rid == c.robot_id:
             self.own = held
+            if msg.sensed is not None:  # the reading rides in the state: no sensed message
+                self.sensed = _Held(schema.SensedMsg(msg.id, msg.k, msg.t, msg.stamp,
+                                                     *msg.sensed), recv)
             return True
         return False
 
@@ -283,16 +390,29 @@ class _Agent:
         own = keys.robot_key(c.team, c.robot_id, "state")
         old_keys = {keys.robot_key(c.team, j, "state") for j in self.neighbors} - {own}
         new_keys = {keys.robot_key(c.team, j, "state") for j in new} - {own}
-        for k in old_keys - new_keys:
-            self.subs.pop(k).undeclare()
-        for k in sorted(new_keys - old_keys):
-            self.subs[k] = self.session.declare_subscriber(k, self._callback(k))
+        self.pending_relink.append((old_keys - new_keys, new_keys - old_keys))
         _log.warning("agent %d: roster %d, ring neighbours %s -> %s", c.robot_id, msg.seq,
                      self.neighbors, new)
         self.neighbors = new
         self.prev = self.next = None  # never use the old neighbours' data for the new links
         self.counters["relinks"] += 1
         self.counters["prev_id"], self.counters["next_id"] = new
+
+    def relink(self) -> None:
+        """Undeclare and declare the state subscribers :meth:`apply_roster` asked for.
+
+        Called by the main thread without the lock. Until it runs, a message from an old
+        neighbour is ignored (its id is no longer a neighbour's); the new neighbours' states
+        arrive once subscribed.
+        """
+        while self.pending_relink:
+            gone, added = self.pending_relink.pop(0)
+            for k in gone:
+                if k in self.subs:
+                    self._unsubscribe(k)
+            for k in sorted(added):
+                if k not in self.subs:
+                    self._subscribe(k)
 
     # -------------------------------------------------------------- control
     def _compute(self, inp: ControlInput, t: float, k: int) -> bytes:
@@ -371,7 +491,7 @@ class _Agent:
     def health(self) -> None:
         """Publish the health report."""
         def pct(d: deque[float], p: float) -> float:
-            return float(np.percentile(np.asarray(d), p) * 1e3) if d else math.nan
+            return _percentile(sorted(d), p) * 1e3 if d else math.nan
 
         stale_shape = time.monotonic() - self.shape_recv > self.config.shape_stale_s
         if stale_shape and not self.counters["shape_stale"]:
@@ -405,15 +525,23 @@ class _Agent:
             self.drain(timeout=0.1)
 
     def drain(self, *, timeout: float) -> bool:
-        """Handle queued messages (waiting up to ``timeout`` for the first); True if any."""
+        """Handle queued control messages (waiting up to ``timeout`` for the first).
+
+        Returns True if any was handled. Re-raises a failure of the receiving thread.
+        """
+        if self.failure is not None:
+            raise RuntimeError(f"agent {self.config.robot_id}: message handling failed: "
+                               f"{self.failure!r}") from self.failure
         try:
             item = self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
         except queue.Empty:
             return False
         while True:
-            own = self.receive(*item)
-            if self.config.mode == "lockstep":
-                self.lockstep(own)
+            with self.lock:
+                own = self.receive(*item)
+                if self.config.mode == "lockstep":  # a shape may complete a tick
+                    self.lockstep(own)
+            self.relink()
             try:
                 item = self.inbox.get_nowait()
             except queue.Empty:
@@ -469,7 +597,8 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
             while not stop.is_set():
                 now = time.monotonic()
                 if now >= next_health:
-                    agent.health()
+                    with agent.lock:
+                        agent.health()
                     next_health = now + c.health_period_s
                 if c.mode == "lockstep":
                     agent.drain(timeout=min(0.1, max(0.0, next_health - now)))
@@ -477,14 +606,17 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
                 agent.drain(timeout=max(0.0, min(next_cycle, next_health) - now))
                 now = time.monotonic()
                 if now >= next_cycle:
-                    agent.jitter_s.append(now - next_cycle)
-                    agent.realtime(now)
+                    with agent.lock:
+                        agent.jitter_s.append(now - next_cycle)
+                        agent.poll(now)
+                        agent.realtime(now)
                     next_cycle += period
                     if next_cycle < now:  # overran: skip missed cycles, keep the phase
                         skipped = math.ceil((now - next_cycle) / period)
                         agent.counters["missed_cycles"] += skipped
                         next_cycle += period * skipped
-            agent.health()
+            with agent.lock:
+                agent.health()
         finally:
             token.undeclare()
             if agent.injector is not None:
