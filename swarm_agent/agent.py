@@ -4,8 +4,9 @@ The agent subscribes to exactly seven key expressions (its own state, its two ri
 neighbours' states, its sensed-closest-robot channel, the shape, the stop and the roster;
 the world-sim carries the sensed reading inside the robot's own state), publishes its wheel
 command and its health report, and declares a liveliness token once it has the shape. It
-calls :func:`swarm_agent.core.control_step` with ``n = 1``, the same function the
-in-process simulator calls for the whole team.
+calls :func:`swarm_agent.core.control_step_one` (floats in and out), which is
+:func:`~swarm_agent.core.control_step` for ``n = 1``: the one controller the in-process
+simulator runs for the whole team.
 
 In lockstep mode it answers tick ``k`` as soon as it holds its own state, both neighbours'
 states and its sensed message for ``k``. In real-time mode it runs its own loop at
@@ -36,15 +37,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
 import zenoh
 
 from .bus import DropCounter, keys, membership, schema
 from .bus.faults import FaultInjector, parse_faults
 from .bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
-from .core import ControlInput, ControllerParams, RobotParams, RuleBase, control_step, shape_state
+from .core import ControllerParams, RobotParams, RuleBase, control_step_one, shape_state
 
-__all__ = ["AgentConfig", "build_input", "run_agent"]
+__all__ = ["AgentConfig", "control_args", "run_agent"]
 
 _log = logging.getLogger("swarm_agent.agent")
 
@@ -142,26 +142,17 @@ class _Held(NamedTuple):
     recv: float
 
 
-def build_input(own: schema.StateMsg, prev: schema.StateMsg | None, nxt: schema.StateMsg | None,
-                sensed: schema.SensedMsg | None) -> ControlInput:
-    """Assemble the ``n = 1`` :class:`ControlInput` from bus messages.
+def control_args(own: schema.StateMsg, prev: schema.StateMsg | None, nxt: schema.StateMsg | None,
+                 sensed: schema.SensedMsg | None) -> tuple[Any, ...]:
+    """The arguments of :func:`control_step_one` from bus messages.
 
-    A missing (None) neighbour is marked invalid; a missing or empty sensed message gives
-    a NaN obstacle (nothing in range).
+    A missing (None) neighbour is passed as absent; a missing or empty sensed message as no
+    obstacle (nothing in range).
     """
-    q = np.array([own.q])
-
-    def nb(m: schema.StateMsg | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if m is None:
-            return q.copy(), np.array([own.phi]), np.array([False])
-        return np.array([m.q]), np.array([m.phi]), np.array([True])
-
-    qp, pp, vp = nb(prev)
-    qn, pn, vn = nb(nxt)
-    ob = sensed.obstacle if sensed is not None and sensed.obstacle is not None else (np.nan,) * 2
-    return ControlInput(q=q, wheels=np.array([own.wheels]), phi=np.array([own.phi]),
-                        q_prev=qp, phi_prev=pp, prev_valid=vp, q_next=qn, phi_next=pn,
-                        next_valid=vn, obstacle=np.array([ob], dtype=float))
+    return (own.q, own.wheels, own.phi,
+            None if prev is None else (prev.q, prev.phi),
+            None if nxt is None else (nxt.q, nxt.phi),
+            None if sensed is None else sensed.obstacle)
 
 
 def _percentile(ordered: list[float], p: float) -> float:
@@ -415,26 +406,26 @@ class _Agent:
                     self._subscribe(k)
 
     # -------------------------------------------------------------- control
-    def _compute(self, inp: ControlInput, t: float, k: int) -> bytes:
+    def _compute(self, args: tuple[Any, ...], t: float, k: int) -> bytes:
         assert self.shape is not None
         t0 = time.perf_counter()
-        wheels, d = control_step(inp, shape_state(self.shape.schedule, t),
-                                 params=self.config.params, robot=self.config.robot,
-                                 rulebase=self.rulebase)
+        q, wheels_in, phi, prev, nxt, obstacle = args
+        o = control_step_one(q, wheels_in, phi, prev, nxt, obstacle,
+                             shape_state(self.shape.schedule, t), params=self.config.params,
+                             robot=self.config.robot, rulebase=self.rulebase)
         self.step_s.append(time.perf_counter() - t0)
+        wheels = (float(o.wl), float(o.wr))
         if self.estop:  # latched emergency stop: the controller runs, the wheels do not
-            wheels = np.zeros_like(wheels)
+            wheels = (0.0, 0.0)
             self.counters["estop_commands"] += 1
         diag = schema.CmdDiag(
-            q_d=tuple(d.q_d[0]), sigma2_err=tuple(d.sigma2_err[0]),
-            sigma3_err=tuple(d.sigma3_err[0]), lam2=tuple(d.lam2[0]), lam3=tuple(d.lam3[0]),
-            contrib=tuple(d.contrib[0]), task1_active=bool(d.task1_active[0]),
-            saturated=bool(d.saturated[0]), invalid=bool(d.invalid[0]),
-            raw_peak=float(d.raw_peak[0]), gain_bounded=bool(d.gain_bounded[0]))
+            q_d=o.qd, sigma2_err=o.e2, sigma3_err=o.e3, lam2=o.lam2, lam3=o.lam3,
+            contrib=o.contrib, task1_active=bool(o.task1_active), saturated=bool(o.saturated),
+            invalid=bool(o.invalid), raw_peak=float(o.raw_peak),
+            gain_bounded=bool(o.gain_bounded))
         self.counters["commands"] += 1
         return schema.encode_cmd(schema.CmdMsg(
-            self.config.robot_id, k, t, time.time(), (float(wheels[0, 0]), float(wheels[0, 1])),
-            self.drops.total, diag))
+            self.config.robot_id, k, t, time.time(), wheels, self.drops.total, diag))
 
     def lockstep(self, own_arrived: bool) -> None:
         """Answer the current tick if every input for it is here."""
@@ -452,8 +443,8 @@ class _Agent:
         assert self.prev is not None
         assert self.next is not None
         assert self.sensed is not None
-        inp = build_input(self.own.msg, self.prev.msg, self.next.msg, self.sensed.msg)
-        payload = self._compute(inp, self.own.msg.t, k)
+        args = control_args(self.own.msg, self.prev.msg, self.next.msg, self.sensed.msg)
+        payload = self._compute(args, self.own.msg.t, k)
         self.cmd_pub.put(payload)
         self.answered = (k, payload)
 
@@ -483,9 +474,9 @@ class _Agent:
         sensed = self.sensed.msg if self.sensed and now - self.sensed.recv <= stale else None
         if sensed is not None and self.own.msg.t - sensed.t > stale:
             sensed = None
-        inp = build_input(self.own.msg, prev, nxt, sensed)
+        args = control_args(self.own.msg, prev, nxt, sensed)
         t = self.own.msg.t + (now - self.own.recv)
-        self.cmd_pub.put(self._compute(inp, t, self.own.msg.k))
+        self.cmd_pub.put(self._compute(args, t, self.own.msg.k))
 
     # -------------------------------------------------------------- health
     def health(self) -> None:

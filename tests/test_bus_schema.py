@@ -4,11 +4,10 @@ import logging
 import math
 
 import msgpack
-import numpy as np
 import pytest
 
 from shape_server.server import retarget
-from swarm_agent.agent import AgentConfig, build_input
+from swarm_agent.agent import AgentConfig, control_args
 from swarm_agent.bus import DropCounter, keys, schema
 from swarm_agent.core import ShapeSchedule, get_scenario, shape_state
 
@@ -224,14 +223,14 @@ def test_agent_config_validates():
         AgentConfig(robot_id=0, neighbors=(1, 2), rate_hz=0.0)
 
 
-def test_build_input_marks_missing_data_invalid():
-    inp = build_input(STATE, None, STATE._replace(id=4), None)
-    assert not inp.prev_valid[0]
-    assert inp.next_valid[0]
-    assert np.all(np.isnan(inp.obstacle))
-    assert inp.q.shape == (1, 3)
-    hit = build_input(STATE, STATE, STATE, SENSED)
-    np.testing.assert_array_equal(hit.obstacle, [SENSED.obstacle])
+def test_control_args_pass_missing_data_as_absent():
+    q, wheels, phi, prev, nxt, ob = control_args(STATE, None, STATE._replace(id=4), None)
+    assert (q, wheels, phi) == (STATE.q, STATE.wheels, STATE.phi)
+    assert prev is None
+    assert nxt == (STATE.q, STATE.phi)
+    assert ob is None
+    hit = control_args(STATE, STATE, STATE, SENSED)
+    assert hit[5] == SENSED.obstacle
 
 
 def test_retarget_is_continuous_and_reaches_the_targets():
