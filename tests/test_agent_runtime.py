@@ -101,6 +101,27 @@ def _cmds(session, team):
     return got, ev, session.declare_subscriber(keys.robot_key(team, 1, "cmd"), on_cmd)
 
 
+@pytest.fixture
+def live(bus):
+    """Agents and command listeners on the bus; all of them undeclared at teardown."""
+    made = []
+
+    def agent(team, mode, **kw):
+        a = _agent(bus, team, mode, **kw)
+        made.append(a)
+        return a
+
+    def cmds(team):
+        got, ev, sub = _cmds(bus[1], team)
+        made.append(sub)
+        return got, ev
+
+    yield agent, cmds
+    for m in made:
+        for sub in (m.subs.values() if isinstance(m, _Agent) else (m,)):
+            sub.undeclare()
+
+
 def _wait(cond, timeout=20.0):
     deadline = time.monotonic() + timeout
     while not cond():
@@ -108,123 +129,105 @@ def _wait(cond, timeout=20.0):
         time.sleep(0.01)
 
 
-def test_lockstep_answers_from_the_reading_in_its_own_state(bus):
+def test_lockstep_answers_from_the_reading_in_its_own_state(bus, live):
     _, s = bus
-    a = _agent(bus, "ls-reading", "lockstep")
-    got, _, sub = _cmds(s, "ls-reading")
-    try:
-        for i in (0, 2):
-            s.put(keys.robot_key("ls-reading", i, "state"), schema.encode_state(_state(i, 5)))
-        assert a.counters["commands"] == 0  # own state still missing
-        own = _state(1, 5, reading=schema.Reading((8.3, 1.0), 5.0))
-        s.put(keys.robot_key("ls-reading", 1, "state"), schema.encode_state(own))
-        _wait(lambda: got)  # answered in zenoh's thread, no sensed message needed
-        assert got[0].k == 5
-        assert a.counters["commands"] == 1
-        assert a.sensed is not None
-        assert a.sensed.msg.obstacle == (8.3, 1.0)
-        assert max(abs(w) for w in got[0].wheels) <= 2.2
-    finally:
-        sub.undeclare()
-        for sub_ in a.subs.values():
-            sub_.undeclare()
+    agent, cmds = live
+    a = agent("ls-reading", "lockstep")
+    got, _ = cmds("ls-reading")
+    for i in (0, 2):
+        s.put(keys.robot_key("ls-reading", i, "state"), schema.encode_state(_state(i, 5)))
+    assert a.counters["commands"] == 0  # own state still missing
+    own = _state(1, 5, reading=schema.Reading((8.3, 1.0), 5.0))
+    s.put(keys.robot_key("ls-reading", 1, "state"), schema.encode_state(own))
+    _wait(lambda: got)  # answered in zenoh's thread, no sensed message needed
+    assert got[0].k == 5
+    assert a.counters["commands"] == 1
+    assert a.sensed is not None
+    assert a.sensed.msg.obstacle == (8.3, 1.0)
+    assert max(abs(w) for w in got[0].wheels) <= 2.2
 
 
-def test_lockstep_still_takes_a_separate_sensed_message(bus):
+def test_lockstep_still_takes_a_separate_sensed_message(bus, live):
     """A robot driver may publish its sonar on .../sensed (docs/protocol.md)."""
     _, s = bus
-    a = _agent(bus, "ls-sensed", "lockstep")
-    got, _, sub = _cmds(s, "ls-sensed")
-    try:
-        for i in (0, 2, 1):  # no reading in any state
-            s.put(keys.robot_key("ls-sensed", i, "state"), schema.encode_state(_state(i, 9)))
-        _wait(lambda: a.own is not None and a.own.msg.k == 9 and a.next is not None)
-        time.sleep(0.2)
-        assert not got  # waits for the sensed message of tick 9
-        s.put(keys.robot_key("ls-sensed", 1, "sensed"),
-              schema.encode_sensed(schema.SensedMsg(1, 9, 0.45, 1.0, None, 5.0)))
-        _wait(lambda: got)
-        assert got[0].k == 9
-    finally:
-        sub.undeclare()
-        for sub_ in a.subs.values():
-            sub_.undeclare()
+    agent, cmds = live
+    a = agent("ls-sensed", "lockstep")
+    got, _ = cmds("ls-sensed")
+    for i in (0, 2, 1):  # no reading in any state
+        s.put(keys.robot_key("ls-sensed", i, "state"), schema.encode_state(_state(i, 9)))
+    _wait(lambda: a.own is not None and a.own.msg.k == 9 and a.next is not None)
+    time.sleep(0.2)
+    assert not got  # waits for the sensed message of tick 9
+    s.put(keys.robot_key("ls-sensed", 1, "sensed"),
+          schema.encode_sensed(schema.SensedMsg(1, 9, 0.45, 1.0, None, 5.0)))
+    _wait(lambda: got)
+    assert got[0].k == 9
 
 
-def test_bad_data_in_zenohs_thread_is_counted_and_a_failure_reaches_the_main_loop(bus):
+def test_bad_data_in_zenohs_thread_is_counted_and_a_failure_reaches_the_main_loop(bus, live):
     _, s = bus
-    a = _agent(bus, "ls-fail", "lockstep")
-    try:
-        s.put(keys.robot_key("ls-fail", 0, "state"), b"\xc1garbage")
-        s.put(keys.robot_key("ls-fail", 2, "state"), schema.encode_state(_state(3, 1)))  # wrong id
-        _wait(lambda: a.drops.counts.get("state", 0) == 2)
-        assert a.failure is None
-        a.drain(timeout=0.0)  # nothing wrong: returns
+    agent, _ = live
+    a = agent("ls-fail", "lockstep")
+    s.put(keys.robot_key("ls-fail", 0, "state"), b"\xc1garbage")
+    s.put(keys.robot_key("ls-fail", 2, "state"), schema.encode_state(_state(3, 1)))  # wrong id
+    _wait(lambda: a.drops.counts.get("state", 0) == 2)
+    assert a.failure is None
+    a.drain(timeout=0.0)  # nothing wrong: returns
 
-        def broken(*_args):
-            raise ZeroDivisionError("boom")
+    def broken(*_args):
+        raise ZeroDivisionError("boom")
 
-        a.lockstep = broken  # an unexpected error while handling data in zenoh's thread
-        s.put(keys.robot_key("ls-fail", 1, "state"), schema.encode_state(_state(1, 2)))
-        _wait(lambda: a.failure is not None)
-        with pytest.raises(RuntimeError, match="message handling failed"):
-            a.drain(timeout=0.0)
-    finally:
-        for sub_ in a.subs.values():
-            sub_.undeclare()
+    a.lockstep = broken  # an unexpected error while handling data in zenoh's thread
+    s.put(keys.robot_key("ls-fail", 1, "state"), schema.encode_state(_state(1, 2)))
+    _wait(lambda: a.failure is not None)
+    with pytest.raises(RuntimeError, match="message handling failed"):
+        a.drain(timeout=0.0)
 
 
-def test_realtime_takes_data_from_ring_channels_once_per_cycle(bus):
+def test_realtime_takes_data_from_ring_channels_once_per_cycle(bus, live):
     _, s = bus
-    a = _agent(bus, "rt-ring", "realtime")
-    got, ev, sub = _cmds(s, "rt-ring")
-    try:
-        assert set(a.rings) == {keys.robot_key("rt-ring", i, ch)
-                                for i, ch in ((1, "state"), (0, "state"), (2, "state"),
-                                              (1, "sensed"))}
-        for k in (1, 2):
-            for i in (0, 2, 1):
-                s.put(keys.robot_key("rt-ring", i, "state"),
-                      schema.encode_state(_state(i, k, reading=schema.Reading(None, 5.0)
-                                                 if i == 1 else None)))
-        s.put(keys.robot_key("rt-ring", 0, "state"), b"\xc1")  # counted when taken
-        time.sleep(0.3)
-        assert a.own is None  # nothing is handled on arrival
-        taken = 0
-        deadline = time.monotonic() + 20.0
-        while taken < 7 and time.monotonic() < deadline:
-            with a.lock:
-                taken += a.poll(time.monotonic())
-            time.sleep(0.02)
-        assert taken == 7
-        assert a.own.msg.k == 2
-        assert a.prev.msg.k == 2
-        assert a.next.msg.k == 2
-        assert a.drops.counts["state"] == 1
+    agent, cmds = live
+    a = agent("rt-ring", "realtime")
+    got, ev = cmds("rt-ring")
+    assert set(a.rings) == {keys.robot_key("rt-ring", i, ch)
+                            for i, ch in ((1, "state"), (0, "state"), (2, "state"),
+                                          (1, "sensed"))}
+    for k in (1, 2):
+        for i in (0, 2, 1):
+            s.put(keys.robot_key("rt-ring", i, "state"),
+                  schema.encode_state(_state(i, k, reading=schema.Reading(None, 5.0)
+                                             if i == 1 else None)))
+    s.put(keys.robot_key("rt-ring", 0, "state"), b"\xc1")  # counted when taken
+    time.sleep(0.3)
+    assert a.own is None  # nothing is handled on arrival
+    taken = 0
+    deadline = time.monotonic() + 20.0
+    while taken < 7 and time.monotonic() < deadline:
         with a.lock:
-            a.realtime(time.monotonic())
-        assert ev.wait(20.0)
-        assert got[0].k == 2
-        assert got[0].diag is not None
-    finally:
-        sub.undeclare()
-        for sub_ in a.subs.values():
-            sub_.undeclare()
+            taken += a.poll(time.monotonic())
+        time.sleep(0.02)
+    assert taken == 7
+    assert a.own.msg.k == 2
+    assert a.prev.msg.k == 2
+    assert a.next.msg.k == 2
+    assert a.drops.counts["state"] == 1
+    with a.lock:
+        a.realtime(time.monotonic())
+    assert ev.wait(20.0)
+    assert got[0].k == 2
+    assert got[0].diag is not None
 
 
-def test_realtime_ring_keeps_the_newest_when_flooded(bus):
+def test_realtime_ring_keeps_the_newest_when_flooded(bus, live):
     _, s = bus
-    a = _agent(bus, "rt-flood", "realtime")
-    try:
-        key = keys.robot_key("rt-flood", 0, "state")
-        for k in range(1, 3 * RING_SIZE + 1):
-            s.put(key, schema.encode_state(_state(0, k)))
-        time.sleep(0.5)
-        with a.lock:
-            taken = a.poll(time.monotonic())
-        assert 1 <= taken <= RING_SIZE
-        assert a.counters["ring_full"] == (1 if taken == RING_SIZE else 0)
-        _wait(lambda: a.poll(time.monotonic()) == 0 and a.prev.msg.k == 3 * RING_SIZE)
-    finally:
-        for sub_ in a.subs.values():
-            sub_.undeclare()
+    agent, _ = live
+    a = agent("rt-flood", "realtime")
+    key = keys.robot_key("rt-flood", 0, "state")
+    for k in range(1, 3 * RING_SIZE + 1):
+        s.put(key, schema.encode_state(_state(0, k)))
+    time.sleep(0.5)
+    with a.lock:
+        taken = a.poll(time.monotonic())
+    assert 1 <= taken <= RING_SIZE
+    assert a.counters["ring_full"] == (1 if taken == RING_SIZE else 0)
+    _wait(lambda: a.poll(time.monotonic()) == 0 and a.prev.msg.k == 3 * RING_SIZE)
