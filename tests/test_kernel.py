@@ -186,3 +186,23 @@ def test_swarm_bench_quick_writes_json_and_the_guard_fails_on_a_regression(tmp_p
     base.write_text('<!-- bench-quick -->\n```json\n' + json.dumps(
         {k: res[k] for k in ("controller_step_us", "sim_rtf_21")}) + '\n```\n')
     assert check(res, recorded(base)) == []
+    if "sim_rtf_21_jit" in res:  # numba installed: the compiled figures and its start-up
+        assert res["sim_rtf_21_jit"] > 0.0
+        assert res["jit_compile_s"] > 0.0
+        assert res["jit_load_s"] > 0.0
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--agents", "x"], "comma-separated list"), (["--agents", "1"], "team sizes"),
+    (["--duration", "0"], "--duration"), (["--repeats", "0"], "--repeats"),
+])
+def test_swarm_bench_rejects_bad_options(args, words):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    swarm = str(Path(sys.executable).parent / "swarm")
+    proc = subprocess.run([swarm, "bench", *args], capture_output=True, text=True, timeout=60,
+                          check=False)
+    assert proc.returncode == 2
+    assert words in proc.stderr

@@ -213,35 +213,43 @@ def _jit_env(value: str) -> Iterator[None]:
             os.environ["SWARM_JIT"] = old
 
 
-def _distributed(agents: list[int], duration: float) -> dict[str, list[float]]:
+def _distributed(agents: list[int], duration: float, repeats: int = 1) -> dict[str, list[float]]:
+    """Lockstep and real-time runs of S2 with each team size, ``repeats`` times (interleaved)."""
     from .bench_distributed import measure
 
     res: dict[str, list[float]] = {}
-    for n in agents:
-        lock = measure(scenario="S2", robots=n, duration=duration, mode="lockstep", gains="fuzzy")
-        res[f"lockstep_tick_ms_p50_{n}"] = [lock["tick_ms"]["p50"]]
-        res[f"lockstep_tick_ms_p99_{n}"] = [lock["tick_ms"]["p99"]]
-        res[f"lockstep_rtf_{n}"] = [lock["real_time_factor"]]
-        for role, ms in lock.get("cpu_ms_per_tick", {}).items():  # CPU per tick, per process
-            res[f"lockstep_cpu_ms_per_tick_{role}_{n}"] = [ms]
-        if lock["agent_peak_rss_mib"]:
-            res[f"agent_rss_mb_{n}"] = [lock["agent_peak_rss_mib"]["max"] * 1.048576]
-        rt = measure(scenario="S2", robots=n, duration=duration, mode="realtime", gains="fuzzy")
-        if rt["agent_loop_jitter_p99_ms_max"] is not None:
-            res[f"realtime_jitter_ms_p99_{n}"] = [rt["agent_loop_jitter_p99_ms_max"]]
-        if rt.get("world_jitter_ms"):
-            res[f"realtime_world_jitter_ms_p99_{n}"] = [rt["world_jitter_ms"]["p99"]]
-        for key in ("agent_miss_pct_max", "agent_cpu_pct_mean"):
-            if rt.get(key) is not None:
-                res[f"realtime_{key}_{n}"] = [rt[key]]
-        for role, pct in rt.get("cpu_pct", {}).items():
-            if role != "agent":
-                res[f"realtime_cpu_pct_{role}_{n}"] = [pct]
-        if rt["agent_peak_rss_mib"]:
-            res[f"agent_rss_mb_realtime_{n}"] = [rt["agent_peak_rss_mib"]["max"] * 1.048576]
-        if rt.get("agent_pss_mib_mean"):
-            res[f"agent_pss_mb_realtime_{n}"] = [rt["agent_pss_mib_mean"] * 1.048576]
-    rss = [v[0] for k, v in res.items() if k.startswith("agent_rss_mb_")]
+
+    def add(key: str, value: float) -> None:
+        res.setdefault(key, []).append(float(value))
+
+    for _ in range(repeats):
+        for n in agents:
+            lock = measure(scenario="S2", robots=n, duration=duration, mode="lockstep",
+                           gains="fuzzy")
+            add(f"lockstep_tick_ms_p50_{n}", lock["tick_ms"]["p50"])
+            add(f"lockstep_tick_ms_p99_{n}", lock["tick_ms"]["p99"])
+            add(f"lockstep_rtf_{n}", lock["real_time_factor"])
+            for role, ms in lock.get("cpu_ms_per_tick", {}).items():  # CPU per tick, per process
+                add(f"lockstep_cpu_ms_per_tick_{role}_{n}", ms)
+            if lock["agent_peak_rss_mib"]:
+                add(f"agent_rss_mb_{n}", lock["agent_peak_rss_mib"]["max"] * 1.048576)
+            rt = measure(scenario="S2", robots=n, duration=duration, mode="realtime",
+                         gains="fuzzy")
+            if rt["agent_loop_jitter_p99_ms_max"] is not None:
+                add(f"realtime_jitter_ms_p99_{n}", rt["agent_loop_jitter_p99_ms_max"])
+            if rt.get("world_jitter_ms"):
+                add(f"realtime_world_jitter_ms_p99_{n}", rt["world_jitter_ms"]["p99"])
+            for key in ("agent_miss_pct_max", "agent_cpu_pct_mean"):
+                if rt.get(key) is not None:
+                    add(f"realtime_{key}_{n}", rt[key])
+            for role, pct in rt.get("cpu_pct", {}).items():
+                if role != "agent":
+                    add(f"realtime_cpu_pct_{role}_{n}", pct)
+            if rt["agent_peak_rss_mib"]:
+                add(f"agent_rss_mb_realtime_{n}", rt["agent_peak_rss_mib"]["max"] * 1.048576)
+            if rt.get("agent_pss_mib_mean"):
+                add(f"agent_pss_mb_realtime_{n}", rt["agent_pss_mib_mean"] * 1.048576)
+    rss = [max(v) for k, v in res.items() if k.startswith("agent_rss_mb_")]
     if rss:
         res["agent_rss_mb"] = [max(rss)]
     return res
@@ -263,7 +271,7 @@ def machine() -> dict[str, Any]:
 
 
 def run(*, quick: bool, distributed: list[int] | None = None, duration: float = 30.0,
-        log: Callable[[str], None] | None = None) -> dict[str, Any]:
+        repeats: int = 1, log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the suite; return flat figures (median, ``_spread``) and ``machine``."""
     raw: dict[str, list[float]] = {}
     started = time.time()
@@ -278,7 +286,7 @@ def run(*, quick: bool, distributed: list[int] | None = None, duration: float = 
     if distributed:
         if log:
             log(f"benchmark: distributed ({', '.join(map(str, distributed))} agents)")
-        raw.update(_distributed(distributed, duration))
+        raw.update(_distributed(distributed, duration, repeats))
     out: dict[str, Any] = {"quick": quick, "machine": machine()}
     for k, v in raw.items():
         out[k] = float(statistics.median(v))

@@ -25,6 +25,8 @@ def register(app: typer.Typer) -> None:
                  "[default: 21 without --quick, none with it].")] = None,
         duration: Annotated[float, typer.Option(
             help="Simulated length of each distributed run, s.")] = 30.0,
+        repeats: Annotated[int, typer.Option(
+            help="Distributed runs per team size and mode (median and spread of them).")] = 3,
         check: Annotated[bool, typer.Option(
             help="Fail (exit 1) on a figure more than --factor times worse than recorded.")] = True,
         baseline: Annotated[Path | None, typer.Option(
@@ -45,7 +47,9 @@ def register(app: typer.Typer) -> None:
             fail("swarm bench", "--agents: team sizes must be in [2, 400]")
         if not 1.0 <= duration <= 3600.0:
             fail("swarm bench", "--duration must be in [1, 3600] s")
-        res = b.run(quick=quick, distributed=team_sizes, duration=duration,
+        if not 1 <= repeats <= 20:
+            fail("swarm bench", "--repeats must be in [1, 20]")
+        res = b.run(quick=quick, distributed=team_sizes, duration=duration, repeats=repeats,
                     log=lambda s: typer.echo(s, err=True))
         typer.echo("\n".join(b.table(res)))
         if json_out is not None:
