@@ -232,3 +232,37 @@ def test_compiled_kernel_is_cached_and_loaded_by_a_new_process(tmp_path):
         assert o.returncode == 0, o.stderr[-2000:]
     assert outs[0].stdout == outs[1].stdout
     assert any(tmp_path.rglob("*.nbc"))  # the cache was written where it was told
+
+
+@pytest.mark.parametrize("gains", ["fuzzy", "fixed", "oracle"])
+def test_generated_kernel_is_the_generic_text_on_floats_bit_for_bit(gains, random_rulebase):
+    """The rewrite changes how the step is spelled, not one bit of what it computes.
+
+    ``_kernel_scalar.kernel(...) == kernel(SCALAR, ...)``, the generic text run on floats.
+    """
+    from swarm_agent.core._kernel_scalar import kernel as generated
+    from swarm_agent.core.kernel import SCALAR, kernel
+
+    rng = np.random.default_rng(zlib.crc32(gains.encode()))
+    rb = random_rulebase if gains == "fuzzy" else None
+    compared = 0
+    for composition in ("paper", "soft"):
+        params = ControllerParams(gains=gains, composition=composition)
+        for _ in range(4):
+            inp, shape = _random_case(rng, 12)
+            for i in range(12):
+                present = bool(np.isfinite(inp.obstacle[i, 0]))
+                args = (tuple(inp.q[i]), tuple(inp.wheels[i]), float(inp.phi[i]),
+                        tuple(inp.q_prev[i]), float(inp.phi_prev[i]), float(inp.prev_valid[i]),
+                        tuple(inp.q_next[i]), float(inp.phi_next[i]), float(inp.next_valid[i]),
+                        tuple(inp.obstacle[i]) if present else (0.0, 0.0), present, False,
+                        shape, params, ROBOT, rb)
+                try:
+                    want = kernel(SCALAR, *args)
+                except (ArithmeticError, ValueError):
+                    with pytest.raises((ArithmeticError, ValueError)):
+                        generated(*args)
+                    continue
+                assert repr(generated(*args)) == repr(want)
+                compared += 1
+    assert compared > 80

@@ -6,7 +6,9 @@ per-call overhead than in arithmetic, above all for the agent's single robot. Th
 writes the whole step, eqs. (5)-(19) and the guards of ``docs/interpretation.md``, as
 element-wise arithmetic on the components of each vector, and runs that one text on
 
-* :data:`SCALAR`: Python floats and :mod:`math`, for one robot (the agent's hot path), and
+* :data:`SCALAR`: Python floats and :mod:`math`, for one robot; the agent runs the same text
+  rewritten for floats (``_kernel_scalar.py``, see ``_gen_scalar.py``), and ``tests/test_jit.py``
+  checks that the two agree bit for bit, and
 * :data:`VECTOR`: numpy arrays of shape ``(n,)``, for a team (the in-process simulator).
 
 The closed forms (docs/benchmarks.md, "Where the time went"):
