@@ -194,11 +194,21 @@ class FuzzySystem:
         xc = np.minimum(np.maximum(np.where(x == x, x, 0.0), -U), U)
         me = np.maximum(0.0, 1.0 - np.abs(xc[:3, :, None] - self._pe) / self._we)
         mw = np.maximum(0.0, 1.0 - np.abs(xc[3:, :, None] - self._pw) / self._ww)
+        de = (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)
+        return self._consequents(me, de, xc / U)
+
+    def _consequents(self, me: Array, de: Array, xn: Array) -> tuple[Array, Array, Array]:
+        """Rule weights and the three outputs.
+
+        From the error memberships ``me`` (3, n, 2), the wheels' joint memberships ``de``
+        (n, 1, 16) and the normalised inputs ``xn`` (5, n).
+        """
+        n = de.shape[0]
         w = (me[0][:, :, None] * me[1][:, None, :]).reshape(n, 4)
         w = (w[:, :, None] * me[2][:, None, :]).reshape(n, 8, 1)
-        w = (w * (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)).reshape(n, N_RULES)
+        w = (w * de).reshape(n, N_RULES)
         x1 = np.ones((n, 6, 1))
-        x1[:, :5, 0] = (xc / U).T
+        x1[:, :5, 0] = xn.T
         if n <= _GEMM_ROWS:
             g = w @ self._flat
         else:  # in row blocks: a large product would go multi-threaded in BLAS, which on a
@@ -320,23 +330,8 @@ class RuleBase:
         mw = np.maximum(0.0, 1.0 - np.abs(xc[6:, :, None] - a._pw) / a._ww)
         de = (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)
         xn = xc / U
-        out = []
-        for s, fs in ((0, a), (3, b)):
-            w = (me[s][:, :, None] * me[s + 1][:, None, :]).reshape(n, 4)
-            w = (w[:, :, None] * me[s + 2][:, None, :]).reshape(n, 8, 1)
-            w = (w * de).reshape(n, N_RULES)
-            x1 = np.ones((n, 6, 1))
-            x1[:, :3, 0] = xn[s:s + 3].T
-            x1[:, 3:5, 0] = xn[6:].T
-            if n <= _GEMM_ROWS:
-                g = w @ fs._flat
-            else:  # row blocks, as in FuzzySystem.evaluate_columns
-                g = np.empty((n, 18))
-                for i in range(0, n, _GEMM_ROWS):
-                    np.matmul(w[i:i + _GEMM_ROWS], fs._flat, out=g[i:i + _GEMM_ROWS])
-            o = (g.reshape(n, 3, 6) @ x1)[:, :, 0]
-            out.append((o[:, 0], o[:, 1], o[:, 2]))
-        return out[0], out[1]
+        return (a._consequents(me[:3], de, xn[[0, 1, 2, 6, 7]]),
+                b._consequents(me[3:], de, xn[[3, 4, 5, 6, 7]]))
 
     def evaluate_scalar_pair(
         self, e2: tuple[float, float, float], e3: tuple[float, float, float], vl: float, vr: float
