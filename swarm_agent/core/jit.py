@@ -190,28 +190,25 @@ _NO_RULES = (np.zeros((3, 3, 64, 36)), np.array([-1.0, -1 / 3, 1 / 3, 1.0]), 1.0
              np.ones(6), np.tile([-1.0, 1.0], (6, 1)), np.full(6, 2.0))
 
 
-def _rulebase_tables(rb: RuleBase | None) -> Any:
-    if rb is None:
-        return _NO_RULES
-    return _tables(id(rb), rb)
-
-
+#: Tables of the rule bases seen, by id (a RuleBase holds a dict, so it is not hashable).
 _TABLES: dict[int, tuple[RuleBase, Any]] = {}
 
 
-def _tables(key: int, rb: RuleBase) -> Any:
-    hit = _TABLES.get(key)
+def _rulebase_tables(rb: RuleBase | None) -> Any:
+    """The rule base as the arrays :func:`_fuzzy_pair` reads (a placeholder for None)."""
+    if rb is None:
+        return _NO_RULES
+    hit = _TABLES.get(id(rb))
     if hit is not None and hit[0] is rb:
         return hit[1]
-    a, b = rb.lambda2, rb.lambda3
     if rb._pair is None:
         raise ValueError("the compiled back-end needs both TS systems on one wheel universe")
-    pw = a._peaks[3]
-    t = (np.array(rb._pair), np.array(pw, dtype=float), float(a._U[3]), float(a._widths[3]),
-         np.array(a._U[:3] + b._U[:3], dtype=float),
-         np.array([p for p in a._peaks[:3]] + [p for p in b._peaks[:3]], dtype=float),
+    a, b = rb.lambda2, rb.lambda3
+    t = (np.array(rb._pair), np.array(a._peaks[3], dtype=float), float(a._U[3]),
+         float(a._widths[3]), np.array(a._U[:3] + b._U[:3], dtype=float),
+         np.array(a._peaks[:3] + b._peaks[:3], dtype=float),
          np.array(a._widths[:3] + b._widths[:3], dtype=float))
-    _TABLES[key] = (rb, t)
+    _TABLES[id(rb)] = (rb, t)
     return t
 
 
