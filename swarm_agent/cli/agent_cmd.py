@@ -18,6 +18,7 @@ from typing import NoReturn
 from swarm_agent.agent import AgentConfig, run_agent
 from swarm_agent.bus.session import BusConnectError, use_lean_runtime
 from swarm_agent.config_io import params_from
+from swarm_agent.core.params import CONTROLLERS, PAPER_SWITCHES, ControllerParams, controller_preset
 
 from .common import options, parse_ids, setup_logging, watch_parent
 
@@ -55,6 +56,14 @@ def _config(flags: dict[str, object], config: Path | None) -> AgentConfig:
                        rulebase=None if rb is None else Path(rb), **extra)
 
 
+def _preset(params: ControllerParams, name: str) -> ControllerParams:
+    """``params`` with the switches of the named controller preset (``--controller``)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"--controller must be one of {', '.join(CONTROLLERS)}, got {name!r}")
+    preset = controller_preset(name)
+    return params.replace(**{k: getattr(preset, k) for k in PAPER_SWITCHES})
+
+
 def parser() -> argparse.ArgumentParser:
     """The command line of ``swarm-agent``."""
     ap = argparse.ArgumentParser(
@@ -70,6 +79,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--stale-s", type=float, help="Data older than this is lost, s.")
     ap.add_argument("--gains", help="fuzzy, fixed or oracle.")
     ap.add_argument("--composition", help="paper, soft, position_first.")
+    ap.add_argument("--controller", help="default or paper: a preset of the controller's "
+                    "switches (docs/interpretation.md), applied over the config file's.")
     ap.add_argument("--rulebase", type=Path, help="TS rule base JSON.")
     ap.add_argument("--faults", help="Inject faults on received messages, e.g. "
                     "'*:drop=0.2,delay_ms=100,jitter_ms=50,seed=1' (see swarm_agent/bus/faults.py).")
@@ -98,6 +109,8 @@ def main(argv: list[str] | None = None) -> None:
     }
     try:
         cfg = _config(flags, a.config)
+        if a.controller is not None:
+            cfg = dataclasses.replace(cfg, params=_preset(cfg.params, a.controller))
         if a.gains is not None or a.composition is not None:
             changes = {k: v for k, v in (("gains", a.gains), ("composition", a.composition)) if v}
             cfg = dataclasses.replace(cfg, params=cfg.params.replace(**changes))

@@ -17,7 +17,7 @@ from swarm_agent.bus.schema import MODES
 from swarm_agent.core import SCENARIOS
 
 # The option checks of ``swarm sim`` are reused so that both commands accept the same input.
-from .sim_cmd import _BadInputError, _config, report_rows
+from .sim_cmd import CONTROLLER_HELP, _BadInputError, _config, report_rows
 
 __all__ = ["register"]
 
@@ -59,6 +59,7 @@ def register(app: typer.Typer) -> None:
         param: Annotated[list[str] | None, typer.Option(
             help="Controller setting NAME=VALUE, repeatable, as for `swarm sim` "
                  "(fields of ControllerParams).")] = None,
+        controller: Annotated[str, typer.Option(help=CONTROLLER_HELP)] = "default",
         backend: Annotated[list[str] | None, typer.Option(
             help="Robots' backend, repeatable: KIND or IDS=KIND[:opt=value,...] (ideal, "
                  "pioneer, ros2); E1-E8 put their hardware robots on pioneer by default.")] = None,
@@ -98,7 +99,8 @@ def register(app: typer.Typer) -> None:
             sim = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                           gains=gains, composition=composition, heading=heading, out=out,
                           quiet=quiet, figures=not no_figures, rulebase=rulebase,
-                          backends=backend, force=force, param=param)
+                          backends=backend, force=force, param=param,
+                          controller=controller)
             mode = resolve_mode(mode, sim.backends, sim.robots)
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,

@@ -34,7 +34,7 @@ from swarm_agent.core import (
     get_scenario,
 )
 from swarm_agent.core.jit import enabled as jit_enabled
-from swarm_agent.core.params import HEADING_MODES
+from swarm_agent.core.params import CONTROLLERS, HEADING_MODES, controller_preset
 
 from .common import fail
 
@@ -182,7 +182,7 @@ def _config(
     scenario: str, *, robots: int | None, duration: float | None, dt: float, seed: int,
     gains: str, composition: str, heading: str | None, out: Path | None, quiet: bool,
     figures: bool, rulebase: Path | None, backends: list[str] | None = None,
-    param: list[str] | None = None, force: bool = False,
+    param: list[str] | None = None, force: bool = False, controller: str = "default",
 ) -> SimConfig:
     try:
         sc = get_scenario(scenario)
@@ -208,7 +208,7 @@ def _config(
         changes["heading_mode"] = _choice("heading", heading, HEADING_MODES)
     changes.update(parse_params(param or ()))
     try:
-        params = ControllerParams(**changes)
+        params = controller_preset(_choice("controller", controller, CONTROLLERS), **changes)
     except ValueError as exc:
         raise _BadInputError(str(exc)) from None
     rb = _rulebase(gains, rulebase)
@@ -295,6 +295,9 @@ def _fmt(x: float | None, *, sign: bool = False, digits: int = 1) -> str:
     return f"{x:+.{digits}f}" if sign else f"{x:.{digits}f}"
 
 
+CONTROLLER_HELP = ("default (this project's controller) or paper (the paper's method: every "
+                   "departure switched off, docs/interpretation.md); --param, --heading, "
+                   "--gains and --composition apply on top.")
 _HEADING_HELP = (f"sigma2 heading: {' or '.join(HEADING_MODES)} "
                  f"(default: {ControllerParams().heading_mode}).")
 _EXTRA_HEADINGS = ("sat. events", "collisions", "min sep. m")
@@ -389,6 +392,7 @@ def register(app: typer.Typer) -> None:
                  "(fields of ControllerParams, docs/interpretation.md).")] = None,
         force: Annotated[bool, typer.Option(
             "--force", help="Overwrite a run already in --out.")] = False,
+        controller: Annotated[str, typer.Option(help=CONTROLLER_HELP)] = "default",
         jit: Annotated[bool, typer.Option(
             "--jit", help="Compiled team kernel (numba, the 'jit' extra; same as SWARM_JIT=1). "
                           "The first run compiles for ~10 s, later runs load the cache.")] = False,
@@ -405,7 +409,8 @@ def register(app: typer.Typer) -> None:
             config = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                              gains=gains, composition=composition, heading=heading, out=out,
                              quiet=quiet, figures=not no_figures, rulebase=rulebase,
-                             backends=backend, param=param, force=force)
+                             backends=backend, param=param, force=force,
+                             controller=controller)
             summary = run_sim(config, console=console)
         except _BadInputError as exc:
             fail("swarm sim", str(exc))

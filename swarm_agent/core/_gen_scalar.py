@@ -50,8 +50,9 @@ import math
 from typing import Any
 
 from .fuzzy import RuleBase
-from .kernel import KernelOut, _HALF_PI, _PI, _TWO_PI
+from .kernel import _HALF_PI, _PI, _TWO_PI
 from .params import ControllerParams, RobotParams
+from .records import KernelOut
 from .shapes import ShapeState
 
 _cos = math.cos

@@ -13,8 +13,9 @@ import math
 from typing import Any
 
 from .fuzzy import RuleBase
-from .kernel import KernelOut, _HALF_PI, _PI, _TWO_PI
+from .kernel import _HALF_PI, _PI, _TWO_PI
 from .params import ControllerParams, RobotParams
+from .records import KernelOut
 from .shapes import ShapeState
 
 _cos = math.cos
@@ -107,7 +108,7 @@ def _smoothstep(x: Any) -> Any:
 
 
 def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: tuple[Any, Any, Any], phi_prev: Any, pv: Any, q_next: tuple[Any, Any, Any], phi_next: Any, nv: Any, obstacle: tuple[Any, Any], present: Any, bad: Any, sh: ShapeState, params: ControllerParams, robot: RobotParams, rulebase: RuleBase | None) -> KernelOut:
-    """One control step on components; inputs already finite (see ``controller._sanitize``).
+    """One control step on components; inputs already finite (see :mod:`.sanitize`).
 
     ``pv``, ``nv`` are 1.0 / 0.0 (neighbour fresh), ``present`` a bool (obstacle sensed; its
     coordinates are finite placeholders otherwise), ``bad`` a bool (own input was not finite).
@@ -278,9 +279,12 @@ def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: t
     dsafe = dist if dist > 0.0 else 1.0
     closing = (tx * pdx + ty * pdy) / dsafe
     dtol = params.collision_distance
-    d_on = params.collision_activation + params.collision_headway * (closing if closing >= 0.0 else 0.0)
     dact = dist if present else math.inf
-    h = _smoothstep((d_on - dact) / (d_on - dtol))
+    if params.task1_smooth:
+        d_on = params.collision_activation + params.collision_headway * (closing if closing >= 0.0 else 0.0)
+        h = _smoothstep((d_on - dact) / (d_on - dtol))
+    else:
+        h = 1.0 if dact <= params.collision_activation else 0.0
     margin = params.saturation_margin * robot.wheel_max_speed
     h0 = h
     t1_on = h > 0.0
@@ -297,7 +301,10 @@ def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: t
         ds2 = k2 * s2 * (1.0 - s2) * (-1.0 if alpha1 < 0.0 else 1.0)
         q00, q01 = (-ds1 * dx / dd, -ds1 * dy / dd)
         q10, q11, q12 = (ds2 * dy / dd2, -ds2 * dx / dd2, -ds2)
-        h1 = h * _smoothstep((1.0 - s2) / 0.5) * _smoothstep((closing + 0.05) / 0.1)
+        if params.bearing_gate:
+            h1 = h * _smoothstep((1.0 - s2) / 0.5) * _smoothstep((closing + 0.05) / 0.1)
+        else:
+            h1 = h
         nq0 = _sqrt(q00 * q00 + q01 * q01)
         nq1 = _sqrt(q10 * q10 + q11 * q11 + q12 * q12)
         live0 = nq0 > 1e-300 and h0 > 0.0
@@ -318,9 +325,10 @@ def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: t
         z0 = M00 * y10 + M01 * y11
         z1 = M01 * y10 + M11 * y11
         t1 = G(z0 * i00 + z1 * i10, z0 * i01 + z1 * i11, z1 * i12)
-        peak1 = _max(abs(t1[0]), abs(t1[1]))
-        sc1 = _min(1.0, margin / (peak1 if peak1 >= 1e-12 else 1e-12))
-        t1 = (t1[0] * sc1, t1[1] * sc1, t1[2] * sc1)
+        if params.task1_scale:
+            peak1 = _max(abs(t1[0]), abs(t1[1]))
+            sc1 = _min(1.0, margin / (peak1 if peak1 >= 1e-12 else 1e-12))
+            t1 = (t1[0] * sc1, t1[1] * sc1, t1[2] * sc1)
     else:
         z = 0.0 * h
         t1 = (z, z, z)
@@ -381,8 +389,9 @@ def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: t
     v = 0.5 * (phi_dot[0] + phi_dot[1])
     om = 0.5 * (phi_dot[0] - phi_dot[1])
     cos_to = (cth * tx + sth * ty) / dsafe
-    ahead = _smoothstep((abs(cos_to) - 0.3) / 0.6)
-    v = v * (1.0 - h0 * ahead) if v * cos_to > 0.0 else v
+    if params.no_closing:
+        ahead = _smoothstep((abs(cos_to) - 0.3) / 0.6)
+        v = v * (1.0 - h0 * ahead) if v * cos_to > 0.0 else v
     if params.barrier_rate > 0.0:
         contact = 2.0 * robot.radius + params.barrier_margin
         have_b = present and dist > 0.0

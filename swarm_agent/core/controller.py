@@ -23,8 +23,11 @@ from numpy.typing import NDArray
 from . import jit
 from ._kernel_scalar import kernel as scalar_kernel
 from .fuzzy import RuleBase
-from .kernel import VECTOR, KernelOut, kernel
+from .kernel import VECTOR, kernel
 from .params import ControllerParams, RobotParams
+from .records import ControlInput, Diagnostics, KernelOut
+from .reference import reference_control_step
+from .sanitize import STOP_SHAPE, sanitize, sanitize_one, shape_finite
 from .shapes import ShapeState
 
 __all__ = ["ControlInput", "Diagnostics", "KernelOut", "control_step", "control_step_one"]
@@ -32,120 +35,11 @@ __all__ = ["ControlInput", "Diagnostics", "KernelOut", "control_step", "control_
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-class ControlInput(NamedTuple):
-    """What one robot knows at a control instant (batched over robots).
-
-    Attributes
-    ----------
-    q : ndarray of shape (n, 3)
-        Own pose ``[x, y, theta]``.
-    wheels : ndarray of shape (n, 2)
-        Own current wheel speeds ``[v_L, v_R]``, m/s (input of the fuzzy systems).
-    phi : ndarray of shape (n,)
-        Own slot angle.
-    q_prev, q_next : ndarray of shape (n, 3)
-        Poses of the two ring neighbours (robots ``i-1`` and ``i+1``).
-    phi_prev, phi_next : ndarray of shape (n,)
-        Their slot angles.
-    prev_valid, next_valid : ndarray of shape (n,) of bool
-        Whether each neighbour's data is fresh.
-    obstacle : ndarray of shape (n, 2)
-        Closest sensed robot, NaN where none.
-    """
-
-    q: Array
-    wheels: Array
-    phi: Array
-    q_prev: Array
-    phi_prev: Array
-    prev_valid: BoolArray
-    q_next: Array
-    phi_next: Array
-    next_valid: BoolArray
-    obstacle: Array
-
-
-class Diagnostics(NamedTuple):
-    """Per-robot diagnostics of one control step.
-
-    Attributes
-    ----------
-    q_d : ndarray of shape (n, 3)
-        Slot pose ``[x_d, y_d, theta_d]``.
-    sigma2_err, sigma3_err : ndarray of shape (n, 3)
-        ``sigma_tilde_2`` and ``sigma_tilde_3``.
-    lam2, lam3 : ndarray of shape (n, 3)
-        Gains used.
-    contrib : ndarray of shape (n, 3)
-        Norm of each task's wheel contribution after projection, m/s.
-    task1_active : ndarray of shape (n,) of bool
-        Collision avoidance acted.
-    saturated : ndarray of shape (n,) of bool
-        The guard scaled the command down.
-    invalid : ndarray of shape (n,) of bool
-        Input or output was not finite; the command is a stop.
-    gain_bounded : ndarray of shape (n,) of bool
-        The feasibility bound scaled the adapted gains down (``params.gain_bound``).
-    raw_peak : ndarray of shape (n,)
-        ``max(|v_L|, |v_R|)`` before the guard, m/s.
-    """
-
-    q_d: Array
-    sigma2_err: Array
-    sigma3_err: Array
-    lam2: Array
-    lam3: Array
-    contrib: Array
-    task1_active: BoolArray
-    saturated: BoolArray
-    invalid: BoolArray
-    raw_peak: Array
-    gain_bounded: BoolArray
-
-
-#: What a non-finite shape is replaced with: every robot stops, flagged invalid.
-_STOP_SHAPE = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes=0, center=(0.0, 0.0),
-                         rotation=0.0, a_dot=0.0, b_dot=0.0, m_dot=0.0, star_offset_dot=0.0,
-                         center_dot=(0.0, 0.0), rotation_rate=0.0)
-
-
-def _shape_finite(shape: ShapeState) -> bool:
-    """Every field finite: ``0 * x`` is 0 for a finite ``x`` and NaN for inf or NaN."""
-    s = shape
-    try:
-        z = (0.0 * s.t + 0.0 * s.a + 0.0 * s.b + 0.0 * s.m + 0.0 * s.star_offset
-             + 0.0 * s.star_lobes + 0.0 * s.center[0] + 0.0 * s.center[1] + 0.0 * s.rotation
-             + 0.0 * s.a_dot + 0.0 * s.b_dot + 0.0 * s.m_dot + 0.0 * s.star_offset_dot
-             + 0.0 * s.center_dot[0] + 0.0 * s.center_dot[1] + 0.0 * s.rotation_rate)
-    except (TypeError, IndexError, OverflowError):
-        return False
-    return bool(z == 0.0)
-
-
 _NAN3 = (math.nan, math.nan, math.nan)
 #: The kernel's result for a step that raised: a stop, flagged invalid.
 _FAILED = KernelOut(wl=0.0, wr=0.0, qd=_NAN3, e2=_NAN3, e3=_NAN3, lam2=_NAN3, lam3=_NAN3,
                     contrib=_NAN3, task1_active=False, saturated=False, invalid=True,
                     raw_peak=math.inf, gain_bounded=False)
-
-
-def _pose(v: Any) -> tuple[float, float, float] | None:
-    """``(x, y, theta)`` as floats, or None if not three finite numbers."""
-    try:
-        x, y, th = float(v[0]), float(v[1]), float(v[2])
-    except (TypeError, ValueError, IndexError):
-        return None
-    if x - x == 0.0 and y - y == 0.0 and th - th == 0.0:  # all finite
-        return x, y, th
-    return None
-
-
-def _angle(v: Any) -> float | None:
-    try:
-        a = float(v)
-    except (TypeError, ValueError):
-        return None
-    return a if a - a == 0.0 else None
 
 
 def control_step_one(
@@ -189,43 +83,9 @@ def control_step_one(
         inp = _one_input(q, wheels, phi, prev, nxt, obstacle)
         wh, d = control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
         return _kernel_out(wh, d)
-    bad = False
-    if not _shape_finite(shape):
-        shape, bad = _STOP_SHAPE, True
-    own = _pose(q)
-    ph = _angle(phi)
-    if own is None or ph is None:
-        own, ph, bad = (0.0, 0.0, 0.0), 0.0, True
+    args = sanitize_one(q, wheels, phi, prev, nxt, obstacle, shape)
     try:
-        vl, vr = float(wheels[0]), float(wheels[1])
-    except (TypeError, ValueError, IndexError):
-        vl = vr = math.nan
-    vl = vl if vl - vl == 0.0 else 0.0
-    vr = vr if vr - vr == 0.0 else 0.0
-    qp = qn = None
-    php = phn = None
-    if prev is not None:
-        qp, php = _pose(prev[0]), _angle(prev[1])
-    if nxt is not None:
-        qn, phn = _pose(nxt[0]), _angle(nxt[1])
-    pv = qp is not None and php is not None
-    nv = qn is not None and phn is not None
-    if not pv:
-        qp, php = own, ph
-    if not nv:
-        qn, phn = own, ph
-    ob = (0.0, 0.0)
-    present = False
-    if obstacle is not None:
-        try:
-            ox, oy = float(obstacle[0]), float(obstacle[1])
-        except (TypeError, ValueError, IndexError):
-            ox = oy = math.nan
-        if ox - ox == 0.0 and oy - oy == 0.0:
-            ob, present = (ox, oy), True
-    try:
-        return scalar_kernel(own, (vl, vr), ph, qp, php, 1.0 if pv else 0.0, qn, phn,  # type: ignore[arg-type]
-                             1.0 if nv else 0.0, ob, present, bad, shape, params, robot, rulebase)
+        return scalar_kernel(*args, params, robot, rulebase)
     except (ArithmeticError, ValueError):
         # Python floats raise where numpy would return inf or NaN (e.g. a shape exponent
         # that overflows |cos phi|^m): the same outcome as the guard's, a stop flagged invalid.
@@ -302,32 +162,14 @@ def _cols(values: tuple[Any, ...], n: int) -> Array:
 def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: ControllerParams,
                robot: RobotParams, rulebase: RuleBase | None) -> tuple[Array, Diagnostics]:
     """A team on numpy columns (the in-process simulator)."""
-    q = np.asarray(inp.q, dtype=float)
+    clean, bad_own = sanitize(inp)
+    q, wheels, phi = clean.q, clean.wheels, clean.phi
     n = q.shape[0]
-    phi = np.asarray(inp.phi, dtype=float)
-    ok = np.isfinite(q).all(axis=1) & np.isfinite(phi)
-    if not ok.all():
-        q = np.where(ok[:, None], q, 0.0)
-        phi = np.where(ok, phi, 0.0)
-    wheels = np.asarray(inp.wheels, dtype=float)
-    if not np.isfinite(wheels).all():
-        wheels = np.where(np.isfinite(wheels), wheels, 0.0)
-
-    def neighbour(qn: Any, phin: Any, valid: Any) -> tuple[Array, Array, Array]:
-        qn = np.asarray(qn, dtype=float)
-        phin = np.asarray(phin, dtype=float)
-        v = np.asarray(valid, bool) & np.isfinite(qn).all(axis=1) & np.isfinite(phin)
-        if not v.all():
-            qn = np.where(v[:, None], qn, q)
-            phin = np.where(v, phin, phi)
-        return qn, phin, v.astype(float)
-
-    qp, php, pv = neighbour(inp.q_prev, inp.phi_prev, inp.prev_valid)
-    qn, phn, nv = neighbour(inp.q_next, inp.phi_next, inp.next_valid)
-    ob = np.asarray(inp.obstacle, dtype=float)
-    present = np.isfinite(ob).all(axis=1)
-    ob = np.where(present[:, None], ob, 0.0)
-    bad = np.ones(n, bool) if bad_all else ~ok
+    qp, php, pv = clean.q_prev, clean.phi_prev, clean.prev_valid.astype(float)
+    qn, phn, nv = clean.q_next, clean.phi_next, clean.next_valid.astype(float)
+    present = np.isfinite(clean.obstacle[:, 0])
+    ob = np.where(present[:, None], clean.obstacle, 0.0)
+    bad = np.ones(n, bool) if bad_all else bad_own
     if jit.enabled(False) and jit.supports(rulebase):  # else the numpy columns below
         f, fl = jit.team_step(q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad, shape,
                               params, robot, rulebase)
@@ -379,13 +221,11 @@ def control_step(
     if params.gains == "fuzzy" and rulebase is None:
         raise ValueError("gains='fuzzy' needs a rulebase")
     if params.composition == "position_first":
-        from .reference import reference_control_step
-
         return reference_control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
     if np.shape(inp.q)[0] == 1:
         return _step_one(inp, params, robot, rulebase, shape)
     bad = False
-    if not _shape_finite(shape):
+    if not shape_finite(shape):
         # A non-finite shape reaches no wheel: every robot stops, flagged invalid.
-        shape, bad = _STOP_SHAPE, True
+        shape, bad = STOP_SHAPE, True
     return _step_team(inp, shape, bad, params, robot, rulebase)

@@ -16,12 +16,12 @@ only evaluates it.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["ERROR_SETS", "N_RULES", "WHEEL_SETS", "FuzzySystem", "RuleBase", "memberships"]
+__all__ = ["ERROR_SETS", "N_RULES", "WHEEL_SETS", "FuzzySystem", "PairTables", "RuleBase", "memberships"]
 
 Array = NDArray[np.float64]
 ERROR_SETS = ("N", "P")
@@ -278,6 +278,31 @@ class FuzzySystem:
         )
 
 
+class PairTables(NamedTuple):
+    """Read-only tables of a :class:`RuleBase` whose systems share one wheel universe.
+
+    Attributes
+    ----------
+    pair : ndarray of shape (3, 3, 64, 36)
+        ``pair[i, j]``: the block-diagonal table of both systems' 32 candidate rules for the
+        wheel-speed cells ``i`` (v_L) and ``j`` (v_R).
+    wheel_peaks : ndarray of shape (4,)
+        Peaks of the wheel-speed sets {VN, N, P, VP}.
+    wheel_universe, wheel_width : float
+        Half-width of the wheel universe and the distance between its peaks.
+    error_universes, error_peaks, error_widths : ndarray of shape (6,), (6, 2), (6,)
+        Per error input (sigma2's three, then sigma3's): universe, {N, P} peaks, width.
+    """
+
+    pair: Array
+    wheel_peaks: Array
+    wheel_universe: float
+    wheel_width: float
+    error_universes: Array
+    error_peaks: Array
+    error_widths: Array
+
+
 @dataclass(frozen=True)
 class RuleBase:
     """The two TS systems: ``lambda2`` (tracking) and ``lambda3`` (synchronization)."""
@@ -289,6 +314,7 @@ class RuleBase:
     _Uarr: Array = field(init=False, repr=False, compare=False)
     _pe: Array = field(init=False, repr=False, compare=False)
     _we: Array = field(init=False, repr=False, compare=False)
+    _tables: PairTables | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a, b = self.lambda2, self.lambda3
@@ -309,6 +335,7 @@ class RuleBase:
         object.__setattr__(self, "_Uarr", np.concatenate([a._Uarr[:3], b._Uarr[:3], a._Uarr[3:]]))
         object.__setattr__(self, "_pe", np.concatenate([a._pe, b._pe]))
         object.__setattr__(self, "_we", np.concatenate([a._we, b._we]))
+        object.__setattr__(self, "_tables", self._make_tables())
 
     def evaluate_columns_pair(
         self, e2: tuple[Array, Array, Array], e3: tuple[Array, Array, Array], vl: Array, vr: Array
@@ -371,6 +398,30 @@ class RuleBase:
                 (o[18] * xs[3] + o[19] * xs[4] + o[20] * xs[5] + o[21] * x3 + o[22] * x4 + o[23],
                  o[24] * xs[3] + o[25] * xs[4] + o[26] * xs[5] + o[27] * x3 + o[28] * x4 + o[29],
                  o[30] * xs[3] + o[31] * xs[4] + o[32] * xs[5] + o[33] * x3 + o[34] * x4 + o[35]))
+
+    def tables(self) -> PairTables | None:
+        """The paired tables of both systems as read-only arrays, or None.
+
+        None where the two systems do not share one wheel universe (then no pair table
+        exists). The compiled back-end (:mod:`.jit`) evaluates the rule base from these.
+        """
+        return self._tables
+
+    def _make_tables(self) -> PairTables | None:
+        if self._pair is None:
+            return None
+        a, b = self.lambda2, self.lambda3
+
+        def ro(x: Any) -> Array:
+            arr = np.array(x, dtype=float)
+            arr.flags.writeable = False
+            return arr
+
+        return PairTables(pair=ro(self._pair), wheel_peaks=ro(a._peaks[3]),
+                          wheel_universe=float(a._U[3]), wheel_width=float(a._widths[3]),
+                          error_universes=ro(a._U[:3] + b._U[:3]),
+                          error_peaks=ro(a._peaks[:3] + b._peaks[:3]),
+                          error_widths=ro(a._widths[:3] + b._widths[:3]))
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-ready description."""

@@ -71,7 +71,7 @@ def enabled(default: bool) -> bool:
 
 def supports(rulebase: RuleBase | None) -> bool:
     """Whether the compiled kernel can evaluate this rule base (both systems on one wheel universe)."""
-    return rulebase is None or rulebase._pair is not None
+    return rulebase is None or rulebase.tables() is not None
 
 
 def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
@@ -201,13 +201,11 @@ def _rulebase_tables(rb: RuleBase | None) -> Any:
     hit = _TABLES.get(id(rb))
     if hit is not None and hit[0] is rb:
         return hit[1]
-    if rb._pair is None:
+    tab = rb.tables()
+    if tab is None:
         raise ValueError("the compiled back-end needs both TS systems on one wheel universe")
-    a, b = rb.lambda2, rb.lambda3
-    t = (np.array(rb._pair), np.array(a._peaks[3], dtype=float), float(a._U[3]),
-         float(a._widths[3]), np.array(a._U[:3] + b._U[:3], dtype=float),
-         np.array(a._peaks[:3] + b._peaks[:3], dtype=float),
-         np.array(a._widths[:3] + b._widths[:3], dtype=float))
+    # writeable copies: the compiled entry points are typed for writeable arrays
+    t = tuple(np.array(x) if isinstance(x, np.ndarray) else x for x in tab)
     _TABLES[id(rb)] = (rb, t)
     return t
 

@@ -28,12 +28,13 @@ tests check that both agree to rounding on random configurations.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from .fuzzy import RuleBase
 from .params import ControllerParams, RobotParams
+from .records import KernelOut
 from .shapes import ShapeState
 
 __all__ = ["SCALAR", "VECTOR", "KernelOut", "kernel"]
@@ -122,24 +123,6 @@ SCALAR = _Scalar()
 VECTOR = _Vector()
 
 
-class KernelOut(NamedTuple):
-    """Components of the kernel's result (floats or arrays of shape (n,))."""
-
-    wl: Any
-    wr: Any
-    qd: tuple[Any, Any, Any]
-    e2: tuple[Any, Any, Any]
-    e3: tuple[Any, Any, Any]
-    lam2: tuple[Any, Any, Any]
-    lam3: tuple[Any, Any, Any]
-    contrib: tuple[Any, Any, Any]
-    task1_active: Any
-    saturated: Any
-    invalid: Any
-    raw_peak: Any
-    gain_bounded: Any
-
-
 def _slot(xp: Any, sh: ShapeState, fl: float, cr: float, sr: float, phi: Any, vel: bool) -> tuple[Any, ...]:
     """Slot of eq. (11) with eq. (22): position, velocity, theta, guarded scales and rates."""
     c = xp.cos(phi)
@@ -223,7 +206,7 @@ def kernel(
     robot: RobotParams,
     rulebase: RuleBase | None,
 ) -> KernelOut:
-    """One control step on components; inputs already finite (see ``controller._sanitize``).
+    """One control step on components; inputs already finite (see :mod:`.sanitize`).
 
     ``pv``, ``nv`` are 1.0 / 0.0 (neighbour fresh), ``present`` a bool (obstacle sensed; its
     coordinates are finite placeholders otherwise), ``bad`` a bool (own input was not finite).
@@ -430,9 +413,12 @@ def kernel(
     dsafe = where(dist > 0.0, dist, 1.0)
     closing = (tx * pdx + ty * pdy) / dsafe
     dtol = params.collision_distance
-    d_on = params.collision_activation + params.collision_headway * maximum(closing, 0.0)
     dact = where(present, dist, math.inf)
-    h = _smoothstep(xp, (d_on - dact) / (d_on - dtol))
+    if params.task1_smooth:
+        d_on = params.collision_activation + params.collision_headway * maximum(closing, 0.0)
+        h = _smoothstep(xp, (d_on - dact) / (d_on - dtol))
+    else:  # the paper's task 1, on within collision_activation (trap 1's fix only)
+        h = where(dact <= params.collision_activation, 1.0, 0.0)
 
     margin = params.saturation_margin * robot.wheel_max_speed
     h0 = h
@@ -451,8 +437,10 @@ def kernel(
         ds2 = k2 * s2 * (1.0 - s2) * where(alpha1 < 0.0, -1.0, 1.0)
         q00, q01 = -ds1 * dx / dd, -ds1 * dy / dd
         q10, q11, q12 = ds2 * dy / dd2, -ds2 * dx / dd2, -ds2
-        # the bearing row binds only while the lower tasks drive toward the obstacle
-        h1 = h * _smoothstep(xp, (1.0 - s2) / 0.5) * _smoothstep(xp, (closing + 0.05) / 0.1)
+        if params.bearing_gate:  # the bearing row binds only while the lower tasks close in
+            h1 = h * _smoothstep(xp, (1.0 - s2) / 0.5) * _smoothstep(xp, (closing + 0.05) / 0.1)
+        else:
+            h1 = h
         nq0 = sqrt(q00 * q00 + q01 * q01)
         nq1 = sqrt(q10 * q10 + q11 * q11 + q12 * q12)
         live0 = xp.both(nq0 > 1e-300, h0 > 0.0)
@@ -475,9 +463,10 @@ def kernel(
         z0 = M00 * y10 + M01 * y11  # J1^+ y1 through the Gram matrix
         z1 = M01 * y10 + M11 * y11
         t1 = G(z0 * i00 + z1 * i10, z0 * i01 + z1 * i11, z1 * i12)
-        peak1 = maximum(abs(t1[0]), abs(t1[1]))
-        sc1 = minimum(1.0, margin / maximum(peak1, 1e-12))
-        t1 = (t1[0] * sc1, t1[1] * sc1, t1[2] * sc1)
+        if params.task1_scale:  # Lambda_1 scaled down near saturation
+            peak1 = maximum(abs(t1[0]), abs(t1[1]))
+            sc1 = minimum(1.0, margin / maximum(peak1, 1e-12))
+            t1 = (t1[0] * sc1, t1[1] * sc1, t1[2] * sc1)
     else:  # task 1 is off for every robot: phi_dot_1 = 0 and N1 = I exactly
         z = 0.0 * h
         t1 = (z, z, z)
@@ -542,8 +531,9 @@ def kernel(
     v = 0.5 * (phi_dot[0] + phi_dot[1])
     om = 0.5 * (phi_dot[0] - phi_dot[1])
     cos_to = (cth * tx + sth * ty) / dsafe
-    ahead = _smoothstep(xp, (abs(cos_to) - 0.3) / 0.6)
-    v = where(v * cos_to > 0.0, v * (1.0 - h0 * ahead), v)
+    if params.no_closing:
+        ahead = _smoothstep(xp, (abs(cos_to) - 0.3) / 0.6)
+        v = where(v * cos_to > 0.0, v * (1.0 - h0 * ahead), v)
     if params.barrier_rate > 0.0:  # closing-speed barrier (docs/interpretation.md)
         contact = 2.0 * robot.radius + params.barrier_margin
         have_b = xp.both(present, dist > 0.0)

@@ -8,7 +8,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-__all__ = ["COMPOSITIONS", "GAIN_MODES", "HEADING_MODES", "ControllerParams", "RobotParams"]
+__all__ = [
+    "COMPOSITIONS",
+    "CONTROLLERS",
+    "GAIN_MODES",
+    "HEADING_MODES",
+    "PAPER_SWITCHES",
+    "ControllerParams",
+    "RobotParams",
+    "controller_preset",
+]
 
 COMPOSITIONS = ("paper", "soft", "position_first")
 GAIN_MODES = ("fuzzy", "fixed", "oracle")
@@ -56,6 +65,30 @@ class RobotParams:
         _check_range(self, "half_axle", 0.0, 5.0, lo_open=True)
         _check_range(self, "radius", 0.0, 5.0, lo_open=True)
         _check_range(self, "wheel_radius", 0.0, 5.0, lo_open=True)
+
+
+#: The on/off departures from the paper besides ``gain_bound`` (fields of ControllerParams).
+_SWITCHES = ("task1_smooth", "bearing_gate", "task1_scale", "no_closing")
+
+#: ``--controller paper``: every departure from the paper's method turned off. What stays is
+#: the documented fixes of its errors (docs/interpretation.md) and the saturation guard.
+#: Each entry is ``field: value``; the table in docs/results.md lists them with their equations.
+PAPER_SWITCHES: dict[str, object] = {
+    "heading_mode": "bearing",  # eq. (16): heading error wrapped to [-pi, pi)
+    "heading_deadband": 0.0,  # eq. (16)-(17): no fade of the heading row near the slot
+    "task1_smooth": False,  # eq. (8): H_1 = I within collision_activation, 0 beyond
+    "bearing_gate": False,  # eq. (8)-(10): the bearing row as active as the distance row
+    "task1_scale": False,  # eq. (6): Lambda_1 as set
+    "no_closing": False,  # eq. (8): no cut of the forward speed toward the obstacle
+    "gain_bound": False,  # section 4: the TS gains alone
+    "detour_clearance": 0.0,  # eq. (16): task 2 tracks the slot itself
+    "barrier_rate": 0.0,  # no closing-speed barrier
+    "composition": "paper",  # eq. (8) as written
+    "gains": "fuzzy",  # section 4
+}
+
+#: Named presets of ControllerParams (``--controller``).
+CONTROLLERS = ("default", "paper")
 
 
 @dataclass(frozen=True)
@@ -119,6 +152,23 @@ class ControllerParams:
         ``barrier_margin``; 0 turns the barrier off.
     barrier_margin : float
         Clearance added to the footprint contact distance, m.
+    task1_smooth : bool
+        Smooth activation of task 1 (beyond the paper): rows fully on at ``d_TOL``, off
+        beyond ``collision_activation + collision_headway * closing``, smoothstep between.
+        False: the paper's task 1 with the one fix its trap needs (an inactive task must not
+        block the lower ones): both rows on (H_1 = I) where the closest robot is nearer than
+        ``collision_activation``, off beyond, no headway.
+    bearing_gate : bool
+        The bearing row of task 1 binds only while its own error ``1 - sigma1b`` is large and
+        the lower tasks close in on the obstacle (beyond the paper). False: the row is as
+        active as the distance row (eq. 8 as written).
+    task1_scale : bool
+        ``Lambda_1`` is scaled down where task 1 alone would exceed
+        ``saturation_margin * wheel_max_speed`` (beyond the paper). False: ``lambda_1`` as set.
+    no_closing : bool
+        Realisability correction (beyond the paper): where task 1 is active and the command
+        drives toward the obstacle, the forward speed is cut by ``1 - h * ahead``. False: the
+        first two entries of eq. (8)'s ``phi_dot`` as they are.
     gain_bound : bool
         Feasibility bound on the adapted gains (beyond the paper): where the fuzzy (or fixed)
         gains would compose a command above ``saturation_margin * wheel_max_speed``, both
@@ -150,6 +200,10 @@ class ControllerParams:
     barrier_rate: float = 2.0
     barrier_margin: float = 0.02
     gain_bound: bool = True
+    task1_smooth: bool = True
+    bearing_gate: bool = True
+    task1_scale: bool = True
+    no_closing: bool = True
 
     def __post_init__(self) -> None:
         _check_range(self, "collision_distance", 0.0, 50.0, lo_open=True)
@@ -168,8 +222,11 @@ class ControllerParams:
         _check_range(self, "detour_clearance", 0.0, 100.0)
         _check_range(self, "barrier_rate", 0.0, 1e3)
         _check_range(self, "barrier_margin", 0.0, 10.0)
-        if not isinstance(self.gain_bound, bool):
-            raise ValueError(f"ControllerParams.gain_bound must be true or false, got {self.gain_bound!r}")
+        for name in ("gain_bound", *_SWITCHES):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"ControllerParams.{name} must be true or false, got {getattr(self, name)!r}"
+                )
         _check_range(self, "detour_start", self.collision_activation, 200.0, lo_open=True)
         for name, allowed in (
             ("heading_mode", HEADING_MODES),
@@ -190,3 +247,18 @@ class ControllerParams:
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         values.update(changes)
         return ControllerParams(**values)
+
+
+def controller_preset(name: str, **changes: object) -> ControllerParams:
+    """The named controller (``"default"`` or ``"paper"``), with ``changes`` applied on top.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name or field, or a value out of range.
+    """
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
+    base: dict[str, object] = dict(PAPER_SWITCHES) if name == "paper" else {}
+    base.update(changes)
+    return ControllerParams().replace(**base)

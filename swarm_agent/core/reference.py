@@ -17,12 +17,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .controller import ControlInput, Diagnostics
 from .detour import detour_slots
 from .fuzzy import RuleBase
 from .kinematics import wheel_map, wheel_map_inv
 from .nsb import TaskVelocity, compose, task_velocity
 from .params import ControllerParams, RobotParams
+from .records import ControlInput, Diagnostics
+from .sanitize import STOP_SHAPE, sanitize, shape_finite
 from .saturation import saturate
 from .shapes import ShapeState, slots
 from .tasks import heading_fade, sigma1, sigma2, sigma3, smoothstep
@@ -31,32 +32,6 @@ __all__ = ["ControlInput", "Diagnostics", "reference_control_step"]
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
-
-
-def _finite_rows(a: Array) -> Array:
-    return np.all(np.isfinite(a), axis=-1)
-
-
-def _sanitize(inp: ControlInput) -> tuple[ControlInput, Array]:
-    """Replace non-finite inputs so that no NaN reaches the algebra."""
-    ok = _finite_rows(inp.q) & np.isfinite(inp.phi)
-    q = np.where(ok[:, None], inp.q, 0.0)
-    phi = np.where(ok, inp.phi, 0.0)
-    pv = np.asarray(inp.prev_valid, bool) & _finite_rows(inp.q_prev) & np.isfinite(inp.phi_prev)
-    nv = np.asarray(inp.next_valid, bool) & _finite_rows(inp.q_next) & np.isfinite(inp.phi_next)
-    clean = ControlInput(
-        q=q,
-        wheels=np.where(np.isfinite(inp.wheels), inp.wheels, 0.0),
-        phi=phi,
-        q_prev=np.where(pv[:, None], inp.q_prev, q),
-        phi_prev=np.where(pv, inp.phi_prev, phi),
-        prev_valid=pv,
-        q_next=np.where(nv[:, None], inp.q_next, q),
-        phi_next=np.where(nv, inp.phi_next, phi),
-        next_valid=nv,
-        obstacle=np.where(_finite_rows(inp.obstacle)[:, None], inp.obstacle, np.nan),
-    )
-    return clean, ~ok
 
 
 def _oracle_scale(a: Array, b: Array, vmax: float) -> Array:
@@ -138,6 +113,9 @@ def _task1_activation(
     """
     d = np.linalg.norm(obstacle - q[:, :2], axis=1)
     d = np.where(np.isfinite(d), d, np.inf)
+    if not params.task1_smooth:  # the paper's task 1, on within collision_activation
+        h = np.where(d <= params.collision_activation, 1.0, 0.0)
+        return np.stack([h, h], axis=1)
     d_on = params.collision_activation + params.collision_headway * np.maximum(closing, 0.0)
     h = smoothstep((d_on - d) / (d_on - params.collision_distance))
     return np.stack([h, h], axis=1)
@@ -157,14 +135,11 @@ def reference_control_step(
     projectors where the kernel uses closed forms. The tests' oracle for the kernel, and the
     implementation of ``composition="position_first"``.
     """
-    inp, bad = _sanitize(inp)
+    inp, bad = sanitize(inp)
     n = inp.q.shape[0]
-    if not all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in shape):
+    if not shape_finite(shape):
         # A non-finite shape reaches no wheel: every robot stops, flagged invalid.
-        shape = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes=0, center=(0.0, 0.0),
-                           rotation=0.0, a_dot=0.0, b_dot=0.0, m_dot=0.0, star_offset_dot=0.0,
-                           center_dot=(0.0, 0.0), rotation_rate=0.0)
-        bad = np.ones(n, bool)
+        shape, bad = STOP_SHAPE, np.ones(n, bool)
     fl = params.scale_floor
     s_own = slots(shape, inp.phi, scale_floor=fl)
     s_prev = slots(shape, inp.phi_prev, scale_floor=fl)
@@ -226,12 +201,15 @@ def reference_control_step(
     activation = _task1_activation(inp.obstacle, inp.q, closing, params)
     # The bearing row binds only while the obstacle is ahead (sigma_tilde_1b large); a row
     # whose error is ~0 must not freeze the robot's rotation.
-    activation[:, 1] *= smoothstep((1.0 - T1.sigma[:, 1]) / 0.5) * smoothstep((closing + 0.05) / 0.1)
+    if params.bearing_gate:
+        activation[:, 1] *= smoothstep((1.0 - T1.sigma[:, 1]) / 0.5) * smoothstep((closing + 0.05) / 0.1)
     tv1 = task_velocity(T1.J, params.collision_gain * (1.0 - T1.sigma), activation, G, Gi)
     # Lambda_1 is scaled down where task 1 alone would exceed the saturation margin.
     margin = params.saturation_margin * robot.wheel_max_speed
-    peak1 = np.max(np.abs(tv1.phi_dot[:, :2]), axis=1)
-    tv1 = tv1._replace(phi_dot=tv1.phi_dot * np.minimum(1.0, margin / np.maximum(peak1, 1e-12))[:, None])
+    if params.task1_scale:
+        peak1 = np.max(np.abs(tv1.phi_dot[:, :2]), axis=1)
+        tv1 = tv1._replace(
+            phi_dot=tv1.phi_dot * np.minimum(1.0, margin / np.maximum(peak1, 1e-12))[:, None])
 
     if params.gains == "oracle":  # largest common scale of the gain bounds under the margin
         a, _ = command(np.zeros((n, 3)), np.zeros((n, 3)), tv1)
@@ -248,7 +226,8 @@ def reference_control_step(
         bounded = s < 1.0
         lam2, lam3 = lam2 * s[:, None], lam3 * s[:, None]
     phi_dot, contrib = command(lam2, lam3, tv1)
-    phi_dot = _no_closing(phi_dot, inp, toward, dist, activation[:, 0], robot.half_axle)
+    if params.no_closing:
+        phi_dot = _no_closing(phi_dot, inp, toward, dist, activation[:, 0], robot.half_axle)
     if params.barrier_rate > 0.0:
         phi_dot = _barrier(phi_dot, inp.q, toward, np.where(np.isfinite(inp.obstacle[:, 0]), dist, np.inf),
                            rate=params.barrier_rate, contact=2.0 * robot.radius + params.barrier_margin)

@@ -1,0 +1,107 @@
+"""Records shared by the core's control-step modules: inputs, outputs and diagnostics.
+
+:mod:`.controller` (the entry points), :mod:`.kernel` (the closed forms), :mod:`.reference`
+(the generic oracle) and :mod:`.jit` all speak these types; keeping them here lets each of
+those modules import only downward (no controller <-> reference circle).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["ControlInput", "Diagnostics", "KernelOut"]
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+class ControlInput(NamedTuple):
+    """What one robot knows at a control instant (batched over robots).
+
+    Attributes
+    ----------
+    q : ndarray of shape (n, 3)
+        Own pose ``[x, y, theta]``.
+    wheels : ndarray of shape (n, 2)
+        Own current wheel speeds ``[v_L, v_R]``, m/s (input of the fuzzy systems).
+    phi : ndarray of shape (n,)
+        Own slot angle.
+    q_prev, q_next : ndarray of shape (n, 3)
+        Poses of the two ring neighbours (robots ``i-1`` and ``i+1``).
+    phi_prev, phi_next : ndarray of shape (n,)
+        Their slot angles.
+    prev_valid, next_valid : ndarray of shape (n,) of bool
+        Whether each neighbour's data is fresh.
+    obstacle : ndarray of shape (n, 2)
+        Closest sensed robot, NaN where none.
+    """
+
+    q: Array
+    wheels: Array
+    phi: Array
+    q_prev: Array
+    phi_prev: Array
+    prev_valid: BoolArray
+    q_next: Array
+    phi_next: Array
+    next_valid: BoolArray
+    obstacle: Array
+
+
+class Diagnostics(NamedTuple):
+    """Per-robot diagnostics of one control step.
+
+    Attributes
+    ----------
+    q_d : ndarray of shape (n, 3)
+        Slot pose ``[x_d, y_d, theta_d]``.
+    sigma2_err, sigma3_err : ndarray of shape (n, 3)
+        ``sigma_tilde_2`` and ``sigma_tilde_3``.
+    lam2, lam3 : ndarray of shape (n, 3)
+        Gains used.
+    contrib : ndarray of shape (n, 3)
+        Norm of each task's wheel contribution after projection, m/s.
+    task1_active : ndarray of shape (n,) of bool
+        Collision avoidance acted.
+    saturated : ndarray of shape (n,) of bool
+        The guard scaled the command down.
+    invalid : ndarray of shape (n,) of bool
+        Input or output was not finite; the command is a stop.
+    gain_bounded : ndarray of shape (n,) of bool
+        The feasibility bound scaled the adapted gains down (``params.gain_bound``).
+    raw_peak : ndarray of shape (n,)
+        ``max(|v_L|, |v_R|)`` before the guard, m/s.
+    """
+
+    q_d: Array
+    sigma2_err: Array
+    sigma3_err: Array
+    lam2: Array
+    lam3: Array
+    contrib: Array
+    task1_active: BoolArray
+    saturated: BoolArray
+    invalid: BoolArray
+    raw_peak: Array
+    gain_bounded: BoolArray
+
+
+class KernelOut(NamedTuple):
+    """Components of the kernel's result (floats or arrays of shape (n,))."""
+
+    wl: Any
+    wr: Any
+    qd: tuple[Any, Any, Any]
+    e2: tuple[Any, Any, Any]
+    e3: tuple[Any, Any, Any]
+    lam2: tuple[Any, Any, Any]
+    lam3: tuple[Any, Any, Any]
+    contrib: tuple[Any, Any, Any]
+    task1_active: Any
+    saturated: Any
+    invalid: Any
+    raw_peak: Any
+    gain_bounded: Any

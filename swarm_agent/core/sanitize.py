@@ -1,0 +1,165 @@
+"""The one sanitiser of the controller's inputs: no NaN or inf reaches the algebra.
+
+Every host of the control step (the agent's float path, the team's numpy columns, the
+compiled team and the generic reference) cleans its inputs here, with one rule:
+
+* own pose or slot angle not finite, or a non-finite shape: the robot is flagged ``bad``
+  (its command is a stop, flagged invalid) and the algebra runs on a zero pose;
+* a wheel speed not finite: 0 (it is only an input of the fuzzy systems);
+* a neighbour not fresh or not finite: absent (``valid`` false), replaced by the robot
+  itself so that it adds no error to sigma3;
+* a closest robot not finite: absent.
+
+:func:`sanitize` applies it to a batch (:class:`.records.ControlInput`),
+:func:`sanitize_one` to one robot given as Python values: the same rule spelled on floats,
+because numpy's per-call cost would double the agent's step (``tests/test_sanitize.py``
+checks that the two agree on every kind of bad input).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .records import ControlInput
+from .shapes import ShapeState
+
+__all__ = ["STOP_SHAPE", "sanitize", "sanitize_one", "shape_finite"]
+
+Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: What a non-finite shape is replaced with: every robot stops, flagged invalid.
+STOP_SHAPE = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes=0,
+                        center=(0.0, 0.0), rotation=0.0, a_dot=0.0, b_dot=0.0, m_dot=0.0,
+                        star_offset_dot=0.0, center_dot=(0.0, 0.0), rotation_rate=0.0)
+
+Pose = tuple[float, float, float]
+
+
+def shape_finite(shape: ShapeState) -> bool:
+    """Every field finite: ``0 * x`` is 0 for a finite ``x`` and NaN for inf or NaN."""
+    s = shape
+    try:
+        z = (0.0 * s.t + 0.0 * s.a + 0.0 * s.b + 0.0 * s.m + 0.0 * s.star_offset
+             + 0.0 * s.star_lobes + 0.0 * s.center[0] + 0.0 * s.center[1] + 0.0 * s.rotation
+             + 0.0 * s.a_dot + 0.0 * s.b_dot + 0.0 * s.m_dot + 0.0 * s.star_offset_dot
+             + 0.0 * s.center_dot[0] + 0.0 * s.center_dot[1] + 0.0 * s.rotation_rate)
+    except (TypeError, IndexError, OverflowError):
+        return False
+    return bool(z == 0.0)
+
+
+def _pose(v: Any) -> Pose | None:
+    """``(x, y, theta)`` as floats, or None if not three finite numbers."""
+    try:
+        x, y, th = float(v[0]), float(v[1]), float(v[2])
+    except (TypeError, ValueError, IndexError):
+        return None
+    if x - x == 0.0 and y - y == 0.0 and th - th == 0.0:  # all finite
+        return x, y, th
+    return None
+
+
+def _angle(v: Any) -> float | None:
+    try:
+        a = float(v)
+    except (TypeError, ValueError):
+        return None
+    return a if a - a == 0.0 else None
+
+
+def sanitize_one(
+    q: Any, wheels: Any, phi: Any, prev: tuple[Any, Any] | None, nxt: tuple[Any, Any] | None,
+    obstacle: Any, shape: ShapeState,
+) -> tuple[Pose, tuple[float, float], float, Pose, float, float, Pose, float, float,
+           tuple[float, float], bool, bool, ShapeState]:
+    """One robot's inputs, cleaned: the kernel's arguments up to ``shape``.
+
+    Returns
+    -------
+    tuple
+        ``(q, wheels, phi, q_prev, phi_prev, prev_valid, q_next, phi_next, next_valid,
+        obstacle, present, bad, shape)``, floats (the valid flags are 1.0 or 0.0).
+    """
+    bad = False
+    if not shape_finite(shape):
+        shape, bad = STOP_SHAPE, True
+    own = _pose(q)
+    ph = _angle(phi)
+    if own is None or ph is None:
+        own, ph, bad = (0.0, 0.0, 0.0), 0.0, True
+    try:
+        vl, vr = float(wheels[0]), float(wheels[1])
+    except (TypeError, ValueError, IndexError):
+        vl = vr = math.nan
+    vl = vl if vl - vl == 0.0 else 0.0
+    vr = vr if vr - vr == 0.0 else 0.0
+    qp = qn = None
+    php = phn = None
+    if prev is not None:
+        qp, php = _pose(prev[0]), _angle(prev[1])
+    if nxt is not None:
+        qn, phn = _pose(nxt[0]), _angle(nxt[1])
+    pv = qp is not None and php is not None
+    nv = qn is not None and phn is not None
+    if not pv:
+        qp, php = own, ph
+    if not nv:
+        qn, phn = own, ph
+    ob = (0.0, 0.0)
+    present = False
+    if obstacle is not None:
+        try:
+            ox, oy = float(obstacle[0]), float(obstacle[1])
+        except (TypeError, ValueError, IndexError):
+            ox = oy = math.nan
+        if ox - ox == 0.0 and oy - oy == 0.0:
+            ob, present = (ox, oy), True
+    return (own, (vl, vr), ph, qp, php, 1.0 if pv else 0.0,  # type: ignore[return-value]
+            qn, phn, 1.0 if nv else 0.0, ob, present, bad, shape)
+
+
+def sanitize(inp: ControlInput) -> tuple[ControlInput, BoolArray]:
+    """A batch of inputs, cleaned, and the robots whose own input was not finite.
+
+    Returns
+    -------
+    clean : ControlInput
+        Float arrays; ``prev_valid``/``next_valid`` are bool arrays that are false where a
+        neighbour was stale or not finite (its pose and angle are then the robot's own);
+        ``obstacle`` rows are finite or all NaN.
+    bad : ndarray of shape (n,) of bool
+        Own pose or slot angle not finite.
+    """
+    q = np.asarray(inp.q, dtype=float)
+    phi = np.asarray(inp.phi, dtype=float)
+    ok = np.isfinite(q).all(axis=1) & np.isfinite(phi)
+    if not ok.all():
+        q = np.where(ok[:, None], q, 0.0)
+        phi = np.where(ok, phi, 0.0)
+    wheels = np.asarray(inp.wheels, dtype=float)
+    if not np.isfinite(wheels).all():
+        wheels = np.where(np.isfinite(wheels), wheels, 0.0)
+
+    def neighbour(qn: Any, phin: Any, valid: Any) -> tuple[Array, Array, BoolArray]:
+        qn = np.asarray(qn, dtype=float)
+        phin = np.asarray(phin, dtype=float)
+        v = np.asarray(valid, bool) & np.isfinite(qn).all(axis=1) & np.isfinite(phin)
+        if not v.all():
+            qn = np.where(v[:, None], qn, q)
+            phin = np.where(v, phin, phi)
+        return qn, phin, v
+
+    qp, php, pv = neighbour(inp.q_prev, inp.phi_prev, inp.prev_valid)
+    qn, phn, nv = neighbour(inp.q_next, inp.phi_next, inp.next_valid)
+    ob = np.asarray(inp.obstacle, dtype=float)
+    present = np.isfinite(ob).all(axis=1)
+    if not present.all():
+        ob = np.where(present[:, None], ob, np.nan)
+    clean = ControlInput(q=q, wheels=wheels, phi=phi, q_prev=qp, phi_prev=php, prev_valid=pv,
+                         q_next=qn, phi_next=phn, next_valid=nv, obstacle=ob)
+    return clean, ~ok
