@@ -9,10 +9,10 @@ import zlib
 
 import numpy as np
 import pytest
+from test_kernel import _assert_agree, _random_case
 
 from swarm_agent.core import ControlInput, ControllerParams, RobotParams, control_step, reference_control_step
 from swarm_agent.core.params import CONTROLLERS, PAPER_SWITCHES, controller_preset
-from test_kernel import _assert_agree, _random_case
 
 ROBOT = RobotParams()
 #: Each departure alone, as the paper sets it (the ablation's rows).
@@ -83,3 +83,58 @@ def test_paper_task1_is_switched_by_distance(random_rulebase):
         shape = shape_state(ShapeSchedule(a_i=4, a_f=4, b_i=4, b_f=4, m_i=1, m_f=1, tau=10), 0.0)
         _, diag = control_step(inp, shape, params=params, robot=ROBOT, rulebase=random_rulebase)
         assert bool(diag.task1_active[0]) is on, d
+
+
+# ----------------------------------------------------------------- the command lines
+
+def _cli(*args, timeout=180):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name(args[0])
+    return subprocess.run([str(exe), *map(str, args[1:])], capture_output=True, text=True,
+                          timeout=timeout, check=False)
+
+
+def test_sim_controller_paper_reaches_the_summary(tmp_path):
+    import json
+
+    done = _cli("swarm", "sim", "S2", "--robots", "3", "--duration", "1", "--controller", "paper",
+                "--param", "barrier_rate=1.5", "--quiet", "--no-figures", "--out", tmp_path / "r")
+    assert done.returncode == 0, done.stderr
+    ctrl = json.loads((tmp_path / "r" / "summary.json").read_text())["params"]["controller"]
+    for k, v in PAPER_SWITCHES.items():
+        if k != "barrier_rate":
+            assert ctrl[k] == v, k
+    assert ctrl["barrier_rate"] == 1.5  # --param applies on top of the preset
+
+
+@pytest.mark.parametrize("argv", [
+    ("swarm", "sim", "S2", "--controller", "papr"),
+    ("swarm", "run", "S2", "--robots", "3", "--controller", "papr"),
+    ("swarm-agent", "--id", "1", "--robots", "3", "--controller", "papr"),
+])
+def test_a_bad_controller_name_exits_2_with_one_line(argv, tmp_path):
+    done = _cli(*argv, "--out", tmp_path / "r") if argv[0] == "swarm" else _cli(*argv)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "controller must be one of" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_the_distributed_config_carries_the_choice_to_an_agent(tmp_path):
+    """The launcher's config file (params_to_dict) read back by swarm-agent's _config."""
+    import json
+
+    from swarm_agent.cli import agent_cmd
+    from swarm_agent.config_io import params_to_dict
+
+    paper = controller_preset("paper")
+    path = tmp_path / "agent.json"
+    path.write_text(json.dumps({"id": 1, "robots": 3, **params_to_dict(paper, ROBOT)}))
+    cfg = agent_cmd._config({"id": None}, path)
+    assert cfg.params == paper
+    # swarm-agent --controller default over a paper config restores every switch
+    assert agent_cmd._preset(cfg.params, "default") == ControllerParams()
+    assert agent_cmd._preset(ControllerParams(), "paper") == paper
