@@ -112,7 +112,39 @@ def kernel(q: tuple[Any, Any, Any], wheels: tuple[Any, Any], phi: Any, q_prev: t
 
     ``pv``, ``nv`` are 1.0 / 0.0 (neighbour fresh), ``present`` a bool (obstacle sensed; its
     coordinates are finite placeholders otherwise), ``bad`` a bool (own input was not finite).
-    The composition is ``"paper"`` or ``"soft"``.
+    The composition is ``"paper"`` or ``"soft"``. The sections of the body follow the
+    equations below in this order; every ``params.<switch>`` branch is a departure from the
+    paper that ``--controller paper`` turns off (docs/interpretation.md).
+
+    Notes
+    -----
+    Slot of robot ``i`` (eq. 11, radii of eq. 22), ``C = sgn(cos phi) |cos phi|^m``:
+
+    .. math:: p_d = c + R(\\psi) [C a, S b]^T, \\quad \\theta_d = \\phi_i + \\psi
+
+    Task 2, tracking (eqs. 12-17), with ``e = p_d - p`` and the guarded scaling ``A^-1``:
+
+    .. math:: \\sigma_2 = [A^{-1} R^T e;\\ \\mathrm{wrap}(\\angle e - \\theta)], \\quad
+              J_2 = \\begin{bmatrix} -A^{-1} R^T & 0 \\\\ [e_y, -e_x] / d^2 & -1 \\end{bmatrix}
+
+    Task 3, synchronisation (eqs. 14-15, 18-19):
+
+    .. math:: \\sigma_3 = 2 A_i^{-1} q_{i,e} - A_{i-1}^{-1} q_{i-1,e} - A_{i+1}^{-1} q_{i+1,e},
+              \\quad J_3 = -2\\, \\mathrm{diag}(A_i^{-1} R^T, 1)
+
+    Task 1, collision avoidance (eqs. 9-10), ``d``, ``alpha`` distance and bearing of the
+    closest robot, ``s`` the logistic function:
+
+    .. math:: \\sigma_1 = [s(k_{s1}(d - d_{TOL})),\\ s(k_{s2}(|\\alpha| - a_{TOL}))]
+
+    Task velocities (eqs. 5-6) and the null-space composition (eqs. 7-8), ``G`` of eq. (2):
+
+    .. math:: \\dot\\phi_k = G J_k^+ (\\dot\\sigma_{d,k} + \\Lambda_k \\tilde\\sigma_k),
+              \\quad N_k = I - G J_k^+ J_k G^{-1},
+              \\quad \\dot\\phi = \\dot\\phi_1 + N_1 (\\dot\\phi_2 + N_2 \\dot\\phi_3)
+
+    ``Lambda_2`` and ``Lambda_3`` come from the TS systems of section 4 (or are fixed);
+    the first two entries of ``phi_dot`` are ``[v_L, v_R]``, then the saturation guard.
     """
     x, y, th = q
     vl, vr = wheels
