@@ -1,6 +1,6 @@
 """The agent's message path: the sensed reading in the state, callbacks, ring channels, failures.
 
-In-process agents on a real router on loopback (``_Agent`` with a real zenoh session); the
+In-process agents on a real router on loopback (``AgentNode`` with a real zenoh session); the
 process-level checks (lean imports, zenoh threads) are in tests/test_distributed.py.
 """
 
@@ -12,7 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from swarm_agent.agent import RING_SIZE, AgentConfig, _Agent, _percentile
+from swarm_agent.agent import RING_SIZE, AgentConfig, AgentNode
+from swarm_agent.agent.node import _percentile
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.session import LEAN_RUNTIME, embedded_router, open_client, use_lean_runtime
 from swarm_agent.core import ControllerParams, get_scenario
@@ -84,7 +85,7 @@ def bus():
 
 def _agent(bus, team, mode, **kw):
     r, s = bus
-    a = _Agent(AgentConfig(robot_id=1, neighbors=(0, 2), connect=r.endpoint, mode=mode,
+    a = AgentNode(AgentConfig(robot_id=1, neighbors=(0, 2), connect=r.endpoint, mode=mode,
                            team=team, params=ControllerParams(gains="fixed"), **kw), s, None)
     a.shape = SHAPE
     return a
@@ -118,7 +119,7 @@ def live(bus):
 
     yield agent, cmds
     for m in made:
-        for sub in (m.subs.values() if isinstance(m, _Agent) else (m,)):
+        for sub in (m.subs.values() if isinstance(m, AgentNode) else (m,)):
             sub.undeclare()
 
 

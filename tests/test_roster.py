@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from swarm_agent.agent import AgentConfig, _Agent, _Held
+from swarm_agent.agent import AgentConfig, AgentNode, Held
 from swarm_agent.bus import membership, schema
 from swarm_agent.bus.faults import FaultInjector, parse_faults
 from swarm_agent.bus.session import embedded_router, open_client
@@ -152,7 +152,7 @@ def test_injector_is_seeded():
 @pytest.fixture(scope="module")
 def agent():
     with embedded_router() as r, open_client(r.endpoint) as s:
-        a = _Agent(AgentConfig(robot_id=1, neighbors=(0, 2), connect=r.endpoint,
+        a = AgentNode(AgentConfig(robot_id=1, neighbors=(0, 2), connect=r.endpoint,
                                mode="realtime", team="stale",
                                params=ControllerParams(gains="fixed")), s, None)
         a.shape = schema.ShapeMsg(0, 1.0, get_scenario("S2").schedule)
@@ -166,9 +166,9 @@ def _state(i, k, t):
 
 def test_delayed_neighbour_state_is_not_used_as_fresh(agent):
     now = time.monotonic()
-    agent.own = _Held(_state(1, 100, 10.0), now)
-    agent.prev = _Held(_state(0, 80, 8.0), now)  # arrived just now, but 2 s behind
-    agent.next = _Held(_state(2, 100, 10.0), now)
+    agent.own = Held(_state(1, 100, 10.0), now)
+    agent.prev = Held(_state(0, 80, 8.0), now)  # arrived just now, but 2 s behind
+    agent.next = Held(_state(2, 100, 10.0), now)
     before = dict(agent.counters)
     agent.realtime(now)
     assert agent.counters["lagging_prev"] == before["lagging_prev"] + 1

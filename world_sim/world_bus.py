@@ -13,13 +13,14 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import zenoh
 
 from swarm_agent.bus import DropCounter, keys, membership, schema
 from swarm_agent.bus.faults import FaultInjector, parse_faults
+from swarm_agent.bus.inbound import SourceWatch, decode_or_drop, decode_robot, source_of
 from swarm_agent.bus.session import LivelinessWatch
 from swarm_agent.core import ShapeSchedule
 from swarm_agent.core.roster import Roster, make_roster
@@ -27,9 +28,15 @@ from swarm_agent.core.roster import Roster, make_roster
 if TYPE_CHECKING:
     from .process import WorldConfig
 
-__all__ = ["WorldBus"]
+__all__ = ["CMD_SLOT", "DIAG_SLOT", "WorldBus"]
 
 _log = logging.getLogger("world_sim.process")
+
+#: Real time: messages each robot's command key may hold between two steps (a step
+#: normally brings at most one). A flood on one key overflows that key's slot only.
+CMD_SLOT = 8
+#: Real time: health reports each robot's diag key may hold (one a second, polled twice).
+DIAG_SLOT = 4
 
 
 class WorldBus:
@@ -37,6 +44,14 @@ class WorldBus:
 
     Zenoh's receiving thread and the main thread share it; both hold ``cond`` (its lock)
     while they touch it.
+
+    Identity comes from the key: a command or a health report counts for the robot its key
+    names (canonically), and one whose body names another id is dropped and counted under
+    its key (``drops_by_source``). In real time each robot's command key has its own
+    bounded slot (a ring of ``CMD_SLOT``) and ``latest`` keeps each robot's newest valid
+    command: a robot that floods its key loses its own commands only. Commands carry their
+    publisher's ``src`` and ``seq``; two live publishers on one key are counted in
+    ``conflicts`` (:class:`~swarm_agent.bus.inbound.SourceWatch`).
     """
 
     def __init__(self, config: WorldConfig, session: zenoh.Session) -> None:
@@ -68,23 +83,30 @@ class WorldBus:
         self.agent_drops: dict[int, int] = {}
         self.agent_health: dict[int, dict[str, Any]] = {}
         self.estop = False
-        self.drops_by_source: dict[str, int] = {}
+        self.conflicts = SourceWatch(_log)
+        #: Real time: messages lost to a full per-key slot, per source key.
+        self.overflow_by_source: dict[str, int] = {}
+        self.src = str(session.zid())
+        self.state_seq = 0
         self.injector = FaultInjector(parse_faults(c.faults), salt=10**6) if c.faults else None
         on_cmd = self.injector.wrap("cmd", self._cb) if self.injector is not None else self._cb
 
         def direct(cb: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback[zenoh.Sample]:
             return zenoh.handlers.Callback(cb, indirect=False)
 
-        # Real time without fault injection: commands and health reports wait in ring
-        # channels (no Python per arrival) and each step takes them in one batch.
-        self.rings: list[Any] = []
-        self.ring_size = 8 * n + 64  # a step normally brings n / 2 commands, n / 20 reports
-        self.ring_full = 0  # steps that found a ring full (older messages lost uncounted)
+        # Real time without fault injection: commands and health reports wait in one ring
+        # channel per robot and channel (no Python per arrival; bounded per key) and each
+        # step takes them in one batch.
+        self.rings: list[tuple[int, str, Any]] = []  # (robot id, channel, ring subscriber)
+        self.ring_size = CMD_SLOT
+        self.ring_full = 0  # rings found full (older messages of that key lost)
+        self.diag_polled = -math.inf
         if c.mode == "realtime" and self.injector is None:
-            self.rings = [session.declare_subscriber(keys.robot_wildcard(c.team, ch),
-                                                     zenoh.handlers.RingChannel(self.ring_size))
-                          for ch in ("cmd", "diag")]
-            self.subs = list(self.rings)
+            for ch, size in (("cmd", CMD_SLOT), ("diag", DIAG_SLOT)):
+                self.rings += [(i, ch, session.declare_subscriber(
+                    keys.robot_key(c.team, i, ch), zenoh.handlers.RingChannel(size)))
+                    for i in range(n)]
+            self.subs = [ring for _, _, ring in self.rings]
         else:
             self.subs = [
                 session.declare_subscriber(keys.robot_wildcard(c.team, "cmd"), direct(on_cmd)),
@@ -98,12 +120,24 @@ class WorldBus:
     def _cb(self, sample: zenoh.Sample) -> None:
         self.receive(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
 
+    @property
+    def drops_by_source(self) -> dict[str, int]:
+        """Dropped messages per source key (``robot/3/cmd``)."""
+        return self.drops.by_source
+
     def _alive_changed(self, key: str, up: bool) -> None:
-        parts = keys.parse_alive_key(key)
-        if parts is None or parts[1] != "agent" or not parts[2].isdigit():
-            return
+        parts = keys.parse_alive_key(key)  # canonical ids only: ``alive/agent/01`` is none
         with self.cond:
-            (self.live.add if up else self.live.discard)(int(parts[2]))
+            if parts is None or parts[1] != "agent":
+                self.drops.reject("alive", f"not a canonical agent token: {key[:120]!r}",
+                                  source="non-canonical")
+                return
+            rid = int(parts[2])
+            if rid >= self.config.robots:
+                self.drops.reject("alive", f"robot id {rid} is not in a team of "
+                                  f"{self.config.robots}", source=f"alive/agent/{rid}")
+                return
+            (self.live.add if up else self.live.discard)(rid)
             self.cond.notify_all()
 
     def live_agents(self) -> set[int]:
@@ -136,18 +170,28 @@ class WorldBus:
                 self.cond.notify_all()
 
     def poll(self) -> None:
-        """Real time: take the commands and health reports waiting in the ring channels.
+        """Real time: take the commands (and twice a second the health reports) waiting.
 
-        A command's age counts from now: at most one step later than its arrival.
+        Each key's ring is read in arrival order, so ``latest`` ends with the newest valid
+        command of each robot. A command's age counts from now: at most one step later
+        than its arrival. A full ring (its older messages lost) is counted per source.
         """
         now = time.monotonic()
-        for ring in self.rings:
+        diag = now - self.diag_polled >= 0.5
+        if diag:
+            self.diag_polled = now
+        for rid, channel, ring in self.rings:
+            if channel == "diag" and not diag:
+                continue
             taken = 0
             while (sample := ring.try_recv()) is not None:
                 self.receive(str(sample.key_expr), sample.payload.to_bytes(), now)
                 taken += 1
-            if taken >= self.ring_size:
-                self.ring_full += 1
+            if taken >= (CMD_SLOT if channel == "cmd" else DIAG_SLOT):
+                src = source_of(rid, channel)
+                with self.cond:
+                    self.ring_full += 1
+                    self.overflow_by_source[src] = self.overflow_by_source.get(src, 0) + 1
 
     def pending(self) -> set[int]:
         """Lockstep: live robots whose command for ``want_k`` is missing (hold ``cond``)."""
@@ -163,10 +207,8 @@ class WorldBus:
         """Validate one message; return it if it is a command of a robot of this team."""
         c = self.config
         if key == keys.stop_key(c.team):
-            try:
-                stop = schema.decode_stop(payload)
-            except schema.SchemaError as exc:
-                self.drops.reject("stop", exc)
+            stop = decode_or_drop(schema.decode_stop, payload, self.drops, "stop")
+            if stop is None:
                 return None
             if stop.engaged != self.estop:
                 _log.warning("world-sim: emergency stop %s by %r (%s)",
@@ -174,37 +216,49 @@ class WorldBus:
             self.estop = stop.engaged
             return None
         if key == keys.shape_key(c.team):
-            try:
-                self.schedule = schema.decode_shape(payload).schedule
-            except schema.SchemaError as exc:
-                self.drops.reject("shape", exc)
+            shape = decode_or_drop(schema.decode_shape, payload, self.drops, "shape")
+            if shape is not None:
+                self.schedule = shape.schedule
             return None
-        parts = keys.parse_robot_key(key)
-        if parts is None:
-            raise RuntimeError(f"message on unexpected key {key!r}")
-        _, rid, channel = parts
-        try:
-            if rid >= c.robots:
-                raise schema.SchemaError(f"robot id {rid} is not in a team of {c.robots}")
-            if channel == "diag":
-                h = schema.decode_health(payload)
-                timing = {k: v if math.isfinite(v) else None for k, v in h.timing.items()}
-                self.agent_health[rid] = {"drops": h.drops, "counters": h.counters,
-                                          "timing": timing}
+        got = decode_robot(key, payload, self.drops, robots=c.robots)  # identity: the key
+        if got is None:
+            return None
+        rid, channel, msg = got
+        if channel == "diag":
+            if msg.role != "agent":
+                self.drops.reject(channel, f"role {msg.role!r} on an agent's diag key",
+                                  source=source_of(rid, channel))
                 return None
-            cmd = schema.decode_cmd(payload)
-            if cmd.id != rid:
-                raise schema.SchemaError(f"id {cmd.id} does not match key {key}")
-            limit = c.robot.wheel_max_speed * (1.0 + 1e-12)
-            if max(abs(cmd.wheels[0]), abs(cmd.wheels[1])) > limit:
-                raise schema.SchemaError(f"wheel speed beyond {c.robot.wheel_max_speed} m/s")
-        except schema.SchemaError as exc:
-            self.drops.reject(channel, exc)
-            src = f"robot/{rid}/{channel}"  # the key names its sender's robot: per-source count
-            self.drops_by_source[src] = self.drops_by_source.get(src, 0) + 1
+            timing = {k: v if math.isfinite(v) else None for k, v in msg.timing.items()}
+            self.agent_health[rid] = {"drops": msg.drops, "counters": msg.counters,
+                                      "timing": timing}
             return None
-        self.agent_drops[rid] = cmd.drops
-        return cmd
+        if channel != "cmd":
+            raise RuntimeError(f"message on unexpected key {key!r}")
+        limit = c.robot.wheel_max_speed * (1.0 + 1e-12)
+        if max(abs(msg.wheels[0]), abs(msg.wheels[1])) > limit:
+            self.drops.reject(channel, f"wheel speed beyond {c.robot.wheel_max_speed} m/s",
+                              source=source_of(rid, channel))
+            return None
+        self.conflicts.observe(source_of(rid, channel), msg.src, msg.seq, time.monotonic())
+        self.agent_drops[rid] = msg.drops
+        return cast(schema.CmdMsg, msg)
+
+    def conflict_report(self) -> dict[str, int]:
+        """Conflicting publishers per key: the commands seen here, the states the agents saw.
+
+        An agent reports its own counts in its health counters as ``conflict/robot/{j}/...``;
+        where several agents saw one key (neighbours share a state key) the largest count
+        stands.
+        """
+        with self.cond:
+            out = dict(self.conflicts.conflicts)
+            for health in self.agent_health.values():
+                for name, count in health["counters"].items():
+                    if name.startswith("conflict/") and count > 0:
+                        key = name.removeprefix("conflict/")
+                        out[key] = max(out.get(key, 0), count)
+        return dict(sorted(out.items()))
 
     def wait_ready(self, stop: threading.Event) -> None:
         """Wait for the shape and every agent's liveliness token (bounded)."""
@@ -283,6 +337,8 @@ class WorldBus:
         """Publish every robot's state, each carrying its sensed closest robot (one put each)."""
         c = self.config
         stamp = time.time()
+        self.state_seq += 1  # one count for every state key: it grows by one per put
+        seq = self.state_seq
         ids = range(c.robots) if only is None else sorted(only)
         qs, ws, obs, ph = q.tolist(), wheels.tolist(), obstacle.tolist(), phi.tolist()
         for i in ids:
@@ -291,7 +347,8 @@ class WorldBus:
                                      c.sensor_range)
             qi, wi = qs[i], ws[i]
             self.state_pub[i].put(schema.encode_state(schema.StateMsg(
-                i, k, t, stamp, (qi[0], qi[1], qi[2]), (wi[0], wi[1]), ph[i], reading)))
+                i, k, t, stamp, (qi[0], qi[1], qi[2]), (wi[0], wi[1]), ph[i], reading,
+                self.src, seq)))
 
     def tick(self, k: int, t: float, *, final: bool = False) -> None:
         """Publish the tick message of step ``k``."""

@@ -6,7 +6,11 @@ import logging
 import math
 import time
 
-__all__ = ["DropCounter"]
+__all__ = ["MAX_SOURCES", "DropCounter"]
+
+#: Distinct sources a :class:`DropCounter` counts separately (a flood of made-up keys
+#: cannot grow it without bound).
+MAX_SOURCES = 4096
 
 
 class DropCounter:
@@ -24,6 +28,8 @@ class DropCounter:
         self._log = logger
         self._interval = interval_s
         self.counts: dict[str, int] = {}
+        #: Drops per source: the key's robot and channel (``robot/3/cmd``), bounded in size.
+        self.by_source: dict[str, int] = {}
         self._last: dict[str, float] = {}
         self._held: dict[str, int] = {}
 
@@ -32,9 +38,17 @@ class DropCounter:
         """All drops so far."""
         return sum(self.counts.values())
 
-    def reject(self, channel: str, reason: object) -> None:
-        """Count one dropped message on ``channel`` and maybe log ``reason``."""
+    def reject(self, channel: str, reason: object, *, source: str | None = None) -> None:
+        """Count one dropped message on ``channel`` and maybe log ``reason``.
+
+        ``source`` (the sender as its key names it, e.g. ``robot/3/cmd``) is counted too; at
+        most ``MAX_SOURCES`` distinct sources are kept, the rest count under ``"other"``.
+        """
         self.counts[channel] = self.counts.get(channel, 0) + 1
+        if source is not None:
+            if source not in self.by_source and len(self.by_source) >= MAX_SOURCES:
+                source = "other"
+            self.by_source[source] = self.by_source.get(source, 0) + 1
         now = time.monotonic()
         if now - self._last.get(channel, -math.inf) >= self._interval:
             held = self._held.pop(channel, 0)

@@ -19,11 +19,13 @@ import re
 
 __all__ = [
     "CHANNELS",
+    "MAX_PROCESS_ID",
     "MAX_ROBOT_ID",
     "ROLES",
     "alive_key",
     "alive_wildcard",
     "parse_alive_key",
+    "parse_robot_id",
     "parse_robot_key",
     "robot_key",
     "robot_wildcard",
@@ -41,10 +43,15 @@ ROLES = ("agent", "world", "shape", "launcher")
 #: Largest robot id the scheme accepts.
 MAX_ROBOT_ID = 9999
 
+#: Largest id of a ``launcher`` token (a process id).
+MAX_PROCESS_ID = 2**31 - 1
+
 _TEAM_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
-_ROBOT_RE = re.compile(r"swarm/([A-Za-z0-9_-]{1,64})/robot/(\d{1,4})/(state|sensed|cmd|diag)")
-_ALIVE_RE = re.compile(
-    r"swarm/([A-Za-z0-9_-]{1,64})/alive/(agent|world|shape|launcher)/([A-Za-z0-9_-]{1,64})")
+# The one canonical spelling of an id: decimal, no sign, no leading zero, no space.
+_ID = r"(?:0|[1-9][0-9]{0,9})"
+_ROBOT_RE = re.compile(rf"swarm/([A-Za-z0-9_-]{{1,64}})/robot/({_ID})/(state|sensed|cmd|diag)")
+_ALIVE_RE = re.compile(rf"swarm/([A-Za-z0-9_-]{{1,64}})/alive/(agent|world|shape|launcher)/({_ID})")
+_ID_RE = re.compile(_ID)
 
 
 def validate_team(team: str) -> str:
@@ -81,12 +88,30 @@ def robot_wildcard(team: str, channel: str) -> str:
     return f"swarm/{validate_team(team)}/robot/*/{channel}"
 
 
+def parse_robot_id(text: str, *, limit: int = MAX_ROBOT_ID) -> int | None:
+    """The id that ``text`` spells canonically, or None.
+
+    The one parser of ids on the bus: keys, liveliness tokens and every receiver use it.
+    Canonical means decimal digits, no sign, no leading zero, no space, and at most
+    ``limit``; ``"01"``, ``"+1"``, ``" 1"`` and ``"10000"`` are not robot ids.
+    """
+    if not isinstance(text, str) or _ID_RE.fullmatch(text) is None:
+        return None
+    value = int(text)
+    return value if value <= limit else None
+
+
 def parse_robot_key(key: str) -> tuple[str, int, str] | None:
-    """Split a robot key into ``(team, id, channel)``; None if it is not one."""
+    """Split a robot key into ``(team, id, channel)``; None if it is not one.
+
+    None also for an id that is not canonical (:func:`parse_robot_id`): a receiver drops
+    and counts such a message, it never maps it to another robot.
+    """
     m = _ROBOT_RE.fullmatch(key)
     if m is None:
         return None
-    return m.group(1), int(m.group(2)), m.group(3)
+    rid = parse_robot_id(m.group(2))
+    return None if rid is None else (m.group(1), rid, m.group(3))
 
 
 def shape_key(team: str) -> str:
@@ -114,8 +139,10 @@ def alive_key(team: str, role: str, ident: str | int) -> str:
     if role not in ROLES:
         raise ValueError(f"role must be one of {ROLES}, got {role!r}")
     text = str(ident)
-    if not _TEAM_RE.fullmatch(text):
-        raise ValueError(f"liveliness id must be 1-64 characters of [A-Za-z0-9_-], got {ident!r}")
+    limit = MAX_PROCESS_ID if role == "launcher" else MAX_ROBOT_ID
+    if isinstance(ident, bool) or parse_robot_id(text, limit=limit) is None:
+        raise ValueError(f"liveliness id must be a canonical integer in [0, {limit}], "
+                         f"got {ident!r}")
     return f"swarm/{validate_team(team)}/alive/{role}/{text}"
 
 
@@ -127,6 +154,15 @@ def alive_wildcard(team: str, role: str | None = None) -> str:
 
 
 def parse_alive_key(key: str) -> tuple[str, str, str] | None:
-    """Split a liveliness key into ``(team, role, id)``; None if it is not one."""
+    """Split a liveliness key into ``(team, role, id)``; None if it is not one.
+
+    The id is canonical (:func:`parse_robot_id`; a launcher's id is its process id, up to
+    ``MAX_PROCESS_ID``): ``alive/agent/01`` is not robot 1's token, it is no token at all.
+    """
     m = _ALIVE_RE.fullmatch(key)
-    return None if m is None else (m.group(1), m.group(2), m.group(3))
+    if m is None:
+        return None
+    limit = MAX_PROCESS_ID if m.group(2) == "launcher" else MAX_ROBOT_ID
+    if parse_robot_id(m.group(3), limit=limit) is None:
+        return None
+    return m.group(1), m.group(2), m.group(3)

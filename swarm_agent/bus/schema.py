@@ -63,6 +63,10 @@ _TIME = 1e9  # |t|, s
 _MAX_K = 2**53
 _MAX_DICT = 32
 _MAX_STR = 64
+#: Containers nested inside the top-level map: a command's ``diag`` map holding lists is 2.
+_MAX_DEPTH = 2
+#: Elements of all the containers inside one payload's top-level map, together.
+_MAX_ITEMS = 256
 
 Pair = tuple[float, float]
 Triple = tuple[float, float, float]
@@ -85,6 +89,10 @@ class StateMsg(NamedTuple):
     ``sensed`` optionally carries the robot's own range-sensor reading for the same tick, in
     place of a separate :class:`SensedMsg` (one message fewer per robot and tick); the
     world-sim always sends it. None: the reading travels on ``.../sensed``.
+
+    ``src`` and ``seq`` name the publisher (its session id) and count its messages on this
+    key; a receiver that sees two live sources on one key reports a conflicting publisher
+    (:class:`swarm_agent.bus.inbound.SourceWatch`). None: not sent.
     """
 
     id: int
@@ -95,6 +103,8 @@ class StateMsg(NamedTuple):
     wheels: Pair
     phi: float
     sensed: Reading | None = None
+    src: str | None = None
+    seq: int | None = None
 
 
 class SensedMsg(NamedTuple):
@@ -125,7 +135,7 @@ class CmdDiag(NamedTuple):
 
 
 class CmdMsg(NamedTuple):
-    """A robot's wheel command for tick ``k`` (``.../cmd``)."""
+    """A robot's wheel command for tick ``k`` (``.../cmd``); ``src``, ``seq`` as in StateMsg."""
 
     id: int
     k: int
@@ -134,6 +144,8 @@ class CmdMsg(NamedTuple):
     wheels: Pair
     drops: int
     diag: CmdDiag | None
+    src: str | None = None
+    seq: int | None = None
 
 
 class HealthMsg(NamedTuple):
@@ -219,9 +231,30 @@ def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
     if len(data) > _MAX_DICT:
         raise SchemaError(f"{kind}: map has {len(data)} keys, at most {_MAX_DICT}")
     v = data.get("v")
-    if v != SCHEMA_VERSION or isinstance(v, bool):
-        raise SchemaError(f"{kind}: unsupported schema version {v!r} (expected {SCHEMA_VERSION})")
+    if type(v) is not int or v != SCHEMA_VERSION:  # 1.0 and True are not versions
+        raise SchemaError(f"{kind}: unsupported schema version {v!r} (expected the integer "
+                          f"{SCHEMA_VERSION})")
+    for value in data.values():
+        if type(value) is dict or type(value) is list:
+            _check_nesting(data, kind)
+            break
     return data
+
+
+def _check_nesting(data: dict[str, Any], kind: str) -> None:
+    """Bound the nesting and the size of every field, known or extra (unknown) ones."""
+    budget = _MAX_ITEMS
+    stack: list[tuple[Any, int]] = [(v, 1) for v in data.values()
+                                    if type(v) is dict or type(v) is list]
+    while stack:
+        x, depth = stack.pop()
+        if depth > _MAX_DEPTH:
+            raise SchemaError(f"{kind}: fields nest deeper than {_MAX_DEPTH} levels")
+        budget -= len(x)
+        if budget < 0:
+            raise SchemaError(f"{kind}: fields hold more than {_MAX_ITEMS} elements")
+        items = x.values() if type(x) is dict else x
+        stack.extend((v, depth + 1) for v in items if type(v) is dict or type(v) is list)
 
 
 def _number(x: Any, key: str, lo: float, hi: float, nil: bool) -> float:
@@ -284,6 +317,20 @@ def _num_map(d: dict[str, Any], key: str, *, integer: bool) -> dict[str, Any]:
     return out
 
 
+def _source(d: dict[str, Any]) -> tuple[str | None, int | None]:
+    """The optional ``src`` (publisher session id) and ``seq`` (its message count)."""
+    src = None if d.get("src") is None else _str(d, "src")
+    seq = None if d.get("seq") is None else _int(d, "seq", 0, _MAX_K)
+    return src, seq
+
+
+def _put_source(body: dict[str, Any], src: str | None, seq: int | None) -> None:
+    if src is not None:
+        body["src"] = src[:_MAX_STR]
+    if seq is not None:
+        body["seq"] = int(seq)
+
+
 def _nil(x: float) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
@@ -323,6 +370,7 @@ def encode_state(msg: StateMsg) -> bytes:
     }
     if msg.sensed is not None:
         body["sensed"] = _encode_reading(msg.sensed)
+    _put_source(body, msg.src, msg.seq)
     return _pack(body)
 
 
@@ -342,7 +390,8 @@ def decode_state(payload: bytes) -> StateMsg:
             reading = _decode_reading(raw)
         except SchemaError as exc:
             raise SchemaError(f"sensed: {exc}") from None
-    return StateMsg(i, k, t, stamp, q, w, _float(d, "phi_rad", -_ANGLE, _ANGLE), reading)
+    return StateMsg(i, k, t, stamp, q, w, _float(d, "phi_rad", -_ANGLE, _ANGLE), reading,
+                    *_source(d))
 
 
 # ---------------------------------------------------------------------------- sensed
@@ -383,6 +432,7 @@ def encode_cmd(msg: CmdMsg) -> bytes:
             "invalid": bool(g.invalid), "raw_peak_m_s": _nil(g.raw_peak),
             "gain_bounded": bool(g.gain_bounded),
         }
+    _put_source(body, msg.src, msg.seq)
     return _pack(body)
 
 
@@ -410,7 +460,7 @@ def decode_cmd(payload: bytes) -> CmdMsg:
             raw_peak=_float(raw, "raw_peak_m_s", 0.0, 1e12, nil=True),
             gain_bounded=_bool(raw, "gain_bounded") if "gain_bounded" in raw else False,
         )
-    return CmdMsg(i, k, t, stamp, w, drops, diag)
+    return CmdMsg(i, k, t, stamp, w, drops, diag, *_source(d))
 
 
 # ---------------------------------------------------------------------------- health
