@@ -21,7 +21,7 @@ from faultkit import wait_until
 
 from shape_server.server import retarget
 from swarm_agent.bus import keys, schema
-from swarm_agent.cli.shape_cmd import request_shape
+from swarm_agent.bus.client import request_shape
 from swarm_agent.config_io import params_to_dict
 from swarm_agent.core import ControllerParams, RobotParams, get_scenario
 from swarm_agent.launcher import ProcessGroup

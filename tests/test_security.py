@@ -24,6 +24,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from test_distributed import assert_same_summary, reference
 
 from swarm_agent.bus import keys, schema
+from swarm_agent.bus.client import request_shape, send_stop
 from swarm_agent.bus.security import (
     TlsFiles,
     acl_config,
@@ -32,8 +33,6 @@ from swarm_agent.bus.security import (
     tls_env,
 )
 from swarm_agent.bus.session import BusConnectError, LivelinessWatch, client_config, open_client
-from swarm_agent.cli.shape_cmd import request_shape
-from swarm_agent.cli.stop_cmd import send_stop
 from swarm_agent.deploy.certs import make_leaf, make_team_certs, read_common_name
 from swarm_agent.launcher import ProcessGroup
 from world_sim.rundir import read_run_dir
@@ -190,7 +189,7 @@ ATTACKER = r"""
 import json, sys, threading, time
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.session import open_client
-from swarm_agent.cli.shape_cmd import request_shape
+from swarm_agent.bus.client import request_shape
 team, endpoint = sys.argv[1], sys.argv[2]
 seen, marker = [], threading.Event()
 def on(sample):

@@ -11,7 +11,7 @@ from rich.console import Console
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.session import validate_endpoint
 
-__all__ = ["register", "request_shape"]
+__all__ = ["register"]
 
 _DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 _Connect = Annotated[str, typer.Option(help="Router endpoint.")]
@@ -19,56 +19,10 @@ _Team = Annotated[str, typer.Option(help="Team namespace.")]
 _Timeout = Annotated[float, typer.Option(help="Reply timeout, s.")]
 
 
-def request_shape(connect: str, team: str, req: schema.ShapeSetRequest | None, *,
-                  timeout: float) -> schema.ShapeMsg:
-    """Ask a team's shape server for its schedule, or to retarget it (see :func:`request_shape_full`)."""
-    return request_shape_full(connect, team, req, timeout=timeout)[0]
-
-
-def request_shape_full(connect: str, team: str, req: schema.ShapeSetRequest | None, *,
-                       timeout: float) -> tuple[schema.ShapeMsg, str | None]:
-    """Ask a team's shape server for its schedule, or to retarget it.
-
-    Parameters
-    ----------
-    connect : str
-        Router endpoint.
-    team : str
-        Team namespace.
-    req : ShapeSetRequest or None
-        Targets; None only reads the current schedule.
-    timeout : float
-        Bound on the wait for the reply, s.
-
-    Returns
-    -------
-    ShapeMsg
-        The (new) schedule.
-    str or None
-        The server's warning (an infeasible but accepted shape), if any.
-
-    Raises
-    ------
-    RuntimeError
-        If no shape server answered, or it refused the request (the reason is given).
-    """
-    from swarm_agent.bus.session import open_client
-
-    key = keys.shape_key(team) if req is None else keys.shape_set_key(team)
-    payload = None if req is None else schema.encode_shape_set(req)
-    with open_client(connect) as session:
-        for reply in session.get(key, payload=payload, timeout=timeout):
-            if reply.ok is not None:
-                att = reply.ok.attachment
-                warning = None if att is None else att.to_bytes().decode(errors="replace")[:1000]
-                return schema.decode_shape(reply.ok.payload.to_bytes()), warning
-            if reply.err is not None:
-                raise RuntimeError(f"shape server refused: {reply.err.payload.to_bytes().decode()}")
-    raise RuntimeError(f"no shape server answered on {key} via {connect} within {timeout} s")
-
-
 def register(app: typer.Typer) -> None:
     """Attach the ``shape`` command group to ``app``."""
+    from swarm_agent.bus.client import request_shape, request_shape_full
+
     from .common import fail
 
     shape = typer.Typer(help="Formation shape of a running team.", no_args_is_help=True)

@@ -2,77 +2,16 @@
 
 from __future__ import annotations
 
-import getpass
-import socket
-import threading
-import time
 from typing import Annotated
 
 import typer
 
-from swarm_agent.bus import keys, schema
+from swarm_agent.bus import keys
 from swarm_agent.bus.session import validate_endpoint
 
-__all__ = ["register", "send_stop"]
+__all__ = ["register"]
 
 _DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
-
-
-def send_stop(connect: str, team: str, *, engaged: bool = True, reason: str = "",
-              source: str | None = None, wait_s: float = 0.0,
-              expect: int | None = None) -> set[int]:
-    """Publish the team's stop (or its release) and optionally collect acknowledgements.
-
-    Parameters
-    ----------
-    connect : str
-        Router endpoint.
-    team : str
-        Team namespace.
-    engaged : bool
-        True engages the stop (every agent and the world-sim command zero wheel speeds
-        until released); False releases it.
-    reason, source : str
-        Who sent it and why (at most 64 characters each; longer text is cut).
-    wait_s : float
-        Listen this long on the agents' health reports for acknowledgements (0: do not).
-    expect : int, optional
-        Stop listening early once this many agents have acknowledged.
-
-    Returns
-    -------
-    set of int
-        Ids of the agents whose health report shows the requested state.
-    """
-    from swarm_agent.bus.session import open_client
-
-    team = keys.validate_team(team)
-    who = source or f"{getpass.getuser()}@{socket.gethostname()}"
-    payload = schema.encode_stop(schema.StopMsg(engaged, time.time(), who[:64], reason[:64]))
-    acked: set[int] = set()
-    done = threading.Event()
-
-    def on_diag(sample: object) -> None:
-        try:
-            h = schema.decode_health(sample.payload.to_bytes())  # type: ignore[attr-defined]
-        except schema.SchemaError:
-            return
-        if h.role == "agent" and h.counters.get("estop") == int(engaged):
-            acked.add(h.id)
-            if expect is not None and len(acked) >= expect:
-                done.set()
-
-    with open_client(connect) as session:
-        sub = session.declare_subscriber(keys.robot_wildcard(team, "diag"), on_diag)
-        try:
-            session.put(keys.stop_key(team), payload)
-            end = time.monotonic() + wait_s
-            while wait_s > 0 and not done.is_set() and time.monotonic() < end:
-                done.wait(min(0.25, max(0.0, end - time.monotonic())))
-                session.put(keys.stop_key(team), payload)  # re-send: late joiners, lost puts
-        finally:
-            sub.undeclare()
-    return acked
 
 
 def register(app: typer.Typer) -> None:
@@ -104,6 +43,8 @@ def register(app: typer.Typer) -> None:
             keys.validate_team(team)
         except ValueError as exc:
             fail("swarm stop", f"--connect/--team: {exc}")
+        from swarm_agent.bus.client import send_stop
+
         try:
             acked = send_stop(connect, team, engaged=not release, reason=reason,
                               wait_s=wait_s, expect=robots)

@@ -5,8 +5,8 @@ second, and only when a message arrived since the last one (or once a second, so
 ages go on counting when the team falls silent). Each browser has its own
 sender that always sends the newest frame, so a slow browser skips frames instead of
 queueing them. Controls arrive on the same WebSocket as JSON and go through the
-functions of ``swarm shape set`` (:func:`~swarm_agent.cli.shape_cmd.request_shape`) and
-``swarm stop`` (:func:`~swarm_agent.cli.stop_cmd.send_stop`).
+functions of ``swarm shape set`` (:func:`~swarm_agent.bus.client.request_shape`) and
+``swarm stop`` (:func:`~swarm_agent.bus.client.send_stop`).
 """
 
 from __future__ import annotations
@@ -135,8 +135,7 @@ def handle_control(msg: Any, *, config: ConsoleConfig, view: TeamView,
     RuntimeError
         The team refused or did not answer.
     """
-    from swarm_agent.cli.shape_cmd import request_shape
-    from swarm_agent.cli.stop_cmd import send_stop
+    from swarm_agent.bus.client import request_shape, send_stop
 
     if not isinstance(msg, dict) or not isinstance(msg.get("op"), str):
         raise ValueError("a control message is a JSON object with an 'op'")

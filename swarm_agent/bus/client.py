@@ -1,0 +1,146 @@
+"""Operator calls on a running team: read or retarget the shape, engage or release the stop.
+
+The CLI (``swarm shape``, ``swarm stop``) and the console call these same functions; neither
+reaches into the other. Each call opens its own client session.
+"""
+
+from __future__ import annotations
+
+import getpass
+import logging
+import socket
+import threading
+import time
+
+import zenoh
+
+from . import keys, schema
+from .drops import DropCounter
+from .inbound import decode_robot
+from .session import LivelinessWatch, open_client
+
+__all__ = ["request_shape", "request_shape_full", "send_stop"]
+
+_log = logging.getLogger("swarm_agent.bus.client")
+
+
+def request_shape(connect: str, team: str, req: schema.ShapeSetRequest | None, *,
+                  timeout: float) -> schema.ShapeMsg:
+    """Ask a team's shape server for its schedule, or to retarget it (see :func:`request_shape_full`)."""
+    return request_shape_full(connect, team, req, timeout=timeout)[0]
+
+
+def request_shape_full(connect: str, team: str, req: schema.ShapeSetRequest | None, *,
+                       timeout: float) -> tuple[schema.ShapeMsg, str | None]:
+    """Ask a team's shape server for its schedule, or to retarget it.
+
+    Parameters
+    ----------
+    connect : str
+        Router endpoint.
+    team : str
+        Team namespace.
+    req : ShapeSetRequest or None
+        Targets; None only reads the current schedule.
+    timeout : float
+        Bound on the wait for the reply, s.
+
+    Returns
+    -------
+    ShapeMsg
+        The (new) schedule.
+    str or None
+        The server's warning (an infeasible but accepted shape), if any.
+
+    Raises
+    ------
+    RuntimeError
+        If no shape server answered, or it refused the request (the reason is given).
+    """
+    key = keys.shape_key(team) if req is None else keys.shape_set_key(team)
+    payload = None if req is None else schema.encode_shape_set(req)
+    with open_client(connect) as session:
+        for reply in session.get(key, payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                att = reply.ok.attachment
+                warning = None if att is None else att.to_bytes().decode(errors="replace")[:1000]
+                return schema.decode_shape(reply.ok.payload.to_bytes()), warning
+            if reply.err is not None:
+                raise RuntimeError(f"shape server refused: {reply.err.payload.to_bytes().decode()}")
+    raise RuntimeError(f"no shape server answered on {key} via {connect} within {timeout} s")
+
+
+def send_stop(connect: str, team: str, *, engaged: bool = True, reason: str = "",
+              source: str | None = None, wait_s: float = 0.0,
+              expect: int | None = None) -> set[int]:
+    """Publish the team's stop (or its release) and optionally collect acknowledgements.
+
+    An acknowledgement is an agent's health report whose ``estop`` counter shows the
+    requested state. It counts only if it arrives on the diag key of a robot whose agent
+    liveliness token is up, and its body names that same robot: identity is the key's
+    (docs/protocol.md, "Identity"). A report on any other key, or naming another id, is
+    dropped and counted (logged at warning level).
+
+    Parameters
+    ----------
+    connect : str
+        Router endpoint.
+    team : str
+        Team namespace.
+    engaged : bool
+        True engages the stop (every agent and the world-sim command zero wheel speeds
+        until released); False releases it.
+    reason, source : str
+        Who sent it and why (at most 64 characters each; longer text is cut).
+    wait_s : float
+        Listen this long on the agents' health reports for acknowledgements (0: do not).
+    expect : int, optional
+        Stop listening early once this many agents have acknowledged.
+
+    Returns
+    -------
+    set of int
+        Ids of the live agents whose health report shows the requested state.
+    """
+    team = keys.validate_team(team)
+    who = source or f"{getpass.getuser()}@{socket.gethostname()}"
+    payload = schema.encode_stop(schema.StopMsg(engaged, time.time(), who[:64], reason[:64]))
+    acked: set[int] = set()
+    reported: set[int] = set()  # acknowledging reports not yet matched to a live token
+    drops = DropCounter(_log)
+    lock = threading.Lock()
+    done = threading.Event()
+
+    with open_client(connect) as session:
+        watch = LivelinessWatch(session, keys.alive_wildcard(team, "agent"))
+
+        def settle() -> None:  # hold ``lock``
+            live = {int(i) for i in watch.ids("agent")}
+            acked.update(reported & live)
+            if expect is not None and len(acked) >= expect:
+                done.set()
+
+        def on_diag(sample: zenoh.Sample) -> None:
+            got = decode_robot(str(sample.key_expr), sample.payload.to_bytes(), drops)
+            with lock:
+                if got is None:
+                    return
+                h = got[2]
+                if h.role == "agent" and h.counters.get("estop") == int(engaged):
+                    reported.add(got[0])
+                    settle()
+
+        sub = session.declare_subscriber(keys.robot_wildcard(team, "diag"), on_diag)
+        try:
+            session.put(keys.stop_key(team), payload)
+            end = time.monotonic() + wait_s
+            while wait_s > 0 and not done.is_set() and time.monotonic() < end:
+                done.wait(min(0.25, max(0.0, end - time.monotonic())))
+                with lock:
+                    settle()
+                session.put(keys.stop_key(team), payload)  # re-send: late joiners, lost puts
+        finally:
+            sub.undeclare()
+            watch.close()
+    with lock:
+        return set(acked)
