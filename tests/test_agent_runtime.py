@@ -156,9 +156,10 @@ def test_lockstep_still_takes_a_separate_sensed_message(bus, live):
     got, _ = cmds("ls-sensed")
     for i in (0, 2, 1):  # no reading in any state
         s.put(keys.robot_key("ls-sensed", i, "state"), schema.encode_state(_state(i, 9)))
-    _wait(lambda: a.own is not None and a.own.msg.k == 9 and a.next is not None)
-    time.sleep(0.2)
-    assert not got  # waits for the sensed message of tick 9
+    _wait(lambda: all(h is not None and h.msg.k == 9 for h in (a.own, a.prev, a.next)))
+    with a.lock:  # a tick is answered under the lock, in the thread that completes it
+        assert a.counters["commands"] == 0  # waits for the sensed message of tick 9
+        assert a.latch.complete() is None
     s.put(keys.robot_key("ls-sensed", 1, "sensed"),
           schema.encode_sensed(schema.SensedMsg(1, 9, 0.45, 1.0, None, 5.0)))
     _wait(lambda: got)
@@ -199,15 +200,13 @@ def test_realtime_takes_data_from_ring_channels_once_per_cycle(bus, live):
                   schema.encode_state(_state(i, k, reading=schema.Reading(None, 5.0)
                                              if i == 1 else None)))
     s.put(keys.robot_key("rt-ring", 0, "state"), b"\xc1")  # counted when taken
-    time.sleep(0.3)
-    assert a.own is None  # nothing is handled on arrival
     taken = 0
     deadline = time.monotonic() + 20.0
     while taken < 7 and time.monotonic() < deadline:
         with a.lock:
             taken += a.poll(time.monotonic())
         time.sleep(0.02)
-    assert taken == 7
+    assert taken == 7  # every message waited in a ring: none was handled on arrival
     assert a.own.msg.k == 2
     assert a.prev.msg.k == 2
     assert a.next.msg.k == 2
