@@ -56,17 +56,19 @@ def test_the_latch_imports_no_zenoh():
 # ------------------------------------------------------------------ lockstep completeness
 
 
+def _give(latch, part, k=9):
+    if part == "sensed":
+        _sensed(latch, k, 0.0)
+    else:
+        _put(latch, {"own": 1, "prev": 0, "next": 2}[part], k, 0.0)
+
+
 def test_lockstep_needs_own_both_neighbours_and_the_reading_of_the_same_tick():
-    parts = ["own", "prev", "next", "sensed"]
-    for order in itertools.permutations(parts):
+    for order in itertools.permutations(["own", "prev", "next", "sensed"]):
         latch = _latch()
-        for n, part in enumerate(order):
+        for part in order:
             assert latch.complete() is None, (order, part)
-            {"own": lambda: _put(latch, 1, 9, 0.0), "prev": lambda: _put(latch, 0, 9, 0.0),
-             "next": lambda: _put(latch, 2, 9, 0.0),
-             "sensed": lambda: _sensed(latch, 9, 0.0)}[part]()
-            if n < 3:
-                assert latch.complete() is None
+            _give(latch, part)
         got = latch.complete()
         assert got is not None
         assert got.k == 9
