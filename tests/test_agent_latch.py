@@ -270,9 +270,21 @@ def test_conflict_counters_stay_bounded():
     assert latch.counters["conflicts"] == 10
 
 
-def test_source_watch_judges_only_stamped_messages_and_forgets_silence():
+def test_an_unstamped_publisher_next_to_a_stamped_one_is_a_conflict():
+    latch = _latch()
+    _put(latch, 1, 1, 0.0, src="world", seq=1)
+    _put(latch, 1, 2, 0.1)  # no src: an old or a forging publisher
+    assert latch.counters["conflicts"] == 0
+    _put(latch, 1, 3, 0.2, src="world", seq=2)
+    assert latch.counters["conflicts"] == 1
+    only = _latch()
+    for k in range(5):
+        _put(only, 1, k, 0.1 * k)  # one unstamped publisher alone: nothing to tell apart
+    assert only.counters["conflicts"] == 0
+
+
+def test_source_watch_forgets_silent_sources():
     w = SourceWatch(logging.getLogger("test"), window_s=1.0)
-    assert not w.observe("k", None, None, 0.0)
     assert not w.observe("k", "a", 1, 0.0)
     assert not w.observe("k", "b", 1, 0.5)  # a new source: a take-over so far
     assert not w.observe("k", "a", 2, 5.0)  # a is back, but was silent for 5 s

@@ -246,3 +246,67 @@ def test_retarget_is_continuous_and_reaches_the_targets():
     assert retarget(s, t, b=3.0, ramp_s=0.0).profile == "step"
     with pytest.raises(ValueError, match="ShapeSchedule"):
         retarget(ShapeSchedule(), 0.0, m=50.0)
+
+
+# ---------------------------------------------------------------------------- one canonical id
+
+
+@pytest.mark.parametrize("text", ["01", "007", "+1", "-1", " 1", "1 ", "1.0", "0x1", "", "١",
+                                  "10000", "99999999999"])
+def test_ids_that_are_not_canonical_are_no_ids(text):
+    assert keys.parse_robot_id(text) is None
+    assert keys.parse_robot_key(f"swarm/alpha/robot/{text}/cmd") is None
+    assert keys.parse_alive_key(f"swarm/alpha/alive/agent/{text}") is None
+
+
+@pytest.mark.parametrize(("text", "value"), [("0", 0), ("7", 7), ("10", 10), ("9999", 9999)])
+def test_canonical_ids_parse_everywhere_alike(text, value):
+    assert keys.parse_robot_id(text) == value
+    assert keys.parse_robot_key(f"swarm/alpha/robot/{text}/state") == ("alpha", value, "state")
+    assert keys.parse_alive_key(f"swarm/alpha/alive/agent/{text}") == ("alpha", "agent", text)
+    assert keys.alive_key("alpha", "agent", value) == f"swarm/alpha/alive/agent/{text}"
+
+
+def test_liveliness_ids_are_canonical_integers():
+    assert keys.parse_alive_key("swarm/a/alive/launcher/123456") == ("a", "launcher", "123456")
+    for bad in ("01", "x", True, -1, 10000):
+        with pytest.raises(ValueError, match="canonical integer"):
+            keys.alive_key("a", "agent", bad)
+
+
+# ---------------------------------------------------------------------------- versions, nesting
+
+
+@pytest.mark.parametrize("v", [1.0, True, "1", None, 2, [1]])
+def test_only_the_integer_schema_version_is_accepted(v):
+    body = msgpack.unpackb(schema.encode_tick(schema.TickMsg(1, 0.1, 1.0, 0.1, 3, "lockstep",
+                                                             False)))
+    with pytest.raises(schema.SchemaError, match="schema version"):
+        schema.decode_tick(msgpack.packb({**body, "v": v}))
+
+
+@pytest.mark.parametrize("extra", [
+    [[[1]]],  # nested three deep
+    {"a": {"b": {"c": 1}}},
+    list(range(300)),  # too many elements
+    [list(range(100)), list(range(100)), list(range(100))],
+])
+def test_extra_fields_are_bounded_in_size_and_nesting(extra):
+    body = msgpack.unpackb(schema.encode_tick(schema.TickMsg(1, 0.1, 1.0, 0.1, 3, "lockstep",
+                                                             False)))
+    assert schema.decode_tick(msgpack.packb({**body, "note": [1, 2]})).k == 1  # small: fine
+    with pytest.raises(schema.SchemaError, match=r"nest deeper|more than"):
+        schema.decode_tick(msgpack.packb({**body, "note": extra}))
+
+
+def test_publisher_stamp_travels_and_is_optional():
+    s = schema.StateMsg(3, 5, 0.25, 1.0, (1.0, 2.0, 0.5), (0.1, 0.2), 0.3, None, "abc", 7)
+    assert schema.decode_state(schema.encode_state(s)) == s
+    c = schema.CmdMsg(3, 5, 0.25, 1.0, (0.1, 0.2), 0, None, "abc", 8)
+    assert schema.decode_cmd(schema.encode_cmd(c)) == c
+    plain = s._replace(src=None, seq=None)
+    assert "src" not in msgpack.unpackb(schema.encode_state(plain))
+    body = msgpack.unpackb(schema.encode_state(s))
+    for bad in ({"src": 5}, {"src": "x" * 65}, {"seq": -1}, {"seq": 1.5}):
+        with pytest.raises(schema.SchemaError):
+            schema.decode_state(msgpack.packb({**body, **bad}))

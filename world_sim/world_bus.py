@@ -258,6 +258,9 @@ class WorldBus:
                     if name.startswith("conflict/") and count > 0:
                         key = name.removeprefix("conflict/")
                         out[key] = max(out.get(key, 0), count)
+        if out:
+            _log.warning("world-sim: conflicting publishers (two live sources on one key): %s",
+                         out)
         return dict(sorted(out.items()))
 
     def wait_ready(self, stop: threading.Event) -> None:

@@ -102,8 +102,10 @@ class SourceWatch:
     - a source's ``seq`` goes back (a copy of its session id by another publisher, a
       replay); an equal ``seq`` is a re-sent message and no conflict.
 
-    Messages without ``src`` are not judged. Pure and deterministic: the caller passes the
-    receive time. At most ``max_keys`` keys and 4 sources per key are remembered.
+    Messages without ``src`` count as one anonymous source: an unstamped publisher that
+    alternates with a stamped one is a conflict, two unstamped ones cannot be told apart.
+    Pure and deterministic: the caller passes the receive time. At most ``max_keys`` keys
+    and 4 sources per key are remembered.
 
     Parameters
     ----------
@@ -133,8 +135,8 @@ class SourceWatch:
 
     def observe(self, key: str, src: str | None, seq: int | None, now: float) -> bool:
         """Note one message on ``key``; True if it shows a conflicting publisher."""
-        if src is None:
-            return False
+        if src is None:  # an unstamped publisher: one anonymous source per key
+            src = ""
         seen = self._seen.get(key)
         if seen is None:
             if len(self._seen) >= self.max_keys:
