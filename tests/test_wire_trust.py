@@ -1,0 +1,210 @@
+"""Identity on the wire (issue 13): real processes on a real router on loopback.
+
+Each test replays one breach that main had: a forged health report acknowledging a stop, a
+non-canonical liveliness token removing a live robot, a non-canonical key killing the
+world-sim, a command flood on one robot's key starving its neighbours, and a second
+publisher on a robot's state key going unnoticed. Every wait is bounded and on a message,
+a token or a process exit; every process is torn down, pass or fail.
+"""
+
+import contextlib
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from faultkit import wait_until
+from test_distributed import Team, assert_same_summary, reference
+
+from swarm_agent.bus import keys, schema
+
+pytestmark = pytest.mark.zenoh
+
+SWARM = str(Path(sys.executable).parent / "swarm")
+
+
+class _Repeater:
+    """Put payloads on keys from a thread, again and again, until stopped."""
+
+    def __init__(self, session, items, *, period_s=0.02):
+        self.session, self.items, self.period_s = session, items, period_s
+        self.stop = threading.Event()
+        self.sent = 0
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        while not self.stop.is_set():
+            for key, payload in self.items():
+                self.session.put(key, payload)
+                self.sent += 1
+            if self.period_s:
+                self.stop.wait(self.period_s)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(timeout=30)
+
+
+def _health(i, *, estop=1):
+    return schema.encode_health(schema.HealthMsg(
+        i, "agent", 1.0, "forged", "lockstep", {}, {"estop": estop}, {}))
+
+
+def test_forged_health_reports_acknowledge_no_stop(router):
+    """Main: ``swarm stop --robots 4`` said "4 agent(s) acknowledged" with no agent running."""
+    team = "forged"
+    s = router.session
+
+    def forged():
+        yield from ((keys.robot_key(team, i, "diag"), _health(i)) for i in range(4))
+        # on robot 0's key, bodies that name robots 1..3
+        yield from ((keys.robot_key(team, 0, "diag"), _health(i)) for i in (1, 2, 3))
+
+    token = s.liveliness().declare_token(keys.alive_key(team, "agent", 0))  # robot 0 "lives"
+    try:
+        with _Repeater(s, forged) as rep:
+            wait_until(lambda: rep.sent >= 14, timeout=30, what="forged reports going out")
+            done = subprocess.run([SWARM, "stop", "--connect", router.endpoint, "--team", team,
+                                   "--robots", "4", "--wait-s", "2"],
+                                  capture_output=True, text=True, timeout=120, check=False)
+    finally:
+        token.undeclare()
+    # 1..3 have no token; on robot 0's key only a body naming robot 0 counts (in the open
+    # profile the key is all there is: that one cannot be told from robot 0's own report)
+    assert "stop engaged on team forged: 1 agent(s) acknowledged [0]" in done.stdout, \
+        done.stdout
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "only" in done.stderr
+
+
+def test_a_non_canonical_token_and_key_touch_nothing(router, watch, tmp_path, teams):
+    """Non-canonical ids never reach the roster or the world-sim's command path.
+
+    Main: ``alive/agent/01`` declared then dropped removed robot 1 (zero wheels after); a
+    command on ``robot/01/cmd`` stopped the world-sim with an error.
+    """
+    name, n = "canon", 3
+    team = Team(router, tmp_path, team=name, scenario="S2", robots=n)
+    teams.append(team)
+    team.start(watch)
+    ticks = []
+
+    def on_tick(sample):
+        with contextlib.suppress(schema.SchemaError):
+            ticks.append(schema.decode_tick(sample.payload.to_bytes()).k)
+
+    s = router.session
+    sub = s.declare_subscriber(keys.tick_key(name), on_tick)
+    out = tmp_path / "canon-run"
+    proc = team.start_world(out, duration=12.0)
+    try:
+        wait_until(lambda: ticks and ticks[-1] >= 40, timeout=180, what="tick 40")
+        for text in ("01", "+1", "001"):
+            t = s.liveliness().declare_token(f"swarm/{name}/alive/agent/{text}")
+            t.undeclare()
+        cmd = schema.encode_cmd(schema.CmdMsg(1, ticks[-1] + 1, 0.0, 1.0, (0.0, 0.0), 0, None))
+        for text in ("01", "0001"):
+            s.put(f"swarm/{name}/robot/{text}/cmd", cmd)
+            s.put(f"swarm/{name}/robot/{text}/diag", _health(1))
+    finally:
+        sub.undeclare()
+    summary, _ = team.finish_world(proc, out, timeout=300)
+    assert_same_summary(reference("S2", n, 12.0), summary)  # robot 1 was never removed
+    d = summary["distributed"]
+    assert d["roster_events"] == []
+    assert d["missing_commands"] == 0
+    assert d["world_drops"]["alive"] >= 3
+    assert d["world_drops"]["key"] >= 4
+    assert d["world_drops_by_source"]["non-canonical"] >= 7
+
+
+def _zero_command_share(log, lo, hi):
+    """Share of samples ``lo:hi`` in which the world applied no command (0, 0)."""
+    vl, vr = np.asarray(log["vL"][lo:hi]), np.asarray(log["vR"][lo:hi])
+    return float(np.mean((vl == 0.0) & (vr == 0.0)))
+
+
+def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path, teams):
+    """A flood on robot 0's command key leaves robots 1 and 2 their commands.
+
+    Main: in real time, small invalid messages flooding robot 0's command key evicted the
+    other robots' commands from the world-sim's shared buffer; they were stopped.
+    """
+    name, n, dt = "flood", 3, 0.05
+    team = Team(router, tmp_path, team=name, scenario="E5", robots=n, mode="realtime")
+    teams.append(team)
+    team.start(watch)
+    ticks = []
+
+    def on_tick(sample):
+        with contextlib.suppress(schema.SchemaError):
+            ticks.append(schema.decode_tick(sample.payload.to_bytes()).k)
+
+    s = router.session
+    sub = s.declare_subscriber(keys.tick_key(name), on_tick)
+    out = tmp_path / "flood-run"
+    proc = team.start_world(out, duration=10.0, dt=dt)
+    key = keys.robot_key(name, 0, "cmd")
+    burst = [(key, b"\xc1")] * 200
+    try:
+        wait_until(lambda: ticks and ticks[-1] >= 40, timeout=180, what="tick 40")
+        with _Repeater(s, lambda: burst, period_s=0.0) as rep:
+            start = ticks[-1]
+            wait_until(lambda: ticks[-1] >= start + 60, timeout=120, what="3 s of flood")
+            end = ticks[-1]
+        sent = rep.sent
+    finally:
+        sub.undeclare()
+    summary, logs = team.finish_world(proc, out, timeout=300)
+    lo, hi = start + 10, end
+    assert sent >= 20 * (hi - lo), f"a flood of {sent} messages over {hi - lo} ticks is no flood"
+    for i in (1, 2):  # the neighbours kept their commands through the flood
+        assert _zero_command_share(logs[i], lo, hi) < 0.2, (i, _zero_command_share(logs[i], lo, hi))
+    d = summary["distributed"]
+    assert d["world_drops_by_source"].get("robot/0/cmd", 0) + \
+        d["world_overflow_by_source"].get("robot/0/cmd", 0) > 0
+    assert not any(src.startswith(("robot/1/", "robot/2/"))
+                   for src in d["world_overflow_by_source"])
+
+
+def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, teams):
+    """Main: a second publisher on robot 2's state key moved it off its slot unnoticed."""
+    name, n = "twice", 3
+    team = Team(router, tmp_path, team=name, scenario="S2", robots=n)
+    teams.append(team)
+    team.start(watch)
+    ticks = []
+
+    def on_tick(sample):
+        with contextlib.suppress(schema.SchemaError):
+            ticks.append(schema.decode_tick(sample.payload.to_bytes()).k)
+
+    s = router.session
+    sub = s.declare_subscriber(keys.tick_key(name), on_tick)
+    out = tmp_path / "twice-run"
+    proc = team.start_world(out, duration=12.0)
+
+    def forged():  # robot 2, 5 m off, at the current tick: an old-style publisher, no stamp
+        k = ticks[-1] if ticks else 0
+        yield keys.robot_key(name, 2, "state"), schema.encode_state(schema.StateMsg(
+            2, k, 0.05 * k, 1.0, (5.0, 5.0, 0.0), (0.0, 0.0), 0.0, schema.Reading(None, 5.0)))
+
+    try:
+        wait_until(lambda: ticks and ticks[-1] >= 20, timeout=180, what="tick 20")
+        with _Repeater(s, forged, period_s=0.1):
+            start = ticks[-1]
+            wait_until(lambda: ticks[-1] >= start + 60, timeout=180, what="60 forged ticks")
+    finally:
+        sub.undeclare()
+    summary, _ = team.finish_world(proc, out, timeout=300)
+    conflicts = summary["distributed"]["conflicting_publishers"]
+    assert conflicts.get("robot/2/state", 0) > 0, conflicts
+    assert "robot/0/state" not in conflicts
+    assert "conflicting publishers on swarm/twice/robot/2/state" in \
+        (team.dir / "agent-2.log").read_text()
