@@ -160,5 +160,5 @@ class SourceWatch:
                 self._logged[key] = now
                 self._log.warning("conflicting publishers on %s: %d message(s) from another "
                                   "live source (sources %s)", key, self.conflicts[key],
-                                  sorted(seen))
+                                  sorted(s or "(unstamped)" for s in seen))
         return conflict
