@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import zenoh
 
 from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.bus.inbound import decode_or_drop
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
 from swarm_agent.core import RobotParams, ShapeSchedule, shape_state
 from swarm_agent.core.feasibility import spacing_report
@@ -141,10 +142,8 @@ class _Server:
         query.reply(keys.shape_key(self.config.team), self.payload())
 
     def _on_tick(self, sample: zenoh.Sample) -> None:
-        try:
-            tick = schema.decode_tick(sample.payload.to_bytes())
-        except schema.SchemaError as exc:
-            self.drops.reject("tick", exc)
+        tick = decode_or_drop(schema.decode_tick, sample.payload.to_bytes(), self.drops, "tick")
+        if tick is None:
             return
         with self.lock:
             self.team_time = tick.t

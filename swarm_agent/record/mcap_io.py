@@ -67,7 +67,7 @@ def decode_key(team: str, key: str, payload: bytes) -> tuple[str, int | None, An
     parts = keys.parse_robot_key(key)
     if parts is not None and parts[0] == team:
         msg = _DECODERS[parts[2]](payload)
-        if parts[2] != "diag" and msg.id != parts[1]:
+        if msg.id != parts[1]:  # identity is the key's, on every channel (health too)
             raise schema.SchemaError(f"id {msg.id} does not match the key {key}")
         return parts[2], parts[1], msg
     for name, make, dec in (("shape", keys.shape_key, schema.decode_shape),
