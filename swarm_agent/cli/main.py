@@ -14,6 +14,7 @@ from . import (
     shape_cmd,
     sim_cmd,
     stop_cmd,
+    sweep_cmd,
 )
 
 app = typer.Typer(
@@ -32,3 +33,4 @@ console_cmd.register(app)
 record_cmd.register(app)
 deploy_cmd.register(app)
 bench_cmd.register(app)
+sweep_cmd.register(app)

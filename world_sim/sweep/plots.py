@@ -1,0 +1,56 @@
+"""Box plots of a sweep's figures over seeds, one box per (scenario, robots, controller, variant)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+__all__ = ["BOX_FIGURES", "group_values", "write_box_plots"]
+
+#: Figures drawn, with their axis labels (issue 18's robustness figures).
+BOX_FIGURES = {
+    "abs_error_mm": "abs error [mm]",
+    "saturation_events": "saturation events",
+    "gain_bound_events": "gain-bound events",
+    "min_separation_m": "minimum separation [m]",
+}
+
+
+def group_values(rows: list[dict[str, Any]], key: str) -> dict[str, list[float]]:
+    """Finite values of ``key`` of the finished rows, by group label (in first-seen order)."""
+    import math
+
+    groups: dict[str, list[float]] = {}
+    for r in rows:
+        label = f"{r['scenario']} n={r['robots']}\n{r['controller']}/{r['variant']}"
+        groups.setdefault(label, [])
+        v = r.get(key)
+        if r.get("status") == "ok" and v is not None and math.isfinite(float(v)):
+            groups[label].append(float(v))
+    return groups
+
+
+def write_box_plots(out: Path, rows: list[dict[str, Any]]) -> list[Path]:
+    """Draw ``box_<figure>.png`` for each of :data:`BOX_FIGURES`; return the files."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    paths = []
+    for key, label in BOX_FIGURES.items():
+        groups = {g: v for g, v in group_values(rows, key).items() if v}
+        if not groups:
+            continue
+        fig = Figure(figsize=(max(4.0, 1.6 * len(groups) + 1.5), 4.2), layout="constrained")
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        ax.boxplot(list(groups.values()), tick_labels=list(groups), showmeans=True)
+        counts = [len(v) for v in groups.values()]
+        ax.set_ylabel(label)
+        ax.set_title(f"{label} over seeds ({min(counts)}-{max(counts)} runs per box)"
+                     if min(counts) != max(counts) else f"{label} over {counts[0]} seeds")
+        ax.grid(True, axis="y", alpha=0.3)
+        ax.tick_params(axis="x", labelsize="small")
+        path = Path(out) / f"box_{key}.png"
+        fig.savefig(path, dpi=110)
+        paths.append(path)
+    return paths
