@@ -116,10 +116,12 @@ class SweepSpec:
 
 def _controller_names() -> tuple[str, ...]:
     names = list(CONTROLLERS)
-    field = {f.name: f for f in dataclasses.fields(ControllerParams)}.get("controller")
-    if field is not None:  # a build with the paper switch: its field names the presets
-        allowed = getattr(ControllerParams, "CONTROLLERS", None) or (getattr(ControllerParams(),
-                                                                             "controller"),)
+    if "controller" in {f.name for f in dataclasses.fields(ControllerParams)}:
+        # A build with the paper switch (issue 18): its ``controller`` field names the presets;
+        # ControllerParams checks the value, so a wrong name still fails at parse time.
+        from swarm_agent.core import params as _params
+
+        allowed = getattr(_params, "CONTROLLER_MODES", ("paper",))
         names += [str(a) for a in allowed if str(a) not in names]
     return tuple(names)
 
