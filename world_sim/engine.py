@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol, TypeVar, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,7 +31,7 @@ from swarm_agent.core.roster import make_roster
 
 from .backends import BackendTeam, parse_backends
 
-__all__ = ["TeamLog", "initial_poses", "ring_neighbours", "sensed_in_belief", "simulate"]
+__all__ = ["LogSink", "TeamLog", "initial_poses", "ring_neighbours", "sensed_in_belief", "simulate"]
 
 Array = NDArray[np.float64]
 
@@ -68,6 +69,71 @@ class TeamLog:
     lam2_teacher: Array | None = None
     lam3_teacher: Array | None = None
 
+    @classmethod
+    def allocate(cls, T: int, n: int, *, dt: float, reported: bool = False,
+                 teacher: bool = False) -> TeamLog:
+        """An empty log of ``T`` samples of ``n`` robots, ``t[k] = k dt``."""
+        log = cls(
+            t=np.arange(T, dtype=float) * dt, q=np.empty((T, n, 3)), q_d=np.empty((T, n, 3)),
+            wheels=np.empty((T, n, 2)), sigma2_err=np.empty((T, n, 3)),
+            sigma3_err=np.empty((T, n, 3)), lam2=np.empty((T, n, 3)), lam3=np.empty((T, n, 3)),
+            contrib=np.empty((T, n, 3)), task1_active=np.empty((T, n), bool),
+            saturated=np.empty((T, n), bool), min_separation=np.empty(T),
+            gain_bounded=np.zeros((T, n), bool),
+        )
+        if reported:
+            log.q_reported, log.wheels_applied = np.empty((T, n, 3)), np.empty((T, n, 2))
+        if teacher:
+            log.lam2_teacher, log.lam3_teacher = np.empty((T, n, 3)), np.empty((T, n, 3))
+        return log
+
+    def record(self, k: int, *, q: Array, q_d: Array, wheels: Array, sigma2_err: Array,
+               sigma3_err: Array, lam2: Array, lam3: Array, contrib: Array,
+               task1_active: NDArray[np.bool_], saturated: NDArray[np.bool_],
+               min_separation: float, gain_bounded: NDArray[np.bool_] | None = None) -> None:
+        """Store sample ``k`` (the arrays are copied).
+
+        :class:`world_sim.columnar.ChunkedLog` has the same method, so a world step records
+        into either.
+        """
+        self.q[k], self.q_d[k], self.wheels[k] = q, q_d, wheels
+        self.sigma2_err[k], self.sigma3_err[k] = sigma2_err, sigma3_err
+        self.lam2[k], self.lam3[k], self.contrib[k] = lam2, lam3, contrib
+        self.task1_active[k], self.saturated[k] = task1_active, saturated
+        if gain_bounded is not None and self.gain_bounded is not None:
+            self.gain_bounded[k] = gain_bounded
+        self.min_separation[k] = min_separation
+
+    def record_applied(self, k: int, *, q_reported: Array, wheels_applied: Array) -> None:
+        """Store sample ``k``'s reported poses and applied wheel speeds (non-ideal backends)."""
+        if self.q_reported is None or self.wheels_applied is None:
+            raise ValueError("this log was allocated without reported poses")
+        self.q_reported[k], self.wheels_applied[k] = q_reported, wheels_applied
+
+    def close(self) -> None:
+        """Nothing to flush: the log is in memory (the sinks' common interface)."""
+
+
+
+class LogSink(Protocol):
+    """What a world step records into (TeamLog, or the streaming ChunkedLog)."""
+
+    overlap_pairs: set[tuple[int, int]]
+
+    def record(self, k: int, *, q: Array, q_d: Array, wheels: Array, sigma2_err: Array,
+               sigma3_err: Array, lam2: Array, lam3: Array, contrib: Array,
+               task1_active: NDArray[np.bool_], saturated: NDArray[np.bool_],
+               min_separation: float, gain_bounded: NDArray[np.bool_] | None = None) -> None:
+        """Store sample ``k``."""
+
+    def record_applied(self, k: int, *, q_reported: Array, wheels_applied: Array) -> None:
+        """Store sample ``k``'s reported poses and applied wheel speeds."""
+
+    def close(self) -> None:
+        """Flush what is buffered."""
+
+
+_Sink = TypeVar("_Sink", bound=LogSink)
 
 #: Above this team size the engine senses with a k-d tree instead of all n^2 distances.
 DENSE_MAX = 256
@@ -181,6 +247,7 @@ def sensed_in_belief(obstacle: Array, q_true: Array, q_rep: Array) -> Array:
     return out
 
 
+@overload
 def simulate(
     scenario: Scenario,
     *,
@@ -198,7 +265,51 @@ def simulate(
     teacher: ControllerParams | None = None,
     outages: Sequence[tuple[int, float, float]] = (),
     roster_policy: str = "respace",
-) -> TeamLog:
+    log: None = None,
+) -> TeamLog: ...
+
+
+@overload
+def simulate(
+    scenario: Scenario,
+    *,
+    robots: int,
+    duration: float,
+    dt: float,
+    seed: int,
+    params: ControllerParams,
+    robot: RobotParams,
+    rulebase: RuleBase | None,
+    sensor_range: float = DEFAULT_SENSOR_RANGE,
+    q0: Array | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    backends: BackendTeam | None = None,
+    teacher: ControllerParams | None = None,
+    outages: Sequence[tuple[int, float, float]] = (),
+    roster_policy: str = "respace",
+    log: _Sink,
+) -> _Sink: ...
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    robots: int,
+    duration: float,
+    dt: float,
+    seed: int,
+    params: ControllerParams,
+    robot: RobotParams,
+    rulebase: RuleBase | None,
+    sensor_range: float = DEFAULT_SENSOR_RANGE,
+    q0: Array | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    backends: BackendTeam | None = None,
+    teacher: ControllerParams | None = None,
+    outages: Sequence[tuple[int, float, float]] = (),
+    roster_policy: str = "respace",
+    log: LogSink | None = None,
+) -> LogSink:
     """Run a whole team in process.
 
     Parameters
@@ -234,11 +345,15 @@ def simulate(
         ``roster_policy`` (:mod:`swarm_agent.core.roster`), as the distributed runtime does.
     roster_policy : str
         ``"respace"`` or ``"hold"``.
+    log : TeamLog or LogSink, optional
+        Where the samples go: default a new in-memory :class:`TeamLog`; a
+        :class:`world_sim.columnar.ChunkedLog` streams them to a Parquet file instead, so that
+        memory does not grow with the run. The caller closes it.
 
     Returns
     -------
-    TeamLog
-        ``K + 1`` samples, ``K = round(duration / dt)``.
+    TeamLog or LogSink
+        ``log`` (or the new TeamLog), ``K + 1`` samples, ``K = round(duration / dt)``.
     """
     if robots < 1:
         raise ValueError(f"robots must be at least 1, got {robots}")
@@ -254,18 +369,12 @@ def simulate(
     prev, nxt = ring_neighbours(n)
     valid = np.full(n, n > 1)
     T = K + 1
-    log = TeamLog(
-        t=np.arange(T, dtype=float) * dt, q=np.empty((T, n, 3)), q_d=np.empty((T, n, 3)),
-        wheels=np.empty((T, n, 2)), sigma2_err=np.empty((T, n, 3)),
-        sigma3_err=np.empty((T, n, 3)), lam2=np.empty((T, n, 3)), lam3=np.empty((T, n, 3)),
-        contrib=np.empty((T, n, 3)), task1_active=np.empty((T, n), bool),
-        saturated=np.empty((T, n), bool), min_separation=np.empty(T),
-    )
-    if not team.all_ideal:
-        log.q_reported, log.wheels_applied = np.empty((T, n, 3)), np.empty((T, n, 2))
-    log.gain_bounded = np.zeros((T, n), bool)
-    if teacher is not None:
-        log.lam2_teacher, log.lam3_teacher = np.empty((T, n, 3)), np.empty((T, n, 3))
+    taught_log: TeamLog | None = None
+    if log is None:
+        log = taught_log = TeamLog.allocate(T, n, dt=dt, reported=not team.all_ideal,
+                                            teacher=teacher is not None)
+    elif teacher is not None:
+        raise ValueError("a teacher needs the in-memory TeamLog (log=None)")
     contact = 2.0 * robot.radius
     seen = np.empty(0, dtype=np.intp)  # overlapping pairs of a large team, coded i * n + j
     dead: frozenset[int] = frozenset()
@@ -301,22 +410,21 @@ def simulate(
                                  robot=robot, rulebase=rulebase)
         if dead:
             cmd[sorted(dead)] = 0.0
-        if teacher is not None and log.lam2_teacher is not None and log.lam3_teacher is not None:
+        if (teacher is not None and taught_log is not None and taught_log.lam2_teacher is not None
+                and taught_log.lam3_teacher is not None):
             _, taught = control_step(inp, shape_state(scenario.schedule, t), params=teacher,
                                      robot=robot, rulebase=rulebase)
-            log.lam2_teacher[k], log.lam3_teacher[k] = taught.lam2, taught.lam3
-        log.q[k], log.q_d[k], log.wheels[k] = q, diag.q_d, cmd
-        log.sigma2_err[k], log.sigma3_err[k] = diag.sigma2_err, diag.sigma3_err
-        log.lam2[k], log.lam3[k], log.contrib[k] = diag.lam2, diag.lam3, diag.contrib
-        log.task1_active[k], log.saturated[k] = diag.task1_active, diag.saturated
-        log.gain_bounded[k] = diag.gain_bounded
-        log.min_separation[k] = sep
+            taught_log.lam2_teacher[k], taught_log.lam3_teacher[k] = taught.lam2, taught.lam3
+        log.record(k, q=q, q_d=diag.q_d, wheels=cmd, sigma2_err=diag.sigma2_err,
+                   sigma3_err=diag.sigma3_err, lam2=diag.lam2, lam3=diag.lam3,
+                   contrib=diag.contrib, task1_active=diag.task1_active,
+                   saturated=diag.saturated, min_separation=sep, gain_bounded=diag.gain_bounded)
         if pairs is not None:
             log.overlap_pairs.update(pairs)
         if k < K:
             team.apply(cmd, dt=dt)
-        if log.q_reported is not None and log.wheels_applied is not None:
-            log.q_reported[k], log.wheels_applied[k] = q_rep, team.applied()
+        if not team.all_ideal:
+            log.record_applied(k, q_reported=q_rep, wheels_applied=team.applied())
         if progress is not None:
             progress(k + 1, T)
     log.overlap_pairs.update((int(c) // n, int(c) % n) for c in seen.tolist())

@@ -1,7 +1,8 @@
 """The content of a run's ``summary.json``: Table 1 figures and safety counts.
 
-Pure: it turns a :class:`~world_sim.engine.TeamLog` into a JSON-ready dict and compares it
-with the paper's Table 1. Writing the file is :mod:`world_sim.rundir`'s job.
+Pure: it turns a :class:`~world_sim.engine.TeamLog` (or the streamed reductions of a large
+run, :class:`~world_sim.runstats.RunStats`) into a JSON-ready dict and compares it with the
+paper's Table 1. Writing the file is :mod:`world_sim.rundir`'s job.
 """
 
 from __future__ import annotations
@@ -19,18 +20,15 @@ from swarm_agent.core import (
     RobotParams,
     Scenario,
     min_slot_spacing,
-    per_robot_table1,
     shape_state,
     team_table1,
 )
 
 from .backends import BackendAssignment
 from .engine import TeamLog
+from .runstats import ACTIVITY_THRESHOLD, RunStats
 
 __all__ = ["ACTIVITY_THRESHOLD", "SUMMARY_VERSION", "paper_comparison", "summarize"]
-
-#: A task "acts" at a sample when its wheel contribution exceeds this, m/s.
-ACTIVITY_THRESHOLD = 1e-9
 
 #: Bumped when a key of the summary changes meaning.
 SUMMARY_VERSION = 1
@@ -56,7 +54,7 @@ def _slot_spacing(scenario: Scenario, robots: int, t: np.ndarray) -> float:
 
 
 def summarize(
-    log: TeamLog,
+    log: TeamLog | RunStats,
     *,
     scenario: Scenario,
     robots: int,
@@ -73,8 +71,9 @@ def summarize(
 
     Parameters
     ----------
-    log : TeamLog
-        The run, ``T`` samples of ``n = robots`` robots.
+    log : TeamLog or RunStats
+        The run, ``T`` samples of ``n = robots`` robots, in memory or as the reductions
+        streamed over its chunks (the same numbers, bit for bit).
     scenario : Scenario
         The preset that was run (its schedule gives the slot spacing).
     robots : int
@@ -109,11 +108,11 @@ def summarize(
     ValueError
         If the log does not hold ``robots`` robots, or ``extra`` repeats a computed key.
     """
-    if log.q.ndim != 3 or log.q.shape[1] != robots:
-        raise ValueError(f"log holds {log.q.shape[1:2]} robots, expected {robots}")
-    per = per_robot_table1(log.q, log.q_d, log.wheels)
-    contrib = np.asarray(log.contrib)
-    active = contrib > ACTIVITY_THRESHOLD
+    stats = log if isinstance(log, RunStats) else RunStats.from_log(log)
+    if stats.n != robots:
+        raise ValueError(f"log holds {stats.n} robots, expected {robots}")
+    per = stats.per_robot()
+    t = np.asarray(stats.t)
     out: dict[str, Any] = {
         "summary_version": SUMMARY_VERSION,
         "scenario": scenario.name,
@@ -121,7 +120,7 @@ def summarize(
         "robots": int(robots),
         "duration_s": float(duration),
         "dt_s": float(dt),
-        "samples": int(log.t.size),
+        "samples": int(stats.samples),
         "seed": int(seed),
         "table1": {k: _num(v) for k, v in team_table1(per).items()},
         "per_robot": {k: [_num(x) for x in per[k]] for k in TABLE1_KEYS},
@@ -136,29 +135,24 @@ def summarize(
             out["simulated_robots"] = sim
             out["table1_simulated"] = {k: _num(v)
                                        for k, v in team_table1(per, np.array(sim)).items()}
-        if log.q_reported is not None:
-            per_odo = per_robot_table1(log.q_reported, log.q_d, log.wheels)
+        per_odo = stats.per_robot_reported()
+        if per_odo is not None:
             out["table1_hardware_odometry"] = {
                 k: _num(v) for k, v in team_table1(per_odo, np.array(hw)).items()}
     if backends is not None:
         out["backends"] = backends.describe()
-    applied = log.wheels if log.wheels_applied is None else log.wheels_applied
-    pairs = sorted(log.overlap_pairs)
+    pairs = sorted(stats.overlap_pairs)
+    counts, cells = stats.counts, stats.samples * stats.n
     out.update(
-        saturation_events=int(np.count_nonzero(log.saturated)),
-        gain_bound_events=int(np.count_nonzero(log.gain_bounded)) if log.gain_bounded is not None
-        else None,
-        max_wheel_speed_mm_s=_num(np.max(np.abs(log.wheels)) * 1e3),
-        max_applied_wheel_speed_mm_s=_num(np.max(np.abs(applied)) * 1e3),
-        min_separation_m=_num(np.min(log.min_separation)),
+        saturation_events=counts["saturated"],
+        gain_bound_events=counts["gain_bounded"] if stats.gain_bound else None,
+        max_wheel_speed_mm_s=_num(stats.max_wheel * 1e3),
+        max_applied_wheel_speed_mm_s=_num(stats.max_applied * 1e3),
+        min_separation_m=_num(stats.min_separation),
         collisions=len(pairs),
         collision_pairs=[[int(i), int(j)] for i, j in pairs],
-        min_slot_spacing_m=_num(_slot_spacing(scenario, robots, log.t)),
-        task_activity={
-            "task1": float(np.mean(log.task1_active)),
-            "task2": float(np.mean(active[..., 1])),
-            "task3": float(np.mean(active[..., 2])),
-        },
+        min_slot_spacing_m=_num(_slot_spacing(scenario, robots, t)),
+        task_activity={k: counts[k] / cells for k in ("task1", "task2", "task3")},
         params={"controller": asdict(params), "robot": asdict(robot)},
         schedule=scenario.schedule.to_dict(),
         code_version=code_version,
