@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from swarm_agent.bus.session import BusConnectError
-from swarm_agent.cli.common import fail, options, setup_logging, watch_parent
+from swarm_agent.cli.common import fail, options, run_app, setup_logging, watch_parent
 from swarm_agent.config_io import params_from
 from swarm_agent.core import get_scenario
 
@@ -57,8 +57,8 @@ def serve(
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point (a usage error is one line, exit 2)."""
+    run_app(app, _PROG)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ from .bus.security import ENV_CA, ENV_CERT, ENV_KEY, TlsFiles, secure_router, tl
 from .bus.session import LivelinessWatch, Router, embedded_router
 from .config_io import params_to_dict
 from .core import ControllerParams, RobotParams, Scenario
+from .core.limits import check_team_size
 from .core.roster import ROSTER_POLICIES
 
 __all__ = ["ChildFailedError", "ProcessGroup", "RunConfig", "launch"]
@@ -80,14 +81,19 @@ class RunConfig:
         network connect; the team's own processes still use loopback).
     router_port : int or None
         Its TCP port; a free one by default. Give one when ROS 2 robots must connect.
+    operator_port : int or None
+        Secure profile: port of the router's operator listener on 127.0.0.1 (``swarm stop``,
+        the console and the team's own processes connect there, out of reach of a
+        handshake flood on the public port; docs/security.md); a free one by default.
     console_port : int or None
         Also serve the operator console (``swarm console``) for this run on this port.
     secure : bool
         Run the whole team under the secure profile (mutual TLS, access control by
         certificate name; :mod:`swarm_agent.bus.security`).
     cert_dir : Path or None
-        Certificates of the secure profile (``swarm deploy certs``); None creates a fresh
-        set in ``out / "certs"``.
+        Certificates of the secure profile (``swarm deploy certs``); None creates a
+        throw-away CA and set in a private temporary directory, removed at the end (never
+        in ``out``).
     keep_going : bool
         Keep the run going when an agent process exits (the world-sim stops that robot and
         the ring re-links, docs/reliability.md); without it any child's exit aborts the run.
@@ -118,6 +124,7 @@ class RunConfig:
     backends: tuple[str, ...] = ()
     router_host: str = "127.0.0.1"
     router_port: int | None = None
+    operator_port: int | None = None
     console_port: int | None = None
     secure: bool = False
     cert_dir: Path | None = None
@@ -132,8 +139,7 @@ class RunConfig:
             raise ValueError(f"--agent-nice must be an integer in [0, 19], got {self.agent_nice!r}")
         if self.mode not in schema.MODES:
             raise ValueError(f"RunConfig.mode must be one of {schema.MODES}, got {self.mode!r}")
-        if not 2 <= self.robots <= 200:
-            raise ValueError(f"RunConfig.robots must be in [2, 200], got {self.robots}")
+        check_team_size(self.robots)
         if not (math.isfinite(self.agent_rate_hz) and 0.1 <= self.agent_rate_hz <= 1000.0):
             raise ValueError(f"--agent-rate must be in [0.1, 1000] Hz, got {self.agent_rate_hz}")
         if self.roster_policy not in ROSTER_POLICIES:
@@ -143,8 +149,10 @@ class RunConfig:
             parse_faults(self.faults)
         if not 0.0 < self.startup_timeout_s <= 3600.0:
             raise ValueError("RunConfig.startup_timeout_s must be in (0, 3600]")
-        if self.router_port is not None and not 1 <= self.router_port <= 65535:
-            raise ValueError(f"RunConfig.router_port must be in [1, 65535], got {self.router_port}")
+        for name in ("router_port", "operator_port", "console_port"):
+            port = getattr(self, name)
+            if port is not None and not 1 <= port <= 65535:
+                raise ValueError(f"--{name.replace('_', '-')} must be in [1, 65535], got {port}")
 
 
 class ProcessGroup:
@@ -260,10 +268,15 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
     with tempfile.TemporaryDirectory(prefix="swarm-run-") as tmp:
         logs = Path(log_dir) if log_dir is not None else Path(tmp)
         logs.mkdir(parents=True, exist_ok=True)
-        env_for, router_cm = _profile(c)
+        env_for, router_cm = _profile(c, Path(tmp))
         with _sigterm_as_interrupt(), router_cm as router:
             connect = router.endpoint
-            if c.router_host in ("0.0.0.0", "[::]"):  # listening everywhere: children use loopback
+            if router.local_endpoint is not None:
+                # secure: the team's own processes and the console use the operator listener,
+                # which a handshake flood on the public port does not hold up
+                connect = router.local_endpoint
+                _log.info("operator listener %s, public %s", connect, router.endpoint)
+            elif c.router_host in ("0.0.0.0", "[::]"):  # listening everywhere: use loopback
                 proto = router.endpoint.split("/", 1)[0]
                 connect = f"{proto}/127.0.0.1:" + router.endpoint.rsplit(":", 1)[1]
             cfg_file = Path(tmp) / "team.json"
@@ -309,16 +322,21 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
 _NO_TLS = {ENV_CA: "", ENV_CERT: "", ENV_KEY: ""}
 
 
-def _profile(c: RunConfig) -> tuple[Callable[[str], dict[str, str] | None],
-                                   contextlib.AbstractContextManager[Router]]:
-    """The router to run and each child's extra environment: open, or the secure profile."""
+def _profile(c: RunConfig, tmp: Path) -> tuple[Callable[[str], dict[str, str] | None],
+                                              contextlib.AbstractContextManager[Router]]:
+    """The router to run and each child's extra environment: open, or the secure profile.
+
+    Without ``cert_dir`` a throw-away CA and team are made in ``tmp`` (the launcher's
+    private temporary directory, mode 700, removed at the end of the run): the CA key never
+    lands in the run directory, which is meant to be shared.
+    """
     if not c.secure:
         return (lambda cn: _NO_TLS), embedded_router(host=c.router_host, port=c.router_port)
     from .deploy.certs import common_name, make_team_certs
 
     if c.cert_dir is None:
-        cert_dir = Path(c.out) / "certs"
-        make_team_certs(cert_dir, team=c.team, robots=c.robots, overwrite=True)
+        cert_dir = tmp / "certs"
+        make_team_certs(cert_dir, team=c.team, robots=c.robots)
     else:
         cert_dir = Path(c.cert_dir)
     router_files = TlsFiles.in_dir(cert_dir, common_name("router", c.team)).check()
@@ -331,7 +349,8 @@ def _profile(c: RunConfig) -> tuple[Callable[[str], dict[str, str] | None],
     for i in range(c.robots):  # fail before anything starts if a certificate is missing
         env_for(common_name("robot", c.team, i))
     return env_for, secure_router(router_files, team=c.team, robots=c.robots,
-                                  host=c.router_host, port=c.router_port)
+                                  host=c.router_host, port=c.router_port,
+                                  operator_port=c.operator_port)
 
 
 def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list[str],

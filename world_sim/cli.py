@@ -10,7 +10,14 @@ from typing import Annotated, Any
 import typer
 
 from swarm_agent.bus.session import BusConnectError
-from swarm_agent.cli.common import fail, options, setup_logging, watch_parent
+from swarm_agent.cli.common import (
+    check_writable_dir,
+    fail,
+    options,
+    run_app,
+    setup_logging,
+    watch_parent,
+)
 from swarm_agent.config_io import params_from
 from swarm_agent.core import get_scenario
 
@@ -118,6 +125,8 @@ def world(
              "roster_policy": roster_policy, "faults": faults}
     try:
         cfg = _config(options(config, flags, allowed=_ALLOWED))
+        if out is not None:
+            check_writable_dir(out, "--out")
         found = None if out is None or force else existing_run(out)
         if found:
             raise ValueError(f"--out {out} already holds a run ({found}); pass --force to "
@@ -146,8 +155,8 @@ def world(
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point (a usage error is one line, exit 2)."""
+    run_app(app, _PROG)
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ from swarm_agent.core import (
     slot_angles,
     slots,
 )
+from swarm_agent.core.limits import check_team_size
 from swarm_agent.core.roster import ROSTER_POLICIES
 
 from .backends import BackendTeam, parse_backends
@@ -132,9 +133,7 @@ class WorldConfig:
         if self.roster_policy not in ROSTER_POLICIES:
             raise ValueError(f"WorldConfig.roster_policy must be one of {ROSTER_POLICIES}, "
                              f"got {self.roster_policy!r}")
-        if not 2 <= self.robots <= keys.MAX_ROBOT_ID + 1:
-            raise ValueError(f"WorldConfig.robots must be in [2, {keys.MAX_ROBOT_ID + 1}], "
-                             f"got {self.robots!r}")
+        check_team_size(self.robots)
         if self.mode not in schema.MODES:
             raise ValueError(f"WorldConfig.mode must be one of {schema.MODES}, got {self.mode!r}")
         for name, lo, hi in (("duration", 1e-6, 1e7), ("dt", 1e-4, 10.0),

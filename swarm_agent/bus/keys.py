@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import re
 
+from swarm_agent.core.limits import MAX_ROBOTS
+
 __all__ = [
     "CHANNELS",
     "MAX_ROBOT_ID",
@@ -38,8 +40,8 @@ __all__ = [
 CHANNELS = ("state", "sensed", "cmd", "diag")
 #: Roles that declare liveliness tokens.
 ROLES = ("agent", "world", "shape", "launcher")
-#: Largest robot id the scheme accepts.
-MAX_ROBOT_ID = 9999
+#: Largest robot id the scheme accepts (four digits; the bound lives in core.limits).
+MAX_ROBOT_ID = MAX_ROBOTS - 1
 
 _TEAM_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _ROBOT_RE = re.compile(r"swarm/([A-Za-z0-9_-]{1,64})/robot/(\d{1,4})/(state|sensed|cmd|diag)")

@@ -17,7 +17,8 @@ common name        may send (ingress at the router) / may receive (egress)
                    subscribe to ``tick``; token ``alive/shape/0``
 ``operator.T``     put ``stop`` and ``shape``; get ``shape``, ``shape/set``; subscribe to and watch
                    anything of the team (read only)
-``router``         everything of the team (router-to-router links between sites)
+``router.T``       everything of the team (router-to-router links between sites); a router
+                   of another team (``router.U``, even under the same CA) gets nothing
 =================  ==========================================================================
 
 Peer mode is refused here: peers may link to each other directly, and such a link bypasses
@@ -32,14 +33,21 @@ import json
 import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from . import keys
-from .session import DEFAULT_LEASE_MS, Router, router_on_port, validate_endpoint
+from .link import (
+    DEFAULT_LEASE_MS,
+    Router,
+    free_tcp_port,
+    no_scouting,
+    router_on_port,
+    validate_endpoint,
+)
 
 __all__ = [
     "ENV_CA",
@@ -113,12 +121,6 @@ def _tls_link(files: TlsFiles, *, listen: bool) -> dict[str, Any]:
     return out
 
 
-def _common(lease_ms: int) -> dict[str, Any]:
-    if not 100 <= lease_ms <= 600_000:
-        raise ValueError(f"lease_ms must be in [100, 600000], got {lease_ms}")
-    return {"scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
-
-
 def _tls_endpoint(endpoint: str) -> str:
     validate_endpoint(endpoint)
     if not endpoint.startswith("tls/"):
@@ -140,7 +142,7 @@ def secure_client_config(endpoint: str, files: TlsFiles, *, mode: str = "client"
         raise ValueError(f"the secure profile refuses mode {mode!r}: only client sessions are "
                          "allowed, because peer-to-peer links bypass the router's access control")
     conf = {"mode": "client", "connect": {"endpoints": [_tls_endpoint(endpoint)]},
-            **_common(lease_ms),
+            **no_scouting(lease_ms),
             "transport": {"link": {"tx": {"lease": lease_ms},
                                    "tls": _tls_link(files, listen=False)}}}
     return zenoh.Config.from_json5(json.dumps(conf))
@@ -154,7 +156,7 @@ def _ring(i: int, robots: int) -> list[int]:
     return list(dict.fromkeys([i, (i - 1) % robots, (i + 1) % robots]))
 
 
-def acl_config(team: str, robots: int, *, router_cn: str = "router") -> dict[str, Any]:
+def acl_config(team: str, robots: int, *, router_cn: str | None = None) -> dict[str, Any]:
     """The router's ``access_control`` table for one team (default: deny).
 
     Parameters
@@ -163,8 +165,9 @@ def acl_config(team: str, robots: int, *, router_cn: str = "router") -> dict[str
         Team namespace (the common names end in ``.{team}``).
     robots : int
         Team size; agent ``i`` may read its ring neighbours ``i - 1`` and ``i + 1`` (mod n).
-    router_cn : str
-        Common name of the other routers (site links), allowed everything of the team.
+    router_cn : str, optional
+        Common name of the other routers (site links), allowed everything of the team;
+        ``router.{team}`` by default, so that another team's router has no right here.
 
     Returns
     -------
@@ -238,7 +241,7 @@ def acl_config(team: str, robots: int, *, router_cn: str = "router") -> dict[str
                                            "liveliness_query"], [team_all]),
         rule("operator-recv", "egress", ["put", "reply", "liveliness_token"], [team_all]),
     ])
-    grant("router", router_cn, [rule("router-in", "ingress", _ALL_MESSAGES, [team_all]),
+    grant("router", router_cn or f"router.{t}", [rule("router-in", "ingress", _ALL_MESSAGES, [team_all]),
                                 rule("router-out", "egress", _ALL_MESSAGES, [team_all])])
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
@@ -270,7 +273,7 @@ def secure_router_config(listen: Sequence[str], files: TlsFiles, *, team: str, r
         "mode": "router",
         "listen": {"endpoints": [_tls_endpoint(e) for e in listen]},
         "connect": {"endpoints": [_tls_endpoint(e) for e in connect]},
-        **_common(lease_ms),
+        **no_scouting(lease_ms),
         "transport": {"link": {"tx": {"lease": lease_ms}, "tls": _tls_link(files, listen=True)}},
     }
     if access_control:
@@ -281,21 +284,43 @@ def secure_router_config(listen: Sequence[str], files: TlsFiles, *, team: str, r
 @contextmanager
 def secure_router(files: TlsFiles, *, team: str, robots: int, host: str = "127.0.0.1",
                   port: int | None = None, connect: Sequence[str] = (),
-                  lease_ms: int = DEFAULT_LEASE_MS) -> Iterator[Router]:
+                  lease_ms: int = DEFAULT_LEASE_MS, operator_listener: bool = True,
+                  operator_port: int | None = None) -> Iterator[Router]:
     """Run a secure-profile router in this process (like :func:`embedded_router`).
 
     The router's own session (this process) is not subject to its access control.
 
+    Parameters
+    ----------
+    operator_listener : bool
+        Also listen on ``tls/127.0.0.1:{operator_port}``, the operator listener. zenoh's
+        TLS listener pauses its accept loop after every failed handshake, so a flood of
+        clients without a certificate on the public port keeps new sessions out of it
+        (docs/security.md, "Handshake flood"). A listener of its own, on loopback, is not
+        held up by that flood: the operator's ``swarm stop``, the console and the local
+        processes connect there. Same certificates, same access control.
+    operator_port : int, optional
+        Its port; a free one by default.
+
     Yields
     ------
     Router
-        The session and ``tls/{host}:{port}``.
+        The session, ``tls/{host}:{port}`` and, with the operator listener, its endpoint
+        as ``local_endpoint``.
     """
+    local: list[str] = []
+
     def config_for(endpoint: str) -> zenoh.Config:
-        conf = secure_router_config([endpoint], files, team=team, robots=robots,
+        listen = [endpoint]
+        local.clear()
+        if operator_listener:
+            p = operator_port if operator_port is not None else free_tcp_port("127.0.0.1")
+            local.append(f"tls/127.0.0.1:{p}")
+            listen.append(local[0])
+        conf = secure_router_config(listen, files, team=team, robots=robots,
                                     connect=connect, lease_ms=lease_ms)
         return zenoh.Config.from_json5(json.dumps(conf))
 
     with router_on_port(config_for, scheme="tls", host=host, port=port,
                         what="a secure zenoh router") as router:
-        yield router
+        yield replace(router, local_endpoint=local[0] if local else None)

@@ -11,18 +11,24 @@ from __future__ import annotations
 
 import json
 import os
-import re
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
 from .keys import parse_alive_key
+from .link import (
+    DEFAULT_LEASE_MS,
+    Router,
+    free_tcp_port,
+    no_scouting,
+    router_on_port,
+    validate_endpoint,
+)
+from .security import secure_client_config, tls_from_env
 
 __all__ = [
     "DEFAULT_LEASE_MS",
@@ -39,9 +45,6 @@ __all__ = [
     "validate_endpoint",
 ]
 
-#: Transport lease, ms: a frozen peer is declared dead after about this long.
-DEFAULT_LEASE_MS = 1000
-
 #: zenoh runtime of a lean client (``ZENOH_RUNTIME``, RON syntax, read once per process when
 #: zenoh starts its runtimes): every runtime is handed over to one ``app`` runtime with one
 #: worker thread. An agent then runs 4 zenoh threads instead of 8 and spends about a quarter
@@ -52,8 +55,6 @@ LEAN_RUNTIME = ("(app: (worker_threads: 1), acc: (handover: app), tx: (handover:
 #: Client reconnection back-off after the router is lost, ms (zenoh's default: 1000 to 4000).
 #: Clients reconnect on their own and zenoh re-declares their subscribers and tokens.
 RECONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}
-
-_ENDPOINT_RE = re.compile(r"(tcp|udp|tls|quic|unixsock-stream|ws)/[^\s]+")
 
 
 def use_lean_runtime() -> bool:
@@ -68,20 +69,8 @@ def use_lean_runtime() -> bool:
     return True
 
 
-def validate_endpoint(endpoint: str) -> str:
-    """Return ``endpoint`` if it looks like a zenoh locator (``tcp/127.0.0.1:7447``)."""
-    if not isinstance(endpoint, str) or not _ENDPOINT_RE.fullmatch(endpoint):
-        raise ValueError(f"endpoint must look like 'tcp/HOST:PORT', got {endpoint!r}")
-    return endpoint
-
-
 def _common(lease_ms: int) -> dict[str, Any]:
-    if not 100 <= lease_ms <= 600_000:
-        raise ValueError(f"lease_ms must be in [100, 600000], got {lease_ms}")
-    return {
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": lease_ms}}},
-    }
+    return {**no_scouting(lease_ms), "transport": {"link": {"tx": {"lease": lease_ms}}}}
 
 
 def client_config(endpoint: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
@@ -117,13 +106,6 @@ def router_config(listen: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Con
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
-def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """Return a TCP port that is free on ``host`` right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
 class BusConnectError(RuntimeError):
     """The router at an endpoint could not be reached."""
 
@@ -140,8 +122,6 @@ def open_client(endpoint: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> Iterator[
     BusConnectError
         If no router answers at ``endpoint`` or the TLS files are unusable.
     """
-    from .security import secure_client_config, tls_from_env
-
     try:
         files = tls_from_env()
     except ValueError as exc:
@@ -160,14 +140,6 @@ def open_client(endpoint: str, *, lease_ms: int = DEFAULT_LEASE_MS) -> Iterator[
                               f"({str(exc).split(' at ')[0]}); is it running?") from None
     with session:
         yield session
-
-
-@dataclass(frozen=True)
-class Router:
-    """An open router session and the endpoint clients connect to."""
-
-    session: zenoh.Session
-    endpoint: str
 
 
 @contextmanager
@@ -193,33 +165,6 @@ def embedded_router(
     with router_on_port(lambda ep: router_config(ep, lease_ms=lease_ms), scheme="tcp",
                         host=host, port=port, what="an embedded zenoh router") as router:
         yield router
-
-
-@contextmanager
-def router_on_port(config_for: Callable[[str], zenoh.Config], *, scheme: str, host: str,
-                   port: int | None, what: str) -> Iterator[Router]:
-    """Open a router session on ``{scheme}/{host}:{port}``, a free port if None.
-
-    A free port is retried a few times, since another process may take it between the
-    probe and the bind; ``config_for(endpoint)`` builds the session's config.
-
-    Raises
-    ------
-    RuntimeError
-        If no attempt could bind.
-    """
-    last: Exception | None = None
-    for _ in range(1 if port is not None else 5):
-        endpoint = f"{scheme}/{host}:{port if port is not None else free_tcp_port(host)}"
-        try:
-            session = zenoh.open(config_for(endpoint))
-        except zenoh.ZError as exc:  # the port was taken between probe and bind
-            last = exc
-            continue
-        with session:
-            yield Router(session, endpoint)
-        return
-    raise RuntimeError(f"cannot start {what} on {host}: {last}")
 
 
 class LivelinessWatch:

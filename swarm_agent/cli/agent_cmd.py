@@ -18,8 +18,9 @@ from typing import NoReturn
 from swarm_agent.agent import AgentConfig, run_agent
 from swarm_agent.bus.session import BusConnectError, use_lean_runtime
 from swarm_agent.config_io import params_from
+from swarm_agent.core.limits import check_team_size
 
-from .common import options, parse_ids, setup_logging, watch_parent
+from .common import check_file, options, parse_ids, setup_logging, watch_parent
 
 __all__ = ["main", "parser"]
 
@@ -37,6 +38,8 @@ def _config(flags: dict[str, object], config: Path | None) -> AgentConfig:
     if isinstance(nb, str):
         nb = parse_ids(nb)
     robots = opts.get("robots")
+    if robots is not None:
+        robots = check_team_size(robots)
     if nb is None:
         if robots is None:
             raise ValueError("give --neighbors I,J or --robots N (ring neighbours)")
@@ -51,13 +54,22 @@ def _config(flags: dict[str, object], config: Path | None) -> AgentConfig:
                                   "ready_timeout_s", "lease_ms", "faults", "shape_stale_s")
              if k in opts}
     rb = opts.get("rulebase")
+    if rb is not None:
+        check_file(Path(rb), "--rulebase", "JSON rule base file")
     return AgentConfig(robot_id=rid, neighbors=(nb[0], nb[1]), params=params, robot=robot,
                        rulebase=None if rb is None else Path(rb), **extra)
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (no usage block), exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        _fail(f"{message} (see {self.prog} --help)", 2)
+
+
 def parser() -> argparse.ArgumentParser:
     """The command line of ``swarm-agent``."""
-    ap = argparse.ArgumentParser(
+    ap = _OneLineParser(
         prog=_PROG, description="Run one robot's decentralized NSB controller on the Zenoh bus.")
     ap.add_argument("--id", dest="robot_id", type=int, help="This robot's id.")
     ap.add_argument("--neighbors", help="Ring neighbours I,J [default: id-1,id+1 mod --robots].")

@@ -33,6 +33,9 @@ def register(app: typer.Typer) -> None:
         only: Annotated[str | None, typer.Option(
             help="Issue (or re-issue, with --overwrite) this one common name only, "
                  "e.g. robot-3.run (certificate rotation).")] = None,
+        mix_teams: Annotated[bool, typer.Option(
+            "--mix-teams", help="Allow certificates of several teams in one folder "
+            "(refused by default).")] = False,
     ) -> None:
         """Create a CA and one certificate per process: robots, world-sim, shape server, operator.
 
@@ -40,6 +43,8 @@ def register(app: typer.Typer) -> None:
         """
         from swarm_agent.deploy.certs import (
             DEFAULT_ROUTER_HOSTS,
+            check_one_team,
+            common_name,
             make_ca,
             make_leaf,
             make_team_certs,
@@ -51,19 +56,22 @@ def register(app: typer.Typer) -> None:
             if not 1 <= days <= 36500:
                 raise ValueError(f"--days must be in [1, 36500], got {days}")
             if only is not None:
-                allowed = {"router", *roles(team, robots)}
+                router = common_name("router", team)
+                allowed = {router, *roles(team, robots)}
                 if only not in allowed:
                     raise ValueError(f"--only must be one of the team's names, e.g. "
-                                     f"robot-0.{team}; got {only!r}")
+                                     f"robot-0.{team} or {router}; got {only!r}")
+                if not mix_teams:
+                    check_one_team(out, team)
                 if (out / f"{only}.pem").exists() and not overwrite:
                     raise FileExistsError(f"{out / only}.pem exists (add --overwrite to rotate)")
                 if not (out / "ca.key").is_file():
                     make_ca(out)
-                make_leaf(out, only, hosts=hosts if only == "router" else (), days=days)
+                make_leaf(out, only, hosts=hosts if only == router else (), days=days)
                 typer.echo(f"issued {only} in {out}")
                 return
             made = make_team_certs(out, team=team, robots=robots, router_hosts=hosts, days=days,
-                                   overwrite=overwrite)
+                                   overwrite=overwrite, mix_teams=mix_teams)
         except (ValueError, FileExistsError, OSError) as exc:
             fail("swarm deploy certs", str(exc))
         typer.echo(f"{len(made)} certificates and the CA in {out}: " + ", ".join(list(made)[:4])
@@ -110,7 +118,7 @@ def register(app: typer.Typer) -> None:
         connect: Annotated[list[str] | None, typer.Option(
             help="Another router to link to (repeatable), e.g. the other site's.")] = None,
         cert_dir: Annotated[Path | None, typer.Option(
-            help="Secure profile: certificates from `swarm deploy certs` (router.pem).")] = None,
+            help="Secure profile: certificates from `swarm deploy certs` (router.TEAM.pem).")] = None,
         team: Annotated[str, typer.Option(help="Team of the access control.")] = "run",
         robots: Annotated[int | None, typer.Option(
             help="Team size (secure profile).")] = None,

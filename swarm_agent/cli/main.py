@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import typer
 
 from . import (
@@ -16,7 +18,19 @@ from . import (
     stop_cmd,
 )
 
-app = typer.Typer(
+
+class _Swarm(typer.Typer):
+    """The console script calls ``app()``: run it so that a usage error is one line."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        if args or kwargs:
+            return super().__call__(*args, **kwargs)
+        from .common import run_app
+
+        run_app(self, "swarm")
+
+
+app = _Swarm(
     name="swarm",
     help="Decentralized NSB formation control of differential-drive robot teams.",
     no_args_is_help=True,

@@ -66,12 +66,16 @@ def register(app: typer.Typer) -> None:
             help="TCP port of the embedded router [a free one]; fix it for ROS 2 robots.")] = None,
         router_host: Annotated[str, typer.Option(
             help="Address the router listens on; 0.0.0.0 for robots on the network.")] = "127.0.0.1",
+        operator_port: Annotated[int | None, typer.Option(
+            help="Secure profile: port of the router's operator listener on 127.0.0.1, for "
+                 "swarm stop and the console (a handshake flood on the public port does not "
+                 "reach it; docs/security.md) [a free one].")] = None,
         with_console: Annotated[bool, typer.Option(
             "--console", help="Serve the operator console for this run (swarm console).")] = False,
         console_port: Annotated[int, typer.Option(help="Port of the console's page.")] = 8080,
         secure: Annotated[bool, typer.Option(
             "--secure", help="Mutual TLS and access control by certificate name "
-            "(docs/security.md); certificates go to <out>/certs unless --cert-dir.")] = False,
+            "(docs/security.md); a throw-away CA in a temporary directory unless --cert-dir.")] = False,
         cert_dir: Annotated[Path | None, typer.Option(
             help="Certificates made by `swarm deploy certs` (implies --secure).")] = None,
         force: Annotated[bool, typer.Option(
@@ -88,10 +92,18 @@ def register(app: typer.Typer) -> None:
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
         from world_sim.cli import resolve_mode
 
-        from .common import fail
+        from .common import check_cert_dir, check_listen, check_port, check_writable_dir, fail
 
         console = Console()
         try:
+            check_port(console_port, "--console-port")
+            check_listen(router_host, router_port, host_flag="--router-host",
+                         port_flag="--router-port")
+            if operator_port is not None:
+                check_listen("127.0.0.1", operator_port, host_flag="--router-host",
+                             port_flag="--operator-port")
+            if logs is not None:
+                check_writable_dir(logs, "--logs")
             if mode not in (*MODES, "auto"):
                 raise _BadInputError(f"--mode must be one of {', '.join(MODES)}, auto; "
                                      f"got {mode!r}")
@@ -100,18 +112,23 @@ def register(app: typer.Typer) -> None:
                           quiet=quiet, figures=not no_figures, rulebase=rulebase,
                           backends=backend, force=force, param=param)
             mode = resolve_mode(mode, sim.backends, sim.robots)
+            if cert_dir is not None:
+                from swarm_agent.deploy.certs import common_name, roles
+
+                check_cert_dir(cert_dir, [common_name("router", team), *roles(team, sim.robots)])
             cfg = RunConfig(scenario=sim.scenario, robots=sim.robots, out=sim.out, mode=mode,
                             duration=sim.duration, dt=sim.dt, seed=sim.seed, params=sim.params,
                             figures=sim.figures, rulebase=rulebase, team=team,
                             agent_rate_hz=agent_rate, agent_nice=agent_nice,
                             backends=sim.backends,
                             router_host=router_host, router_port=router_port,
+                            operator_port=operator_port,
                             console_port=console_port if with_console else None,
                             secure=secure or cert_dir is not None, cert_dir=cert_dir,
                             roster_policy=roster_policy, faults=faults, keep_going=keep_going,
                             # every agent imports numpy and opens a session: on 2 cores a
                             # 100-robot team needs minutes to come up (docs/benchmarks.md)
-                            startup_timeout_s=max(120.0, 3.0 * sim.robots))
+                            startup_timeout_s=min(3600.0, max(120.0, 3.0 * sim.robots)))
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
         if with_console:
@@ -126,6 +143,8 @@ def register(app: typer.Typer) -> None:
                                  progress=lambda k, total: bar.update(task, completed=k))
         except (ChildFailedError, FileNotFoundError, FileExistsError) as exc:
             fail("swarm run", str(exc), code=1)
+        except RuntimeError as exc:  # the router could not bind (a port taken meanwhile)
+            fail("swarm run", str(exc).splitlines()[0], code=1)
         except KeyboardInterrupt:
             fail("swarm run", "interrupted; every process was stopped, no summary written",
                  code=130)

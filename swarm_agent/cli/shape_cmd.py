@@ -69,7 +69,13 @@ def request_shape_full(connect: str, team: str, req: schema.ShapeSetRequest | No
 
 def register(app: typer.Typer) -> None:
     """Attach the ``shape`` command group to ``app``."""
-    from .common import fail
+    from .common import check_seconds, fail
+
+    def check_timeout(prog: str, timeout: float) -> None:
+        try:
+            check_seconds(timeout, "--timeout", lo=0.0, hi=600.0)
+        except ValueError as exc:
+            fail(prog, str(exc))
 
     shape = typer.Typer(help="Formation shape of a running team.", no_args_is_help=True)
     app.add_typer(shape, name="shape")
@@ -81,6 +87,7 @@ def register(app: typer.Typer) -> None:
     def show(connect: _Connect = _DEFAULT_CONNECT, team: _Team = "run",
              timeout: _Timeout = 5.0) -> None:
         """Print the team's current shape schedule."""
+        check_timeout("swarm shape show", timeout)
         try:
             show_schedule(request_shape(connect, keys.validate_team(team), None,
                                         timeout=timeout))
@@ -104,6 +111,7 @@ def register(app: typer.Typer) -> None:
         if all(v is None for v in (a, b, m, star_offset, center_x, center_y, rotation)):
             fail("swarm shape set", "give at least one of --a, --b, --m, --star-offset, "
                  "--center-x, --center-y, --rotation")
+        check_timeout("swarm shape set", timeout)
         try:  # check the request as the server will, before connecting: bad input exits 2
             validate_endpoint(connect)
             keys.validate_team(team)

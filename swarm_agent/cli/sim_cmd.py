@@ -34,6 +34,7 @@ from swarm_agent.core import (
     get_scenario,
 )
 from swarm_agent.core.jit import enabled as jit_enabled
+from swarm_agent.core.limits import check_team_size
 from swarm_agent.core.params import HEADING_MODES
 
 from .common import fail
@@ -190,8 +191,10 @@ def _config(
         known = ", ".join(SCENARIOS)
         raise _BadInputError(f"unknown scenario {scenario!r}; choose one of {known}") from None
     n = sc.robots if robots is None else robots
-    if n < 1:
-        raise _BadInputError(f"--robots must be an integer >= 1; got {n}")
+    try:
+        check_team_size(n)
+    except ValueError as exc:
+        raise _BadInputError(str(exc)) from None
     length = sc.duration if duration is None else duration
     if not (math.isfinite(length) and length > 0.0):
         raise _BadInputError(f"--duration must be a positive number of seconds; got {length}")

@@ -6,7 +6,12 @@ Common names (the router's access control matches them, see :mod:`swarm_agent.bu
     world-sim.{team}       the world-sim (or the robots' drivers' bridge)
     shape-server.{team}    the shape server
     operator.{team}        the operator's tools (swarm stop, swarm shape set)
-    router                 every router (server and router-to-router links)
+    router.{team}          every router of the team (server and router-to-router links)
+
+The router's name carries its team, like every other name, so that a CA shared by two
+teams does not give one team's router any right on the other's keys (the access control
+of team T grants ``router.T`` only). One folder holds one team's certificates:
+:func:`check_one_team` refuses to mix them unless asked.
 
 Every key is ECDSA P-256. Leaf certificates carry both the server and the client
 extended key usage so that one file serves a listener and a connector; the router's
@@ -18,6 +23,7 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import os
+import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -32,6 +38,7 @@ from swarm_agent.bus.security import TlsFiles
 __all__ = [
     "CA_CERT",
     "ROUTER_NAME",
+    "check_one_team",
     "common_name",
     "make_ca",
     "make_leaf",
@@ -49,7 +56,7 @@ DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "::1", "router")
 
 
 def common_name(role: str, team: str, robot_id: int | None = None) -> str:
-    """Certificate common name of a process: ``robot-3.lab``, ``operator.lab``, ``router``."""
+    """Certificate common name of a process: ``robot-3.lab``, ``operator.lab``, ``router.lab``."""
     keys.validate_team(team)
     if role == "robot":
         if robot_id is None:
@@ -57,7 +64,7 @@ def common_name(role: str, team: str, robot_id: int | None = None) -> str:
         keys.robot_key(team, robot_id, "cmd")  # checks the id
         return f"robot-{robot_id}.{team}"
     if role == ROUTER_NAME:
-        return ROUTER_NAME
+        return f"{ROUTER_NAME}.{team}"
     if role not in _ROLES:
         raise ValueError(f"role must be robot, router or one of {_ROLES}, got {role!r}")
     return f"{role}.{team}"
@@ -73,16 +80,35 @@ def _now() -> dt.datetime:
     return dt.datetime.now(dt.UTC)
 
 
+def _replace_file(path: Path, data: bytes, mode: int) -> None:
+    """Write ``data`` to a new file and rename it over ``path`` (atomic, never via a link).
+
+    The new file is created next to ``path`` with ``mode`` (``mkstemp`` opens it 0600 and
+    exclusively, so no other file is written through). ``os.replace`` renames onto the
+    name itself: a symlink at ``path`` is replaced, its target is not touched, and an old
+    file's looser mode does not survive. A reader sees the old file or the new, never half.
+    """
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), mode)
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def _write_key(path: Path, key: ec.EllipticCurvePrivateKey) -> None:
     data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                              serialization.NoEncryption())
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(data)
+    _replace_file(path, data, 0o600)
 
 
 def _write_cert(path: Path, cert: x509.Certificate) -> None:
-    path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    _replace_file(path, cert.public_bytes(serialization.Encoding.PEM), 0o644)
 
 
 def make_ca(cert_dir: Path, *, name: str = "nsb-swarm CA", days: int = 3650) -> tuple[Path, Path]:
@@ -183,9 +209,45 @@ def read_common_name(cert_file: Path) -> str:
     return str(attrs[0].value)
 
 
+def _team_of(cn: str) -> str | None:
+    """Team part of a leaf's common name (``robot-3.lab`` -> ``lab``); None without one."""
+    return cn.rsplit(".", 1)[1] if "." in cn else None
+
+
+def check_one_team(cert_dir: Path, team: str) -> None:
+    """Raise if ``cert_dir`` holds another team's certificates than ``team``'s.
+
+    Every leaf certificate (``*.pem`` but ``ca.pem``) is read; a name of the old form
+    without a team (``router``) counts as another team's, since it is valid for any team.
+
+    Raises
+    ------
+    ValueError
+        Naming the other teams found and the flag that allows the mix.
+    """
+    d = Path(cert_dir)
+    if not d.is_dir():
+        return
+    others: set[str] = set()
+    for pem in sorted(d.glob("*.pem")):
+        if pem.name == CA_CERT or pem.is_symlink():
+            continue
+        try:
+            cn = read_common_name(pem)
+        except (ValueError, OSError):
+            continue  # not a certificate of ours
+        owner = _team_of(cn)
+        if owner != team:
+            others.add(owner if owner is not None else f"{cn!r} (no team)")
+    if others:
+        raise ValueError(f"{d} holds certificates of another team ({', '.join(sorted(others))}),"
+                         f" not {team!r}; use one folder per team, or --mix-teams to allow it")
+
+
 def make_team_certs(cert_dir: Path, *, team: str, robots: int,
                     router_hosts: Iterable[str] = DEFAULT_ROUTER_HOSTS,
-                    days: int = 365, overwrite: bool = False) -> dict[str, TlsFiles]:
+                    days: int = 365, overwrite: bool = False,
+                    mix_teams: bool = False) -> dict[str, TlsFiles]:
     """Create a CA (unless ``cert_dir`` has one) and every certificate of a team.
 
     Returns
@@ -197,13 +259,18 @@ def make_team_certs(cert_dir: Path, *, team: str, robots: int,
     ------
     FileExistsError
         If a certificate to create exists and ``overwrite`` is false.
+    ValueError
+        If ``cert_dir`` holds another team's certificates and ``mix_teams`` is false.
     """
     if not 1 <= robots <= keys.MAX_ROBOT_ID + 1:
         raise ValueError(f"robots must be in [1, {keys.MAX_ROBOT_ID + 1}], got {robots}")
     d = Path(cert_dir)
+    if not mix_teams:
+        check_one_team(d, team)
     if not (d / CA_CERT).is_file() or not (d / CA_KEY).is_file():
         make_ca(d)
-    names = [ROUTER_NAME, *roles(team, robots)]
+    router = common_name(ROUTER_NAME, team)
+    names = [router, *roles(team, robots)]
     if not overwrite:
         clash = [n for n in names if (d / f"{n}.pem").exists()]
         if clash:
@@ -211,5 +278,5 @@ def make_team_certs(cert_dir: Path, *, team: str, robots: int,
                                   f"{' ...' if len(clash) > 5 else ''} (use --overwrite)")
     out = {}
     for n in names:
-        out[n] = make_leaf(d, n, hosts=router_hosts if n == ROUTER_NAME else (), days=days)
+        out[n] = make_leaf(d, n, hosts=router_hosts if n == router else (), days=days)
     return out

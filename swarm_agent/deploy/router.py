@@ -19,6 +19,7 @@ import zenoh
 
 from swarm_agent.bus.security import TlsFiles, secure_router_config
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, validate_endpoint
+from swarm_agent.deploy.certs import common_name
 
 __all__ = ["open_router_config", "run_router"]
 
@@ -46,7 +47,7 @@ def build_config(*, config_file: Path | None, listen: Sequence[str], connect: Se
         return zenoh.Config.from_json5(json.dumps(open_router_config(listen, connect)))
     if robots is None:
         raise ValueError("the secure profile needs --robots (the access control lists each robot)")
-    files = TlsFiles.in_dir(cert_dir, "router").check()
+    files = TlsFiles.in_dir(cert_dir, common_name("router", team)).check()
     conf = secure_router_config(listen, files, team=team, robots=robots, connect=connect)
     return zenoh.Config.from_json5(json.dumps(conf))
 

@@ -1,0 +1,30 @@
+"""Team-size bounds, in one place for every host: swarm sim, swarm run, world-sim, agents.
+
+A team is a ring of at least two robots (each robot has a previous and a next neighbour
+that are not itself). Ids are 0 .. ``MAX_ROBOTS - 1``: four digits in a key expression
+(``swarm/{team}/robot/{id}/...``, :mod:`swarm_agent.bus.keys`).
+"""
+
+from __future__ import annotations
+
+__all__ = ["MAX_ROBOTS", "MIN_ROBOTS", "check_team_size"]
+
+#: Smallest team: a ring needs two robots.
+MIN_ROBOTS = 2
+#: Largest team: ids have at most four digits.
+MAX_ROBOTS = 10_000
+
+
+def check_team_size(robots: object, *, what: str = "--robots") -> int:
+    """Return ``robots`` if it is an integer in [MIN_ROBOTS, MAX_ROBOTS].
+
+    Raises
+    ------
+    ValueError
+        Naming ``what`` and the allowed range.
+    """
+    ok = isinstance(robots, int) and not isinstance(robots, bool)
+    if not (ok and MIN_ROBOTS <= robots <= MAX_ROBOTS):  # type: ignore[operator]
+        raise ValueError(f"{what} must be an integer in [{MIN_ROBOTS}, {MAX_ROBOTS}], "
+                         f"got {robots!r}")
+    return int(robots)  # type: ignore[call-overload]
