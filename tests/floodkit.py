@@ -42,11 +42,13 @@ class HandshakeFlood:
     threads : int
         Attempts run on this many threads (each waits at most ``timeout_s`` for the router).
     timeout_s : float
-        Socket timeout of one attempt, s.
+        How long one attempt waits for the router's answer before it hangs up, s. A short
+        wait is the cheap attack: the client sends its ClientHello and leaves, and the
+        router still fails (and pauses on) that handshake when it gets to it.
     """
 
     def __init__(self, host: str, port: int, *, rate: float = 40.0, threads: int = 8,
-                 timeout_s: float = 2.0) -> None:
+                 timeout_s: float = 0.1) -> None:
         self.host, self.port, self.rate = host, port, rate
         self.threads, self.timeout_s = threads, timeout_s
         self.attempts = 0
@@ -59,9 +61,10 @@ class HandshakeFlood:
 
     def _attempt(self) -> None:
         try:
-            raw = socket.create_connection((self.host, self.port), timeout=self.timeout_s)
+            raw = socket.create_connection((self.host, self.port), timeout=1.0)
         except OSError:
             return
+        raw.settimeout(self.timeout_s)
         refused = False
         try:
             tls = self._ctx.wrap_socket(raw, server_hostname="router")
@@ -96,7 +99,7 @@ class HandshakeFlood:
         """Stop and join the threads (each ends within ``timeout_s``)."""
         self._stop.set()
         for t in self._workers:
-            t.join(timeout=2 * self.timeout_s + 1.0)
+            t.join(timeout=2 * self.timeout_s + 2.0)
         self._workers.clear()
 
     def __enter__(self) -> HandshakeFlood:

@@ -58,7 +58,7 @@ def certs(tmp_path_factory):
 @pytest.fixture(scope="module")
 def router(certs):
     d, _ = certs
-    with secure_router(TlsFiles.in_dir(d, "router"), team=TEAM, robots=ROBOTS) as r:
+    with secure_router(TlsFiles.in_dir(d, f"router.{TEAM}"), team=TEAM, robots=ROBOTS) as r:
         yield r
 
 
@@ -88,7 +88,7 @@ def test_certs_have_one_common_name_per_process_signed_by_the_ca(certs):
     d, other = certs
     ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
     names = [f"robot-{i}.{TEAM}" for i in range(ROBOTS)]
-    names += [f"world-sim.{TEAM}", f"shape-server.{TEAM}", f"operator.{TEAM}", "router"]
+    names += [f"world-sim.{TEAM}", f"shape-server.{TEAM}", f"operator.{TEAM}", f"router.{TEAM}"]
     for cn in names:
         f = files(d, cn).check()
         assert read_common_name(f.cert) == cn
@@ -98,7 +98,7 @@ def test_certs_have_one_common_name_per_process_signed_by_the_ca(certs):
     other_cert = x509.load_pem_x509_certificate((other / "robot-3.sec.pem").read_bytes())
     with pytest.raises(InvalidSignature):  # same CA name, another key
         other_cert.verify_directly_issued_by(ca)
-    router_cert = x509.load_pem_x509_certificate((d / "router.pem").read_bytes())
+    router_cert = x509.load_pem_x509_certificate((d / f"router.{TEAM}.pem").read_bytes())
     san = router_cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert "localhost" in san.get_values_for_type(x509.DNSName)
     assert isinstance(router_cert.public_key(), ec.EllipticCurvePublicKey)
@@ -354,13 +354,20 @@ def _run(args, out, tmp_path, *, timeout):
     return read_run_dir(out)[0]
 
 
-def test_secured_small_team_gives_the_in_process_result(tmp_path):
+def test_secured_small_team_gives_the_in_process_result(tmp_path, monkeypatch):
+    tmp = tmp_path / "tmp"  # the launcher's temporary directory, where the throw-away CA goes
+    tmp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp))
     # tests/test_distributed.py checks that the open run gives this same in-process summary.
     summary = _run(["S2", "--robots", "3", "--duration", "5", "--gains", "fuzzy", "--secure",
                     "--team", "s3"], tmp_path / "secure", tmp_path, timeout=240)
     assert_same_summary(reference("S2", 3, 5.0, gains="fuzzy"), summary)
     assert summary["distributed"]["missing_commands"] == 0
-    assert read_common_name(tmp_path / "secure" / "certs" / "robot-2.s3.pem") == "robot-2.s3"
+    # The throw-away CA lived outside the run directory: no key, no certificate folder in it.
+    run_dir = tmp_path / "secure"
+    assert not (run_dir / "certs").exists()
+    assert [p.name for p in run_dir.rglob("*") if p.suffix in (".key", ".pem")] == []
+    assert list(tmp.iterdir()) == []  # and it is gone at the end
 
 
 @pytest.mark.slow
