@@ -66,6 +66,7 @@ class HandshakeFlood:
             return
         raw.settimeout(self.timeout_s)
         refused = False
+        tls: ssl.SSLSocket | None = None
         try:
             tls = self._ctx.wrap_socket(raw, server_hostname="router")
             tls.sendall(b"\x00" * 16)
@@ -73,7 +74,7 @@ class HandshakeFlood:
         except (ssl.SSLError, OSError):
             refused = True  # CERTIFICATE_REQUIRED, a reset, or the attempt timed out
         finally:
-            raw.close()
+            (tls or raw).close()
         with self._lock:
             self.refused += refused
 

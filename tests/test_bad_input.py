@@ -148,3 +148,86 @@ def test_infeasible_shape_change_is_accepted_with_a_warning(tmp_path):
         assert fine.returncode == 0, fine.stderr
         assert "warning" not in fine.stderr
     assert "minimum slot spacing" in (tmp_path / "shape.log").read_text()
+
+
+# Issue 13: each of these failed before (a traceback, a usage block, a silent start or the
+# wrong words); each is now one line on stderr and exit 2. "{run}" is a fresh run directory,
+# "{busy}" a port that a listening socket holds.
+_RUN = ["swarm", "run", "S2", "--robots", "3", "--duration", "1", "--no-figures", "--quiet",
+        "--out", "{run}"]
+ONE_LINE_CASES = [
+    ([*_RUN, "--router-port", "{busy}"], "--router-port {busy} on 127.0.0.1 is not free"),
+    ([*_RUN, "--router-host", "no-such-host.invalid"], "--router-host 'no-such-host.invalid' "
+     "does not resolve"),
+    (["swarm-agent", "--id", "0", "--robots", "0"], "--robots must be an integer in [2, 10000]"),
+    (["world-sim", "--scenario", "S2", "--out", "{d}/afile"], "--out {d}/afile is a file"),
+    (["world-sim", "--scenario", "S2", "--out", "/proc/nsb-swarm/run"],
+     "is not a writable directory"),
+    ([*_RUN, "--cert-dir", "{d}/missing"], "--cert-dir {d}/missing does not exist"),
+    ([*_RUN, "--cert-dir", "{d}/empty"], "--cert-dir {d}/empty lacks ca.pem"),
+    ([*_RUN, "--cert-dir", "{d}/afile"], "--cert-dir {d}/afile is a file"),
+    ([*_RUN, "--logs", "{d}/afile"], "--logs {d}/afile is a file"),
+    ([*_RUN, "--console-port", "-1"], "--console-port must be a port number in [1, 65535]"),
+    (["swarm-agent", "--id", "0", "--robots", "3", "--rulebase", "{d}/missing.json"],
+     "--rulebase {d}/missing.json does not exist"),
+    (["swarm-agent", "--id", "0", "--robots", "3", "--rulebase", "{d}"], "is not a file"),
+    (["swarm", "shape", "set", "--a", "5", "--timeout", "nan", "--connect", "tcp/127.0.0.1:1"],
+     "--timeout must be a finite number of seconds in (0, 600], got nan"),
+    (["swarm", "shape", "set", "--a", "5", "--timeout", "inf", "--connect", "tcp/127.0.0.1:1"],
+     "--timeout must be a finite number of seconds"),
+    (["swarm", "shape", "set", "--a", "5", "--timeout", "-1", "--connect", "tcp/127.0.0.1:1"],
+     "--timeout must be in (0, 600] s, got -1"),
+    (["swarm", "sim", "S2", "--robots", "abc"], "Invalid value for '--robots'"),
+    (["swarm-agent", "--id", "0", "--robots", "abc"], "--robots: invalid int value: 'abc'"),
+    (["world-sim", "--scenario", "S2", "--robots", "abc"], "Invalid value for '--robots'"),
+    ([*_RUN, "--router-port", "x"], "Invalid value for '--router-port'"),
+]
+# One team-size bound (swarm_agent/core/limits.py) for every command that takes --robots.
+BOUND = "--robots must be an integer in [2, 10000]"
+BOUND_CASES = [
+    (["swarm", "sim", "S2", "--robots", "10001", "--out", "{run}"], BOUND),
+    (["swarm", "run", "S2", "--robots", "10001", "--out", "{run}"], BOUND),
+    (["world-sim", "--scenario", "S2", "--robots", "10001"], BOUND),
+    (["swarm-agent", "--id", "0", "--robots", "10001"], BOUND),
+    (["swarm", "sim", "S2", "--robots", "1", "--out", "{run}"], BOUND),
+    (["swarm", "run", "S2", "--robots", "1", "--out", "{run}"], BOUND),
+    (["world-sim", "--scenario", "S2", "--robots", "1"], BOUND),
+    (["swarm-agent", "--id", "0", "--robots", "1"], BOUND),
+]
+
+
+@pytest.fixture
+def busy_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        yield s.getsockname()[1]
+
+
+# The fast tier takes one case of each kind (each is a fresh interpreter, seconds apiece).
+_FAST_ONE_LINE = {0, 1, 2, 3, 6, 8, 9, 11, 12, 15}
+ALL_ONE_LINE = [pytest.param(*c, id=f"{i:02d} " + " ".join(c[0][:2] + c[0][-2:]),
+                             marks=() if i in _FAST_ONE_LINE else pytest.mark.slow)
+                for i, c in enumerate(ONE_LINE_CASES + BOUND_CASES)]
+
+
+@pytest.mark.parametrize(("argv", "words"), ALL_ONE_LINE)
+def test_cli_error_is_one_line_that_says_what_is_allowed(tmp_path, busy_port, argv, words):
+    (tmp_path / "afile").write_text("not a directory")
+    (tmp_path / "empty").mkdir()
+    subs = {"{d}": str(tmp_path), "{run}": str(tmp_path / "run"), "{busy}": str(busy_port)}
+
+    def sub(text):
+        for k, v in subs.items():
+            text = text.replace(k, v)
+        return text
+
+    done = _run([str(BIN / argv[0]), *map(sub, argv[1:])])
+    assert done.returncode == 2, done.stdout + done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr  # no usage block, no traceback
+    assert sub(words) in lines[0], lines[0]
+    assert "negative" not in lines[0]  # "negative timeout" was the old word for nan
+    assert not (tmp_path / "run" / "summary.json").exists()
