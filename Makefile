@@ -4,16 +4,34 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow test-all lint sim bench bench-guard clean
+.PHONY: demo demo-compose engine engine-down test test-slow test-all lint sim bench bench-guard clean
 
-$(STAMP): pyproject.toml
+# Every extra (sim, console, record, deploy) plus test, at the versions of constraints.txt.
+$(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[all,test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/swarm run S2 --robots 21 --out runs/demo-S2 --force
+
+# The team as containers: a private Docker daemon where none runs, the image (on a debootstrapped
+# base where no registry answers), then a 4-robot compose demo to its summary.json.
+COMPOSE_DIR ?= runs/compose-demo
+engine:
+	deploy/container-engine.sh image
+
+engine-down:
+	deploy/container-engine.sh down
+
+demo-compose: $(STAMP) engine
+	$(BIN)/swarm deploy compose --robots 4 --router python --duration 20 --out $(COMPOSE_DIR)
+	cd $(COMPOSE_DIR) && eval "$$(../../deploy/container-engine.sh env)" && \
+		SWARM_BASE=$$(../../deploy/container-engine.sh base | tail -n1) \
+		docker-compose up --abort-on-container-exit --exit-code-from world-sim; rc=$$?; \
+		docker-compose down -v --remove-orphans; exit $$rc
+	@test -f $(COMPOSE_DIR)/runs/S2-run/summary.json && echo "summary: $(COMPOSE_DIR)/runs/S2-run/summary.json"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

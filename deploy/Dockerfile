@@ -1,5 +1,6 @@
 # The nsb-swarm image: every process of a team (swarm-agent, world-sim, shape-server, swarm).
 # Build from the repository's root:   docker build -t nsb-swarm:0.1.0 -f deploy/Dockerfile .
+# (or deploy/container-engine.sh image; or `docker-compose up --build` in a compose folder).
 # tests/test_deploy.py stages exactly the files COPY'd below and runs the same install.sh in a
 # clean virtual environment, so a missing file or a broken install step fails the tests.
 # BASE: any Debian bookworm image with python3 and python3-venv (docs/deployment.md builds one
@@ -11,17 +12,19 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    MPLCONFIGDIR=/tmp/matplotlib \
     PATH=/opt/venv/bin:$PATH
 
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY swarm_agent ./swarm_agent
 COPY world_sim ./world_sim
 COPY shape_server ./shape_server
 COPY deploy/install.sh ./deploy/install.sh
 RUN sh deploy/install.sh /opt/venv /src
 
-# An unprivileged user; run directories go to /runs (a volume in the compose files).
+# An unprivileged user; run directories go to /runs (a bind mount in the compose files, whose
+# services run as the mount's owner, SWARM_UID:SWARM_GID, 10001 by default).
 RUN useradd --system --uid 10001 --home-dir /runs --create-home swarm
 USER swarm
 WORKDIR /runs

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from swarm_agent.bus.session import BusConnectError
-from swarm_agent.cli.common import fail, options, setup_logging, watch_parent
+from swarm_agent.cli.common import fail, options, run_app, setup_logging, watch_parent
 from swarm_agent.config_io import params_from
 from swarm_agent.core import get_scenario
 
@@ -58,7 +58,7 @@ def serve(
 
 def main() -> None:
     """Console-script entry point."""
-    app()
+    run_app("shape-server", app)
 
 
 if __name__ == "__main__":

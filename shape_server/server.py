@@ -99,7 +99,7 @@ class ShapeServerConfig:
     """
 
     schedule: ShapeSchedule
-    team: str = "default"
+    team: str = keys.DEFAULT_TEAM
     connect: str = "tcp/127.0.0.1:7447"
     period_s: float = 1.0
     lease_ms: int = DEFAULT_LEASE_MS

@@ -93,7 +93,7 @@ class AgentConfig:
 
     robot_id: int
     neighbors: tuple[int, int]
-    team: str = "default"
+    team: str = keys.DEFAULT_TEAM
     connect: str = "tcp/127.0.0.1:7447"
     mode: str = "lockstep"
     rate_hz: float = 10.0

@@ -33,6 +33,7 @@ from .bus.session import LivelinessWatch, Router, embedded_router
 from .config_io import params_to_dict
 from .core import ControllerParams, RobotParams, Scenario
 from .core.roster import ROSTER_POLICIES
+from .endpoint import Endpoint, write_endpoint
 
 __all__ = ["ChildFailedError", "ProcessGroup", "RunConfig", "launch"]
 
@@ -112,7 +113,7 @@ class RunConfig:
     robot: RobotParams = field(default_factory=RobotParams)
     figures: bool = True
     rulebase: Path | None = None
-    team: str = "run"
+    team: str = keys.DEFAULT_TEAM
     agent_rate_hz: float = 10.0
     startup_timeout_s: float = 120.0
     backends: tuple[str, ...] = ()
@@ -231,7 +232,8 @@ def _module(name: str, *args: str) -> list[str]:
 
 
 def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = None,
-           log_dir: Path | None = None) -> dict[str, Any]:
+           log_dir: Path | None = None,
+           on_ready: Callable[[Endpoint], None] | None = None) -> dict[str, Any]:
     """Run a distributed team and return the summary written to ``config.out``.
 
     Parameters
@@ -242,6 +244,10 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
         Called as ``progress(step, total)`` from the team clock.
     log_dir : Path, optional
         Keep the children's logs here (default: a temporary directory, removed).
+    on_ready : callable, optional
+        Called with the team's :class:`~swarm_agent.endpoint.Endpoint` once the router is
+        up, before any child starts; the same record is written to ``endpoint.json`` in
+        the run directory (the companion commands' ``--run DIR``).
 
     Returns
     -------
@@ -266,6 +272,14 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
             if c.router_host in ("0.0.0.0", "[::]"):  # listening everywhere: children use loopback
                 proto = router.endpoint.split("/", 1)[0]
                 connect = f"{proto}/127.0.0.1:" + router.endpoint.rsplit(":", 1)[1]
+            where = Endpoint(
+                connect=connect, router=router.endpoint, team=c.team, run_dir=str(c.out),
+                console=(f"http://127.0.0.1:{c.console_port}/" if c.console_port is not None
+                         else None),
+                cert_dir=str(_cert_dir(c)) if c.secure else None, pid=os.getpid())
+            write_endpoint(c.out, where)
+            if on_ready is not None:
+                on_ready(where)
             cfg_file = Path(tmp) / "team.json"
             cfg_file.write_text(json.dumps({
                 "team": c.team, "connect": connect, **params_to_dict(c.params, c.robot),
@@ -309,6 +323,11 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
 _NO_TLS = {ENV_CA: "", ENV_CERT: "", ENV_KEY: ""}
 
 
+def _cert_dir(c: RunConfig) -> Path:
+    """Certificates of a secure run: ``--cert-dir``, or fresh ones in ``<out>/certs``."""
+    return Path(c.out) / "certs" if c.cert_dir is None else Path(c.cert_dir)
+
+
 def _profile(c: RunConfig) -> tuple[Callable[[str], dict[str, str] | None],
                                    contextlib.AbstractContextManager[Router]]:
     """The router to run and each child's extra environment: open, or the secure profile."""
@@ -316,11 +335,9 @@ def _profile(c: RunConfig) -> tuple[Callable[[str], dict[str, str] | None],
         return (lambda cn: _NO_TLS), embedded_router(host=c.router_host, port=c.router_port)
     from .deploy.certs import common_name, make_team_certs
 
+    cert_dir = _cert_dir(c)
     if c.cert_dir is None:
-        cert_dir = Path(c.out) / "certs"
         make_team_certs(cert_dir, team=c.team, robots=c.robots, overwrite=True)
-    else:
-        cert_dir = Path(c.cert_dir)
     router_files = TlsFiles.in_dir(cert_dir, common_name("router", c.team)).check()
 
     def env_for(cn: str) -> dict[str, str]:

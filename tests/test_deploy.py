@@ -52,7 +52,7 @@ def _need(path_or_cmd):
 
 @pytest.mark.parametrize("name", sorted(EXAMPLES))
 def test_checked_in_example_is_what_the_generator_writes(name, tmp_path):
-    files = write_compose(tmp_path, robots=21, scenario="S2", team="demo", **EXAMPLES[name])
+    files = write_compose(tmp_path, robots=21, scenario="S2", env_file=False, **EXAMPLES[name])
     for fname, text in files.items():
         assert (ROOT / "deploy" / name / fname).read_text() == text, (
             f"deploy/{name}/{fname} is stale: run `swarm deploy compose --robots 21"

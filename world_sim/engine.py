@@ -27,6 +27,7 @@ from swarm_agent.core import (
     slots,
 )
 from swarm_agent.core.roster import make_roster
+from swarm_agent.extras import require
 
 from .backends import BackendTeam, parse_backends
 
@@ -84,7 +85,7 @@ def _sense_large(pos: Array, sensor_range: float, contact: float
     the same distance the lowest index is taken, as ``argmin`` does, when at most four robots
     tie.
     """
-    from scipy.spatial import cKDTree
+    cKDTree = require("scipy.spatial", "sim").cKDTree
 
     n = pos.shape[0]
     tree = cKDTree(pos)

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from swarm_agent.core import ShapeSchedule, shape_state, slots
+from swarm_agent.extras import require
 
 from .engine import TeamLog
 
@@ -209,6 +210,7 @@ def write_figures(out: Path, log: TeamLog, *, schedule: ShapeSchedule | None, ra
     list of Path
         The files written.
     """
+    require("matplotlib", "sim")
     out = Path(out)
     paths = [_trajectories(log, schedule=schedule, radius=radius, title=title,
                            path=out / FIGURE_NAMES[0])]
@@ -257,6 +259,8 @@ def write_gif(path: Path, log: TeamLog, *, schedule: ShapeSchedule | None, radiu
     Path
         ``path``.
     """
+    require("matplotlib", "sim")
+    require("PIL", "sim")
     from matplotlib.collections import EllipseCollection
     from PIL import Image
 

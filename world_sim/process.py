@@ -110,7 +110,7 @@ class WorldConfig:
     duration: float = 300.0
     dt: float = 0.05
     seed: int = 0
-    team: str = "default"
+    team: str = keys.DEFAULT_TEAM
     connect: str = "tcp/127.0.0.1:7447"
     params: ControllerParams = field(default_factory=ControllerParams)
     robot: RobotParams = field(default_factory=RobotParams)

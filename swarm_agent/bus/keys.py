@@ -19,6 +19,7 @@ import re
 
 __all__ = [
     "CHANNELS",
+    "DEFAULT_TEAM",
     "MAX_ROBOT_ID",
     "ROLES",
     "alive_key",
@@ -38,6 +39,8 @@ __all__ = [
 CHANNELS = ("state", "sensed", "cmd", "diag")
 #: Roles that declare liveliness tokens.
 ROLES = ("agent", "world", "shape", "launcher")
+#: The team every command uses unless told otherwise (swarm run, swarm-agent, compose...).
+DEFAULT_TEAM = "run"
 #: Largest robot id the scheme accepts.
 MAX_ROBOT_ID = 9999
 

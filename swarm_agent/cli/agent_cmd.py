@@ -61,7 +61,7 @@ def parser() -> argparse.ArgumentParser:
         prog=_PROG, description="Run one robot's decentralized NSB controller on the Zenoh bus.")
     ap.add_argument("--id", dest="robot_id", type=int, help="This robot's id.")
     ap.add_argument("--neighbors", help="Ring neighbours I,J [default: id-1,id+1 mod --robots].")
-    ap.add_argument("--team", help="Team namespace [default: default].")
+    ap.add_argument("--team", help="Team namespace [default: run].")
     ap.add_argument("--connect", help="Router endpoint [default: tcp/127.0.0.1:7447].")
     ap.add_argument("--config", type=Path, help="JSON or TOML config file.")
     ap.add_argument("--robots", type=int, help="Team size (checks ids).")

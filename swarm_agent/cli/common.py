@@ -10,7 +10,7 @@ from typing import Any, NoReturn
 
 from swarm_agent.config_io import load_config_file, merge_options
 
-__all__ = ["fail", "options", "parse_ids", "setup_logging", "watch_parent"]
+__all__ = ["fail", "options", "parse_ids", "run_app", "setup_logging", "watch_parent"]
 
 
 def fail(prog: str, message: str, *, code: int = 2) -> NoReturn:
@@ -21,6 +21,19 @@ def fail(prog: str, message: str, *, code: int = 2) -> NoReturn:
     Console(stderr=True, highlight=False, soft_wrap=True).print(
         f"{prog}: error: {message}", markup=False)
     raise typer.Exit(code=code)
+
+
+def run_app(prog: str, app: Any) -> None:
+    """Run a typer ``app``; a missing optional extra is one error line and exit 2."""
+    from swarm_agent.extras import MissingExtraError
+
+    try:
+        app()
+    except MissingExtraError as exc:
+        import sys
+
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def setup_logging(verbose: bool) -> None:

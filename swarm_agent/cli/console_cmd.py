@@ -7,9 +7,9 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["main", "register"]
+from .companion import RunOpt, target
 
-_DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+__all__ = ["main", "register"]
 
 
 def _console(connect: str, team: str, host: str, port: int, max_fps: float, scenario: str,
@@ -47,8 +47,10 @@ def register(app: typer.Typer) -> None:
 
     @app.command("console")
     def console(
-        connect: Annotated[str, typer.Option(help="Router endpoint.")] = _DEFAULT_CONNECT,
-        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
+        connect: Annotated[str | None, typer.Option(
+            help="Router endpoint [default: tcp/127.0.0.1:7447].")] = None,
+        team: Annotated[str | None, typer.Option(help="Team namespace [default: run].")] = None,
+        run: RunOpt = None,
         port: Annotated[int, typer.Option(help="HTTP port of the page (0: a free one).")] = 8080,
         host: Annotated[str, typer.Option(help="Address to serve on.")] = "127.0.0.1",
         max_fps: Annotated[float, typer.Option(help="Most frames a second per browser.")] = 10.0,
@@ -59,6 +61,7 @@ def register(app: typer.Typer) -> None:
         verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO.")] = False,
     ) -> None:
         """Serve the operator console: live view, shape controls, start/stop, emergency stop."""
+        connect, team = target("swarm console", run, connect, team)
         _console(connect, team, host, port, max_fps, scenario, robots, parent_pid, verbose)
 
 

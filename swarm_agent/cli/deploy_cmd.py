@@ -73,7 +73,7 @@ def register(app: typer.Typer) -> None:
     def compose(
         robots: Annotated[int, typer.Option(help="Number of agent services.")],
         scenario: Annotated[str, typer.Option(help="Preset to run.")] = "S2",
-        team: Annotated[str, typer.Option(help="Team namespace.")] = "demo",
+        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
         secure: Annotated[bool, typer.Option(
             "--secure", help="Mutual TLS and access control (run `swarm deploy certs` into "
             "<out>/certs first).")] = False,
@@ -88,13 +88,25 @@ def register(app: typer.Typer) -> None:
             "without bridge networking).")] = False,
         duration: Annotated[float | None, typer.Option(
             help="World-sim run length, s [default: the preset's].")] = None,
+        publish: Annotated[str | None, typer.Option(
+            help="Host address the router's port is published on [default: 127.0.0.1 when "
+                 "open, 0.0.0.0 when secure].")] = None,
+        context: Annotated[str | None, typer.Option(
+            help="Build context of the image, relative to --out [default: this checkout's "
+                 "root].")] = None,
     ) -> None:
-        """Write a docker-compose file: router, shape server, world-sim and N agents."""
-        from swarm_agent.deploy.compose import write_compose
+        """Write a docker-compose file: router, shape server, world-sim and N agents.
+
+        Also writes .env (SWARM_UID/SWARM_GID: the containers run as you, so they can write
+        ./runs and read ./certs) and makes ./runs.
+        """
+        from swarm_agent.deploy.compose import build_context, write_compose
 
         try:
             write_compose(out, robots=robots, scenario=scenario, team=team, secure=secure,
-                          router=router, mode=mode, host_network=host_network, duration=duration)
+                          router=router, mode=mode, host_network=host_network, duration=duration,
+                          publish=publish,
+                          context=context if context is not None else build_context(out))
         except (ValueError, OSError) as exc:
             fail("swarm deploy compose", str(exc))
         typer.echo(f"wrote {out / 'docker-compose.yml'} and {out / 'router.json5'}")

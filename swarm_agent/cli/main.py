@@ -15,6 +15,7 @@ from . import (
     sim_cmd,
     stop_cmd,
 )
+from .common import run_app
 
 app = typer.Typer(
     name="swarm",
@@ -32,3 +33,8 @@ console_cmd.register(app)
 record_cmd.register(app)
 deploy_cmd.register(app)
 bench_cmd.register(app)
+
+
+def main() -> None:
+    """Console-script entry point (``swarm``)."""
+    run_app("swarm", app)

@@ -9,6 +9,10 @@ from typing import Annotated
 
 import typer
 
+from swarm_agent.bus.keys import DEFAULT_TEAM
+
+from .companion import RunOpt, target
+
 __all__ = ["register"]
 
 _DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
@@ -29,8 +33,10 @@ def register(app: typer.Typer) -> None:
     @app.command("record")
     def record(
         out: Annotated[Path, typer.Option(help="MCAP file to write.")],
-        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
-        connect: _Connect = _DEFAULT_CONNECT,
+        team: Annotated[str | None, typer.Option(help="Team namespace [default: run].")] = None,
+        connect: Annotated[str | None, typer.Option(
+            help="Router endpoint [default: tcp/127.0.0.1:7447].")] = None,
+        run: RunOpt = None,
         duration: Annotated[float | None, typer.Option(help="Stop after this long, s.")] = None,
         until_final: Annotated[bool, typer.Option(
             "--until-final", help="Stop after the world-sim's final tick.")] = False,
@@ -39,15 +45,14 @@ def register(app: typer.Typer) -> None:
 
         Ends on Ctrl-C or SIGTERM, after --duration, or with --until-final.
         """
-        from swarm_agent.bus import keys
         from swarm_agent.record import record_team
 
         if duration is not None and not 0.0 < duration <= 1e6:
             fail("swarm record", f"--duration must be in (0, 1e6], got {duration}")
         if out.suffix != ".mcap":
             fail("swarm record", f"--out must end in .mcap, got {out}")
+        connect, team = target("swarm record", run, connect, team)
         try:
-            keys.validate_team(team)
             counts = record_team(connect, team, out, stop=_stop_on_signals(),
                                  duration_s=duration, until_final=until_final,
                                  ready=lambda: typer.echo(f"recording swarm/{team}/** to {out}"))
@@ -62,7 +67,7 @@ def register(app: typer.Typer) -> None:
         mcap: Annotated[bool, typer.Option("--mcap", help="Write MCAP (the only format).")] = False,
         out: Annotated[Path | None, typer.Option(
             help="Output file [default: RUN_DIR/run.mcap].")] = None,
-        team: Annotated[str, typer.Option(help="Team namespace of the raw channels.")] = "run",
+        team: Annotated[str, typer.Option(help="Team namespace of the raw channels.")] = DEFAULT_TEAM,
     ) -> None:
         """Export a run directory's logs as MCAP, in the format of ``swarm record``."""
         from swarm_agent.record import export_run_dir

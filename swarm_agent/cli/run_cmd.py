@@ -13,8 +13,10 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from swarm_agent.bus.keys import DEFAULT_TEAM
 from swarm_agent.bus.schema import MODES
 from swarm_agent.core import SCENARIOS
+from swarm_agent.endpoint import Endpoint
 
 # The option checks of ``swarm sim`` are reused so that both commands accept the same input.
 from .sim_cmd import _BadInputError, _config, report_rows
@@ -48,7 +50,7 @@ def register(app: typer.Typer) -> None:
             "--no-figures", help="Skip the PNG figures and the GIF.")] = False,
         rulebase: Annotated[Path | None, typer.Option(
             help="TS rule base JSON [default: the shipped one].")] = None,
-        team: Annotated[str, typer.Option(help="Team namespace on the router.")] = "run",
+        team: Annotated[str, typer.Option(help="Team namespace on the router.")] = DEFAULT_TEAM,
         agent_rate: Annotated[float, typer.Option(
             help="Agents' loop rate in realtime mode, Hz.")] = 10.0,
         agent_nice: Annotated[int, typer.Option(
@@ -114,15 +116,16 @@ def register(app: typer.Typer) -> None:
                             startup_timeout_s=max(120.0, 3.0 * sim.robots))
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
-        if with_console:
-            console.print(f"console: http://127.0.0.1:{console_port}/ (served for the length "
-                          "of the run)", markup=False, highlight=False)
+
+        def announce(where: Endpoint) -> None:  # before the team starts: where it is
+            for line in where.lines():
+                console.print(line, markup=False, highlight=False, soft_wrap=True)
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
                    TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn())
         try:
             with Progress(*columns, console=console, disable=quiet, transient=True) as bar:
                 task = bar.add_task("run", total=round(cfg.duration / cfg.dt) + 1)
-                summary = launch(cfg, log_dir=logs,
+                summary = launch(cfg, log_dir=logs, on_ready=announce,
                                  progress=lambda k, total: bar.update(task, completed=k))
         except (ChildFailedError, FileNotFoundError, FileExistsError) as exc:
             fail("swarm run", str(exc), code=1)

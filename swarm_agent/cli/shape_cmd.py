@@ -9,13 +9,13 @@ import typer
 from rich.console import Console
 
 from swarm_agent.bus import keys, schema
-from swarm_agent.bus.session import validate_endpoint
+
+from .companion import RunOpt, target
 
 __all__ = ["register", "request_shape"]
 
-_DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
-_Connect = Annotated[str, typer.Option(help="Router endpoint.")]
-_Team = Annotated[str, typer.Option(help="Team namespace.")]
+_Connect = Annotated[str | None, typer.Option(help="Router endpoint [default: tcp/127.0.0.1:7447].")]
+_Team = Annotated[str | None, typer.Option(help="Team namespace [default: run].")]
 _Timeout = Annotated[float, typer.Option(help="Reply timeout, s.")]
 
 
@@ -78,12 +78,12 @@ def register(app: typer.Typer) -> None:
         typer.echo(json.dumps({"seq": msg.seq, "schedule": msg.schedule.to_dict()}, indent=1))
 
     @shape.command("show")
-    def show(connect: _Connect = _DEFAULT_CONNECT, team: _Team = "run",
-             timeout: _Timeout = 5.0) -> None:
+    def show(connect: _Connect = None, team: _Team = None, timeout: _Timeout = 5.0,
+             run: RunOpt = None) -> None:
         """Print the team's current shape schedule."""
+        connect, team = target("swarm shape show", run, connect, team)
         try:
-            show_schedule(request_shape(connect, keys.validate_team(team), None,
-                                        timeout=timeout))
+            show_schedule(request_shape(connect, team, None, timeout=timeout))
         except (RuntimeError, ValueError) as exc:
             fail("swarm shape show", str(exc), code=1)
 
@@ -98,15 +98,15 @@ def register(app: typer.Typer) -> None:
         center_x: Annotated[float | None, typer.Option(help="New centre x, m (at once).")] = None,
         center_y: Annotated[float | None, typer.Option(help="New centre y, m (at once).")] = None,
         rotation: Annotated[float | None, typer.Option(help="New rotation, rad (at once).")] = None,
-        connect: _Connect = _DEFAULT_CONNECT, team: _Team = "run", timeout: _Timeout = 5.0,
+        connect: _Connect = None, team: _Team = None, timeout: _Timeout = 5.0,
+        run: RunOpt = None,
     ) -> None:
         """Ramp the running formation from its current values to new ones."""
         if all(v is None for v in (a, b, m, star_offset, center_x, center_y, rotation)):
             fail("swarm shape set", "give at least one of --a, --b, --m, --star-offset, "
                  "--center-x, --center-y, --rotation")
+        connect, team = target("swarm shape set", run, connect, team)
         try:  # check the request as the server will, before connecting: bad input exits 2
-            validate_endpoint(connect)
-            keys.validate_team(team)
             req = schema.decode_shape_set(schema.encode_shape_set(
                 schema.ShapeSetRequest(a, b, m, star_offset, ramp_s, center_x, center_y,
                                        rotation)))

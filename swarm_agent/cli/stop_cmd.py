@@ -11,11 +11,10 @@ from typing import Annotated
 import typer
 
 from swarm_agent.bus import keys, schema
-from swarm_agent.bus.session import validate_endpoint
+
+from .companion import DEFAULT_CONNECT, RunOpt, target
 
 __all__ = ["register", "send_stop"]
-
-_DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def send_stop(connect: str, team: str, *, engaged: bool = True, reason: str = "",
@@ -84,8 +83,10 @@ def register(app: typer.Typer) -> None:
         release: Annotated[bool, typer.Option(
             "--release", help="Lift a latched stop instead of engaging it.")] = False,
         reason: Annotated[str, typer.Option(help="Why (logged by every receiver).")] = "operator",
-        connect: Annotated[str, typer.Option(help="Router endpoint.")] = _DEFAULT_CONNECT,
-        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
+        connect: Annotated[str | None, typer.Option(
+            help=f"Router endpoint [default: {DEFAULT_CONNECT}].")] = None,
+        team: Annotated[str | None, typer.Option(help="Team namespace [default: run].")] = None,
+        run: RunOpt = None,
         wait_s: Annotated[float, typer.Option(
             help="Collect agents' acknowledgements for this long, s (0: fire and forget).")] = 3.0,
         robots: Annotated[int | None, typer.Option(
@@ -99,11 +100,7 @@ def register(app: typer.Typer) -> None:
             fail("swarm stop", f"--wait-s must be in [0, 600], got {wait_s}")
         if robots is not None and robots < 1:
             fail("swarm stop", f"--robots must be >= 1, got {robots}")
-        try:
-            validate_endpoint(connect)
-            keys.validate_team(team)
-        except ValueError as exc:
-            fail("swarm stop", f"--connect/--team: {exc}")
+        connect, team = target("swarm stop", run, connect, team)
         try:
             acked = send_stop(connect, team, engaged=not release, reason=reason,
                               wait_s=wait_s, expect=robots)

@@ -26,15 +26,23 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from aiohttp import WSMsgType, web
+from swarm_agent.extras import require
 
-from swarm_agent.bus import keys, schema
-from swarm_agent.bus.session import DEFAULT_LEASE_MS, LivelinessWatch, open_client, validate_endpoint
-from swarm_agent.core import SCENARIOS
+require("aiohttp", "console")  # one clear line where the [console] extra is missing
+from aiohttp import WSMsgType, web  # noqa: E402
 
-from .bridge import TeamBridge
-from .model import TeamView
-from .runner import TeamRunner
+from swarm_agent.bus import keys, schema  # noqa: E402
+from swarm_agent.bus.session import (  # noqa: E402
+    DEFAULT_LEASE_MS,
+    LivelinessWatch,
+    open_client,
+    validate_endpoint,
+)
+from swarm_agent.core import SCENARIOS  # noqa: E402
+
+from .bridge import TeamBridge  # noqa: E402
+from .model import TeamView  # noqa: E402
+from .runner import TeamRunner  # noqa: E402
 
 __all__ = ["ConsoleConfig", "handle_control", "run_console"]
 

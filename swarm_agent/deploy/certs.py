@@ -21,13 +21,16 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from cryptography import x509
-from cryptography.hazmat.primitives import hashes, serialization
-from cryptography.hazmat.primitives.asymmetric import ec
-from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+from swarm_agent.extras import require
 
-from swarm_agent.bus import keys
-from swarm_agent.bus.security import TlsFiles
+require("cryptography", "deploy")  # one clear line where the [deploy] extra is missing
+from cryptography import x509  # noqa: E402
+from cryptography.hazmat.primitives import hashes, serialization  # noqa: E402
+from cryptography.hazmat.primitives.asymmetric import ec  # noqa: E402
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID  # noqa: E402
+
+from swarm_agent.bus import keys  # noqa: E402
+from swarm_agent.bus.security import TlsFiles  # noqa: E402
 
 __all__ = [
     "CA_CERT",

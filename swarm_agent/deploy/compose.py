@@ -18,18 +18,21 @@ import json
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from swarm_agent.bus import keys
+from swarm_agent.bus.keys import DEFAULT_TEAM
 from swarm_agent.bus.security import ENV_CA, ENV_CERT, ENV_KEY, acl_config
 from swarm_agent.core import SCENARIOS
+from swarm_agent.extras import require
 
 from .certs import common_name
 
 __all__ = [
+    "DEFAULT_BASE",
+    "DEFAULT_CONTEXT",
     "IMAGE",
     "ZENOHD_IMAGE",
     "ComposeFiles",
+    "build_context",
     "compose_document",
     "router_config",
     "write_compose",
@@ -42,6 +45,10 @@ ZENOHD_IMAGE = "eclipse/zenoh:1.10.2"
 ROUTER_PORT = 7447
 REST_PORT = 8000
 _ROUTERS = ("zenohd", "python")
+#: Build context of the checked-in examples (deploy/<name>/ -> the repository's root).
+DEFAULT_CONTEXT = "../.."
+#: Base image of the build (``deploy/container-engine.sh base`` makes one where no registry is).
+DEFAULT_BASE = "python:3.11-slim-bookworm"
 
 
 class ComposeFiles(dict[str, str]):
@@ -77,10 +84,11 @@ def _tls(cn: str) -> tuple[dict[str, str], list[str]]:
     return env, vols
 
 
-def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
+def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_TEAM,
                      secure: bool = False, router: str = "zenohd",
                      mode: str = "lockstep", host_network: bool = False,
-                     duration: float | None = None) -> dict[str, Any]:
+                     duration: float | None = None, context: str = DEFAULT_CONTEXT,
+                     publish: str | None = None) -> dict[str, Any]:
     """The compose document (a dict; :func:`write_compose` writes it as YAML).
 
     Parameters
@@ -102,8 +110,30 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
         ``127.0.0.1:7447``: for hosts where the engine runs without bridge networking.
     duration : float, optional
         Length of the world-sim's run, s (default: the preset's).
+    context : str
+        Build context of the image (the repository's root, relative to the compose file):
+        the first service of the image carries ``build:``, so ``docker-compose up --build``
+        works from a checkout.
+    publish : str, optional
+        Host address the router's port is published on. Default: ``127.0.0.1`` (loopback
+        only) in the open profile, ``0.0.0.0`` in the secure profile (access control by
+        certificate). Give ``0.0.0.0`` to let robots on the network reach an open router.
+
+    Notes
+    -----
+    Every service of the image runs as ``${SWARM_UID:-10001}:${SWARM_GID:-10001}``;
+    :func:`write_compose` writes a ``.env`` with the uid and gid of whoever generated the
+    files, so the bind-mounted ``./runs`` and ``./certs`` (keys mode 600) belong to the
+    container user without any ``chmod``/``chown``.
     """
     keys.validate_team(team)
+    if publish is not None:
+        import ipaddress
+
+        try:
+            ipaddress.ip_address(publish)
+        except ValueError:
+            raise ValueError(f"publish must be an IP address such as 127.0.0.1, got {publish!r}") from None
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
     if not 2 <= robots <= 200:
@@ -126,19 +156,30 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
     if router == "zenohd":
         router_svc = {"image": ZENOHD_IMAGE, "command": ["-c", "/etc/zenoh/router.json5"]}
     else:
-        router_svc = {"image": IMAGE, "command": ["swarm", "deploy", "router", "--config",
-                                                  "/etc/zenoh/router.json5"]}
+        router_svc = {"image": IMAGE, **_image_extras(context),
+                      "command": ["swarm", "deploy", "router", "--config",
+                                  "/etc/zenoh/router.json5"]}
     router_svc |= {"restart": "unless-stopped", "volumes": router_vols}
     if host_network:
         router_svc["network_mode"] = "host"
     else:
-        router_svc["ports"] = [f"{ROUTER_PORT}:{ROUTER_PORT}"]
+        addr = publish if publish is not None else ("0.0.0.0" if secure else "127.0.0.1")
+        router_svc["ports"] = [f"{addr}:{ROUTER_PORT}:{ROUTER_PORT}"]
         if rest:
             router_svc["ports"].append(f"127.0.0.1:{REST_PORT}:{REST_PORT}")
+    # The first service of the image in dependency order builds it (compose v1 builds each
+    # service that has ``build:``; the others wait for it through depends_on).
+    builder = "router" if router == "python" else "shape-server"
+    after = ["router"] if router == "python" else ["router", "shape-server"]
 
     def service(cn: str, command: list[str], **extra: Any) -> dict[str, Any]:
-        svc: dict[str, Any] = {"image": IMAGE, "command": command, "depends_on": ["router"],
+        svc: dict[str, Any] = {"image": IMAGE, "command": command, "depends_on": list(after),
                                "restart": "on-failure"}
+        if cn.startswith("shape-server") and builder == "shape-server":
+            svc |= _image_extras(context)
+            svc["depends_on"] = ["router"]
+        else:
+            svc["user"] = _USER
         if host_network:
             svc["network_mode"] = "host"
         if secure:
@@ -166,28 +207,63 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = "demo",
     return {"services": services}
 
 
+#: The container user: the owner of ./runs and ./certs (``.env``), the image's user otherwise.
+_USER = "${SWARM_UID:-10001}:${SWARM_GID:-10001}"
+
+
+def _image_extras(context: str) -> dict[str, Any]:
+    """``build:`` and ``user:`` of the service that builds the project's image."""
+    return {"build": {"context": context, "dockerfile": "deploy/Dockerfile",
+                      "args": {"BASE": "${SWARM_BASE:-" + DEFAULT_BASE + "}"}},
+            "user": _USER}
+
+
+def build_context(out_dir: Path) -> str:
+    """The repository's root relative to ``out_dir`` (where this package is a checkout).
+
+    Falls back to :data:`DEFAULT_CONTEXT` for an installed package, which has no Dockerfile.
+    """
+    import os
+
+    root = Path(__file__).resolve().parents[2]
+    if not (root / "deploy" / "Dockerfile").is_file():
+        return DEFAULT_CONTEXT
+    return os.path.relpath(root, Path(out_dir).resolve())
+
+
 _HEADER = """\
 # Generated by `swarm deploy compose {args}`; do not edit by hand
 # (tests/test_deploy.py keeps the checked-in example in sync with the generator).
-# Build the image once, from the repository's root:  docker build -t {image} -f deploy/Dockerfile .
-# then start the team from this folder:               docker-compose up
-# The world-sim writes its run directory to ./runs and exits; `docker-compose down` ends the rest.
+# Start the team from this folder (builds {image} from the checkout):  docker-compose up --build
+# Where no registry answers, make a base image first (deploy/container-engine.sh base) and
+# set SWARM_BASE=nsb-base:bookworm. Containers run as SWARM_UID:SWARM_GID (.env, written by
+# the generator: the owner of ./runs and ./certs). The world-sim writes its run directory to
+# ./runs and exits; `docker-compose down` ends the rest.
 """
 
 
-def write_compose(out_dir: Path, *, robots: int, scenario: str = "S2", team: str = "demo",
+def write_compose(out_dir: Path, *, robots: int, scenario: str = "S2", team: str = DEFAULT_TEAM,
                   secure: bool = False, router: str = "zenohd", mode: str = "lockstep",
-                  host_network: bool = False, duration: float | None = None) -> ComposeFiles:
-    """Write ``docker-compose.yml`` and ``router.json5`` to ``out_dir``; return their texts."""
+                  host_network: bool = False, duration: float | None = None,
+                  context: str = DEFAULT_CONTEXT, publish: str | None = None,
+                  env_file: bool = True) -> ComposeFiles:
+    """Write ``docker-compose.yml`` and ``router.json5`` to ``out_dir``; return their texts.
+
+    With ``env_file`` it also writes ``.env`` (``SWARM_UID``/``SWARM_GID`` of this process,
+    the container user; not part of the returned texts) and creates ``runs/``, so that the
+    containers write the run directory as the user who generated the files.
+    """
     doc = compose_document(robots=robots, scenario=scenario, team=team, secure=secure,
                            router=router, mode=mode, host_network=host_network,
-                           duration=duration)
+                           duration=duration, context=context, publish=publish)
     args = f"--robots {robots} --scenario {scenario} --team {team}"
     args += " --secure" if secure else ""
     args += f" --router {router}" if router != "zenohd" else ""
     args += f" --mode {mode}" if mode != "lockstep" else ""
     args += " --host-network" if host_network else ""
     args += f" --duration {duration:g}" if duration is not None else ""
+    args += f" --publish {publish}" if publish is not None else ""
+    yaml = require("yaml", "deploy")
     files = ComposeFiles()
     files["docker-compose.yml"] = _HEADER.format(args=args, image=IMAGE) + yaml.safe_dump(
         doc, sort_keys=False, default_flow_style=None, width=100)
@@ -202,4 +278,9 @@ def write_compose(out_dir: Path, *, robots: int, scenario: str = "S2", team: str
     out.mkdir(parents=True, exist_ok=True)
     for name, text in files.items():
         (out / name).write_text(text)
+    if env_file:
+        import os
+
+        (out / ".env").write_text(f"SWARM_UID={os.getuid()}\nSWARM_GID={os.getgid()}\n")
+        (out / "runs").mkdir(exist_ok=True)
     return files

@@ -33,14 +33,18 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.writer import Writer
 
-from swarm_agent.bus import keys, schema
-from swarm_agent.core import pairwise_distances, shape_state, slots
+from swarm_agent.extras import require
 
-from . import foxglove as fx
+require("mcap", "record")  # one clear line where the [record] extra is missing
+from mcap.exceptions import McapError  # noqa: E402
+from mcap.reader import make_reader  # noqa: E402
+from mcap.writer import Writer  # noqa: E402
+
+from swarm_agent.bus import keys, schema  # noqa: E402
+from swarm_agent.core import pairwise_distances, shape_state, slots  # noqa: E402
+
+from . import foxglove as fx  # noqa: E402
 
 __all__ = ["RAW_ENCODING", "McapTeamWriter", "decode_key", "iter_raw", "team_of_recording"]
 

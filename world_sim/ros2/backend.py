@@ -39,9 +39,9 @@ from swarm_agent.bus import DropCounter
 from swarm_agent.core import RobotParams, twist_to_wheels, wheels_to_twist, wrap_angle
 
 from ..backends.base import Array, Backend
-from . import wire
+from . import graph, wire
 
-__all__ = ["Ros2Backend", "ros2_factory"]
+__all__ = ["NODE_NAME", "Ros2Backend", "graph_tokens", "ros2_factory"]
 
 _log = logging.getLogger("world_sim.ros2")
 _OPTIONS = ("namespace", "domain", "format", "cmd_topic", "pose_topic", "pose", "frame",
@@ -77,6 +77,8 @@ class _Robot:
             "geometry_msgs/msg/PoseStamped"
         cmd_topic = f"{ns}/{opts.get('cmd_topic', 'cmd_vel').strip('/')}"
         pose_topic = f"{ns}/{opts.get('pose_topic', 'odom').strip('/')}"
+        self.domain, self.cmd_topic, self.pose_topic, self.pose_type = (
+            domain, cmd_topic, pose_topic, ptype)
         self.cmd_key = wire.topic_key(cmd_topic, "geometry_msgs/msg/Twist", domain=domain,
                                       fmt=self.fmt)
         self.pose_key = wire.topic_key(pose_topic, ptype, domain=domain, fmt=self.fmt)
@@ -153,6 +155,8 @@ class Ros2Backend(Backend):
             raise ValueError(f"ros2 option frame must be odom or world, got {self.frame!r}")
         self.drops = DropCounter(_log)
         self._robots = [_Robot(i, session, opts, self.drops) for i in self.ids]
+        self._tokens = [session.liveliness().declare_token(k)
+                        for k in graph_tokens(str(session.info.zid()), self._robots)]
         self._start = np.zeros((self.size, 3))
         self._origin: list[Array | None] = [None] * self.size
         self._cmd = np.zeros((self.size, 2))
@@ -281,6 +285,38 @@ class Ros2Backend(Backend):
         self._thread.join(timeout=2.0)
         for r in self._robots:
             r.close()
+        for t in self._tokens:
+            t.undeclare()
+        self._tokens = []
+
+
+#: Node name under which ``ros2 node list`` shows the world-sim's ROS 2 side.
+NODE_NAME = "nsb_world_sim"
+
+
+def graph_tokens(zid: str, robots: list[_Robot]) -> list[str]:
+    """rmw_zenoh liveliness keys of our node, cmd_vel publishers and pose subscriptions.
+
+    Only robots in the ``rmw_zenoh`` format get them (zenoh-bridge-ros2dds makes its own
+    DDS discovery). One node per ROS domain; entity ids count from 1 within it.
+    """
+    out: list[str] = []
+    nodes: dict[int, int] = {}  # domain -> next entity id
+    for r in robots:
+        if r.fmt != "rmw_zenoh":
+            continue
+        if r.domain not in nodes:
+            out.append(graph.node_token(domain=r.domain, zid=zid, nid=0, node=NODE_NAME))
+            nodes[r.domain] = 1
+        eid = nodes[r.domain]
+        out.append(graph.endpoint_token("MP", domain=r.domain, zid=zid, nid=0, eid=eid,
+                                        node=NODE_NAME, topic=r.cmd_topic,
+                                        type_name="geometry_msgs/msg/Twist"))
+        out.append(graph.endpoint_token("MS", domain=r.domain, zid=zid, nid=0, eid=eid + 1,
+                                        node=NODE_NAME, topic=r.pose_topic,
+                                        type_name=r.pose_type))
+        nodes[r.domain] = eid + 2
+    return out
 
 
 def ros2_factory(session: zenoh.Session, *, cmd_timeout_s: float = 0.5
