@@ -33,7 +33,7 @@ from .bus.session import LivelinessWatch, Router, embedded_router
 from .config_io import params_to_dict
 from .core import ControllerParams, RobotParams, Scenario
 from .core.roster import ROSTER_POLICIES
-from .endpoint import Endpoint, write_endpoint
+from .endpoint import ENDPOINT_NAME, Endpoint, write_endpoint
 
 __all__ = ["ChildFailedError", "ProcessGroup", "RunConfig", "launch"]
 
@@ -246,8 +246,9 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
         Keep the children's logs here (default: a temporary directory, removed).
     on_ready : callable, optional
         Called with the team's :class:`~swarm_agent.endpoint.Endpoint` once the router is
-        up, before any child starts; the same record is written to ``endpoint.json`` in
-        the run directory (the companion commands' ``--run DIR``).
+        up, before any child starts. The same record goes to ``endpoint.json`` in the run
+        directory once every agent and the shape server are up (so the file's presence
+        means the team answers: the companion commands' ``--run DIR`` wait for it).
 
     Returns
     -------
@@ -266,6 +267,7 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
     with tempfile.TemporaryDirectory(prefix="swarm-run-") as tmp:
         logs = Path(log_dir) if log_dir is not None else Path(tmp)
         logs.mkdir(parents=True, exist_ok=True)
+        (Path(c.out) / ENDPOINT_NAME).unlink(missing_ok=True)  # a stale one of an earlier run
         env_for, router_cm = _profile(c)
         with _sigterm_as_interrupt(), router_cm as router:
             connect = router.endpoint
@@ -277,7 +279,6 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                 console=(f"http://127.0.0.1:{c.console_port}/" if c.console_port is not None
                          else None),
                 cert_dir=str(_cert_dir(c)) if c.secure else None, pid=os.getpid())
-            write_endpoint(c.out, where)
             if on_ready is not None:
                 on_ready(where)
             cfg_file = Path(tmp) / "team.json"
@@ -309,7 +310,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                             "--team", c.team, "--port", str(c.console_port),
                             "--parent-pid", str(os.getpid())),
                             env_for(common_name("operator", c.team)))
-                    _run(c, group, watch, common, env_for)
+                    _run(c, group, watch, common, env_for,
+                         team_up=lambda: write_endpoint(c.out, where))
             finally:
                 token.undeclare()
                 watch.close()
@@ -352,8 +354,9 @@ def _profile(c: RunConfig) -> tuple[Callable[[str], dict[str, str] | None],
 
 
 def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list[str],
-         env_for: Callable[[str], dict[str, str] | None]) -> None:
-    """Start the team, wait for it, run the world-sim to its end."""
+         env_for: Callable[[str], dict[str, str] | None],
+         team_up: Callable[[], object] = lambda: None) -> None:
+    """Start the team, wait for it, call ``team_up``, run the world-sim to its end."""
     from .deploy.certs import common_name
 
     group.start("shape-server", _module("shape_server.cli", "--scenario", c.scenario.name,
@@ -383,6 +386,7 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
         watch.wait_for(want, timeout=c.startup_timeout_s, abort=crashed)
     except (TimeoutError, RuntimeError) as exc:
         raise ChildFailedError(str(exc)) from None
+    team_up()
     world = ["--scenario", c.scenario.name, "--robots", str(c.robots), "--mode", c.mode,
              "--dt", repr(c.dt), "--duration", repr(c.duration), "--seed", str(c.seed),
              "--out", str(c.out), "--wait-s", "30", "--force"]  # `swarm run` checked --out

@@ -1,0 +1,102 @@
+"""The README's companion-command session, copied out of README.md and run as written.
+
+Also: ``swarm run`` says where its team is (stdout and ``endpoint.json``), and ``--run DIR``
+rejects bad input with one line.
+"""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swarm_agent.endpoint import Endpoint, read_endpoint, write_endpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+MARKER = "<!-- readme-session:"
+
+
+def readme_session() -> str:
+    """The ```bash block that follows the marker in README.md, verbatim."""
+    text = (ROOT / "README.md").read_text()
+    after = text[text.index(MARKER):]
+    m = re.search(r"```bash\n(.*?)```", after, flags=re.S)
+    assert m is not None, "README.md: no ```bash block after the readme-session marker"
+    return m.group(1)
+
+
+def test_the_readme_session_is_found_and_uses_the_run_directory():
+    block = readme_session()
+    assert block.splitlines()[0].startswith("swarm run S2 ")
+    assert "--run runs/readme" in block and "--connect" not in block
+
+
+@pytest.mark.zenoh
+def test_readme_session_runs_as_written(tmp_path):
+    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",
+           "SWARM_TLS_CA": "", "SWARM_TLS_CERT": "", "SWARM_TLS_KEY": ""}
+    proc = subprocess.Popen(["bash", "-e", "-c", readme_session()], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=300)
+    finally:  # the launcher tears its team down on SIGTERM; its children watch its pid
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=30)
+    assert proc.returncode == 0, f"{out[-2000:]}\n{err[-3000:]}"
+    run = tmp_path / "runs" / "readme"
+    # swarm run said where its team is, before the team started, and wrote it down
+    assert re.search(r"^router: tcp/127\.0\.0\.1:\d+$", out, flags=re.M), out
+    assert "team: run" in out and "run directory: runs/readme" in out
+    where = json.loads((run / "endpoint.json").read_text())
+    assert where["team"] == "run" and where["connect"].startswith("tcp/127.0.0.1:")
+    assert f"router: {where['router']}" in out
+    # the companions reached it through --run alone
+    assert '"seq"' in out  # swarm shape set printed the new schedule
+    assert "stop engaged on team run: 4 agent(s) acknowledged" in out
+    assert "stop released on team run: 4 agent(s) acknowledged" in out
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["distributed"]["missing_commands"] >= 0
+    report = out[out.rindex("stop released"):]
+    assert "readme" in report, report  # swarm report's row of the run
+
+
+def _swarm(*args, cwd=None):
+    return subprocess.run([str(BIN / "swarm"), *args], capture_output=True, text=True,
+                          timeout=120, cwd=cwd, check=False)
+
+
+def test_run_option_rejects_bad_input_with_one_line(tmp_path):
+    both = _swarm("stop", "--run", str(tmp_path), "--team", "x")
+    assert both.returncode == 2 and "not both" in both.stderr
+    assert len(both.stderr.strip().splitlines()) == 1
+    (tmp_path / "endpoint.json").write_text("{not json")
+    bad = _swarm("shape", "set", "--a", "5", "--run", str(tmp_path))
+    assert bad.returncode == 2 and "cannot read it" in bad.stderr, bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    # a run whose launcher is gone: exit 1, one line, no attempt to connect
+    write_endpoint(tmp_path, Endpoint(connect="tcp/127.0.0.1:9", router="tcp/127.0.0.1:9",
+                                      team="run", run_dir=str(tmp_path), pid=2 ** 22 + 12345))
+    ended = _swarm("stop", "--run", str(tmp_path), "--wait-s", "0")
+    assert ended.returncode == 1 and "has ended" in ended.stderr, ended.stderr
+    assert len(ended.stderr.strip().splitlines()) == 1
+
+
+def test_endpoint_record_round_trips_and_validates(tmp_path):
+    e = Endpoint(connect="tls/127.0.0.1:7447", router="tls/0.0.0.0:7447", team="lab",
+                 run_dir="runs/x", console="http://127.0.0.1:8080/", cert_dir="runs/x/certs",
+                 pid=os.getpid())
+    write_endpoint(tmp_path, e)
+    assert read_endpoint(tmp_path) == e and e.alive()
+    assert e.tls_env()["SWARM_TLS_CERT"].endswith("operator.lab.pem")
+    (tmp_path / "endpoint.json").write_text(json.dumps({"connect": "nope", "team": "lab"}))
+    with pytest.raises(ValueError, match="endpoint"):
+        read_endpoint(tmp_path)
+    with pytest.raises(ValueError, match="not found"):
+        read_endpoint(tmp_path / "missing")
