@@ -34,6 +34,7 @@ from .config_io import params_to_dict
 from .core import ControllerParams, RobotParams, Scenario
 from .core.limits import check_team_size
 from .core.roster import ROSTER_POLICIES
+from .endpoint import ENDPOINT_NAME, Endpoint, write_endpoint
 
 __all__ = ["ChildFailedError", "ProcessGroup", "RunConfig", "launch"]
 
@@ -118,7 +119,7 @@ class RunConfig:
     robot: RobotParams = field(default_factory=RobotParams)
     figures: bool = True
     rulebase: Path | None = None
-    team: str = "run"
+    team: str = keys.DEFAULT_TEAM
     agent_rate_hz: float = 10.0
     startup_timeout_s: float = 120.0
     backends: tuple[str, ...] = ()
@@ -239,7 +240,8 @@ def _module(name: str, *args: str) -> list[str]:
 
 
 def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = None,
-           log_dir: Path | None = None) -> dict[str, Any]:
+           log_dir: Path | None = None,
+           on_ready: Callable[[Endpoint], None] | None = None) -> dict[str, Any]:
     """Run a distributed team and return the summary written to ``config.out``.
 
     Parameters
@@ -250,6 +252,11 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
         Called as ``progress(step, total)`` from the team clock.
     log_dir : Path, optional
         Keep the children's logs here (default: a temporary directory, removed).
+    on_ready : callable, optional
+        Called with the team's :class:`~swarm_agent.endpoint.Endpoint` once the router is
+        up, before any child starts. The same record goes to ``endpoint.json`` in the run
+        directory once every agent and the shape server are up (so the file's presence
+        means the team answers: the companion commands' ``--run DIR`` wait for it).
 
     Returns
     -------
@@ -268,6 +275,7 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
     with tempfile.TemporaryDirectory(prefix="swarm-run-") as tmp:
         logs = Path(log_dir) if log_dir is not None else Path(tmp)
         logs.mkdir(parents=True, exist_ok=True)
+        (Path(c.out) / ENDPOINT_NAME).unlink(missing_ok=True)  # a stale one of an earlier run
         env_for, router_cm = _profile(c, Path(tmp))
         with _sigterm_as_interrupt(), router_cm as router:
             connect = router.endpoint
@@ -279,6 +287,13 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
             elif c.router_host in ("0.0.0.0", "[::]"):  # listening everywhere: use loopback
                 proto = router.endpoint.split("/", 1)[0]
                 connect = f"{proto}/127.0.0.1:" + router.endpoint.rsplit(":", 1)[1]
+            where = Endpoint(
+                connect=connect, router=router.endpoint, team=c.team, run_dir=str(c.out),
+                console=(f"http://127.0.0.1:{c.console_port}/" if c.console_port is not None
+                         else None),
+                cert_dir=str(_cert_dir(c, Path(tmp))) if c.secure else None, pid=os.getpid())
+            if on_ready is not None:
+                on_ready(where)
             cfg_file = Path(tmp) / "team.json"
             cfg_file.write_text(json.dumps({
                 "team": c.team, "connect": connect, **params_to_dict(c.params, c.robot),
@@ -308,7 +323,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                             "--team", c.team, "--port", str(c.console_port),
                             "--parent-pid", str(os.getpid())),
                             env_for(common_name("operator", c.team)))
-                    _run(c, group, watch, common, env_for)
+                    _run(c, group, watch, common, env_for,
+                         team_up=lambda: write_endpoint(c.out, where))
             finally:
                 token.undeclare()
                 watch.close()
@@ -322,23 +338,28 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
 _NO_TLS = {ENV_CA: "", ENV_CERT: "", ENV_KEY: ""}
 
 
+def _cert_dir(c: RunConfig, tmp: Path) -> Path:
+    """Certificates of a secure run: ``--cert-dir``, or throw-away ones in the launcher's ``tmp``."""
+    return tmp / "certs" if c.cert_dir is None else Path(c.cert_dir)
+
+
 def _profile(c: RunConfig, tmp: Path) -> tuple[Callable[[str], dict[str, str] | None],
                                               contextlib.AbstractContextManager[Router]]:
     """The router to run and each child's extra environment: open, or the secure profile.
 
     Without ``cert_dir`` a throw-away CA and team are made in ``tmp`` (the launcher's
     private temporary directory, mode 700, removed at the end of the run): the CA key never
-    lands in the run directory, which is meant to be shared.
+    lands in the run directory, which is meant to be shared. ``endpoint.json`` names that
+    folder while the run lasts, so that companion commands (``--run DIR``) can use the
+    operator's certificate.
     """
     if not c.secure:
         return (lambda cn: _NO_TLS), embedded_router(host=c.router_host, port=c.router_port)
     from .deploy.certs import common_name, make_team_certs
 
+    cert_dir = _cert_dir(c, tmp)
     if c.cert_dir is None:
-        cert_dir = tmp / "certs"
         make_team_certs(cert_dir, team=c.team, robots=c.robots)
-    else:
-        cert_dir = Path(c.cert_dir)
     router_files = TlsFiles.in_dir(cert_dir, common_name("router", c.team)).check()
 
     def env_for(cn: str) -> dict[str, str]:
@@ -354,8 +375,9 @@ def _profile(c: RunConfig, tmp: Path) -> tuple[Callable[[str], dict[str, str] | 
 
 
 def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list[str],
-         env_for: Callable[[str], dict[str, str] | None]) -> None:
-    """Start the team, wait for it, run the world-sim to its end."""
+         env_for: Callable[[str], dict[str, str] | None],
+         team_up: Callable[[], object] = lambda: None) -> None:
+    """Start the team, wait for it, call ``team_up``, run the world-sim to its end."""
     from .deploy.certs import common_name
 
     group.start("shape-server", _module("shape_server.cli", "--scenario", c.scenario.name,
@@ -385,6 +407,7 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
         watch.wait_for(want, timeout=c.startup_timeout_s, abort=crashed)
     except (TimeoutError, RuntimeError) as exc:
         raise ChildFailedError(str(exc)) from None
+    team_up()
     world = ["--scenario", c.scenario.name, "--robots", str(c.robots), "--mode", c.mode,
              "--dt", repr(c.dt), "--duration", repr(c.duration), "--seed", str(c.seed),
              "--out", str(c.out), "--wait-s", "30", "--force"]  # `swarm run` checked --out

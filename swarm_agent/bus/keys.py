@@ -21,6 +21,7 @@ from swarm_agent.core.limits import MAX_ROBOTS
 
 __all__ = [
     "CHANNELS",
+    "DEFAULT_TEAM",
     "MAX_PROCESS_ID",
     "MAX_ROBOT_ID",
     "ROLES",
@@ -42,6 +43,8 @@ __all__ = [
 CHANNELS = ("state", "sensed", "cmd", "diag")
 #: Roles that declare liveliness tokens.
 ROLES = ("agent", "world", "shape", "launcher")
+#: The team every command uses unless told otherwise (swarm run, swarm-agent, compose...).
+DEFAULT_TEAM = "run"
 #: Largest robot id the scheme accepts (four digits; the bound lives in core.limits).
 MAX_ROBOT_ID = MAX_ROBOTS - 1
 

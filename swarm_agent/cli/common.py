@@ -182,9 +182,14 @@ def run_app(app: Any, prog: str, argv: list[str] | None = None) -> NoReturn:
     """
     import typer
 
+    from swarm_agent.extras import MissingExtraError
+
     command = typer.main.get_command(app)
     try:
         rv = command.main(args=argv, prog_name=prog, standalone_mode=False)
+    except MissingExtraError as exc:  # an optional extra is not installed
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     except typer.TyperException as exc:  # typer's click: UsageError, BadParameter, ...
         ctx = getattr(exc, "ctx", None)
         if type(exc).__name__ == "NoArgsIsHelpError":  # `swarm` alone: the help, as before

@@ -18,6 +18,7 @@ from . import (
     stop_cmd,
     sweep_cmd,
 )
+from .common import run_app
 
 
 class _Swarm(typer.Typer):
@@ -26,8 +27,6 @@ class _Swarm(typer.Typer):
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
         if args or kwargs:
             return super().__call__(*args, **kwargs)
-        from .common import run_app
-
         run_app(self, "swarm")
 
 
@@ -48,3 +47,8 @@ record_cmd.register(app)
 deploy_cmd.register(app)
 bench_cmd.register(app)
 sweep_cmd.register(app)
+
+
+def main() -> None:
+    """Console-script entry point (``swarm``): a usage error is one line, exit 2."""
+    run_app(app, "swarm")

@@ -7,11 +7,10 @@ from typing import Annotated
 import typer
 
 from swarm_agent.bus import keys
-from swarm_agent.bus.session import validate_endpoint
+
+from .companion import DEFAULT_CONNECT, RunOpt, target
 
 __all__ = ["register"]
-
-_DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def register(app: typer.Typer) -> None:
@@ -23,8 +22,10 @@ def register(app: typer.Typer) -> None:
         release: Annotated[bool, typer.Option(
             "--release", help="Lift a latched stop instead of engaging it.")] = False,
         reason: Annotated[str, typer.Option(help="Why (logged by every receiver).")] = "operator",
-        connect: Annotated[str, typer.Option(help="Router endpoint.")] = _DEFAULT_CONNECT,
-        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
+        connect: Annotated[str | None, typer.Option(
+            help=f"Router endpoint [default: {DEFAULT_CONNECT}].")] = None,
+        team: Annotated[str | None, typer.Option(help="Team namespace [default: run].")] = None,
+        run: RunOpt = None,
         wait_s: Annotated[float, typer.Option(
             help="Collect agents' acknowledgements for this long, s (0: fire and forget).")] = 3.0,
         robots: Annotated[int | None, typer.Option(
@@ -38,11 +39,7 @@ def register(app: typer.Typer) -> None:
             fail("swarm stop", f"--wait-s must be in [0, 600], got {wait_s}")
         if robots is not None and robots < 1:
             fail("swarm stop", f"--robots must be >= 1, got {robots}")
-        try:
-            validate_endpoint(connect)
-            keys.validate_team(team)
-        except ValueError as exc:
-            fail("swarm stop", f"--connect/--team: {exc}")
+        connect, team = target("swarm stop", run, connect, team)
         from swarm_agent.bus.client import send_stop
 
         try:
