@@ -81,7 +81,11 @@ class RunConfig:
     router_port : int or None
         Its TCP port; a free one by default. Give one when ROS 2 robots must connect.
     console_port : int or None
-        Also serve the operator console (``swarm console``) for this run on this port.
+        Also serve the operator console (``swarm console``) for this run on this port,
+        on loopback.
+    console_token : str or None
+        The console's secret token (handed over in its environment, not its arguments);
+        None lets the console draw one, which then nobody but its log knows.
     secure : bool
         Run the whole team under the secure profile (mutual TLS, access control by
         certificate name; :mod:`swarm_agent.bus.security`).
@@ -119,6 +123,7 @@ class RunConfig:
     router_host: str = "127.0.0.1"
     router_port: int | None = None
     console_port: int | None = None
+    console_token: str | None = field(default=None, repr=False)
     secure: bool = False
     cert_dir: Path | None = None
     keep_going: bool = False
@@ -294,7 +299,9 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                             "swarm_agent.cli.console_cmd", "--connect", connect,
                             "--team", c.team, "--port", str(c.console_port),
                             "--parent-pid", str(os.getpid())),
-                            env_for(common_name("operator", c.team)))
+                            {**(env_for(common_name("operator", c.team)) or {}),
+                             **({} if c.console_token is None
+                                else {"SWARM_CONSOLE_TOKEN": c.console_token})})
                     _run(c, group, watch, common, env_for)
             finally:
                 token.undeclare()

@@ -31,7 +31,11 @@ class ConsoleProcess:
         self.output: list[str] = []
         self._pump_thread = threading.Thread(target=self._pump, daemon=True)
         self._pump_thread.start()
+        #: The URL the console printed (with ``?token=``); ``base`` without the query.
         self.url = self._wait_url(timeout)
+        self.base, _, query = self.url.partition("?")
+        self.token = query.removeprefix("token=")
+        self.origin = self.base.rstrip("/")
 
     def _pump(self):
         for line in self.proc.stdout:
@@ -47,17 +51,17 @@ class ConsoleProcess:
                 if self.proc.poll() is not None:
                     break
                 continue
-            if line.startswith("console: http://"):
+            if line.startswith(("console: http://", "console: https://")):
                 return line.split()[1]
         self.close()
         raise RuntimeError(f"console did not start: {''.join(self.output)[-2000:]}")
 
     def frame(self):
-        with urllib.request.urlopen(self.url + "api/frame", timeout=10) as r:
+        with urllib.request.urlopen(f"{self.base}api/frame?token={self.token}", timeout=10) as r:
             return json.loads(r.read())
 
     def stats(self):
-        with urllib.request.urlopen(self.url + "api/stats", timeout=10) as r:
+        with urllib.request.urlopen(f"{self.base}api/stats?token={self.token}", timeout=10) as r:
             return json.loads(r.read())
 
     def close(self):

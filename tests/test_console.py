@@ -3,6 +3,7 @@
 import asyncio
 import json
 import math
+import os
 import subprocess
 import urllib.error
 import urllib.request
@@ -42,13 +43,13 @@ def test_snapshot_metrics_states_and_saturation_events():
     view = TeamView("t", stale_s=0.5, clock=clock)
     view.on_alive("swarm/t/alive/agent/0", True)
     view.on_alive("swarm/t/alive/agent/1", True)
-    view.on_state(_state(0, 1, 3.0, 4.0))
-    view.on_state(_state(1, 1, 0.0, 0.0))
-    view.on_cmd(_cmd(0, 1, (0.0, 4.0, 0.0)))  # 3 m from its slot
-    view.on_cmd(_cmd(1, 1, (0.0, 1.0, 0.0), saturated=True))  # 1 m
+    view.on_state(0, _state(0, 1, 3.0, 4.0))
+    view.on_state(1, _state(1, 1, 0.0, 0.0))
+    view.on_cmd(0, _cmd(0, 1, (0.0, 4.0, 0.0)))  # 3 m from its slot
+    view.on_cmd(1, _cmd(1, 1, (0.0, 1.0, 0.0), saturated=True))  # 1 m
     for k in (2, 3, 4, 5):  # robot 1: saturated at 1, 2 and 5: two rising edges
-        view.on_cmd(_cmd(1, k, (0.0, 1.0, 0.0), saturated=k in (2, 5)))
-    view.on_cmd(_cmd(1, 5, (0.0, 1.0, 0.0), saturated=True))  # a re-sent command: no edge
+        view.on_cmd(1, _cmd(1, k, (0.0, 1.0, 0.0), saturated=k in (2, 5)))
+    view.on_cmd(1, _cmd(1, 5, (0.0, 1.0, 0.0), saturated=True))  # a re-sent command: no edge
     f = view.snapshot()
     m = f["metrics"]
     assert m["mean_slot_error"] == pytest.approx(2.0)
@@ -77,7 +78,7 @@ def test_curve_and_slots_come_from_the_core_shape():
     view.on_shape(schema.ShapeMsg(3, 1.0, sched))
     phi = slot_angles(5)
     for i in range(5):  # no diagnostics: the slot is computed from the schedule
-        view.on_state(_state(i, 0, 0.0, float(i), phi=float(phi[i])))
+        view.on_state(i, _state(i, 0, 0.0, float(i), phi=float(phi[i])))
     f = view.snapshot()
     want = slots(shape_state(sched, 0.0), phi, scale_floor=0.05)
     for r, p in zip(f["robots"], want.pos, strict=True):
@@ -123,8 +124,9 @@ def test_shape_set_request_carries_centre_and_rotation():
 
 @pytest.mark.zenoh
 def test_bad_controls_are_refused_and_the_console_keeps_serving():
-    async def talk(url, messages):
-        async with aiohttp.ClientSession() as s, s.ws_connect(url + "ws") as ws:
+    async def talk(console, messages):
+        async with aiohttp.ClientSession() as s, s.ws_connect(
+                f"{console.base}ws?token={console.token}", origin=console.origin) as ws:
             first = json.loads((await ws.receive()).data)
             replies = []
             for m in messages:
@@ -139,7 +141,7 @@ def test_bad_controls_are_refused_and_the_console_keeps_serving():
     with embedded_router() as router:
         console = ConsoleProcess(router.endpoint, "bad")
         try:
-            first, replies = asyncio.run(talk(console.url, [
+            first, replies = asyncio.run(talk(console, [
                 "{not json", json.dumps([1, 2]), json.dumps({"op": "fly"}),
                 json.dumps({"op": "shape", "m": math.inf}),
                 json.dumps({"op": "shape", "a": 5}),  # valid, but no shape server answers
@@ -159,6 +161,9 @@ def test_bad_controls_are_refused_and_the_console_keeps_serving():
     assert console.proc.returncode == 0
 
 
+TOKEN = "test-token-of-this-run-0123456789"
+
+
 @pytest.mark.slow
 @pytest.mark.zenoh
 @pytest.mark.parametrize("secure", [False, True], ids=["open", "secure"])
@@ -172,12 +177,13 @@ def test_swarm_run_console_serves_the_run(tmp_path, secure):
                              str(tmp_path / "run"), "--team", "withconsole",
                              *(["--secure"] if secure else [])],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True,
+                            env={**os.environ, "SWARM_CONSOLE_TOKEN": TOKEN})
     url = f"http://127.0.0.1:{port}/"
     try:
         def frame():
             try:
-                with urllib.request.urlopen(url + "api/frame", timeout=5) as r:
+                with urllib.request.urlopen(f"{url}api/frame?token={TOKEN}", timeout=5) as r:
                     f = json.loads(r.read())
             except OSError:
                 return None
@@ -190,9 +196,11 @@ def test_swarm_run_console_serves_the_run(tmp_path, secure):
         t0 = f["t"]
         wait_until(lambda: (g := frame()) is not None and g["t"] > t0 + 1.0, timeout=60,
                    what="team time to advance", poll=0.5)
+        with pytest.raises(urllib.error.HTTPError, match="403"):  # no token, no data
+            urllib.request.urlopen(url + "api/frame", timeout=5)
         out, err = proc.communicate(timeout=240)
         assert proc.returncode == 0, err
-        assert f"console: {url}" in out
+        assert f"console: {url}?token={TOKEN}" in out
     finally:
         if proc.poll() is None:
             proc.terminate()

@@ -139,7 +139,7 @@ def identify(
     dagger_rounds : int
         Rounds of dataset aggregation after the first fit (0: oracle runs only).
     progress : callable, optional
-        Called with a line of text after each fit.
+        Called with a line of text before each training run and after each fit.
 
     Returns
     -------
@@ -150,8 +150,15 @@ def identify(
     r = robot or RobotParams()
     e2, e3, wh, l2, l3 = [], [], [], [], []
 
+    total = len(runs) * (1 + dagger_rounds)
+    done = [0]
+
     def collect(rulebase: RuleBase | None) -> None:
         for name, seed, duration in runs:
+            done[0] += 1
+            if progress is not None:
+                which = "oracle" if rulebase is None else "fuzzy"
+                progress(f"run {done[0]}/{total}: {name} seed {seed}, {duration:g} s ({which})")
             sc = get_scenario(name)
             fuzzy = rulebase is not None
             log = simulate(sc, robots=sc.robots, duration=duration, dt=dt, seed=seed,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -13,30 +14,38 @@ _DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def _console(connect: str, team: str, host: str, port: int, max_fps: float, scenario: str,
-             robots: int, parent_pid: int | None, verbose: bool) -> None:
+             robots: int, tls_cert: Path | None, tls_key: Path | None,
+             parent_pid: int | None, verbose: bool) -> None:
+    import os
+    import ssl
     import threading
 
     from swarm_agent.bus.session import BusConnectError
     from swarm_agent.console import ConsoleConfig, run_console
+    from swarm_agent.console.server import ENV_TOKEN
 
     from .common import fail, setup_logging, watch_parent
 
     setup_logging(verbose)
     try:
         cfg = ConsoleConfig(connect=connect, team=team, host=host, port=port, max_fps=max_fps,
-                            scenario=scenario, robots=robots)
+                            scenario=scenario, robots=robots,
+                            token=os.environ.get(ENV_TOKEN) or None,
+                            tls_cert=tls_cert, tls_key=tls_key)
     except ValueError as exc:
         fail("swarm console", str(exc))
     stop = threading.Event()
     watch_parent(parent_pid, stop)
 
-    def ready(url: str) -> None:
+    def ready(url: str) -> None:  # the token is shown here once, as Jupyter does
         print(f"console: {url} (team {team} via {connect})", flush=True)
 
     try:
         code = run_console(cfg, stop=stop, ready=ready)
     except BusConnectError as exc:
         fail("swarm console", str(exc), code=1)
+    except ssl.SSLError as exc:
+        fail("swarm console", f"cannot use --tls-cert/--tls-key: {exc}", code=1)
     except OSError as exc:  # the port is taken, or the host is not ours
         fail("swarm console", f"cannot serve on {host}:{port}: {exc.strerror or exc}", code=1)
     raise typer.Exit(code=code)
@@ -50,16 +59,26 @@ def register(app: typer.Typer) -> None:
         connect: Annotated[str, typer.Option(help="Router endpoint.")] = _DEFAULT_CONNECT,
         team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
         port: Annotated[int, typer.Option(help="HTTP port of the page (0: a free one).")] = 8080,
-        host: Annotated[str, typer.Option(help="Address to serve on.")] = "127.0.0.1",
+        host: Annotated[str, typer.Option(
+            help="Address to serve on; one that is not loopback needs --tls-cert.")] = "127.0.0.1",
         max_fps: Annotated[float, typer.Option(help="Most frames a second per browser.")] = 10.0,
         scenario: Annotated[str, typer.Option(help="Preset the Start button runs.")] = "S2",
         robots: Annotated[int, typer.Option(help="Team size the Start button runs.")] = 5,
+        tls_cert: Annotated[Path | None, typer.Option(
+            help="The operator's certificate (PEM): serve the page over HTTPS.")] = None,
+        tls_key: Annotated[Path | None, typer.Option(
+            help="The key of --tls-cert (PEM).")] = None,
         parent_pid: Annotated[int | None, typer.Option(
             help="Exit when this process is no longer the parent (swarm run --console).")] = None,
         verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO.")] = False,
     ) -> None:
-        """Serve the operator console: live view, shape controls, start/stop, emergency stop."""
-        _console(connect, team, host, port, max_fps, scenario, robots, parent_pid, verbose)
+        """Serve the operator console: live view, shape controls, start/stop, emergency stop.
+
+        The URL it prints carries the console's secret token: only a page opened from it
+        can steer the team. SWARM_CONSOLE_TOKEN, if set, is used as the token.
+        """
+        _console(connect, team, host, port, max_fps, scenario, robots, tls_cert, tls_key,
+                 parent_pid, verbose)
 
 
 def main() -> None:

@@ -25,7 +25,7 @@ def _identify(out: Path | None, check: bool, dagger_rounds: int | None = None) -
         same = shipped.exists() and shipped.read_text() == text
         typer.echo("rule base matches the shipped file" if same else "rule base DIFFERS from the shipped file")
         raise typer.Exit(0 if same else 1)
-    target = out or shipped
+    target = out or Path(DEFAULT_RULEBASE)  # the working directory, never the package
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_suffix(target.suffix + ".tmp")
@@ -43,14 +43,20 @@ def register(app: typer.Typer) -> None:
 
     @fuzzy.command("identify")
     def identify_cmd(
-        out: Path | None = typer.Option(None, "--out", help="Write here instead of the shipped file."),
+        out: Path | None = typer.Option(
+            None, "--out", help="Where to write the rule base (default: ./rulebase.json; "
+                                "the shipped file is never overwritten unless named here)."),
         check: bool = typer.Option(False, "--check", help="Only compare with the shipped file."),
         dagger_rounds: int | None = typer.Option(
             None, "--dagger-rounds", min=0, max=10,
             help="Rounds of dataset aggregation after the oracle fit (default: the shipped "
                  "procedure's, docs/fuzzy.md)."),
     ) -> None:
-        """Regenerate the rule base from the seeded oracle runs (docs/fuzzy.md)."""
+        """Regenerate the rule base from the seeded oracle runs (docs/fuzzy.md).
+
+        Prints one line per training run (minutes in all). To replace the shipped file in
+        a source checkout, pass --out swarm_agent/core/data/ followed by its name.
+        """
         _identify(out, check, dagger_rounds)
 
     app.add_typer(fuzzy, name="fuzzy")

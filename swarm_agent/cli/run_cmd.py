@@ -22,6 +22,14 @@ from .sim_cmd import _BadInputError, _config, report_rows
 __all__ = ["register"]
 
 
+def console_token() -> str:
+    """The token of a run's console: ``SWARM_CONSOLE_TOKEN`` if set, else a fresh secret."""
+    import os
+    import secrets
+
+    return os.environ.get("SWARM_CONSOLE_TOKEN") or secrets.token_urlsafe(24)
+
+
 def register(app: typer.Typer) -> None:
     """Attach ``run`` to ``app``."""
 
@@ -107,6 +115,7 @@ def register(app: typer.Typer) -> None:
                             backends=sim.backends,
                             router_host=router_host, router_port=router_port,
                             console_port=console_port if with_console else None,
+                            console_token=console_token() if with_console else None,
                             secure=secure or cert_dir is not None, cert_dir=cert_dir,
                             roster_policy=roster_policy, faults=faults, keep_going=keep_going,
                             # every agent imports numpy and opens a session: on 2 cores a
@@ -115,8 +124,9 @@ def register(app: typer.Typer) -> None:
         except (_BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
         if with_console:
-            console.print(f"console: http://127.0.0.1:{console_port}/ (served for the length "
-                          "of the run)", markup=False, highlight=False)
+            console.print(f"console: http://127.0.0.1:{console_port}/?token={cfg.console_token}"
+                          " (served for the length of the run)", markup=False, highlight=False,
+                          soft_wrap=True)
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
                    TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn())
         try:

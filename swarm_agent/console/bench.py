@@ -107,13 +107,14 @@ def bench(robots: int, *, duration: float, window_s: float, shots: Path | None) 
                     page.wait_for_function(
                         f"window.consoleFrame.robots.length === {robots}", timeout=60e3)
                     time.sleep(2.0)  # past the first frames: measure the steady state
-                    s0, b0 = _get(url + "api/stats"), page.evaluate(
+                    base, query = url.split("?", 1)  # the page's URL carries ?token=
+                    s0, b0 = _get(f"{base}api/stats?{query}"), page.evaluate(
                         "[window.consoleFrames, window.consoleDrawn, performance.now()]")
-                    k0 = _get(url + "api/frame")["k"]
+                    k0 = _get(f"{base}api/frame?{query}")["k"]
                     time.sleep(window_s)
-                    s1, b1 = _get(url + "api/stats"), page.evaluate(
+                    s1, b1 = _get(f"{base}api/stats?{query}"), page.evaluate(
                         "[window.consoleFrames, window.consoleDrawn, performance.now()]")
-                    k1 = _get(url + "api/frame")["k"]
+                    k1 = _get(f"{base}api/frame?{query}")["k"]
                     render = np.array(page.evaluate("window.consoleRenderMs"))
                     if shots is not None:
                         shots.mkdir(parents=True, exist_ok=True)

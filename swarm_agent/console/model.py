@@ -78,6 +78,7 @@ class TeamView:
         self._tick: schema.TickMsg | None = None
         self._stop: schema.StopMsg | None = None
         self._drops = 0
+        self._forged: dict[str, int] = {}  # per key: bodies naming another robot
         self.version = 0  # grows on every accepted message; the server sends on change
 
     # ------------------------------------------------------------------ feeding
@@ -88,10 +89,10 @@ class TeamView:
             r = self._robots[rid] = _Robot(rid)
         return r
 
-    def on_state(self, msg: schema.StateMsg) -> None:
-        """A robot's state (``robot/{id}/state``)."""
+    def on_state(self, rid: int, msg: schema.StateMsg) -> None:
+        """Robot ``rid``'s state (``robot/{rid}/state``: the id comes from the key)."""
         with self._lock:
-            r = self._robot(msg.id)
+            r = self._robot(rid)
             last = r.trail[-1] if r.trail else None
             x, y = round(msg.q[0], 3), round(msg.q[1], 3)  # finite (validated); sent often
             if last is None or math.dist(last, (x, y)) >= TRAIL_STEP_M:
@@ -99,10 +100,10 @@ class TeamView:
             r.state, r.state_recv = msg, self._clock()
             self.version += 1
 
-    def on_cmd(self, msg: schema.CmdMsg) -> None:
-        """A robot's command and diagnostics (``robot/{id}/cmd``)."""
+    def on_cmd(self, rid: int, msg: schema.CmdMsg) -> None:
+        """Robot ``rid``'s command and diagnostics (``robot/{rid}/cmd``)."""
         with self._lock:
-            r = self._robot(msg.id)
+            r = self._robot(rid)
             new_k = r.cmd is None or msg.k != r.cmd.k
             r.cmd, r.cmd_recv = msg, self._clock()
             sat = bool(msg.diag is not None and msg.diag.saturated)
@@ -112,12 +113,12 @@ class TeamView:
                 r.saturated_before = sat
             self.version += 1
 
-    def on_health(self, msg: schema.HealthMsg) -> None:
-        """A robot's health report (``robot/{id}/diag``)."""
+    def on_health(self, rid: int, msg: schema.HealthMsg) -> None:
+        """Robot ``rid``'s health report (``robot/{rid}/diag``)."""
         if msg.role != "agent":
             return
         with self._lock:
-            self._robot(msg.id).health = msg
+            self._robot(rid).health = msg
             self.version += 1
 
     def on_shape(self, msg: schema.ShapeMsg) -> None:
@@ -152,6 +153,13 @@ class TeamView:
         with self._lock:
             self._drops += 1
 
+    def on_forged(self, key: str) -> None:
+        """A message on ``key`` whose body names another robot (dropped, counted per key)."""
+        with self._lock:
+            self._forged[key] = self._forged.get(key, 0) + 1
+            self._drops += 1
+            self.version += 1
+
     def reset(self) -> None:
         """Forget every robot (a new team started under the same name)."""
         with self._lock:
@@ -181,7 +189,7 @@ class TeamView:
             alive = set(self._alive)
             rows = [self._robot_row(r, now, alive) for r in robots]
             sat_events = sum(r.saturation_events for r in robots)
-            drops = self._drops
+            drops, forged = self._drops, dict(self._forged)
         t = tick.t if tick is not None else max(
             (r.state.t for r in robots if r.state is not None), default=0.0)
         frame: dict[str, Any] = {
@@ -196,7 +204,7 @@ class TeamView:
                 "shape": any(k.endswith("/alive/shape/0") for k in alive),
                 "agents": sum("/alive/agent/" in k for k in alive),
             },
-            "drops": drops, "robots": rows, "shape": None, "curve": [],
+            "drops": drops, "forged": forged, "robots": rows, "shape": None, "curve": [],
         }
         if shape is not None:
             frame["shape"], frame["curve"] = self._shape_info(shape, t)

@@ -7,6 +7,16 @@ sender that always sends the newest frame, so a slow browser skips frames instea
 queueing them. Controls arrive on the same WebSocket as JSON and go through the
 functions of ``swarm shape set`` (:func:`~swarm_agent.cli.shape_cmd.request_shape`) and
 ``swarm stop`` (:func:`~swarm_agent.cli.stop_cmd.send_stop`).
+
+Who may steer (docs/console.md, "Who may use the console"): the page binds to loopback by
+default, and each console has a secret token, shown once in the URL it prints (as
+Jupyter does). The WebSocket, which carries both the frames and every control, opens only
+for a request that carries the token and an ``Origin`` equal to the page's own; anything
+else gets 403 and a log line. The page itself and its static files hold no team data and
+are served to anyone who reaches the port; ``/api/frame`` and ``/api/stats`` are read-only
+and need the token too. Every request must name the console's own host in ``Host`` (no DNS
+rebinding). A console on a non-loopback address serves HTTPS only, with the operator's
+certificate and key.
 """
 
 from __future__ import annotations
@@ -14,11 +24,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import getpass
+import hmac
+import ipaddress
 import json
 import logging
 import math
+import secrets
 import signal
 import socket
+import ssl
 import threading
 import time
 from collections.abc import Callable
@@ -28,7 +42,7 @@ from typing import Any
 
 from aiohttp import WSMsgType, web
 
-from swarm_agent.bus import keys, schema
+from swarm_agent.bus import DropCounter, keys, schema
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, LivelinessWatch, open_client, validate_endpoint
 from swarm_agent.core import SCENARIOS
 
@@ -36,11 +50,25 @@ from .bridge import TeamBridge
 from .model import TeamView
 from .runner import TeamRunner
 
-__all__ = ["ConsoleConfig", "handle_control", "run_console"]
+__all__ = ["ENV_TOKEN", "ConsoleConfig", "handle_control", "is_loopback", "run_console"]
 
 _log = logging.getLogger("swarm_agent.console")
 STATIC = Path(__file__).resolve().parent / "static"
 _SHAPE_FIELDS = ("a", "b", "m", "star_offset", "center_x", "center_y", "rotation")
+#: Environment variable that hands a console its token (``swarm run --console``); not an
+#: argument, because any local user can read a process's arguments.
+ENV_TOKEN = "SWARM_CONSOLE_TOKEN"
+_TOKEN_MIN = 16
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``) is a loopback address."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 @dataclass(frozen=True)
@@ -61,6 +89,12 @@ class ConsoleConfig:
         Age after which a robot's data shows as stale, s.
     lease_ms : int
         Zenoh transport lease, ms.
+    token : str or None
+        The secret that every WebSocket and API request must carry (``?token=``); None
+        draws a new one (:func:`secrets.token_urlsafe`).
+    tls_cert, tls_key : Path or None
+        The operator's certificate and key: the page is served over HTTPS. Required on a
+        non-loopback ``host``.
     """
 
     connect: str = "tcp/127.0.0.1:7447"
@@ -72,9 +106,27 @@ class ConsoleConfig:
     robots: int = 5
     stale_s: float = 0.5
     lease_ms: int = DEFAULT_LEASE_MS
+    token: str | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
+        if self.token is not None and (len(self.token) < _TOKEN_MIN
+                                       or not self.token.isascii()
+                                       or not self.token.replace("-", "").replace("_", "")
+                                       .isalnum()):
+            raise ValueError(f"ConsoleConfig.token must be at least {_TOKEN_MIN} URL-safe "
+                             "characters (letters, digits, - and _)")
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("ConsoleConfig.tls_cert and tls_key go together")
+        for f in (self.tls_cert, self.tls_key):
+            if f is not None and not f.is_file():
+                raise ValueError(f"console TLS file {f} is not a file")
+        if not is_loopback(self.host) and self.tls_cert is None:
+            raise ValueError(f"a console on the non-loopback address {self.host} serves "
+                             "HTTPS only: give --tls-cert and --tls-key (the operator's), "
+                             "or serve on 127.0.0.1")
         validate_endpoint(self.connect)
         if not 0 <= self.port <= 65535:
             raise ValueError(f"ConsoleConfig.port must be in [0, 65535], got {self.port}")
@@ -183,11 +235,48 @@ class _Client:
 
 
 class _Console:
-    def __init__(self, config: ConsoleConfig, view: TeamView, runner: TeamRunner) -> None:
+    def __init__(self, config: ConsoleConfig, view: TeamView, runner: TeamRunner,
+                 token: str) -> None:
         self.config, self.view, self.runner = config, view, runner
+        self.token = token
+        self.scheme = "http" if config.tls_cert is None else "https"
+        self.port = config.port  # the bound one, once listening
         self.clients: set[_Client] = set()
+        self.denied = DropCounter(_log, interval_s=1.0)
         self.stats = {"frames_built": 0, "frames_sent": 0, "frame_bytes": 0,
                       "build_ms_max": 0.0, "build_ms_sum": 0.0}
+
+    # ------------------------------------------------------------------ access
+
+    def hosts(self) -> set[str]:
+        """``Host`` values of this console (its address, and loopback's names)."""
+        names = {self.config.host}
+        if is_loopback(self.config.host):
+            names |= {"127.0.0.1", "localhost", "[::1]"}
+        return {f"{n}:{self.port}" for n in names}
+
+    def _deny(self, request: web.Request, kind: str, why: str) -> web.Response:
+        """403, counted, and logged at a bounded rate per kind (host, token, origin)."""
+        self.denied.reject(f"console request ({kind})", f"403 {request.method} "
+                           f"{request.path} from {request.remote}: {why}")
+        self.stats["denied"] = self.stats.get("denied", 0) + 1
+        return web.Response(status=403, text=f"403 Forbidden: {why}\n")
+
+    @web.middleware
+    async def guard(self, request: web.Request, handler: Any) -> web.StreamResponse:
+        """Host on every request; token on the API and the WebSocket; Origin on the latter."""
+        if request.host not in self.hosts():
+            return self._deny(request, "host", f"Host {request.host!r} is not this console's")
+        if request.path == "/" or request.path.startswith("/static/"):
+            return await handler(request)  # the page's shell: no team data in it
+        given = request.query.get("token", "")
+        if not hmac.compare_digest(given.encode(), self.token.encode()):
+            return self._deny(request, "token", "no valid token (open the URL the console printed)")
+        origin = request.headers.get("Origin")
+        is_ws = request.path == "/ws"
+        if (origin is not None or is_ws) and origin != f"{self.scheme}://{request.host}":
+            return self._deny(request, "origin", f"Origin {origin!r} is not this console's page")
+        return await handler(request)
 
     def frame(self) -> dict[str, Any]:
         t0 = time.perf_counter()
@@ -268,7 +357,7 @@ class _Console:
         return handle_control(msg, config=self.config, view=self.view, runner=self.runner)
 
     def app(self) -> web.Application:
-        app = web.Application()
+        app = web.Application(middlewares=[self.guard])
         app.router.add_get("/", self.index)
         app.router.add_get("/api/frame", self.api_frame)
         app.router.add_get("/api/stats", self.api_stats)
@@ -282,13 +371,17 @@ async def _serve(console: _Console, stop: threading.Event,
     c = console.config
     runner = web.AppRunner(console.app(), handle_signals=False, access_log=None)
     await runner.setup()
-    site = web.TCPSite(runner, c.host, c.port)
+    tls = None
+    if c.tls_cert is not None and c.tls_key is not None:
+        tls = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+        tls.load_cert_chain(c.tls_cert, c.tls_key)
+    site = web.TCPSite(runner, c.host, c.port, ssl_context=tls)
     await site.start()
-    port = c.port
     server: Any = site._server  # an asyncio.Server: the bound port when port 0 was asked for
     if server is not None and server.sockets:
-        port = server.sockets[0].getsockname()[1]
-    url = f"http://{c.host}:{port}/"
+        console.port = server.sockets[0].getsockname()[1]
+    host = f"[{c.host}]" if ":" in c.host else c.host
+    url = f"{console.scheme}://{host}:{console.port}/?token={console.token}"
     if ready is not None:
         ready(url)
     task = asyncio.create_task(console.broadcast())
@@ -338,7 +431,8 @@ def run_console(config: ConsoleConfig, *, stop: threading.Event | None = None,
         watch = LivelinessWatch(session, keys.alive_wildcard(c.team))
         runner = TeamRunner(c.connect, c.team, watch)
         try:
-            asyncio.run(_serve(_Console(c, view, runner), stop, ready))
+            token = c.token or secrets.token_urlsafe(24)
+            asyncio.run(_serve(_Console(c, view, runner, token), stop, ready))
         finally:
             runner.close()
             watch.close()

@@ -20,8 +20,20 @@
   }
   const fmt = (x, d = 3) => (x === null || x === undefined ? "–" : Number(x).toFixed(d));
 
+  // The console's secret token comes in the URL it printed (?token=...). It is kept in this
+  // tab's sessionStorage and taken out of the address bar, so that it is not in the history.
+  const TOKEN = (function () {
+    const q = new URLSearchParams(location.search).get("token");
+    if (q) {
+      sessionStorage.setItem("swarm-console-token", q);
+      history.replaceState(null, "", location.pathname);
+    }
+    return q || sessionStorage.getItem("swarm-console-token") || "";
+  })();
+
   function connect() {
-    ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
+    if (!TOKEN) { $("link").textContent = "no token: open the URL the console printed"; $("link").className = "bad"; return; }
+    ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws?token=" + encodeURIComponent(TOKEN));
     ws.onopen = () => { $("link").textContent = "live"; $("link").className = "good"; };
     ws.onclose = () => {
       $("link").textContent = "disconnected, retrying"; $("link").className = "bad";
@@ -165,7 +177,8 @@
     $("m-sat").textContent = m.saturated_now + " / " + m.saturation_events;
     const p = f.processes;
     $("m-proc").textContent = "world " + (p.world ? "up" : "down") + ", shape " + (p.shape ? "up" : "down") + ", agents " + p.agents;
-    $("m-drops").textContent = f.drops;
+    const forged = Object.values(f.forged || {}).reduce((a, b) => a + b, 0);
+    $("m-drops").textContent = f.drops + (forged ? " (" + forged + " naming another robot)" : "");
     const s = f.shape, tab = $("shape-now");
     if (s) {
       $("shape-seq").textContent = "(seq " + s.seq + ", " + s.profile + ")";
