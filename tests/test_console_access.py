@@ -168,9 +168,11 @@ def test_in_chromium_another_origin_cannot_steer_but_the_operators_page_can(tmp_
         # The hostile page, on another port of 127.0.0.1, even knows the token.
         ws_url = console.base.replace("http://", "ws://") + f"ws?token={console.token}"
         evil_port = free_tcp_port()
+        async def hostile(_request):
+            return web.Response(text=_HOSTILE % ws_url, content_type="text/html")
+
         app = web.Application()
-        app.router.add_get("/", lambda _: web.Response(text=_HOSTILE % ws_url,
-                                                       content_type="text/html"))
+        app.router.add_get("/", hostile)
         loop = asyncio.new_event_loop()
         runner = web.AppRunner(app)
         loop.run_until_complete(runner.setup())
