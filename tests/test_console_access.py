@@ -103,7 +103,7 @@ def test_https_console_with_the_operators_certificate(tmp_path):
             url = f"{console.base}api/frame?token={console.token}"
             with urllib.request.urlopen(url, timeout=10, context=ctx) as r:
                 assert r.status == 200
-            with pytest.raises(OSError):  # plain HTTP is not served (the link is closed)
+            with pytest.raises(ConnectionResetError):  # no plain HTTP: the link is closed
                 urllib.request.urlopen(url.replace("https://", "http://"), timeout=10)
         finally:
             console.close()

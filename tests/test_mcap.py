@@ -84,25 +84,95 @@ def test_export_round_trips_through_the_mcap_reader(run_dir, tmp_path):
             assert cmds[i][k].wheels == (g["vL"][k], g["vR"][k])
             assert cmds[i][k].diag.q_d == (g["x_d"][k], g["y_d"][k], g["theta_d"][k])
             assert cmds[i][k].diag.saturated == bool(g["saturated"][k])
-    # The Foxglove channels: schema names Foxglove knows, JSON that matches the logs.
+    # The Foxglove channels: foxglove-sdk's protobuf schemas, declared JSON for the plots.
     kinds = {topic: (name, enc, menc) for topic, name, enc, menc, _ in msgs}
-    assert kinds["/robot/0/pose"] == ("foxglove.PoseInFrame", "jsonschema", "json")
-    assert kinds["/team/poses"] == ("foxglove.PosesInFrame", "jsonschema", "json")
-    assert kinds["/team/scene"] == ("foxglove.SceneUpdate", "jsonschema", "json")
-    assert kinds["swarm/lab/robot/0/state"] == (None, None, "msgpack")
-    poses = [json.loads(d) for t, *_, d in msgs if t == "/robot/2/pose"]
-    last = poses[-1]["pose"]
-    assert last["position"]["x"] == logs[2]["x"][-1]
-    heading = 2.0 * math.atan2(last["orientation"]["z"], last["orientation"]["w"])
+    assert kinds["/robot/0/pose"] == ("foxglove.PoseInFrame", "protobuf", "protobuf")
+    assert kinds["/team/poses"] == ("foxglove.PosesInFrame", "protobuf", "protobuf")
+    assert kinds["/team/scene"] == ("foxglove.SceneUpdate", "protobuf", "protobuf")
+    assert kinds["/robot/0/wheels"] == ("swarm.Wheels", "jsonschema", "json")
+    assert kinds["swarm/lab/robot/0/state"] == ("swarm.bus.state", "jsonschema", "msgpack")
+    decoded = _decoded(out)
+    last = [m for t, m in decoded if t == "/robot/2/pose"][-1].pose
+    assert last.position.x == logs[2]["x"][-1]
+    heading = 2.0 * math.atan2(last.orientation.z, last.orientation.w)
     assert math.remainder(heading - logs[2]["theta"][-1], 2 * math.pi) == pytest.approx(0, abs=1e-12)
     diags = [json.loads(d) for t, *_, d in msgs if t == "/robot/1/diag"]
     err = math.hypot(logs[1]["x"][-1] - logs[1]["x_d"][-1], logs[1]["y"][-1] - logs[1]["y_d"][-1])
     assert diags[-1]["slot_error"] == pytest.approx(err, rel=1e-12)
-    scene = json.loads([d for t, *_, d in msgs if t == "/team/scene"][-1])
-    ids = {e["id"]: e for e in scene["entities"]}
-    assert len(ids["robots"]["arrows"]) == ROBOTS
-    assert len(ids["slots"]["spheres"]) == ROBOTS
-    assert len(ids["target_curve"]["lines"][0]["points"]) > 100
+    errs = [json.loads(d) for t, *_, d in msgs if t == "/robot/1/slot_error"]
+    assert errs[-1]["slot_error"] == pytest.approx(err, rel=1e-12)
+    wheels = [json.loads(d) for t, *_, d in msgs if t == "/robot/3/wheels"]
+    assert [(w["v_l"], w["v_r"]) for w in wheels] == list(zip(logs[3]["vL"], logs[3]["vR"],
+                                                              strict=True))
+    assert all(w["limit"] == 2.2 for w in wheels)
+    scene = [m for t, m in decoded if t == "/team/scene"][-1]
+    ids = {e.id: e for e in scene.entities}
+    assert len(ids["robots"].cylinders) == len(ids["robots"].arrows) == ROBOTS
+    assert [tx.text for tx in ids["robots"].texts] == [str(i) for i in range(ROBOTS)]
+    assert {e.frame_id for e in scene.entities} == {"world"}
+    assert len(ids["slots"].spheres) == ROBOTS
+    assert len(ids["target_curve"].lines[0].points) > 100
+    assert len(ids["trails"].lines) == ROBOTS
+
+
+def _decoded(path):
+    """(topic, decoded protobuf message) of every protobuf channel, by the mcap reader."""
+    from mcap_protobuf.decoder import DecoderFactory
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        topics = [ch.topic for ch in reader.get_summary().channels.values()
+                  if ch.message_encoding == "protobuf"]
+        return [(ch.topic, m) for _, ch, _, m in reader.iter_decoded_messages(
+            topics=topics, log_time_order=True)]
+
+
+def test_every_channel_has_a_schema_that_declares_its_fields_and_every_message_fits(
+        run_dir, tmp_path):
+    import jsonschema
+    import msgpack
+
+    out = tmp_path / "run.mcap"
+    export_run_dir(run_dir, out, team="lab")
+    checked = {}
+    with open(out, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    validators = {}
+    for sc in summary.schemas.values():
+        assert sc.encoding in ("jsonschema", "protobuf"), sc
+        if sc.encoding == "jsonschema":
+            body = json.loads(sc.data)
+            jsonschema.Draft202012Validator.check_schema(body)
+            assert body["properties"], sc.name  # fields declared, not {"type": "object"}
+            validators[sc.id] = jsonschema.Draft202012Validator(body)
+    for ch in summary.channels.values():
+        assert ch.schema_id != 0, ch.topic  # every channel has a schema
+    with open(out, "rb") as fh:
+        for sc, ch, msg in make_reader(fh).iter_messages():
+            if ch.message_encoding == "protobuf":
+                continue  # parsed against its schema below
+            assert ch.message_encoding in ("json", "msgpack"), ch
+            data = json.loads(msg.data) if ch.message_encoding == "json" else msgpack.unpackb(
+                msg.data, raw=False)
+            validators[sc.id].validate(data)
+            checked[sc.name] = checked.get(sc.name, 0) + 1
+    from google.protobuf.unknown_fields import UnknownFieldSet
+
+    decoded = _decoded(out)
+    for _, m in decoded:  # strictly: every field of the bytes is one the schema declares
+        assert len(UnknownFieldSet(m)) == 0, m
+    protos = {type(m).DESCRIPTOR.full_name for _, m in decoded}
+    assert protos == {"foxglove.PoseInFrame", "foxglove.PosesInFrame", "foxglove.SceneUpdate"}
+    assert set(checked) >= {"swarm.bus.state", "swarm.bus.cmd", "swarm.bus.tick",
+                            "swarm.bus.shape", "swarm.Wheels", "swarm.SlotError",
+                            "swarm.TaskActivity", "swarm.Gains", "swarm.RobotDiag",
+                            "swarm.TeamMetrics", "swarm.Shape"}
+    # A field the writer would add without declaring it fails (additionalProperties false).
+    wheels = json.loads(next(sc for sc in summary.schemas.values()
+                             if sc.name == "swarm.Wheels").data)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"t": 0.0, "k": 0, "v_l": 0.0, "v_r": 0.0, "limit": 2.2,
+                             "undeclared": 1}, wheels)
 
 
 def test_export_refuses_an_incomplete_run_dir(tmp_path):

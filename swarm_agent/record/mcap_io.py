@@ -1,24 +1,12 @@
-"""Team traffic in MCAP: the raw bus messages plus Foxglove channels derived from them.
+"""Team traffic in MCAP: the raw bus messages plus the Foxglove channels derived from them.
 
 Every valid bus message is kept as it travelled, on a channel named by its key
-(``swarm/{team}/robot/3/state``...) with message encoding ``msgpack`` and no schema;
-``swarm replay`` publishes those back. Next to them, :class:`McapTeamWriter` writes
-channels Foxglove understands (JSON encoding, JSON Schema):
-
-=========================  ======================  ======================================
-topic                      schema                  content
-=========================  ======================  ======================================
-``/robot/{i}/pose``        foxglove.PoseInFrame    robot i's true pose, every state
-``/robot/{i}/slot``        foxglove.PoseInFrame    its slot pose, every command
-``/robot/{i}/diag``        plain JSON              pose, slot, slot error, wheels, task
-                                                   errors, gains, task and guard flags
-``/robot/{i}/health``      plain JSON              the agent's health report
-``/team/poses``            foxglove.PosesInFrame   every robot's pose, every tick
-``/team/scene``            foxglove.SceneUpdate    robots (arrows), slots, target curve
-``/team/metrics``          plain JSON              mean and max slot error, min separation
-``/team/shape``            plain JSON              the shape schedule and its ``seq``
-``/team/stop``             plain JSON              the emergency stop
-=========================  ======================  ======================================
+(``swarm/{team}/robot/3/state``...) with message encoding ``msgpack`` and a JSON Schema
+that declares the fields of its map (``swarm.bus.state``...); ``swarm replay`` publishes
+those back. Next to them, :class:`McapTeamWriter` writes the channels of
+:class:`~swarm_agent.record.foxglove.TeamChannels` (the table there): Foxglove's own
+protobuf schemas for the 3D scene and poses, and JSON Schemas with declared fields for
+the plots. Every channel has a schema.
 
 Log times are the receive time (``swarm record``) or the run's start plus team time
 (``swarm export``), in ns.
@@ -27,33 +15,24 @@ Log times are the receive time (``swarm record``) or the run's start plus team t
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from swarm_agent.bus import keys, schema
-from swarm_agent.core import pairwise_distances, shape_state, slots
 
-from . import foxglove as fx
+from .foxglove import Record, TeamChannels
 
 __all__ = ["RAW_ENCODING", "McapTeamWriter", "decode_key", "iter_raw", "team_of_recording"]
 
 #: Message encoding of the raw bus channels.
 RAW_ENCODING = "msgpack"
-_CURVE_POINTS = 120
-_SCALE_FLOOR = 0.05  # ControllerParams.scale_floor's default
 _DECODERS: dict[str, Any] = {"state": schema.decode_state, "sensed": schema.decode_sensed,
              "cmd": schema.decode_cmd, "diag": schema.decode_health}
-
-
-def _fin(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
 
 
 def decode_key(team: str, key: str, payload: bytes) -> tuple[str, int | None, Any]:
@@ -67,8 +46,8 @@ def decode_key(team: str, key: str, payload: bytes) -> tuple[str, int | None, An
     parts = keys.parse_robot_key(key)
     if parts is not None and parts[0] == team:
         msg = _DECODERS[parts[2]](payload)
-        if parts[2] != "diag" and msg.id != parts[1]:
-            raise schema.SchemaError(f"id {msg.id} does not match the key {key}")
+        if msg.id != parts[1]:  # identity comes from the key, never the body
+            raise schema.SchemaError(f"body names robot {msg.id} on the key {key}")
         return parts[2], parts[1], msg
     for name, make, dec in (("shape", keys.shape_key, schema.decode_shape),
                             ("tick", keys.tick_key, schema.decode_tick),
@@ -95,129 +74,46 @@ class McapTeamWriter:
         self._w.start(profile="", library="nsb-swarm")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._states: dict[int, schema.StateMsg] = {}
-        self._shape: schema.ShapeMsg | None = None
+        self._derive = TeamChannels(raw=True)
         self.counts: dict[str, int] = {}
         self.drops = 0
+        #: Dropped messages per key, and the reason of the last one.
+        self.dropped: dict[str, tuple[int, str]] = {}
 
-    # ------------------------------------------------------------------ channels
-
-    def _schema(self, name: str) -> int:
-        sid = self._schemas.get(name)
-        if sid is None:
-            body = fx.SCHEMAS.get(name, {"type": "object"})
-            sid = self._schemas[name] = self._w.register_schema(
-                name=name, encoding="jsonschema", data=json.dumps(body).encode())
-        return sid
-
-    def _channel(self, topic: str, schema_name: str | None) -> int:
-        cid = self._channels.get(topic)
+    def _channel(self, rec: Record) -> int:
+        cid = self._channels.get(rec.topic)
         if cid is None:
-            if schema_name is None:
-                cid = self._w.register_channel(topic=topic, message_encoding=RAW_ENCODING,
-                                               schema_id=0)
-            else:
-                cid = self._w.register_channel(topic=topic, message_encoding="json",
-                                               schema_id=self._schema(schema_name))
-            self._channels[topic] = cid
+            sid = self._schemas.get(rec.schema.name)
+            if sid is None:
+                sid = self._schemas[rec.schema.name] = self._w.register_schema(
+                    name=rec.schema.name, encoding=rec.schema.encoding, data=rec.schema.data)
+            cid = self._channels[rec.topic] = self._w.register_channel(
+                topic=rec.topic, message_encoding=rec.message_encoding, schema_id=sid)
         return cid
-
-    def _put(self, topic: str, schema_name: str | None, data: bytes, t_ns: int) -> None:
-        self._w.add_message(self._channel(topic, schema_name), log_time=t_ns, data=data,
-                            publish_time=t_ns, sequence=self.counts.get(topic, 0))
-        self.counts[topic] = self.counts.get(topic, 0) + 1
-
-    def _json(self, topic: str, schema_name: str, body: dict[str, Any], t_ns: int) -> None:
-        self._put(topic, schema_name, json.dumps(body, allow_nan=False).encode(), t_ns)
-
-    # ------------------------------------------------------------------ messages
 
     def write(self, key: str, payload: bytes, t_ns: int) -> bool:
         """Record one bus message (raw and derived); False if it was invalid (dropped)."""
         try:
             channel, rid, msg = decode_key(self.team, key, payload)
-        except schema.SchemaError:
+        except schema.SchemaError as exc:
             self.drops += 1
+            n, _ = self.dropped.get(key, (0, ""))
+            self.dropped[key] = (n + 1, str(exc))
             return False
-        self._put(key, None, bytes(payload), t_ns)
-        if channel == "state":
-            self._states[msg.id] = msg
-            self._json(f"/robot/{msg.id}/pose", "foxglove.PoseInFrame",
-                       fx.pose_in_frame(t_ns, *msg.q), t_ns)
-        elif channel == "cmd":
-            self._cmd(msg, t_ns)
-        elif channel == "diag":
-            self._json(f"/robot/{rid}/health", "swarm.Health", {
-                "role": msg.role, "mode": msg.mode, "drops": msg.drops,
-                "counters": msg.counters,
-                "timing": {k: _fin(v) for k, v in msg.timing.items()}}, t_ns)
-        elif channel == "shape":
-            self._shape = msg
-            self._json("/team/shape", "swarm.Shape",
-                       {"seq": msg.seq, "schedule": msg.schedule.to_dict()}, t_ns)
-        elif channel == "tick":
-            self._tick(msg, t_ns)
-        elif channel == "stop":
-            self._json("/team/stop", "swarm.Stop", {
-                "engaged": msg.engaged, "source": msg.source, "reason": msg.reason}, t_ns)
+        for rec in self._derive.records(key, channel, rid, msg, payload, t_ns):
+            n = self.counts.get(rec.topic, 0)
+            self._w.add_message(self._channel(rec), log_time=t_ns, data=rec.data,
+                                publish_time=t_ns, sequence=n)
+            self.counts[rec.topic] = n + 1
         return True
-
-    def _cmd(self, c: schema.CmdMsg, t_ns: int) -> None:
-        st = self._states.get(c.id)
-        body: dict[str, Any] = {"k": c.k, "t": c.t, "v_l": c.wheels[0], "v_r": c.wheels[1],
-                                "drops": c.drops}
-        if st is not None:
-            body.update(x=st.q[0], y=st.q[1], theta=st.q[2])
-        g = c.diag
-        if g is not None:
-            body.update(
-                x_d=_fin(g.q_d[0]), y_d=_fin(g.q_d[1]), theta_d=_fin(g.q_d[2]),
-                sigma2_err=[_fin(v) for v in g.sigma2_err],
-                sigma3_err=[_fin(v) for v in g.sigma3_err],
-                lam2=[_fin(v) for v in g.lam2], lam3=[_fin(v) for v in g.lam3],
-                contrib=[_fin(v) for v in g.contrib], task1_active=int(g.task1_active),
-                saturated=int(g.saturated), invalid=int(g.invalid),
-                raw_peak=_fin(g.raw_peak))
-            if st is not None and all(map(math.isfinite, g.q_d[:2])):
-                body["slot_error"] = math.hypot(st.q[0] - g.q_d[0], st.q[1] - g.q_d[1])
-            if all(map(math.isfinite, g.q_d)):
-                self._json(f"/robot/{c.id}/slot", "foxglove.PoseInFrame",
-                           fx.pose_in_frame(t_ns, *g.q_d), t_ns)
-        self._json(f"/robot/{c.id}/diag", "swarm.RobotDiag", body, t_ns)
-
-    def _tick(self, tick: schema.TickMsg, t_ns: int) -> None:
-        states = [s for _, s in sorted(self._states.items())]
-        if not states:
-            return
-        self._json("/team/poses", "foxglove.PosesInFrame",
-                   fx.poses_in_frame(t_ns, [s.q for s in states]), t_ns)
-        entities = [fx.scene_entity(t_ns, "robots", arrows=[
-            fx.arrow(*s.q, length=0.5, color=(0.12, 0.53, 0.9)) for s in states])]
-        metrics: dict[str, Any] = {"k": tick.k, "t": tick.t, "robots": len(states)}
-        pos = np.array([s.q[:2] for s in states])
-        if len(states) >= 2:
-            metrics["min_separation"] = float(pairwise_distances(pos).min())
-        if self._shape is not None:
-            st = shape_state(self._shape.schedule, tick.t)
-            curve = slots(st, np.linspace(0.0, 2 * np.pi, _CURVE_POINTS + 1),
-                          scale_floor=_SCALE_FLOOR).pos
-            mine = slots(st, np.array([s.phi for s in states]), scale_floor=_SCALE_FLOOR).pos
-            err = np.hypot(*(pos - mine).T)
-            metrics.update(mean_slot_error=float(err.mean()), max_slot_error=float(err.max()))
-            entities.append(fx.scene_entity(t_ns, "target_curve", lines=[
-                fx.line_strip([(float(x), float(y)) for x, y in curve], thickness=0.05,
-                              color=(0.26, 0.63, 0.28))]))
-            entities.append(fx.scene_entity(t_ns, "slots", spheres=[
-                fx.sphere(float(x), float(y), diameter=0.25, color=(0.18, 0.49, 0.2, 0.6))
-                for x, y in mine]))
-        self._json("/team/scene", "foxglove.SceneUpdate",
-                   {"deletions": [], "entities": entities}, t_ns)
-        self._json("/team/metrics", "swarm.TeamMetrics", metrics, t_ns)
 
     def finish(self, **metadata: str) -> None:
         """Write the file's metadata (team, counts, drops) and its summary section."""
-        self._w.add_metadata("swarm", {"team": self.team, "drops": str(self.drops),
-                                       "counts": json.dumps(self.counts), **metadata})
+        self._w.add_metadata("swarm", {
+            "team": self.team, "drops": str(self.drops), "counts": json.dumps(self.counts),
+            "dropped": json.dumps({k: {"count": n, "last_reason": why}
+                                   for k, (n, why) in sorted(self.dropped.items())}),
+            **metadata})
         self._w.finish()
 
 
