@@ -87,7 +87,11 @@ class RunConfig:
         the console and the team's own processes connect there, out of reach of a
         handshake flood on the public port; docs/security.md); a free one by default.
     console_port : int or None
-        Also serve the operator console (``swarm console``) for this run on this port.
+        Also serve the operator console (``swarm console``) for this run on this port,
+        on loopback.
+    console_token : str or None
+        The console's secret token (handed over in its environment, not its arguments);
+        None lets the console draw one, which then nobody but its log knows.
     secure : bool
         Run the whole team under the secure profile (mutual TLS, access control by
         certificate name; :mod:`swarm_agent.bus.security`).
@@ -127,6 +131,7 @@ class RunConfig:
     router_port: int | None = None
     operator_port: int | None = None
     console_port: int | None = None
+    console_token: str | None = field(default=None, repr=False)
     secure: bool = False
     cert_dir: Path | None = None
     keep_going: bool = False
@@ -322,7 +327,9 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                             "swarm_agent.cli.console_cmd", "--connect", connect,
                             "--team", c.team, "--port", str(c.console_port),
                             "--parent-pid", str(os.getpid())),
-                            env_for(common_name("operator", c.team)))
+                            {**(env_for(common_name("operator", c.team)) or {}),
+                             **({} if c.console_token is None
+                                else {"SWARM_CONSOLE_TOKEN": c.console_token})})
                     _run(c, group, watch, common, env_for,
                          team_up=lambda: write_endpoint(c.out, where))
             finally:

@@ -24,6 +24,14 @@ from .sim_cmd import CONTROLLER_HELP, _BadInputError, _config, report_rows
 __all__ = ["register"]
 
 
+def console_token() -> str:
+    """The token of a run's console: ``SWARM_CONSOLE_TOKEN`` if set, else a fresh secret."""
+    import os
+    import secrets
+
+    return os.environ.get("SWARM_CONSOLE_TOKEN") or secrets.token_urlsafe(24)
+
+
 def register(app: typer.Typer) -> None:
     """Attach ``run`` to ``app``."""
 
@@ -128,6 +136,7 @@ def register(app: typer.Typer) -> None:
                             router_host=router_host, router_port=router_port,
                             operator_port=operator_port,
                             console_port=console_port if with_console else None,
+                            console_token=console_token() if with_console else None,
                             secure=secure or cert_dir is not None, cert_dir=cert_dir,
                             roster_policy=roster_policy, faults=faults, keep_going=keep_going,
                             # every agent imports numpy and opens a session: on 2 cores a
@@ -138,6 +147,10 @@ def register(app: typer.Typer) -> None:
 
         def announce(where: Endpoint) -> None:  # before the team starts: where it is
             for line in where.lines():
+                if line.startswith("console: ") and cfg.console_token is not None:
+                    # the token is shown here once; endpoint.json never holds it
+                    line = (f"console: {where.console}?token={cfg.console_token}"
+                            " (served for the length of the run)")
                 console.print(line, markup=False, highlight=False, soft_wrap=True)
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
                    TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn())
