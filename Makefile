@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow test-all lint sim bench bench-guard clean
+.PHONY: demo test test-slow test-all lint sim bench bench-guard paper clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -33,6 +33,10 @@ bench: $(STAMP)
 
 bench-guard: $(STAMP)
 	$(BIN)/swarm bench --quick
+
+# Every figure and table of the paper and of docs/results.md (docs/results.md, "swarm paper").
+paper: $(STAMP)
+	$(BIN)/swarm paper --out runs/paper --jobs 2
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

@@ -163,8 +163,8 @@ def summarize(
         schedule=scenario.schedule.to_dict(),
         code_version=code_version,
     )
-    if scenario.name in PAPER_TABLE1:
-        out["paper_table1"] = dict(zip(TABLE1_KEYS, PAPER_TABLE1[scenario.name], strict=True))
+    if scenario.paper_row in PAPER_TABLE1:
+        out["paper_table1"] = dict(zip(TABLE1_KEYS, PAPER_TABLE1[scenario.paper_row], strict=True))
     if extra:
         clash = sorted(set(extra) & set(out))
         if clash:

@@ -9,6 +9,7 @@ from . import (
     console_cmd,
     deploy_cmd,
     fuzzy_cmd,
+    paper_cmd,
     record_cmd,
     run_cmd,
     shape_cmd,
@@ -25,6 +26,7 @@ app = typer.Typer(
 )
 sim_cmd.register(app)
 fuzzy_cmd.register(app)
+paper_cmd.register(app)
 run_cmd.register(app)
 shape_cmd.register(app)
 stop_cmd.register(app)

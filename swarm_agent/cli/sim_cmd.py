@@ -35,16 +35,15 @@ from swarm_agent.core import (
 )
 from swarm_agent.core.jit import enabled as jit_enabled
 from swarm_agent.core.params import HEADING_MODES
+from world_sim.report import EXTRA_HEADINGS as _EXTRA_HEADINGS
+from world_sim.report import HEADINGS as _HEADINGS
+from world_sim.report import fmt as _fmt
+from world_sim.report import markdown_table, report_rows
 
 from .common import fail
 
 __all__ = ["SimConfig", "register", "report_rows", "run_sim"]
 
-_HEADINGS = {
-    "vL_min_mm_s": "vL min", "vL_max_mm_s": "vL max", "vR_min_mm_s": "vR min",
-    "vR_max_mm_s": "vR max", "travelled_mm": "travelled mm", "abs_error_mm": "abs err mm",
-    "rel_error_pct": "rel err %",
-}
 
 
 class _BadInputError(Exception):
@@ -289,50 +288,11 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
     return summary
 
 
-def _fmt(x: float | None, *, sign: bool = False, digits: int = 1) -> str:
-    if x is None:
-        return "-"
-    return f"{x:+.{digits}f}" if sign else f"{x:.{digits}f}"
-
-
 _HEADING_HELP = (f"sigma2 heading: {' or '.join(HEADING_MODES)} "
                  f"(default: {ControllerParams().heading_mode}).")
-_EXTRA_HEADINGS = ("sat. events", "collisions", "min sep. m")
 _BACKEND_HELP = ("Robots' backend, repeatable: KIND or IDS=KIND[:opt=value,...], e.g. "
                  "--backend 0-2=pioneer:tracker_period=0.1 (ideal, pioneer; E1-E8 put their "
                  "hardware robots on pioneer by default).")
-
-
-def report_rows(summary: dict[str, Any], name: str) -> list[list[str]]:
-    """Rows of the report for one run: the run, the paper's row and the differences.
-
-    Each row is ``[run, row kind, *Table 1 values, saturation events, collisions,
-    minimum separation]``; the paper's rows leave the last three empty. The difference row
-    adds the percentage for travelled distance and absolute error.
-    """
-    from world_sim.summary import paper_comparison
-
-    cmp = paper_comparison(summary)
-    sep = summary.get("min_separation_m")
-    rows = [[name, f"{summary.get('scenario', '?')} ({cmp['label']})",
-             *(_fmt(cmp["run"].get(k)) for k in TABLE1_KEYS),
-             str(summary.get("saturation_events", "-")), str(summary.get("collisions", "-")),
-             _fmt(sep, digits=3)]]
-    # Real robots are compared with the paper's E row; the odometry row is what the robots
-    # reported (as the paper's data), the simulated row is the rest of the team.
-    for key, label in (("odometry", "hardware, odometry"), ("simulated", "simulated robots")):
-        if cmp.get(key):
-            rows.append(["", label, *(_fmt(cmp[key].get(k)) for k in TABLE1_KEYS), "", "", ""])
-    if cmp["paper"] is not None:
-        rows.append(["", "paper", *(_fmt(cmp["paper"][k]) for k in TABLE1_KEYS), "", "", ""])
-        diffs = []
-        for k in TABLE1_KEYS:
-            text = _fmt(cmp["diff"][k], sign=True)
-            if cmp["diff_pct"].get(k) is not None:
-                text += f" ({cmp['diff_pct'][k]:+.1f}%)"
-            diffs.append(text)
-        rows.append(["", "difference", *diffs, "", "", ""])
-    return rows
 
 
 def _print_report(runs: list[list[list[str]]], *, markdown: bool, console: Console) -> None:
@@ -343,9 +303,8 @@ def _print_report(runs: list[list[list[str]]], *, markdown: bool, console: Conso
     """
     head = ["run", "row", *(_HEADINGS[k] for k in TABLE1_KEYS), *_EXTRA_HEADINGS]
     if markdown:
-        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        lines += ["| " + " | ".join(r) + " |" for rows in runs for r in rows]
-        console.print("\n".join(lines), markup=False, highlight=False, soft_wrap=True)
+        text = markdown_table(head, [r for rows in runs for r in rows])
+        console.print(text, markup=False, highlight=False, soft_wrap=True)
         return
     for rows in runs:
         table = Table(title=f"Table 1: {rows[0][0]}", title_justify="left")

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 from .shapes import ShapeSchedule
 
 __all__ = ["PAPER_TABLE1", "SCENARIOS", "STAR_LOBES", "TABLE1_KEYS", "Scenario", "get_scenario"]
+
+#: Start headings of :attr:`Scenario.start_heading`.
+START_HEADINGS = ("slot", "aligned", "random")
 
 #: k of ``beta = k * phi`` in eq. (22); the paper does not give it (docs/interpretation.md).
 STAR_LOBES = 5
@@ -56,6 +60,16 @@ class Scenario:
         Half-width of the square of random starts, m.
     hardware : tuple of int
         Robots that are real in the paper (E1-E8); the hybrid-teams backends use it.
+    start_heading : str
+        Headings of a start on the slots: ``"slot"`` (``theta_d``, the default),
+        ``"aligned"`` (every robot at ``start_heading_angle``, as a lab lines robots up) or
+        ``"random"`` (uniform in [-pi, pi), seeded by the run's seed). Random starts ignore it.
+    start_heading_angle : float
+        Heading of an ``"aligned"`` start, rad.
+    backend : str
+        Backend spec for every robot (e.g. ``"pioneer"``, docs/hardware.md); empty: ideal.
+    table1_row : str
+        Row of the paper's Table 1 the run is compared with; empty: the preset's ``name``.
     """
 
     name: str
@@ -66,6 +80,22 @@ class Scenario:
     start: str = "slots"
     random_half_width: float = 15.0
     hardware: tuple[int, ...] = ()
+    start_heading: str = "slot"
+    start_heading_angle: float = 0.0
+    backend: str = ""
+    table1_row: str = ""
+
+    def __post_init__(self) -> None:
+        if self.start_heading not in START_HEADINGS:
+            raise ValueError(f"Scenario.start_heading must be one of {START_HEADINGS}, "
+                             f"got {self.start_heading!r}")
+        if not math.isfinite(self.start_heading_angle):
+            raise ValueError("Scenario.start_heading_angle must be finite")
+
+    @property
+    def paper_row(self) -> str:
+        """The Table 1 row this run is compared with."""
+        return self.table1_row or self.name
 
 
 def _build() -> dict[str, Scenario]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import re
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -111,7 +111,13 @@ def parse_backends(specs: Sequence[str], n: int, *, default: str = "ideal") -> B
 
 
 def default_specs(scenario: Scenario) -> list[str]:
-    """The default assignment of a preset: its hardware robots (E1-E8) on the emulator."""
+    """The default assignment of a preset: its hardware robots (E1-E8) on the emulator.
+
+    A preset with a ``backend`` (the paper readings, e.g. ``S2-paper-pioneer``) puts every
+    robot on it first.
+    """
+    if scenario.backend:
+        return [scenario.backend, *default_specs(replace(scenario, backend=""))]
     if not scenario.hardware:
         return []
     ids = ",".join(str(i) for i in scenario.hardware if i < scenario.robots)
