@@ -213,3 +213,27 @@ def test_evaluate_matches_simpful_on_1000_inputs():
 
 def test_evaluate_matches_simpful_random_coefficients():
     _cross_check(100, 606, _random_coefficients(), all_outputs=100)
+
+
+@pytest.mark.skipif(not _shipped_rulebase_exists(), reason="no shipped rule base")
+def test_shipped_outputs_share_one_gain_and_four_rules_are_constants():
+    # docs/fuzzy.md: the teacher scales all bounds by one factor, so the three outputs of
+    # each system are one gain; rules 76, 92, 108, 124 (e_x P, v_L VP, v_R VN) saw no data.
+    from swarm_agent.rulebase_io import load_rulebase
+
+    rb = load_rulebase()
+    unseen = [76, 92, 108, 124]
+    for fs, value in ((rb.lambda2, 1.9657), (rb.lambda3, 0.9828)):
+        c = np.asarray(fs.coefficients)
+        assert np.array_equal(c[:, 0], c[:, 1]) and np.array_equal(c[:, 0], c[:, 2])
+        no_linear = np.flatnonzero(np.all(c[:, 0, :5] == 0.0, axis=1))
+        assert no_linear.tolist() == unseen
+        np.testing.assert_allclose(c[unseen, 0, 5], value, atol=5e-5)
+        assert all(np.unravel_index(r, (2, 2, 2, 4, 4))[0::3] == (1, 3) for r in unseen)
+        assert all(np.unravel_index(r, (2, 2, 2, 4, 4))[4] == 0 for r in unseen)
+        # A robot spinning on the spot with e_x at the P end fires these rules only.
+        u = np.asarray(fs.error_universe)
+        for ey, eth in itertools.product((-1.0, 1.0), repeat=2):
+            e = np.array([[u[0], ey * u[1], eth * u[2]]])
+            w = np.array([[fs.wheel_universe, -fs.wheel_universe]])
+            np.testing.assert_allclose(fs.evaluate(e, w), value, atol=5e-5)
