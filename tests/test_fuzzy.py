@@ -225,7 +225,8 @@ def test_shipped_outputs_share_one_gain_and_four_rules_are_constants():
     unseen = [76, 92, 108, 124]
     for fs, value in ((rb.lambda2, 1.9657), (rb.lambda3, 0.9828)):
         c = np.asarray(fs.coefficients)
-        assert np.array_equal(c[:, 0], c[:, 1]) and np.array_equal(c[:, 0], c[:, 2])
+        assert np.array_equal(c[:, 0], c[:, 1])
+        assert np.array_equal(c[:, 0], c[:, 2])
         no_linear = np.flatnonzero(np.all(c[:, 0, :5] == 0.0, axis=1))
         assert no_linear.tolist() == unseen
         np.testing.assert_allclose(c[unseen, 0, 5], value, atol=5e-5)

@@ -3,12 +3,21 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from .shapes import ShapeSchedule
 
-__all__ = ["PAPER_TABLE1", "SCENARIOS", "STAR_LOBES", "TABLE1_KEYS", "Scenario", "get_scenario"]
+__all__ = [
+    "PAPER_TABLE1",
+    "READINGS",
+    "SCENARIOS",
+    "START_HEADINGS",
+    "STAR_LOBES",
+    "TABLE1_KEYS",
+    "Scenario",
+    "get_scenario",
+]
 
 #: Start headings of :attr:`Scenario.start_heading`.
 START_HEADINGS = ("slot", "aligned", "random")
@@ -130,9 +139,33 @@ def _build() -> dict[str, Scenario]:
 
 SCENARIOS: dict[str, Scenario] = _build()
 
+#: Turning rate of the star in ``S4-paper-turning``, rad/s (0.45 rad over the 300 s run).
+STAR_TURN_RATE = 0.0015
+
+
+def _readings() -> dict[str, Scenario]:
+    """Readings of what the paper leaves open, as seeded variants (docs/results.md)."""
+    s2, s3, s4 = SCENARIOS["S2"], SCENARIOS["S3"], SCENARIOS["S4"]
+    turning = replace(s4.schedule, rotation_rate=STAR_TURN_RATE)
+    out = [
+        replace(s2, name="S2-paper-start", start_heading="random", table1_row="S2",
+                description="S2 on the slots with seeded random headings"),
+        replace(s2, name="S2-paper-pioneer", backend="pioneer", table1_row="S2",
+                description="S2 with every robot on the Pioneer 3-DX emulator (MobileSim)"),
+        replace(s3, name="S3-paper-start", start_heading="random", table1_row="S3",
+                description="S3 on the slots with seeded random headings"),
+        replace(s4, name="S4-paper-turning", schedule=turning, table1_row="S4",
+                description=f"S4 with the star turning at {STAR_TURN_RATE} rad/s"),
+    ]
+    return {s.name: s for s in out}
+
+
+#: Paper readings: variants of S2-S4 under one reading of an unknown each (docs/results.md).
+READINGS: dict[str, Scenario] = _readings()
+
 
 def get_scenario(name: str) -> Scenario:
-    """Look up a preset by name (case-insensitive).
+    """Look up a preset or a paper reading by name (case-insensitive).
 
     Raises
     ------
@@ -141,5 +174,9 @@ def get_scenario(name: str) -> Scenario:
     """
     key = name.strip().upper()
     if key not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+        for reading in READINGS.values():
+            if reading.name.upper() == key:
+                return reading
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)} "
+                         f"or a reading: {', '.join(READINGS)}")
     return SCENARIOS[key]
