@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-compose engine engine-down test test-slow test-all lint sim bench bench-guard clean
+.PHONY: demo demo-compose engine engine-down test test-slow test-all lint sim bench bench-guard paper clean
 
 # Every extra (sim, console, record, deploy) plus test, at the versions of constraints.txt.
 $(STAMP): pyproject.toml constraints.txt
@@ -51,6 +51,10 @@ bench: $(STAMP)
 
 bench-guard: $(STAMP)
 	$(BIN)/swarm bench --quick
+
+# Every figure and table of the paper and of docs/results.md (docs/results.md, "swarm paper").
+paper: $(STAMP)
+	$(BIN)/swarm paper --out runs/paper --jobs 2
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

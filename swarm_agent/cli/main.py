@@ -11,6 +11,7 @@ from . import (
     console_cmd,
     deploy_cmd,
     fuzzy_cmd,
+    paper_cmd,
     record_cmd,
     run_cmd,
     shape_cmd,
@@ -39,6 +40,7 @@ app = _Swarm(
 )
 sim_cmd.register(app)
 fuzzy_cmd.register(app)
+paper_cmd.register(app)
 run_cmd.register(app)
 shape_cmd.register(app)
 stop_cmd.register(app)
