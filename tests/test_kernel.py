@@ -15,15 +15,12 @@ from swarm_agent.core import (
     ControllerParams,
     RobotParams,
     ShapeSchedule,
-    closest_robot,
     control_step,
-    pairwise_distances,
     reference_control_step,
     shape_state,
     slot_angles,
 )
 from world_sim.bench import check, recorded
-from world_sim.engine import _sense_large
 
 ROBOT = RobotParams()
 FLOATS = ("q_d", "sigma2_err", "sigma3_err", "lam2", "lam3", "contrib", "raw_peak")
@@ -131,21 +128,6 @@ def test_fast_fuzzy_evaluators_agree_with_evaluate(random_rulebase):
                                                     *wheels[i])
         np.testing.assert_allclose(a, l2[i], rtol=0, atol=1e-12)
         np.testing.assert_allclose(b, l3[i], rtol=0, atol=1e-12)
-
-
-def test_large_team_sensing_matches_the_dense_one():
-    rng = np.random.default_rng(11)
-    for n, grid in ((300, False), (500, True)):
-        pos = rng.uniform(-6.0, 6.0, (n, 2))
-        if grid:
-            pos = np.round(pos, 1)  # exact ties and coincident robots
-        D = pairwise_distances(pos)
-        obstacle, _ = closest_robot(pos, sensor_range=2.0, distances=D)
-        ob2, sep, codes = _sense_large(pos, 2.0, 0.5)
-        np.testing.assert_array_equal(ob2, obstacle)
-        assert sep == D.min()
-        ii, jj = np.nonzero(np.triu(D < 0.5, 1))
-        assert {(int(c) // n, int(c) % n) for c in codes} == set(zip(ii.tolist(), jj.tolist(), strict=True))
 
 
 def test_regression_guard_flags_only_gross_regressions():

@@ -14,7 +14,8 @@ from swarm_agent.cli.common import fail, options, setup_logging, watch_parent
 from swarm_agent.config_io import params_from
 from swarm_agent.core import get_scenario
 
-from .process import WorldConfig, WorldResult, run_world
+from .config import WorldConfig
+from .process import WorldResult, run_world
 from .rundir import existing_run
 from .streamlog import StreamLogs
 

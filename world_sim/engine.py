@@ -8,7 +8,6 @@ vectorised over the team. Each robot moves through its backend (:mod:`world_sim.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,166 +18,25 @@ from swarm_agent.core import (
     RobotParams,
     RuleBase,
     Scenario,
-    closest_robot,
     control_step,
-    pairwise_distances,
     shape_state,
     slot_angles,
-    slots,
 )
 from swarm_agent.core.roster import make_roster
 
 from .backends import BackendTeam, parse_backends
+from .step import DEFAULT_SENSOR_RANGE, WorldStep, initial_poses, sensed_in_belief
+from .teamlog import TeamLog, empty_log
 
 __all__ = ["TeamLog", "initial_poses", "ring_neighbours", "sensed_in_belief", "simulate"]
 
 Array = NDArray[np.float64]
-
-#: Range of the emulated sonar ring, m (Pioneer 3 sonars read up to about 5 m).
-DEFAULT_SENSOR_RANGE = 5.0
-
-
-@dataclass
-class TeamLog:
-    """Everything a run records, sample ``k`` at ``t[k]`` (the command applies over the step).
-
-    Shapes are (T,), (T, n, 3), (T, n, 2) and (T, n) as named in the fields.
-    """
-
-    t: Array
-    q: Array
-    q_d: Array
-    wheels: Array
-    sigma2_err: Array
-    sigma3_err: Array
-    lam2: Array
-    lam3: Array
-    contrib: Array
-    task1_active: Array
-    saturated: Array
-    min_separation: Array
-    overlap_pairs: set[tuple[int, int]] = field(default_factory=set)
-    #: (T, n, 3) poses the robots reported (odometry), where a backend's differ from ``q``.
-    q_reported: Array | None = None
-    #: (T, n, 2) wheel speeds the actuators ran at, where a backend's differ from ``wheels``.
-    wheels_applied: Array | None = None
-    #: (T, n) the feasibility bound scaled the adapted gains (``ControllerParams.gain_bound``).
-    gain_bounded: Array | None = None
-    #: (T, n, 3) gains a teacher controller chose in the same states (``simulate(teacher=)``).
-    lam2_teacher: Array | None = None
-    lam3_teacher: Array | None = None
-
-
-#: Above this team size the engine senses with a k-d tree instead of all n^2 distances.
-DENSE_MAX = 256
-
-
-def _sense_large(pos: Array, sensor_range: float, contact: float
-                 ) -> tuple[Array, float, NDArray[np.intp] | None]:
-    """Closest robot in range, minimum separation and overlapping pairs (coded ``i * n + j``).
-
-    O(n log n) with a k-d tree, for teams above :data:`DENSE_MAX`.
-
-    Same answers as :func:`~swarm_agent.core.closest_robot` on
-    :func:`~swarm_agent.core.pairwise_distances` for finite positions; among robots at exactly
-    the same distance the lowest index is taken, as ``argmin`` does, when at most four robots
-    tie.
-    """
-    from scipy.spatial import cKDTree
-
-    n = pos.shape[0]
-    tree = cKDTree(pos)
-    d, idx = tree.query(pos, k=min(n, 5))
-    own = idx == np.arange(n)[:, None]
-    d = np.where(own, np.inf, d)
-    # Smallest distance, ties to the lowest index: sort by (distance, index).
-    order = np.lexsort((idx, d), axis=1)[:, 0]
-    rows = np.arange(n)
-    j, dj = idx[rows, order], d[rows, order]
-    hit = dj <= sensor_range
-    obstacle = np.where(hit[:, None], pos[j], np.nan)
-    sep = float(dj.min())
-    pairs = None
-    if sep < contact:
-        cand = tree.query_pairs(contact, output_type="ndarray")
-        diff = pos[cand[:, 0]] - pos[cand[:, 1]]
-        cand = np.sort(cand[np.sqrt(np.einsum("ij,ij->i", diff, diff)) < contact], axis=1)
-        pairs = cand[:, 0] * n + cand[:, 1]  # strict, as the dense test; coded i * n + j
-    return obstacle, sep, pairs
 
 
 def ring_neighbours(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Indices of robot ``i``'s ring neighbours ``i-1`` and ``i+1`` (mod n)."""
     idx = np.arange(n)
     return (idx - 1) % n, (idx + 1) % n
-
-
-def initial_poses(scenario: Scenario, n: int, *, seed: int, robot: RobotParams) -> Array:
-    """Start poses: on the slots (heading ``theta_d``), or seeded random, never overlapping.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        The preset; ``start`` selects the rule.
-    n : int
-        Team size.
-    seed : int
-        Seed of ``np.random.default_rng`` for random starts.
-    robot : RobotParams
-        Footprint radius for the no-overlap rule (centres at least ``2 r + 0.3`` m apart).
-
-    Returns
-    -------
-    ndarray of shape (n, 3)
-        Poses.
-    """
-    phi = slot_angles(n)
-    if scenario.start == "slots":
-        st = slots(shape_state(scenario.schedule, 0.0), phi, scale_floor=1e-9)
-        return np.concatenate([st.pos, st.theta[:, None]], axis=1)
-    rng = np.random.default_rng(seed)
-    gap = 2.0 * robot.radius + 0.3
-    half = scenario.random_half_width
-    pos: list[Array] = []
-    for _ in range(100000):
-        p = rng.uniform(-half, half, size=2)
-        if all(np.hypot(*(p - o)) >= gap for o in pos):
-            pos.append(p)
-            if len(pos) == n:
-                break
-    if len(pos) < n:
-        raise ValueError(f"cannot place {n} non-overlapping robots in a {2 * half} m square")
-    theta = rng.uniform(-np.pi, np.pi, size=n)
-    return np.concatenate([np.array(pos), theta[:, None]], axis=1)
-
-
-def sensed_in_belief(obstacle: Array, q_true: Array, q_rep: Array) -> Array:
-    """Carry sensed obstacles from the true frame into each robot's believed frame.
-
-    A range sensor measures the obstacle relative to the robot; the robot places it with its
-    own (odometric) pose. Rows where the believed pose equals the true one are unchanged.
-
-    Parameters
-    ----------
-    obstacle : ndarray of shape (n, 2)
-        Closest robots in world coordinates (NaN where none).
-    q_true, q_rep : ndarray of shape (n, 3)
-        True and reported poses.
-
-    Returns
-    -------
-    ndarray of shape (n, 2)
-    """
-    off = np.any(q_true != q_rep, axis=1)
-    if not off.any():
-        return obstacle
-    out = obstacle.copy()
-    d = q_rep[off, 2] - q_true[off, 2]
-    c, s = np.cos(d), np.sin(d)
-    rel = obstacle[off] - q_true[off, :2]
-    out[off, 0] = q_rep[off, 0] + c * rel[:, 0] - s * rel[:, 1]
-    out[off, 1] = q_rep[off, 1] + s * rel[:, 0] + c * rel[:, 1]
-    return out
 
 
 def simulate(
@@ -253,23 +111,10 @@ def simulate(
     phi = slot_angles(n)
     prev, nxt = ring_neighbours(n)
     valid = np.full(n, n > 1)
-    T = K + 1
-    log = TeamLog(
-        t=np.arange(T, dtype=float) * dt, q=np.empty((T, n, 3)), q_d=np.empty((T, n, 3)),
-        wheels=np.empty((T, n, 2)), sigma2_err=np.empty((T, n, 3)),
-        sigma3_err=np.empty((T, n, 3)), lam2=np.empty((T, n, 3)), lam3=np.empty((T, n, 3)),
-        contrib=np.empty((T, n, 3)), task1_active=np.empty((T, n), bool),
-        saturated=np.empty((T, n), bool), min_separation=np.empty(T),
-    )
-    if not team.all_ideal:
-        log.q_reported, log.wheels_applied = np.empty((T, n, 3)), np.empty((T, n, 2))
-    log.gain_bounded = np.zeros((T, n), bool)
-    if teacher is not None:
-        log.lam2_teacher, log.lam3_teacher = np.empty((T, n, 3)), np.empty((T, n, 3))
-    contact = 2.0 * robot.radius
-    seen = np.empty(0, dtype=np.intp)  # overlapping pairs of a large team, coded i * n + j
+    log = empty_log(K + 1, n, dt, reported=not team.all_ideal, teacher=teacher is not None)
+    world = WorldStep(team, log, steps=K, dt=dt, robot=robot, sensor_range=sensor_range)
     dead: frozenset[int] = frozenset()
-    for k in range(T):
+    for k in range(K + 1):
         t = k * dt
         if outages:
             now_dead = frozenset(r for r, a, b in outages if a <= t < b)
@@ -278,46 +123,20 @@ def simulate(
                 roster = make_roster(n, set(range(n)) - dead, roster_policy)
                 phi, (prev, nxt) = roster.phis(), roster.links()
                 valid = np.full(n, len(roster.live) > 1)
-        q, q_rep, wheels = team.true_pose(), team.pose(), team.wheels()
-        if n > DENSE_MAX:
-            obstacle, sep, codes = _sense_large(q[:, :2], sensor_range, contact)
-            pairs = None
-            if codes is not None:
-                seen = np.union1d(seen, codes)
-        else:
-            D = pairwise_distances(q[:, :2])
-            obstacle, _ = closest_robot(q[:, :2], sensor_range=sensor_range, distances=D)
-            sep = D.min() if n > 1 else np.inf
-            pairs = None
-            if n > 1 and sep < contact:
-                ii, jj = np.nonzero(np.triu(contact > D, 1))
-                pairs = zip(ii.tolist(), jj.tolist(), strict=True)
-        obstacle = sensed_in_belief(obstacle, q, q_rep)
-        obstacle = team.sensed(obstacle)
-        inp = ControlInput(q=q_rep, wheels=wheels, phi=phi, q_prev=q_rep[prev], phi_prev=phi[prev],
-                           prev_valid=valid, q_next=q_rep[nxt], phi_next=phi[nxt],
-                           next_valid=valid, obstacle=obstacle)
-        cmd, diag = control_step(inp, shape_state(scenario.schedule, t), params=params,
-                                 robot=robot, rulebase=rulebase)
+        obs = world.sense()
+        q_rep = obs.q_rep
+        inp = ControlInput(q=q_rep, wheels=obs.wheels, phi=phi, q_prev=q_rep[prev],
+                           phi_prev=phi[prev], prev_valid=valid, q_next=q_rep[nxt],
+                           phi_next=phi[nxt], next_valid=valid, obstacle=obs.obstacle)
+        shape = shape_state(scenario.schedule, t)
+        cmd, diag = control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
         if dead:
             cmd[sorted(dead)] = 0.0
         if teacher is not None and log.lam2_teacher is not None and log.lam3_teacher is not None:
-            _, taught = control_step(inp, shape_state(scenario.schedule, t), params=teacher,
-                                     robot=robot, rulebase=rulebase)
+            _, taught = control_step(inp, shape, params=teacher, robot=robot, rulebase=rulebase)
             log.lam2_teacher[k], log.lam3_teacher[k] = taught.lam2, taught.lam3
-        log.q[k], log.q_d[k], log.wheels[k] = q, diag.q_d, cmd
-        log.sigma2_err[k], log.sigma3_err[k] = diag.sigma2_err, diag.sigma3_err
-        log.lam2[k], log.lam3[k], log.contrib[k] = diag.lam2, diag.lam3, diag.contrib
-        log.task1_active[k], log.saturated[k] = diag.task1_active, diag.saturated
-        log.gain_bounded[k] = diag.gain_bounded
-        log.min_separation[k] = sep
-        if pairs is not None:
-            log.overlap_pairs.update(pairs)
-        if k < K:
-            team.apply(cmd, dt=dt)
-        if log.q_reported is not None and log.wheels_applied is not None:
-            log.q_reported[k], log.wheels_applied[k] = q_rep, team.applied()
+        world.record(k, obs, cmd, diag)
+        world.apply(k, obs, cmd)
         if progress is not None:
-            progress(k + 1, T)
-    log.overlap_pairs.update((int(c) // n, int(c) % n) for c in seen.tolist())
+            progress(k + 1, K + 1)
     return log

@@ -13,7 +13,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -24,8 +24,7 @@ from swarm_agent.bus.session import LivelinessWatch
 from swarm_agent.core import ShapeSchedule
 from swarm_agent.core.roster import Roster, make_roster
 
-if TYPE_CHECKING:
-    from .process import WorldConfig
+from .config import WorldConfig
 
 __all__ = ["WorldBus"]
 
@@ -36,7 +35,11 @@ class WorldBus:
     """Bus side of the world-sim: publishers, the received commands, the latest shape.
 
     Zenoh's receiving thread and the main thread share it; both hold ``cond`` (its lock)
-    while they touch it.
+    while they touch it. :func:`~world_sim.process.run_world` never takes the lock: it calls
+    :meth:`wait_ready`, :meth:`update_roster`, :meth:`must_hold`, :meth:`hold_clock`,
+    :meth:`expect`, :meth:`publish`, :meth:`tick`, :meth:`wait_commands` (lockstep),
+    :meth:`sleep_until` and :meth:`latest_commands` (real time), :meth:`statistics` and
+    :meth:`close`, and reads ``roster``, ``roster_seq``, ``schedule`` and ``estop``.
     """
 
     def __init__(self, config: WorldConfig, session: zenoh.Session) -> None:
@@ -298,3 +301,119 @@ class WorldBus:
         c = self.config
         self.tick_pub.put(schema.encode_tick(schema.TickMsg(
             k, t, time.time(), c.dt, c.robots, c.mode, final)))
+
+    # The face of the stepping loops (run_world): none of them takes ``cond`` itself.
+
+    def must_hold(self) -> bool:
+        """Lockstep: nobody can answer (the router is lost, or every agent is gone)."""
+        return self.link_down is not None or not self.roster.live
+
+    def expect(self, k: int) -> None:
+        """Lockstep: collect the commands for tick ``k`` from now on (before its states go out)."""
+        with self.cond:
+            self.want_k, self.got = k, {}
+
+    def wait_commands(self, resend: Callable[[], None], stop: threading.Event
+                      ) -> tuple[dict[int, schema.CmdMsg], int, bool]:
+        """Lockstep: wait until every live agent answered the expected tick (bounded).
+
+        Parameters
+        ----------
+        resend : callable
+            Re-publishes the tick's messages; called every ``resend_s`` without all answers.
+        stop : threading.Event
+            Ends the wait early.
+
+        Returns
+        -------
+        got : dict of int to CmdMsg
+            The commands received, by robot id.
+        resends : int
+            How often ``resend`` was called.
+        missed : bool
+            True if ``deadline_s`` passed first.
+        """
+        c = self.config
+        start = time.monotonic()
+        deadline, next_resend = start + c.deadline_s, start + c.resend_s
+        resends, missed = 0, False
+        with self.cond:
+            while not stop.is_set():
+                self.check()
+                if not self.pending():
+                    break
+                now = time.monotonic()
+                if now >= deadline:
+                    missed = True
+                    break
+                if now >= next_resend:
+                    resends += 1
+                    resend()
+                    next_resend = now + c.resend_s
+                self.cond.wait(min(deadline, next_resend, now + 0.5) - now)
+            got, self.want_k, self.got = self.got, None, {}
+        return got, resends, missed
+
+    def sleep_until(self, until: float, stop: threading.Event) -> None:
+        """Real time: wait for the next step, then take the commands that arrived meanwhile."""
+        with self.cond:
+            while not stop.is_set():
+                self.check()
+                left = until - time.monotonic()
+                if left <= 0.0:
+                    break
+                self.cond.wait(min(left, 0.1))
+        self.poll()
+
+    def latest_commands(self, now: float) -> tuple[dict[int, schema.CmdMsg], dict[str, int]]:
+        """Real time: each live robot's latest command, unless older than ``cmd_timeout_s``.
+
+        A robot whose token is gone loses its held command, so that it stops at once.
+
+        Returns
+        -------
+        got : dict of int to CmdMsg
+            The commands to apply, by robot id.
+        counts : dict of str to int
+            This step's ``dead_robot_ticks``, ``stale_commands`` and ``missing_commands``.
+        """
+        c = self.config
+        live = set(self.roster.live)
+        got: dict[int, schema.CmdMsg] = {}
+        counts = dict.fromkeys(("dead_robot_ticks", "stale_commands", "missing_commands"), 0)
+        with self.cond:
+            for i in range(c.robots):
+                held = self.latest.get(i)
+                if i not in live:
+                    self.latest.pop(i, None)
+                    counts["dead_robot_ticks"] += 1
+                    continue
+                if held is None or now - held[1] > c.cmd_timeout_s:
+                    counts["stale_commands" if held else "missing_commands"] += 1
+                    continue
+                got[i] = held[0]
+        return got, counts
+
+    def statistics(self) -> dict[str, Any]:
+        """The bus side's figures for the run summary (JSON-ready)."""
+        with self.cond:
+            late = self.late_commands
+        gaps: list[dict[str, float | None]] = [dict(g) for g in self.link_gaps]
+        if self.link_down:
+            gaps.append({"t_s": self.link_down["t_s"], "until_t_s": None, "wall_s": None})
+        return {
+            "late_commands": late,
+            "ring_full": self.ring_full,
+            "world_drops": dict(self.drops.counts),
+            "world_drops_by_source": dict(sorted(self.drops_by_source.items())),
+            "agent_drops": {str(i): v for i, v in sorted(self.agent_drops.items())},
+            "agent_health": {str(i): v for i, v in sorted(self.agent_health.items())},
+            "roster_events": self.roster_events,
+            "router_gaps": gaps,
+        }
+
+    def close(self) -> None:
+        """Stop watching liveliness and end the fault injector's thread, if any."""
+        self.alive.close()
+        if self.injector is not None:
+            self.injector.close()

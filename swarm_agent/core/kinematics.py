@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "integrate_twist",
     "integrate_unicycle",
     "twist_to_wheels",
     "wheel_map",
@@ -160,11 +161,38 @@ def integrate_unicycle(q: Array, wheels: Array, *, dt: float, half_axle: float) 
 
     Notes
     -----
+    The wheels map to (v, omega) by eq. (1); :func:`integrate_twist` moves the robot.
+    """
+    v, omega = wheels_to_twist(wheels[..., 0], wheels[..., 1], half_axle=half_axle)
+    return integrate_twist(q, v, omega, dt=dt)
+
+
+def integrate_twist(q: Array, v: Array, omega: Array, *, dt: float) -> Array:
+    """Move poses along the exact arc of a constant (v, omega) over one step.
+
+    Parameters
+    ----------
+    q : ndarray of shape (n, 3)
+        Poses ``[x, y, theta]``.
+    v, omega : ndarray of shape (n,)
+        Forward speed, m/s, and counter-clockwise yaw rate, rad/s, held over the step.
+    dt : float
+        Step, s.
+
+    Returns
+    -------
+    ndarray of shape (n, 3)
+        Poses after the step; headings wrapped to [-pi, pi).
+
+    Notes
+    -----
     The robot moves on a circular arc (a straight line when omega = 0):
 
     .. math:: x' = x + v\\,\\Delta t\\,\\mathrm{sinc}(\\omega\\Delta t/2)\\cos(\\theta+\\omega\\Delta t/2)
+
+    Odometry models (the ``pioneer`` backend) scale v and omega separately, so this takes
+    them apart rather than as a wheel pair.
     """
-    v, omega = wheels_to_twist(wheels[..., 0], wheels[..., 1], half_axle=half_axle)
     half = 0.5 * omega * dt
     # np.sinc(x) = sin(pi x)/(pi x); chord length of the arc is v dt sinc(half).
     chord = v * dt * np.sinc(half / np.pi)

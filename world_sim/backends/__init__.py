@@ -6,7 +6,7 @@ The pure backends live here (numpy only); the zenoh-dependent ``ros2`` backend l
 
 from .base import Backend, sanitize_wheels
 from .ideal import IdealBackend
-from .pioneer import PioneerBackend, PioneerParams, unicycle_arc
+from .pioneer import PioneerBackend, PioneerParams
 from .team import KINDS, BackendAssignment, BackendTeam, default_specs, parse_backends
 
 __all__ = [
@@ -20,5 +20,4 @@ __all__ = [
     "default_specs",
     "parse_backends",
     "sanitize_wheels",
-    "unicycle_arc",
 ]

@@ -31,10 +31,11 @@ from typing import Any
 import numpy as np
 
 from swarm_agent.core import twist_to_wheels, wheels_to_twist, wrap_angle
+from swarm_agent.core.kinematics import integrate_twist
 
 from .base import Array, Backend
 
-__all__ = ["PioneerBackend", "PioneerParams", "unicycle_arc"]
+__all__ = ["PioneerBackend", "PioneerParams"]
 
 
 @dataclass(frozen=True)
@@ -86,25 +87,6 @@ class PioneerParams:
             raise ValueError(f"PioneerParams.latency_steps must be 0 or 1, got {self.latency_steps!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"PioneerParams.seed must be an integer >= 0, got {self.seed!r}")
-
-
-def unicycle_arc(q: Array, v: Array, omega: Array, dt: float) -> Array:
-    """Move poses ``q`` (m, 3) along arcs of speed ``v`` and yaw rate ``omega`` for ``dt``.
-
-    Notes
-    -----
-    The exact arc of eq. (1) with constant (v, omega), as
-    :func:`swarm_agent.core.integrate_unicycle`, but in (v, omega) so that odometry can
-    scale them separately.
-    """
-    half = 0.5 * omega * dt
-    chord = v * dt * np.sinc(half / np.pi)
-    mid = q[:, 2] + half
-    out = np.empty_like(q)
-    out[:, 0] = q[:, 0] + chord * np.cos(mid)
-    out[:, 1] = q[:, 1] + chord * np.sin(mid)
-    out[:, 2] = wrap_angle(q[:, 2] + omega * dt)
-    return out
 
 
 def _ramp(current: Array, target: Array, *, accel: float, decel: float, dt: float) -> Array:
@@ -181,12 +163,12 @@ class PioneerBackend(Backend):
             lr = np.clip(lr, -lim, lim)
             v, w = wheels_to_twist(lr[:, 0], lr[:, 1], half_axle=self.half_axle)
         self._v, self._omega = v, w
-        self._q = unicycle_arc(self._q, v, w, dt)
+        self._q = integrate_twist(self._q, v, w, dt=dt)
         noise = (self._rng.uniform(-p.odom_noise, p.odom_noise, size=(self.size, 2))
                  if p.odom_noise > 0 else 0.0)
         err = self.drift + noise
         v_o, w_o = v * (1.0 + err[:, 0]), w * (1.0 + err[:, 1])
-        self._odo = unicycle_arc(self._odo, v_o, w_o, dt)
+        self._odo = integrate_twist(self._odo, v_o, w_o, dt=dt)
         ml, mr = twist_to_wheels(v_o, w_o, half_axle=self.half_axle)
         self._measured = np.clip(np.stack([ml, mr], axis=1), -lim, lim)
         if p.tracker_period > 0.0:
