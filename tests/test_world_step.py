@@ -23,7 +23,7 @@ ROBOT = RobotParams()
 
 def _dense_pairs(pos, contact):
     D = pairwise_distances(pos)
-    ii, jj = np.nonzero(np.triu(D < contact, 1))
+    ii, jj = np.nonzero(np.triu(contact > D, 1))
     return set(zip(ii.tolist(), jj.tolist(), strict=True)), D
 
 
@@ -48,11 +48,13 @@ def test_small_team_sensing_codes_pairs_sorted():
     pos = np.round(rng.uniform(-2.0, 2.0, (40, 2)), 1)
     pairs, D = _dense_pairs(pos, 0.5)
     s = sense(pos, sensor_range=2.0, contact=0.5)
-    assert pairs and {(int(c) // 40, int(c) % 40) for c in s.contacts} == pairs
+    assert pairs
+    assert {(int(c) // 40, int(c) % 40) for c in s.contacts} == pairs
     assert np.all(np.diff(s.contacts) > 0)
     assert s.min_separation == D.min()
     one = sense(pos[:1], sensor_range=2.0, contact=0.5)
-    assert one.min_separation == np.inf and one.contacts.size == 0
+    assert one.min_separation == np.inf
+    assert one.contacts.size == 0
     assert np.isnan(one.obstacle).all()
 
 
@@ -76,7 +78,8 @@ def test_engine_books_every_pair_that_touched():
     want = set()
     for q in log.q:
         want |= _dense_pairs(q[:, :2], 2.0 * ROBOT.radius)[0]
-    assert want and log.overlap_pairs == want
+    assert want
+    assert log.overlap_pairs == want
 
 
 def _plain_random_starts(scenario, n, seed):
@@ -133,11 +136,14 @@ def test_diag_columns_put_nan_and_the_slot_where_a_robot_sent_nothing():
     d = diag_columns([None, g, None], slots)
     np.testing.assert_array_equal(d.q_d, [[0.0, 1.0, 2.0], [1.0, 2.0, 3.0], [6.0, 7.0, 8.0]])
     np.testing.assert_array_equal(d.sigma3_err[1], g.sigma3_err)
-    assert np.isnan(d.lam2[[0, 2]]).all() and np.isnan(d.raw_peak[0]) and d.raw_peak[1] == 1.5
+    assert np.isnan(d.lam2[[0, 2]]).all()
+    assert np.isnan(d.raw_peak[0])
+    assert d.raw_peak[1] == 1.5
     assert d.task1_active.tolist() == d.saturated.tolist() == d.gain_bounded.tolist() \
         == [False, True, False]
     every = diag_columns([g, g], None)  # nobody missing: no slots needed
-    assert every.lam3.shape == (2, 3) and every.gain_bounded.all()
+    assert every.lam3.shape == (2, 3)
+    assert every.gain_bounded.all()
 
 
 def test_log_bytes_is_what_empty_log_allocates():
