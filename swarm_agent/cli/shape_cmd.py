@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from swarm_agent.bus import keys, schema
+from swarm_agent.bus import schema
 
 from .companion import RunOpt, target
 

@@ -6,8 +6,6 @@ from typing import Annotated
 
 import typer
 
-from swarm_agent.bus import keys
-
 from .companion import DEFAULT_CONNECT, RunOpt, target
 
 __all__ = ["register"]
