@@ -164,8 +164,10 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
     summary, logs = team.finish_world(proc, out, timeout=300)
     lo, hi = start + 10, end
     assert sent >= 20 * (hi - lo), f"a flood of {sent} messages over {hi - lo} ticks is no flood"
+    shares = [_zero_command_share(logs[i], lo, hi) for i in range(n)]
+    print("FIGURES flood", {"messages": sent, "ticks": hi - lo, "zero_command_share": shares})
     for i in (1, 2):  # the neighbours kept their commands through the flood
-        assert _zero_command_share(logs[i], lo, hi) < 0.2, (i, _zero_command_share(logs[i], lo, hi))
+        assert shares[i] < 0.2, shares
     d = summary["distributed"]
     assert d["world_drops_by_source"]["robot/0/cmd"] > 0  # counted under its own key
     over = d["world_overflow_by_source"]
