@@ -231,3 +231,25 @@ def test_realtime_ring_keeps_the_newest_when_flooded(bus, live):
     assert 1 <= taken <= RING_SIZE
     assert a.counters["ring_full"] == (1 if taken == RING_SIZE else 0)
     _wait(lambda: a.poll(time.monotonic()) == 0 and a.prev.msg.k == 3 * RING_SIZE)
+
+
+def test_control_messages_wait_in_one_slot_per_channel(bus, live):
+    """A flood on a control channel neither grows a queue nor pushes the stop back."""
+    _, s = bus
+    agent, _ = live
+    a = agent("ctl-slots", "lockstep")
+    team = "ctl-slots"
+    for n in range(500):
+        s.put(keys.shape_key(team), schema.encode_shape(schema.ShapeMsg(n, 1.0, SHAPE.schedule)))
+        s.put(keys.stop_key(team), b"\xc1")  # invalid: dropped, never evicts a valid stop
+    s.put(keys.stop_key(team), schema.encode_stop(schema.StopMsg(True, 1.0, "test", "flood")))
+    _wait(lambda: a.drops.counts.get("stop", 0) == 500 and "stop" in a.slots)
+    with a.lock:
+        assert set(a.slots) == {"shape", "stop"}  # one slot each, the newest valid message
+        assert a.slots["shape"][0].seq == 499
+    assert a.drain(timeout=0.0)
+    assert a.estop
+    assert a.counters["estop"] == 1
+    assert a.shape.seq == 499
+    assert not a.slots
+    assert not a.drain(timeout=0.0)
