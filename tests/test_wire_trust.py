@@ -151,10 +151,12 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
     out = tmp_path / "flood-run"
     proc = team.start_world(out, duration=10.0, dt=dt)
     key = keys.robot_key(name, 0, "cmd")
-    burst = [(key, b"\xc1")] * 200
+    # about 25 000 messages a second: 15 times what main's shared ring (8 n + 64) held per
+    # step, and light enough that the loaded test machine itself does not stall the team
+    burst = [(key, b"\xc1")] * 1000
     try:
         wait_until(lambda: ticks and ticks[-1] >= 40, timeout=180, what="tick 40")
-        with _Repeater(s, lambda: burst, period_s=0.0) as rep:
+        with _Repeater(s, lambda: burst, period_s=0.04) as rep:
             start = ticks[-1]
             wait_until(lambda: ticks[-1] >= start + 60, timeout=120, what="3 s of flood")
             end = ticks[-1]
