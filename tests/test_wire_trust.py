@@ -169,7 +169,7 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
     shares = [_zero_command_share(logs[i], lo, hi) for i in range(n)]
     print("FIGURES flood", {"messages": sent, "ticks": hi - lo, "zero_command_share": shares})
     for i in (1, 2):  # the neighbours kept their commands through the flood
-        assert shares[i] < 0.2, shares
+        assert shares[i] < 0.1, shares  # main: 0.34 at this rate, 0.8 at 85 000 a second
     d = summary["distributed"]
     assert d["world_drops_by_source"]["robot/0/cmd"] > 0  # counted under its own key
     over = d["world_overflow_by_source"]
