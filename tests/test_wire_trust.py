@@ -19,6 +19,7 @@ from faultkit import wait_until
 from test_distributed import Team, assert_same_summary, reference
 
 from swarm_agent.bus import keys, schema
+from swarm_agent.bus.session import open_client
 
 pytestmark = pytest.mark.zenoh
 
@@ -81,6 +82,34 @@ def test_forged_health_reports_acknowledge_no_stop(router):
         done.stdout
     assert done.returncode == 1, done.stdout + done.stderr
     assert "only" in done.stderr
+
+
+def test_a_forged_acknowledgement_beside_a_live_agent_counts_for_nothing(router):
+    """Main: a forger on a live robot's diag key acknowledged a stop its agent never took.
+
+    Robot 0's stand-in agent (its own session, its token) reports ``estop`` 0 every 0.3 s;
+    a second session on the same key reports ``estop`` 1 under another session id.
+    """
+    team = "beside"
+    key = keys.robot_key(team, 0, "diag")
+
+    def report(zid, estop):
+        return schema.encode_health(schema.HealthMsg(0, "agent", 1.0, zid, "lockstep", {},
+                                                     {"estop": estop}, {}))
+
+    with open_client(router.endpoint) as agent, open_client(router.endpoint) as forger:
+        token = agent.liveliness().declare_token(keys.alive_key(team, "agent", 0))
+        try:
+            with _Repeater(agent, lambda: [(key, report(str(agent.zid()), 0))], period_s=0.3), \
+                    _Repeater(forger, lambda: [(key, report("f" * 32, 1))], period_s=0.05) as f:
+                wait_until(lambda: f.sent >= 5, timeout=30, what="forged reports going out")
+                done = subprocess.run([SWARM, "stop", "--connect", router.endpoint, "--team",
+                                       team, "--robots", "1", "--wait-s", "3"],
+                                      capture_output=True, text=True, timeout=120, check=False)
+        finally:
+            token.undeclare()
+    assert "0 agent(s) acknowledged []" in done.stdout, done.stdout
+    assert done.returncode == 1
 
 
 def test_a_non_canonical_token_and_key_touch_nothing(router, watch, tmp_path, teams):

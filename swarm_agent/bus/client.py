@@ -16,12 +16,16 @@ import zenoh
 
 from . import keys, schema
 from .drops import DropCounter
-from .inbound import decode_robot
+from .inbound import SourceWatch, decode_robot
 from .session import LivelinessWatch, open_client
 
-__all__ = ["request_shape", "request_shape_full", "send_stop"]
+__all__ = ["ACK_SETTLE_S", "request_shape", "request_shape_full", "send_stop"]
 
 _log = logging.getLogger("swarm_agent.bus.client")
+
+#: ``send_stop`` listens at least this long (or ``wait_s`` if shorter) before it ends early:
+#: two of an agent's health periods (1 s), so that a second source on its key shows.
+ACK_SETTLE_S = 2.2
 
 
 def request_shape(connect: str, team: str, req: schema.ShapeSetRequest | None, *,
@@ -79,7 +83,9 @@ def send_stop(connect: str, team: str, *, engaged: bool = True, reason: str = ""
     requested state. It counts only if it arrives on the diag key of a robot whose agent
     liveliness token is up, and its body names that same robot: identity is the key's
     (docs/protocol.md, "Identity"). A report on any other key, or naming another id, is
-    dropped and counted (logged at warning level).
+    dropped and counted (logged at warning level). A robot whose diag key shows two live
+    sources (two session ids ``zid`` alternating) is not counted at all: one of them is
+    not its agent.
 
     Parameters
     ----------
@@ -95,7 +101,8 @@ def send_stop(connect: str, team: str, *, engaged: bool = True, reason: str = ""
     wait_s : float
         Listen this long on the agents' health reports for acknowledgements (0: do not).
     expect : int, optional
-        Stop listening early once this many agents have acknowledged.
+        Stop listening early once this many agents have acknowledged, but not before
+        ``ACK_SETTLE_S`` (the stop itself goes out at once).
 
     Returns
     -------
@@ -107,7 +114,9 @@ def send_stop(connect: str, team: str, *, engaged: bool = True, reason: str = ""
     payload = schema.encode_stop(schema.StopMsg(engaged, time.time(), who[:64], reason[:64]))
     acked: set[int] = set()
     reported: set[int] = set()  # acknowledging reports not yet matched to a live token
+    conflicted: set[int] = set()  # two live sources (session ids) on one robot's diag key
     drops = DropCounter(_log)
+    sources = SourceWatch(_log, window_s=2.5)  # health comes once a second
     lock = threading.Lock()
     done = threading.Event()
 
@@ -117,7 +126,9 @@ def send_stop(connect: str, team: str, *, engaged: bool = True, reason: str = ""
         def settle() -> None:  # hold ``lock``
             live = {int(i) for i in watch.ids("agent")}
             acked.update(reported & live)
-            if expect is not None and len(acked) >= expect:
+            acked.difference_update(conflicted)
+            heard = time.monotonic() - started >= min(wait_s, ACK_SETTLE_S)
+            if expect is not None and len(acked) >= expect and heard:
                 done.set()
 
         def on_diag(sample: zenoh.Sample) -> None:
@@ -126,10 +137,15 @@ def send_stop(connect: str, team: str, *, engaged: bool = True, reason: str = ""
                 if got is None:
                     return
                 h = got[2]
+                key = str(sample.key_expr)
+                if sources.observe(key, h.zid, None, time.monotonic()):
+                    conflicted.add(got[0])  # a forger next to the agent: count it for neither
+                    acked.discard(got[0])
                 if h.role == "agent" and h.counters.get("estop") == int(engaged):
                     reported.add(got[0])
                     settle()
 
+        started = time.monotonic()
         sub = session.declare_subscriber(keys.robot_wildcard(team, "diag"), on_diag)
         try:
             session.put(keys.stop_key(team), payload)
