@@ -207,7 +207,10 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
 
 
 def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, teams):
-    """Main: a second publisher on robot 2's state key moved it off its slot unnoticed."""
+    """Main: a second publisher on robot 2's state key moved it off its slot unnoticed.
+
+    The agents see the second state source, the world-sim a second command source.
+    """
     name, n = "twice", 3
     team = Team(router, tmp_path, team=name, scenario="S2", robots=n)
     teams.append(team)
@@ -227,6 +230,9 @@ def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, 
         k = ticks[-1] if ticks else 0
         yield keys.robot_key(name, 2, "state"), schema.encode_state(schema.StateMsg(
             2, k, 0.05 * k, 1.0, (5.0, 5.0, 0.0), (0.0, 0.0), 0.0, schema.Reading(None, 5.0)))
+        # and a second source of robot 1's commands, which the world-sim sees
+        yield keys.robot_key(name, 1, "cmd"), schema.encode_cmd(schema.CmdMsg(
+            1, k, 0.05 * k, 1.0, (0.0, 0.0), 0, None))
 
     try:
         wait_until(lambda: ticks and ticks[-1] >= 20, timeout=180, what="tick 20")
@@ -238,6 +244,7 @@ def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, 
     summary, _ = team.finish_world(proc, out, timeout=300)
     conflicts = summary["distributed"]["conflicting_publishers"]
     assert conflicts.get("robot/2/state", 0) > 0, conflicts
+    assert conflicts.get("robot/1/cmd", 0) > 0, conflicts
     assert "robot/0/state" not in conflicts
     assert "conflicting publishers on robot/2/state" in \
         (team.dir / "agent-2.log").read_text()
