@@ -260,6 +260,14 @@ def test_a_copied_session_id_is_caught_by_its_count():
     assert latch.counters["conflicts"] == 1
 
 
+def test_a_reordered_message_of_one_publisher_is_no_conflict():
+    latch = _latch()
+    for n, (k, seq) in enumerate([(1, 1), (3, 3), (2, 2), (4, 4)]):  # a delayed link
+        _put(latch, 1, k, 0.01 * n, src="world", seq=seq)
+    assert latch.counters["conflicts"] == 0
+    assert latch.counters["reordered"] == 1
+
+
 def test_conflict_counters_stay_bounded():
     latch = _latch()
     for j in range(10):

@@ -240,7 +240,8 @@ class WorldBus:
             self.drops.reject(channel, f"wheel speed beyond {c.robot.wheel_max_speed} m/s",
                               source=source_of(rid, channel))
             return None
-        self.conflicts.observe(source_of(rid, channel), msg.src, msg.seq, time.monotonic())
+        self.conflicts.observe(source_of(rid, channel), msg.src, msg.seq, time.monotonic(),
+                               msg.k)
         self.agent_drops[rid] = msg.drops
         return cast(schema.CmdMsg, msg)
 

@@ -121,7 +121,7 @@ class InputLatch:
 
     def _watch(self, source: str, msg: Any, recv: float) -> None:
         src = getattr(msg, "src", None)
-        if not self.sources.observe(source, src, getattr(msg, "seq", None), recv):
+        if not self.sources.observe(source, src, getattr(msg, "seq", None), recv, msg.k):
             return
         self.counters["conflicts"] += 1
         name = f"conflict/{source}"

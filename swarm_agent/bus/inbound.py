@@ -99,8 +99,10 @@ class SourceWatch:
     - a message comes from a source other than the previous message's, and that source
       already published on the key within ``window_s`` (two sources alternate; a
       publisher that restarts under a new session id takes the key over without one), or
-    - a source's ``seq`` goes back (a copy of its session id by another publisher, a
-      replay); an equal ``seq`` is a re-sent message and no conflict.
+    - a source's ``seq`` goes back on a message that is not older (``k``, its tick, did
+      not go back too): a copy of its session id by another publisher, a replay. An equal
+      ``seq`` is a re-sent message, and a lower ``seq`` with a lower ``k`` a reordered one
+      (a delayed link): neither is a conflict.
 
     Messages without ``src`` count as one anonymous source: an unstamped publisher that
     alternates with a stamped one is a conflict, two unstamped ones cannot be told apart.
@@ -124,7 +126,8 @@ class SourceWatch:
         self._log_interval = log_interval_s
         #: Conflicts per key.
         self.conflicts: dict[str, int] = {}
-        self._seen: dict[str, dict[str, tuple[int, float]]] = {}  # key -> src -> (seq, time)
+        # key -> src -> (seq, time, k)
+        self._seen: dict[str, dict[str, tuple[int, float, int | None]]] = {}
         self._last_src: dict[str, str] = {}
         self._logged: dict[str, float] = {}
 
@@ -133,8 +136,9 @@ class SourceWatch:
         """All conflicts so far."""
         return sum(self.conflicts.values())
 
-    def observe(self, key: str, src: str | None, seq: int | None, now: float) -> bool:
-        """Note one message on ``key``; True if it shows a conflicting publisher."""
+    def observe(self, key: str, src: str | None, seq: int | None, now: float,
+                k: int | None = None) -> bool:
+        """Note one message on ``key`` (of tick ``k``); True if it shows a second publisher."""
         if src is None:  # an unstamped publisher: one anonymous source per key
             src = ""
         seen = self._seen.get(key)
@@ -144,7 +148,8 @@ class SourceWatch:
             seen = self._seen[key] = {}
         conflict = False
         prev = seen.get(src)
-        if prev is not None and seq is not None and seq < prev[0]:
+        if (prev is not None and seq is not None and seq < prev[0]
+                and (k is None or prev[2] is None or k >= prev[2])):
             conflict = True  # the count of one publisher never goes back (equal: a re-send)
         last = self._last_src.get(key)
         if (last is not None and last != src and prev is not None
@@ -152,7 +157,10 @@ class SourceWatch:
             conflict = True  # an earlier source is back while the other one is live
         if src not in seen and len(seen) >= 4:  # forget the source heard longest ago
             del seen[min(seen, key=lambda s: seen[s][1])]
-        seen[src] = (-1 if seq is None else seq, now)
+        if prev is None or seq is None or seq >= prev[0]:  # the newest message of src
+            seen[src] = (-1 if seq is None else seq, now, k)
+        else:
+            seen[src] = (prev[0], now, prev[2])
         self._last_src[key] = src
         if conflict:
             self.conflicts[key] = self.conflicts.get(key, 0) + 1
