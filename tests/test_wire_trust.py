@@ -19,6 +19,7 @@ from faultkit import wait_until
 from test_distributed import Team, assert_same_summary, reference
 
 from swarm_agent.bus import keys, schema
+from swarm_agent.bus.session import open_client
 
 pytestmark = pytest.mark.zenoh
 
@@ -81,6 +82,34 @@ def test_forged_health_reports_acknowledge_no_stop(router):
         done.stdout
     assert done.returncode == 1, done.stdout + done.stderr
     assert "only" in done.stderr
+
+
+def test_a_forged_acknowledgement_beside_a_live_agent_counts_for_nothing(router):
+    """Main: a forger on a live robot's diag key acknowledged a stop its agent never took.
+
+    Robot 0's stand-in agent (its own session, its token) reports ``estop`` 0 every 0.3 s;
+    a second session on the same key reports ``estop`` 1 under another session id.
+    """
+    team = "beside"
+    key = keys.robot_key(team, 0, "diag")
+
+    def report(zid, estop):
+        return schema.encode_health(schema.HealthMsg(0, "agent", 1.0, zid, "lockstep", {},
+                                                     {"estop": estop}, {}))
+
+    with open_client(router.endpoint) as agent, open_client(router.endpoint) as forger:
+        token = agent.liveliness().declare_token(keys.alive_key(team, "agent", 0))
+        try:
+            with _Repeater(agent, lambda: [(key, report(str(agent.zid()), 0))], period_s=0.3), \
+                    _Repeater(forger, lambda: [(key, report("f" * 32, 1))], period_s=0.05) as f:
+                wait_until(lambda: f.sent >= 5, timeout=30, what="forged reports going out")
+                done = subprocess.run([SWARM, "stop", "--connect", router.endpoint, "--team",
+                                       team, "--robots", "1", "--wait-s", "3"],
+                                      capture_output=True, text=True, timeout=120, check=False)
+        finally:
+            token.undeclare()
+    assert "0 agent(s) acknowledged []" in done.stdout, done.stdout
+    assert done.returncode == 1
 
 
 def test_a_non_canonical_token_and_key_touch_nothing(router, watch, tmp_path, teams):
@@ -151,10 +180,12 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
     out = tmp_path / "flood-run"
     proc = team.start_world(out, duration=10.0, dt=dt)
     key = keys.robot_key(name, 0, "cmd")
-    burst = [(key, b"\xc1")] * 200
+    # about 25 000 messages a second: 15 times what main's shared ring (8 n + 64) held per
+    # step, and light enough that the loaded test machine itself does not stall the team
+    burst = [(key, b"\xc1")] * 1000
     try:
         wait_until(lambda: ticks and ticks[-1] >= 40, timeout=180, what="tick 40")
-        with _Repeater(s, lambda: burst, period_s=0.0) as rep:
+        with _Repeater(s, lambda: burst, period_s=0.04) as rep:
             start = ticks[-1]
             wait_until(lambda: ticks[-1] >= start + 60, timeout=120, what="3 s of flood")
             end = ticks[-1]
@@ -164,8 +195,10 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
     summary, logs = team.finish_world(proc, out, timeout=300)
     lo, hi = start + 10, end
     assert sent >= 20 * (hi - lo), f"a flood of {sent} messages over {hi - lo} ticks is no flood"
+    shares = [_zero_command_share(logs[i], lo, hi) for i in range(n)]
+    print("FIGURES flood", {"messages": sent, "ticks": hi - lo, "zero_command_share": shares})
     for i in (1, 2):  # the neighbours kept their commands through the flood
-        assert _zero_command_share(logs[i], lo, hi) < 0.2, (i, _zero_command_share(logs[i], lo, hi))
+        assert shares[i] < 0.1, shares  # main: 0.34 at this rate, 0.8 at 85 000 a second
     d = summary["distributed"]
     assert d["world_drops_by_source"]["robot/0/cmd"] > 0  # counted under its own key
     over = d["world_overflow_by_source"]
@@ -174,7 +207,10 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
 
 
 def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, teams):
-    """Main: a second publisher on robot 2's state key moved it off its slot unnoticed."""
+    """Main: a second publisher on robot 2's state key moved it off its slot unnoticed.
+
+    The agents see the second state source, the world-sim a second command source.
+    """
     name, n = "twice", 3
     team = Team(router, tmp_path, team=name, scenario="S2", robots=n)
     teams.append(team)
@@ -194,6 +230,9 @@ def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, 
         k = ticks[-1] if ticks else 0
         yield keys.robot_key(name, 2, "state"), schema.encode_state(schema.StateMsg(
             2, k, 0.05 * k, 1.0, (5.0, 5.0, 0.0), (0.0, 0.0), 0.0, schema.Reading(None, 5.0)))
+        # and a second source of robot 1's commands, which the world-sim sees
+        yield keys.robot_key(name, 1, "cmd"), schema.encode_cmd(schema.CmdMsg(
+            1, k, 0.05 * k, 1.0, (0.0, 0.0), 0, None))
 
     try:
         wait_until(lambda: ticks and ticks[-1] >= 20, timeout=180, what="tick 20")
@@ -205,6 +244,7 @@ def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, 
     summary, _ = team.finish_world(proc, out, timeout=300)
     conflicts = summary["distributed"]["conflicting_publishers"]
     assert conflicts.get("robot/2/state", 0) > 0, conflicts
+    assert conflicts.get("robot/1/cmd", 0) > 0, conflicts
     assert "robot/0/state" not in conflicts
     assert "conflicting publishers on robot/2/state" in \
         (team.dir / "agent-2.log").read_text()
