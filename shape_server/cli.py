@@ -9,9 +9,9 @@ from typing import Annotated
 import typer
 
 from swarm_agent.bus.session import BusConnectError
-from swarm_agent.cli.common import fail, options, run_app, setup_logging, watch_parent
 from swarm_agent.config_io import params_from
 from swarm_agent.core import get_scenario
+from swarm_agent.entrypoint import fail, options, run_app, setup_logging, watch_parent
 
 from .server import ShapeServerConfig, run_shape_server
 

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from world_sim.rundir import read_summary
+
 from .bus import keys, schema
 from .bus.faults import parse_faults
 from .bus.security import ENV_CA, ENV_CERT, ENV_KEY, TlsFiles, secure_router, tls_env
@@ -336,7 +338,6 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                 token.undeclare()
                 watch.close()
                 tick_sub.undeclare()
-        from world_sim.rundir import read_summary
 
         return read_summary(c.out)
 

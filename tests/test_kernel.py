@@ -10,6 +10,7 @@ import zlib
 import numpy as np
 import pytest
 
+from swarm_agent.bench.suite import check, recorded
 from swarm_agent.core import (
     ControlInput,
     ControllerParams,
@@ -20,7 +21,6 @@ from swarm_agent.core import (
     shape_state,
     slot_angles,
 )
-from world_sim.bench import check, recorded
 
 ROBOT = RobotParams()
 FLOATS = ("q_d", "sigma2_err", "sigma3_err", "lam2", "lam3", "contrib", "raw_peak")

@@ -10,7 +10,9 @@ from typing import Annotated, Any
 import typer
 
 from swarm_agent.bus.session import BusConnectError
-from swarm_agent.cli.common import (
+from swarm_agent.config_io import params_from
+from swarm_agent.core import get_scenario
+from swarm_agent.entrypoint import (
     check_writable_dir,
     fail,
     options,
@@ -18,13 +20,13 @@ from swarm_agent.cli.common import (
     setup_logging,
     watch_parent,
 )
-from swarm_agent.config_io import params_from
-from swarm_agent.core import get_scenario
 
-from .config import WorldConfig
+from .backends import parse_backends
+from .config import WorldConfig, resolve_mode
 from .process import WorldResult, run_world
-from .rundir import existing_run
+from .rundir import code_version, existing_run, write_run_dir
 from .streamlog import StreamLogs
+from .summary import summarize
 
 __all__ = ["app", "main", "write_result"]
 
@@ -60,26 +62,9 @@ def _config(opts: dict[str, Any]) -> WorldConfig:
                        robot=robot, **kw)
 
 
-def resolve_mode(mode: str | None, backends: tuple[str, ...], robots: int) -> str:
-    """``lockstep`` when every backend follows simulated time, ``realtime`` otherwise.
-
-    An explicit mode is kept (WorldConfig rejects lockstep with real robots).
-    """
-    from .backends import parse_backends
-
-    if mode not in (None, "auto"):
-        return str(mode)
-    kinds = parse_backends(backends, robots).kinds
-    return "realtime" if "ros2" in kinds else "lockstep"
-
-
 def write_result(out: Path, result: WorldResult, config: WorldConfig, *,
                  figures: bool) -> dict[str, Any]:
     """Write a run directory in ``swarm sim``'s format; the summary is written last."""
-    from .backends import parse_backends
-    from .rundir import code_version, write_run_dir
-    from .summary import summarize
-
     c = config
     summary = summarize(result.log, scenario=c.scenario, robots=c.robots, duration=c.duration,
                         dt=c.dt, seed=c.seed, params=c.params, robot=c.robot,

@@ -15,7 +15,7 @@ from swarm_agent.core.roster import ROSTER_POLICIES
 from .backends import parse_backends
 from .step import DEFAULT_SENSOR_RANGE
 
-__all__ = ["WorldConfig"]
+__all__ = ["WorldConfig", "resolve_mode"]
 
 
 @dataclass(frozen=True)
@@ -103,3 +103,14 @@ class WorldConfig:
         if self.mode == "lockstep" and "ros2" in team.kinds:
             raise ValueError("WorldConfig.mode: a ros2 robot moves in wall-clock time; "
                              "use mode 'realtime'")
+
+
+def resolve_mode(mode: str | None, backends: tuple[str, ...], robots: int) -> str:
+    """``lockstep`` when every backend follows simulated time, ``realtime`` otherwise.
+
+    An explicit mode is kept (WorldConfig rejects lockstep with real robots).
+    """
+    if mode not in (None, "auto"):
+        return str(mode)
+    kinds = parse_backends(backends, robots).kinds
+    return "realtime" if "ros2" in kinds else "lockstep"

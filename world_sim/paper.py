@@ -22,8 +22,13 @@ from typing import Any
 import numpy as np
 
 from swarm_agent.core import PAPER_TABLE1, TABLE1_KEYS, ControllerParams, RobotParams, get_scenario
+from swarm_agent.rulebase_io import load_rulebase
 
+from .backends import BackendTeam, default_specs, parse_backends
+from .engine import initial_poses, simulate
 from .report import EXTRA_HEADINGS, HEADINGS, fmt, markdown_table, report_rows
+from .rundir import code_version, write_run_dir
+from .summary import summarize
 
 __all__ = ["FIGURES", "RUNS", "TABLES", "RunSpec", "generate", "parse_markdown_tables",
            "render_tables"]
@@ -152,13 +157,6 @@ FIGURES: tuple[tuple[str, str, str], ...] = (
 
 def _run_one(spec: RunSpec, out: Path) -> dict[str, Any]:
     """Run one spec, write its run directory, return its summary with a few extra figures."""
-    from swarm_agent.rulebase_io import load_rulebase
-
-    from .backends import BackendTeam, default_specs, parse_backends
-    from .engine import initial_poses, simulate
-    from .rundir import code_version, write_run_dir
-    from .summary import summarize
-
     sc = get_scenario(spec.scenario)
     params = ControllerParams(**dict(spec.params))
     robot = RobotParams()

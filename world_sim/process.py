@@ -43,6 +43,7 @@ from swarm_agent.core import Diagnostics, shape_state, slot_angles, slots
 
 from .backends import BackendTeam, parse_backends
 from .config import WorldConfig
+from .ros2 import ros2_factory
 from .step import WorldStep, initial_poses
 from .teamlog import TeamLog, empty_log
 from .world_bus import WorldBus
@@ -115,8 +116,6 @@ def _make_team(c: WorldConfig, session: zenoh.Session) -> BackendTeam:
     assignment = parse_backends(c.backends, c.robots)
     factory = None
     if "ros2" in assignment.kinds:
-        from .ros2 import ros2_factory  # zenoh-dependent, imported only when used
-
         factory = ros2_factory(session, cmd_timeout_s=c.cmd_timeout_s)
     return BackendTeam(assignment, robot=c.robot, seed=c.seed, ros2_factory=factory)
 

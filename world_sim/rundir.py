@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from swarm_agent.core import RobotParams, ShapeSchedule
 
+from . import figures as fig
 from .engine import TeamLog
 from .summary import ACTIVITY_THRESHOLD
 
@@ -160,8 +161,6 @@ def write_run_dir(
             tmp.unlink(missing_ok=True)
             raise
     if figures or gif:
-        from . import figures as fig  # matplotlib is imported only when drawing
-
         raw = summary.get("schedule")
         schedule = ShapeSchedule.from_dict(raw) if isinstance(raw, dict) else None
         geometry = summary.get("params", {}).get("robot", {})

@@ -45,6 +45,7 @@ from swarm_agent.bus.faults import FaultInjector, parse_faults
 from swarm_agent.bus.inbound import decode_or_drop
 from swarm_agent.bus.session import open_client
 from swarm_agent.core import RuleBase, control_step_one, shape_state
+from swarm_agent.rulebase_io import load_rulebase
 
 from .config import AgentConfig
 from .latch import Held, InputLatch
@@ -451,8 +452,6 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
     _install_signals(stop)
     c = config
     if c.params.gains == "fuzzy" and rulebase is None:
-        from swarm_agent.rulebase_io import load_rulebase
-
         rulebase = load_rulebase(c.rulebase)
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
         agent = AgentNode(c, session, rulebase)

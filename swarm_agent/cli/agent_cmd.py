@@ -20,8 +20,7 @@ from swarm_agent.bus.session import BusConnectError, use_lean_runtime
 from swarm_agent.config_io import params_from
 from swarm_agent.core.limits import check_team_size
 from swarm_agent.core.params import CONTROLLERS, PAPER_SWITCHES, ControllerParams, controller_preset
-
-from .common import check_file, options, parse_ids, setup_logging, watch_parent
+from swarm_agent.entrypoint import check_file, options, parse_ids, setup_logging, watch_parent
 
 __all__ = ["main", "parser"]
 

@@ -1,4 +1,4 @@
-"""``swarm bench``: the benchmark suite (see :mod:`world_sim.bench`) and its regression guard."""
+"""``swarm bench``: the benchmark suite (see :mod:`swarm_agent.bench.suite`) and its regression guard."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from swarm_agent.entrypoint import fail
 
 __all__ = ["register"]
 
@@ -34,9 +36,8 @@ def register(app: typer.Typer) -> None:
         factor: Annotated[float, typer.Option(help="Regression factor of the guard.")] = 3.0,
     ) -> None:
         """Benchmark the controller step, the in-process simulator and the distributed runtime."""
-        from world_sim import bench as b
+        from swarm_agent.bench import suite as b
 
-        from .common import fail
 
         spec = agents if agents is not None else ("" if quick else "21")
         try:

@@ -12,8 +12,7 @@ import typer
 from swarm_agent.bus import keys
 from swarm_agent.bus.session import validate_endpoint
 from swarm_agent.endpoint import ENDPOINT_NAME, read_endpoint
-
-from .common import fail
+from swarm_agent.entrypoint import fail
 
 __all__ = ["DEFAULT_CONNECT", "RUN_WAIT_S", "RunOpt", "target"]
 

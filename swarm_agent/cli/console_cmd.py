@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import os
+import ssl
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from swarm_agent.bus.session import BusConnectError
+from swarm_agent.entrypoint import fail, setup_logging, watch_parent
 
 from .companion import RunOpt, target
 
@@ -16,15 +22,9 @@ __all__ = ["main", "register"]
 def _console(connect: str, team: str, host: str, port: int, max_fps: float, scenario: str,
              robots: int, tls_cert: Path | None, tls_key: Path | None,
              parent_pid: int | None, verbose: bool) -> None:
-    import os
-    import ssl
-    import threading
-
-    from swarm_agent.bus.session import BusConnectError
     from swarm_agent.console import ConsoleConfig, run_console
     from swarm_agent.console.server import ENV_TOKEN
 
-    from .common import fail, setup_logging, watch_parent
 
     setup_logging(verbose)
     try:

@@ -7,13 +7,13 @@ from typing import Annotated
 
 import typer
 
+from swarm_agent.entrypoint import fail
+
 __all__ = ["register"]
 
 
 def register(app: typer.Typer) -> None:
     """Attach the ``deploy`` command group to ``app``."""
-    from .common import fail
-
     deploy = typer.Typer(help="Deployment: certificates, docker-compose, routers.",
                          no_args_is_help=True)
     app.add_typer(deploy, name="deploy")

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 
 import typer
 
+from ..rulebase_io import DEFAULT_RULEBASE, dump_rulebase
+
 
 def _identify(out: Path | None, check: bool, dagger_rounds: int | None = None) -> None:
-    from importlib import resources
-
     from world_sim.identify import DAGGER_ROUNDS, identify
 
-    from ..rulebase_io import DEFAULT_RULEBASE, dump_rulebase
 
     rounds = DAGGER_ROUNDS if dagger_rounds is None else dagger_rounds
     if check and rounds != DAGGER_ROUNDS:

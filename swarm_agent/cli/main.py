@@ -6,6 +6,8 @@ from typing import Any
 
 import typer
 
+from swarm_agent.entrypoint import run_app
+
 from . import (
     bench_cmd,
     console_cmd,
@@ -19,7 +21,6 @@ from . import (
     stop_cmd,
     sweep_cmd,
 )
-from .common import run_app
 
 
 class _Swarm(typer.Typer):

@@ -13,7 +13,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from .common import fail
+from swarm_agent.entrypoint import fail
 
 
 def _writable(out: Path) -> None:

@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from swarm_agent.bus.keys import DEFAULT_TEAM
+from swarm_agent.entrypoint import fail
 
 from .companion import RunOpt, target
 
@@ -28,7 +29,6 @@ def _stop_on_signals() -> threading.Event:
 
 def register(app: typer.Typer) -> None:
     """Attach ``record``, ``export`` and ``replay`` to ``app``."""
-    from .common import fail
 
     @app.command("record")
     def record(

@@ -6,6 +6,8 @@ and ``--agent-rate``, and writes the same run-directory format.
 
 from __future__ import annotations
 
+import os
+import secrets
 from pathlib import Path
 from typing import Annotated
 
@@ -17,6 +19,7 @@ from swarm_agent.bus.keys import DEFAULT_TEAM
 from swarm_agent.bus.schema import MODES
 from swarm_agent.core import SCENARIOS
 from swarm_agent.endpoint import Endpoint
+from swarm_agent.entrypoint import check_cert_dir, check_listen, check_port, check_writable_dir, fail
 
 # The option checks of ``swarm sim`` are reused so that both commands accept the same input.
 from .sim_cmd import CONTROLLER_HELP, _BadInputError, _config, report_rows
@@ -26,9 +29,6 @@ __all__ = ["register"]
 
 def console_token() -> str:
     """The token of a run's console: ``SWARM_CONSOLE_TOKEN`` if set, else a fresh secret."""
-    import os
-    import secrets
-
     return os.environ.get("SWARM_CONSOLE_TOKEN") or secrets.token_urlsafe(24)
 
 
@@ -101,9 +101,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Run a preset with one OS process per robot over an embedded Zenoh router."""
         from swarm_agent.launcher import ChildFailedError, RunConfig, launch
-        from world_sim.cli import resolve_mode
+        from world_sim.config import resolve_mode
 
-        from .common import check_cert_dir, check_listen, check_port, check_writable_dir, fail
 
         console = Console()
         try:

@@ -9,6 +9,8 @@ import typer
 from rich.console import Console
 
 from swarm_agent.bus import schema
+from swarm_agent.bus.client import request_shape, request_shape_full
+from swarm_agent.entrypoint import check_seconds, fail
 
 from .companion import RunOpt, target
 
@@ -21,10 +23,6 @@ _Timeout = Annotated[float, typer.Option(help="Reply timeout, s.")]
 
 def register(app: typer.Typer) -> None:
     """Attach the ``shape`` command group to ``app``."""
-    from swarm_agent.bus.client import request_shape, request_shape_full
-
-    from .common import check_seconds, fail
-
     def check_timeout(prog: str, timeout: float) -> None:
         try:
             check_seconds(timeout, "--timeout", lo=0.0, hi=600.0)

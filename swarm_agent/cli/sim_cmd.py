@@ -7,6 +7,7 @@ wrong and what is allowed; it never shows a traceback.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import tempfile
@@ -33,15 +34,16 @@ from swarm_agent.core import (
     Scenario,
     get_scenario,
 )
+from swarm_agent.core import jit as jit_backend
 from swarm_agent.core.jit import enabled as jit_enabled
 from swarm_agent.core.limits import check_team_size
 from swarm_agent.core.params import CONTROLLERS, HEADING_MODES, controller_preset
+from swarm_agent.entrypoint import fail
+from swarm_agent.rulebase_io import DEFAULT_RULEBASE, load_rulebase
 from world_sim.report import EXTRA_HEADINGS as _EXTRA_HEADINGS
 from world_sim.report import HEADINGS as _HEADINGS
 from world_sim.report import fmt as _fmt
 from world_sim.report import markdown_table, report_rows
-
-from .common import fail
 
 __all__ = ["SimConfig", "register", "report_rows", "run_sim"]
 
@@ -103,8 +105,6 @@ def _choice(name: str, value: str, allowed: tuple[str, ...]) -> str:
 
 
 def _rulebase(gains: str, path: Path | None) -> RuleBase | None:
-    from swarm_agent.rulebase_io import DEFAULT_RULEBASE, load_rulebase
-
     if gains != "fuzzy":
         if path is not None:
             raise _BadInputError(f"--rulebase applies to --gains fuzzy only, not --gains {gains}")
@@ -148,8 +148,6 @@ def parse_params(items: Iterable[str]) -> dict[str, Any]:
     _BadInputError
         For an item without ``=``, an unknown field or a value of the wrong type.
     """
-    import dataclasses
-
     fields = {f.name: f for f in dataclasses.fields(ControllerParams)}
     out: dict[str, Any] = {}
     for item in items:
@@ -363,8 +361,6 @@ def register(app: typer.Typer) -> None:
         console = Console()
         try:
             if jit:
-                from swarm_agent.core import jit as jit_backend
-
                 if not jit_backend.available():
                     raise _BadInputError("--jit needs numba: pip install 'nsb-swarm[jit]'")
                 os.environ["SWARM_JIT"] = "1"

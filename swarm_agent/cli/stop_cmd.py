@@ -6,6 +6,9 @@ from typing import Annotated
 
 import typer
 
+from swarm_agent.bus.client import send_stop
+from swarm_agent.entrypoint import fail
+
 from .companion import DEFAULT_CONNECT, RunOpt, target
 
 __all__ = ["register"]
@@ -13,7 +16,6 @@ __all__ = ["register"]
 
 def register(app: typer.Typer) -> None:
     """Attach ``swarm stop`` to ``app``."""
-    from .common import fail
 
     @app.command("stop")
     def stop(
@@ -38,7 +40,6 @@ def register(app: typer.Typer) -> None:
         if robots is not None and robots < 1:
             fail("swarm stop", f"--robots must be >= 1, got {robots}")
         connect, team = target("swarm stop", run, connect, team)
-        from swarm_agent.bus.client import send_stop
 
         try:
             acked = send_stop(connect, team, engaged=not release, reason=reason,

@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from swarm_agent.entrypoint import fail
+
 __all__ = ["register"]
 
 _ADDRESS = re.compile(r"^(tcp|tls|inproc|ws|wss|ucx)://\S+$")
@@ -44,7 +46,6 @@ def register(app: typer.Typer) -> None:
 
         from world_sim.sweep import load_spec, run_sweep
 
-        from .common import fail
 
         try:
             sw = load_spec(spec)

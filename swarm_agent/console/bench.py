@@ -30,17 +30,18 @@ from typing import Any
 
 import numpy as np
 
+from swarm_agent.bus.session import embedded_router
+from swarm_agent.core import ControllerParams, RobotParams, get_scenario
+from world_sim.engine import simulate
+from world_sim.rundir import write_run_dir
+from world_sim.summary import summarize
+
 CHROMIUM = "/usr/bin/chromium"
 _ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
 def _run_dir(robots: int, duration: float, out: Path) -> Path:
-    from swarm_agent.core import ControllerParams, RobotParams, get_scenario
-    from world_sim.engine import simulate
-    from world_sim.rundir import write_run_dir
-    from world_sim.summary import summarize
-
     sc, params, robot = get_scenario("S2"), ControllerParams(gains="fixed"), RobotParams()
     log = simulate(sc, robots=robots, duration=duration, dt=0.1, seed=0, params=params,
                    robot=robot, rulebase=None)
@@ -82,7 +83,6 @@ def bench(robots: int, *, duration: float, window_s: float, shots: Path | None) 
     """Measure one team size; returns the figures."""
     from playwright.sync_api import sync_playwright
 
-    from swarm_agent.bus.session import embedded_router
     from swarm_agent.record import export_run_dir, replay_recording
 
     with tempfile.TemporaryDirectory(prefix="console-bench-") as tmp:

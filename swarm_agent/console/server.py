@@ -46,6 +46,7 @@ require("aiohttp", "console")  # one clear line where the [console] extra is mis
 from aiohttp import WSMsgType, web  # noqa: E402
 
 from swarm_agent.bus import DropCounter, keys, schema  # noqa: E402
+from swarm_agent.bus.client import request_shape, send_stop  # noqa: E402
 from swarm_agent.bus.session import (  # noqa: E402
     DEFAULT_LEASE_MS,
     LivelinessWatch,
@@ -195,8 +196,6 @@ def handle_control(msg: Any, *, config: ConsoleConfig, view: TeamView,
     RuntimeError
         The team refused or did not answer.
     """
-    from swarm_agent.bus.client import request_shape, send_stop
-
     if not isinstance(msg, dict) or not isinstance(msg.get("op"), str):
         raise ValueError("a control message is a JSON object with an 'op'")
     op = msg["op"]

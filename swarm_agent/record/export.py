@@ -24,6 +24,7 @@ from pathlib import Path
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.core import ShapeSchedule, slot_angles
+from world_sim.rundir import SUMMARY_NAME, read_run_dir
 
 from .mcap_io import McapTeamWriter
 
@@ -55,8 +56,6 @@ def export_run_dir(run_dir: Path, out: Path, *, team: str = "run") -> dict[str, 
     ValueError
         If the run directory is incomplete or malformed.
     """
-    from world_sim.rundir import SUMMARY_NAME, read_run_dir
-
     summary, logs = read_run_dir(run_dir)
     n = len(logs)
     T = len(logs[0]["t"])

@@ -26,6 +26,8 @@ from typing import Annotated, Any
 
 import typer
 
+from swarm_agent.bus.session import client_config
+
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
 
 _TWIST_HASH = "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
@@ -64,7 +66,6 @@ def main(
     import zenoh
     from rosbags.typesys import Stores, get_typestore
 
-    from swarm_agent.bus.session import client_config
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     Odometry = ts.types["nav_msgs/msg/Odometry"]

@@ -8,7 +8,11 @@ import time
 import traceback
 from typing import Any
 
-from swarm_agent.core import TABLE1_KEYS
+from swarm_agent.core import TABLE1_KEYS, RobotParams, get_scenario
+from swarm_agent.rulebase_io import load_rulebase
+from world_sim.backends import BackendTeam, default_specs, parse_backends
+from world_sim.engine import initial_poses, simulate
+from world_sim.summary import paper_comparison, summarize
 
 from .spec import Cell
 
@@ -50,12 +54,6 @@ def run_cell(settings: dict[str, Any]) -> dict[str, Any]:
 
 
 def _run(cell: Cell) -> dict[str, Any]:
-    from swarm_agent.core import RobotParams, get_scenario
-    from swarm_agent.rulebase_io import load_rulebase
-    from world_sim.backends import BackendTeam, default_specs, parse_backends
-    from world_sim.engine import initial_poses, simulate
-    from world_sim.summary import summarize
-
     if cell.jit:
         os.environ["SWARM_JIT"] = "1"
     else:
@@ -72,7 +70,6 @@ def _run(cell: Cell) -> dict[str, Any]:
                    params=params, robot=robot, rulebase=rulebase, q0=q0, backends=team)
     summary = summarize(log, scenario=sc, robots=cell.robots, duration=cell.duration, dt=cell.dt,
                         seed=cell.seed, params=params, robot=robot, backends=assignment)
-    from world_sim.summary import paper_comparison
 
     row = dict(paper_comparison(summary)["run"])  # hardware robots' row for E runs, as swarm report
     out = {k: row.get(k) for k in TABLE1_KEYS}

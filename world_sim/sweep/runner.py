@@ -26,6 +26,7 @@ from typing import Any
 from swarm_agent.core import TABLE1_KEYS
 
 from .cell import RESULT_KEYS, run_cell
+from .plots import write_box_plots
 from .spec import Cell, SweepSpec
 
 __all__ = ["COLUMNS", "SweepReport", "load_results", "run_sweep", "write_results"]
@@ -140,8 +141,6 @@ def run_sweep(
     rows = table_rows(spec.cells, _finished(out))
     table = write_results(out, rows)
     if plots:
-        from .plots import write_box_plots
-
         write_box_plots(out, rows)
     return SweepReport(total=len(spec.cells), ran=ran, skipped=len(spec.cells) - len(todo),
                        failed=failed, out=out, table=table)

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm_agent.core import SCENARIOS, ControllerParams, get_scenario
+from swarm_agent.core import params as _params
 
 __all__ = ["CONTROLLERS", "Cell", "SweepSpec", "load_spec", "parse_spec"]
 
@@ -119,7 +120,6 @@ def _controller_names() -> tuple[str, ...]:
     if "controller" in {f.name for f in dataclasses.fields(ControllerParams)}:
         # A build with the paper switch (issue 18): its ``controller`` field names the presets;
         # ControllerParams checks the value, so a wrong name still fails at parse time.
-        from swarm_agent.core import params as _params
 
         allowed = getattr(_params, "CONTROLLER_MODES", ("paper",))
         names += [str(a) for a in allowed if str(a) not in names]

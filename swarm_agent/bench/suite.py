@@ -1,6 +1,6 @@
 """Benchmark suite: the controller step, the in-process simulator and the distributed runtime.
 
-``swarm bench [--quick] [--json FILE]`` (or ``python -m world_sim.bench``) runs it, prints a
+``swarm bench [--quick] [--json FILE]`` (or ``python -m swarm_agent.bench.suite``) runs it, prints a
 table and writes flat JSON: each figure's median under its key and ``[min, max]`` of the
 repeats under ``<key>_spread``. Where two things are compared (the closed-form kernel and the
 generic reference controller) they are measured in the same run and reported as a ratio.
@@ -18,7 +18,9 @@ import os
 import platform
 import re
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -33,17 +35,20 @@ from swarm_agent.core import (
     control_step,
     control_step_one,
     get_scenario,
+    jit,
     reference_control_step,
     shape_state,
 )
 from swarm_agent.rulebase_io import load_rulebase
+from world_sim import engine
+from world_sim.engine import simulate
 
-from .engine import simulate
+from .distributed import measure, wire_bytes
 
 __all__ = ["BASELINE", "check", "machine", "main", "recorded", "run"]
 
 #: Where the recorded figures live (a fenced ``json`` block in the benchmark notes).
-BASELINE = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
+BASELINE = Path(__file__).resolve().parents[2] / "docs" / "benchmarks.md"
 
 #: Figures where larger is better; every other figure is a time or a size.
 HIGHER_IS_BETTER = ("sim_rtf_", "sim_robot_steps_per_s_", "controller_speedup", "sim_speedup",
@@ -119,8 +124,6 @@ def _sim_numpy(quick: bool) -> dict[str, list[float]]:
     res = _sim_runs(_SIM_CASES[quick], "")
     res.update({f"sim_duration_s_{n}": [d] for n, d, _ in _SIM_CASES[quick]})
     # The same 21-robot run with the generic reference controller, interleaved pairs.
-    from . import engine
-
     ref: list[float] = []
     fast: list[float] = []
     span = 10.0 if quick else 30.0
@@ -158,13 +161,8 @@ print(time.perf_counter() - t0)
 
 def _sim_jit(cases: tuple[tuple[int, float, int], ...]) -> dict[str, list[float]]:
     """The compiled back-end (numba, optional): start-up, then the same runs as above."""
-    from swarm_agent.core import jit
-
     if not jit.available():
         return {}
-    import subprocess
-    import tempfile
-
     res: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
@@ -215,8 +213,6 @@ def _jit_env(value: str) -> Iterator[None]:
 
 def _distributed(agents: list[int], duration: float, repeats: int = 1) -> dict[str, list[float]]:
     """Lockstep and real-time runs of S2 with each team size, ``repeats`` times (interleaved)."""
-    from .bench_distributed import measure
-
     res: dict[str, list[float]] = {}
 
     def add(key: str, value: float) -> None:
@@ -279,8 +275,6 @@ def run(*, quick: bool, distributed: list[int] | None = None, duration: float = 
         if log:
             log(f"benchmark: {name}")
         raw.update(part())
-    from .bench_distributed import wire_bytes
-
     for n in (21, 100):
         raw.update({k: [float(v)] for k, v in wire_bytes(n).items()})
     if distributed:
@@ -334,7 +328,7 @@ def table(res: dict[str, Any]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m world_sim.bench [--quick] [--json FILE]``: see ``swarm bench --help``."""
+    """``python -m swarm_agent.bench.suite [--quick] [--json FILE]``: see ``swarm bench --help``."""
     args = sys.argv[1:] if argv is None else argv
     res = run(quick="--quick" in args, log=lambda s: print(s, file=sys.stderr))
     print("\n".join(table(res)))

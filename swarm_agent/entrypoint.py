@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from swarm_agent.config_io import load_config_file, merge_options
+from swarm_agent.extras import MissingExtraError
 
 __all__ = [
     "check_cert_dir",
@@ -182,7 +183,6 @@ def run_app(app: Any, prog: str, argv: list[str] | None = None) -> NoReturn:
     """
     import typer
 
-    from swarm_agent.extras import MissingExtraError
 
     command = typer.main.get_command(app)
     try:

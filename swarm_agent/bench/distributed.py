@@ -1,6 +1,6 @@
 """Measure the distributed runtime: tick time, real-time factor, CPU and memory per process.
 
-Run ``python -m world_sim.bench_distributed --robots 21 --duration 60`` and read the JSON it
+Run ``python -m swarm_agent.bench.distributed --robots 21 --duration 60`` and read the JSON it
 prints (docs/benchmarks.md records the figures). It runs ``swarm run`` in lockstep, then in
 real time, samples the peak RSS (``VmHWM``) and the proportional set size (``Pss``, shared
 pages divided among the processes that map them) of every child process while they run,
@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from swarm_agent.bus import schema
 from swarm_agent.core import ControllerParams, get_scenario
 from swarm_agent.launcher import RunConfig, launch
 
@@ -166,8 +167,6 @@ def wire_bytes(robots: int) -> dict[str, float]:
     shape server. ``bytes_sensed`` is the separate sensed message a robot driver may still
     send (docs/protocol.md); the world-sim no longer does.
     """
-    from swarm_agent.bus import schema
-
     reading = schema.Reading((7.9, -2.1), 5.0)
     state = len(schema.encode_state(schema.StateMsg(3, 1234, 61.7, 1.7e9, (8.123456, -2.5, 1.2),
                                                     (0.51, -0.49), 0.2991993, reading)))
