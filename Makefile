@@ -36,6 +36,7 @@ demo-compose: $(STAMP) engine
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy swarm_agent world_sim shape_server
+	PYTHONPATH=. $(BIN)/lint-imports --no-cache pyproject.toml
 
 test: lint
 	$(BIN)/pytest -m "not slow"

@@ -42,6 +42,16 @@ def test_contract_holds_on_the_tree() -> None:
     assert "BROKEN" not in out.stdout
 
 
+@pytest.fixture(scope="module")
+def clean_copy(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One copy of the tree for the cases below; each case restores the file it changed."""
+    dst = tmp_path_factory.mktemp("tree")
+    _copy_tree(dst)
+    out = _lint(dst)
+    assert out.returncode == 0, out.stdout + out.stderr  # the copy is as clean as the tree
+    return dst
+
+
 @pytest.mark.parametrize(("module", "line", "contract"), [
     # the core importing the bus: a lower layer reaching up
     ("swarm_agent/core/kinematics.py", "import swarm_agent.bus.keys", "layers"),
@@ -62,13 +72,15 @@ def test_contract_holds_on_the_tree() -> None:
     # the robot's agent importing the world, inside a function (grimp sees it)
     ("swarm_agent/agent/node.py", "def _f():\n    import world_sim.engine", "the agent and the bus"),
 ])
-def test_a_forbidden_import_breaks_the_contract(tmp_path: Path, module: str, line: str,
+def test_a_forbidden_import_breaks_the_contract(clean_copy: Path, module: str, line: str,
                                                 contract: str) -> None:
-    _copy_tree(tmp_path)
-    assert _lint(tmp_path).returncode == 0  # the copy is as clean
-    target = tmp_path / module
-    target.write_text(target.read_text() + f"\n{line}  # noqa: E402, F401\n")
-    out = _lint(tmp_path)
+    target = clean_copy / module
+    text = target.read_text()
+    target.write_text(text + f"\n{line}  # noqa: E402, F401\n")
+    try:
+        out = _lint(clean_copy)
+    finally:
+        target.write_text(text)
     assert out.returncode != 0, out.stdout
     assert "BROKEN" in out.stdout
     broken = [ln for ln in out.stdout.splitlines() if ln.endswith("BROKEN")]
