@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from ..rulebase_io import DEFAULT_RULEBASE, dump_rulebase
+from .. import rulebase_io
 
 
 def _identify(out: Path | None, check: bool, dagger_rounds: int | None = None) -> None:
@@ -18,14 +18,14 @@ def _identify(out: Path | None, check: bool, dagger_rounds: int | None = None) -
     if check and rounds != DAGGER_ROUNDS:
         typer.echo(f"error: --check compares the default procedure ({DAGGER_ROUNDS} rounds)", err=True)
         raise typer.Exit(2)
-    text = dump_rulebase(identify(dagger_rounds=rounds,
+    text = rulebase_io.dump_rulebase(identify(dagger_rounds=rounds,
                                   progress=lambda line: typer.echo(line, err=True)))
-    shipped = Path(str(resources.files("swarm_agent.core").joinpath("data", DEFAULT_RULEBASE)))
+    shipped = Path(str(resources.files("swarm_agent.core").joinpath("data", rulebase_io.DEFAULT_RULEBASE)))
     if check:
         same = shipped.exists() and shipped.read_text() == text
         typer.echo("rule base matches the shipped file" if same else "rule base DIFFERS from the shipped file")
         raise typer.Exit(0 if same else 1)
-    target = out or Path(DEFAULT_RULEBASE)  # the working directory, never the package
+    target = out or Path(rulebase_io.DEFAULT_RULEBASE)  # the working directory, never the package
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_suffix(target.suffix + ".tmp")

@@ -23,6 +23,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from swarm_agent import rulebase_io  # its attributes read at call time, as a test patches them
 from swarm_agent.core import (
     COMPOSITIONS,
     GAIN_MODES,
@@ -39,7 +40,6 @@ from swarm_agent.core.jit import enabled as jit_enabled
 from swarm_agent.core.limits import check_team_size
 from swarm_agent.core.params import CONTROLLERS, HEADING_MODES, controller_preset
 from swarm_agent.entrypoint import fail
-from swarm_agent.rulebase_io import DEFAULT_RULEBASE, load_rulebase
 from world_sim.report import EXTRA_HEADINGS as _EXTRA_HEADINGS
 from world_sim.report import HEADINGS as _HEADINGS
 from world_sim.report import fmt as _fmt
@@ -110,14 +110,14 @@ def _rulebase(gains: str, path: Path | None) -> RuleBase | None:
             raise _BadInputError(f"--rulebase applies to --gains fuzzy only, not --gains {gains}")
         return None
     if path is None:
-        shipped = resources.files("swarm_agent.core").joinpath("data", DEFAULT_RULEBASE)
+        shipped = resources.files("swarm_agent.core").joinpath("data", rulebase_io.DEFAULT_RULEBASE)
         if not shipped.is_file():
             raise _BadInputError(
-                f"the shipped fuzzy rule base swarm_agent/core/data/{DEFAULT_RULEBASE} is "
+                f"the shipped fuzzy rule base swarm_agent/core/data/{rulebase_io.DEFAULT_RULEBASE} is "
                 "missing; regenerate it with `swarm fuzzy identify`, pass --rulebase FILE, "
                 "or use --gains fixed")
     try:
-        return load_rulebase(path)
+        return rulebase_io.load_rulebase(path)
     except ValueError as exc:
         raise _BadInputError(f"{exc} (--rulebase needs a JSON rule base file)") from None
 

@@ -10,8 +10,8 @@ from typing import Any
 
 from swarm_agent.core import TABLE1_KEYS, RobotParams, get_scenario
 from swarm_agent.rulebase_io import load_rulebase
+from world_sim import engine  # engine.simulate read at call time (a test patches it)
 from world_sim.backends import BackendTeam, default_specs, parse_backends
-from world_sim.engine import initial_poses, simulate
 from world_sim.summary import paper_comparison, summarize
 
 from .spec import Cell
@@ -65,9 +65,9 @@ def _run(cell: Cell) -> dict[str, Any]:
     specs = default_specs(sc) if cell.robots == sc.robots else []
     assignment = parse_backends(specs, cell.robots)
     team = BackendTeam(assignment, robot=robot, seed=cell.seed)
-    q0 = initial_poses(sc, cell.robots, seed=cell.seed, robot=robot)
-    log = simulate(sc, robots=cell.robots, duration=cell.duration, dt=cell.dt, seed=cell.seed,
-                   params=params, robot=robot, rulebase=rulebase, q0=q0, backends=team)
+    q0 = engine.initial_poses(sc, cell.robots, seed=cell.seed, robot=robot)
+    log = engine.simulate(sc, robots=cell.robots, duration=cell.duration, dt=cell.dt, seed=cell.seed,
+                          params=params, robot=robot, rulebase=rulebase, q0=q0, backends=team)
     summary = summarize(log, scenario=sc, robots=cell.robots, duration=cell.duration, dt=cell.dt,
                         seed=cell.seed, params=params, robot=robot, backends=assignment)
 
