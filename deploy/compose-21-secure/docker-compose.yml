@@ -8,8 +8,8 @@ services:
     image: eclipse/zenoh:1.10.2
     command: [-c, /etc/zenoh/router.json5]
     restart: unless-stopped
-    volumes: ['./router.json5:/etc/zenoh/router.json5:ro', './certs/ca.pem:/certs/ca.pem:ro', './certs/router.pem:/certs/router.pem:ro',
-      './certs/router.key:/certs/router.key:ro']
+    volumes: ['./router.json5:/etc/zenoh/router.json5:ro', './certs/ca.pem:/certs/ca.pem:ro', './certs/router.demo.pem:/certs/router.demo.pem:ro',
+      './certs/router.demo.key:/certs/router.demo.key:ro']
     ports: ['7447:7447']
   shape-server:
     image: nsb-swarm:0.1.0
