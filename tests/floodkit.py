@@ -25,9 +25,11 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["HandshakeFlood", "timed_stop"]
+__all__ = ["HandshakeFlood", "environment", "timed_stop", "wait_team"]
 
 
 class HandshakeFlood:
@@ -110,40 +112,76 @@ class HandshakeFlood:
         self.stop()
 
 
-def timed_stop(endpoint: str, team: str, robots: int, env: dict[str, str], *,
-               release: bool = False, wait_s: float = 30.0) -> tuple[float, int, int]:
-    """Run ``swarm stop`` as an operator; return (seconds, exit code, agents acknowledged).
+@contextmanager
+def environment(env: dict[str, str]) -> Iterator[None]:
+    """Set ``env`` in this process's environment for the block (the TLS files of a role)."""
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
-    The time runs from the start of the process to its exit, once every agent's health
-    report shows the stop (``--robots``), or ``wait_s`` later.
+
+def timed_stop(endpoint: str, team: str, robots: int, *, release: bool = False,
+               wait_s: float = 30.0) -> tuple[float, int, str | None]:
+    """Send the team's stop as ``swarm stop`` does; return (seconds, acknowledged, error).
+
+    The time runs from the call, which opens a new session (a TLS handshake), to the
+    health report of the last of ``robots`` agents that shows the stop, or to the error
+    (no session within zenoh's 10 s open timeout). The interpreter's start-up of a
+    ``swarm stop`` process is not in it. The TLS files come from the environment.
     """
-    swarm = str(Path(sys.executable).parent / "swarm")
-    argv = [swarm, "stop", "--connect", endpoint, "--team", team, "--robots", str(robots),
-            "--wait-s", str(wait_s)]
-    if release:
-        argv.append("--release")
+    from swarm_agent.bus.session import BusConnectError
+    from swarm_agent.cli.stop_cmd import send_stop
+
     t0 = time.monotonic()
-    done = subprocess.run(argv, capture_output=True, text=True, timeout=wait_s + 60,
-                          env={**os.environ, **env}, check=False, stdin=subprocess.DEVNULL)
-    elapsed = time.monotonic() - t0
-    acked = 0
-    for line in done.stdout.splitlines():
-        if "acknowledged" in line:
-            acked = int(line.split(":")[1].split()[0])
-    return elapsed, done.returncode, acked
+    try:
+        acked = send_stop(endpoint, team, engaged=not release, reason="flood measurement",
+                          wait_s=wait_s, expect=robots)
+    except BusConnectError as exc:
+        return time.monotonic() - t0, 0, str(exc)[:120]
+    return time.monotonic() - t0, len(acked), None
+
+
+def wait_team(endpoint: str, team: str, robots: int, *, timeout: float,
+              alive: Callable[[], bool]) -> None:
+    """Wait until the world-sim and every agent of ``team`` are alive behind ``endpoint``.
+
+    The router may not listen yet: opening a session is retried (every 0.2 s) until
+    ``timeout`` or until ``alive()`` turns False (the team's launcher ended).
+    """
+    from swarm_agent.bus import keys
+    from swarm_agent.bus.session import BusConnectError, LivelinessWatch, open_client
+
+    want = [keys.alive_key(team, "world", 0)] + [keys.alive_key(team, "agent", i)
+                                                  for i in range(robots)]
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with open_client(endpoint) as s, LivelinessWatch(s, keys.alive_wildcard(team)) as w:
+                w.wait_for(want, timeout=max(1.0, deadline - time.monotonic()),
+                           abort=lambda: None if alive() else "the team's launcher ended")
+            return
+        except BusConnectError:
+            if not alive() or time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
 
 
 def _measure(robots: int, repeat: int, rate: float) -> dict[str, object]:
-    from swarm_agent.bus import keys
     from swarm_agent.bus.security import TlsFiles, tls_env
-    from swarm_agent.bus.session import LivelinessWatch, free_tcp_port, open_client
+    from swarm_agent.bus.session import BusConnectError, free_tcp_port, open_client
     from swarm_agent.deploy.certs import make_team_certs
 
     team = "flood"
     with tempfile.TemporaryDirectory(prefix="flood-") as tmp:
         certs = Path(tmp) / "certs"
         make_team_certs(certs, team=team, robots=robots)
-        env = tls_env(TlsFiles.in_dir(certs, f"operator.{team}"))
         public, local = free_tcp_port(), free_tcp_port()
         swarm = str(Path(sys.executable).parent / "swarm")
         argv = [swarm, "run", "S2", "--robots", str(robots), "--mode", "realtime",
@@ -154,46 +192,39 @@ def _measure(robots: int, repeat: int, rate: float) -> dict[str, object]:
                                stderr=subprocess.DEVNULL, start_new_session=True)
         eps = {"public": f"tls/127.0.0.1:{public}", "operator": f"tls/127.0.0.1:{local}"}
         rows: list[dict[str, object]] = []
+        env = tls_env(TlsFiles.in_dir(certs, f"operator.{team}"))
         try:
-            os.environ.update(env)
-            deadline = time.monotonic() + 180
-            while True:  # the router is up once an operator session opens
-                try:
-                    with open_client(eps["operator"]) as s, \
-                            LivelinessWatch(s, keys.alive_wildcard(team)) as w:
-                        w.wait_for([keys.alive_key(team, "world", 0)],
-                                   timeout=max(1.0, deadline - time.monotonic()))
-                    break
-                except Exception:
-                    if time.monotonic() > deadline or run.poll() is not None:
-                        raise
-                    time.sleep(0.5)
-            for flood in (False, True):
-                for via in ("public", "operator"):
-                    for _ in range(repeat):
-                        fl = HandshakeFlood("127.0.0.1", public, rate=rate) if flood else None
-                        if fl is not None:
-                            fl.start()
-                            time.sleep(3.0)  # let the backlog of failed handshakes build up
-                        try:
-                            s, rc, n = timed_stop(eps[via], team, robots, env)
-                        finally:
+            with environment(env):
+                wait_team(eps["operator"], team, robots, timeout=300.0,
+                          alive=lambda: run.poll() is None)
+                for flood in (False, True):
+                    for via in ("public", "operator"):
+                        for _ in range(repeat):
+                            fl = HandshakeFlood("127.0.0.1", public, rate=rate) if flood else None
                             if fl is not None:
-                                fl.stop()
-                        blocked = None
-                        if fl is not None:  # how long the public port stays shut after it
-                            t0 = time.monotonic()
-                            while time.monotonic() - t0 < 120:
-                                try:
-                                    with open_client(eps["public"]):
-                                        break
-                                except Exception:
-                                    continue
-                            blocked = round(time.monotonic() - t0, 2)
-                        rows.append({"flood": flood, "via": via, "stop_s": round(s, 2),
-                                     "exit": rc, "acked": n, "public_blocked_after_s": blocked,
-                                     "attempts": None if fl is None else fl.attempts})
-                        timed_stop(eps["operator"], team, robots, env, release=True)
+                                fl.start()
+                                time.sleep(3.0)  # the flood runs before the stop is sent
+                            try:
+                                s, n, err = timed_stop(eps[via], team, robots)
+                            finally:
+                                if fl is not None:
+                                    fl.stop()
+                            blocked = None
+                            if fl is not None:  # how long the public port stays shut after
+                                t0 = time.monotonic()
+                                while time.monotonic() - t0 < 180:
+                                    try:
+                                        with open_client(eps["public"]):
+                                            break
+                                    except BusConnectError:
+                                        continue
+                                blocked = round(time.monotonic() - t0, 2)
+                            rows.append({"flood": flood, "via": via, "stop_s": round(s, 2),
+                                         "acked": n, "error": err,
+                                         "public_shut_after_flood_s": blocked,
+                                         "attempts_per_s": None if fl is None else
+                                         round(fl.attempts / (3.0 + s), 1)})
+                            timed_stop(eps["operator"], team, robots, release=True)
         finally:
             os.killpg(run.pid, 15)
             run.wait(timeout=30)

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from floodkit import HandshakeFlood, timed_stop
+from floodkit import HandshakeFlood, environment, timed_stop, wait_team
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.security import TlsFiles, secure_client_config, secure_router, tls_env
-from swarm_agent.bus.session import LivelinessWatch, free_tcp_port, open_client
+from swarm_agent.bus.session import free_tcp_port
 from swarm_agent.cli.stop_cmd import send_stop
 from swarm_agent.deploy.certs import make_team_certs
 
@@ -88,45 +88,25 @@ SWARM = str(Path(sys.executable).parent / "swarm")
 
 
 @pytest.mark.slow
-def test_swarm_stop_reaches_every_robot_of_a_team_during_a_flood(certs, tmp_path):
-    """A secured real-time team of 3 agents; `swarm stop` under a flood (about 60 s)."""
-    env = tls_env(TlsFiles.in_dir(certs, f"operator.{TEAM}"))
+def test_stop_reaches_every_robot_of_a_team_during_a_flood(certs, tmp_path):
+    """A secured real-time team of 3 agents; the operator's stop under a flood (about 60 s)."""
     public, local = free_tcp_port(), free_tcp_port()
     argv = [SWARM, "run", "S2", "--robots", "3", "--mode", "realtime", "--duration", "600",
             "--no-figures", "--quiet", "--team", TEAM, "--cert-dir", str(certs),
             "--router-port", str(public), "--operator-port", str(local),
             "--out", str(tmp_path / "run"), "--logs", str(tmp_path / "logs")]
     run = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.PIPE, start_new_session=True)
+                           stderr=subprocess.DEVNULL, start_new_session=True)
     operator = f"tls/127.0.0.1:{local}"
     try:
-        old = {k: os.environ.get(k) for k in env}
-        os.environ.update(env)
-        try:
-            deadline = time.monotonic() + 180.0
-            while True:  # the router comes up first, then the team
-                try:
-                    with open_client(operator) as s, \
-                            LivelinessWatch(s, keys.alive_wildcard(TEAM)) as watch:
-                        watch.wait_for([keys.alive_key(TEAM, "world", 0)],
-                                       timeout=max(1.0, deadline - time.monotonic()),
-                                       abort=lambda: "swarm run ended" if run.poll() else None)
-                    break
-                except Exception:
-                    if run.poll() is not None or time.monotonic() > deadline:
-                        raise
-                    time.sleep(0.2)  # the router is not listening yet: retry, bounded
-        finally:
-            for k, v in old.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-        with HandshakeFlood("127.0.0.1", public, rate=RATE):
-            seconds, code, acked = timed_stop(operator, TEAM, 3, env, wait_s=20.0)
-        assert code == 0, (seconds, code, acked)
+        with environment(tls_env(TlsFiles.in_dir(certs, f"operator.{TEAM}"))):
+            wait_team(operator, TEAM, 3, timeout=300.0, alive=lambda: run.poll() is None)
+            with HandshakeFlood("127.0.0.1", public, rate=RATE) as flood:
+                seconds, acked, error = timed_stop(operator, TEAM, 3, wait_s=20.0)
+                assert flood.refused > 0
+        assert error is None
         assert acked == 3
-        assert seconds < 10.0  # a session on the flooded port cannot open within 10 s
+        assert seconds < 10.0  # a session on the flooded port fails after 10 s
     finally:
         os.killpg(run.pid, 15)
         run.wait(timeout=60)
