@@ -208,7 +208,12 @@ def busy_port():
 
 # The fast tier takes one case of each kind (each is a fresh interpreter, seconds apiece).
 _FAST_ONE_LINE = {0, 1, 2, 3, 6, 8, 9, 11, 12, 15}
-ALL_ONE_LINE = [pytest.param(*c, id=f"{i:02d} " + " ".join(c[0][:2] + c[0][-2:]),
+def _case_id(i, argv):
+    args = [a for a in argv if a not in ("--out", "{run}")]
+    return f"{i:02d} " + " ".join(args[:2] + args[-2:])
+
+
+ALL_ONE_LINE = [pytest.param(*c, id=_case_id(i, c[0]),
                              marks=() if i in _FAST_ONE_LINE else pytest.mark.slow)
                 for i, c in enumerate(ONE_LINE_CASES + BOUND_CASES)]
 
