@@ -143,3 +143,23 @@ def test_ignore_files_exclude_certificate_folders_and_keys():
     assert sorted(done.stdout.split()) == sorted(paths), done.stdout
     docker = {line.strip() for line in (ROOT / ".dockerignore").read_text().splitlines()}
     assert {"**/certs", "**/*.key"} <= docker
+
+
+def test_session_and_security_import_one_way():
+    import ast
+
+    import swarm_agent.bus.security as security
+    import swarm_agent.bus.session as session
+
+    def imported(module):
+        tree = ast.parse(Path(module.__file__).read_text())
+        out = set()
+        for node in ast.walk(tree):  # also imports inside functions
+            if isinstance(node, ast.ImportFrom):
+                out.add(("." * node.level) + (node.module or ""))
+            elif isinstance(node, ast.Import):
+                out.update(a.name for a in node.names)
+        return out
+
+    assert ".security" in imported(session)  # session picks the profile
+    assert not {".session", "swarm_agent.bus.session"} & imported(security)
