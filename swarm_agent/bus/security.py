@@ -257,7 +257,7 @@ def secure_router_config(listen: Sequence[str], files: TlsFiles, *, team: str, r
     listen : sequence of str
         ``tls/`` endpoints to listen on.
     files : TlsFiles
-        The router's certificate (CN ``router``) and the team CA.
+        The router's certificate (CN ``router.{team}``) and the team CA.
     team, robots : str, int
         What :func:`acl_config` grants.
     connect : sequence of str

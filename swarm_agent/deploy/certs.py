@@ -253,7 +253,7 @@ def make_team_certs(cert_dir: Path, *, team: str, robots: int,
     Returns
     -------
     dict
-        Common name -> files, ``router`` included.
+        Common name -> files, ``router.{team}`` included.
 
     Raises
     ------
