@@ -181,6 +181,10 @@ ONE_LINE_CASES = [
     (["swarm-agent", "--id", "0", "--robots", "abc"], "--robots: invalid int value: 'abc'"),
     (["world-sim", "--scenario", "S2", "--robots", "abc"], "Invalid value for '--robots'"),
     ([*_RUN, "--router-port", "x"], "Invalid value for '--router-port'"),
+    (["swarm", "deploy", "router", "--listen", "tls/127.0.0.1:1", "--robots", "2", "--cert-dir",
+      "{d}/afile"], "--cert-dir {d}/afile is a file"),
+    (["swarm", "stop", "--connect", "tcp/127.0.0.1:1", "--wait-s", "nan"],
+     "--wait-s must be a finite number of seconds in [0, 600], got nan"),
 ]
 # One team-size bound (swarm_agent/core/limits.py) for every command that takes --robots.
 BOUND = "--robots must be an integer in [2, 10000]"

@@ -12,7 +12,7 @@ __all__ = ["register"]
 
 def register(app: typer.Typer) -> None:
     """Attach the ``deploy`` command group to ``app``."""
-    from .common import fail
+    from .common import check_cert_dir, fail
 
     deploy = typer.Typer(help="Deployment: certificates, docker-compose, routers.",
                          no_args_is_help=True)
@@ -53,6 +53,9 @@ def register(app: typer.Typer) -> None:
 
         hosts = tuple(router_host) if router_host else DEFAULT_ROUTER_HOSTS
         try:
+            if out.exists() and not out.is_dir():
+                raise ValueError(f"--out {out} is a file, not a directory; give the folder "
+                                 "of this team's certificates")
             if not 1 <= days <= 36500:
                 raise ValueError(f"--days must be in [1, 36500], got {days}")
             if only is not None:
@@ -124,9 +127,12 @@ def register(app: typer.Typer) -> None:
             help="Team size (secure profile).")] = None,
     ) -> None:
         """Run a Zenoh router in Python until SIGTERM (no plugins: use zenohd for REST)."""
+        from swarm_agent.deploy.certs import common_name
         from swarm_agent.deploy.router import build_config, run_router
 
         try:
+            if cert_dir is not None:
+                check_cert_dir(cert_dir, [common_name("router", team)])
             conf = build_config(config_file=config, listen=listen or [], connect=connect or [],
                                 cert_dir=cert_dir, team=team, robots=robots)
         except (ValueError, OSError) as exc:

@@ -77,7 +77,7 @@ def send_stop(connect: str, team: str, *, engaged: bool = True, reason: str = ""
 
 def register(app: typer.Typer) -> None:
     """Attach ``swarm stop`` to ``app``."""
-    from .common import fail
+    from .common import check_seconds, fail
 
     @app.command("stop")
     def stop(
@@ -95,8 +95,10 @@ def register(app: typer.Typer) -> None:
 
         The stop is latched by every receiver until ``swarm stop --release``.
         """
-        if not 0.0 <= wait_s <= 600.0:
-            fail("swarm stop", f"--wait-s must be in [0, 600], got {wait_s}")
+        try:
+            check_seconds(wait_s, "--wait-s", lo=0.0, hi=600.0, lo_open=False)
+        except ValueError as exc:
+            fail("swarm stop", str(exc))
         if robots is not None and robots < 1:
             fail("swarm stop", f"--robots must be >= 1, got {robots}")
         try:
