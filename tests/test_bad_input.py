@@ -181,6 +181,10 @@ ONE_LINE_CASES = [
     (["swarm-agent", "--id", "0", "--robots", "abc"], "--robots: invalid int value: 'abc'"),
     (["world-sim", "--scenario", "S2", "--robots", "abc"], "Invalid value for '--robots'"),
     ([*_RUN, "--router-port", "x"], "Invalid value for '--router-port'"),
+    (["swarm", "deploy", "router", "--listen", "tls/127.0.0.1:1", "--robots", "2", "--cert-dir",
+      "{d}/afile"], "--cert-dir {d}/afile is a file"),
+    (["swarm", "stop", "--connect", "tcp/127.0.0.1:1", "--wait-s", "nan"],
+     "--wait-s must be a finite number of seconds in [0, 600], got nan"),
 ]
 # One team-size bound (swarm_agent/core/limits.py) for every command that takes --robots.
 BOUND = "--robots must be an integer in [2, 10000]"
@@ -208,7 +212,12 @@ def busy_port():
 
 # The fast tier takes one case of each kind (each is a fresh interpreter, seconds apiece).
 _FAST_ONE_LINE = {0, 1, 2, 3, 6, 8, 9, 11, 12, 15}
-ALL_ONE_LINE = [pytest.param(*c, id=f"{i:02d} " + " ".join(c[0][:2] + c[0][-2:]),
+def _case_id(i, argv):
+    args = [a for a in argv if a not in ("--out", "{run}")]
+    return f"{i:02d} " + " ".join(args[:2] + args[-2:])
+
+
+ALL_ONE_LINE = [pytest.param(*c, id=_case_id(i, c[0]),
                              marks=() if i in _FAST_ONE_LINE else pytest.mark.slow)
                 for i, c in enumerate(ONE_LINE_CASES + BOUND_CASES)]
 

@@ -10,8 +10,8 @@ services:
     image: eclipse/zenoh:1.10.2
     command: [-c, /etc/zenoh/router.json5]
     restart: unless-stopped
-    volumes: ['./router.json5:/etc/zenoh/router.json5:ro', './certs/ca.pem:/certs/ca.pem:ro', './certs/router.pem:/certs/router.pem:ro',
-      './certs/router.key:/certs/router.key:ro']
+    volumes: ['./router.json5:/etc/zenoh/router.json5:ro', './certs/ca.pem:/certs/ca.pem:ro', './certs/router.run.pem:/certs/router.run.pem:ro',
+      './certs/router.run.key:/certs/router.run.key:ro']
     ports: ['0.0.0.0:7447:7447']
   shape-server:
     image: nsb-swarm:0.1.0

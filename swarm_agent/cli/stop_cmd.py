@@ -13,7 +13,7 @@ __all__ = ["register"]
 
 def register(app: typer.Typer) -> None:
     """Attach ``swarm stop`` to ``app``."""
-    from .common import fail
+    from .common import check_seconds, fail
 
     @app.command("stop")
     def stop(
@@ -33,8 +33,10 @@ def register(app: typer.Typer) -> None:
 
         The stop is latched by every receiver until ``swarm stop --release``.
         """
-        if not 0.0 <= wait_s <= 600.0:
-            fail("swarm stop", f"--wait-s must be in [0, 600], got {wait_s}")
+        try:
+            check_seconds(wait_s, "--wait-s", lo=0.0, hi=600.0, lo_open=False)
+        except ValueError as exc:
+            fail("swarm stop", str(exc))
         if robots is not None and robots < 1:
             fail("swarm stop", f"--robots must be >= 1, got {robots}")
         connect, team = target("swarm stop", run, connect, team)
