@@ -31,6 +31,7 @@ from swarm_agent.core import (
     reference_control_step,
     shape_state,
 )
+from swarm_agent.core.params import controller_preset
 from world_sim.engine import simulate
 
 ROBOT = RobotParams()
@@ -121,6 +122,23 @@ def test_compiled_team_agrees_with_the_reference(gains, composition, heading, ra
         _assert_agree(control_step(inp, shape, params=params, robot=ROBOT, rulebase=rb), ref)
         active += int(ref[1].task1_active.sum())
     assert active > 10
+
+
+@numba_present
+@pytest.mark.slow  # compiles the parallel loop (tens of seconds the first time)
+def test_parallel_team_is_the_serial_one_bit_for_bit(monkeypatch, random_rulebase, use_jit):
+    """Teams of PARALLEL_MIN robots or more run over threads (prange), same bits."""
+    rng = np.random.default_rng(21)
+    params = controller_preset("paper")
+    for p in (ControllerParams(), params):
+        inp, shape = _random_case(rng, 64)
+        monkeypatch.setattr(jit, "PARALLEL_MIN", 10**9)
+        serial = control_step(inp, shape, params=p, robot=ROBOT, rulebase=random_rulebase)
+        monkeypatch.setattr(jit, "PARALLEL_MIN", 1)
+        par = control_step(inp, shape, params=p, robot=ROBOT, rulebase=random_rulebase)
+        assert jit._compiled_parallel.cache_info().currsize == 1  # the parallel loop ran
+        for a, b in zip([serial[0], *serial[1]], [par[0], *par[1]], strict=True):
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
 
 
 @numba_present

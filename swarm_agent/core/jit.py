@@ -117,23 +117,47 @@ def _team(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array,
           robot: Any, rb: Any, fout: Array, bout: Any) -> None:
     """The one-robot kernel over a team (compiled; inputs sanitised by the caller)."""
     for i in range(q.shape[0]):
-        o = _kernel((q[i, 0], q[i, 1], q[i, 2]), (wheels[i, 0], wheels[i, 1]), phi[i],
-                    (qp[i, 0], qp[i, 1], qp[i, 2]), php[i], pv[i], (qn[i, 0], qn[i, 1], qn[i, 2]),
-                    phn[i], nv[i], (ob[i, 0], ob[i, 1]), present[i], bad[i], sh, params, robot, rb)
-        f = fout[i]
-        f[0], f[1] = o.wl, o.wr
-        f[2], f[3], f[4] = o.qd
-        f[5], f[6], f[7] = o.e2
-        f[8], f[9], f[10] = o.e3
-        f[11], f[12], f[13] = o.lam2
-        f[14], f[15], f[16] = o.lam3
-        f[17], f[18], f[19] = o.contrib
-        f[20] = o.raw_peak
-        bout[i, 0], bout[i, 1] = o.task1_active, o.saturated
-        bout[i, 2], bout[i, 3] = o.invalid, o.gain_bounded
+        _robot(i, q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad, sh, params, robot,
+               rb, fout, bout)
+
+
+def _team_parallel(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array,
+                   qn: Array, phn: Array, nv: Array, ob: Array, present: Any, bad: Any, sh: Any,
+                   params: Any, robot: Any, rb: Any, fout: Array, bout: Any) -> None:
+    """:func:`_team` with the robots spread over threads (numba ``prange``).
+
+    Each robot writes only its own rows, so the result is the serial one bit for bit.
+    """
+    for i in prange(q.shape[0]):
+        _robot(i, q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad, sh, params, robot,
+               rb, fout, bout)
+
+
+def _robot(i: int, q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array,
+           qn: Array, phn: Array, nv: Array, ob: Array, present: Any, bad: Any, sh: Any,
+           params: Any, robot: Any, rb: Any, fout: Array, bout: Any) -> None:
+    """Robot ``i``: the kernel on its inputs, its outputs into row ``i``."""
+    o = _kernel((q[i, 0], q[i, 1], q[i, 2]), (wheels[i, 0], wheels[i, 1]), phi[i],
+                (qp[i, 0], qp[i, 1], qp[i, 2]), php[i], pv[i], (qn[i, 0], qn[i, 1], qn[i, 2]),
+                phn[i], nv[i], (ob[i, 0], ob[i, 1]), present[i], bad[i], sh, params, robot, rb)
+    f = fout[i]
+    f[0], f[1] = o.wl, o.wr
+    f[2], f[3], f[4] = o.qd
+    f[5], f[6], f[7] = o.e2
+    f[8], f[9], f[10] = o.e3
+    f[11], f[12], f[13] = o.lam2
+    f[14], f[15], f[16] = o.lam3
+    f[17], f[18], f[19] = o.contrib
+    f[20] = o.raw_peak
+    bout[i, 0], bout[i, 1] = o.task1_active, o.saturated
+    bout[i, 2], bout[i, 3] = o.invalid, o.gain_bounded
 
 
 _kernel: Any = None
+_robot_c: Any = None
+prange = range  # numba.prange in the compiled parallel loop
+#: Teams at least this large run the compiled loop in parallel (docs/benchmarks.md).
+PARALLEL_MIN = 1000
 _wheel_grades: Any = wheel_grades  # replaced by their compiled versions in _compiled()
 _error_grades: Any = error_grades
 
@@ -158,7 +182,28 @@ def _compiled() -> Any:
     _error_grades = jit(error_grades, fg)
     g["_fuzzy"] = numba.njit(cache=True, error_model="numpy")(_fuzzy_pair)
     _kernel = jit(_ks.kernel, g)
-    return numba.njit(cache=True, error_model="numpy")(_team)
+    global _robot_c
+    mg = dict(globals())
+    mg["_kernel"] = _kernel
+    _robot_c = numba.njit(cache=True, error_model="numpy")(
+        types.FunctionType(_robot.__code__, mg, "_robot"))
+    mg["_robot"] = _robot_c
+    mg["prange"] = numba.prange
+    return numba.njit(cache=True, error_model="numpy")(
+        types.FunctionType(_team.__code__, mg, "_team"))
+
+
+@cache
+def _compiled_parallel() -> Any:
+    """The parallel team loop (compiled on first use, like :func:`_compiled`)."""
+    import numba
+
+    _compiled()
+    mg = dict(globals())
+    mg["_robot"] = _robot_c
+    mg["prange"] = numba.prange
+    return numba.njit(cache=True, error_model="numpy", parallel=True)(
+        types.FunctionType(_team_parallel.__code__, mg, "_team_parallel"))
 
 
 def _scalar_fields(cls: type) -> list[str]:
@@ -238,7 +283,8 @@ def team_step(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Ar
               np.ascontiguousarray(bad, dtype=np.bool_))
     P, R = _params_record(params), _robot_record(robot)
     args = (*arrays, _shape_record(shape), P, R, _rulebase_tables(rulebase), fout, bout)
-    _call(args, (type(P), tuple(map(type, P)), tuple(map(type, R)),
+    par = n >= PARALLEL_MIN
+    _call(args, (par, type(P), tuple(map(type, P)), tuple(map(type, R)),
                  tuple(a.ndim for a in arrays), all(a.flags.writeable for a in arrays)))
     return fout, bout
 
@@ -260,7 +306,7 @@ def _call(args: tuple[Any, ...], key: Any) -> None:
     if ep is not None:
         ep(*args)
         return
-    fn = _compiled()
+    fn = _compiled_parallel() if key[0] else _compiled()
     fn(*args)  # compiles, or loads numba's cache, for these types
     if key[-1]:  # writeable arrays only (a read-only array has a numba type of its own)
         sig = tuple(fn.typeof_pyval(a) for a in args)
