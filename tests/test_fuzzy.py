@@ -213,3 +213,28 @@ def test_evaluate_matches_simpful_on_1000_inputs():
 
 def test_evaluate_matches_simpful_random_coefficients():
     _cross_check(100, 606, _random_coefficients(), all_outputs=100)
+
+
+def test_rule_base_tables_are_a_read_only_public_view(random_rulebase):
+    """The compiled back-end reads the rule base through ``tables()``, not private fields."""
+    import ast
+    from pathlib import Path
+
+    import swarm_agent.core.jit as jit_module
+
+    tab = random_rulebase.tables()
+    assert tab is not None
+    assert tab.pair.shape == (3, 3, 64, 36)
+    assert tab.error_peaks.shape == (6, 2)
+    for arr in (tab.pair, tab.wheel_peaks, tab.error_universes, tab.error_peaks, tab.error_widths):
+        assert not arr.flags.writeable
+        with pytest.raises(ValueError, match="read-only"):
+            arr.flat[0] = 1.0
+    # the same numbers the float evaluator uses
+    a, b = random_rulebase.lambda2, random_rulebase.lambda3
+    assert tab.wheel_universe == a.wheel_universe
+    np.testing.assert_array_equal(tab.error_universes, [*a.error_universe, *b.error_universe])
+    tree = ast.parse(Path(jit_module.__file__).read_text())
+    private = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)
+               and n.attr.startswith("_") and not n.attr.startswith("__")}
+    assert private <= {"_fields"}, private  # namedtuple's public _fields only
