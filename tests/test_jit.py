@@ -125,9 +125,8 @@ def test_compiled_team_agrees_with_the_reference(gains, composition, heading, ra
 
 
 @numba_present
-@pytest.mark.slow  # compiles the parallel loop (tens of seconds the first time)
 def test_parallel_team_is_the_serial_one_bit_for_bit(monkeypatch, random_rulebase, use_jit):
-    """Teams of PARALLEL_MIN robots or more run over threads (prange), same bits."""
+    """Teams of PARALLEL_MIN robots or more run in slices over threads, same bits."""
     rng = np.random.default_rng(21)
     params = controller_preset("paper")
     for p in (ControllerParams(), params):
@@ -136,7 +135,8 @@ def test_parallel_team_is_the_serial_one_bit_for_bit(monkeypatch, random_rulebas
         serial = control_step(inp, shape, params=p, robot=ROBOT, rulebase=random_rulebase)
         monkeypatch.setattr(jit, "PARALLEL_MIN", 1)
         par = control_step(inp, shape, params=p, robot=ROBOT, rulebase=random_rulebase)
-        assert jit._compiled_parallel.cache_info().currsize == 1  # the parallel loop ran
+        if jit._threads() > 1:
+            assert jit._pool.cache_info().currsize == 1  # the threads ran
         for a, b in zip([serial[0], *serial[1]], [par[0], *par[1]], strict=True):
             assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
 

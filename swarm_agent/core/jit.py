@@ -27,8 +27,10 @@ from __future__ import annotations
 import collections
 import dataclasses
 import importlib.util
+import itertools
 import os
 import types
+from concurrent.futures import ThreadPoolExecutor
 from functools import cache
 from typing import Any
 
@@ -121,18 +123,6 @@ def _team(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array,
                rb, fout, bout)
 
 
-def _team_parallel(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array,
-                   qn: Array, phn: Array, nv: Array, ob: Array, present: Any, bad: Any, sh: Any,
-                   params: Any, robot: Any, rb: Any, fout: Array, bout: Any) -> None:
-    """:func:`_team` with the robots spread over threads (numba ``prange``).
-
-    Each robot writes only its own rows, so the result is the serial one bit for bit.
-    """
-    for i in prange(q.shape[0]):
-        _robot(i, q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad, sh, params, robot,
-               rb, fout, bout)
-
-
 def _robot(i: int, q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array,
            qn: Array, phn: Array, nv: Array, ob: Array, present: Any, bad: Any, sh: Any,
            params: Any, robot: Any, rb: Any, fout: Array, bout: Any) -> None:
@@ -155,8 +145,8 @@ def _robot(i: int, q: Array, wheels: Array, phi: Array, qp: Array, php: Array, p
 
 _kernel: Any = None
 _robot_c: Any = None
-prange = range  # numba.prange in the compiled parallel loop
-#: Teams at least this large run the compiled loop in parallel (docs/benchmarks.md).
+#: Teams at least this large are split into one slice per core, each slice run by the
+#: compiled loop in its own thread (the loop releases the GIL). Smaller teams run serially.
 PARALLEL_MIN = 1000
 _wheel_grades: Any = wheel_grades  # replaced by their compiled versions in _compiled()
 _error_grades: Any = error_grades
@@ -188,22 +178,20 @@ def _compiled() -> Any:
     _robot_c = numba.njit(cache=True, error_model="numpy")(
         types.FunctionType(_robot.__code__, mg, "_robot"))
     mg["_robot"] = _robot_c
-    mg["prange"] = numba.prange
-    return numba.njit(cache=True, error_model="numpy")(
+    return numba.njit(cache=True, error_model="numpy", nogil=True)(
         types.FunctionType(_team.__code__, mg, "_team"))
 
 
-@cache
-def _compiled_parallel() -> Any:
-    """The parallel team loop (compiled on first use, like :func:`_compiled`)."""
-    import numba
+def _threads() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
-    _compiled()
-    mg = dict(globals())
-    mg["_robot"] = _robot_c
-    mg["prange"] = numba.prange
-    return numba.njit(cache=True, error_model="numpy", parallel=True)(
-        types.FunctionType(_team_parallel.__code__, mg, "_team_parallel"))
+
+@cache
+def _pool() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=_threads(), thread_name_prefix="swarm-jit")
 
 
 def _scalar_fields(cls: type) -> list[str]:
@@ -282,10 +270,19 @@ def team_step(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Ar
               np.ascontiguousarray(present, dtype=np.bool_),
               np.ascontiguousarray(bad, dtype=np.bool_))
     P, R = _params_record(params), _robot_record(robot)
-    args = (*arrays, _shape_record(shape), P, R, _rulebase_tables(rulebase), fout, bout)
-    par = n >= PARALLEL_MIN
-    _call(args, (par, type(P), tuple(map(type, P)), tuple(map(type, R)),
-                 tuple(a.ndim for a in arrays), all(a.flags.writeable for a in arrays)))
+    key = (type(P), tuple(map(type, P)), tuple(map(type, R)), tuple(a.ndim for a in arrays),
+           all(a.flags.writeable for a in arrays))
+    rest = (_shape_record(shape), P, R, _rulebase_tables(rulebase))
+    k = _threads() if n >= PARALLEL_MIN else 1
+    if k <= 1:
+        _call((*arrays, *rest, fout, bout), key)
+        return fout, bout
+    _call((*(a[:1] for a in arrays), *rest, fout[:1], bout[:1]), key)  # compiled before the threads
+    cuts = [n * j // k for j in range(k + 1)]
+    jobs = [_pool().submit(_call, (*(a[lo:hi] for a in arrays), *rest, fout[lo:hi], bout[lo:hi]),
+                           key) for lo, hi in itertools.pairwise(cuts)]
+    for job in jobs:
+        job.result()
     return fout, bout
 
 
@@ -306,7 +303,7 @@ def _call(args: tuple[Any, ...], key: Any) -> None:
     if ep is not None:
         ep(*args)
         return
-    fn = _compiled_parallel() if key[0] else _compiled()
+    fn = _compiled()
     fn(*args)  # compiles, or loads numba's cache, for these types
     if key[-1]:  # writeable arrays only (a read-only array has a numba type of its own)
         sig = tuple(fn.typeof_pyval(a) for a in args)
