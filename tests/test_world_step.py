@@ -43,6 +43,21 @@ def test_large_team_sensing_matches_the_dense_one():
         assert np.all(np.diff(s.contacts) > 0)  # sorted and unique, as ContactBook needs
 
 
+def test_large_team_sensing_breaks_many_way_ties_to_the_lowest_index():
+    # A square lattice: four neighbours at exactly 1 m; five robots on one spot.
+    g = np.arange(20.0)
+    pos = np.column_stack([np.repeat(g, 20), np.tile(g, 20)])
+    pos = np.concatenate([pos, np.full((5, 2), 7.0)])[::-1].copy()  # shuffle the indices
+    n = len(pos)
+    assert n > DENSE_MAX
+    D = pairwise_distances(pos)
+    obstacle, _ = closest_robot(pos, sensor_range=1.0, distances=D)
+    s = sense(pos, sensor_range=1.0, contact=0.5)
+    np.testing.assert_array_equal(s.obstacle, obstacle)
+    assert s.min_separation == 0.0
+    assert {(int(c) // n, int(c) % n) for c in s.contacts} == _dense_pairs(pos, 0.5)[0]
+
+
 def test_small_team_sensing_codes_pairs_sorted():
     rng = np.random.default_rng(12)
     pos = np.round(rng.uniform(-2.0, 2.0, (40, 2)), 1)

@@ -18,7 +18,7 @@ Per step the cost is O(n log n) in time and O(n) in memory (plus the pairs in co
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -105,7 +105,7 @@ def sense(pos: Array, *, sensor_range: float, contact: float) -> Sensed:
     Up to :data:`DENSE_MAX` robots all ``n^2`` distances are formed
     (:func:`~swarm_agent.core.pairwise_distances`); above, one k-d tree answers both
     questions in O(n log n) with the same answers: among robots at exactly the same
-    distance the lowest index is taken, as ``argmin`` does, when at most four robots tie.
+    distance the lowest index is taken, as ``argmin`` does.
     """
     n = pos.shape[0]
     if n > DENSE_MAX:
@@ -128,13 +128,15 @@ def _sense_tree(pos: Array, sensor_range: float, contact: float) -> Sensed:
 
     n = pos.shape[0]
     tree = cKDTree(pos)
-    d, idx = tree.query(pos, k=min(n, 5))
-    own = idx == np.arange(n)[:, None]
-    d = np.where(own, np.inf, d)
-    # Smallest distance, ties to the lowest index: sort by (distance, index).
-    order = np.lexsort((idx, d), axis=1)[:, 0]
+    k = 3  # itself and two more: a tie for the closest shows as a tie at the last column
+    d, idx = tree.query(pos, k=k)
     rows = np.arange(n)
-    j, dj = idx[rows, order], d[rows, order]
+    d = np.where(idx == rows[:, None], np.inf, d)
+    dj = d.min(axis=1)
+    tied = d == dj[:, None]
+    j = np.where(tied, idx, n).min(axis=1)  # the lowest index at the smallest distance
+    for r in np.flatnonzero(tied[:, -1]).tolist():  # more robots may tie beyond column k
+        j[r], dj[r] = _closest_of(tree, pos, r, k)
     hit = dj <= sensor_range
     obstacle = np.where(hit[:, None], pos[j], np.nan)
     sep = float(dj.min())
@@ -145,6 +147,19 @@ def _sense_tree(pos: Array, sensor_range: float, contact: float) -> Sensed:
         cand = np.sort(cand[np.sqrt(np.einsum("ij,ij->i", diff, diff)) < contact], axis=1)
         codes = np.sort(cand[:, 0].astype(np.int64) * n + cand[:, 1])  # strict, as the dense test
     return Sensed(obstacle, sep, codes)
+
+
+def _closest_of(tree: Any, pos: Array, r: int, k: int) -> tuple[int, float]:
+    """Robot ``r``'s closest robot, lowest index among ties, however many tie (rare)."""
+    n = pos.shape[0]
+    while True:
+        k = min(n, 2 * k)
+        d, idx = tree.query(pos[r], k=k)
+        d = np.where(idx == r, np.inf, d)
+        best = d.min()
+        tied = d == best
+        if not tied[-1] or k == n:
+            return int(idx[tied].min()), float(best)
 
 
 class ContactBook:

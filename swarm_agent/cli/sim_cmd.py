@@ -35,6 +35,14 @@ from swarm_agent.core import (
 )
 from swarm_agent.core.jit import enabled as jit_enabled
 from swarm_agent.core.params import HEADING_MODES
+from swarm_agent.core.scaling import (
+    LARGE_TEAMS,
+    SLOT_MARGIN,
+    large_team,
+    scale_scenario,
+    slot_clearance,
+    team_scale,
+)
 
 from .common import fail
 
@@ -80,6 +88,9 @@ class SimConfig:
     backends : tuple of str
         ``--backend`` specs (see :mod:`world_sim.backends.team`); the preset's hardware
         robots default to ``pioneer``.
+    team_scale : float
+        Factor the preset's geometry was scaled by for the team (``--spacing``); 1 for the
+        paper's presets at their team sizes.
     """
 
     scenario: Scenario
@@ -94,6 +105,7 @@ class SimConfig:
     figures: bool
     progress: bool
     backends: tuple[str, ...] = ()
+    team_scale: float = 1.0
 
 
 def _choice(name: str, value: str, allowed: tuple[str, ...]) -> str:
@@ -178,20 +190,64 @@ def parse_params(items: Iterable[str]) -> dict[str, Any]:
     return out
 
 
+def _scaled(sc: Scenario, n: int, spacing: str, robot: RobotParams) -> tuple[Scenario, float]:
+    """The preset scaled for ``n`` robots by the ``--spacing`` rule, and the factor.
+
+    Raises
+    ------
+    _BadInputError
+        For a bad ``--spacing``, a shape that would leave its bounds, or slots that overlap.
+    """
+    contact = 2.0 * robot.radius
+    word = spacing.strip().lower()
+    if word == "auto":
+        want = None
+    elif word == "paper":
+        want = math.nan
+    else:
+        try:
+            want = float(word)
+        except ValueError:
+            raise _BadInputError(f"--spacing must be auto, paper or a distance in metres; got "
+                                 f"{spacing!r}") from None
+        if not (math.isfinite(want) and want > contact):
+            raise _BadInputError(f"--spacing must be more than two footprint radii ({contact:g} "
+                                 f"m) so that slots do not overlap; got {spacing!r}")
+    factor = 1.0 if want is not None and math.isnan(want) else team_scale(
+        sc, n, radius=robot.radius, spacing=want)
+    try:
+        scaled = scale_scenario(sc, factor)
+    except ValueError as exc:
+        raise _BadInputError(f"--robots {n}: {sc.name} would have to grow x{factor:.4g} to keep "
+                             f"its slots apart, beyond the shape's bounds ({exc}); use fewer "
+                             "--robots") from None
+    if (factor, n) != (1.0, sc.robots):  # the paper's own presets run as the paper ran them
+        gap = slot_clearance(scaled.schedule, n)
+        if gap < contact:
+            raise _BadInputError(
+                f"--robots {n}: {sc.name}'s slots would be {gap:.3g} m apart, closer than two "
+                f"footprint radii ({contact:g} m), so robots would overlap; use --spacing auto "
+                f"or --spacing {contact + SLOT_MARGIN:g}")
+    return scaled, factor
+
+
 def _config(
     scenario: str, *, robots: int | None, duration: float | None, dt: float, seed: int,
     gains: str, composition: str, heading: str | None, out: Path | None, quiet: bool,
     figures: bool, rulebase: Path | None, backends: list[str] | None = None,
-    param: list[str] | None = None, force: bool = False,
+    param: list[str] | None = None, force: bool = False, spacing: str = "auto",
 ) -> SimConfig:
+    team = large_team(scenario)
     try:
-        sc = get_scenario(scenario)
+        sc = team[0] if team is not None else get_scenario(scenario)
     except ValueError:
-        known = ", ".join(SCENARIOS)
+        known = ", ".join([*SCENARIOS, *LARGE_TEAMS])
         raise _BadInputError(f"unknown scenario {scenario!r}; choose one of {known}") from None
-    n = sc.robots if robots is None else robots
+    n = (team[1] if team is not None else sc.robots) if robots is None else robots
     if n < 1:
         raise _BadInputError(f"--robots must be an integer >= 1; got {n}")
+    paper = sc
+    sc, factor = _scaled(paper, n, spacing, RobotParams())
     length = sc.duration if duration is None else duration
     if not (math.isfinite(length) and length > 0.0):
         raise _BadInputError(f"--duration must be a positive number of seconds; got {length}")
@@ -215,7 +271,7 @@ def _config(
     source = None if rb is None else str(rulebase or "shipped swarm_agent/core/data")
     from world_sim.backends import default_specs, parse_backends
 
-    specs = tuple(default_specs(sc) if n == sc.robots else []) + tuple(backends or ())
+    specs = tuple(default_specs(sc) if n == paper.robots else []) + tuple(backends or ())
     try:
         parse_backends(specs, n)
     except ValueError as exc:
@@ -225,7 +281,7 @@ def _config(
     return SimConfig(scenario=sc, robots=n, duration=length, dt=dt, seed=seed, params=params,
                      rulebase=rb, rulebase_source=source,
                      out=_writable_dir(target, force=force),
-                     figures=figures, progress=not quiet, backends=specs)
+                     figures=figures, progress=not quiet, backends=specs, team_scale=factor)
 
 
 def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
@@ -283,7 +339,8 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
                             code_version=code_version(),
                             extra={"rulebase": c.rulebase_source,
                                    "backend_health": team.health(),
-                                   "team_kernel": "numba" if jit_enabled(False) else "numpy"},
+                                   "team_kernel": "numba" if jit_enabled(False) else "numpy",
+                                   "team_scale": c.team_scale},
                             backends=assignment)
         write_run_dir(c.out, log, summary, figures=c.figures, gif=c.figures)
     return summary
@@ -357,12 +414,28 @@ def _print_report(runs: list[list[list[str]]], *, markdown: bool, console: Conso
         console.print(table)
 
 
+_LARGE = ", ".join(f"{k} ({p} with {n:,} robots)" for k, (p, n) in LARGE_TEAMS.items())
+_SIM_HELP = (
+    "Run a preset (S1-S4, E1-E8) with the whole team in process.\n\n"
+    "Teams at any size: with another --robots than the paper's, the preset's shape grows "
+    "(never shrinks) so that neighbouring slots stay as far apart as in the paper's team, "
+    f"and at least two footprint radii plus {SLOT_MARGIN:g} m apart; the square of random "
+    "starts grows in proportion, and so do the shape's time constants, so that slots move "
+    "at the paper's speeds (the duration stays the preset's). A team whose slots would "
+    "overlap is refused; so is a run whose log would not fit in memory.\n\n"
+    f"Large-team presets: {_LARGE}.")
+_SPACING_HELP = ("Slots of a team of another size than the paper's: auto (grow the shape "
+                 "with the team), paper (the paper's shape at any size; refused where slots "
+                 "overlap) or the smallest neighbouring-slot distance in m, e.g. 0.8.")
+
+
 def register(app: typer.Typer) -> None:
     """Attach ``sim`` and ``report`` to ``app``."""
 
-    @app.command("sim")
+    @app.command("sim", help=_SIM_HELP)
     def sim(
-        scenario: Annotated[str, typer.Argument(help=f"Preset: {', '.join(SCENARIOS)}.")],
+        scenario: Annotated[str, typer.Argument(
+            help=f"Preset: {', '.join(SCENARIOS)}, or a large team: {', '.join(LARGE_TEAMS)}.")],
         robots: Annotated[
             int | None, typer.Option(help="Team size (default: the preset's).")] = None,
         duration: Annotated[
@@ -392,8 +465,9 @@ def register(app: typer.Typer) -> None:
         jit: Annotated[bool, typer.Option(
             "--jit", help="Compiled team kernel (numba, the 'jit' extra; same as SWARM_JIT=1). "
                           "The first run compiles for ~10 s, later runs load the cache.")] = False,
+        spacing: Annotated[str, typer.Option(help=_SPACING_HELP)] = "auto",
     ) -> None:
-        """Run a preset (S1-S4, E1-E8) with the whole team in process."""
+        """Run a preset with the whole team in process (help: _SIM_HELP)."""
         console = Console()
         try:
             if jit:
@@ -405,16 +479,18 @@ def register(app: typer.Typer) -> None:
             config = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                              gains=gains, composition=composition, heading=heading, out=out,
                              quiet=quiet, figures=not no_figures, rulebase=rulebase,
-                             backends=backend, param=param, force=force)
+                             backends=backend, param=param, force=force, spacing=spacing)
             summary = run_sim(config, console=console)
         except _BadInputError as exc:
             fail("swarm sim", str(exc))
         if not quiet:
             _print_report([report_rows(summary, str(config.out))], markdown=False,
                           console=console)
-            sep, spacing = summary["min_separation_m"], summary["min_slot_spacing_m"]
+            sep, demand = summary["min_separation_m"], summary["min_slot_spacing_m"]
+            grown = (f"; shape grown x{config.team_scale:.4g} for the team"
+                     if config.team_scale != 1.0 else "")
             console.print(f"min separation {_fmt(sep, digits=3)} m; smallest slot spacing the "
-                          f"shape demands {_fmt(spacing, digits=3)} m", highlight=False)
+                          f"shape demands {_fmt(demand, digits=3)} m{grown}", highlight=False)
         console.print(f"run directory: {config.out}", markup=False, highlight=False,
                       soft_wrap=True)
 

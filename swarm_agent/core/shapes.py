@@ -111,9 +111,9 @@ class ShapeSchedule:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"ShapeSchedule.{f.name} must be a finite number, got {v!r}")
-        for name in ("a_i", "a_f", "b_i", "b_f"):
-            if not 0.0 < getattr(self, name) <= 1e4:
-                raise ValueError(f"ShapeSchedule.{name} must be in (0, 1e4] m, got {getattr(self, name)!r}")
+        for name in ("a_i", "a_f", "b_i", "b_f"):  # 1e6 m: a preset scaled for 10^5 robots fits
+            if not 0.0 < getattr(self, name) <= 1e6:
+                raise ValueError(f"ShapeSchedule.{name} must be in (0, 1e6] m, got {getattr(self, name)!r}")
         for name in ("m_i", "m_f"):
             if not 0.05 <= getattr(self, name) <= 20.0:
                 raise ValueError(f"ShapeSchedule.{name} must be in [0.05, 20], got {getattr(self, name)!r}")
