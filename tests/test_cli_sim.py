@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from swarm_agent.cli import sim_cmd
-from swarm_agent.core import TABLE1_KEYS, per_robot_table1
+from swarm_agent.core import TABLE1_KEYS, get_scenario, per_robot_table1
 from world_sim.figures import FIGURE_NAMES
 from world_sim.rundir import read_run_dir, stack_columns
 
@@ -126,6 +126,11 @@ def test_sim_prints_table_next_to_paper(tmp_path):
         (["S2", "--param", "barrier_rate"], "NAME=VALUE"),
         (["S2", "--param", "barrier_rate=fast"], "needs a number"),
         (["S2", "--param", "detour_clearance=-1"], "detour_clearance must be in"),
+        (["S2", "--robots", "100000"], "GiB are available"),  # was a MemoryError traceback
+        (["S3", "--robots", "200", "--spacing", "paper"], "closer than two footprint radii"),
+        (["S3", "--robots", "10000"], "beyond the shape's bounds"),
+        (["S2", "--spacing", "0.3"], "--spacing must be more than two footprint radii"),
+        (["S2", "--spacing", "wide"], "--spacing must be auto, paper or a distance"),
     ],
 )
 def test_bad_input_exits_2_without_traceback(tmp_path, args, needle):
@@ -139,6 +144,29 @@ def test_bad_input_exits_2_without_traceback(tmp_path, args, needle):
     assert needle in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "run" / "summary.json").exists()
+
+
+def test_a_large_team_grows_its_shape_and_records_the_factor(tmp_path):
+    from swarm_agent.core.scaling import slot_clearance
+
+    c = sim_cmd._config("S2-1k", robots=None, duration=1.0, dt=0.05, seed=0, gains="fixed",
+                        composition="paper", heading=None, out=tmp_path / "c", quiet=True,
+                        figures=False, rulebase=None)
+    assert c.robots == 1000
+    assert c.team_scale == pytest.approx(47.44, rel=1e-3)
+    assert slot_clearance(c.scenario.schedule, 1000) == pytest.approx(2.3847, rel=1e-4)
+    paper = sim_cmd._config("S2", robots=None, duration=1.0, dt=0.05, seed=0, gains="fixed",
+                            composition="paper", heading=None, out=tmp_path / "p", quiet=True,
+                            figures=False, rulebase=None)
+    assert paper.team_scale == 1.0
+    assert paper.scenario is get_scenario("S2")  # the paper's preset, untouched
+    done = _swarm("sim", "S1", "--robots", 30, "--duration", 0.5, "--gains", "fixed",
+                  "--no-figures", "--out", tmp_path / "r")
+    assert done.returncode == 0, done.stderr
+    assert "shape grown x1.428" in done.stdout
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["team_scale"] == pytest.approx(1.428, abs=1e-3)
+    assert summary["schedule"]["a_i"] == pytest.approx(8.0 * summary["team_scale"])
 
 
 def test_param_reaches_the_controller_and_the_summary(tmp_path):

@@ -26,11 +26,28 @@ from swarm_agent.core.roster import make_roster
 
 from .backends import BackendTeam, parse_backends
 from .step import DEFAULT_SENSOR_RANGE, WorldStep, initial_poses, sensed_in_belief
-from .teamlog import TeamLog, empty_log
+from .teamlog import TeamLog, empty_log, log_bytes
 
-__all__ = ["TeamLog", "initial_poses", "ring_neighbours", "sensed_in_belief", "simulate"]
+__all__ = ["TeamLog", "initial_poses", "memory_estimate", "ring_neighbours", "sensed_in_belief",
+           "simulate"]
 
 Array = NDArray[np.float64]
+
+#: Working memory of one team step per robot, bytes (measured: 3.4 kB at 10,000 robots).
+STEP_BYTES_PER_ROBOT = 4096
+#: The interpreter with numpy and scipy loaded, bytes.
+BASE_BYTES = 300 * 2**20
+
+
+def memory_estimate(robots: int, samples: int, *, reported: bool = False,
+                    teacher: bool = False) -> int:
+    """Bytes a run of ``robots`` robots over ``samples`` samples needs at its peak, roughly.
+
+    The log holds every sample (:func:`~world_sim.teamlog.log_bytes`); the summary's
+    passes over it need about half as much again; one step needs O(n).
+    """
+    log = log_bytes(samples, robots, reported=reported, teacher=teacher)
+    return int(1.5 * log) + STEP_BYTES_PER_ROBOT * robots + BASE_BYTES
 
 
 def ring_neighbours(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:

@@ -273,9 +273,10 @@ def _config(
 
     specs = tuple(default_specs(sc) if n == paper.robots else []) + tuple(backends or ())
     try:
-        parse_backends(specs, n)
+        assignment = parse_backends(specs, n)
     except ValueError as exc:
         raise _BadInputError(f"--backend: {exc}") from None
+    _check_memory(n, round(length / dt) + 1, reported=bool(assignment.non_ideal()))
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     target = Path("runs") / f"{sc.name}-{stamp}" if out is None else out
     return SimConfig(scenario=sc, robots=n, duration=length, dt=dt, seed=seed, params=params,
@@ -305,8 +306,9 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
         If the start cannot be placed (too many robots for a random start).
     """
     from world_sim.backends import BackendTeam, parse_backends
-    from world_sim.engine import initial_poses, simulate
+    from world_sim.engine import simulate
     from world_sim.rundir import code_version, write_run_dir
+    from world_sim.step import initial_poses
     from world_sim.summary import summarize
 
     robot = RobotParams()
@@ -344,6 +346,29 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
                             backends=assignment)
         write_run_dir(c.out, log, summary, figures=c.figures, gif=c.figures)
     return summary
+
+
+def _check_memory(robots: int, samples: int, *, reported: bool) -> None:
+    """Refuse a run whose log would not fit in the memory available now."""
+    from world_sim.engine import memory_estimate
+
+    need = memory_estimate(robots, samples, reported=reported)
+    have = _available_bytes()
+    if have is not None and need > have:
+        raise _BadInputError(
+            f"{robots} robots over {samples} samples need about {need / 2**30:.1f} GiB, "
+            f"{have / 2**30:.1f} GiB are available; shorten --duration or use fewer --robots")
+
+
+def _available_bytes() -> int | None:
+    """Memory available to a new allocation (Linux ``MemAvailable``), or None if unknown."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def _fmt(x: float | None, *, sign: bool = False, digits: int = 1) -> str:
