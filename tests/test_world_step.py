@@ -12,6 +12,7 @@ from swarm_agent.core import (
     integrate_unicycle,
     pairwise_distances,
     wheels_to_twist,
+    wrap_angle,
 )
 from swarm_agent.core.kinematics import integrate_twist
 from world_sim.process import diag_columns
@@ -132,14 +133,21 @@ def test_random_starts_of_a_crowded_square_keep_the_gap():
         initial_poses(replace(sc, random_half_width=1.0), 50, seed=0, robot=ROBOT)
 
 
-def test_integrate_twist_is_integrate_unicycle_in_v_and_omega():
+def test_integrate_twist_is_the_arc_pioneer_and_ideal_integrated_before():
     rng = np.random.default_rng(3)
     q = rng.uniform(-5.0, 5.0, (50, 3))
     w = rng.uniform(-2.2, 2.2, (50, 2))
     w[:5, 1] = w[:5, 0]  # straight lines, omega = 0
     v, om = wheels_to_twist(w[:, 0], w[:, 1], half_axle=ROBOT.half_axle)
-    np.testing.assert_array_equal(integrate_twist(q, v, om, dt=0.05),
-                                  integrate_unicycle(q, w, dt=0.05, half_axle=ROBOT.half_axle))
+    dt = 0.05
+    # The text of pioneer.unicycle_arc (and of integrate_unicycle) before they became one.
+    half = 0.5 * om * dt
+    chord = v * dt * np.sinc(half / np.pi)
+    mid = q[:, 2] + half
+    old = np.column_stack([q[:, 0] + chord * np.cos(mid), q[:, 1] + chord * np.sin(mid),
+                           wrap_angle(q[:, 2] + om * dt)])
+    np.testing.assert_array_equal(integrate_twist(q, v, om, dt=dt), old)  # bit for bit
+    np.testing.assert_array_equal(integrate_unicycle(q, w, dt=dt, half_axle=ROBOT.half_axle), old)
 
 
 def test_diag_columns_put_nan_and_the_slot_where_a_robot_sent_nothing():

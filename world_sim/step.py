@@ -271,7 +271,9 @@ class WorldStep:
     def sense(self) -> Observation:
         """Read the backends and emulate every robot's range sensor."""
         team = self.team
-        q, q_rep, wheels = team.true_pose(), team.pose(), team.wheels()
+        q = team.true_pose()
+        q_rep = q if team.all_ideal else team.pose()  # an ideal robot knows its pose
+        wheels = team.wheels()
         s = sense(q[:, :2], sensor_range=self.sensor_range, contact=self.contact)
         obstacle = team.sensed(sensed_in_belief(s.obstacle, q, q_rep))
         return Observation(q, q_rep, wheels, obstacle, s.min_separation, s.contacts)

@@ -22,6 +22,8 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
+_EPS = float(np.finfo(np.float64).eps)  # np.sinc's stand-in for 0
+
 
 def wrap_angle(angle: Array | float) -> Array:
     """Wrap angles to the interval [-pi, pi).
@@ -194,8 +196,11 @@ def integrate_twist(q: Array, v: Array, omega: Array, *, dt: float) -> Array:
     them apart rather than as a wheel pair.
     """
     half = 0.5 * omega * dt
-    # np.sinc(x) = sin(pi x)/(pi x); chord length of the arc is v dt sinc(half).
-    chord = v * dt * np.sinc(half / np.pi)
+    # Chord length of the arc: v dt sin(half) / half, as np.sinc(half / pi) computes it
+    # (the same operations, without its Python overhead).
+    x = np.pi * (half / np.pi)
+    y = np.where(x, x, _EPS)
+    chord = v * dt * (np.sin(y) / y)
     mid = q[..., 2] + half
     out = np.empty_like(q)
     out[..., 0] = q[..., 0] + chord * np.cos(mid)

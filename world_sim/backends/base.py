@@ -49,8 +49,12 @@ def sanitize_wheels(wheels: Array, *, limit: float) -> tuple[Array, int]:
     rejected : int
         How many rows were non-finite.
     """
-    w = np.array(wheels, dtype=float, copy=True).reshape(-1, 2)
-    bad = ~np.all(np.isfinite(w), axis=1)
+    w = np.asarray(wheels, dtype=float).reshape(-1, 2)
+    finite = np.isfinite(w)
+    if finite.all():  # the usual case: one test, and the clip makes the copy
+        return np.minimum(np.maximum(w, -limit), limit), 0
+    w = w.copy()
+    bad = ~np.all(finite, axis=1)
     w[bad] = 0.0
     return np.clip(w, -limit, limit), int(np.count_nonzero(bad))
 

@@ -174,6 +174,9 @@ class BackendTeam:
             self.backends.append(b)
         self._idx = [np.array(b.ids) for b in self.backends]
         self.all_ideal = all(b.kind == "ideal" for b in self.backends)
+        #: One backend drives robots 0 .. n-1 in order: its arrays are the team's.
+        self._whole = (self.backends[0] if len(self.backends) == 1
+                       and self.backends[0].ids == tuple(range(self.n)) else None)
 
     @property
     def lockstep(self) -> bool:
@@ -181,6 +184,9 @@ class BackendTeam:
         return all(b.lockstep for b in self.backends)
 
     def _gather(self, get: Callable[[Backend], Array | None], width: int) -> Array:
+        if self._whole is not None:
+            v = get(self._whole)
+            return (self._whole.pose() if v is None else v).copy()
         out = np.empty((self.n, width))
         for b, idx in zip(self.backends, self._idx, strict=True):
             v = get(b)
@@ -194,6 +200,9 @@ class BackendTeam:
 
     def apply(self, wheels: Array, *, dt: float) -> None:
         """Hand each backend its robots' commands."""
+        if self._whole is not None:
+            self._whole.apply(wheels, dt=dt)
+            return
         for b, idx in zip(self.backends, self._idx, strict=True):
             b.apply(wheels[idx], dt=dt)
 
