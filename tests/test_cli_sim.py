@@ -163,7 +163,7 @@ def test_a_large_team_grows_its_shape_and_records_the_factor(tmp_path):
     done = _swarm("sim", "S1", "--robots", 30, "--duration", 0.5, "--gains", "fixed",
                   "--no-figures", "--out", tmp_path / "r")
     assert done.returncode == 0, done.stderr
-    assert "shape grown x1.428" in done.stdout
+    assert "shape grown x1.428" in " ".join(done.stdout.split())  # the line may wrap
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["team_scale"] == pytest.approx(1.428, abs=1e-3)
     assert summary["schedule"]["a_i"] == pytest.approx(8.0 * summary["team_scale"])
