@@ -160,6 +160,11 @@ def test_a_large_team_grows_its_shape_and_records_the_factor(tmp_path):
                             figures=False, rulebase=None)
     assert paper.team_scale == 1.0
     assert paper.scenario is get_scenario("S2")  # the paper's preset, untouched
+    # The paper's S3 starts with two slots 0.444 m apart; it runs as the paper ran it.
+    s3 = sim_cmd._config("S3", robots=None, duration=1.0, dt=0.05, seed=0, gains="fixed",
+                         composition="paper", heading=None, out=tmp_path / "s3", quiet=True,
+                         figures=False, rulebase=None)
+    assert s3.scenario is get_scenario("S3")
     done = _swarm("sim", "S1", "--robots", 30, "--duration", 0.5, "--gains", "fixed",
                   "--no-figures", "--out", tmp_path / "r")
     assert done.returncode == 0, done.stderr
