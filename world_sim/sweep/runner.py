@@ -110,7 +110,9 @@ def run_sweep(
     out = Path(out)
     (out / "cells").mkdir(parents=True, exist_ok=True)
     done = {k: v for k, v in _finished(out).items() if v.get("status") == "ok"}
-    todo = [c for c in spec.cells if c.key not in done]
+    # Seed by seed: a sweep stopped halfway has every other axis at the same seeds.
+    order = {s: i for i, s in enumerate(dict.fromkeys(c.seed for c in spec.cells))}
+    todo = sorted((c for c in spec.cells if c.key not in done), key=lambda c: order[c.seed])
     ran = failed = 0
     if todo:
         from dask.distributed import as_completed

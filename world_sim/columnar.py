@@ -1,0 +1,273 @@
+"""The columnar run log of large teams: one Parquet file, written chunk by chunk.
+
+A run of more than :data:`CSV_MAX_ROBOTS` robots writes ``log.parquet`` instead of one CSV
+file per robot. It is one table in long ("tidy") form, one row per (sample, robot), ordered
+by sample and then robot; each row group holds a chunk of whole samples (about
+:data:`CHUNK_ROWS` rows). Columns: ``t``, ``robot`` and the CSV logs' columns
+(:data:`world_sim.rundir.LOG_COLUMNS`; the flags as booleans), then ``gain_bounded``, and
+``x_rep, y_rep, theta_rep, vL_applied, vR_applied`` where backends report their own poses.
+pandas (``pd.read_parquet``), polars (``pl.scan_parquet``) and xarray
+(``df.set_index(["t", "robot"]).to_xarray()``) open it directly.
+
+Why Parquet and not HDF5: pandas, polars, dask and DuckDB read it with no extra code and
+with column projection (the figures read only the columns they draw), it compresses by
+column, and pyarrow is one wheel with no C library to match; h5py would need a layout of our
+own that each reader has to be told about.
+
+:class:`ChunkedLog` has :class:`~world_sim.engine.TeamLog`'s record methods. It keeps one
+chunk in memory, folds each chunk into the run's :class:`~world_sim.runstats.RunStats`
+(Table 1 and the counts, bit for bit those of the in-memory log) and appends it to the file
+as one row group. Memory is O(chunk + n), whatever the duration.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .runstats import ACTIVITY_THRESHOLD, RunStats
+
+__all__ = ["CHUNK_ROWS", "CSV_MAX_ROBOTS", "LOG_NAME", "ChunkedLog", "export_csv",
+           "iter_chunks", "read_meta"]
+
+Array = NDArray[np.float64]
+
+#: File name of the columnar log in a run directory.
+LOG_NAME = "log.parquet"
+#: Teams up to this size keep per-robot CSV logs (the paper's 21, the distributed runs).
+CSV_MAX_ROBOTS = 400
+#: Target rows per row group (chunk): about 50 MB of buffers.
+CHUNK_ROWS = 262_144
+#: Most files :func:`export_csv` holds open at once.
+_OPEN_MAX = 256
+
+_Groups = tuple[tuple[str, tuple[str, ...]], ...]
+_VEC3: _Groups = (("q", ("x", "y", "theta")), ("q_d", ("x_d", "y_d", "theta_d")),
+         ("sigma2_err", ("s2x", "s2y", "s2th")), ("sigma3_err", ("s3x", "s3y", "s3th")),
+         ("lam2", ("l2x", "l2y", "l2th")), ("lam3", ("l3x", "l3y", "l3th")))
+_REPORTED: _Groups = (("q_reported", ("x_rep", "y_rep", "theta_rep")),
+             ("wheels_applied", ("vL_applied", "vR_applied")))
+
+
+def _pyarrow() -> tuple[Any, Any]:
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise ImportError("the columnar log needs pyarrow: pip install 'nsb-swarm[logs]'") from None
+    return pa, pq
+
+
+class ChunkedLog:
+    """Stream a run's samples to ``log.parquet``, one row group per chunk.
+
+    Parameters
+    ----------
+    path : Path
+        The Parquet file (replaced).
+    robots : int
+        Team size ``n``.
+    dt : float
+        Control period, s (``t[k] = k dt``, as the engine's).
+    reported : bool
+        Whether the run records reported poses and applied wheels (non-ideal backends).
+    chunk_rows : int
+        Rows per row group; a chunk is ``max(1, chunk_rows // n)`` samples.
+    meta : dict, optional
+        JSON-ready facts stored in the file's metadata (scenario, seed ...).
+    """
+
+    def __init__(self, path: Path, robots: int, *, dt: float, reported: bool = False,
+                 chunk_rows: int = CHUNK_ROWS, meta: dict[str, Any] | None = None) -> None:
+        pa, pq = _pyarrow()
+        if robots < 1 or chunk_rows < 1:
+            raise ValueError("robots and chunk_rows must be at least 1")
+        self.path, self.n, self.dt, self.reported = Path(path), int(robots), float(dt), reported
+        self.chunk = max(1, chunk_rows // self.n)
+        self.stats = RunStats(self.n)
+        self.overlap_pairs: set[tuple[int, int]] = set()
+        c, n = self.chunk, self.n
+        self._buf: dict[str, Any] = {
+            name: np.empty((c, n, 3)) for name, _ in _VEC3}
+        self._buf.update(wheels=np.empty((c, n, 2)), contrib=np.empty((c, n, 3)),
+                         task1_active=np.zeros((c, n), bool), saturated=np.zeros((c, n), bool),
+                         gain_bounded=np.zeros((c, n), bool), min_separation=np.empty(c))
+        if reported:
+            self._buf.update(q_reported=np.empty((c, n, 3)), wheels_applied=np.empty((c, n, 2)))
+        self._base = 0  # sample index of the buffer's first row
+        self._have = 0  # samples in the buffer
+        self._gain = False
+        fields = [("t", pa.float64()), ("robot", pa.int32())]
+        fields += [(col, pa.float64()) for _, cols in _VEC3[:2] for col in cols]
+        fields += [("vL", pa.float64()), ("vR", pa.float64())]
+        fields += [(col, pa.float64()) for _, cols in _VEC3[2:] for col in cols]
+        fields += [(f, pa.bool_()) for f in ("task1", "task2", "task3", "saturated",
+                                             "gain_bounded")]
+        if reported:
+            fields += [(col, pa.float64()) for _, cols in _REPORTED for col in cols]
+        info = {"robots": self.n, "dt_s": self.dt, "chunk_samples": self.chunk, **(meta or {})}
+        self._schema = pa.schema(fields, metadata={"nsb_swarm": json.dumps(info)})
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer = pq.ParquetWriter(self.path, self._schema, compression="zstd")
+        self._robot = np.tile(np.arange(n, dtype=np.int32), c)
+
+    def _slot(self, k: int) -> int:
+        if k < self._base:
+            raise ValueError(f"sample {k} was already written (the log streams forward)")
+        if k - self._base >= self.chunk:
+            self._flush()
+        i = k - self._base
+        if i != self._have and i != self._have - 1:
+            raise ValueError(f"samples must be recorded in order; got {k} after "
+                             f"{self._base + self._have - 1}")
+        return i
+
+    def record(self, k: int, *, q: Array, q_d: Array, wheels: Array, sigma2_err: Array,
+               sigma3_err: Array, lam2: Array, lam3: Array, contrib: Array,
+               task1_active: NDArray[np.bool_], saturated: NDArray[np.bool_],
+               min_separation: float, gain_bounded: NDArray[np.bool_] | None = None) -> None:
+        """Store sample ``k`` (as :meth:`world_sim.engine.TeamLog.record`)."""
+        i = self._slot(k)
+        b = self._buf
+        b["q"][i], b["q_d"][i], b["wheels"][i] = q, q_d, wheels
+        b["sigma2_err"][i], b["sigma3_err"][i] = sigma2_err, sigma3_err
+        b["lam2"][i], b["lam3"][i], b["contrib"][i] = lam2, lam3, contrib
+        b["task1_active"][i], b["saturated"][i] = task1_active, saturated
+        if gain_bounded is not None:
+            self._gain = True
+            b["gain_bounded"][i] = gain_bounded
+        b["min_separation"][i] = min_separation
+        self._have = max(self._have, i + 1)
+
+    def record_applied(self, k: int, *, q_reported: Array, wheels_applied: Array) -> None:
+        """Store sample ``k``'s reported poses and applied wheels."""
+        if not self.reported:
+            raise ValueError("this log was opened with reported=False")
+        i = k - self._base
+        if not 0 <= i < self._have:
+            raise ValueError(f"record_applied({k}) before record({k})")
+        self._buf["q_reported"][i], self._buf["wheels_applied"][i] = q_reported, wheels_applied
+
+    def _flush(self) -> None:
+        m = self._have
+        if m == 0:
+            return
+        pa, _ = _pyarrow()
+        b = {name: v[:m] for name, v in self._buf.items()}
+        t = (self._base + np.arange(m)) * self.dt
+        chunk = {**b, "t": t, "gain_bounded": b["gain_bounded"] if self._gain else None}
+        if not self.reported:
+            chunk.update(q_reported=None, wheels_applied=None)
+        self.stats.update(chunk)
+        rows = m * self.n
+        cols: dict[str, Any] = {"t": np.repeat(t, self.n), "robot": self._robot[:rows]}
+        for name, names in _VEC3[:2]:
+            for j, col in enumerate(names):
+                cols[col] = b[name][:, :, j].reshape(rows)
+        cols["vL"], cols["vR"] = b["wheels"][:, :, 0].reshape(rows), b["wheels"][:, :, 1].reshape(rows)
+        for name, names in _VEC3[2:]:
+            for j, col in enumerate(names):
+                cols[col] = b[name][:, :, j].reshape(rows)
+        acts = b["contrib"] > ACTIVITY_THRESHOLD
+        cols.update(task1=b["task1_active"].reshape(rows), task2=acts[:, :, 1].reshape(rows),
+                    task3=acts[:, :, 2].reshape(rows), saturated=b["saturated"].reshape(rows),
+                    gain_bounded=b["gain_bounded"].reshape(rows))
+        if self.reported:
+            for name, names in _REPORTED:
+                for j, col in enumerate(names):
+                    cols[col] = b[name][:, :, j].reshape(rows)
+        table = pa.Table.from_arrays([pa.array(cols[f.name]) for f in self._schema],
+                                     schema=self._schema)
+        self._writer.write_table(table, row_group_size=rows)
+        self._base += m
+        self._have = 0
+
+    @property
+    def samples(self) -> int:
+        """Samples recorded so far."""
+        return self._base + self._have
+
+    def close(self) -> RunStats:
+        """Write the last chunk and the file's footer; return the run's reductions."""
+        if self._writer is not None:
+            self._flush()
+            self._writer.close()
+            self._writer = None
+            self.stats.overlap_pairs = set(self.overlap_pairs)
+        return self.stats
+
+
+def read_meta(path: Path) -> dict[str, Any]:
+    """The facts stored with a columnar log (robots, dt_s, chunk_samples, ...)."""
+    _, pq = _pyarrow()
+    raw = pq.read_schema(path).metadata or {}
+    try:
+        return dict(json.loads(raw[b"nsb_swarm"]))
+    except (KeyError, ValueError) as exc:
+        raise ValueError(f"{path} is not a run log of this project (no nsb_swarm metadata)") from exc
+
+
+def iter_chunks(path: Path, columns: Sequence[str]) -> Iterator[dict[str, NDArray[Any]]]:
+    """Row groups of a columnar log as arrays of shape (Tc, n), one per column."""
+    _, pq = _pyarrow()
+    n = int(read_meta(path)["robots"])
+    f = pq.ParquetFile(path)
+    for g in range(f.num_row_groups):
+        tab = f.read_row_group(g, columns=list(columns))
+        yield {c: tab.column(c).to_numpy().reshape(-1, n) for c in columns}
+
+
+def export_csv(path: Path, out: Path, *, robots: Sequence[int] | None = None) -> list[Path]:
+    """Write per-robot CSV logs from a columnar log, as :func:`world_sim.rundir.write_run_dir`.
+
+    The files are those a small run writes, byte for byte: the same columns, header and
+    number format. Robots are done in batches of at most 256 open files, one pass over the
+    file per batch; each file is written under a temporary name and renamed when complete.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    from .rundir import FLAG_COLUMNS, FLOAT_FMT, LOG_COLUMNS
+
+    n = int(read_meta(path)["robots"])
+    chosen = list(range(n)) if robots is None else sorted(set(robots))
+    if any(not 0 <= i < n for i in chosen):
+        raise ValueError(f"robot ids must be in [0, {n - 1}]")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fmt = [FLOAT_FMT] * (len(LOG_COLUMNS) - FLAG_COLUMNS) + ["%d"] * FLAG_COLUMNS
+    header = (",".join(LOG_COLUMNS) + "\n").encode()
+    written: list[Path] = []
+    for start in range(0, len(chosen), _OPEN_MAX):
+        batch = chosen[start:start + _OPEN_MAX]
+        final = [out / f"robot_{i:02d}.csv" for i in batch]
+        tmps = [p.with_name(f".{p.name}.{os.getpid()}.tmp") for p in final]
+        handles = [t.open("wb") for t in tmps]
+        try:
+            for h in handles:
+                h.write(header)
+            for chunk in iter_chunks(path, LOG_COLUMNS):
+                table = np.stack([chunk[c].astype(float) for c in LOG_COLUMNS], axis=2)
+                for i, h in zip(batch, handles, strict=True):
+                    buf = io.BytesIO()
+                    np.savetxt(buf, table[:, i], fmt=fmt, delimiter=",")
+                    h.write(buf.getvalue())
+        except BaseException:
+            for h, t in zip(handles, tmps, strict=True):
+                h.close()
+                t.unlink(missing_ok=True)
+            raise
+        for h, t, p in zip(handles, tmps, final, strict=True):
+            h.close()
+            os.replace(t, p)
+        written += final
+    return written
