@@ -129,8 +129,8 @@ class LogSink(Protocol):
     def record_applied(self, k: int, *, q_reported: Array, wheels_applied: Array) -> None:
         """Store sample ``k``'s reported poses and applied wheel speeds."""
 
-    def close(self) -> None:
-        """Flush what is buffered."""
+    def close(self) -> object:
+        """Flush what is buffered (a sink may return its reductions)."""
 
 
 _Sink = TypeVar("_Sink", bound=LogSink)

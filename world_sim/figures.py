@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-__all__ = ["FIGURE_NAMES", "write_figures", "write_gif"]
+__all__ = ["FIGURE_NAMES", "write_figures", "write_gif", "write_large_figures"]
 
 Array = NDArray[np.float64]
 
@@ -319,3 +319,131 @@ def write_gif(path: Path, log: TeamLog, *, schedule: ShapeSchedule | None, radiu
             colors=48, method=Image.Quantize.FASTOCTREE))
     images[0].save(path, save_all=True, append_images=images[1:], duration=frame_ms, loop=0)
     return Path(path)
+
+
+#: Percentiles over the team drawn for large runs (as bands around the median).
+_BANDS = (0.0, 1.0, 10.0, 50.0, 90.0, 99.0, 100.0)
+
+
+def _band_plot(t: Array, bands: Array, labels: tuple[str, ...], *, title: str, path: Path,
+               limit: float | None = None, n: int) -> Path:
+    """Percentile bands over the team: ``bands`` (T, k, len(_BANDS))."""
+    k = bands.shape[1]
+    fig = _figure(8.0, 1.2 + 2.0 * k)
+    axes = fig.subplots(k, 1, sharex=True, squeeze=False)[:, 0]
+    for j, ax in enumerate(axes):
+        b = bands[:, j]
+        ax.fill_between(t, b[:, 0], b[:, 6], color="0.85", lw=0, label="min-max")
+        ax.fill_between(t, b[:, 1], b[:, 5], color="C0", alpha=0.25, lw=0, label="1-99 %")
+        ax.fill_between(t, b[:, 2], b[:, 4], color="C0", alpha=0.45, lw=0, label="10-90 %")
+        ax.plot(t, b[:, 3], color="C0", lw=1.0, label="median")
+        ax.set_ylabel(labels[j])
+        ax.grid(True, alpha=0.3)
+        if limit is not None:
+            _limit_lines(ax, b[:, [0, 6]], limit)
+    axes[0].legend(loc="upper right", fontsize="small", ncols=4)
+    axes[-1].set_xlabel("time t [s]")
+    fig.suptitle(f"{title} (percentiles over {n} robots)")
+    fig.savefig(path, dpi=_DPI)
+    return path
+
+
+def write_large_figures(out: Path, log_path: Path, *, bounds: Array, schedule: ShapeSchedule | None,
+                        radius: float, wheel_limit: float | None, title: str,
+                        trails: int = 16, bins: int = 240) -> list[Path]:
+    """The figures of :func:`write_figures` for a large team, streamed from its columnar log.
+
+    One pass over the row groups of ``log.parquet`` (:mod:`world_sim.columnar`), reading
+    only the columns drawn. Memory is O(T + n + bins^2): the trajectories figure is a
+    density of every robot's positions with ``trails`` sampled robots' paths on top, and
+    the time plots draw percentile bands over the team, not one line per robot.
+
+    Parameters
+    ----------
+    out : Path
+        Existing directory; the files are :data:`FIGURE_NAMES`.
+    log_path : Path
+        The columnar log.
+    bounds : ndarray of shape (4,)
+        ``[xmin, ymin, xmax, ymax]`` of the poses and slots (``RunStats.bounds``).
+    schedule, radius, wheel_limit, title
+        As :func:`write_figures`.
+    trails : int
+        Robots whose paths are drawn, evenly spaced in index.
+    bins : int
+        Density bins per axis.
+
+    Returns
+    -------
+    list of Path
+    """
+    from matplotlib.colors import LogNorm
+
+    from .columnar import iter_chunks, read_meta
+
+    out = Path(out)
+    n = int(read_meta(log_path)["robots"])
+    pad = 2.0 * radius
+    edges_x = np.linspace(bounds[0] - pad, bounds[2] + pad, bins + 1)
+    edges_y = np.linspace(bounds[1] - pad, bounds[3] + pad, bins + 1)
+    density = np.zeros((bins, bins))
+    picked = np.unique(np.linspace(0, n - 1, min(trails, n)).round().astype(int))
+    cols = ("t", "x", "y", "x_d", "y_d", "vL", "vR", "s2x", "s2y", "s2th", "s3x", "s3y", "s3th")
+    t_all: list[Array] = []
+    paths: list[Array] = []
+    bands: dict[str, list[Array]] = {"err": [], "s2": [], "s3": [], "w": []}
+    first: Array | None = None
+    last: dict[str, Array] = {}
+    for c in iter_chunks(log_path, cols):
+        t_all.append(c["t"][:, 0])
+        h, _, _ = np.histogram2d(c["x"].ravel(), c["y"].ravel(), bins=(edges_x, edges_y))
+        density += h
+        paths.append(np.stack([c["x"][:, picked], c["y"][:, picked]], axis=2))
+        if first is None:
+            first = np.stack([c["x"][0], c["y"][0]], axis=1)
+        err = np.hypot(c["x"] - c["x_d"], c["y"] - c["y_d"]) * 1e3
+        bands["err"].append(np.percentile(err, _BANDS, axis=1).T[:, None])
+        for key, names in (("s2", ("s2x", "s2y", "s2th")), ("s3", ("s3x", "s3y", "s3th")),
+                           ("w", ("vL", "vR"))):
+            scale = 1e3 if key == "w" else 1.0
+            bands[key].append(np.stack([np.percentile(c[m] * scale, _BANDS, axis=1).T
+                                        for m in names], axis=1))
+        last = {m: c[m][-1] for m in ("x", "y", "x_d", "y_d")}
+    if first is None:
+        raise ValueError(f"{log_path} holds no samples")
+    t = np.concatenate(t_all)
+    trail = np.concatenate(paths)  # (T, trails, 2)
+    fig = _figure(7.5, 7.6)
+    ax: Axes = fig.subplots()
+    img = ax.pcolormesh(edges_x, edges_y, density.T, cmap="magma_r",
+                        norm=LogNorm(vmin=1.0, vmax=max(2.0, float(density.max()))),
+                        rasterized=True)
+    fig.colorbar(img, ax=ax, shrink=0.8, label="robot-samples per bin")
+    colours = _colours(len(picked))
+    for j in range(len(picked)):
+        ax.plot(trail[:, j, 0], trail[:, j, 1], lw=0.8, color=colours[j])
+    if schedule is not None:
+        c0, c1 = _curve(schedule, float(t[0])), _curve(schedule, float(t[-1]))
+        ax.plot(c0[:, 0], c0[:, 1], ":", color="0.4", lw=1.0, label="initial target curve")
+        ax.plot(c1[:, 0], c1[:, 1], "--", color="k", lw=1.0, label="final target curve")
+    ax.plot(last["x"], last["y"], ".", ms=1.0, color="C2", label="final positions")
+    ax.plot([], [], lw=0.8, color=colours[0], label=f"{len(picked)} sampled robots' paths")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="upper right", fontsize="small")
+    ax.set_title(f"Density of positions and sampled trajectories, {title}")
+    fig.savefig(out / FIGURE_NAMES[0], dpi=_DPI)
+    files = [out / FIGURE_NAMES[0]]
+    files.append(_band_plot(t, np.concatenate(bands["err"]), ("$\\|p - p_d\\|$ [mm]",),
+                            title=f"Position errors, {title}", path=out / FIGURE_NAMES[1], n=n))
+    for k, key in ((2, "s2"), (3, "s3")):
+        labels = tuple(f"$\\tilde{{\\sigma}}_{{{k}{c}}}$ [{u}]"
+                       for c, u in (("x", "m"), ("y", "m"), ("\\theta", "rad")))
+        files.append(_band_plot(t, np.concatenate(bands[key]), labels, n=n,
+                                title=f"$\\tilde{{\\sigma}}_{k}$, {title}",
+                                path=out / FIGURE_NAMES[k]))
+    files.append(_band_plot(t, np.concatenate(bands["w"]), ("$v_L$ [mm/s]", "$v_R$ [mm/s]"),
+                            title=f"Wheel velocities, {title}", path=out / FIGURE_NAMES[4], n=n,
+                            limit=None if wheel_limit is None else wheel_limit * 1e3))
+    return files

@@ -1,9 +1,13 @@
-"""Run directories: one CSV log per robot, figures and ``summary.json``.
+"""Run directories: the logs (per-robot CSV, or one Parquet file), figures and ``summary.json``.
 
 Layout of a run directory::
 
-    robot_00.csv ... robot_NN.csv   one row per sample, columns LOG_COLUMNS (SI units)
-    *.png, formation.gif            figures (world_sim.figures)
+    robot_00.csv ... robot_NN.csv   one row per sample, columns LOG_COLUMNS (SI units);
+                                    teams up to world_sim.columnar.CSV_MAX_ROBOTS
+    log.parquet                     larger teams instead: one columnar file, written as the
+                                    run goes (world_sim.columnar); `swarm export --csv`
+                                    turns it into the CSV files
+    *.png, formation.gif            figures (world_sim.figures; no GIF for a Parquet run)
     summary.json                    written last, atomically: its presence marks a
                                     complete run
 """
@@ -24,6 +28,7 @@ from numpy.typing import NDArray
 
 from swarm_agent.core import RobotParams, ShapeSchedule
 
+from .columnar import LOG_NAME, ChunkedLog
 from .engine import TeamLog
 from .summary import ACTIVITY_THRESHOLD
 
@@ -64,6 +69,8 @@ def existing_run(out: Path) -> str | None:
     logs = sum(1 for p in out.glob("robot_*.csv") if _LOG_RE.fullmatch(p.name))
     if logs:
         found.append(f"{logs} robot log(s)")
+    if (out / LOG_NAME).exists():
+        found.append(LOG_NAME)
     return ", ".join(found) or None
 
 
@@ -114,7 +121,8 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def write_run_dir(
-    out: Path, log: TeamLog, summary: dict[str, Any], *, figures: bool = True, gif: bool = True
+    out: Path, log: TeamLog | ChunkedLog, summary: dict[str, Any], *, figures: bool = True,
+    gif: bool = True,
 ) -> Path:
     """Write a run directory: per-robot logs, figures, then ``summary.json``.
 
@@ -122,8 +130,9 @@ def write_run_dir(
     ----------
     out : Path
         Directory; created if needed. An earlier run's files in it are replaced.
-    log : TeamLog
-        The run.
+    log : TeamLog or ChunkedLog
+        The run, in memory (its per-robot CSV logs are written here), or streamed to
+        ``out/log.parquet`` already (closed; the figures are drawn from that file).
     summary : dict
         JSON-ready summary (:func:`world_sim.summary.summarize`).
     figures, gif : bool
@@ -143,11 +152,45 @@ def write_run_dir(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / SUMMARY_NAME).unlink(missing_ok=True)
-    n = log.q.shape[1]
+    columnar = isinstance(log, ChunkedLog)
+    n = log.n if isinstance(log, ChunkedLog) else log.q.shape[1]
     for old in out.glob("robot_*.csv"):
         m = _LOG_RE.fullmatch(old.name)
-        if m and int(m.group(1)) >= n:
+        if m and (columnar or int(m.group(1)) >= n):
             old.unlink()
+    if isinstance(log, ChunkedLog):
+        if log.path != out / LOG_NAME:
+            raise ValueError(f"a columnar run's log must be {out / LOG_NAME}, not {log.path}")
+    else:
+        (out / LOG_NAME).unlink(missing_ok=True)
+        _write_csv_logs(out, log)
+    if figures or gif:
+        from . import figures as fig  # matplotlib is imported only when drawing
+
+        raw = summary.get("schedule")
+        schedule = ShapeSchedule.from_dict(raw) if isinstance(raw, dict) else None
+        geometry = summary.get("params", {}).get("robot", {})
+        radius = float(geometry.get("radius", RobotParams().radius))
+        limit = geometry.get("wheel_max_speed")
+        wheel_limit = None if limit is None else float(limit)
+        title = f"{summary.get('scenario', 'run')}, {n} robots"
+        if isinstance(log, ChunkedLog):
+            if figures:
+                fig.write_large_figures(out, log.path, bounds=log.stats.bounds, schedule=schedule,
+                                        radius=radius, wheel_limit=wheel_limit, title=title)
+        else:
+            if figures:
+                fig.write_figures(out, log, schedule=schedule, radius=radius, title=title,
+                                  wheel_limit=wheel_limit)
+            if gif:
+                fig.write_gif(out / GIF_NAME, log, schedule=schedule, radius=radius, title=title)
+    text = json.dumps(summary, indent=1, allow_nan=False) + "\n"
+    _write_atomic(out / SUMMARY_NAME, text)
+    return out
+
+
+def _write_csv_logs(out: Path, log: TeamLog) -> None:
+    n = log.q.shape[1]
     fmt = [_FLOAT_FMT] * (len(LOG_COLUMNS) - _FLAG_COLUMNS) + ["%d"] * _FLAG_COLUMNS
     for i in range(n):  # each through a temporary file and a rename: never half a log
         path = out / f"robot_{i:02d}.csv"
@@ -159,23 +202,6 @@ def write_run_dir(
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
-    if figures or gif:
-        from . import figures as fig  # matplotlib is imported only when drawing
-
-        raw = summary.get("schedule")
-        schedule = ShapeSchedule.from_dict(raw) if isinstance(raw, dict) else None
-        geometry = summary.get("params", {}).get("robot", {})
-        radius = float(geometry.get("radius", RobotParams().radius))
-        limit = geometry.get("wheel_max_speed")
-        title = f"{summary.get('scenario', 'run')}, {n} robots"
-        if figures:
-            fig.write_figures(out, log, schedule=schedule, radius=radius, title=title,
-                              wheel_limit=None if limit is None else float(limit))
-        if gif:
-            fig.write_gif(out / GIF_NAME, log, schedule=schedule, radius=radius, title=title)
-    text = json.dumps(summary, indent=1, allow_nan=False) + "\n"
-    _write_atomic(out / SUMMARY_NAME, text)
-    return out
 
 
 def read_summary(path: Path) -> dict[str, Any]:
@@ -221,6 +247,9 @@ def read_run_dir(path: Path) -> tuple[dict[str, Any], list[dict[str, NDArray[np.
     path = Path(path)
     summary = read_summary(path)
     logs: list[dict[str, NDArray[np.float64]]] = []
+    if not (path / "robot_00.csv").exists() and (path / LOG_NAME).exists():
+        raise ValueError(f"{path} holds a columnar log ({LOG_NAME}); read it with pandas or "
+                         "polars, or write the CSV files with `swarm export --csv`")
     for i in range(int(summary["robots"])):
         file = path / f"robot_{i:02d}.csv"
         try:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -37,6 +37,11 @@ from swarm_agent.core.jit import enabled as jit_enabled
 from swarm_agent.core.params import HEADING_MODES
 
 from .common import fail
+
+if TYPE_CHECKING:
+    from world_sim.columnar import ChunkedLog
+    from world_sim.engine import TeamLog
+    from world_sim.runstats import RunStats
 
 __all__ = ["SimConfig", "register", "report_rows", "run_sim"]
 
@@ -80,6 +85,9 @@ class SimConfig:
     backends : tuple of str
         ``--backend`` specs (see :mod:`world_sim.backends.team`); the preset's hardware
         robots default to ``pioneer``.
+    log_format : str
+        ``csv`` (per-robot files), ``parquet`` (one columnar file streamed during the run)
+        or ``auto`` (Parquet above ``world_sim.columnar.CSV_MAX_ROBOTS`` robots).
     """
 
     scenario: Scenario
@@ -94,6 +102,18 @@ class SimConfig:
     figures: bool
     progress: bool
     backends: tuple[str, ...] = ()
+    log_format: str = "auto"
+
+    @property
+    def columnar(self) -> bool:
+        """Whether the run streams its samples to ``log.parquet``."""
+        from world_sim.columnar import CSV_MAX_ROBOTS
+
+        return self.log_format == "parquet" or (self.log_format == "auto"
+                                                and self.robots > CSV_MAX_ROBOTS)
+
+
+LOG_FORMATS = ("auto", "csv", "parquet")
 
 
 def _choice(name: str, value: str, allowed: tuple[str, ...]) -> str:
@@ -182,7 +202,7 @@ def _config(
     scenario: str, *, robots: int | None, duration: float | None, dt: float, seed: int,
     gains: str, composition: str, heading: str | None, out: Path | None, quiet: bool,
     figures: bool, rulebase: Path | None, backends: list[str] | None = None,
-    param: list[str] | None = None, force: bool = False,
+    param: list[str] | None = None, force: bool = False, log_format: str = "auto",
 ) -> SimConfig:
     try:
         sc = get_scenario(scenario)
@@ -220,12 +240,20 @@ def _config(
         parse_backends(specs, n)
     except ValueError as exc:
         raise _BadInputError(f"--backend: {exc}") from None
+    _choice("log", log_format, LOG_FORMATS)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     target = Path("runs") / f"{sc.name}-{stamp}" if out is None else out
-    return SimConfig(scenario=sc, robots=n, duration=length, dt=dt, seed=seed, params=params,
-                     rulebase=rb, rulebase_source=source,
-                     out=_writable_dir(target, force=force),
-                     figures=figures, progress=not quiet, backends=specs)
+    config = SimConfig(scenario=sc, robots=n, duration=length, dt=dt, seed=seed, params=params,
+                       rulebase=rb, rulebase_source=source,
+                       out=_writable_dir(target, force=force),
+                       figures=figures, progress=not quiet, backends=specs, log_format=log_format)
+    if config.columnar:
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise _BadInputError(f"a run of {n} robots writes a Parquet log, which needs "
+                                 "pyarrow: pip install 'nsb-swarm[logs]' (or --log csv)") from None
+    return config
 
 
 def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
@@ -274,11 +302,28 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
             team = BackendTeam(assignment, robot=robot, seed=c.seed)
         except ValueError as exc:
             raise _BadInputError(f"--backend: {exc}") from None
-        log = simulate(c.scenario, robots=c.robots, duration=c.duration, dt=c.dt, seed=c.seed,
-                       params=c.params, robot=robot, rulebase=c.rulebase, q0=q0, progress=tick,
-                       backends=team)
+        sink: ChunkedLog | None = None
+        if c.columnar:
+            from world_sim.columnar import LOG_NAME, ChunkedLog
+            from world_sim.rundir import SUMMARY_NAME
+
+            (c.out / SUMMARY_NAME).unlink(missing_ok=True)  # the directory is changing now
+            sink = ChunkedLog(c.out / LOG_NAME, c.robots, dt=c.dt, reported=not team.all_ideal,
+                              meta={"scenario": c.scenario.name, "seed": c.seed})
+        log: TeamLog | ChunkedLog
+        reduced: TeamLog | RunStats
+        if sink is None:
+            log = reduced = simulate(
+                c.scenario, robots=c.robots, duration=c.duration, dt=c.dt, seed=c.seed,
+                params=c.params, robot=robot, rulebase=c.rulebase, q0=q0, progress=tick,
+                backends=team)
+        else:
+            log = simulate(c.scenario, robots=c.robots, duration=c.duration, dt=c.dt, seed=c.seed,
+                           params=c.params, robot=robot, rulebase=c.rulebase, q0=q0,
+                           progress=tick, backends=team, log=sink)
+            reduced = sink.close()
         bar.update(task, description="writing the run directory")
-        summary = summarize(log, scenario=c.scenario, robots=c.robots, duration=c.duration,
+        summary = summarize(reduced, scenario=c.scenario, robots=c.robots, duration=c.duration,
                             dt=c.dt, seed=c.seed, params=c.params, robot=robot,
                             code_version=code_version(),
                             extra={"rulebase": c.rulebase_source,
@@ -389,6 +434,10 @@ def register(app: typer.Typer) -> None:
                  "(fields of ControllerParams, docs/interpretation.md).")] = None,
         force: Annotated[bool, typer.Option(
             "--force", help="Overwrite a run already in --out.")] = False,
+        log: Annotated[str, typer.Option(
+            "--log", help="Log format: csv (one file per robot), parquet (one columnar file "
+                          "written as the run goes; summary and figures streamed from it) or "
+                          "auto (parquet above 400 robots).")] = "auto",
         jit: Annotated[bool, typer.Option(
             "--jit", help="Compiled team kernel (numba, the 'jit' extra; same as SWARM_JIT=1). "
                           "The first run compiles for ~10 s, later runs load the cache.")] = False,
@@ -405,7 +454,7 @@ def register(app: typer.Typer) -> None:
             config = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                              gains=gains, composition=composition, heading=heading, out=out,
                              quiet=quiet, figures=not no_figures, rulebase=rulebase,
-                             backends=backend, param=param, force=force)
+                             backends=backend, param=param, force=force, log_format=log)
             summary = run_sim(config, console=console)
         except _BadInputError as exc:
             fail("swarm sim", str(exc))
