@@ -59,16 +59,24 @@ def register(app: typer.Typer) -> None:
     @app.command("export")
     def export(
         run_dir: Annotated[Path, typer.Argument(help="A complete run directory.")],
-        mcap: Annotated[bool, typer.Option("--mcap", help="Write MCAP (the only format).")] = False,
+        mcap: Annotated[bool, typer.Option("--mcap", help="Write MCAP.")] = False,
+        csv: Annotated[bool, typer.Option(
+            "--csv", help="Write per-robot CSV logs from the run's log.parquet.")] = False,
         out: Annotated[Path | None, typer.Option(
-            help="Output file [default: RUN_DIR/run.mcap].")] = None,
+            help="Output file (--mcap) [default: RUN_DIR/run.mcap] or directory (--csv) "
+                 "[default: RUN_DIR].")] = None,
         team: Annotated[str, typer.Option(help="Team namespace of the raw channels.")] = "run",
+        robots: Annotated[str | None, typer.Option(
+            help="--csv: only these robots, e.g. '0-9,42' [default: all].")] = None,
     ) -> None:
-        """Export a run directory's logs as MCAP, in the format of ``swarm record``."""
+        """Export a run directory's logs as MCAP (as ``swarm record``) or as per-robot CSV."""
+        if mcap == csv:
+            fail("swarm export", "give exactly one of --mcap and --csv")
+        if csv:
+            _export_csv(run_dir, out, robots)
+            return
         from swarm_agent.record import export_run_dir
 
-        if not mcap:
-            fail("swarm export", "give --mcap (the only export format)")
         target = out if out is not None else run_dir / "run.mcap"
         try:
             counts = export_run_dir(run_dir, target, team=team)
@@ -93,3 +101,40 @@ def register(app: typer.Typer) -> None:
         except (RuntimeError, ValueError, OSError) as exc:
             fail("swarm replay", str(exc), code=1)
         typer.echo(f"replayed {sent} messages")
+
+
+def _export_csv(run_dir: Path, out: Path | None, robots: str | None) -> None:
+    from world_sim.columnar import LOG_NAME, export_csv, read_meta
+
+    from .common import fail
+
+    log = run_dir / LOG_NAME
+    if not log.is_file():
+        fail("swarm export", f"{run_dir} has no {LOG_NAME} (a run of at most 400 robots keeps "
+                             "CSV logs already; --log parquet writes one)")
+    try:
+        n = int(read_meta(log)["robots"])
+        ids = None if robots is None else _id_list(robots, n)
+        files = export_csv(log, out if out is not None else run_dir, robots=ids)
+    except ImportError as exc:
+        fail("swarm export", str(exc))
+    except ValueError as exc:
+        fail("swarm export", str(exc))
+    except OSError as exc:
+        fail("swarm export", f"{exc.strerror or exc}", code=1)
+    typer.echo(f"wrote {len(files)} CSV file(s) to {files[0].parent if files else out}")
+
+
+def _id_list(text: str, n: int) -> list[int]:
+    """Parse '0-9,42' into robot ids in [0, n)."""
+    ids: list[int] = []
+    for part in text.split(","):
+        lo, dash, hi = part.strip().partition("-")
+        try:
+            a, b = int(lo), int(hi) if dash else int(lo)
+        except ValueError:
+            raise ValueError(f"--robots: expected ids like '0-9,42', got {text!r}") from None
+        if not 0 <= a <= b < n:
+            raise ValueError(f"--robots: {part.strip()!r} is outside [0, {n - 1}]")
+        ids.extend(range(a, b + 1))
+    return ids
