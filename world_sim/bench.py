@@ -47,7 +47,7 @@ BASELINE = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
 
 #: Figures where larger is better; every other figure is a time or a size.
 HIGHER_IS_BETTER = ("sim_rtf_", "sim_robot_steps_per_s_", "controller_speedup", "sim_speedup",
-                    "lockstep_rtf_")
+                    "lockstep_rtf_", "peer_ratio_")
 
 
 def _one_robot_input(obstacle: bool) -> ControlInput:
@@ -101,10 +101,85 @@ def _controller(quick: bool) -> dict[str, list[float]]:
     return res
 
 
-def _sim(quick: bool) -> dict[str, list[float]]:
+def _sim(quick: bool, large_duration: float = 300.0) -> dict[str, list[float]]:
     with _jit_env("0"):
         res = _sim_numpy(quick)
     res.update(_sim_jit(_SIM_CASES[quick]))
+    if not quick:
+        res.update(_sim_large(large_duration, res))
+    return res
+
+
+#: A new process: S2 with N robots into the columnar log, as ``swarm sim --log parquet``.
+_LARGE_PROBE = """
+import os, sys, tempfile, time
+from pathlib import Path
+from swarm_agent.core import ControllerParams, RobotParams, get_scenario
+from swarm_agent.rulebase_io import load_rulebase
+from world_sim.columnar import ChunkedLog
+from world_sim.engine import simulate
+from world_sim.summary import summarize
+n, duration = int(sys.argv[1]), float(sys.argv[2])
+sc, p, r = get_scenario("S2"), ControllerParams(), RobotParams()
+rb = load_rulebase()
+simulate(sc, robots=300, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)  # warm-up
+with tempfile.TemporaryDirectory() as d:
+    t0 = time.perf_counter()
+    sink = ChunkedLog(Path(d) / "log.parquet", n, dt=0.05)
+    t1 = time.perf_counter()
+    simulate(sc, robots=n, duration=duration, dt=0.05, seed=0, params=p, robot=r, rulebase=rb,
+             log=sink)
+    t2 = time.perf_counter()
+    summarize(sink.close(), scenario=sc, robots=n, duration=duration, dt=0.05, seed=0, params=p,
+              robot=r)
+    t3 = time.perf_counter()
+print(t2 - t1, t3 - t0)
+"""
+
+#: Team sizes of the full bench's large runs, with their simulated seconds (None: the
+#: ``large_duration`` argument, 300 s by default). 100,000 robots run 100 steps.
+_LARGE_CASES: tuple[tuple[int, float | None, tuple[str, ...]], ...] = (
+    (10000, None, ("0", "1")), (100000, 5.0, ("0",)))
+
+
+def _sim_large(large_duration: float, done: dict[str, list[float]]) -> dict[str, list[float]]:
+    """S2 at 10,000 and 100,000 robots in a child process each: RTF and peak RSS (VmHWM).
+
+    The engine's own time is the loop (``simulate``); the peak resident memory is the whole
+    child's (``wait4``), import, log and summary included.
+    """
+    import subprocess
+
+    from swarm_agent.core import jit
+
+    res: dict[str, list[float]] = {}
+    for n, fixed, modes in _LARGE_CASES:
+        duration = large_duration if fixed is None else fixed
+        for mode in modes:
+            if mode == "1" and not jit.available():
+                continue
+            suffix = "_jit" if mode == "1" else ""
+            env = {**os.environ, "SWARM_JIT": mode}
+            child = subprocess.Popen([sys.executable, "-c", _LARGE_PROBE, str(n), str(duration)],
+                                     env=env, stdout=subprocess.PIPE, text=True)
+            assert child.stdout is not None
+            with child.stdout:
+                out = child.stdout.read()
+            _, status, usage = os.wait4(child.pid, 0)  # reaps it, with its resource usage
+            child.returncode = os.waitstatus_to_exitcode(status)
+            if child.returncode != 0 or not out.split():
+                raise RuntimeError(f"the {n}-robot bench run failed (exit {child.returncode})")
+            loop = float(out.split()[0])
+            res[f"sim_wall_s_{n}{suffix}"] = [loop]
+            res[f"sim_rtf_{n}{suffix}"] = [duration / loop]
+            res[f"sim_robot_steps_per_s_{n}{suffix}"] = [n * (round(duration / 0.05) + 1) / loop]
+            res[f"sim_duration_s_{n}{suffix}"] = [duration]
+            if mode == "0":
+                res[f"sim_peak_rss_mb_{n}"] = [usage.ru_maxrss * 1024 / 1e6]  # KiB on Linux
+    if "sim_wall_s_1000" in done and "sim_wall_s_10000" in res:
+        per_1000 = statistics.median(done["sim_wall_s_1000"]) / (_SIM_CASES[False][2][1] / 0.05 + 1)
+        per_10000 = res["sim_wall_s_10000"][0] / (round(large_duration / 0.05) + 1)
+        res["sim_scaling_10000_over_1000"] = [per_10000 / per_1000]
     return res
 
 
@@ -271,11 +346,16 @@ def machine() -> dict[str, Any]:
 
 
 def run(*, quick: bool, distributed: list[int] | None = None, duration: float = 30.0,
-        repeats: int = 1, log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the suite; return flat figures (median, ``_spread``) and ``machine``."""
+        repeats: int = 1, log: Callable[[str], None] | None = None,
+        large_duration: float = 300.0) -> dict[str, Any]:
+    """Run the suite; return flat figures (median, ``_spread``) and ``machine``.
+
+    ``large_duration`` is the simulated length of the full bench's 10,000-robot runs (the
+    target of ``sim_peak_rss_mb_10000`` is a 300 s run).
+    """
     raw: dict[str, list[float]] = {}
     started = time.time()
-    for name, part in (("controller", lambda: _controller(quick)), ("simulator", lambda: _sim(quick))):
+    for name, part in (("controller", lambda: _controller(quick)), ("simulator", lambda: _sim(quick, large_duration))):
         if log:
             log(f"benchmark: {name}")
         raw.update(part())

@@ -32,6 +32,9 @@ def register(app: typer.Typer) -> None:
         baseline: Annotated[Path | None, typer.Option(
             help="Notes with the recorded figures [default: docs/benchmarks.md].")] = None,
         factor: Annotated[float, typer.Option(help="Regression factor of the guard.")] = 3.0,
+        large_duration: Annotated[float, typer.Option(
+            help="Simulated seconds of the full bench's 10,000-robot runs (the memory target "
+                 "is a 300 s run; 100,000 robots always run 100 steps).")] = 300.0,
     ) -> None:
         """Benchmark the controller step, the in-process simulator and the distributed runtime."""
         from world_sim import bench as b
@@ -49,8 +52,10 @@ def register(app: typer.Typer) -> None:
             fail("swarm bench", "--duration must be in [1, 3600] s")
         if not 1 <= repeats <= 20:
             fail("swarm bench", "--repeats must be in [1, 20]")
+        if not 0.05 <= large_duration <= 3600.0:
+            fail("swarm bench", "--large-duration must be in [0.05, 3600] s")
         res = b.run(quick=quick, distributed=team_sizes, duration=duration, repeats=repeats,
-                    log=lambda s: typer.echo(s, err=True))
+                    log=lambda s: typer.echo(s, err=True), large_duration=large_duration)
         typer.echo("\n".join(b.table(res)))
         if json_out is not None:
             json_out.write_text(json.dumps(res, indent=1) + "\n")
