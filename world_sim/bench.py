@@ -330,6 +330,21 @@ def _distributed(agents: list[int], duration: float, repeats: int = 1) -> dict[s
     return res
 
 
+def _peers(quick: bool, done: dict[str, list[float]]) -> dict[str, list[float]]:
+    """IR-SIM's robot-steps/s on the bench's team sizes, and ours over it (same run)."""
+    from .bench_peers import irsim_robot_steps_per_s
+
+    res: dict[str, list[float]] = {}
+    for n, _, _ in _SIM_CASES[quick]:
+        steps = max(20, min(600, 20000 // n))
+        rate = irsim_robot_steps_per_s(n, steps)
+        res[f"peer_irsim_robot_steps_per_s_{n}"] = [rate]
+        ours = done.get(f"sim_robot_steps_per_s_{n}")
+        if ours:
+            res[f"peer_ratio_{n}"] = [statistics.median(ours) / rate]
+    return res
+
+
 def machine() -> dict[str, Any]:
     """Cores, CPU model, Python and numpy versions, and the load average at the start."""
     cpu = platform.processor() or platform.machine()
@@ -347,7 +362,7 @@ def machine() -> dict[str, Any]:
 
 def run(*, quick: bool, distributed: list[int] | None = None, duration: float = 30.0,
         repeats: int = 1, log: Callable[[str], None] | None = None,
-        large_duration: float = 300.0) -> dict[str, Any]:
+        large_duration: float = 300.0, peers: bool = False) -> dict[str, Any]:
     """Run the suite; return flat figures (median, ``_spread``) and ``machine``.
 
     ``large_duration`` is the simulated length of the full bench's 10,000-robot runs (the
@@ -363,6 +378,10 @@ def run(*, quick: bool, distributed: list[int] | None = None, duration: float = 
 
     for n in (21, 100):
         raw.update({k: [float(v)] for k, v in wire_bytes(n).items()})
+    if peers:
+        if log:
+            log("benchmark: IR-SIM on the same team sizes")
+        raw.update(_peers(quick, raw))
     if distributed:
         if log:
             log(f"benchmark: distributed ({', '.join(map(str, distributed))} agents)")

@@ -32,6 +32,9 @@ def register(app: typer.Typer) -> None:
         baseline: Annotated[Path | None, typer.Option(
             help="Notes with the recorded figures [default: docs/benchmarks.md].")] = None,
         factor: Annotated[float, typer.Option(help="Regression factor of the guard.")] = 3.0,
+        peers: Annotated[bool, typer.Option(
+            "--peers", help="Also time IR-SIM (the 'peers' extra) on the same team sizes; "
+                            "reports peer_ratio_N = our robot-steps/s over IR-SIM's.")] = False,
         large_duration: Annotated[float, typer.Option(
             help="Simulated seconds of the full bench's 10,000-robot runs (the memory target "
                  "is a 300 s run; 100,000 robots always run 100 steps).")] = 300.0,
@@ -54,7 +57,12 @@ def register(app: typer.Typer) -> None:
             fail("swarm bench", "--repeats must be in [1, 20]")
         if not 0.05 <= large_duration <= 3600.0:
             fail("swarm bench", "--large-duration must be in [0.05, 3600] s")
-        res = b.run(quick=quick, distributed=team_sizes, duration=duration, repeats=repeats,
+        if peers:
+            from world_sim.bench_peers import available
+
+            if not available():
+                fail("swarm bench", "--peers needs IR-SIM: pip install 'nsb-swarm[peers]'")
+        res = b.run(peers=peers, quick=quick, distributed=team_sizes, duration=duration, repeats=repeats,
                     log=lambda s: typer.echo(s, err=True), large_duration=large_duration)
         typer.echo("\n".join(b.table(res)))
         if json_out is not None:
