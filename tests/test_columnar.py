@@ -153,3 +153,8 @@ def test_cli_parquet_run_export_and_read_back(tmp_path):
                          text=True, timeout=60, check=False)
     assert bad.returncode == 2
     assert "exactly one" in bad.stderr
+    wrong = subprocess.run([SWARM, "sim", "S2", "--robots", "3", "--log", "xml", "--out",
+                            str(tmp_path / "x")], capture_output=True, text=True, timeout=120,
+                           check=False)
+    assert wrong.returncode == 2
+    assert "--log must be one of auto, csv, parquet" in wrong.stderr
