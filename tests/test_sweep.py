@@ -158,7 +158,7 @@ def test_a_failed_cell_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
     monkeypatch.setattr(engine, "simulate", flaky)
     spec = parse_spec({"scenarios": ["S2"], "seeds": [0, 1, 2], "robots": [3], "duration": 0.5})
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
-                      dashboard_address=None) as cluster:
+                      dashboard_address=":0") as cluster:
         report = run_sweep(spec, tmp_path / "s", scheduler=cluster.scheduler_address, plots=False)
     assert (report.ran, report.failed, report.skipped) == (3, 1, 0)
     rows = load_results(tmp_path / "s")
@@ -169,7 +169,7 @@ def test_a_failed_cell_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
     # on the next run, the failed cell (only) is tried again
     monkeypatch.setattr(engine, "simulate", real)
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as cluster:
+                      dashboard_address=":0") as cluster:
         report = run_sweep(spec, tmp_path / "s", scheduler=cluster.scheduler_address, plots=False)
     assert (report.ran, report.failed, report.skipped) == (1, 0, 2)
     assert [r["status"] for r in load_results(tmp_path / "s")] == ["ok"] * 3
