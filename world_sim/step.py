@@ -295,7 +295,7 @@ class WorldStep:
         """Move the robots over the step (not after the last sample); log what they reported."""
         if k < self.steps:
             self.team.apply(cmd, dt=self.dt)
-        if self.log.wants_applied:
+        if not self.team.all_ideal:
             self.log.record_applied(k, q_reported=obs.q_rep, wheels_applied=self.team.applied())
 
 

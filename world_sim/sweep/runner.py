@@ -76,7 +76,7 @@ def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     if scheduler:
         return Client(scheduler, timeout="30s"), None
     cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, dashboard_address=None)
+                           processes=True, dashboard_address=":0")
     return Client(cluster), cluster
 
 
@@ -110,7 +110,9 @@ def run_sweep(
     out = Path(out)
     (out / "cells").mkdir(parents=True, exist_ok=True)
     done = {k: v for k, v in _finished(out).items() if v.get("status") == "ok"}
-    todo = [c for c in spec.cells if c.key not in done]
+    # Seed by seed: a sweep stopped halfway has every other axis at the same seeds.
+    order = {s: i for i, s in enumerate(dict.fromkeys(c.seed for c in spec.cells))}
+    todo = sorted((c for c in spec.cells if c.key not in done), key=lambda c: order[c.seed])
     ran = failed = 0
     if todo:
         from dask.distributed import as_completed
