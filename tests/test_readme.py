@@ -33,7 +33,8 @@ def readme_session() -> str:
 def test_the_readme_session_is_found_and_uses_the_run_directory():
     block = readme_session()
     assert block.splitlines()[0].startswith("swarm run S2 ")
-    assert "--run runs/readme" in block and "--connect" not in block
+    assert "--run runs/readme" in block
+    assert "--connect" not in block
 
 
 @pytest.mark.zenoh
@@ -53,9 +54,11 @@ def test_readme_session_runs_as_written(tmp_path):
     run = tmp_path / "runs" / "readme"
     # swarm run said where its team is, before the team started, and wrote it down
     assert re.search(r"^router: tcp/127\.0\.0\.1:\d+$", out, flags=re.M), out
-    assert "team: run" in out and "run directory: runs/readme" in out
+    assert "team: run" in out
+    assert "run directory: runs/readme" in out
     where = json.loads((run / "endpoint.json").read_text())
-    assert where["team"] == "run" and where["connect"].startswith("tcp/127.0.0.1:")
+    assert where["team"] == "run"
+    assert where["connect"].startswith("tcp/127.0.0.1:")
     assert f"router: {where['router']}" in out
     # the companions reached it through --run alone
     assert '"seq"' in out  # swarm shape set printed the new schedule
@@ -74,17 +77,20 @@ def _swarm(*args, cwd=None):
 
 def test_run_option_rejects_bad_input_with_one_line(tmp_path):
     both = _swarm("stop", "--run", str(tmp_path), "--team", "x")
-    assert both.returncode == 2 and "not both" in both.stderr
+    assert both.returncode == 2
+    assert "not both" in both.stderr
     assert len(both.stderr.strip().splitlines()) == 1
     (tmp_path / "endpoint.json").write_text("{not json")
     bad = _swarm("shape", "set", "--a", "5", "--run", str(tmp_path))
-    assert bad.returncode == 2 and "cannot read it" in bad.stderr, bad.stderr
+    assert bad.returncode == 2, bad.stderr
+    assert "cannot read it" in bad.stderr, bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
     # a run whose launcher is gone: exit 1, one line, no attempt to connect
     write_endpoint(tmp_path, Endpoint(connect="tcp/127.0.0.1:9", router="tcp/127.0.0.1:9",
                                       team="run", run_dir=str(tmp_path), pid=2 ** 22 + 12345))
     ended = _swarm("stop", "--run", str(tmp_path), "--wait-s", "0")
-    assert ended.returncode == 1 and "has ended" in ended.stderr, ended.stderr
+    assert ended.returncode == 1, ended.stderr
+    assert "has ended" in ended.stderr, ended.stderr
     assert len(ended.stderr.strip().splitlines()) == 1
 
 
@@ -93,7 +99,8 @@ def test_endpoint_record_round_trips_and_validates(tmp_path):
                  run_dir="runs/x", console="http://127.0.0.1:8080/", cert_dir="runs/x/certs",
                  pid=os.getpid())
     write_endpoint(tmp_path, e)
-    assert read_endpoint(tmp_path) == e and e.alive()
+    assert read_endpoint(tmp_path) == e
+    assert e.alive()
     assert e.tls_env()["SWARM_TLS_CERT"].endswith("operator.lab.pem")
     (tmp_path / "endpoint.json").write_text(json.dumps({"connect": "nope", "team": "lab"}))
     with pytest.raises(ValueError, match="endpoint"):

@@ -114,6 +114,40 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"next: swarm deploy certs --robots {robots} --team {team} "
                        f"--out {out / 'certs'}")
 
+    @deploy.command("sites")
+    def sites_cmd(
+        robots: Annotated[int, typer.Option(help="Team size.")],
+        site: Annotated[list[str], typer.Option(
+            help="NAME=HOST[:PORT]:IDS[+shape-server][+world-sim], repeatable, e.g. "
+                 "a=10.0.0.1:0-2+world-sim (each site's router links to the earlier ones).")],
+        out: Annotated[Path, typer.Option(help="One folder per site in here.")] = Path(
+            "deploy/sites"),
+        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
+        scenario: Annotated[str, typer.Option(help="Preset to run.")] = "S2",
+        mode: Annotated[str, typer.Option(help="lockstep or realtime.")] = "lockstep",
+        secure: Annotated[bool, typer.Option(
+            "--secure", help="Mutual TLS and access control (certificates in --cert-dir).")] = False,
+        cert_dir: Annotated[str | None, typer.Option(
+            help="Certificate folder as the sites see it [default: certs].")] = None,
+    ) -> None:
+        """Per-host configs of a team over several sites, one folder per host.
+
+        Each holds the router config with its peers and the host's processes (team.json,
+        site.json, start.sh).
+        """
+        from swarm_agent.deploy.sites import parse_site, write_sites
+
+        try:
+            made = write_sites(out, [parse_site(s) for s in site], robots=robots, team=team,
+                               scenario=scenario, mode=mode, secure=secure, cert_dir=cert_dir)
+        except (ValueError, OSError) as exc:
+            fail("swarm deploy sites", str(exc))
+        typer.echo(f"wrote {len(made)} site folders in {out}: {', '.join(made)}")
+        if secure:
+            hosts = " ".join(f"--router-host {parse_site(s).host}" for s in site)
+            typer.echo(f"next: swarm deploy certs --robots {robots} --team {team} {hosts} "
+                       f"--out {out}/certs (copy it to each site)")
+
     @deploy.command("router")
     def router_cmd(
         config: Annotated[Path | None, typer.Option(help="Zenoh JSON5 config file.")] = None,
