@@ -115,7 +115,8 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
         the first service of the image carries ``build:``, so ``docker-compose up --build``
         works from a checkout.
     publish : str, optional
-        Host address the router's port is published on. Default: ``127.0.0.1`` (loopback
+        ``ADDR`` or ``ADDR:PORT`` (IPv4) the router's port is published on, on the host
+        (PORT defaults to 7447). Default: ``127.0.0.1`` (loopback
         only) in the open profile, ``0.0.0.0`` in the secure profile (access control by
         certificate). Give ``0.0.0.0`` to let robots on the network reach an open router.
 
@@ -127,13 +128,20 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
     container user without any ``chmod``/``chown``.
     """
     keys.validate_team(team)
+    host_port = ROUTER_PORT
     if publish is not None:
         import ipaddress
 
+        addr_text, _, port_text = publish.partition(":")
         try:
-            ipaddress.ip_address(publish)
+            ipaddress.IPv4Address(addr_text)
+            host_port = int(port_text) if port_text else ROUTER_PORT
+            if not 1 <= host_port <= 65535:
+                raise ValueError
         except ValueError:
-            raise ValueError(f"publish must be an IP address such as 127.0.0.1, got {publish!r}") from None
+            raise ValueError(f"publish must be ADDR or ADDR:PORT such as 127.0.0.1:7447, "
+                             f"got {publish!r}") from None
+        publish = addr_text
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
     if not 2 <= robots <= 200:
@@ -164,7 +172,7 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
         router_svc["network_mode"] = "host"
     else:
         addr = publish if publish is not None else ("0.0.0.0" if secure else "127.0.0.1")
-        router_svc["ports"] = [f"{addr}:{ROUTER_PORT}:{ROUTER_PORT}"]
+        router_svc["ports"] = [f"{addr}:{host_port}:{ROUTER_PORT}"]
         if rest:
             router_svc["ports"].append(f"127.0.0.1:{REST_PORT}:{REST_PORT}")
     # The first service of the image in dependency order builds it (compose v1 builds each
