@@ -17,6 +17,9 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /src
 COPY pyproject.toml README.md constraints.txt ./
+# The dependencies first, in a layer of their own: it depends on pyproject.toml and
+# constraints.txt only, so a change of the code rebuilds in seconds.
+RUN python3 -m venv /opt/venv && python3 -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; print('\n'.join(p['dependencies'] + [d for k in ('sim', 'console', 'record', 'deploy') for d in p['optional-dependencies'][k]]))" > /tmp/requirements.txt && /opt/venv/bin/pip install --quiet -c constraints.txt -r /tmp/requirements.txt && rm /tmp/requirements.txt
 COPY swarm_agent ./swarm_agent
 COPY world_sim ./world_sim
 COPY shape_server ./shape_server
