@@ -25,12 +25,15 @@ engine:
 engine-down:
 	deploy/container-engine.sh down
 
+ENGINE_SH := $(CURDIR)/deploy/container-engine.sh
 demo-compose: $(STAMP) engine
-	$(BIN)/swarm deploy compose --robots 4 --router python --duration 20 --out $(COMPOSE_DIR)
-	cd $(COMPOSE_DIR) && eval "$$(../../deploy/container-engine.sh env)" && \
-		SWARM_BASE=$$(../../deploy/container-engine.sh base | tail -n1) \
-		docker-compose up --abort-on-container-exit --exit-code-from world-sim; rc=$$?; \
-		docker-compose down -v --remove-orphans; exit $$rc
+	rm -rf $(COMPOSE_DIR)/runs
+	$(BIN)/swarm deploy compose --robots 4 --router python --duration 20 \
+		--publish 127.0.0.1:0 --out $(COMPOSE_DIR)
+	cd $(COMPOSE_DIR) && eval "$$($(ENGINE_SH) env)" && \
+		export SWARM_BASE=$$($(ENGINE_SH) base | tail -n1) && \
+		{ docker-compose up --build --abort-on-container-exit --exit-code-from world-sim; rc=$$?; \
+		  docker-compose down -v --remove-orphans; exit $$rc; }
 	@test -f $(COMPOSE_DIR)/runs/S2-run/summary.json && echo "summary: $(COMPOSE_DIR)/runs/S2-run/summary.json"
 
 lint: $(STAMP)

@@ -116,7 +116,7 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
         works from a checkout.
     publish : str, optional
         ``ADDR`` or ``ADDR:PORT`` (IPv4) the router's port is published on, on the host
-        (PORT defaults to 7447). Default: ``127.0.0.1`` (loopback
+        (PORT defaults to 7447; 0 lets the engine pick a free one). Default: ``127.0.0.1`` (loopback
         only) in the open profile, ``0.0.0.0`` in the secure profile (access control by
         certificate). Give ``0.0.0.0`` to let robots on the network reach an open router.
 
@@ -136,7 +136,7 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
         try:
             ipaddress.IPv4Address(addr_text)
             host_port = int(port_text) if port_text else ROUTER_PORT
-            if not 1 <= host_port <= 65535:
+            if not 0 <= host_port <= 65535:
                 raise ValueError
         except ValueError:
             raise ValueError(f"publish must be ADDR or ADDR:PORT such as 127.0.0.1:7447, "
@@ -172,7 +172,8 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
         router_svc["network_mode"] = "host"
     else:
         addr = publish if publish is not None else ("0.0.0.0" if secure else "127.0.0.1")
-        router_svc["ports"] = [f"{addr}:{host_port}:{ROUTER_PORT}"]
+        # host port 0: the engine picks a free one (``docker-compose port router 7447``)
+        router_svc["ports"] = [f"{addr}:{host_port or ''}:{ROUTER_PORT}"]
         if rest:
             router_svc["ports"].append(f"127.0.0.1:{REST_PORT}:{REST_PORT}")
     # The first service of the image in dependency order builds it (compose v1 builds each
