@@ -21,6 +21,7 @@ services:
     build:
       context: ../..
       dockerfile: deploy/Dockerfile
+      network: host
       args: {BASE: '${SWARM_BASE:-python:3.11-slim-bookworm}'}
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/shape-server.run.pem, SWARM_TLS_KEY: /certs/shape-server.run.key}

@@ -20,6 +20,7 @@ services:
     build:
       context: ../..
       dockerfile: deploy/Dockerfile
+      network: host
       args: {BASE: '${SWARM_BASE:-python:3.11-slim-bookworm}'}
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
   agent-0:

@@ -222,7 +222,9 @@ _USER = "${SWARM_UID:-10001}:${SWARM_GID:-10001}"
 
 def _image_extras(context: str) -> dict[str, Any]:
     """``build:`` and ``user:`` of the service that builds the project's image."""
-    return {"build": {"context": context, "dockerfile": "deploy/Dockerfile",
+    # network host: the build's pip fetches build dependencies, and an engine started with
+    # --bridge=none (deploy/container-engine.sh) has no default bridge for build containers
+    return {"build": {"context": context, "dockerfile": "deploy/Dockerfile", "network": "host",
                       "args": {"BASE": "${SWARM_BASE:-" + DEFAULT_BASE + "}"}},
             "user": _USER}
 
