@@ -83,6 +83,8 @@ class RunConfig:
     console_port : int or None
         Also serve the operator console (``swarm console``) for this run on this port,
         on loopback.
+    foxglove_port : int or None
+        Also serve the run live to Foxglove (``swarm foxglove``) on this port, on loopback.
     console_token : str or None
         The console's secret token (handed over in its environment, not its arguments);
         None lets the console draw one, which then nobody but its log knows.
@@ -124,6 +126,7 @@ class RunConfig:
     router_port: int | None = None
     console_port: int | None = None
     console_token: str | None = field(default=None, repr=False)
+    foxglove_port: int | None = None
     secure: bool = False
     cert_dir: Path | None = None
     keep_going: bool = False
@@ -150,6 +153,10 @@ class RunConfig:
             raise ValueError("RunConfig.startup_timeout_s must be in (0, 3600]")
         if self.router_port is not None and not 1 <= self.router_port <= 65535:
             raise ValueError(f"RunConfig.router_port must be in [1, 65535], got {self.router_port}")
+        for name in ("console_port", "foxglove_port"):
+            port = getattr(self, name)
+            if port is not None and not 1 <= port <= 65535:
+                raise ValueError(f"RunConfig.{name} must be in [1, 65535], got {port}")
 
 
 class ProcessGroup:
@@ -292,9 +299,9 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                 keys.alive_key(c.team, "launcher", os.getpid()))
             try:
                 with ProcessGroup(logs) as group:
-                    if c.console_port is not None:
-                        from .deploy.certs import common_name
+                    from .deploy.certs import common_name
 
+                    if c.console_port is not None:
                         group.start("console", _module(
                             "swarm_agent.cli.console_cmd", "--connect", connect,
                             "--team", c.team, "--port", str(c.console_port),
@@ -302,6 +309,12 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                             {**(env_for(common_name("operator", c.team)) or {}),
                              **({} if c.console_token is None
                                 else {"SWARM_CONSOLE_TOKEN": c.console_token})})
+                    if c.foxglove_port is not None:
+                        group.start("foxglove", _module(
+                            "swarm_agent.cli.foxglove_cmd", "--connect", connect,
+                            "--team", c.team, "--port", str(c.foxglove_port),
+                            "--parent-pid", str(os.getpid())),
+                            env_for(common_name("operator", c.team)))
                     _run(c, group, watch, common, env_for)
             finally:
                 token.undeclare()

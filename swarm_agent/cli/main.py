@@ -8,6 +8,7 @@ from . import (
     bench_cmd,
     console_cmd,
     deploy_cmd,
+    foxglove_cmd,
     fuzzy_cmd,
     record_cmd,
     run_cmd,
@@ -29,6 +30,7 @@ run_cmd.register(app)
 shape_cmd.register(app)
 stop_cmd.register(app)
 console_cmd.register(app)
+foxglove_cmd.register(app)
 record_cmd.register(app)
 deploy_cmd.register(app)
 bench_cmd.register(app)

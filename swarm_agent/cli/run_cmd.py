@@ -77,6 +77,10 @@ def register(app: typer.Typer) -> None:
         with_console: Annotated[bool, typer.Option(
             "--console", help="Serve the operator console for this run (swarm console).")] = False,
         console_port: Annotated[int, typer.Option(help="Port of the console's page.")] = 8080,
+        with_foxglove: Annotated[bool, typer.Option(
+            "--foxglove", help="Serve the run live to Foxglove (swarm foxglove).")] = False,
+        foxglove_port: Annotated[int, typer.Option(
+            help="WebSocket port of the live Foxglove server.")] = 8765,
         secure: Annotated[bool, typer.Option(
             "--secure", help="Mutual TLS and access control by certificate name "
             "(docs/security.md); certificates go to <out>/certs unless --cert-dir.")] = False,
@@ -116,6 +120,7 @@ def register(app: typer.Typer) -> None:
                             router_host=router_host, router_port=router_port,
                             console_port=console_port if with_console else None,
                             console_token=console_token() if with_console else None,
+                            foxglove_port=foxglove_port if with_foxglove else None,
                             secure=secure or cert_dir is not None, cert_dir=cert_dir,
                             roster_policy=roster_policy, faults=faults, keep_going=keep_going,
                             # every agent imports numpy and opens a session: on 2 cores a
@@ -126,6 +131,10 @@ def register(app: typer.Typer) -> None:
         if with_console:
             console.print(f"console: http://127.0.0.1:{console_port}/?token={cfg.console_token}"
                           " (served for the length of the run)", markup=False, highlight=False,
+                          soft_wrap=True)
+        if with_foxglove:
+            console.print(f"foxglove: ws://127.0.0.1:{foxglove_port} (served for the length of "
+                          "the run; docs/foxglove-layout.json)", markup=False, highlight=False,
                           soft_wrap=True)
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
                    TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn())

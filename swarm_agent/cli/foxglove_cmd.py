@@ -1,0 +1,89 @@
+"""``swarm foxglove``: serve a team live to Foxglove (see docs/console.md, "Foxglove")."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+__all__ = ["main", "register"]
+
+_DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def _foxglove(connect: str, team: str, host: str, port: int, tls_cert: Path | None,
+              tls_key: Path | None, parent_pid: int | None, verbose: bool) -> None:
+    import signal
+    import threading
+
+    from swarm_agent.bus.session import BusConnectError
+
+    from .common import fail, setup_logging, watch_parent
+
+    setup_logging(verbose)
+    try:
+        import foxglove  # noqa: F401
+
+        from swarm_agent.record.live_foxglove import FoxgloveConfig, run_foxglove
+    except ImportError:
+        fail("swarm foxglove", "needs foxglove-sdk: pip install 'nsb-swarm[foxglove]'", code=1)
+    try:
+        cfg = FoxgloveConfig(connect=connect, team=team, host=host, port=port,
+                             tls_cert=tls_cert, tls_key=tls_key)
+    except ValueError as exc:
+        fail("swarm foxglove", str(exc))
+    stop = threading.Event()
+    watch_parent(parent_pid, stop)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+
+    def ready(url: str) -> None:
+        print(f"foxglove: {url} (team {team} via {connect}; in Foxglove: Open connection, "
+              "Foxglove WebSocket)", flush=True)
+
+    try:
+        code = run_foxglove(cfg, stop=stop, ready=ready)
+    except BusConnectError as exc:
+        fail("swarm foxglove", str(exc), code=1)
+    except (OSError, RuntimeError) as exc:  # the port is taken, a bad certificate
+        fail("swarm foxglove", f"cannot serve on {host}:{port}: {exc}", code=1)
+    raise typer.Exit(code=code)
+
+
+def register(app: typer.Typer) -> None:
+    """Attach ``swarm foxglove`` to ``app``."""
+
+    @app.command("foxglove")
+    def foxglove_cmd(
+        connect: Annotated[str, typer.Option(help="Router endpoint.")] = _DEFAULT_CONNECT,
+        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
+        port: Annotated[int, typer.Option(
+            help="WebSocket port (0: a free one; Foxglove's default is 8765).")] = 8765,
+        host: Annotated[str, typer.Option(
+            help="Address to serve on; one that is not loopback needs --tls-cert.")] = "127.0.0.1",
+        tls_cert: Annotated[Path | None, typer.Option(
+            help="Certificate (PEM): serve wss:// instead of ws://.")] = None,
+        tls_key: Annotated[Path | None, typer.Option(help="The key of --tls-cert (PEM).")] = None,
+        parent_pid: Annotated[int | None, typer.Option(
+            help="Exit when this process is no longer the parent (swarm run --foxglove).")] = None,
+        verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO.")] = False,
+    ) -> None:
+        """Serve a team live to Foxglove: 3D scene, poses and typed plot channels.
+
+        Read-only: a Foxglove client can watch the team, not steer it. Import
+        docs/foxglove-layout.json in Foxglove for the scene and the plots in one step.
+        """
+        _foxglove(connect, team, host, port, tls_cert, tls_key, parent_pid, verbose)
+
+
+def main() -> None:
+    """Entry point of ``python -m swarm_agent.cli.foxglove_cmd`` (used by ``swarm run``)."""
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    register(app)
+    app(args=sys.argv[1:])  # one command: typer makes it the root
+
+
+if __name__ == "__main__":
+    main()

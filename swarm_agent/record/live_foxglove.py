@@ -1,0 +1,194 @@
+"""``swarm foxglove``: a team served live to Foxglove through foxglove-sdk's WebSocket server.
+
+The server is a client of the team's router like the console. It subscribes to the
+team's robot channels, the shape, the tick and the stop, turns each valid message into
+the channels of :class:`~swarm_agent.record.foxglove.TeamChannels` (the same as in a
+recording, less the raw msgpack ones) and logs them on foxglove-sdk channels of its own
+:class:`foxglove.Context`; the sdk's server advertises them to every Foxglove client.
+Invalid messages, and bodies that name another robot than their key, are dropped and
+counted per key. The server is read-only: it advertises no client-publish, parameter or
+service capability, so a Foxglove client can watch the team but not steer it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
+
+from .foxglove import Record, TeamChannels
+from .mcap_io import decode_key
+
+__all__ = ["FoxgloveConfig", "FoxgloveLive", "run_foxglove"]
+
+_log = logging.getLogger("swarm_agent.record.foxglove")
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class FoxgloveConfig:
+    """Settings of the live Foxglove server.
+
+    Attributes
+    ----------
+    connect, team : str
+        Router endpoint and team namespace.
+    host, port : str, int
+        Where the WebSocket server listens (loopback by default; port 0 picks a free one).
+    tls_cert, tls_key : Path or None
+        Serve ``wss://`` with this certificate and key; required on a non-loopback host.
+    lease_ms : int
+        Zenoh transport lease, ms.
+    """
+
+    connect: str = "tcp/127.0.0.1:7447"
+    team: str = "run"
+    host: str = "127.0.0.1"
+    port: int = 8765
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    lease_ms: int = DEFAULT_LEASE_MS
+
+    def __post_init__(self) -> None:
+        keys.validate_team(self.team)
+        validate_endpoint(self.connect)
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"FoxgloveConfig.port must be in [0, 65535], got {self.port}")
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("FoxgloveConfig.tls_cert and tls_key go together")
+        for f in (self.tls_cert, self.tls_key):
+            if f is not None and not f.is_file():
+                raise ValueError(f"Foxglove TLS file {f} is not a file")
+        if not _is_loopback(self.host) and self.tls_cert is None:
+            raise ValueError(f"a Foxglove server on the non-loopback address {self.host} "
+                             "serves wss:// only: give --tls-cert and --tls-key, or serve "
+                             "on 127.0.0.1")
+
+
+class FoxgloveLive:
+    """Subscriptions of one team on an open session, logged to a foxglove-sdk context.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        A client session.
+    team : str
+        Team namespace.
+    context : foxglove.Context
+        Where the channels live (the server, or any other sink of the context, gets them).
+    """
+
+    def __init__(self, session: Any, team: str, context: Any) -> None:
+        import foxglove
+
+        self._fg = foxglove
+        self.team = team
+        self.context = context
+        self.drops = DropCounter(_log)
+        self.dropped: dict[str, int] = {}
+        self.messages = 0
+        self._lock = threading.Lock()
+        self._channels: dict[str, Any] = {}
+        self._derive = TeamChannels(raw=False)
+        subs = [keys.robot_wildcard(team, ch) for ch in ("state", "cmd", "diag")]
+        subs += [keys.shape_key(team), keys.tick_key(team), keys.stop_key(team)]
+        self._subs = [session.declare_subscriber(k, self._on_sample) for k in subs]
+        for reply in session.get(keys.shape_key(team), timeout=2.0):  # the current shape
+            if reply.ok is not None:
+                self._on_sample(reply.ok)
+
+    def _channel(self, rec: Record) -> Any:
+        ch = self._channels.get(rec.topic)
+        if ch is None:
+            fg = self._fg
+            ch = self._channels[rec.topic] = fg.Channel(
+                rec.topic, schema=fg.Schema(name=rec.schema.name, encoding=rec.schema.encoding,
+                                            data=rec.schema.data),
+                message_encoding=rec.message_encoding, context=self.context)
+        return ch
+
+    def _on_sample(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        t_ns = time.time_ns()
+        try:
+            channel, rid, msg = decode_key(self.team, key, payload)
+        except schema.SchemaError as exc:
+            with self._lock:
+                self.dropped[key] = self.dropped.get(key, 0) + 1
+            self.drops.reject(key, exc)
+            return
+        with self._lock:  # zenoh calls back from several threads
+            for rec in self._derive.records(key, channel, rid, msg, payload, t_ns):
+                self._channel(rec).log(rec.data, log_time=t_ns)
+            self.messages += 1
+
+    def topics(self) -> list[str]:
+        """Topics advertised so far."""
+        with self._lock:
+            return sorted(self._channels)
+
+    def close(self) -> None:
+        """Undeclare the subscriptions and close the channels."""
+        for sub in self._subs:
+            sub.undeclare()
+        with self._lock:
+            for ch in self._channels.values():
+                ch.close()
+
+
+def run_foxglove(config: FoxgloveConfig, *, stop: threading.Event,
+                 ready: Any = None) -> int:
+    """Serve ``config.team`` live to Foxglove until ``stop`` is set.
+
+    Parameters
+    ----------
+    config : FoxgloveConfig
+        Checked settings.
+    stop : threading.Event
+        Set to end the server.
+    ready : callable, optional
+        Called with the ``ws://`` (or ``wss://``) URL once the server listens.
+
+    Returns
+    -------
+    int
+        Exit code, 0 on a clean stop.
+    """
+    import foxglove
+
+    c = config
+    ctx = foxglove.Context()
+    tls = c.tls_cert is not None and c.tls_key is not None
+    cert = c.tls_cert.read_bytes() if c.tls_cert is not None else None
+    key = c.tls_key.read_bytes() if c.tls_key is not None else None
+    with open_client(c.connect, lease_ms=c.lease_ms) as session:
+        server = foxglove.start_server(name=f"nsb-swarm {c.team}", host=c.host, port=c.port,
+                                       context=ctx, tls_cert=cert, tls_key=key)
+        live = FoxgloveLive(session, c.team, ctx)
+        try:
+            host = f"[{c.host}]" if ":" in c.host else c.host
+            if ready is not None:
+                ready(f"{'wss' if tls else 'ws'}://{host}:{server.port}")
+            while not stop.wait(0.2):
+                pass
+        finally:
+            live.close()
+            server.stop()
+    return 0
