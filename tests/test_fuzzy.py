@@ -213,3 +213,14 @@ def test_evaluate_matches_simpful_on_1000_inputs():
 
 def test_evaluate_matches_simpful_random_coefficients():
     _cross_check(100, 606, _random_coefficients(), all_outputs=100)
+
+
+def test_identify_reports_each_training_run_before_it_starts():
+    from world_sim.identify import identify
+
+    lines = []
+    rb = identify(runs=(("E5", 0, 1.0),), dagger_rounds=1, progress=lines.append)
+    assert isinstance(rb, RuleBase)
+    runs = [ln for ln in lines if ln.startswith("run ")]
+    assert runs == ["run 1/2: E5 seed 0, 1 s (oracle)", "run 2/2: E5 seed 0, 1 s (fuzzy)"]
+    assert any(ln.startswith("round 0:") for ln in lines)

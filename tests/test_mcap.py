@@ -133,7 +133,10 @@ def test_every_channel_has_a_schema_that_declares_its_fields_and_every_message_f
     import msgpack
 
     out = tmp_path / "run.mcap"
-    export_run_dir(run_dir, out, team="lab")
+    seen = []
+    export_run_dir(run_dir, out, team="lab", progress=lambda k, n: seen.append((k, n)))
+    T = round(DURATION / DT) + 1
+    assert seen == [(k, T) for k in range(1, T + 1)]  # swarm export's progress bar
     checked = {}
     with open(out, "rb") as fh:
         summary = make_reader(fh).get_summary()
@@ -204,6 +207,10 @@ def test_live_record_matches_the_runs_logs(tmp_path):
             _, logs = team.finish_world(proc, tmp_path / "run", timeout=240)
             rest, _ = rec.communicate(timeout=60)
             assert rec.returncode == 0, rest
+            # Per key, what was left out and why: the world-sim's roster is not recorded.
+            assert "swarm/rec/roster: " in rest, rest
+            assert "(not a channel that recordings keep)" in rest, rest
+            assert "invalid ones left out" not in rest
         finally:
             if rec is not None and rec.poll() is None:
                 rec.kill()

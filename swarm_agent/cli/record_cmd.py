@@ -53,8 +53,14 @@ def register(app: typer.Typer) -> None:
                                  ready=lambda: typer.echo(f"recording swarm/{team}/** to {out}"))
         except (RuntimeError, ValueError, OSError) as exc:
             fail("swarm record", str(exc), code=1)
+        from swarm_agent.record.mcap_io import dropped_of_recording
+
         raw = sum(v for k, v in counts.items() if k.startswith("swarm/"))
-        typer.echo(f"wrote {out}: {raw} bus messages, {counts['_drops']} invalid ones left out")
+        dropped = dropped_of_recording(out)
+        typer.echo(f"wrote {out}: {raw} bus messages"
+                   + (f", {counts['_drops']} left out:" if dropped else ", none left out"))
+        for key, (n, why) in sorted(dropped.items()):
+            typer.echo(f"  {key}: {n} left out ({why})")
 
     @app.command("export")
     def export(
@@ -70,8 +76,16 @@ def register(app: typer.Typer) -> None:
         if not mcap:
             fail("swarm export", "give --mcap (the only export format)")
         target = out if out is not None else run_dir / "run.mcap"
-        try:
-            counts = export_run_dir(run_dir, target, team=team)
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        columns = (TextColumn(f"export {run_dir.name}"), BarColumn(),
+                   TextColumn("{task.completed}/{task.total} ticks"), TimeElapsedColumn())
+        try:  # progress on stderr, so that stdout keeps the one result line
+            with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+                task = bar.add_task("export", total=None)
+                counts = export_run_dir(run_dir, target, team=team, progress=lambda k, n: (
+                    bar.update(task, completed=k, total=n)))
         except (ValueError, OSError) as exc:
             fail("swarm export", str(exc), code=1)
         typer.echo(f"wrote {target}: {sum(counts.values())} messages on {len(counts)} topics")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from swarm_agent.bus import keys, schema
@@ -32,7 +33,8 @@ __all__ = ["export_run_dir"]
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
-def export_run_dir(run_dir: Path, out: Path, *, team: str = "run") -> dict[str, int]:
+def export_run_dir(run_dir: Path, out: Path, *, team: str = "run",
+                   progress: Callable[[int, int], None] | None = None) -> dict[str, int]:
     """Write a run directory's logs to an MCAP file.
 
     Parameters
@@ -44,6 +46,8 @@ def export_run_dir(run_dir: Path, out: Path, *, team: str = "run") -> dict[str, 
     team : str
         Team namespace of the raw channels (what ``swarm replay`` publishes under unless
         told otherwise).
+    progress : callable, optional
+        Called with ``(ticks done, ticks in all)`` as the export goes.
 
     Returns
     -------
@@ -94,6 +98,8 @@ def export_run_dir(run_dir: Path, out: Path, *, team: str = "run") -> dict[str, 
             w.write(keys.tick_key(team), schema.encode_tick(schema.TickMsg(
                 k, t, stamp, dt, n, mode if mode in schema.MODES else "lockstep",
                 k == T - 1)), t_ns)
+            if progress is not None:
+                progress(k + 1, T)
         w.finish(source=f"export of {Path(run_dir).resolve()}", robots=str(n), samples=str(T))
     os.replace(tmp, out)
     return dict(w.counts)

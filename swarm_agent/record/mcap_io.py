@@ -27,7 +27,8 @@ from swarm_agent.bus import keys, schema
 
 from .foxglove import Record, TeamChannels
 
-__all__ = ["RAW_ENCODING", "McapTeamWriter", "decode_key", "iter_raw", "team_of_recording"]
+__all__ = ["RAW_ENCODING", "McapTeamWriter", "decode_key", "dropped_of_recording", "iter_raw",
+           "team_of_recording"]
 
 #: Message encoding of the raw bus channels.
 RAW_ENCODING = "msgpack"
@@ -77,8 +78,9 @@ class McapTeamWriter:
         self._derive = TeamChannels(raw=True)
         self.counts: dict[str, int] = {}
         self.drops = 0
-        #: Dropped messages per key, and the reason of the last one.
+        #: Messages left out per key, and the reason of the last one.
         self.dropped: dict[str, tuple[int, str]] = {}
+        self._team_keys = {keys.shape_key(team), keys.tick_key(team), keys.stop_key(team)}
 
     def _channel(self, rec: Record) -> int:
         cid = self._channels.get(rec.topic)
@@ -96,9 +98,11 @@ class McapTeamWriter:
         try:
             channel, rid, msg = decode_key(self.team, key, payload)
         except schema.SchemaError as exc:
+            recorded = keys.parse_robot_key(key) is not None or key in self._team_keys
+            why = str(exc) if recorded else "not a channel that recordings keep"
             self.drops += 1
             n, _ = self.dropped.get(key, (0, ""))
-            self.dropped[key] = (n + 1, str(exc))
+            self.dropped[key] = (n + 1, why)
             return False
         for rec in self._derive.records(key, channel, rid, msg, payload, t_ns):
             n = self.counts.get(rec.topic, 0)
@@ -133,6 +137,25 @@ def team_of_recording(path: Path) -> str:
     except (McapError, EOFError) as exc:
         raise ValueError(f"{path} is not a readable MCAP file: {exc}") from None
     raise ValueError(f"{path} has no 'swarm' metadata: not a swarm recording")
+
+
+def dropped_of_recording(path: Path) -> dict[str, tuple[int, str]]:
+    """Messages a recording left out, per key: ``(count, reason of the last one)``.
+
+    Raises
+    ------
+    ValueError
+        If the file is not a readable MCAP file.
+    """
+    try:
+        with open(path, "rb") as fh:
+            for meta in make_reader(fh).iter_metadata():
+                if meta.name == "swarm" and "dropped" in meta.metadata:
+                    d = json.loads(meta.metadata["dropped"])
+                    return {k: (int(v["count"]), str(v["last_reason"])) for k, v in d.items()}
+    except (McapError, EOFError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path} is not a readable MCAP file: {exc}") from None
+    return {}
 
 
 def iter_raw(path: Path) -> Iterator[tuple[str, bytes, int]]:
