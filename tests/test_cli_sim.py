@@ -94,6 +94,11 @@ def test_report_shows_the_paper_row(run_dir):
     assert f"{travelled:.1f}" in md.stdout
     assert f"({100 * (travelled - 1986.0) / 1986.0:+.1f}%)" in md.stdout
     assert md.stdout.count("| paper |") == 2
+    # 5 robots for 10 s against the paper's 21 robots over 300 s: said, on stderr, per run.
+    warning = (f"swarm report: warning: {run_dir}: the run differs from the paper's S2 row: "
+               "5 robots, the paper's row has 21; 10 s, the paper's row has 300 s")
+    assert done.stderr.strip() == warning
+    assert md.stderr.strip().splitlines() == [warning, warning]
 
 
 def test_sim_prints_table_next_to_paper(tmp_path):

@@ -335,6 +335,30 @@ def report_rows(summary: dict[str, Any], name: str) -> list[list[str]]:
     return rows
 
 
+def paper_mismatch(summary: dict[str, Any]) -> str | None:
+    """Why a run is not the setting of the paper's row it is compared with, or None.
+
+    The paper's row of a preset holds for the preset's team size and duration (Table 1);
+    a run with another team size or a shorter or longer duration is compared all the same,
+    with this warning.
+    """
+    if summary.get("paper_table1") is None:
+        return None
+    try:
+        sc = get_scenario(str(summary.get("scenario")))
+    except ValueError:
+        return None
+    robots, duration = summary.get("robots"), summary.get("duration_s")
+    differs = []
+    if isinstance(robots, int) and robots != sc.robots:
+        differs.append(f"{robots} robots, the paper's row has {sc.robots}")
+    if isinstance(duration, (int, float)) and abs(float(duration) - sc.duration) > 1e-6:
+        differs.append(f"{float(duration):g} s, the paper's row has {sc.duration:g} s")
+    if not differs:
+        return None
+    return f"the run differs from the paper's {sc.name} row: " + "; ".join(differs)
+
+
 def _print_report(runs: list[list[list[str]]], *, markdown: bool, console: Console) -> None:
     """Print the rows of :func:`report_rows` for several runs.
 
@@ -428,9 +452,14 @@ def register(app: typer.Typer) -> None:
         from world_sim.rundir import read_summary
 
         runs: list[list[list[str]]] = []
+        warn = Console(stderr=True, highlight=False, soft_wrap=True)
         for d in dirs:
             try:
-                runs.append(report_rows(read_summary(d), str(d)))
+                summary = read_summary(d)
+                runs.append(report_rows(summary, str(d)))
+                why = paper_mismatch(summary)
+                if why is not None:
+                    warn.print(f"swarm report: warning: {d}: {why}", markup=False)
             except ValueError as exc:
                 fail("swarm report", str(exc))
             except (KeyError, TypeError, AttributeError) as exc:
