@@ -20,7 +20,7 @@ __all__ = ["app", "main"]
 _PROG = "shape-server"
 _ALLOWED = {"scenario", "team", "connect", "period_s", "lease_ms"}
 
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+app = typer.Typer(rich_markup_mode=None, add_completion=False, pretty_exceptions_enable=False)
 
 
 @app.command()

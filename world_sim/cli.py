@@ -25,7 +25,7 @@ _ALLOWED = {"scenario", "robots", "mode", "rate_hz", "dt", "duration", "seed", "
             "connect", "sensor_range", "deadline_s", "wait_agents_s", "cmd_timeout_s",
             "lease_ms", "backends", "roster_policy", "faults"}
 
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+app = typer.Typer(rich_markup_mode=None, add_completion=False, pretty_exceptions_enable=False)
 
 
 def _config(opts: dict[str, Any]) -> WorldConfig:

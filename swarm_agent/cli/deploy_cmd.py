@@ -14,7 +14,7 @@ def register(app: typer.Typer) -> None:
     """Attach the ``deploy`` command group to ``app``."""
     from .common import fail
 
-    deploy = typer.Typer(help="Deployment: certificates, docker-compose, routers.",
+    deploy = typer.Typer(rich_markup_mode=None, help="Deployment: certificates, docker-compose, routers.",
                          no_args_is_help=True)
     app.add_typer(deploy, name="deploy")
 

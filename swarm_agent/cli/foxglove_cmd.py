@@ -80,7 +80,7 @@ def register(app: typer.Typer) -> None:
 
 def main() -> None:
     """Entry point of ``python -m swarm_agent.cli.foxglove_cmd`` (used by ``swarm run``)."""
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    app = typer.Typer(rich_markup_mode=None, add_completion=False, pretty_exceptions_enable=False)
     register(app)
     app(args=sys.argv[1:])  # one command: typer makes it the root
 

@@ -39,7 +39,7 @@ def _identify(out: Path | None, check: bool, dagger_rounds: int | None = None) -
 
 def register(app: typer.Typer) -> None:
     """Attach the ``fuzzy`` command group to ``app``."""
-    fuzzy = typer.Typer(help="TS fuzzy rule base: identification.", no_args_is_help=True)
+    fuzzy = typer.Typer(rich_markup_mode=None, help="TS fuzzy rule base: identification.", no_args_is_help=True)
 
     @fuzzy.command("identify")
     def identify_cmd(

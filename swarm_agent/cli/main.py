@@ -19,6 +19,7 @@ from . import (
 
 app = typer.Typer(
     name="swarm",
+    rich_markup_mode=None,  # plain help: brackets, flags and docstrings print as written
     help="Decentralized NSB formation control of differential-drive robot teams.",
     no_args_is_help=True,
     add_completion=False,

@@ -70,7 +70,7 @@ def register(app: typer.Typer) -> None:
             help="Output file [default: RUN_DIR/run.mcap].")] = None,
         team: Annotated[str, typer.Option(help="Team namespace of the raw channels.")] = "run",
     ) -> None:
-        """Export a run directory's logs as MCAP, in the format of ``swarm record``."""
+        """Export a run directory's logs as MCAP, in the format of swarm record."""
         from swarm_agent.record import export_run_dir
 
         if not mcap:

@@ -71,7 +71,7 @@ def register(app: typer.Typer) -> None:
     """Attach the ``shape`` command group to ``app``."""
     from .common import fail
 
-    shape = typer.Typer(help="Formation shape of a running team.", no_args_is_help=True)
+    shape = typer.Typer(rich_markup_mode=None, help="Formation shape of a running team.", no_args_is_help=True)
     app.add_typer(shape, name="shape")
 
     def show_schedule(msg: schema.ShapeMsg) -> None:

@@ -93,7 +93,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Emergency stop: every agent and the world-sim command zero wheel speeds.
 
-        The stop is latched by every receiver until ``swarm stop --release``.
+        The stop is latched by every receiver until swarm stop --release.
         """
         if not 0.0 <= wait_s <= 600.0:
             fail("swarm stop", f"--wait-s must be in [0, 600], got {wait_s}")

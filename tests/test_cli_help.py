@@ -1,0 +1,72 @@
+"""Every command's ``--help`` is clean: no stray spaces, no ``<bool>``, no reST marks.
+
+The whole ``swarm`` command tree is walked from typer's click command, so a command added
+later is checked too; the stand-alone entry points run as real processes.
+"""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from swarm_agent.cli.main import app
+
+BIN = Path(sys.executable).parent
+#: What must not show in a help text, and why.
+BAD = [
+    (re.compile(r"\S \.(\s|$)|\S ,"), "a space before . or , (a removed default?)"),
+    (re.compile(r"<bool>"), "a flag shown with a <bool> value"),
+    (re.compile(r"``|:(func|mod|class|meth|attr|data):`"), "literal reStructuredText"),
+    (re.compile(r"\[\s*\]|\(\s*\)"), "an empty bracket"),
+]
+
+
+def _commands(cmd, path=()):
+    yield path, cmd
+    if hasattr(cmd, "commands"):  # a group (typer ships its own click)
+        for name, sub in sorted(cmd.commands.items()):
+            yield from _commands(sub, (*path, name))
+
+
+def _problems(text):
+    return [f"{why}: {line.strip()!r}" for line in text.splitlines()
+            for rx, why in BAD if rx.search(line)]
+
+
+def test_every_swarm_command_has_a_clean_help():
+    root = typer.main.get_command(app)
+    runner = CliRunner()
+    seen, bad = [], {}
+    for path, cmd in _commands(root):
+        done = runner.invoke(app, [*path, "--help"], terminal_width=100)
+        assert done.exit_code == 0, (path, done.output)
+        text = done.output
+        seen.append(" ".join(path))
+        if problems := _problems(text):
+            bad[" ".join(path) or "swarm"] = problems
+        for p in cmd.params:  # every option says what it is
+            if p.param_type_name == "option" and p.name != "help":
+                assert p.help, f"swarm {' '.join(path)} {p.opts[0]} has no help"
+    assert not bad, bad
+    assert {"run", "sim", "console", "foxglove", "record", "export", "report", "stop",
+            "shape set", "fuzzy identify", "deploy certs"} <= set(seen)
+
+
+@pytest.mark.parametrize("exe", ["world-sim", "shape-server", "swarm-agent"])
+def test_entry_points_have_a_clean_help(exe):
+    done = subprocess.run([str(BIN / exe), "--help"], capture_output=True, text=True,
+                          timeout=60, env={"COLUMNS": "100", "PATH": "/usr/bin:/bin"})
+    assert done.returncode == 0, done.stderr
+    assert _problems(done.stdout) == []
+
+
+def test_a_bad_text_is_caught():  # the checks themselves
+    assert _problems("--robots <int> Team size .")
+    assert _problems("--quiet <bool> No bar.")
+    assert _problems("until ``swarm stop --release``.")
+    assert _problems("see :func:`send_stop`")
+    assert not _problems("--robots <int> Team size [default: preset's]. Run length, s.")
