@@ -32,6 +32,7 @@ def retarget(
     schedule: ShapeSchedule, t: float, *, a: float | None = None, b: float | None = None,
     m: float | None = None, star_offset: float | None = None, ramp_s: float = 30.0,
     center_x: float | None = None, center_y: float | None = None, rotation: float | None = None,
+    star_lobes: int | None = None,
 ) -> ShapeSchedule:
     """Build a schedule that starts from ``schedule``'s values at ``t`` and ramps to targets.
 
@@ -47,6 +48,9 @@ def retarget(
         New centre (m) and rotation (rad) at ``t``; None keeps the current value. They
         change at once: a schedule ramps only a, b, m and the star offset. The centre's
         velocity and the rotation rate are kept.
+    star_lobes : int, optional
+        New number of lobes of the star term (0-64), at once; None keeps it. With a star
+        offset other than 0 the slots jump; ramp the offset to 0 first for a smooth change.
     ramp_s : float
         Length of the linear ramp, s; 0 switches at once (``"step"``).
 
@@ -70,7 +74,8 @@ def retarget(
     return ShapeSchedule(
         a_i=st.a, a_f=pick(a, st.a), b_i=st.b, b_f=pick(b, st.b), m_i=st.m, m_f=pick(m, st.m),
         star_offset_i=st.star_offset, star_offset_f=pick(star_offset, st.star_offset),
-        star_lobes=schedule.star_lobes, tau=ramp_s if ramp_s > 0.0 else 1.0, t0=t,
+        star_lobes=schedule.star_lobes if star_lobes is None else int(star_lobes),
+        tau=ramp_s if ramp_s > 0.0 else 1.0, t0=t,
         profile="linear" if ramp_s > 0.0 else "step",
         center_x=pick(center_x, st.center[0]), center_y=pick(center_y, st.center[1]),
         center_vx=schedule.center_vx, center_vy=schedule.center_vy,
@@ -158,7 +163,7 @@ class _Server:
                 new = retarget(self.schedule, self.team_time, a=req.a, b=req.b, m=req.m,
                                star_offset=req.star_offset, ramp_s=req.ramp_s,
                                center_x=req.center_x, center_y=req.center_y,
-                               rotation=req.rotation)
+                               rotation=req.rotation, star_lobes=req.star_lobes)
                 self.schedule, self.seq = new, self.seq + 1
         except ValueError as exc:  # SchemaError or an invalid target
             self.drops.reject("shape/set", exc)

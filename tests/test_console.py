@@ -122,6 +122,21 @@ def test_shape_set_request_carries_centre_and_rotation():
     assert shape_state(kept, 10.0).center == pytest.approx((1.0, 0.0))
 
 
+def test_the_form_and_the_wire_carry_the_star_lobes():
+    from shape_server.server import retarget
+
+    req = shape_request({"star_lobes": "5", "star_offset": "1.5", "ramp_s": "0"})
+    assert (req.star_lobes, req.star_offset) == (5, 1.5)
+    assert schema.decode_shape_set(schema.encode_shape_set(req)) == req
+    for bad in ("2.5", "65", "-1"):
+        with pytest.raises(ValueError, match="star_lobes"):
+            shape_request({"star_lobes": bad})
+    s = ShapeSchedule(star_lobes=0, star_offset_i=0.0, star_offset_f=0.0)
+    new = retarget(s, 10.0, star_lobes=5, star_offset=1.5, ramp_s=0.0)
+    assert shape_state(new, 10.0).star_lobes == 5
+    assert retarget(new, 11.0, a=4.0).star_lobes == 5  # kept when not given
+
+
 @pytest.mark.zenoh
 def test_bad_controls_are_refused_and_the_console_keeps_serving():
     async def talk(console, messages):

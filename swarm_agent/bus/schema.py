@@ -184,8 +184,9 @@ class StopMsg(NamedTuple):
 class ShapeSetRequest(NamedTuple):
     """Target values of a live reshaping (payload of a ``shape/set`` query).
 
-    ``center_x``, ``center_y`` (m) and ``rotation`` (rad) move the shape at once (the
-    schedule has no ramp for them); None keeps a value.
+    ``center_x``, ``center_y`` (m), ``rotation`` (rad) and ``star_lobes`` (the star's
+    number of lobes, 0-64) change at once (the schedule has no ramp for them); None keeps
+    a value.
     """
 
     a: float | None
@@ -196,6 +197,7 @@ class ShapeSetRequest(NamedTuple):
     center_x: float | None = None
     center_y: float | None = None
     rotation: float | None = None
+    star_lobes: int | None = None
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -469,6 +471,8 @@ def encode_shape_set(req: ShapeSetRequest) -> bytes:
                        ("rotation_rad", req.rotation)):
         if value is not None:  # absent, not nil: a request without them stays as before
             body[key] = float(value)
+    if req.star_lobes is not None:
+        body["star_lobes"] = int(req.star_lobes)
     return _pack(body)
 
 
@@ -482,7 +486,8 @@ def decode_shape_set(payload: bytes) -> ShapeSetRequest:
     return ShapeSetRequest(opt("a_m", 1e-6, 1e4), opt("b_m", 1e-6, 1e4), opt("m", 0.05, 20.0),
                            opt("star_offset_m", -1e4, 1e4), _float(d, "ramp_s", 0.0, 1e6),
                            opt("center_x_m", -1e4, 1e4), opt("center_y_m", -1e4, 1e4),
-                           opt("rotation_rad", -_ANGLE, _ANGLE))
+                           opt("rotation_rad", -_ANGLE, _ANGLE),
+                           None if d.get("star_lobes") is None else _int(d, "star_lobes", 0, 64))
 
 
 # ---------------------------------------------------------------------------- stop

@@ -98,22 +98,25 @@ def register(app: typer.Typer) -> None:
         center_x: Annotated[float | None, typer.Option(help="New centre x, m (at once).")] = None,
         center_y: Annotated[float | None, typer.Option(help="New centre y, m (at once).")] = None,
         rotation: Annotated[float | None, typer.Option(help="New rotation, rad (at once).")] = None,
+        lobes: Annotated[int | None, typer.Option(
+            help="Number of star lobes, 0-64 (at once; with --star-offset it shows).")] = None,
         connect: _Connect = _DEFAULT_CONNECT, team: _Team = "run", timeout: _Timeout = 5.0,
     ) -> None:
         """Ramp the running formation from its current values to new ones."""
-        if all(v is None for v in (a, b, m, star_offset, center_x, center_y, rotation)):
+        if all(v is None for v in (a, b, m, star_offset, center_x, center_y, rotation, lobes)):
             fail("swarm shape set", "give at least one of --a, --b, --m, --star-offset, "
-                 "--center-x, --center-y, --rotation")
+                 "--center-x, --center-y, --rotation, --lobes")
         try:  # check the request as the server will, before connecting: bad input exits 2
             validate_endpoint(connect)
             keys.validate_team(team)
             req = schema.decode_shape_set(schema.encode_shape_set(
                 schema.ShapeSetRequest(a, b, m, star_offset, ramp_s, center_x, center_y,
-                                       rotation)))
+                                       rotation, lobes)))
         except ValueError as exc:
             fail("swarm shape set", f"{exc} (allowed: --a and --b in [1e-6, 1e4] m, --m in "
                  "[0.05, 20], --star-offset in [-1e4, 1e4] m, --ramp-s in [0, 1e6] s, "
-                 "--center-x and --center-y in [-1e4, 1e4] m, --rotation in [-100, 100] rad)")
+                 "--center-x and --center-y in [-1e4, 1e4] m, --rotation in [-100, 100] rad, "
+                 "--lobes in [0, 64])")
         try:
             msg, warning = request_shape_full(connect, team, req, timeout=timeout)
             if warning is not None:

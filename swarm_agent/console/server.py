@@ -54,7 +54,8 @@ __all__ = ["ENV_TOKEN", "ConsoleConfig", "handle_control", "is_loopback", "run_c
 
 _log = logging.getLogger("swarm_agent.console")
 STATIC = Path(__file__).resolve().parent / "static"
-_SHAPE_FIELDS = ("a", "b", "m", "star_offset", "center_x", "center_y", "rotation")
+_SHAPE_FIELDS = ("a", "b", "m", "star_offset", "star_lobes", "center_x", "center_y",
+                 "rotation")
 #: Environment variable that hands a console its token (``swarm run --console``); not an
 #: argument, because any local user can read a process's arguments.
 ENV_TOKEN = "SWARM_CONSOLE_TOKEN"
@@ -170,9 +171,13 @@ def shape_request(msg: dict[str, Any]) -> schema.ShapeSetRequest:
     if all(v is None for v in values.values()):
         raise ValueError("give at least one of " + ", ".join(_SHAPE_FIELDS))
     ramp = _number(msg, "ramp_s")
+    lobes = values["star_lobes"]
+    if lobes is not None and not lobes.is_integer():
+        raise ValueError(f"star_lobes must be an integer, got {msg.get('star_lobes')!r}")
     req = schema.ShapeSetRequest(values["a"], values["b"], values["m"], values["star_offset"],
                                  30.0 if ramp is None else ramp, values["center_x"],
-                                 values["center_y"], values["rotation"])
+                                 values["center_y"], values["rotation"],
+                                 None if lobes is None else int(lobes))
     return schema.decode_shape_set(schema.encode_shape_set(req))  # same checks as the server
 
 
@@ -198,7 +203,7 @@ def handle_control(msg: Any, *, config: ConsoleConfig, view: TeamView,
         new = request_shape(c.connect, c.team, shape_request(msg), timeout=5.0)
         s = new.schedule
         when = "at once" if s.profile == "step" else f"over {s.tau:g} s"
-        return (f"shape seq {new.seq}: a {s.a_f:g}, b {s.b_f:g}, m {s.m_f:g}, star "
+        return (f"shape seq {new.seq}: a {s.a_f:g}, b {s.b_f:g}, m {s.m_f:g}, {s.star_lobes} lobes, star "
                 f"{s.star_offset_f:g} {when}; centre ({s.center_x:g}, "
                 f"{s.center_y:g}), rotation {s.rotation:g}")
     if op in ("estop", "release"):
