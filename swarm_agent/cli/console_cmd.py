@@ -15,7 +15,7 @@ _DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 def _console(connect: str, team: str, host: str, port: int, max_fps: float, scenario: str,
              robots: int, tls_cert: Path | None, tls_key: Path | None,
-             parent_pid: int | None, verbose: bool) -> None:
+             recording: Path | None, parent_pid: int | None, verbose: bool) -> None:
     import os
     import ssl
     import threading
@@ -31,19 +31,22 @@ def _console(connect: str, team: str, host: str, port: int, max_fps: float, scen
         cfg = ConsoleConfig(connect=connect, team=team, host=host, port=port, max_fps=max_fps,
                             scenario=scenario, robots=robots,
                             token=os.environ.get(ENV_TOKEN) or None,
-                            tls_cert=tls_cert, tls_key=tls_key)
+                            tls_cert=tls_cert, tls_key=tls_key, recording=recording)
     except ValueError as exc:
         fail("swarm console", str(exc))
     stop = threading.Event()
     watch_parent(parent_pid, stop)
 
     def ready(url: str) -> None:  # the token is shown here once, as Jupyter does
-        print(f"console: {url} (team {team} via {connect})", flush=True)
+        what = f"recording {recording}" if recording is not None else f"team {team} via {connect}"
+        print(f"console: {url} ({what})", flush=True)
 
     try:
         code = run_console(cfg, stop=stop, ready=ready)
     except BusConnectError as exc:
         fail("swarm console", str(exc), code=1)
+    except ValueError as exc:  # a recording that is not one
+        fail("swarm console", str(exc))
     except ssl.SSLError as exc:
         fail("swarm console", f"cannot use --tls-cert/--tls-key: {exc}", code=1)
     except OSError as exc:  # the port is taken, or the host is not ours
@@ -68,6 +71,9 @@ def register(app: typer.Typer) -> None:
             help="The operator's certificate (PEM): serve the page over HTTPS.")] = None,
         tls_key: Annotated[Path | None, typer.Option(
             help="The key of --tls-cert (PEM).")] = None,
+        recording: Annotated[Path | None, typer.Option(
+            help="Show a recorded run (an MCAP file or a run directory) with a timeline, "
+                 "instead of a live team.")] = None,
         parent_pid: Annotated[int | None, typer.Option(
             help="Exit when this process is no longer the parent (swarm run --console).")] = None,
         verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO.")] = False,
@@ -78,7 +84,7 @@ def register(app: typer.Typer) -> None:
         can steer the team. SWARM_CONSOLE_TOKEN, if set, is used as the token.
         """
         _console(connect, team, host, port, max_fps, scenario, robots, tls_cert, tls_key,
-                 parent_pid, verbose)
+                 recording, parent_pid, verbose)
 
 
 def main() -> None:

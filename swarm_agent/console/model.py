@@ -232,6 +232,12 @@ class TeamView:
                 _r(g.q_d[0]), _r(g.q_d[1]), _r(g.q_d[2])],
             "estop": counters.get("estop"),
             "saturation_events": r.saturation_events,
+            # for the robot's detail on the page: gains, message ages and health
+            "gains": None if g is None else [_r(x, 4) for x in (*g.lam2, *g.lam3)],
+            "age_s": _r(now - r.state_recv, 2), "cmd_age_s": _r(now - r.cmd_recv, 2),
+            "health": None if r.health is None else {
+                "drops": sum(r.health.drops.values()), "mode": r.health.mode,
+                "shape_stale": counters.get("shape_stale")},
         }
         return row
 

@@ -96,6 +96,9 @@ class ConsoleConfig:
     tls_cert, tls_key : Path or None
         The operator's certificate and key: the page is served over HTTPS. Required on a
         non-loopback ``host``.
+    recording : Path or None
+        Show this recording (MCAP file or run directory) with a timeline instead of a live
+        team; no router is needed and nothing can be steered.
     """
 
     connect: str = "tcp/127.0.0.1:7447"
@@ -110,6 +113,7 @@ class ConsoleConfig:
     token: str | None = None
     tls_cert: Path | None = None
     tls_key: Path | None = None
+    recording: Path | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
@@ -240,10 +244,13 @@ class _Client:
 
 
 class _Console:
-    def __init__(self, config: ConsoleConfig, view: TeamView, runner: TeamRunner,
-                 token: str) -> None:
+    def __init__(self, config: ConsoleConfig, view: TeamView, runner: TeamRunner | None,
+                 token: str, recorded: list[dict[str, Any]] | None = None) -> None:
         self.config, self.view, self.runner = config, view, runner
         self.token = token
+        self.recorded = recorded  # a recording's frames (the timeline), or None: live
+        self.at = 0  # the timeline's position
+        self.seeks = 0
         self.scheme = "http" if config.tls_cert is None else "https"
         self.port = config.port  # the bound one, once listening
         self.clients: set[_Client] = set()
@@ -285,9 +292,16 @@ class _Console:
 
     def frame(self) -> dict[str, Any]:
         t0 = time.perf_counter()
-        f = self.view.snapshot()
-        f["console"] = {"owns_team": self.runner.running, "max_fps": self.config.max_fps,
-                        "scenario": self.config.scenario, "robots": self.config.robots}
+        if self.recorded is not None:
+            rec = self.recorded
+            f = dict(rec[self.at])
+            f["timeline"] = {"index": self.at, "count": len(rec), "t_end": rec[-1]["t"],
+                             "source": str(self.config.recording)}
+        else:
+            f = self.view.snapshot()
+        f["console"] = {"owns_team": self.runner is not None and self.runner.running,
+                        "max_fps": self.config.max_fps, "scenario": self.config.scenario,
+                        "robots": self.config.robots, "recording": self.recorded is not None}
         ms = 1e3 * (time.perf_counter() - t0)
         self.stats["build_ms_max"] = max(self.stats["build_ms_max"], ms)
         self.stats["build_ms_sum"] += ms
@@ -301,9 +315,10 @@ class _Console:
             await asyncio.sleep(period)
             now = time.monotonic()
             # New messages, or a second without any: ages (stale, lost) still change.
-            if not self.clients or (self.view.version == last and now - sent_at < 1.0):
+            version = self.view.version + self.seeks
+            if not self.clients or (version == last and now - sent_at < 1.0):
                 continue
-            last, sent_at = self.view.version, now
+            last, sent_at = version, now
             text = json.dumps(self.frame(), allow_nan=False)
             self.stats["frame_bytes"] = len(text)
             for client in self.clients:
@@ -359,7 +374,26 @@ class _Console:
         return ws
 
     def _control(self, msg: Any) -> str:
+        if self.recorded is not None:
+            return self._seek(msg)
+        if isinstance(msg, dict) and msg.get("op") == "seek":
+            raise ValueError("seek: this console shows a live team, not a recording")
+        if self.runner is None:
+            raise RuntimeError("this console has no team runner")
         return handle_control(msg, config=self.config, view=self.view, runner=self.runner)
+
+    def _seek(self, msg: Any) -> str:
+        """A recording's only control: show the frame at ``index`` of the timeline."""
+        if not isinstance(msg, dict) or msg.get("op") != "seek":
+            op = msg.get("op") if isinstance(msg, dict) else None
+            raise ValueError(f"{op}: this console shows a recording; there is no team to steer")
+        i = msg.get("index")
+        rec = self.recorded or []
+        if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < len(rec):
+            raise ValueError(f"seek: index must be an integer in [0, {len(rec) - 1}], got {i!r}")
+        self.at = i
+        self.seeks += 1
+        return f"t = {rec[i]['t']} s"
 
     def app(self) -> web.Application:
         app = web.Application(middlewares=[self.guard])
@@ -431,12 +465,19 @@ def run_console(config: ConsoleConfig, *, stop: threading.Event | None = None,
             signal.signal(sig, lambda *_: stop.set())
     c = config
     view = TeamView(c.team, stale_s=c.stale_s)
+    token = c.token or secrets.token_urlsafe(24)
+    if c.recording is not None:
+        from .recording import recorded_frames
+
+        team, frames = recorded_frames(c.recording)
+        view = TeamView(team, stale_s=c.stale_s)
+        asyncio.run(_serve(_Console(c, view, None, token, frames), stop, ready))
+        return 0
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
         bridge = TeamBridge(session, view)
         watch = LivelinessWatch(session, keys.alive_wildcard(c.team))
         runner = TeamRunner(c.connect, c.team, watch)
         try:
-            token = c.token or secrets.token_urlsafe(24)
             asyncio.run(_serve(_Console(c, view, runner, token), stop, ready))
         finally:
             runner.close()
