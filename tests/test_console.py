@@ -222,3 +222,14 @@ def test_swarm_run_console_serves_the_run(tmp_path, secure):
             proc.communicate(timeout=60)
     with pytest.raises(urllib.error.URLError, match="refused"):  # gone with the run
         urllib.request.urlopen(url, timeout=5)
+
+
+def test_a_recording_that_is_not_one_is_one_line_exit_2(tmp_path):
+    short = tmp_path / "short.mcap"
+    short.write_bytes(b"abc")  # shorter than MCAP's magic
+    for target in (short, tmp_path / "missing"):
+        done = subprocess.run([SWARM, "console", "--recording", str(target), "--port", "0"],
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2, done.stderr
+        assert "Traceback" not in done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1, done.stderr

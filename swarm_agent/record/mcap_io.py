@@ -15,6 +15,7 @@ Log times are the receive time (``swarm record``) or the run's start plus team t
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -134,7 +135,7 @@ def team_of_recording(path: Path) -> str:
             for meta in make_reader(fh).iter_metadata():
                 if meta.name == "swarm" and "team" in meta.metadata:
                     return keys.validate_team(meta.metadata["team"])
-    except (McapError, EOFError) as exc:
+    except (McapError, EOFError, struct.error) as exc:  # struct: a file too short
         raise ValueError(f"{path} is not a readable MCAP file: {exc}") from None
     raise ValueError(f"{path} has no 'swarm' metadata: not a swarm recording")
 
@@ -153,7 +154,8 @@ def dropped_of_recording(path: Path) -> dict[str, tuple[int, str]]:
                 if meta.name == "swarm" and "dropped" in meta.metadata:
                     d = json.loads(meta.metadata["dropped"])
                     return {k: (int(v["count"]), str(v["last_reason"])) for k, v in d.items()}
-    except (McapError, EOFError, json.JSONDecodeError, KeyError, TypeError) as exc:
+    except (McapError, EOFError, struct.error, json.JSONDecodeError, KeyError,
+            TypeError) as exc:
         raise ValueError(f"{path} is not a readable MCAP file: {exc}") from None
     return {}
 
@@ -171,5 +173,5 @@ def iter_raw(path: Path) -> Iterator[tuple[str, bytes, int]]:
             for _, channel, message in make_reader(fh).iter_messages(log_time_order=True):
                 if channel.message_encoding == RAW_ENCODING:
                     yield channel.topic, message.data, message.log_time
-    except (McapError, EOFError) as exc:
+    except (McapError, EOFError, struct.error) as exc:  # struct: a file too short
         raise ValueError(f"{path} is not a readable MCAP file: {exc}") from None
