@@ -8,7 +8,7 @@
   const layers = { trails: $("trails"), links: $("links"), slots: $("slots"), robots: $("robots") };
   const els = new Map(); // robot id -> its SVG elements and table row
   let ws = null, pending = null, drawn = 0, box = null, manual = false, selected = null;
-  let lastFrame = null;
+  let lastFrame = null, plotsAt = -Infinity;
   const hist = []; // [t, worst, mean, min sep, max |v|, per-robot errors, per-robot |v|]
   const HISTORY = 300;
   window.consoleFrames = 0;   // frames received (tests read these)
@@ -254,7 +254,10 @@
     lastFrame = f;
     record(f);
     drawDetail(f);
-    drawPlots();
+    // The plots are redrawn at most twice a second: they cost more than the field does,
+    // and a time plot does not need 10 frames a second.
+    const nowMs = performance.now();
+    if (nowMs - plotsAt > 500 || f.timeline) { plotsAt = nowMs; drawPlots(); }
     const tl = f.timeline;
     $("timeline").hidden = !tl;
     if (tl) {
