@@ -88,8 +88,13 @@
 
   // The box shown: the SVG keeps a fixed aspect ratio (1 m is as long in x as in y), so
   // the visible region is the box widened to the element's shape.
+  // The field's size in pixels, read on resize only: reading it every frame, after the
+  // markers moved, would force the browser to lay the page out again each time.
+  let size = null;
+  new ResizeObserver(() => { size = null; if (box) setBox(box); }).observe(svg);
   function visible() {
-    const W = svg.clientWidth || 1, H = svg.clientHeight || 1;
+    if (size === null) size = [svg.clientWidth || 1, svg.clientHeight || 1];
+    const W = size[0], H = size[1];
     const w = box[2] - box[0], h = box[3] - box[1], s = Math.min(W / w, H / h);
     const cx = (box[0] + box[2]) / 2, cy = (box[1] + box[3]) / 2;
     return { x0: cx - W / s / 2, x1: cx + W / s / 2, y0: cy - H / s / 2, y1: cy + H / s / 2, s: s, W: W, H: H };
@@ -307,7 +312,6 @@
     setBox([b[0] - dx, b[1] + dy, b[2] - dx, b[3] + dy]);
   });
   $("fit").onclick = () => { manual = false; if (lastFrame) fitBox(lastFrame); };
-  window.addEventListener("resize", () => { if (box) setBox(box); });
 
   // A recording: the timeline scrubs it (the server sends the frame of that moment).
   let playing = null;
