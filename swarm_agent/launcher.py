@@ -89,6 +89,8 @@ class RunConfig:
     console_port : int or None
         Also serve the operator console (``swarm console``) for this run on this port,
         on loopback.
+    foxglove_port : int or None
+        Also serve the run live to Foxglove (``swarm foxglove``) on this port, on loopback.
     console_token : str or None
         The console's secret token (handed over in its environment, not its arguments);
         None lets the console draw one, which then nobody but its log knows.
@@ -132,6 +134,7 @@ class RunConfig:
     operator_port: int | None = None
     console_port: int | None = None
     console_token: str | None = field(default=None, repr=False)
+    foxglove_port: int | None = None
     secure: bool = False
     cert_dir: Path | None = None
     keep_going: bool = False
@@ -155,7 +158,7 @@ class RunConfig:
             parse_faults(self.faults)
         if not 0.0 < self.startup_timeout_s <= 3600.0:
             raise ValueError("RunConfig.startup_timeout_s must be in (0, 3600]")
-        for name in ("router_port", "operator_port", "console_port"):
+        for name in ("router_port", "operator_port", "console_port", "foxglove_port"):
             port = getattr(self, name)
             if port is not None and not 1 <= port <= 65535:
                 raise ValueError(f"--{name.replace('_', '-')} must be in [1, 65535], got {port}")
@@ -320,9 +323,9 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                 keys.alive_key(c.team, "launcher", os.getpid()))
             try:
                 with ProcessGroup(logs) as group:
-                    if c.console_port is not None:
-                        from .deploy.certs import common_name
+                    from .deploy.certs import common_name
 
+                    if c.console_port is not None:
                         group.start("console", _module(
                             "swarm_agent.cli.console_cmd", "--connect", connect,
                             "--team", c.team, "--port", str(c.console_port),
@@ -330,6 +333,12 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                             {**(env_for(common_name("operator", c.team)) or {}),
                              **({} if c.console_token is None
                                 else {"SWARM_CONSOLE_TOKEN": c.console_token})})
+                    if c.foxglove_port is not None:
+                        group.start("foxglove", _module(
+                            "swarm_agent.cli.foxglove_cmd", "--connect", connect,
+                            "--team", c.team, "--port", str(c.foxglove_port),
+                            "--parent-pid", str(os.getpid())),
+                            env_for(common_name("operator", c.team)))
                     _run(c, group, watch, common, env_for,
                          team_up=lambda: write_endpoint(c.out, where))
             finally:

@@ -263,3 +263,14 @@ def test_rule_base_tables_are_a_read_only_public_view(random_rulebase):
     private = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)
                and n.attr.startswith("_") and not n.attr.startswith("__")}
     assert private <= {"_fields"}, private  # namedtuple's public _fields only
+
+
+def test_identify_reports_each_training_run_before_it_starts():
+    from world_sim.identify import identify
+
+    lines = []
+    rb = identify(runs=(("E5", 0, 1.0),), dagger_rounds=1, progress=lines.append)
+    assert isinstance(rb, RuleBase)
+    runs = [ln for ln in lines if ln.startswith("run ")]
+    assert runs == ["run 1/2: E5 seed 0, 1 s (oracle)", "run 2/2: E5 seed 0, 1 s (fuzzy)"]
+    assert any(ln.startswith("round 0:") for ln in lines)

@@ -10,6 +10,7 @@ from . import (
     bench_cmd,
     console_cmd,
     deploy_cmd,
+    foxglove_cmd,
     fuzzy_cmd,
     paper_cmd,
     record_cmd,
@@ -33,6 +34,7 @@ class _Swarm(typer.Typer):
 
 app = _Swarm(
     name="swarm",
+    rich_markup_mode=None,  # plain help: brackets, flags and docstrings print as written
     help="Decentralized NSB formation control of differential-drive robot teams.",
     no_args_is_help=True,
     add_completion=False,
@@ -45,6 +47,7 @@ run_cmd.register(app)
 shape_cmd.register(app)
 stop_cmd.register(app)
 console_cmd.register(app)
+foxglove_cmd.register(app)
 record_cmd.register(app)
 deploy_cmd.register(app)
 bench_cmd.register(app)

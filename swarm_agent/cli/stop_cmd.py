@@ -31,7 +31,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Emergency stop: every agent and the world-sim command zero wheel speeds.
 
-        The stop is latched by every receiver until ``swarm stop --release``.
+        The stop is latched by every receiver until swarm stop --release.
         """
         try:
             check_seconds(wait_s, "--wait-s", lo=0.0, hi=600.0, lo_open=False)
