@@ -83,6 +83,8 @@ class RunSpec:
         :class:`~swarm_agent.core.ControllerParams` fields that differ from the defaults.
     figures : bool
         Draw the run's figures (the paper's figures come from such runs).
+    robots, duration : int and float, optional
+        Team size and run length; default the preset's (every run of :data:`RUNS`).
     """
 
     key: str
@@ -90,6 +92,8 @@ class RunSpec:
     seed: int = 0
     params: tuple[tuple[str, Any], ...] = ()
     figures: bool = False
+    robots: int | None = None
+    duration: float | None = None
 
 
 def _key(scenario: str, seed: int, params: dict[str, Any]) -> str:
@@ -163,14 +167,16 @@ def _run_one(spec: RunSpec, out: Path) -> dict[str, Any]:
     params = ControllerParams(**dict(spec.params))
     robot = RobotParams()
     dt = 0.05
-    n = sc.robots
-    assignment = parse_backends(default_specs(sc), n)
+    n = sc.robots if spec.robots is None else spec.robots
+    duration = sc.duration if spec.duration is None else spec.duration
+    whole = [sc.backend] if sc.backend else []  # a reading's backend holds for any size
+    assignment = parse_backends(default_specs(sc) if n == sc.robots else whole, n)
     team = BackendTeam(assignment, robot=robot, seed=spec.seed)
     rulebase = load_rulebase() if params.gains == "fuzzy" else None
     q0 = initial_poses(sc, n, seed=spec.seed, robot=robot)
-    log = simulate(sc, robots=n, duration=sc.duration, dt=dt, seed=spec.seed, params=params,
+    log = simulate(sc, robots=n, duration=duration, dt=dt, seed=spec.seed, params=params,
                    robot=robot, rulebase=rulebase, q0=q0, backends=team)
-    summary = summarize(log, scenario=sc, robots=n, duration=sc.duration, dt=dt, seed=spec.seed,
+    summary = summarize(log, scenario=sc, robots=n, duration=duration, dt=dt, seed=spec.seed,
                         params=params, robot=robot, code_version=code_version(),
                         extra={"rulebase": "shipped swarm_agent/core/data" if rulebase else None,
                                "backend_health": team.health(), "team_kernel": "numpy"},

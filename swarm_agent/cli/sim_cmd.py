@@ -214,7 +214,8 @@ def _config(
     source = None if rb is None else str(rulebase or "shipped swarm_agent/core/data")
     from world_sim.backends import default_specs, parse_backends
 
-    specs = tuple(default_specs(sc) if n == sc.robots else []) + tuple(backends or ())
+    whole = [sc.backend] if sc.backend else []  # a reading's backend holds for any size
+    specs = tuple(default_specs(sc) if n == sc.robots else whole) + tuple(backends or ())
     try:
         parse_backends(specs, n)
     except ValueError as exc:

@@ -14,7 +14,7 @@ from .metrics import per_robot_table1, team_table1
 from .params import COMPOSITIONS, GAIN_MODES, ControllerParams, RobotParams
 from .reference import reference_control_step
 from .saturation import saturate
-from .scenarios import PAPER_TABLE1, SCENARIOS, TABLE1_KEYS, Scenario, get_scenario
+from .scenarios import PAPER_TABLE1, READINGS, SCENARIOS, TABLE1_KEYS, Scenario, get_scenario
 from .sensing import closest_robot, pairwise_distances
 from .shapes import (
     ShapeSchedule,
@@ -32,6 +32,7 @@ __all__ = [
     "COMPOSITIONS",
     "GAIN_MODES",
     "PAPER_TABLE1",
+    "READINGS",
     "SCENARIOS",
     "TABLE1_KEYS",
     "ControlInput",
