@@ -56,6 +56,7 @@ PAPER_HEADING: dict[str, Any] = {"heading_mode": "bearing", "heading_deadband": 
 READING_ROWS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("default", "S1", {}),
     ("default", "S2", {}),
+    ("paper heading", "S2", PAPER_HEADING),
     ("random start headings", "S2-paper-start", {}),
     ("random start headings, paper heading", "S2-paper-start", PAPER_HEADING),
     ("Pioneer emulator, paper heading", "S2-paper-pioneer", PAPER_HEADING),
