@@ -14,7 +14,7 @@ import json
 import shutil
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -177,21 +177,22 @@ def _run_one(spec: RunSpec, out: Path) -> dict[str, Any]:
     q0 = initial_poses(sc, n, seed=spec.seed, robot=robot)
     log = simulate(sc, robots=n, duration=duration, dt=dt, seed=spec.seed, params=params,
                    robot=robot, rulebase=rulebase, q0=q0, backends=team)
-    summary = summarize(log, scenario=sc, robots=n, duration=duration, dt=dt, seed=spec.seed,
-                        params=params, robot=robot, code_version=code_version(),
-                        extra={"rulebase": "shipped swarm_agent/core/data" if rulebase else None,
-                               "backend_health": team.health(), "team_kernel": "numpy"},
-                        backends=assignment)
-    run_dir = out / "runs" / spec.key
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_run_dir(run_dir, log, summary, figures=spec.figures, gif=False)
     end = np.linalg.norm(log.q[-1, :, :2] - log.q_d[-1, :, :2], axis=1)
-    summary["paper_extra"] = {
+    paper_extra = {
         "wheel_min_mm_s": float(log.wheels.min() * 1e3),
         "wheel_max_mm_s": float(log.wheels.max() * 1e3),
         "task3_max_contrib_m_s": float(np.abs(log.contrib[..., 2]).max()),
         "robots_off_50mm": int(np.count_nonzero(end > 0.05)),
     }
+    summary = summarize(log, scenario=sc, robots=n, duration=duration, dt=dt, seed=spec.seed,
+                        params=params, robot=robot, code_version=code_version(),
+                        extra={"rulebase": "shipped swarm_agent/core/data" if rulebase else None,
+                               "backend_health": team.health(), "team_kernel": "numpy",
+                               "paper_extra": paper_extra},
+                        backends=assignment)
+    run_dir = out / "runs" / spec.key
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_run_dir(run_dir, log, summary, figures=spec.figures, gif=False)
     return summary
 
 
@@ -349,11 +350,11 @@ def generate(
     else:
         t0 = time.monotonic()
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {spec.key: pool.submit(_run_one, spec, out) for spec in runs}
-            for key, fut in futures.items():
-                res[key] = fut.result()
-                if progress is not None:
-                    progress(len(res), total, key, time.monotonic() - t0)
+            futures = {pool.submit(_run_one, spec, out): spec.key for spec in runs}
+            for fut in as_completed(futures):
+                res[futures[fut]] = fut.result()
+                if progress is not None:  # seconds since the start, with parallel workers
+                    progress(len(res), total, futures[fut], time.monotonic() - t0)
     figures = []
     (out / "figures").mkdir(exist_ok=True)
     for target, name, source in FIGURES:
