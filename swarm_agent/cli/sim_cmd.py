@@ -25,6 +25,7 @@ from rich.table import Table
 from swarm_agent.core import (
     COMPOSITIONS,
     GAIN_MODES,
+    READINGS,
     SCENARIOS,
     TABLE1_KEYS,
     ControllerParams,
@@ -187,7 +188,8 @@ def _config(
         sc = get_scenario(scenario)
     except ValueError:
         known = ", ".join(SCENARIOS)
-        raise _BadInputError(f"unknown scenario {scenario!r}; choose one of {known}") from None
+        raise _BadInputError(f"unknown scenario {scenario!r}; choose one of {known} or a "
+                             f"paper reading: {', '.join(READINGS)}") from None
     n = sc.robots if robots is None else robots
     if n < 1:
         raise _BadInputError(f"--robots must be an integer >= 1; got {n}")
@@ -322,7 +324,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("sim")
     def sim(
-        scenario: Annotated[str, typer.Argument(help=f"Preset: {', '.join(SCENARIOS)}.")],
+        scenario: Annotated[str, typer.Argument(
+            help=f"Preset: {', '.join(SCENARIOS)}; or a paper reading: {', '.join(READINGS)} "
+                 "(docs/results.md).")],
         robots: Annotated[
             int | None, typer.Option(help="Team size (default: the preset's).")] = None,
         duration: Annotated[
