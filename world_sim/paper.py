@@ -14,7 +14,7 @@ import json
 import shutil
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -56,6 +56,7 @@ PAPER_HEADING: dict[str, Any] = {"heading_mode": "bearing", "heading_deadband": 
 READING_ROWS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("default", "S1", {}),
     ("default", "S2", {}),
+    ("paper heading", "S2", PAPER_HEADING),
     ("random start headings", "S2-paper-start", {}),
     ("random start headings, paper heading", "S2-paper-start", PAPER_HEADING),
     ("Pioneer emulator, paper heading", "S2-paper-pioneer", PAPER_HEADING),
@@ -83,6 +84,8 @@ class RunSpec:
         :class:`~swarm_agent.core.ControllerParams` fields that differ from the defaults.
     figures : bool
         Draw the run's figures (the paper's figures come from such runs).
+    robots, duration : int and float, optional
+        Team size and run length; default the preset's (every run of :data:`RUNS`).
     """
 
     key: str
@@ -90,6 +93,8 @@ class RunSpec:
     seed: int = 0
     params: tuple[tuple[str, Any], ...] = ()
     figures: bool = False
+    robots: int | None = None
+    duration: float | None = None
 
 
 def _key(scenario: str, seed: int, params: dict[str, Any]) -> str:
@@ -163,28 +168,31 @@ def _run_one(spec: RunSpec, out: Path) -> dict[str, Any]:
     params = ControllerParams(**dict(spec.params))
     robot = RobotParams()
     dt = 0.05
-    n = sc.robots
-    assignment = parse_backends(default_specs(sc), n)
+    n = sc.robots if spec.robots is None else spec.robots
+    duration = sc.duration if spec.duration is None else spec.duration
+    whole = [sc.backend] if sc.backend else []  # a reading's backend holds for any size
+    assignment = parse_backends(default_specs(sc) if n == sc.robots else whole, n)
     team = BackendTeam(assignment, robot=robot, seed=spec.seed)
     rulebase = load_rulebase() if params.gains == "fuzzy" else None
     q0 = initial_poses(sc, n, seed=spec.seed, robot=robot)
-    log = simulate(sc, robots=n, duration=sc.duration, dt=dt, seed=spec.seed, params=params,
+    log = simulate(sc, robots=n, duration=duration, dt=dt, seed=spec.seed, params=params,
                    robot=robot, rulebase=rulebase, q0=q0, backends=team)
-    summary = summarize(log, scenario=sc, robots=n, duration=sc.duration, dt=dt, seed=spec.seed,
-                        params=params, robot=robot, code_version=code_version(),
-                        extra={"rulebase": "shipped swarm_agent/core/data" if rulebase else None,
-                               "backend_health": team.health(), "team_kernel": "numpy"},
-                        backends=assignment)
-    run_dir = out / "runs" / spec.key
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_run_dir(run_dir, log, summary, figures=spec.figures, gif=False)
     end = np.linalg.norm(log.q[-1, :, :2] - log.q_d[-1, :, :2], axis=1)
-    summary["paper_extra"] = {
+    paper_extra = {
         "wheel_min_mm_s": float(log.wheels.min() * 1e3),
         "wheel_max_mm_s": float(log.wheels.max() * 1e3),
         "task3_max_contrib_m_s": float(np.abs(log.contrib[..., 2]).max()),
         "robots_off_50mm": int(np.count_nonzero(end > 0.05)),
     }
+    summary = summarize(log, scenario=sc, robots=n, duration=duration, dt=dt, seed=spec.seed,
+                        params=params, robot=robot, code_version=code_version(),
+                        extra={"rulebase": "shipped swarm_agent/core/data" if rulebase else None,
+                               "backend_health": team.health(), "team_kernel": "numpy",
+                               "paper_extra": paper_extra},
+                        backends=assignment)
+    run_dir = out / "runs" / spec.key
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_run_dir(run_dir, log, summary, figures=spec.figures, gif=False)
     return summary
 
 
@@ -342,11 +350,11 @@ def generate(
     else:
         t0 = time.monotonic()
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {spec.key: pool.submit(_run_one, spec, out) for spec in runs}
-            for key, fut in futures.items():
-                res[key] = fut.result()
-                if progress is not None:
-                    progress(len(res), total, key, time.monotonic() - t0)
+            futures = {pool.submit(_run_one, spec, out): spec.key for spec in runs}
+            for fut in as_completed(futures):
+                res[futures[fut]] = fut.result()
+                if progress is not None:  # seconds since the start, with parallel workers
+                    progress(len(res), total, futures[fut], time.monotonic() - t0)
     figures = []
     (out / "figures").mkdir(exist_ok=True)
     for target, name, source in FIGURES:

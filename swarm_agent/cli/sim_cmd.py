@@ -25,6 +25,7 @@ from rich.table import Table
 from swarm_agent.core import (
     COMPOSITIONS,
     GAIN_MODES,
+    READINGS,
     SCENARIOS,
     TABLE1_KEYS,
     ControllerParams,
@@ -263,7 +264,8 @@ def _config(
         sc = team[0] if team is not None else get_scenario(scenario)
     except ValueError:
         known = ", ".join([*SCENARIOS, *LARGE_TEAMS])
-        raise _BadInputError(f"unknown scenario {scenario!r}; choose one of {known}") from None
+        raise _BadInputError(f"unknown scenario {scenario!r}; choose one of {known} or a "
+                             f"paper reading: {', '.join(READINGS)}") from None
     n = (team[1] if team is not None else sc.robots) if robots is None else robots
     try:
         check_team_size(n)
@@ -294,7 +296,8 @@ def _config(
     source = None if rb is None else str(rulebase or "shipped swarm_agent/core/data")
     from world_sim.backends import default_specs, parse_backends
 
-    specs = tuple(default_specs(sc) if n == paper.robots else []) + tuple(backends or ())
+    whole = [paper.backend] if paper.backend else []  # a reading's backend holds for any size
+    specs = tuple(default_specs(sc) if n == paper.robots else whole) + tuple(backends or ())
     try:
         assignment = parse_backends(specs, n)
     except ValueError as exc:
@@ -501,7 +504,8 @@ def register(app: typer.Typer) -> None:
     @app.command("sim", help=_SIM_HELP)
     def sim(
         scenario: Annotated[str, typer.Argument(
-            help=f"Preset: {', '.join(SCENARIOS)}, or a large team: {', '.join(LARGE_TEAMS)}.")],
+            help=f"Preset: {', '.join(SCENARIOS)}; a paper reading: {', '.join(READINGS)} "
+                 f"(docs/results.md); or a large team: {', '.join(LARGE_TEAMS)}.")],
         robots: Annotated[
             int | None, typer.Option(help="Team size (default: the preset's).")] = None,
         duration: Annotated[
