@@ -300,12 +300,14 @@ class WorldStep:
 
 
 def initial_poses(scenario: Scenario, n: int, *, seed: int, robot: RobotParams) -> Array:
-    """Start poses: on the slots (heading ``theta_d``), or seeded random, never overlapping.
+    """Start poses: on the slots (heading ``theta_d`` by default), or seeded random.
 
     Parameters
     ----------
     scenario : Scenario
-        The preset; ``start`` selects the rule.
+        The preset; ``start`` selects the rule, ``start_heading`` the headings on the slots
+        (``slot``: ``theta_d``; ``aligned``: all ``start_heading_angle``; ``random``: seeded
+        uniform in [-pi, pi)). Random starts never overlap.
     n : int
         Team size.
     seed : int
@@ -333,7 +335,12 @@ def initial_poses(scenario: Scenario, n: int, *, seed: int, robot: RobotParams) 
     """
     if scenario.start == "slots":
         st = slots(shape_state(scenario.schedule, 0.0), slot_angles(n), scale_floor=1e-9)
-        return np.concatenate([st.pos, st.theta[:, None]], axis=1)
+        theta = st.theta
+        if scenario.start_heading == "aligned":
+            theta = np.full(n, scenario.start_heading_angle)
+        elif scenario.start_heading == "random":
+            theta = np.random.default_rng(seed).uniform(-np.pi, np.pi, size=n)
+        return np.concatenate([st.pos, theta[:, None]], axis=1)
     rng = np.random.default_rng(seed)
     gap = 2.0 * robot.radius + START_MARGIN
     half = scenario.random_half_width
