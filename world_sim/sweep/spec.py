@@ -35,13 +35,13 @@ from pathlib import Path
 from typing import Any
 
 from swarm_agent.core import SCENARIOS, ControllerParams, get_scenario
+from swarm_agent.core.params import CONTROLLERS, controller_preset
 
 __all__ = ["CONTROLLERS", "Cell", "SweepSpec", "load_spec", "parse_spec"]
 
-#: Controller presets a spec may name. ``default`` is the project's controller. A build
-#: whose ControllerParams has a ``controller`` field (the paper switch of issue 18) accepts
-#: every value that field accepts; see :func:`_controller_names`.
-CONTROLLERS = ("default",)
+# Controller presets a spec may name (``controllers``): CONTROLLERS of core.params,
+# ``default`` (the project's controller) and ``paper`` (the paper's method as written,
+# docs/interpretation.md); a cell's ``params`` apply on top of its preset.
 
 _TOP_KEYS = {"scenarios", "seeds", "robots", "duration", "dt", "controllers", "params", "jit",
              "name"}
@@ -115,22 +115,11 @@ class SweepSpec:
 
 
 def _controller_names() -> tuple[str, ...]:
-    names = list(CONTROLLERS)
-    if "controller" in {f.name for f in dataclasses.fields(ControllerParams)}:
-        # A build with the paper switch (issue 18): its ``controller`` field names the presets;
-        # ControllerParams checks the value, so a wrong name still fails at parse time.
-        from swarm_agent.core import params as _params
-
-        allowed = getattr(_params, "CONTROLLER_MODES", ("paper",))
-        names += [str(a) for a in allowed if str(a) not in names]
-    return tuple(names)
+    return tuple(CONTROLLERS)
 
 
 def _resolve(controller: str, params: dict[str, Any]) -> ControllerParams:
-    changes = dict(params)
-    if controller != "default":
-        changes["controller"] = controller
-    return ControllerParams(**changes)
+    return controller_preset(controller, **params)
 
 
 def _fail(msg: str) -> ValueError:
