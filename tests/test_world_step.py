@@ -48,12 +48,16 @@ def test_large_team_sensing_breaks_many_way_ties_to_the_lowest_index():
     # A square lattice: four neighbours at exactly 1 m; five robots on one spot.
     g = np.arange(20.0)
     pos = np.column_stack([np.repeat(g, 20), np.tile(g, 20)])
-    pos = np.concatenate([pos, np.full((5, 2), 7.0)])[::-1].copy()  # shuffle the indices
+    # And a robot with twelve neighbours at exactly 5 m (integer points of a circle).
+    ring = [(5, 0), (-5, 0), (0, 5), (0, -5), (3, 4), (3, -4), (-3, 4), (-3, -4), (4, 3),
+            (4, -3), (-4, 3), (-4, -3)]
+    star = np.array([(100.0, 100.0)] + [(100.0 + x, 100.0 + y) for x, y in ring])
+    pos = np.concatenate([pos, np.full((5, 2), 7.0), star])[::-1].copy()  # shuffle indices
     n = len(pos)
     assert n > DENSE_MAX
     D = pairwise_distances(pos)
-    obstacle, _ = closest_robot(pos, sensor_range=1.0, distances=D)
-    s = sense(pos, sensor_range=1.0, contact=0.5)
+    obstacle, _ = closest_robot(pos, sensor_range=6.0, distances=D)
+    s = sense(pos, sensor_range=6.0, contact=0.5)
     np.testing.assert_array_equal(s.obstacle, obstacle)
     assert s.min_separation == 0.0
     assert {(int(c) // n, int(c) % n) for c in s.contacts} == _dense_pairs(pos, 0.5)[0]
