@@ -186,14 +186,17 @@ ONE_LINE_CASES = [
     (["swarm", "stop", "--connect", "tcp/127.0.0.1:1", "--wait-s", "nan"],
      "--wait-s must be a finite number of seconds in [0, 600], got nan"),
 ]
-# One team-size bound (swarm_agent/core/limits.py) for every command that takes --robots.
+# One team-size bound (swarm_agent/core/limits.py) for every command that puts robots on the
+# bus; the in-process simulator, whose robots have no key, takes up to MAX_SIM_ROBOTS (and
+# refuses a run whose memory estimate does not fit).
 BOUND = "--robots must be an integer in [2, 10000]"
+SIM_BOUND = "--robots must be an integer in [2, 100000]"
 BOUND_CASES = [
-    (["swarm", "sim", "S2", "--robots", "10001", "--out", "{run}"], BOUND),
+    (["swarm", "sim", "S2", "--robots", "100001", "--out", "{run}"], SIM_BOUND),
     (["swarm", "run", "S2", "--robots", "10001", "--out", "{run}"], BOUND),
     (["world-sim", "--scenario", "S2", "--robots", "10001"], BOUND),
     (["swarm-agent", "--id", "0", "--robots", "10001"], BOUND),
-    (["swarm", "sim", "S2", "--robots", "1", "--out", "{run}"], BOUND),
+    (["swarm", "sim", "S2", "--robots", "1", "--out", "{run}"], SIM_BOUND),
     (["swarm", "run", "S2", "--robots", "1", "--out", "{run}"], BOUND),
     (["world-sim", "--scenario", "S2", "--robots", "1"], BOUND),
     (["swarm-agent", "--id", "0", "--robots", "1"], BOUND),

@@ -35,7 +35,7 @@ from swarm_agent.core import (
     get_scenario,
 )
 from swarm_agent.core.jit import enabled as jit_enabled
-from swarm_agent.core.limits import check_team_size
+from swarm_agent.core.limits import MAX_SIM_ROBOTS, check_team_size
 from swarm_agent.core.params import CONTROLLERS, HEADING_MODES, controller_preset
 from swarm_agent.core.scaling import (
     LARGE_TEAMS,
@@ -268,7 +268,7 @@ def _config(
                              f"paper reading: {', '.join(READINGS)}") from None
     n = (team[1] if team is not None else sc.robots) if robots is None else robots
     try:
-        check_team_size(n)
+        check_team_size(n, hi=MAX_SIM_ROBOTS)
     except ValueError as exc:
         raise _BadInputError(str(exc)) from None
     paper = sc
@@ -312,7 +312,9 @@ def _config(
                        log_format=log_format)
     # an in-memory log holds every sample; a streamed (Parquet) one holds one chunk
     samples = round(length / dt) + 1
-    _check_memory(n, min(samples, 1024) if config.columnar else samples,
+    from world_sim.columnar import CHUNK_ROWS
+
+    _check_memory(n, min(samples, max(1, CHUNK_ROWS // n) + 1) if config.columnar else samples,
                   reported=bool(assignment.non_ideal()))
     if config.columnar:
         try:

@@ -7,16 +7,19 @@ that are not itself). Ids are 0 .. ``MAX_ROBOTS - 1``: four digits in a key expr
 
 from __future__ import annotations
 
-__all__ = ["MAX_ROBOTS", "MIN_ROBOTS", "check_team_size"]
+__all__ = ["MAX_ROBOTS", "MAX_SIM_ROBOTS", "MIN_ROBOTS", "check_team_size"]
 
 #: Smallest team: a ring needs two robots.
 MIN_ROBOTS = 2
-#: Largest team: ids have at most four digits.
+#: Largest team on the bus (swarm run, world-sim, swarm-agent): ids have at most four digits.
 MAX_ROBOTS = 10_000
+#: Largest team of the in-process simulator (swarm sim), which puts no id on a key; a run is
+#: also refused when its memory estimate exceeds what is available (swarm sim).
+MAX_SIM_ROBOTS = 100_000
 
 
-def check_team_size(robots: object, *, what: str = "--robots") -> int:
-    """Return ``robots`` if it is an integer in [MIN_ROBOTS, MAX_ROBOTS].
+def check_team_size(robots: object, *, what: str = "--robots", hi: int = MAX_ROBOTS) -> int:
+    """Return ``robots`` if it is an integer in [MIN_ROBOTS, hi] (default MAX_ROBOTS).
 
     Raises
     ------
@@ -24,7 +27,7 @@ def check_team_size(robots: object, *, what: str = "--robots") -> int:
         Naming ``what`` and the allowed range.
     """
     ok = isinstance(robots, int) and not isinstance(robots, bool)
-    if not (ok and MIN_ROBOTS <= robots <= MAX_ROBOTS):  # type: ignore[operator]
-        raise ValueError(f"{what} must be an integer in [{MIN_ROBOTS}, {MAX_ROBOTS}], "
+    if not (ok and MIN_ROBOTS <= robots <= hi):  # type: ignore[operator]
+        raise ValueError(f"{what} must be an integer in [{MIN_ROBOTS}, {hi}], "
                          f"got {robots!r}")
     return int(robots)  # type: ignore[call-overload]
