@@ -55,6 +55,9 @@ def _left(env, project):
             "volumes": ids("volume", "ls")}
 
 
+# `up --build` rebuilds the image's last layers when the code changed since `make engine`:
+# on a loaded 2-core machine with the vfs driver that alone took over 10 minutes
+@pytest.mark.timeout(2400)
 @pytest.mark.parametrize("secure", [False, True], ids=["open", "secure"])
 def test_compose_demo_runs_to_its_summary_in_containers(secure, tmp_path):
     env = _engine_env()
