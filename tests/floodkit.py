@@ -137,7 +137,7 @@ def timed_stop(endpoint: str, team: str, robots: int, *, release: bool = False,
     ``swarm stop`` process is not in it. The TLS files come from the environment.
     """
     from swarm_agent.bus.session import BusConnectError
-    from swarm_agent.cli.stop_cmd import send_stop
+    from swarm_agent.bus.client import send_stop
 
     t0 = time.monotonic()
     try:
