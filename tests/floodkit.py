@@ -136,8 +136,8 @@ def timed_stop(endpoint: str, team: str, robots: int, *, release: bool = False,
     (no session within zenoh's 10 s open timeout). The interpreter's start-up of a
     ``swarm stop`` process is not in it. The TLS files come from the environment.
     """
-    from swarm_agent.bus.session import BusConnectError
     from swarm_agent.bus.client import send_stop
+    from swarm_agent.bus.session import BusConnectError
 
     t0 = time.monotonic()
     try:

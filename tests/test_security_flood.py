@@ -19,9 +19,9 @@ import zenoh
 from floodkit import HandshakeFlood, environment, timed_stop, wait_team
 
 from swarm_agent.bus import keys, schema
+from swarm_agent.bus.client import send_stop
 from swarm_agent.bus.security import TlsFiles, secure_client_config, secure_router, tls_env
 from swarm_agent.bus.session import free_tcp_port
-from swarm_agent.bus.client import send_stop
 from swarm_agent.deploy.certs import make_team_certs
 
 pytestmark = pytest.mark.zenoh
