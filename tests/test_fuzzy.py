@@ -238,3 +238,39 @@ def test_shipped_outputs_share_one_gain_and_four_rules_are_constants():
             e = np.array([[u[0], ey * u[1], eth * u[2]]])
             w = np.array([[fs.wheel_universe, -fs.wheel_universe]])
             np.testing.assert_allclose(fs.evaluate(e, w), value, atol=5e-5)
+
+
+def test_rule_base_tables_are_a_read_only_public_view(random_rulebase):
+    """The compiled back-end reads the rule base through ``tables()``, not private fields."""
+    import ast
+    from pathlib import Path
+
+    import swarm_agent.core.jit as jit_module
+
+    tab = random_rulebase.tables()
+    assert tab is not None
+    assert tab.pair.shape == (3, 3, 64, 36)
+    assert tab.error_peaks.shape == (6, 2)
+    for arr in (tab.pair, tab.wheel_peaks, tab.error_universes, tab.error_peaks, tab.error_widths):
+        assert not arr.flags.writeable
+        with pytest.raises(ValueError, match="read-only"):
+            arr.flat[0] = 1.0
+    # the same numbers the float evaluator uses
+    a, b = random_rulebase.lambda2, random_rulebase.lambda3
+    assert tab.wheel_universe == a.wheel_universe
+    np.testing.assert_array_equal(tab.error_universes, [*a.error_universe, *b.error_universe])
+    tree = ast.parse(Path(jit_module.__file__).read_text())
+    private = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)
+               and n.attr.startswith("_") and not n.attr.startswith("__")}
+    assert private <= {"_fields"}, private  # namedtuple's public _fields only
+
+
+def test_identify_reports_each_training_run_before_it_starts():
+    from world_sim.identify import identify
+
+    lines = []
+    rb = identify(runs=(("E5", 0, 1.0),), dagger_rounds=1, progress=lines.append)
+    assert isinstance(rb, RuleBase)
+    runs = [ln for ln in lines if ln.startswith("run ")]
+    assert runs == ["run 1/2: E5 seed 0, 1 s (oracle)", "run 2/2: E5 seed 0, 1 s (fuzzy)"]
+    assert any(ln.startswith("round 0:") for ln in lines)

@@ -66,11 +66,6 @@ class TeamLog:
             self.gain_bounded[k] = gain_bounded
         self.min_separation[k] = min_separation
 
-    @property
-    def wants_applied(self) -> bool:
-        """Whether this log holds reported poses and applied wheels (non-ideal backends)."""
-        return self.q_reported is not None and self.wheels_applied is not None
-
     def record_applied(self, k: int, *, q_reported: Array, wheels_applied: Array) -> None:
         """Store sample ``k``'s reported poses and applied wheel speeds (non-ideal backends)."""
         if self.q_reported is None or self.wheels_applied is None:
@@ -86,10 +81,6 @@ class LogSink(Protocol):
 
     overlap_pairs: set[tuple[int, int]]
 
-    @property
-    def wants_applied(self) -> bool:
-        """Whether reported poses and applied wheels are recorded."""
-
     def record(self, k: int, *, q: Array, q_d: Array, wheels: Array, sigma2_err: Array,
                sigma3_err: Array, lam2: Array, lam3: Array, contrib: Array,
                task1_active: NDArray[np.bool_], saturated: NDArray[np.bool_],
@@ -99,8 +90,8 @@ class LogSink(Protocol):
     def record_applied(self, k: int, *, q_reported: Array, wheels_applied: Array) -> None:
         """Store sample ``k``'s reported poses and applied wheel speeds."""
 
-    def close(self) -> None:
-        """Flush what is buffered."""
+    def close(self) -> object:
+        """Flush what is buffered (a sink may return its reductions)."""
 
 
 def empty_log(T: int, n: int, dt: float, *, reported: bool = False,

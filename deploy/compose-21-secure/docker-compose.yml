@@ -10,8 +10,8 @@ services:
     image: eclipse/zenoh:1.10.2
     command: [-c, /etc/zenoh/router.json5]
     restart: unless-stopped
-    volumes: ['./router.json5:/etc/zenoh/router.json5:ro', './certs/ca.pem:/certs/ca.pem:ro', './certs/router.pem:/certs/router.pem:ro',
-      './certs/router.key:/certs/router.key:ro']
+    volumes: ['./router.json5:/etc/zenoh/router.json5:ro', './certs/ca.pem:/certs/ca.pem:ro', './certs/router.run.pem:/certs/router.run.pem:ro',
+      './certs/router.run.key:/certs/router.run.key:ro']
     ports: ['0.0.0.0:7447:7447']
   shape-server:
     image: nsb-swarm:0.1.0
@@ -21,6 +21,7 @@ services:
     build:
       context: ../..
       dockerfile: deploy/Dockerfile
+      network: host
       args: {BASE: '${SWARM_BASE:-python:3.11-slim-bookworm}'}
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/shape-server.run.pem, SWARM_TLS_KEY: /certs/shape-server.run.key}

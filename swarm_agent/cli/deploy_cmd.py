@@ -7,14 +7,14 @@ from typing import Annotated
 
 import typer
 
-from swarm_agent.entrypoint import fail
+from swarm_agent.entrypoint import check_cert_dir, fail
 
 __all__ = ["register"]
 
 
 def register(app: typer.Typer) -> None:
     """Attach the ``deploy`` command group to ``app``."""
-    deploy = typer.Typer(help="Deployment: certificates, docker-compose, routers.",
+    deploy = typer.Typer(rich_markup_mode=None, help="Deployment: certificates, docker-compose, routers.",
                          no_args_is_help=True)
     app.add_typer(deploy, name="deploy")
 
@@ -53,6 +53,9 @@ def register(app: typer.Typer) -> None:
 
         hosts = tuple(router_host) if router_host else DEFAULT_ROUTER_HOSTS
         try:
+            if out.exists() and not out.is_dir():
+                raise ValueError(f"--out {out} is a file, not a directory; give the folder "
+                                 "of this team's certificates")
             if not 1 <= days <= 36500:
                 raise ValueError(f"--days must be in [1, 36500], got {days}")
             if only is not None:
@@ -122,6 +125,40 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"next: swarm deploy certs --robots {robots} --team {team} "
                        f"--out {out / 'certs'}")
 
+    @deploy.command("sites")
+    def sites_cmd(
+        robots: Annotated[int, typer.Option(help="Team size.")],
+        site: Annotated[list[str], typer.Option(
+            help="NAME=HOST[:PORT]:IDS[+shape-server][+world-sim], repeatable, e.g. "
+                 "a=10.0.0.1:0-2+world-sim (each site's router links to the earlier ones).")],
+        out: Annotated[Path, typer.Option(help="One folder per site in here.")] = Path(
+            "deploy/sites"),
+        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
+        scenario: Annotated[str, typer.Option(help="Preset to run.")] = "S2",
+        mode: Annotated[str, typer.Option(help="lockstep or realtime.")] = "lockstep",
+        secure: Annotated[bool, typer.Option(
+            "--secure", help="Mutual TLS and access control (certificates in --cert-dir).")] = False,
+        cert_dir: Annotated[str | None, typer.Option(
+            help="Certificate folder as the sites see it [default: certs].")] = None,
+    ) -> None:
+        """Per-host configs of a team over several sites, one folder per host.
+
+        Each holds the router config with its peers and the host's processes (team.json,
+        site.json, start.sh).
+        """
+        from swarm_agent.deploy.sites import parse_site, write_sites
+
+        try:
+            made = write_sites(out, [parse_site(s) for s in site], robots=robots, team=team,
+                               scenario=scenario, mode=mode, secure=secure, cert_dir=cert_dir)
+        except (ValueError, OSError) as exc:
+            fail("swarm deploy sites", str(exc))
+        typer.echo(f"wrote {len(made)} site folders in {out}: {', '.join(made)}")
+        if secure:
+            hosts = " ".join(f"--router-host {parse_site(s).host}" for s in site)
+            typer.echo(f"next: swarm deploy certs --robots {robots} --team {team} {hosts} "
+                       f"--out {out}/certs (copy it to each site)")
+
     @deploy.command("router")
     def router_cmd(
         config: Annotated[Path | None, typer.Option(help="Zenoh JSON5 config file.")] = None,
@@ -136,9 +173,12 @@ def register(app: typer.Typer) -> None:
             help="Team size (secure profile).")] = None,
     ) -> None:
         """Run a Zenoh router in Python until SIGTERM (no plugins: use zenohd for REST)."""
+        from swarm_agent.deploy.certs import common_name
         from swarm_agent.deploy.router import build_config, run_router
 
         try:
+            if cert_dir is not None:
+                check_cert_dir(cert_dir, [common_name("router", team)])
             conf = build_config(config_file=config, listen=listen or [], connect=connect or [],
                                 cert_dir=cert_dir, team=team, robots=robots)
         except (ValueError, OSError) as exc:

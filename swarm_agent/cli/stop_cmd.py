@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from swarm_agent.bus.client import send_stop
-from swarm_agent.entrypoint import fail
+from swarm_agent.entrypoint import check_seconds, fail
 
 from .companion import DEFAULT_CONNECT, RunOpt, target
 
@@ -33,10 +33,12 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Emergency stop: every agent and the world-sim command zero wheel speeds.
 
-        The stop is latched by every receiver until ``swarm stop --release``.
+        The stop is latched by every receiver until swarm stop --release.
         """
-        if not 0.0 <= wait_s <= 600.0:
-            fail("swarm stop", f"--wait-s must be in [0, 600], got {wait_s}")
+        try:
+            check_seconds(wait_s, "--wait-s", lo=0.0, hi=600.0, lo_open=False)
+        except ValueError as exc:
+            fail("swarm stop", str(exc))
         if robots is not None and robots < 1:
             fail("swarm stop", f"--robots must be >= 1, got {robots}")
         connect, team = target("swarm stop", run, connect, team)
