@@ -131,7 +131,8 @@ def test_sim_prints_table_next_to_paper(tmp_path):
         (["S2", "--param", "barrier_rate"], "NAME=VALUE"),
         (["S2", "--param", "barrier_rate=fast"], "needs a number"),
         (["S2", "--param", "detour_clearance=-1"], "detour_clearance must be in"),
-        (["S2", "--robots", "100000"], "GiB are available"),  # was a MemoryError traceback
+        # was a MemoryError traceback; an in-memory (CSV) log of 100,000 robots does not fit
+        (["S2", "--robots", "100000", "--log", "csv"], "GiB are available"),
         (["S3", "--robots", "200", "--spacing", "paper"], "closer than two footprint radii"),
         (["S3", "--robots", "10000"], "beyond the shape's bounds"),
         (["S2", "--spacing", "0.3"], "--spacing must be more than two footprint radii"),

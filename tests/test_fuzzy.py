@@ -206,6 +206,7 @@ def _cross_check(n_inputs, seed, coefficients, *, all_outputs):
     assert np.max(np.abs(got[done] - expected[done])) <= 1e-9
 
 
+@pytest.mark.slow  # tens of seconds on 2 cores: the slow tier (CI runs it)
 def test_evaluate_matches_simpful_on_1000_inputs():
     # The shipped rule base if there is one, else seeded random coefficients. ~20 s.
     _cross_check(1000, 605, _coefficients(), all_outputs=100)

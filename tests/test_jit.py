@@ -231,6 +231,7 @@ def test_float_rewrite_rules():
         _gen_scalar.generate("def g(xp, a):\n    return xp.fancy(a)\n", ("g",))
 
 
+@pytest.mark.slow  # tens of seconds on 2 cores: the slow tier (CI runs it)
 @numba_present
 def test_compiled_kernel_is_cached_and_loaded_by_a_new_process(tmp_path):
     """The first process compiles into NUMBA_CACHE_DIR, the second loads it; same answers."""

@@ -141,6 +141,7 @@ def test_regression_guard_flags_only_gross_regressions():
     assert [m.split(":")[0] for m in check(low, ref)] == ["sim_rtf_21"]
 
 
+@pytest.mark.slow  # tens of seconds on 2 cores: the slow tier (CI runs it)
 def test_swarm_bench_quick_writes_json_and_the_guard_fails_on_a_regression(tmp_path):
     import json
     import subprocess

@@ -37,6 +37,7 @@ def test_the_readme_session_is_found_and_uses_the_run_directory():
     assert "--connect" not in block
 
 
+@pytest.mark.slow  # tens of seconds on 2 cores: the slow tier (CI runs it)
 @pytest.mark.zenoh
 def test_readme_session_runs_as_written(tmp_path):
     env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",

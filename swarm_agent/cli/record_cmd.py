@@ -80,7 +80,7 @@ def register(app: typer.Typer) -> None:
         robots: Annotated[str | None, typer.Option(
             help="--csv: only these robots, e.g. '0-9,42' [default: all].")] = None,
     ) -> None:
-        """Export a run directory's logs as MCAP (as ``swarm record``) or as per-robot CSV."""
+        """Export a run directory's logs as MCAP (as swarm record writes) or as per-robot CSV."""
         if mcap == csv:
             fail("swarm export", "give exactly one of --mcap and --csv")
         if csv:
