@@ -7,6 +7,7 @@ profile, so the imports run one way: ``session -> security -> link``.
 
 from __future__ import annotations
 
+import ipaddress
 import re
 import socket
 from collections.abc import Callable, Iterator
@@ -20,6 +21,7 @@ __all__ = [
     "DEFAULT_LEASE_MS",
     "Router",
     "free_tcp_port",
+    "is_loopback",
     "no_scouting",
     "router_on_port",
     "validate_endpoint",
@@ -29,6 +31,16 @@ __all__ = [
 DEFAULT_LEASE_MS = 1000
 
 _ENDPOINT_RE = re.compile(r"(tcp|udp|tls|quic|unixsock-stream|ws)/[^\s]+")
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``) is a loopback address."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 def validate_endpoint(endpoint: str) -> str:

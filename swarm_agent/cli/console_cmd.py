@@ -22,14 +22,8 @@ __all__ = ["main", "register"]
 def _console(connect: str, team: str, host: str, port: int, max_fps: float, scenario: str,
              robots: int, tls_cert: Path | None, tls_key: Path | None,
              recording: Path | None, parent_pid: int | None, verbose: bool) -> None:
-    import os
-    import ssl
-    import threading
-
-    from swarm_agent.bus.session import BusConnectError
-    from swarm_agent.console import ConsoleConfig, run_console
+    from swarm_agent.console import ConsoleConfig, run_console  # the console extra, when run
     from swarm_agent.console.server import ENV_TOKEN
-
 
     setup_logging(verbose)
     try:

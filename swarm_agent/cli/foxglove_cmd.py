@@ -19,7 +19,6 @@ def _foxglove(connect: str, team: str, host: str, port: int, tls_cert: Path | No
     import threading
 
     from swarm_agent.bus.session import BusConnectError
-
     from swarm_agent.entrypoint import fail, setup_logging, watch_parent
 
     setup_logging(verbose)

@@ -123,9 +123,8 @@ def register(app: typer.Typer) -> None:
 
 
 def _export_csv(run_dir: Path, out: Path | None, robots: str | None) -> None:
-    from world_sim.columnar import LOG_NAME, export_csv, read_meta
-
     from swarm_agent.entrypoint import fail
+    from world_sim.columnar import LOG_NAME, export_csv, read_meta
 
     log = run_dir / LOG_NAME
     if not log.is_file():

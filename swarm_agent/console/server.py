@@ -25,7 +25,6 @@ import asyncio
 import contextlib
 import getpass
 import hmac
-import ipaddress
 import json
 import logging
 import math
@@ -47,6 +46,7 @@ from aiohttp import WSMsgType, web  # noqa: E402
 
 from swarm_agent.bus import DropCounter, keys, schema  # noqa: E402
 from swarm_agent.bus.client import request_shape, send_stop  # noqa: E402
+from swarm_agent.bus.link import is_loopback  # noqa: E402
 from swarm_agent.bus.session import (  # noqa: E402
     DEFAULT_LEASE_MS,
     LivelinessWatch,
@@ -69,16 +69,6 @@ _SHAPE_FIELDS = ("a", "b", "m", "star_offset", "star_lobes", "center_x", "center
 #: argument, because any local user can read a process's arguments.
 ENV_TOKEN = "SWARM_CONSOLE_TOKEN"
 _TOKEN_MIN = 16
-
-
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` (an address or ``localhost``) is a loopback address."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.bus.link import is_loopback
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
 
 from .foxglove import Record, TeamChannels
@@ -28,17 +29,6 @@ from .mcap_io import decode_key
 __all__ = ["FoxgloveConfig", "FoxgloveLive", "run_foxglove"]
 
 _log = logging.getLogger("swarm_agent.record.foxglove")
-
-
-def _is_loopback(host: str) -> bool:
-    import ipaddress
-
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
 
 
 @dataclass(frozen=True)
@@ -75,7 +65,7 @@ class FoxgloveConfig:
         for f in (self.tls_cert, self.tls_key):
             if f is not None and not f.is_file():
                 raise ValueError(f"Foxglove TLS file {f} is not a file")
-        if not _is_loopback(self.host) and self.tls_cert is None:
+        if not is_loopback(self.host) and self.tls_cert is None:
             raise ValueError(f"a Foxglove server on the non-loopback address {self.host} "
                              "serves wss:// only: give --tls-cert and --tls-key, or serve "
                              "on 127.0.0.1")
