@@ -18,6 +18,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from swarm_agent.bus.keys import DEFAULT_TEAM
 from swarm_agent.bus.schema import MODES
 from swarm_agent.core import SCENARIOS
+from swarm_agent.core.limits import MAX_ROBOTS
 from swarm_agent.endpoint import Endpoint
 from swarm_agent.entrypoint import check_cert_dir, check_listen, check_port, check_writable_dir, fail
 
@@ -125,7 +126,7 @@ def register(app: typer.Typer) -> None:
                           gains=gains, composition=composition, heading=heading, out=out,
                           quiet=quiet, figures=not no_figures, rulebase=rulebase,
                           backends=backend, force=force, param=param,
-                          controller=controller)
+                          controller=controller, max_robots=MAX_ROBOTS)
             mode = resolve_mode(mode, sim.backends, sim.robots)
             if cert_dir is not None:
                 from swarm_agent.deploy.certs import common_name, roles

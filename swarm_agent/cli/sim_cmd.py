@@ -255,7 +255,7 @@ def _config(
     gains: str, composition: str, heading: str | None, out: Path | None, quiet: bool,
     figures: bool, rulebase: Path | None, backends: list[str] | None = None,
     param: list[str] | None = None, force: bool = False, controller: str = "default",
-    spacing: str = "auto", log_format: str = "auto",
+    spacing: str = "auto", log_format: str = "auto", max_robots: int = MAX_SIM_ROBOTS,
 ) -> SimConfig:
     team = large_team(scenario)
     try:
@@ -266,7 +266,7 @@ def _config(
                              f"paper reading: {', '.join(READINGS)}") from None
     n = (team[1] if team is not None else sc.robots) if robots is None else robots
     try:
-        check_team_size(n, hi=MAX_SIM_ROBOTS)
+        check_team_size(n, hi=max_robots)  # swarm run: the bus's bound
     except ValueError as exc:
         raise _BadInputError(str(exc)) from None
     paper = sc
