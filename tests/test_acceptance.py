@@ -64,7 +64,7 @@ def test_s1_other_random_starts_converge_without_contact(seed: int) -> None:
     assert not log.overlap_pairs
 
 
-def test_shipped_rulebase_regenerates_bit_for_bit() -> None:
+def test_shipped_rulebase_regenerates_to_rounding() -> None:
     swarm = Path(sys.executable).with_name("swarm")
     res = subprocess.run([str(swarm), "fuzzy", "identify", "--check"], capture_output=True, text=True,
                          timeout=900, check=False)

@@ -275,3 +275,29 @@ def test_identify_reports_each_training_run_before_it_starts():
     runs = [ln for ln in lines if ln.startswith("run ")]
     assert runs == ["run 1/2: E5 seed 0, 1 s (oracle)", "run 2/2: E5 seed 0, 1 s (fuzzy)"]
     assert any(ln.startswith("round 0:") for ln in lines)
+
+
+def test_check_compares_to_rounding_and_refuses_any_other_difference():
+    # `swarm fuzzy identify --check`: BLAS rounds differently on another CPU (1e-9 here
+    # between an Intel Xeon and an AMD EPYC), anything else is a real difference.
+    import copy
+    import json
+
+    from swarm_agent.cli.fuzzy_cmd import CHECK_TOLERANCE, _largest_difference
+    from swarm_agent.rulebase_io import load_rulebase
+
+    shipped = json.loads(json.dumps(load_rulebase().to_dict()))
+    assert _largest_difference(shipped, shipped) == 0.0
+    nudged = copy.deepcopy(shipped)
+    nudged["lambda2"]["coefficients"][0][0][0] += 2e-9
+    assert _largest_difference(shipped, nudged) == pytest.approx(2e-9, rel=1e-3)
+    assert _largest_difference(shipped, nudged) <= CHECK_TOLERANCE
+    moved = copy.deepcopy(shipped)
+    moved["lambda2"]["coefficients"][0][0][0] += 1e-3
+    assert _largest_difference(shipped, moved) > CHECK_TOLERANCE
+    renamed = copy.deepcopy(shipped)
+    renamed["meta"]["procedure"] = "another"
+    assert _largest_difference(shipped, renamed) is None
+    shorter = copy.deepcopy(shipped)
+    shorter["lambda3"]["coefficients"].pop()
+    assert _largest_difference(shipped, shorter) is None
