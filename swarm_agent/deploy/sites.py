@@ -30,6 +30,8 @@ from swarm_agent.bus.session import DEFAULT_LEASE_MS
 from swarm_agent.config_io import params_to_dict
 from swarm_agent.core import ControllerParams, RobotParams
 
+from .certs import common_name
+
 __all__ = ["ROLES", "Site", "parse_site", "write_sites"]
 
 #: Processes a site can host besides agents.
@@ -104,10 +106,11 @@ def _router(site: Site, earlier: list[Site], *, proto: str, team: str, robots: i
     }
     if cert_dir is not None:
         d = cert_dir.rstrip("/")
+        cn = common_name("router", team)  # team-scoped: router.{team} (docs/security.md)
         conf["transport"]["link"]["tls"] = {
             "root_ca_certificate": f"{d}/ca.pem", "enable_mtls": True,
-            "listen_certificate": f"{d}/router.pem", "listen_private_key": f"{d}/router.key",
-            "connect_certificate": f"{d}/router.pem", "connect_private_key": f"{d}/router.key",
+            "listen_certificate": f"{d}/{cn}.pem", "listen_private_key": f"{d}/{cn}.key",
+            "connect_certificate": f"{d}/{cn}.pem", "connect_private_key": f"{d}/{cn}.key",
             "verify_name_on_connect": True}
         conf["access_control"] = acl_config(team, robots)
     return conf
