@@ -43,12 +43,6 @@ class TeamLog:
     lam2_teacher: Array | None = None
     lam3_teacher: Array | None = None
 
-    @classmethod
-    def allocate(cls, T: int, n: int, *, dt: float, reported: bool = False,
-                 teacher: bool = False) -> TeamLog:
-        """An empty log of ``T`` samples of ``n`` robots (:func:`empty_log`)."""
-        return empty_log(T, n, dt, reported=reported, teacher=teacher)
-
     def record(self, k: int, *, q: Array, q_d: Array, wheels: Array, sigma2_err: Array,
                sigma3_err: Array, lam2: Array, lam3: Array, contrib: Array,
                task1_active: NDArray[np.bool_], saturated: NDArray[np.bool_],
