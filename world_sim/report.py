@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from swarm_agent.core import TABLE1_KEYS
+from swarm_agent.core import TABLE1_KEYS, get_scenario
 
 from .summary import paper_comparison
 
-__all__ = ["EXTRA_HEADINGS", "HEADINGS", "fmt", "markdown_table", "report_rows"]
+__all__ = ["EXTRA_HEADINGS", "HEADINGS", "fmt", "markdown_table", "paper_mismatch", "report_rows"]
 
 #: Column headings of the Table 1 keys.
 HEADINGS = {
@@ -67,3 +67,27 @@ def markdown_table(head: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def paper_mismatch(summary: dict[str, Any]) -> str | None:
+    """Why a run is not the setting of the paper's row it is compared with, or None.
+
+    The paper's row of a preset holds for the preset's team size and duration (Table 1);
+    a run with another team size or a shorter or longer duration is compared all the same,
+    with this warning.
+    """
+    if summary.get("paper_table1") is None:
+        return None
+    try:
+        sc = get_scenario(str(summary.get("scenario")))
+    except ValueError:
+        return None
+    robots, duration = summary.get("robots"), summary.get("duration_s")
+    differs = []
+    if isinstance(robots, int) and robots != sc.robots:
+        differs.append(f"{robots} robots, the paper's row has {sc.robots}")
+    if isinstance(duration, (int, float)) and abs(float(duration) - sc.duration) > 1e-6:
+        differs.append(f"{float(duration):g} s, the paper's row has {sc.duration:g} s")
+    if not differs:
+        return None
+    return f"the run differs from the paper's {sc.name} row: " + "; ".join(differs)

@@ -52,7 +52,7 @@ from swarm_agent.entrypoint import fail
 from world_sim.report import EXTRA_HEADINGS as _EXTRA_HEADINGS
 from world_sim.report import HEADINGS as _HEADINGS
 from world_sim.report import fmt as _fmt
-from world_sim.report import markdown_table, report_rows
+from world_sim.report import markdown_table, paper_mismatch, report_rows
 
 if TYPE_CHECKING:
     from world_sim.columnar import ChunkedLog
@@ -436,30 +436,6 @@ _HEADING_HELP = (f"sigma2 heading: {' or '.join(HEADING_MODES)} "
 _BACKEND_HELP = ("Robots' backend, repeatable: KIND or IDS=KIND[:opt=value,...], e.g. "
                  "--backend 0-2=pioneer:tracker_period=0.1 (ideal, pioneer; E1-E8 put their "
                  "hardware robots on pioneer by default).")
-
-
-def paper_mismatch(summary: dict[str, Any]) -> str | None:
-    """Why a run is not the setting of the paper's row it is compared with, or None.
-
-    The paper's row of a preset holds for the preset's team size and duration (Table 1);
-    a run with another team size or a shorter or longer duration is compared all the same,
-    with this warning.
-    """
-    if summary.get("paper_table1") is None:
-        return None
-    try:
-        sc = get_scenario(str(summary.get("scenario")))
-    except ValueError:
-        return None
-    robots, duration = summary.get("robots"), summary.get("duration_s")
-    differs = []
-    if isinstance(robots, int) and robots != sc.robots:
-        differs.append(f"{robots} robots, the paper's row has {sc.robots}")
-    if isinstance(duration, (int, float)) and abs(float(duration) - sc.duration) > 1e-6:
-        differs.append(f"{float(duration):g} s, the paper's row has {sc.duration:g} s")
-    if not differs:
-        return None
-    return f"the run differs from the paper's {sc.name} row: " + "; ".join(differs)
 
 
 def _print_report(runs: list[list[list[str]]], *, markdown: bool, console: Console) -> None:
