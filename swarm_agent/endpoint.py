@@ -41,6 +41,8 @@ class Endpoint:
         The run directory.
     console : str or None
         URL of the operator console, if one is served.
+    foxglove : str or None
+        WebSocket URL of the live Foxglove server (``swarm run --foxglove``), if one is served.
     cert_dir : str or None
         Certificates of the secure profile (None: open profile).
     pid : int
@@ -52,6 +54,7 @@ class Endpoint:
     team: str
     run_dir: str
     console: str | None = None
+    foxglove: str | None = None
     cert_dir: str | None = None
     pid: int = 0
 
@@ -66,6 +69,9 @@ class Endpoint:
                f"team: {self.team}", f"run directory: {self.run_dir}"]
         if self.console is not None:
             out.append(f"console: {self.console}")
+        if self.foxglove is not None:
+            out.append(f"foxglove: {self.foxglove} (in Foxglove: Open connection; "
+                       "layout docs/foxglove-layout.json)")
         if self.cert_dir is not None:
             out.append(f"certificates: {self.cert_dir}")
         out.append(f"companion commands: swarm stop --run {self.run_dir}  |  "
@@ -121,7 +127,7 @@ def read_endpoint(run_dir: Path) -> Endpoint:
                          "`swarm run`?") from None
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: cannot read it ({exc})") from None
-    fields = {"connect", "router", "team", "run_dir", "console", "cert_dir", "pid"}
+    fields = {"connect", "router", "team", "run_dir", "console", "foxglove", "cert_dir", "pid"}
     if not isinstance(data, dict) or not {"connect", "team"} <= data.keys():
         raise ValueError(f"{path}: not an endpoint record (needs connect and team)")
     try:

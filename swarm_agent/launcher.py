@@ -301,6 +301,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                 connect=connect, router=router.endpoint, team=c.team, run_dir=str(c.out),
                 console=(f"http://127.0.0.1:{c.console_port}/" if c.console_port is not None
                          else None),
+                foxglove=(f"ws://127.0.0.1:{c.foxglove_port}" if c.foxglove_port is not None
+                          else None),
                 cert_dir=str(_cert_dir(c, Path(tmp))) if c.secure else None, pid=os.getpid())
             if on_ready is not None:
                 on_ready(where)

@@ -8,12 +8,11 @@ schema (JSON Schema, or protobuf from the advertised file descriptor set).
 """
 
 import asyncio
-import base64
 import json
 import os
 import queue
 import signal
-import struct
+import socket
 import subprocess
 import threading
 import time
@@ -21,6 +20,7 @@ import time
 import aiohttp
 import pytest
 from console_helpers import SWARM
+from foxglove_helpers import foxglove_client
 
 from swarm_agent.bus.session import embedded_router
 from swarm_agent.core import ControllerParams, RobotParams, get_scenario
@@ -80,72 +80,6 @@ class _Served:
         self.proc.stdout.close()
 
 
-def _proto_class(schema_name, b64):
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-
-    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(b64))
-    pool = descriptor_pool.DescriptorPool()
-    for fd in fds.file:
-        pool.Add(fd)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
-
-
-async def _client(url, start_replay, timeout_s):
-    """Subscribe to every advertised channel; return {topic: [decoded messages]}."""
-    import jsonschema
-
-    channels, subs, got = {}, {}, {}
-    async with aiohttp.ClientSession() as s, s.ws_connect(
-            url, protocols=("foxglove.sdk.v1",), max_msg_size=0) as ws:
-        assert ws.protocol == "foxglove.sdk.v1"
-        start_replay()
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if {t for t, m in got.items() if m} >= WANT:
-                break
-            try:
-                msg = await ws.receive(timeout=max(0.1, deadline - time.monotonic()))
-            except TimeoutError:
-                break  # the caller says what is missing
-            if msg.type == aiohttp.WSMsgType.TEXT:
-                body = json.loads(msg.data)
-                if body["op"] == "serverInfo":
-                    assert "clientPublish" not in body.get("capabilities", [])  # read-only
-                if body["op"] != "advertise":
-                    continue
-                new = []
-                for ch in body["channels"]:
-                    if ch["encoding"] == "json":
-                        assert ch["schemaEncoding"] == "jsonschema"
-                        body_schema = json.loads(ch["schema"])
-                        assert body_schema["properties"], ch["topic"]  # fields declared
-                        validator = jsonschema.Draft202012Validator(body_schema)
-
-                        def dec(data, validator=validator):
-                            body = json.loads(data)
-                            validator.validate(body)  # raises on a field that does not fit
-                            return body
-                    else:
-                        assert (ch["encoding"], ch["schemaEncoding"]) == ("protobuf", "protobuf")
-                        cls = _proto_class(ch["schemaName"], ch["schema"])
-                        dec = cls.FromString
-                    sub_id = len(subs) + 1
-                    channels[ch["id"]] = ch
-                    subs[sub_id] = (ch["topic"], dec)
-                    new.append({"id": sub_id, "channelId": ch["id"]})
-                await ws.send_str(json.dumps({"op": "subscribe", "subscriptions": new}))
-            elif msg.type == aiohttp.WSMsgType.BINARY:
-                data = msg.data
-                if data[0] != 0x01:  # message data
-                    continue
-                sub_id, _log_time = struct.unpack_from("<IQ", data, 1)
-                topic, dec = subs[sub_id]
-                got.setdefault(topic, []).append(dec(data[13:]))
-            else:
-                raise AssertionError(f"WebSocket ended: {msg}")
-    return got
-
-
 def test_live_foxglove_serves_typed_channels_that_decode_against_their_schemas(tmp_path):
     sc, params, robot = get_scenario("E5"), ControllerParams(gains="fixed"), RobotParams()
     log = simulate(sc, robots=ROBOTS, duration=DURATION, dt=DT, seed=0, params=params,
@@ -165,7 +99,7 @@ def test_live_foxglove_serves_typed_channels_that_decode_against_their_schemas(t
                      router.endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                     text=True, start_new_session=True))
 
-            got = asyncio.run(_client(served.url, start_replay, timeout_s=90))
+            got = asyncio.run(foxglove_client(served.url, WANT, start_replay, timeout_s=90))
         finally:
             for p in replay:
                 if p.poll() is None:
@@ -190,3 +124,67 @@ def test_live_foxglove_serves_typed_channels_that_decode_against_their_schemas(t
     assert set(got["/robot/0/gains"][-1]) >= {"lam2_x", "lam3_theta"}
     pose = got["/robot/0/pose"][-1]
     assert pose.frame_id == "world"
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def _connect_when_listening(url, timeout_s):
+    """Wait (bounded) until the server accepts a WebSocket; readiness, not a sleep."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            async with aiohttp.ClientSession() as s, s.ws_connect(
+                    url, protocols=("foxglove.sdk.v1",)):
+                return
+        except aiohttp.ClientError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.2)
+
+
+def test_swarm_run_foxglove_serves_the_live_team(tmp_path):
+    """``swarm run --foxglove``: the launcher's own Foxglove server shows the live agents."""
+    port, out, robots = _free_port(), tmp_path / "run", 3
+    want = {"/team/scene", "/team/metrics", *(
+        f"/robot/{i}/{ch}" for i in range(robots) for ch in ("pose", "wheels", "slot_error"))}
+    proc = subprocess.Popen(
+        [SWARM, "run", "S2", "--robots", str(robots), "--duration", "25", "--mode", "realtime",
+         "--foxglove", "--foxglove-port", str(port), "--out", str(out), "--no-figures",
+         "--quiet"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        endpoint = out / "endpoint.json"  # written once the team is up
+        while not endpoint.exists():
+            assert proc.poll() is None, proc.stdout.read()
+            assert time.monotonic() < deadline, "the team did not come up"
+            time.sleep(0.1)
+        url = json.loads(endpoint.read_text())["foxglove"]
+        assert url == f"ws://127.0.0.1:{port}"
+        asyncio.run(_connect_when_listening(url, 60))
+        got = asyncio.run(foxglove_client(url, want, lambda: None, timeout_s=60))
+        assert set(got) >= want, sorted(want - set(got))
+        output, _ = proc.communicate(timeout=180)
+        assert proc.returncode == 0, output
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+    assert f"foxglove: {url}" in output
+    scene = got["/team/scene"][-1]
+    labels = sorted(t.text for e in scene.entities if e.id == "robots" for t in e.texts)
+    assert labels == [str(i) for i in range(robots)]
+    for i in range(robots):
+        for w in got[f"/robot/{i}/wheels"]:
+            assert abs(w["v_l"]) <= w["limit"]
+            assert abs(w["v_r"]) <= w["limit"]
+    assert max(m["robots"] for m in got["/team/metrics"]) == robots
+    assert json.loads((out / "summary.json").read_text())["robots"] == robots

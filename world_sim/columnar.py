@@ -26,6 +26,7 @@ import io
 import json
 import os
 from collections.abc import Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -127,8 +128,15 @@ class ChunkedLog:
         info = {"robots": self.n, "dt_s": self.dt, "chunk_samples": self.chunk, **(meta or {})}
         self._schema = pa.schema(fields, metadata={"nsb_swarm": json.dumps(info)})
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._writer = pq.ParquetWriter(self.path, self._schema, compression="zstd")
+        # No dictionary pages: the float columns hardly repeat, and trying costs 3x the
+        # write time (docs/benchmarks.md).
+        self._writer = pq.ParquetWriter(self.path, self._schema, compression="zstd",
+                                        use_dictionary=False)
         self._robot = np.tile(np.arange(n, dtype=np.int32), c)
+        # One chunk is compressed and written by a background thread (pyarrow releases the
+        # GIL) while the run computes the next; row groups stay in order.
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="log-writer")
+        self._pending: Future[None] | None = None
 
     def _slot(self, k: int) -> int:
         if k < self._base:
@@ -195,11 +203,20 @@ class ChunkedLog:
             for name, names in _REPORTED:
                 for j, col in enumerate(names):
                     cols[col] = b[name][:, :, j].reshape(rows)
+        # every column is a copy (a strided slice, np.repeat, a bit-packed bool), so the
+        # buffers can be refilled while the table is written
         table = pa.Table.from_arrays([pa.array(cols[f.name]) for f in self._schema],
                                      schema=self._schema)
-        self._writer.write_table(table, row_group_size=rows)
+        self._wait()
+        self._pending = self._pool.submit(self._writer.write_table, table, row_group_size=rows)
         self._base += m
         self._have = 0
+
+    def _wait(self) -> None:
+        """Wait for the chunk being written; re-raise its error here, in the run's thread."""
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            pending.result()
 
     @property
     def samples(self) -> int:
@@ -209,9 +226,13 @@ class ChunkedLog:
     def close(self) -> RunStats:
         """Write the last chunk and the file's footer; return the run's reductions."""
         if self._writer is not None:
-            self._flush()
-            self._writer.close()
-            self._writer = None
+            try:
+                self._flush()
+                self._wait()
+            finally:
+                self._pool.shutdown(wait=True)
+                self._writer.close()
+                self._writer = None
             self.stats.overlap_pairs = set(self.overlap_pairs)
         return self.stats
 

@@ -129,7 +129,7 @@ def _sense_tree(pos: Array, sensor_range: float, contact: float) -> Sensed:
     n = pos.shape[0]
     tree = cKDTree(pos)
     k = 3  # itself and two more: a tie for the closest shows as a tie at the last column
-    d, idx = tree.query(pos, k=k)
+    d, idx = tree.query(pos, k=k, workers=-1)  # over every core; same answers
     rows = np.arange(n)
     d = np.where(idx == rows[:, None], np.inf, d)
     dj = d.min(axis=1)

@@ -32,6 +32,7 @@ from swarm_agent.core import (
     ControlInput,
     ControllerParams,
     RobotParams,
+    Scenario,
     control_step,
     control_step_one,
     get_scenario,
@@ -39,6 +40,7 @@ from swarm_agent.core import (
     reference_control_step,
     shape_state,
 )
+from swarm_agent.core.scaling import scale_scenario, team_scale
 from swarm_agent.rulebase_io import load_rulebase
 from world_sim import engine
 from world_sim.engine import simulate
@@ -125,9 +127,12 @@ from world_sim.columnar import ChunkedLog
 from world_sim.engine import simulate
 from world_sim.summary import summarize
 n, duration = int(sys.argv[1]), float(sys.argv[2])
-sc, p, r = get_scenario("S2"), ControllerParams(), RobotParams()
+from swarm_agent.core.scaling import scale_scenario, team_scale
+p, r = ControllerParams(), RobotParams()
+sc = get_scenario("S2")
+sc = scale_scenario(sc, team_scale(sc, n, radius=r.radius))  # swarm sim S2-10k's preset
 rb = load_rulebase()
-simulate(sc, robots=300, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)  # warm-up
+simulate(get_scenario("S2"), robots=300, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)  # warm-up
 with tempfile.TemporaryDirectory() as d:
     t0 = time.perf_counter()
     sink = ChunkedLog(Path(d) / "log.parquet", n, dt=0.05)
@@ -250,15 +255,27 @@ def _sim_jit(cases: tuple[tuple[int, float, int], ...]) -> dict[str, list[float]
     return res
 
 
+def scaled_s2(n: int, robot: RobotParams) -> Scenario:
+    """S2 for ``n`` robots as ``swarm sim S2 --robots n`` runs it (``--spacing auto``).
+
+    The paper's preset itself at its 21 robots (factor exactly 1); grown with the team above
+    it, so that slots keep two footprints plus a margin apart (core/scaling.py). Unscaled,
+    10,000 slots lie 5 mm apart and the bench would time the overlap bookkeeping.
+    """
+    sc = get_scenario("S2")
+    return scale_scenario(sc, team_scale(sc, n, radius=robot.radius))
+
+
 def _sim_runs(cases: tuple[tuple[int, float, int], ...], suffix: str) -> dict[str, list[float]]:
     """Wall time, real-time factor and robot-steps per second of S2 for each case."""
     rb, p, r = load_rulebase(), ControllerParams(), RobotParams()
-    sc = get_scenario("S2")
     # Warm-up, untimed: first calls (or compilation), and the k-d tree's import (scipy) used
     # above 256 robots.
-    simulate(sc, robots=300, duration=0.1, dt=0.05, seed=0, params=p, robot=r, rulebase=rb)
+    simulate(get_scenario("S2"), robots=300, duration=0.1, dt=0.05, seed=0, params=p, robot=r,
+             rulebase=rb)
     res: dict[str, list[float]] = {}
     for n, duration, reps in cases:
+        sc = scaled_s2(n, r)
         walls = []
         for _ in range(reps):
             t0 = time.perf_counter()

@@ -112,6 +112,10 @@ def register(app: typer.Typer) -> None:
         console = Console()
         try:
             check_port(console_port, "--console-port")
+            check_port(foxglove_port, "--foxglove-port")
+            if with_foxglove:
+                check_listen("127.0.0.1", foxglove_port, host_flag="--router-host",
+                             port_flag="--foxglove-port")
             check_listen(router_host, router_port, host_flag="--router-host",
                          port_flag="--router-port")
             if operator_port is not None:
@@ -157,10 +161,6 @@ def register(app: typer.Typer) -> None:
                     line = (f"console: {where.console}?token={cfg.console_token}"
                             " (served for the length of the run)")
                 console.print(line, markup=False, highlight=False, soft_wrap=True)
-        if with_foxglove:
-            console.print(f"foxglove: ws://127.0.0.1:{foxglove_port} (served for the length of "
-                          "the run; docs/foxglove-layout.json)", markup=False, highlight=False,
-                          soft_wrap=True)
         columns = (TextColumn(f"{cfg.scenario.name} x{cfg.robots} ({mode})"), BarColumn(),
                    TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn())
         try:

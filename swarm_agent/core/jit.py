@@ -77,22 +77,31 @@ def supports(rulebase: RuleBase | None) -> bool:
 
 
 def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
-    """:meth:`RuleBase.evaluate_scalar_pair` on the tables of :func:`_rulebase_tables`."""
+    """:meth:`RuleBase.evaluate_scalar_pair` on the tables of :func:`_rulebase_tables`.
+
+    The paired table ``M`` is block diagonal (rows 0-31 feed columns 0-17, the first system;
+    rows 32-63 columns 18-35, the second), so each rule is added to its own block only: the
+    other block's products are exact zeros, whose sum would leave every value as it is.
+    One scratch array per robot; the grades stay in registers.
+    """
     pair, pw, wu, ww, U, PK, WD = rb
     vl, il, d0, d1 = _wheel_grades(vl, wu, pw, ww)
     vr, ir, f0, f1 = _wheel_grades(vr, wu, pw, ww)
     de = (d0 * f0, d0 * f1, d1 * f0, d1 * f1)
-    e = (e2[0], e2[1], e2[2], e3[0], e3[1], e3[2])
-    xs = np.empty(6)
-    m = np.empty(12)
-    for k in range(6):
-        v, m[2 * k], m[2 * k + 1] = _error_grades(e[k], U[k], PK[k, 0], PK[k, 1], WD[k])
-        xs[k] = v / U[k]
+    v0, m0, m1 = _error_grades(e2[0], U[0], PK[0, 0], PK[0, 1], WD[0])
+    v1, m2, m3 = _error_grades(e2[1], U[1], PK[1, 0], PK[1, 1], WD[1])
+    v2, m4, m5 = _error_grades(e2[2], U[2], PK[2, 0], PK[2, 1], WD[2])
+    v3, m6, m7 = _error_grades(e3[0], U[3], PK[3, 0], PK[3, 1], WD[3])
+    v4, m8, m9 = _error_grades(e3[1], U[4], PK[4, 0], PK[4, 1], WD[4])
+    v5, m10, m11 = _error_grades(e3[2], U[5], PK[5, 0], PK[5, 1], WD[5])
+    m = (m0, m1, m2, m3, m4, m5, m6, m7, m8, m9, m10, m11)
+    xs = (v0 / U[0], v1 / U[1], v2 / U[2], v3 / U[3], v4 / U[4], v5 / U[5])
     M = pair[il, ir]
     o = np.zeros(36)
     for s in range(2):
         b = 6 * s
         r = 32 * s
+        c0 = 18 * s
         for ia in range(2):
             for ib in range(2):
                 ab = m[b + ia] * m[b + 2 + ib]
@@ -101,17 +110,16 @@ def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
                     for j in range(4):
                         wr = abc * de[j]
                         if wr != 0.0:
-                            for c in range(36):
+                            for c in range(c0, c0 + 18):
                                 o[c] += wr * M[r, c]
                         r += 1
     x3, x4 = vl / wu, vr / wu
-    g = np.empty(6)
-    for i in range(6):
-        j = 3 * (i // 3)
-        c = 6 * i
-        g[i] = (o[c] * xs[j] + o[c + 1] * xs[j + 1] + o[c + 2] * xs[j + 2] + o[c + 3] * x3
+
+    def out(c: int, j: int) -> float:
+        return (o[c] * xs[j] + o[c + 1] * xs[j + 1] + o[c + 2] * xs[j + 2] + o[c + 3] * x3
                 + o[c + 4] * x4 + o[c + 5])
-    return (g[0], g[1], g[2]), (g[3], g[4], g[5])
+
+    return (out(0, 0), out(6, 0), out(12, 0)), (out(18, 3), out(24, 3), out(30, 3))
 
 
 def _team(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array, qn: Array,

@@ -1,0 +1,77 @@
+"""Helpers of the Foxglove tests: a WebSocket client of Foxglove's protocol (foxglove.sdk.v1)."""
+
+import base64
+import json
+import struct
+import time
+
+import aiohttp
+
+
+def _proto_class(schema_name, b64):
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(b64))
+    pool = descriptor_pool.DescriptorPool()
+    for fd in fds.file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+async def foxglove_client(url, want, start, timeout_s):
+    """Subscribe to every advertised channel until ``want`` topics have messages.
+
+    ``start()`` is called once the WebSocket is open. Returns {topic: [decoded messages]}.
+    """
+    import jsonschema
+
+    channels, subs, got = {}, {}, {}
+    async with aiohttp.ClientSession() as s, s.ws_connect(
+            url, protocols=("foxglove.sdk.v1",), max_msg_size=0) as ws:
+        assert ws.protocol == "foxglove.sdk.v1"
+        start()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if {t for t, m in got.items() if m} >= want:
+                break
+            try:
+                msg = await ws.receive(timeout=max(0.1, deadline - time.monotonic()))
+            except TimeoutError:
+                break  # the caller says what is missing
+            if msg.type == aiohttp.WSMsgType.TEXT:
+                body = json.loads(msg.data)
+                if body["op"] == "serverInfo":
+                    assert "clientPublish" not in body.get("capabilities", [])  # read-only
+                if body["op"] != "advertise":
+                    continue
+                new = []
+                for ch in body["channels"]:
+                    if ch["encoding"] == "json":
+                        assert ch["schemaEncoding"] == "jsonschema"
+                        body_schema = json.loads(ch["schema"])
+                        assert body_schema["properties"], ch["topic"]  # fields declared
+                        validator = jsonschema.Draft202012Validator(body_schema)
+
+                        def dec(data, validator=validator):
+                            body = json.loads(data)
+                            validator.validate(body)  # raises on a field that does not fit
+                            return body
+                    else:
+                        assert (ch["encoding"], ch["schemaEncoding"]) == ("protobuf", "protobuf")
+                        cls = _proto_class(ch["schemaName"], ch["schema"])
+                        dec = cls.FromString
+                    sub_id = len(subs) + 1
+                    channels[ch["id"]] = ch
+                    subs[sub_id] = (ch["topic"], dec)
+                    new.append({"id": sub_id, "channelId": ch["id"]})
+                await ws.send_str(json.dumps({"op": "subscribe", "subscriptions": new}))
+            elif msg.type == aiohttp.WSMsgType.BINARY:
+                data = msg.data
+                if data[0] != 0x01:  # message data
+                    continue
+                sub_id, _log_time = struct.unpack_from("<IQ", data, 1)
+                topic, dec = subs[sub_id]
+                got.setdefault(topic, []).append(dec(data[13:]))
+            else:
+                raise AssertionError(f"WebSocket ended: {msg}")
+    return got
