@@ -17,7 +17,9 @@ demo: $(STAMP)
 	$(BIN)/swarm run S2 --robots 21 --out runs/demo-S2 --force
 
 # The team as containers: a private Docker daemon where none runs, the image (on a debootstrapped
-# base where no registry answers), then a 4-robot compose demo to its summary.json.
+# base where no registry answers), then a 4-robot compose demo to its summary.json. With the
+# vfs driver, creating a container copies the image, which can outlast docker-compose's 60 s
+# HTTP timeout on a busy machine: hence COMPOSE_HTTP_TIMEOUT.
 COMPOSE_DIR ?= runs/compose-demo
 engine:
 	deploy/container-engine.sh image
@@ -32,6 +34,7 @@ demo-compose: $(STAMP) engine
 		--publish 127.0.0.1:0 --out $(COMPOSE_DIR)
 	cd $(COMPOSE_DIR) && eval "$$($(ENGINE_SH) env)" && \
 		export SWARM_BASE=$$($(ENGINE_SH) base | tail -n1) && \
+		export COMPOSE_HTTP_TIMEOUT=600 && \
 		{ docker-compose up --build --abort-on-container-exit --exit-code-from world-sim; rc=$$?; \
 		  docker-compose down -v --remove-orphans; exit $$rc; }
 	@test -f $(COMPOSE_DIR)/runs/S2-run/summary.json && echo "summary: $(COMPOSE_DIR)/runs/S2-run/summary.json"

@@ -41,7 +41,10 @@ def _engine_env():
     base = subprocess.run([str(ENGINE), "base"], capture_output=True, text=True, timeout=1800,
                           check=False, env={**os.environ, "DOCKER_HOST": host})
     assert base.returncode == 0, base.stderr
-    return {**os.environ, "DOCKER_HOST": host, "SWARM_BASE": base.stdout.strip().splitlines()[-1]}
+    # vfs copies the image for each new container: on a busy machine that outlasts
+    # docker-compose's default 60 s HTTP timeout (seen in `make demo-compose`)
+    return {**os.environ, "DOCKER_HOST": host, "SWARM_BASE": base.stdout.strip().splitlines()[-1],
+            "COMPOSE_HTTP_TIMEOUT": "600"}
 
 
 def _left(env, project):
