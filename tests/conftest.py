@@ -1,7 +1,16 @@
-"""Shared fixtures of the core tests: a ring-team input builder and a random rule base."""
+"""Shared fixtures: a ring-team input builder, a random rule base, routers and teams.
+
+And a guard: no process a test started may outlive the session.
+"""
+
+import contextlib
+import os
+import signal
+import time
 
 import numpy as np
 import pytest
+from prockit import SESSION_MARK, leftover_processes
 
 from swarm_agent.core import ControlInput, FuzzySystem, RuleBase, slot_angles
 
@@ -77,3 +86,36 @@ def teams():
     yield made
     for team in made:
         team.group.stop()
+
+
+# ----------------------------------------------------------------- no process outlives its test
+
+#: How long the guard lets the last teardowns' processes finish exiting, s.
+LEFTOVER_GRACE_S = 10.0
+
+
+def pytest_configure(config):
+    """Mark this session in the environment, which every process it starts inherits."""
+    os.environ.setdefault(SESSION_MARK, str(os.getpid()))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_process_outlives_the_session():
+    """Fail the session if a process a test started is still alive at its end (and kill it).
+
+    Children of pytest and anything carrying this session's mark in its environment count,
+    so an orphaned grandchild (a console's team, a run's agents) is found too.
+    """
+    yield
+    me = os.getpid()
+    if os.environ.get(SESSION_MARK) != str(me):
+        return  # a nested pytest (run by a test): its parent session's guard covers it
+    deadline = time.monotonic() + LEFTOVER_GRACE_S
+    while (left := leftover_processes(me)) and time.monotonic() < deadline:
+        time.sleep(0.2)  # a process the last teardown signalled may still be exiting
+    if left:
+        for pid, _ in left:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        pytest.fail("processes outlived their tests (killed now): "
+                    + "; ".join(f"{pid} {argv[:160]}" for pid, argv in left), pytrace=False)

@@ -25,15 +25,6 @@ STARTUP_S = 120.0  # bound on a team's start-up on a loaded 2-core machine
 PY = [sys.executable, "-m"]
 
 
-def wait_until(predicate, *, timeout, what):
-    """Poll a condition every 20 ms, bounded; for conditions no single message announces."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.02)
-
-
 class Recorder:
     """Subscribes (as a monitor, on the router's own session) to a team's traffic."""
 
@@ -104,11 +95,14 @@ class Recorder:
             s.undeclare()
 
 
-class FaultTeam:
-    """A shape server, agents and a world-sim of one team, as real processes."""
+class Team:
+    """A shape server, agents and a world-sim of one team, as real processes.
 
-    def __init__(self, endpoint, tmp_path, *, team, scenario, robots, mode="realtime",
-                 gains="fixed", agent_args=(), lease_ms=None):
+    ``mode`` is the team's clock: ``"lockstep"`` or ``"realtime"``.
+    """
+
+    def __init__(self, endpoint, tmp_path, *, team, scenario, robots, mode, gains="fixed",
+                 agent_args=(), lease_ms=None):
         self.endpoint, self.team, self.scenario, self.robots = endpoint, team, scenario, robots
         self.mode = mode
         self.dir = tmp_path / team

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from prockit import SESSION_MARK
 from test_distributed import assert_same_summary, reference
 
 from swarm_agent.bus.session import free_tcp_port
@@ -32,8 +33,11 @@ def _engine_env():
         if os.environ.get("CI") == "true":
             pytest.fail("CI needs root, docker.io and docker-compose (.ci/run installs them)")
         pytest.skip("needs root, docker.io and docker-compose")
+    # The private daemon outlives the session on purpose (`make engine-down` ends it), so it
+    # does not carry the session's mark that the leftover-process guard looks for.
+    unmarked = {k: v for k, v in os.environ.items() if k != SESSION_MARK}
     up = subprocess.run([str(ENGINE), "up"], capture_output=True, text=True, timeout=120,
-                        check=False)
+                        check=False, env=unmarked)
     assert up.returncode == 0, up.stderr
     env_line = subprocess.run([str(ENGINE), "env"], capture_output=True, text=True,
                               check=True).stdout.strip()

@@ -11,7 +11,8 @@ import urllib.request
 import aiohttp
 import numpy as np
 import pytest
-from console_helpers import SWARM, ConsoleProcess, wait_until
+from console_helpers import SWARM, ConsoleProcess
+from prockit import end_run, wait_until
 
 from swarm_agent.bus import schema
 from swarm_agent.bus.session import embedded_router, free_tcp_port
@@ -216,10 +217,8 @@ def test_swarm_run_console_serves_the_run(tmp_path, secure):
         out, err = proc.communicate(timeout=240)
         assert proc.returncode == 0, err
         assert f"console: {url}?token={TOKEN}" in out
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-            proc.communicate(timeout=60)
+    finally:  # the run tears its team and console down on SIGTERM
+        end_run(proc, grace=60.0)
     with pytest.raises(urllib.error.URLError, match="refused"):  # gone with the run
         urllib.request.urlopen(url, timeout=5)
 

@@ -5,6 +5,7 @@ headless Chromium, served from another origin (another port of 127.0.0.1).
 """
 
 import asyncio
+import contextlib
 import os
 import subprocess
 import threading
@@ -14,7 +15,8 @@ from pathlib import Path
 
 import aiohttp
 import pytest
-from console_helpers import CHROMIUM, CHROMIUM_ARGS, SWARM, ConsoleProcess, wait_until
+from console_helpers import CHROMIUM, CHROMIUM_ARGS, SWARM, ConsoleProcess
+from prockit import wait_until
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.session import embedded_router, free_tcp_port
@@ -162,57 +164,58 @@ def test_in_chromium_another_origin_cannot_steer_but_the_operators_page_can(tmp_
         stops.append(schema.decode_stop(sample.payload.to_bytes()))
         got_stop.set()
 
-    with embedded_router() as router:
+    evil_port = free_tcp_port()
+    app = web.Application()
+    loop = asyncio.new_event_loop()
+    runner = web.AppRunner(app)
+    serving = threading.Thread(target=loop.run_forever, daemon=True)
+    # Every resource is released in reverse order, whatever step fails (the console process
+    # first of all: a console leaked here once, when a step before the old `try` raised).
+    with contextlib.ExitStack() as stack:
+        stack.callback(loop.close)
+        router = stack.enter_context(embedded_router())
         sub = router.session.declare_subscriber(keys.stop_key("web2"), on_stop)
-        console = ConsoleProcess(router.endpoint, "web2")
+        stack.callback(sub.undeclare)
+        console = stack.enter_context(ConsoleProcess(router.endpoint, "web2"))
         # The hostile page, on another port of 127.0.0.1, even knows the token.
         ws_url = console.base.replace("http://", "ws://") + f"ws?token={console.token}"
-        evil_port = free_tcp_port()
+
         async def hostile(_request):
             return web.Response(text=_HOSTILE % ws_url, content_type="text/html")
 
-        app = web.Application()
         app.router.add_get("/", hostile)
-        loop = asyncio.new_event_loop()
-        runner = web.AppRunner(app)
         loop.run_until_complete(runner.setup())
+        stack.callback(lambda: loop.run_until_complete(runner.cleanup()))
         loop.run_until_complete(web.TCPSite(runner, "127.0.0.1", evil_port).start())
-        serving = threading.Thread(target=loop.run_forever, daemon=True)
         serving.start()
-        try:
-            with sync_playwright() as pw:
-                browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS,
-                                             headless=True)
-                try:
-                    evil = browser.new_page()
-                    evil.goto(f"http://127.0.0.1:{evil_port}/")
-                    evil.wait_for_function("window.result !== null", timeout=30e3)
-                    assert evil.evaluate("window.result").startswith("refused")
-                    wait_until(lambda: console.stats()["denied"] >= 1, timeout=10,
-                               what="the refusal counted")
-                    # The operator's page, opened from the printed URL, can.
-                    page = browser.new_page()
-                    page.goto(console.url)
-                    page.wait_for_function("window.consoleFrames > 0", timeout=30e3)
-                    assert "token" not in page.url  # taken out of the address bar
-                    page.click("#estop")
-                    page.wait_for_function("window.consoleReplies.length > 0", timeout=60e3)
-                    reply = page.evaluate("window.consoleReplies[0]")
-                    assert reply["op"] == "estop", reply
-                    assert reply["ok"], reply
-                    assert got_stop.wait(30)
-                    # The first stop on the bus is the operator's: the hostile page sent none.
-                    assert stops[0].engaged
-                    assert stops[0].reason == "console e-stop"
-                    page.reload()  # the token survives a reload (sessionStorage)
-                    page.wait_for_function("window.consoleFrames > 0", timeout=30e3)
-                finally:
-                    browser.close()
-        finally:
-            console.close()
-            sub.undeclare()
-            loop.call_soon_threadsafe(loop.stop)
-            serving.join(timeout=10)
-            loop.run_until_complete(runner.cleanup())
-            loop.close()
+        stack.callback(serving.join, timeout=10)
+        stack.callback(loop.call_soon_threadsafe, loop.stop)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS,
+                                         headless=True)
+            try:
+                evil = browser.new_page()
+                evil.goto(f"http://127.0.0.1:{evil_port}/")
+                evil.wait_for_function("window.result !== null", timeout=30e3)
+                assert evil.evaluate("window.result").startswith("refused")
+                wait_until(lambda: console.stats()["denied"] >= 1, timeout=10,
+                           what="the refusal counted")
+                # The operator's page, opened from the printed URL, can.
+                page = browser.new_page()
+                page.goto(console.url)
+                page.wait_for_function("window.consoleFrames > 0", timeout=30e3)
+                assert "token" not in page.url  # taken out of the address bar
+                page.click("#estop")
+                page.wait_for_function("window.consoleReplies.length > 0", timeout=60e3)
+                reply = page.evaluate("window.consoleReplies[0]")
+                assert reply["op"] == "estop", reply
+                assert reply["ok"], reply
+                assert got_stop.wait(30)
+                # The first stop on the bus is the operator's: the hostile page sent none.
+                assert stops[0].engaged
+                assert stops[0].reason == "console e-stop"
+                page.reload()  # the token survives a reload (sessionStorage)
+                page.wait_for_function("window.consoleFrames > 0", timeout=30e3)
+            finally:
+                browser.close()
     assert f"Origin 'http://127.0.0.1:{evil_port}'" in "".join(console.output)

@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
-from console_helpers import CHROMIUM, CHROMIUM_ARGS, ConsoleProcess, wait_until
+from console_helpers import CHROMIUM, CHROMIUM_ARGS, ConsoleProcess
+from prockit import wait_until
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.session import embedded_router
@@ -65,9 +66,9 @@ def test_console_in_chromium_start_reshape_estop_stop(tmp_path):
 
     with embedded_router() as router:
         sub = router.session.declare_subscriber(keys.robot_wildcard(TEAM, "cmd"), on_cmd)
+        profile = tempfile.mkdtemp(prefix="chromium-profile-", dir=tmp_path)
         console = ConsoleProcess(router.endpoint, TEAM, "--scenario", "S2", "--robots",
                                  str(ROBOTS))
-        profile = tempfile.mkdtemp(prefix="chromium-profile-", dir=tmp_path)
         try:
             with sync_playwright() as pw:
                 ctx = pw.chromium.launch_persistent_context(

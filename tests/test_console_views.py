@@ -15,7 +15,8 @@ import threading
 from pathlib import Path
 
 import pytest
-from console_helpers import CHROMIUM, CHROMIUM_ARGS, ConsoleProcess, wait_until
+from console_helpers import CHROMIUM, CHROMIUM_ARGS, ConsoleProcess
+from prockit import wait_until
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.session import embedded_router

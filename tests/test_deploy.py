@@ -7,17 +7,16 @@ container engine runs here (docs/deployment.md), so no container is started.
 
 import json
 import os
-import queue
 import re
 import shutil
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import jsonschema
 import pytest
 import yaml
+from prockit import ReadyProcess
 from test_distributed import assert_same_summary, reference
 
 from swarm_agent.bus import keys
@@ -157,22 +156,6 @@ def test_dockerfile_install_steps_work_in_a_clean_venv(tmp_path):
 # ------------------------------------------------------------------------- two routers
 
 
-class Lines:
-    def __init__(self, proc):
-        self.q = queue.Queue()
-        threading.Thread(target=self._read, args=(proc,), daemon=True).start()
-
-    def _read(self, proc):
-        for line in proc.stdout:
-            self.q.put(line.decode().strip())
-        self.q.put(None)
-
-    def next(self, timeout=WAIT_S):
-        line = self.q.get(timeout=timeout)
-        assert line is not None, "the process ended early"
-        return line
-
-
 @pytest.mark.parametrize("secure", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_two_linked_routers_carry_one_formation(secure, tmp_path, monkeypatch):
     """Site A: router, shape server, agents 0-1. Site B: router linked to A, agents 2-3, world.
@@ -198,11 +181,9 @@ def test_two_linked_routers_carry_one_formation(secure, tmp_path, monkeypatch):
     routers = []
     try:
         for argv in (["--listen", ea], ["--listen", eb, "--connect", ea]):
-            proc = subprocess.Popen([SWARM, "deploy", "router", *argv, *router_args],
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    start_new_session=True)
-            routers.append(proc)
-            assert re.match(r"ready zid=\w+", Lines(proc).next()), "router did not start"
+            routers.append(ReadyProcess([SWARM, "deploy", "router", *argv, *router_args],
+                                        ready="ready zid=", timeout=WAIT_S, grace=10.0))
+            assert re.match(r"ready zid=\w+", routers[-1].ready_line)
         tables = params_to_dict(ControllerParams(gains="fuzzy"), RobotParams())
         cfg = {}
         for site, ep in (("a", ea), ("b", eb)):
@@ -233,15 +214,8 @@ def test_two_linked_routers_carry_one_formation(secure, tmp_path, monkeypatch):
         assert_same_summary(reference("S2", robots, duration, gains="fuzzy"), summary)
         assert summary["distributed"]["missing_commands"] == 0
     finally:
-        for proc in routers:
-            proc.terminate()
-        for proc in routers:
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-            proc.stdout.close()
+        for router in routers:
+            router.close()
 
 
 # ------------------------------------------------------------------------- systemd units

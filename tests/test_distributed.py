@@ -17,14 +17,13 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from faultkit import wait_until
+from faultkit import STARTUP_S, Team
+from prockit import end_run, processes_of, wait_until
 
 from shape_server.server import retarget
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.client import request_shape
-from swarm_agent.config_io import params_to_dict
 from swarm_agent.core import ControllerParams, RobotParams, get_scenario
-from swarm_agent.launcher import ProcessGroup
 from world_sim.engine import simulate
 from world_sim.rundir import read_run_dir
 from world_sim.summary import summarize
@@ -33,7 +32,6 @@ pytestmark = pytest.mark.zenoh
 
 SWARM = str(Path(sys.executable).parent / "swarm")
 TOL = 1e-9  # the distributed run reproduces the in-process run to rounding of the summary
-STARTUP_S = 90.0  # bound on a team's start-up on a loaded 2-core machine
 
 
 def reference(scenario, robots, duration, *, dt=0.05, gains="fixed", seed=0):
@@ -65,67 +63,6 @@ def assert_same_summary(ref, got, path=""):
         assert abs(ref - got) <= TOL, f"{path}: {ref!r} != {got!r}"
     else:
         assert ref == got, f"{path}: {ref!r} != {got!r}"
-
-
-def processes_of(parent_pid):
-    """Pids of live processes started with ``--parent-pid parent_pid`` (the run's children)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-            state = (entry / "stat").read_text().split(")")[-1].split()[0]
-        except OSError:
-            continue
-        mine = b"--parent-pid" in argv and argv[argv.index(b"--parent-pid") + 1] == str(
-            parent_pid).encode()
-        if mine and state != "Z":
-            found.append((int(entry.name), argv))
-    return found
-
-
-class Team:
-    """A shape server and agents of one team on a router, as real processes."""
-
-    def __init__(self, router, tmp_path, *, team, scenario, robots, mode="lockstep",
-                 gains="fixed"):
-        self.router, self.team, self.scenario, self.robots = router, team, scenario, robots
-        self.mode = mode
-        self.dir = tmp_path / team
-        self.dir.mkdir()
-        cfg = self.dir / "team.json"
-        tables = params_to_dict(ControllerParams(gains=gains), RobotParams())
-        cfg.write_text(json.dumps({"team": team, "connect": router.endpoint, **tables}))
-        self.common = ["--config", str(cfg)]
-        self.group = ProcessGroup(self.dir)
-
-    def start(self, watch):
-        py = [sys.executable, "-m"]
-        self.group.start("shape", [*py, "shape_server.cli", "--scenario", self.scenario,
-                                   *self.common])
-        for i in range(self.robots):
-            self.group.start(f"agent-{i}", [*py, "swarm_agent.cli.agent_cmd", "--id", str(i),
-                                            "--robots", str(self.robots), "--mode", self.mode,
-                                            *self.common])
-        want = [keys.alive_key(self.team, "shape", 0)]
-        want += [keys.alive_key(self.team, "agent", i) for i in range(self.robots)]
-        watch.wait_for(want, timeout=STARTUP_S, abort=self._crashed)
-
-    def _crashed(self):
-        gone = self.group.exited()
-        return f"children exited during start-up: {gone}" if gone else None
-
-    def start_world(self, out, *, duration, dt=0.05):
-        argv = [sys.executable, "-m", "world_sim.cli", "--scenario", self.scenario,
-                "--robots", str(self.robots), "--mode", self.mode, "--duration", repr(duration),
-                "--dt", repr(dt), "--out", str(out), "--no-figures", *self.common]
-        return self.group.start("world", argv)
-
-    def finish_world(self, proc, out, *, timeout):
-        code = proc.wait(timeout=timeout)
-        assert code == 0, self.group.tail("world")
-        return read_run_dir(out)
 
 
 def _swarm_run(args, out, tmp_path, *, timeout):
@@ -194,7 +131,7 @@ def test_realtime_s2_within_twice_the_lockstep_error(tmp_path):
 
 
 def test_agent_subscribes_only_to_what_it_needs(router, watch, tmp_path, teams):
-    team = Team(router, tmp_path, team="subs", scenario="S2", robots=21)
+    team = Team(router.endpoint, tmp_path, team="subs", scenario="S2", robots=21, mode="lockstep")
     teams.append(team)
     team.group.start("shape", [sys.executable, "-m", "shape_server.cli", "--scenario", "S2",
                                *team.common])
@@ -239,7 +176,7 @@ def test_agent_subscribes_only_to_what_it_needs(router, watch, tmp_path, teams):
 
 
 def test_live_shape_set_reshapes_a_running_team(router, watch, tmp_path, teams):
-    team = Team(router, tmp_path, team="reshape", scenario="S2", robots=4)
+    team = Team(router.endpoint, tmp_path, team="reshape", scenario="S2", robots=4, mode="lockstep")
     teams.append(team)
     team.start(watch)
     reached = threading.Event()
@@ -271,7 +208,7 @@ def test_live_shape_set_reshapes_a_running_team(router, watch, tmp_path, teams):
 
 
 def test_shape_set_cli_reports_a_refusal(router, watch, tmp_path, teams):
-    team = Team(router, tmp_path, team="refuse", scenario="S2", robots=3)
+    team = Team(router.endpoint, tmp_path, team="refuse", scenario="S2", robots=3, mode="lockstep")
     teams.append(team)
     team.group.start("shape", [sys.executable, "-m", "shape_server.cli", "--scenario", "S2",
                                *team.common])
@@ -293,7 +230,7 @@ def test_shape_set_cli_reports_a_refusal(router, watch, tmp_path, teams):
 
 def test_swarm_stop_zeroes_every_wheel_until_released(router, watch, tmp_path, teams):
     n = 4
-    team = Team(router, tmp_path, team="estop", scenario="S2", robots=n, mode="realtime")
+    team = Team(router.endpoint, tmp_path, team="estop", scenario="S2", robots=n, mode="realtime")
     teams.append(team)
     team.start(watch)
     started = threading.Event()
@@ -351,13 +288,13 @@ def test_swarm_stop_without_a_router_is_a_clear_error():
 
 
 def test_two_teams_on_one_router_do_not_interfere(router, watch, tmp_path, teams):
-    a = Team(router, tmp_path, team="alpha", scenario="S2", robots=3)
-    b = Team(router, tmp_path, team="bravo", scenario="S4", robots=4)
+    a = Team(router.endpoint, tmp_path, team="alpha", scenario="S2", robots=3, mode="lockstep")
+    b = Team(router.endpoint, tmp_path, team="bravo", scenario="S4", robots=4, mode="lockstep")
     teams += [a, b]
     a.start(watch)
     b.start(watch)
-    pa = a.start_world(tmp_path / "alpha-run", duration=10.0)
-    pb = b.start_world(tmp_path / "bravo-run", duration=10.0)
+    pa = a.start_world(tmp_path / "alpha-run", duration=10.0, dt=0.05)
+    pb = b.start_world(tmp_path / "bravo-run", duration=10.0, dt=0.05)
     sa, _ = a.finish_world(pa, tmp_path / "alpha-run", timeout=240)
     sb, _ = b.finish_world(pb, tmp_path / "bravo-run", timeout=240)
     assert_same_summary(reference("S2", 3, 10.0), sa)
@@ -373,7 +310,7 @@ def test_two_teams_on_one_router_do_not_interfere(router, watch, tmp_path, teams
 def test_malformed_messages_on_every_channel_are_dropped_counted_and_survived(
         router, watch, tmp_path, teams):
     name, n = "noisy", 3
-    team = Team(router, tmp_path, team=name, scenario="S2", robots=n)
+    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="lockstep")
     teams.append(team)
     team.start(watch)
     reached = threading.Event()
@@ -387,7 +324,7 @@ def test_malformed_messages_on_every_channel_are_dropped_counted_and_survived(
 
     sub = router.session.declare_subscriber(keys.tick_key(name), on_tick)
     out = tmp_path / "noisy-run"
-    proc = team.start_world(out, duration=30.0)
+    proc = team.start_world(out, duration=30.0, dt=0.05)
     s = router.session
     garbage = [b"", b"\xc1\xc1", b"{not msgpack", b"\x00" * 10_000,
                msgpack.packb({"v": 99}), msgpack.packb({"v": 1, "x_m": float("nan")})]
@@ -472,11 +409,7 @@ def test_teardown_leaves_no_orphans_and_no_summary(tmp_path, how):
         assert processes_of(proc.pid) == []
         assert not (tmp_path / "long" / "summary.json").exists()
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        for pid, _ in processes_of(proc.pid):
-            os.kill(pid, signal.SIGKILL)
+        end_run(proc)
 
 
 @pytest.mark.slow
@@ -504,8 +437,4 @@ def test_keep_going_survives_an_agent_death_and_respaces(tmp_path):
         assert any(2 not in e.get("live", [2]) for e in events), events
         assert processes_of(proc.pid) == []
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        for pid, _ in processes_of(proc.pid):
-            os.kill(pid, signal.SIGKILL)
+        end_run(proc)

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from faultkit import STARTUP_S, FaultTeam, Recorder, position_errors, wait_until, write_figures
+from faultkit import STARTUP_S, Recorder, Team, position_errors, write_figures
+from prockit import wait_until
 
 from swarm_agent.bus import keys
 from swarm_agent.bus.session import LivelinessWatch, free_tcp_port, open_client
@@ -71,7 +72,7 @@ def _recovery_s(t, err, t_from, tol):
 def test_sigkill_agent_relinks_respaces_and_rejoins(router, watch, tmp_path, teams, recorders,
                                                     policy):
     n, victim, name = 5, 2, f"kill-{policy}"
-    team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n)
+    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="realtime")
     teams.append(team)
     rec = Recorder(router.session, name)
     recorders.append(rec)
@@ -131,7 +132,7 @@ def test_sigkill_agent_relinks_respaces_and_rejoins(router, watch, tmp_path, tea
 @pytest.mark.slow
 def test_sigstop_agent_is_detected_gone_then_back(router, watch, tmp_path, teams, recorders):
     n, victim, name = 4, 1, "freeze"
-    team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n)
+    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="realtime")
     teams.append(team)
     rec = Recorder(router.session, name)
     recorders.append(rec)
@@ -193,7 +194,7 @@ def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders, 
     router.start()
     try:
         with open_client(router.endpoint) as session:
-            team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n,
+            team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n,
                              mode=mode)
             teams.append(team)
             rec = Recorder(session, name)
@@ -246,7 +247,7 @@ def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders, 
 @pytest.mark.slow
 def test_shape_server_then_world_sim_die(router, watch, tmp_path, teams, recorders):
     n, name = 3, "orphans"
-    team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n)
+    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="realtime")
     teams.append(team)
     rec = Recorder(router.session, name)
     recorders.append(rec)
@@ -311,9 +312,9 @@ LOSSY = "*:drop=0.2,delay_ms=100,jitter_ms=50,seed=11"
 def test_s2_converges_with_20_percent_loss_and_100ms_jittered_delay(router, watch, tmp_path,
                                                                     teams):
     n, duration = 5, 90.0
-    clean = FaultTeam(router.endpoint, tmp_path, team="clean", scenario="S2", robots=n)
-    lossy = FaultTeam(router.endpoint, tmp_path, team="lossy", scenario="S2", robots=n,
-                      agent_args=["--faults", LOSSY])
+    clean = Team(router.endpoint, tmp_path, team="clean", scenario="S2", robots=n, mode="realtime")
+    lossy = Team(router.endpoint, tmp_path, team="lossy", scenario="S2", robots=n,
+                      agent_args=["--faults", LOSSY], mode="realtime")
     teams += [clean, lossy]
     clean.start(watch)
     lossy.start(watch)
@@ -352,7 +353,7 @@ def test_s2_converges_with_20_percent_loss_and_100ms_jittered_delay(router, watc
 
 def test_lockstep_run_survives_a_sigkilled_agent(router, watch, tmp_path, teams, recorders):
     n, victim, name = 4, 2, "lockkill"
-    team = FaultTeam(router.endpoint, tmp_path, team=name, scenario="S2", robots=n,
+    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n,
                      mode="lockstep")
     teams.append(team)
     rec = Recorder(router.session, name)

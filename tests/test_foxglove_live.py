@@ -10,17 +10,14 @@ schema (JSON Schema, or protobuf from the advertised file descriptor set).
 import asyncio
 import base64
 import json
-import os
-import queue
-import signal
 import struct
 import subprocess
-import threading
 import time
 
 import aiohttp
 import pytest
 from console_helpers import SWARM
+from prockit import Served, stop_group
 
 from swarm_agent.bus.session import embedded_router
 from swarm_agent.core import ControllerParams, RobotParams, get_scenario
@@ -36,48 +33,6 @@ ROBOTS, DURATION, DT = 3, 6.0, 0.1
 WANT = {"/team/scene", "/team/poses", "/team/metrics", *(
     f"/robot/{i}/{ch}" for i in range(ROBOTS)
     for ch in ("pose", "slot", "wheels", "slot_error", "tasks", "gains", "diag"))}
-
-
-class _Served:
-    """``swarm foxglove`` as a real process on port 0; ``url`` once it listens."""
-
-    def __init__(self, endpoint, team):
-        self.proc = subprocess.Popen(
-            [SWARM, "foxglove", "--connect", endpoint, "--team", team, "--port", "0"],
-            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, start_new_session=True)
-        self.output, lines = [], queue.SimpleQueue()
-
-        def pump():
-            for line in self.proc.stdout:
-                self.output.append(line)
-                lines.put(line)
-
-        self._pump = threading.Thread(target=pump, daemon=True)
-        self._pump.start()
-        deadline = time.monotonic() + 90
-        self.url = None
-        while self.url is None and time.monotonic() < deadline and self.proc.poll() is None:
-            try:
-                line = lines.get(timeout=0.5)
-            except queue.Empty:
-                continue
-            if line.startswith("foxglove: ws://"):
-                self.url = line.split()[1]
-        if self.url is None:
-            self.close()
-            raise RuntimeError(f"swarm foxglove did not start: {''.join(self.output)}")
-
-    def close(self):
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
-        self._pump.join(timeout=10)
-        self.proc.stdout.close()
 
 
 def _proto_class(schema_name, b64):
@@ -156,22 +111,19 @@ def test_live_foxglove_serves_typed_channels_that_decode_against_their_schemas(t
     mcap = tmp_path / "run.mcap"
     export_run_dir(run, mcap, team="orig")
     replay = []
-    with embedded_router() as router:
-        served = _Served(router.endpoint, "live")
+    with embedded_router() as router, Served([SWARM, "foxglove", "--connect", router.endpoint, "--team", "live",
+                 "--port", "0"], prefix="foxglove: ws://") as served:
         try:
             def start_replay():
                 replay.append(subprocess.Popen(
                     [SWARM, "replay", str(mcap), "--team", "live", "--connect",
-                     router.endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                    text=True, start_new_session=True))
+                     router.endpoint], stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL, start_new_session=True))
 
             got = asyncio.run(_client(served.url, start_replay, timeout_s=90))
         finally:
             for p in replay:
-                if p.poll() is None:
-                    os.killpg(p.pid, signal.SIGTERM)
-                p.communicate(timeout=60)
-            served.close()
+                stop_group(p, grace=60.0)
     assert set(got) >= WANT, sorted(WANT - set(got))
     scene = got["/team/scene"][-1]
     ids = {e.id: e for e in scene.entities}

@@ -18,9 +18,10 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from faultkit import FaultTeam, Recorder, wait_until, write_figures
+from faultkit import Recorder, Team, write_figures
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
+from prockit import wait_until
 
 from swarm_agent.bus import keys, membership, schema
 from swarm_agent.bus.session import LivelinessWatch, embedded_router, open_client
@@ -161,7 +162,7 @@ def _key(channel, i):
 def _fuzz(tmp_path, per_channel, examples, duration):
     sent = dict.fromkeys(CHANNELS, 0)
     with embedded_router() as router, LivelinessWatch(router.session, "swarm/**") as watch:
-        team = FaultTeam(router.endpoint, tmp_path, team=TEAM, scenario="S2", robots=N)
+        team = Team(router.endpoint, tmp_path, team=TEAM, scenario="S2", robots=N, mode="realtime")
         rec = Recorder(router.session, TEAM)
         try:
             team.start(watch)

@@ -8,8 +8,9 @@ import math
 import subprocess
 
 import pytest
-from console_helpers import SWARM, ConsoleProcess, wait_until
+from console_helpers import SWARM, ConsoleProcess
 from mcap.reader import make_reader
+from prockit import end_run, wait_until
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.session import LivelinessWatch, embedded_router
@@ -189,10 +190,10 @@ def test_export_refuses_an_incomplete_run_dir(tmp_path):
 @pytest.mark.zenoh
 def test_live_record_matches_the_runs_logs(tmp_path):
     """Record a real lockstep team; every state and command equals the run's logs."""
-    from test_distributed import Team
+    from faultkit import Team
 
     with embedded_router() as router, LivelinessWatch(router.session, "swarm/**") as watch:
-        team = Team(router, tmp_path, team="rec", scenario="E5", robots=3)
+        team = Team(router.endpoint, tmp_path, team="rec", scenario="E5", robots=3, mode="lockstep")
         rec = None
         try:
             team.start(watch)
@@ -212,10 +213,11 @@ def test_live_record_matches_the_runs_logs(tmp_path):
             assert "(not a channel that recordings keep)" in rest, rest
             assert "invalid ones left out" not in rest
         finally:
-            if rec is not None and rec.poll() is None:
-                rec.kill()
-                rec.communicate()
-            team.group.stop()
+            try:
+                if rec is not None:
+                    end_run(rec)
+            finally:
+                team.group.stop()
     T = len(logs[0]["t"])
     states = _by_k(out, "rec", "state", schema.decode_state)
     cmds = _by_k(out, "rec", "cmd", schema.decode_cmd)

@@ -11,18 +11,17 @@ also when the test fails.
 import contextlib
 import json
 import os
-import queue
 import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from pathlib import Path
 
 import pytest
 from faultkit import position_errors
+from prockit import ReadyProcess
 from test_distributed import assert_same_summary, reference
 
 from swarm_agent.bus import keys
@@ -107,30 +106,6 @@ def _need_netns():
         pytest.skip("needs root and iproute2 (ip netns)")
 
 
-class Lines:
-    """A child's stdout lines, read on a thread."""
-
-    def __init__(self, proc):
-        self.q = queue.Queue()
-        threading.Thread(target=self._read, args=(proc,), daemon=True).start()
-
-    def _read(self, proc):
-        for line in proc.stdout:
-            self.q.put(line.decode().strip())
-        self.q.put(None)
-
-    def until(self, predicate, *, timeout=WAIT_S, what):
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                line = self.q.get(timeout=max(0.01, deadline - time.monotonic()))
-            except queue.Empty:
-                raise TimeoutError(f"timed out after {timeout} s waiting for {what}") from None
-            assert line is not None, f"the process ended while waiting for {what}"
-            if predicate(line):
-                return line
-
-
 class Team:
     """The team's processes across the hosts, from the files of ``swarm deploy sites``."""
 
@@ -146,7 +121,6 @@ class Team:
                                 secure=secure, cert_dir=str(self.certs) if secure else None)
         self.group = ProcessGroup(tmp_path)
         self.routers = {}
-        self.router_lines = {}
 
     def env(self, cn):
         if self.certs is None:
@@ -154,20 +128,12 @@ class Team:
         return tls_env(TlsFiles.in_dir(self.certs, f"{cn}.{self.team}"))
 
     def start_router(self, site):
-        proc = subprocess.Popen(self.hosts.argv(site, [str(Path(sys.executable).parent / "swarm"),
-                                                       "deploy", "router", "--config",
-                                                       str(self.dirs[site] / "router.json5")]),
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                start_new_session=True)
-        self.routers[site] = proc
-        self.router_lines[site] = Lines(proc)
-        self.router_lines[site].until(lambda s: s.startswith("ready zid="), what=f"router {site}")
+        self.routers[site] = ReadyProcess(self.hosts.argv(site, [
+            str(Path(sys.executable).parent / "swarm"), "deploy", "router", "--config",
+            str(self.dirs[site] / "router.json5")]), ready="ready zid=", timeout=WAIT_S)
 
     def kill_router(self, site):
-        proc = self.routers.pop(site)
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-        proc.stdout.close()
+        self.routers.pop(site).close(grace=0)
 
     def start(self, *, agent_faults=None):
         for s in SITES:
@@ -186,15 +152,11 @@ class Team:
 
     def watcher(self, site):
         """A liveliness watcher on ``site`` (a process inside its namespace)."""
-        proc = subprocess.Popen(self.hosts.argv(site, [sys.executable, "-c", WATCH,
-                                json.loads((self.dirs[site] / "team.json").read_text())["connect"],
-                                keys.alive_wildcard(self.team)]),
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL, start_new_session=True,
-                                env={**os.environ, **self.env("operator")})
-        lines = Lines(proc)
-        lines.until(lambda s: s == "watching", what="the watcher")
-        return proc, lines
+        return ReadyProcess(self.hosts.argv(site, [
+            sys.executable, "-c", WATCH,
+            json.loads((self.dirs[site] / "team.json").read_text())["connect"],
+            keys.alive_wildcard(self.team)]), ready="watching", timeout=WAIT_S, grace=0,
+            stdin=subprocess.PIPE, env={**os.environ, **self.env("operator")})
 
     def world(self, out, *, duration, dt=0.05, extra=()):
         return self.group.start("world", self.hosts.argv("a", [
@@ -204,9 +166,11 @@ class Team:
             "--config", str(self.dirs["a"] / "team.json")]), self.env("world-sim"))
 
     def close(self):
-        self.group.stop()
-        for site in list(self.routers):
-            self.kill_router(site)
+        try:
+            self.group.stop()
+        finally:
+            for site in list(self.routers):
+                self.kill_router(site)
 
 
 @pytest.mark.parametrize("secure", [False, True], ids=["open", "secure"])
@@ -244,7 +208,8 @@ def test_three_hosts_realtime_survive_a_router_restart_and_lossy_links(tmp_path)
         watcher = None
         try:
             team.start(agent_faults=LINKS)
-            watcher, events = team.watcher("a")
+            watcher = team.watcher("a")
+            events = watcher.lines
             every = {keys.alive_key("hosts", "agent", i) for i in range(6)}
             up: set[str] = set()  # every agent's token, seen from site a (the far ones via links)
             events.until(lambda s: s.startswith("+ ") and (up.add(s[2:]) or every <= up),
@@ -271,10 +236,7 @@ def test_three_hosts_realtime_survive_a_router_restart_and_lossy_links(tmp_path)
             assert not {n: c for n, c in team.group.exited().items() if n != "world"}
         finally:
             if watcher is not None:
-                os.killpg(watcher.pid, signal.SIGKILL)
-                watcher.wait(timeout=30)
-                watcher.stdin.close()
-                watcher.stdout.close()
+                watcher.close()
             team.close()
     summary, logs = read_run_dir(out)
     err = position_errors(logs)

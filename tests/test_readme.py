@@ -7,12 +7,12 @@ rejects bad input with one line.
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from prockit import end_run
 
 from swarm_agent.endpoint import Endpoint, read_endpoint, write_endpoint
 
@@ -48,9 +48,7 @@ def test_readme_session_runs_as_written(tmp_path):
     try:
         out, err = proc.communicate(timeout=300)
     finally:  # the launcher tears its team down on SIGTERM; its children watch its pid
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            proc.wait(timeout=30)
+        end_run(proc, grace=30.0)
     assert proc.returncode == 0, f"{out[-2000:]}\n{err[-3000:]}"
     run = tmp_path / "runs" / "readme"
     # swarm run said where its team is, before the team started, and wrote it down

@@ -209,7 +209,7 @@ def test_swarm_run_mixes_a_fake_ros2_robot_with_emulated_ones(tmp_path):
 @pytest.mark.slow
 def test_21_robots_with_two_fake_ros2_robots_converge(router, tmp_path):
     """2 fake ROS 2 robots among 19 simulated ones (E2's ellipse), real time, 21 agents."""
-    from test_distributed import STARTUP_S, Team
+    from faultkit import STARTUP_S, Team
 
     from swarm_agent.bus.session import LivelinessWatch
     from world_sim.rundir import read_run_dir
@@ -221,7 +221,7 @@ def test_21_robots_with_two_fake_ros2_robots_converge(router, tmp_path):
             logs_in = [tmp_path / f"robot{i}.jsonl" for i in (0, 1)]
             for i, log in enumerate(logs_in):
                 fake_robot(group, router.endpoint, f"fake{i}", f"/robot{i}", log)
-            team = Team(router, tmp_path, team="mix21", scenario="E2", robots=21, mode="realtime")
+            team = Team(router.endpoint, tmp_path, team="mix21", scenario="E2", robots=21, mode="realtime")
             team.start(watch)
             out = tmp_path / "run"
             argv = [sys.executable, "-m", "world_sim.cli", "--scenario", "E2", "--robots", "21",
@@ -344,9 +344,9 @@ def test_a_ros2_robot_stops_on_its_own_when_the_world_sim_dies(router, watch, tm
     """Issue 6: the world-sim is SIGKILLed mid-run; the robot's own deadman stops it."""
     import signal
 
-    from test_distributed import Team
+    from faultkit import Team
 
-    team = Team(router, tmp_path, team="dead", scenario="E6", robots=3, mode="realtime")
+    team = Team(router.endpoint, tmp_path, team="dead", scenario="E6", robots=3, mode="realtime")
     teams.append(team)
     log = tmp_path / "robot1.jsonl"
     fake_robot(team.group, router.endpoint, "fake1", "/robot1", log)

@@ -21,6 +21,7 @@ import zenoh
 from cryptography import x509
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric import ec
+from prockit import ReadyProcess
 from test_distributed import assert_same_summary, reference
 
 from swarm_agent.bus import keys, schema
@@ -226,24 +227,6 @@ print("done", flush=True)
 """
 
 
-class Lines:
-    """A child's stdout, read line by line on a thread, with bounded waits."""
-
-    def __init__(self, proc):
-        self.q = queue.Queue()
-        threading.Thread(target=self._read, args=(proc,), daemon=True).start()
-
-    def _read(self, proc):
-        for line in proc.stdout:
-            self.q.put(line.decode().strip())
-        self.q.put(None)
-
-    def next(self, timeout=WAIT_S):
-        line = self.q.get(timeout=timeout)
-        assert line is not None, "the process ended early"
-        return line
-
-
 def _collect(session, key_expr):
     got, cond = [], threading.Condition()
 
@@ -281,11 +264,10 @@ def test_access_control_drops_what_a_robot_may_not_send_or_read(certs, router, s
         wait_r4(lambda k, p: True)  # the shape server is up and agent 4 gets its shape
         before = request_shape(router.endpoint, TEAM, None, timeout=10.0)
 
-        attacker = subprocess.Popen([sys.executable, "-c", ATTACKER, TEAM, router.endpoint],
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+        attacker = ReadyProcess([sys.executable, "-c", ATTACKER, TEAM, router.endpoint],
+                                ready="subscribed", timeout=WAIT_S, grace=0, env=env)
         try:
-            lines = Lines(attacker)
-            assert lines.next() == "subscribed"
+            lines = attacker.lines
             st = schema.encode_state(schema.StateMsg(5, 0, 0.0, time.time(), (0.0, 0.0, 0.0),
                                                      (0.0, 0.0), 0.0))
             first = None
@@ -300,11 +282,9 @@ def test_access_control_drops_what_a_robot_may_not_send_or_read(certs, router, s
             assert first == f'seen ["{keys.robot_key(TEAM, 3, "state")}"]', first
             assert lines.next().startswith("shape-set refused"), "a stranger's query was answered"
             assert lines.next() == "done"
-            assert attacker.wait(timeout=WAIT_S) == 0
+            assert attacker.proc.wait(timeout=WAIT_S) == 0
         finally:
-            attacker.kill()
-            attacker.wait()
-            attacker.stdout.close()
+            attacker.close()
         wait_all(lambda k, p: k == keys.robot_key(TEAM, 3, "diag"))  # the final marker
         wait_cmd(lambda k, p: k == keys.robot_key(TEAM, 3, "cmd"))   # after robot 4's forgery
         assert [k for k, _ in seen_cmd] == [keys.robot_key(TEAM, 3, "cmd")]

@@ -2,13 +2,13 @@
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from prockit import stop_group
 
 from swarm_agent.core import TABLE1_KEYS, RobotParams, get_scenario
 from swarm_agent.rulebase_io import load_rulebase
@@ -177,14 +177,7 @@ def test_a_failed_cell_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
 
 def _stop(procs):
     for p in procs:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGTERM)
-    for p in procs:
-        try:
-            p.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(timeout=10)
+        stop_group(p, grace=20.0)
 
 
 def test_sweep_on_a_dask_scheduler_and_two_worker_processes(spec_file, tmp_path):

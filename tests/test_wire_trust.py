@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from faultkit import wait_until
-from test_distributed import Team, assert_same_summary, reference
+from faultkit import Team
+from prockit import wait_until
+from test_distributed import assert_same_summary, reference
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.session import open_client
@@ -119,7 +120,7 @@ def test_a_non_canonical_token_and_key_touch_nothing(router, watch, tmp_path, te
     command on ``robot/01/cmd`` stopped the world-sim with an error.
     """
     name, n = "canon", 3
-    team = Team(router, tmp_path, team=name, scenario="S2", robots=n)
+    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="lockstep")
     teams.append(team)
     team.start(watch)
     ticks = []
@@ -131,7 +132,7 @@ def test_a_non_canonical_token_and_key_touch_nothing(router, watch, tmp_path, te
     s = router.session
     sub = s.declare_subscriber(keys.tick_key(name), on_tick)
     out = tmp_path / "canon-run"
-    proc = team.start_world(out, duration=12.0)
+    proc = team.start_world(out, duration=12.0, dt=0.05)
     try:
         wait_until(lambda: ticks and ticks[-1] >= 40, timeout=180, what="tick 40")
         for text in ("01", "+1", "001"):
@@ -166,7 +167,7 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
     other robots' commands from the world-sim's shared buffer; they were stopped.
     """
     name, n, dt = "flood", 3, 0.05
-    team = Team(router, tmp_path, team=name, scenario="E5", robots=n, mode="realtime")
+    team = Team(router.endpoint, tmp_path, team=name, scenario="E5", robots=n, mode="realtime")
     teams.append(team)
     team.start(watch)
     ticks = []
@@ -212,7 +213,7 @@ def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, 
     The agents see the second state source, the world-sim a second command source.
     """
     name, n = "twice", 3
-    team = Team(router, tmp_path, team=name, scenario="S2", robots=n)
+    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="lockstep")
     teams.append(team)
     team.start(watch)
     ticks = []
@@ -224,7 +225,7 @@ def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, 
     s = router.session
     sub = s.declare_subscriber(keys.tick_key(name), on_tick)
     out = tmp_path / "twice-run"
-    proc = team.start_world(out, duration=12.0)
+    proc = team.start_world(out, duration=12.0, dt=0.05)
 
     def forged():  # robot 2, 5 m off, at the current tick: an old-style publisher, no stamp
         k = ticks[-1] if ticks else 0
