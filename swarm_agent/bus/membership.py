@@ -11,13 +11,13 @@ from typing import NamedTuple
 
 from swarm_agent.core.roster import ROSTER_POLICIES, Roster
 
-from . import schema
 from .keys import MAX_ROBOT_ID, validate_team
-from .schema import SchemaError
+from .schema import wire
+from .schema.wire import SchemaError
 
 __all__ = ["MAX_ROSTER", "RosterMsg", "decode_roster", "encode_roster", "roster_key"]
 
-#: Most ids a roster message may list (it must fit in ``schema.MAX_PAYLOAD``).
+#: Most ids a roster message may list (it must fit in ``wire.MAX_PAYLOAD``).
 MAX_ROSTER = 1000
 
 
@@ -39,15 +39,15 @@ class RosterMsg(NamedTuple):
 def encode_roster(msg: RosterMsg) -> bytes:
     """Pack a :class:`RosterMsg`."""
     r = msg.roster
-    return schema._pack({"seq": int(msg.seq), "k": int(msg.k), "t_s": float(msg.t),
-                         "stamp_s": float(msg.stamp), "robots": int(r.n), "policy": r.policy,
-                         "live": [int(i) for i in r.live]})
+    return wire.pack({"seq": int(msg.seq), "k": int(msg.k), "t_s": float(msg.t),
+                      "stamp_s": float(msg.stamp), "robots": int(r.n), "policy": r.policy,
+                      "live": [int(i) for i in r.live]})
 
 
 def decode_roster(payload: bytes) -> RosterMsg:
     """Unpack and validate a roster payload; raises :class:`SchemaError`."""
-    d = schema._unpack(payload, "roster")
-    n = schema._int(d, "robots", 1, min(MAX_ROBOT_ID + 1, 10000))
+    d = wire.unpack(payload, "roster")
+    n = wire.get_int(d, "robots", 1, min(MAX_ROBOT_ID + 1, 10000))
     live = d.get("live")
     if not isinstance(live, list) or len(live) > min(n, MAX_ROSTER):
         raise SchemaError(f"live must be a list of at most {min(n, MAX_ROSTER)} robot ids")
@@ -55,7 +55,7 @@ def decode_roster(payload: bytes) -> RosterMsg:
         raise SchemaError(f"live must hold integer ids in [0, {n})")
     if live != sorted(set(live)):
         raise SchemaError("live must be sorted and without duplicates")
-    roster = Roster(n, tuple(live), schema._str(d, "policy", ROSTER_POLICIES))
-    return RosterMsg(schema._int(d, "seq", 0, 2**53), schema._int(d, "k", 0, 2**53),
-                     schema._float(d, "t_s", -1e9, 1e9), schema._float(d, "stamp_s", 0.0, 1e11),
-                     roster)
+    roster = Roster(n, tuple(live), wire.get_str(d, "policy", ROSTER_POLICIES))
+    return RosterMsg(wire.get_int(d, "seq", 0, wire.MAX_K), wire.get_int(d, "k", 0, wire.MAX_K),
+                     wire.get_float(d, "t_s", -wire.TIME_S, wire.TIME_S),
+                     wire.get_float(d, "stamp_s", 0.0, 1e11), roster)
