@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from swarm_agent.cli import sim_cmd
+from swarm_agent.cli import sim_settings
 from swarm_agent.core import TABLE1_KEYS, get_scenario, per_robot_table1
 from world_sim.figures import FIGURE_NAMES
 from world_sim.rundir import read_run_dir, stack_columns
@@ -155,19 +155,19 @@ def test_bad_input_exits_2_without_traceback(tmp_path, args, needle):
 def test_a_large_team_grows_its_shape_and_records_the_factor(tmp_path):
     from swarm_agent.core.scaling import slot_clearance
 
-    c = sim_cmd._config("S2-1k", robots=None, duration=1.0, dt=0.05, seed=0, gains="fixed",
+    c = sim_settings.sim_config("S2-1k", robots=None, duration=1.0, dt=0.05, seed=0, gains="fixed",
                         composition="paper", heading=None, out=tmp_path / "c", quiet=True,
                         figures=False, rulebase=None)
     assert c.robots == 1000
     assert c.team_scale == pytest.approx(47.44, rel=1e-3)
     assert slot_clearance(c.scenario.schedule, 1000) == pytest.approx(2.3847, rel=1e-4)
-    paper = sim_cmd._config("S2", robots=None, duration=1.0, dt=0.05, seed=0, gains="fixed",
+    paper = sim_settings.sim_config("S2", robots=None, duration=1.0, dt=0.05, seed=0, gains="fixed",
                             composition="paper", heading=None, out=tmp_path / "p", quiet=True,
                             figures=False, rulebase=None)
     assert paper.team_scale == 1.0
     assert paper.scenario is get_scenario("S2")  # the paper's preset, untouched
     # The paper's S3 starts with two slots 0.444 m apart; it runs as the paper ran it.
-    s3 = sim_cmd._config("S3", robots=None, duration=1.0, dt=0.05, seed=0, gains="fixed",
+    s3 = sim_settings.sim_config("S3", robots=None, duration=1.0, dt=0.05, seed=0, gains="fixed",
                          composition="paper", heading=None, out=tmp_path / "s3", quiet=True,
                          figures=False, rulebase=None)
     assert s3.scenario is get_scenario("S3")
@@ -205,8 +205,8 @@ def test_missing_shipped_rulebase_is_a_user_error(monkeypatch):
     import swarm_agent.rulebase_io as rio
 
     monkeypatch.setattr(rio, "DEFAULT_RULEBASE", "no-such-rulebase.json")
-    with pytest.raises(sim_cmd._BadInputError, match="swarm fuzzy identify"):
-        sim_cmd._rulebase("fuzzy", None)
+    with pytest.raises(sim_settings.BadInputError, match="swarm fuzzy identify"):
+        sim_settings._rulebase("fuzzy", None)
 
 
 def test_run_takes_the_same_param_option_and_checks_it_first(tmp_path):

@@ -21,9 +21,10 @@ from swarm_agent.core import SCENARIOS
 from swarm_agent.core.limits import MAX_ROBOTS
 from swarm_agent.endpoint import Endpoint
 from swarm_agent.entrypoint import check_cert_dir, check_listen, check_port, check_writable_dir, fail
+from world_sim.report import report_rows
 
 # The option checks of ``swarm sim`` are reused so that both commands accept the same input.
-from .sim_cmd import CONTROLLER_HELP, _BadInputError, _config, report_rows
+from .sim_settings import CONTROLLER_HELP, BadInputError, sim_config
 
 __all__ = ["register"]
 
@@ -120,9 +121,9 @@ def register(app: typer.Typer) -> None:
             if logs is not None:
                 check_writable_dir(logs, "--logs")
             if mode not in (*MODES, "auto"):
-                raise _BadInputError(f"--mode must be one of {', '.join(MODES)}, auto; "
+                raise BadInputError(f"--mode must be one of {', '.join(MODES)}, auto; "
                                      f"got {mode!r}")
-            sim = _config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
+            sim = sim_config(scenario, robots=robots, duration=duration, dt=dt, seed=seed,
                           gains=gains, composition=composition, heading=heading, out=out,
                           quiet=quiet, figures=not no_figures, rulebase=rulebase,
                           backends=backend, force=force, param=param,
@@ -147,7 +148,7 @@ def register(app: typer.Typer) -> None:
                             # every agent imports numpy and opens a session: on 2 cores a
                             # 100-robot team needs minutes to come up (docs/benchmarks.md)
                             startup_timeout_s=min(3600.0, max(120.0, 3.0 * sim.robots)))
-        except (_BadInputError, ValueError) as exc:
+        except (BadInputError, ValueError) as exc:
             fail("swarm run", str(exc))
 
         def announce(where: Endpoint) -> None:  # before the team starts: where it is
