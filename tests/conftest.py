@@ -84,8 +84,14 @@ def teams():
     """Teams a test starts; each team's processes are stopped afterwards, pass or fail."""
     made = []
     yield made
-    for team in made:
-        team.group.stop()
+    failed = []
+    for team in made:  # every team is stopped, even when stopping one of them fails
+        try:
+            team.group.stop()
+        except Exception as exc:  # re-raised below, once all are stopped
+            failed.append(exc)
+    if failed:
+        raise failed[0]
 
 
 # ----------------------------------------------------------------- no process outlives its test

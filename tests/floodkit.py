@@ -29,7 +29,9 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["HandshakeFlood", "environment", "timed_stop", "wait_team"]
+from prockit import end_run
+
+__all__ = ["HandshakeFlood", "environment", "start_secure_run", "timed_stop", "wait_team"]
 
 
 class HandshakeFlood:
@@ -173,23 +175,37 @@ def wait_team(endpoint: str, team: str, robots: int, *, timeout: float,
             time.sleep(0.2)
 
 
+def start_secure_run(certs: Path, team: str, robots: int, *, duration: float, out: Path,
+                     logs: Path | None = None) -> tuple[subprocess.Popen[bytes], int, int]:
+    """``swarm run`` of a secured real-time team, in its own session; ``(proc, public, operator)``.
+
+    ``public`` and ``operator`` are the router's two TLS ports on 127.0.0.1. End the run with
+    :func:`prockit.end_run`.
+    """
+    from swarm_agent.bus.session import free_tcp_port
+
+    public, local = free_tcp_port(), free_tcp_port()
+    argv = [str(Path(sys.executable).parent / "swarm"), "run", "S2", "--robots", str(robots),
+            "--mode", "realtime", "--duration", repr(duration), "--no-figures", "--quiet",
+            "--team", team, "--cert-dir", str(certs), "--router-port", str(public),
+            "--operator-port", str(local), "--out", str(out),
+            *(["--logs", str(logs)] if logs is not None else [])]
+    run = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, start_new_session=True)
+    return run, public, local
+
+
 def _measure(robots: int, repeat: int, rate: float) -> dict[str, object]:
     from swarm_agent.bus.security import TlsFiles, tls_env
-    from swarm_agent.bus.session import BusConnectError, free_tcp_port, open_client
+    from swarm_agent.bus.session import BusConnectError, open_client
     from swarm_agent.deploy.certs import make_team_certs
 
     team = "flood"
     with tempfile.TemporaryDirectory(prefix="flood-") as tmp:
         certs = Path(tmp) / "certs"
         make_team_certs(certs, team=team, robots=robots)
-        public, local = free_tcp_port(), free_tcp_port()
-        swarm = str(Path(sys.executable).parent / "swarm")
-        argv = [swarm, "run", "S2", "--robots", str(robots), "--mode", "realtime",
-                "--duration", "3000", "--no-figures", "--quiet", "--team", team,
-                "--cert-dir", str(certs), "--router-port", str(public),
-                "--operator-port", str(local), "--out", str(Path(tmp) / "run")]
-        run = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL, start_new_session=True)
+        run, public, local = start_secure_run(certs, team, robots, duration=3000.0,
+                                              out=Path(tmp) / "run")
         eps = {"public": f"tls/127.0.0.1:{public}", "operator": f"tls/127.0.0.1:{local}"}
         rows: list[dict[str, object]] = []
         env = tls_env(TlsFiles.in_dir(certs, f"operator.{team}"))
@@ -226,8 +242,7 @@ def _measure(robots: int, repeat: int, rate: float) -> dict[str, object]:
                                          round(fl.attempts / (3.0 + s), 1)})
                             timed_stop(eps["operator"], team, robots, release=True)
         finally:
-            os.killpg(run.pid, 15)
-            run.wait(timeout=30)
+            end_run(run, grace=30.0)
     return {"robots": robots, "rate_per_s": rate, "load": os.getloadavg(), "rows": rows}
 
 

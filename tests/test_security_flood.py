@@ -7,21 +7,17 @@ its own port, the same certificates and access control) and reaches the robots a
 Real certificates, a real router, real sessions and, in the slow test, a real team.
 """
 
-import os
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 import zenoh
-from floodkit import HandshakeFlood, environment, timed_stop, wait_team
+from floodkit import HandshakeFlood, environment, start_secure_run, timed_stop, wait_team
+from prockit import end_run
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.client import send_stop
 from swarm_agent.bus.security import TlsFiles, secure_client_config, secure_router, tls_env
-from swarm_agent.bus.session import free_tcp_port
 from swarm_agent.deploy.certs import make_team_certs
 
 pytestmark = pytest.mark.zenoh
@@ -84,19 +80,12 @@ def test_stop_reaches_a_robot_through_the_operator_listener_during_a_flood(certs
             robot.close()
 
 
-SWARM = str(Path(sys.executable).parent / "swarm")
-
 
 @pytest.mark.slow
 def test_stop_reaches_every_robot_of_a_team_during_a_flood(certs, tmp_path):
     """A secured real-time team of 3 agents; the operator's stop under a flood (about 60 s)."""
-    public, local = free_tcp_port(), free_tcp_port()
-    argv = [SWARM, "run", "S2", "--robots", "3", "--mode", "realtime", "--duration", "600",
-            "--no-figures", "--quiet", "--team", TEAM, "--cert-dir", str(certs),
-            "--router-port", str(public), "--operator-port", str(local),
-            "--out", str(tmp_path / "run"), "--logs", str(tmp_path / "logs")]
-    run = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.DEVNULL, start_new_session=True)
+    run, public, local = start_secure_run(certs, TEAM, 3, duration=600.0, out=tmp_path / "run",
+                                          logs=tmp_path / "logs")
     operator = f"tls/127.0.0.1:{local}"
     try:
         with environment(tls_env(TlsFiles.in_dir(certs, f"operator.{TEAM}"))):
@@ -108,5 +97,4 @@ def test_stop_reaches_every_robot_of_a_team_during_a_flood(certs, tmp_path):
         assert acked == 3
         assert seconds < 10.0  # a session on the flooded port fails after 10 s
     finally:
-        os.killpg(run.pid, 15)
-        run.wait(timeout=60)
+        end_run(run, grace=60.0)
