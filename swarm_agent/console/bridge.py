@@ -9,6 +9,7 @@ from typing import Any
 import zenoh
 
 from swarm_agent.bus import DropCounter, keys, schema
+from swarm_agent.bus.inbound import decode_or_drop
 from swarm_agent.bus.session import LivelinessWatch
 
 from .model import TeamView
@@ -70,10 +71,8 @@ class TeamBridge:
     def _handler(self, channel: str, decode: Callable[[bytes], Any],
                  sink: Callable[[Any], None]) -> Callable[[zenoh.Sample], None]:
         def cb(sample: zenoh.Sample) -> None:
-            try:
-                msg = decode(sample.payload.to_bytes())
-            except schema.SchemaError as exc:
-                self.drops.reject(channel, exc)
+            msg = decode_or_drop(decode, sample.payload.to_bytes(), self.drops, channel)
+            if msg is None:
                 self.view.on_drop()
                 return
             sink(msg)
@@ -92,10 +91,8 @@ class TeamBridge:
                 self.drops.reject(channel, f"{key} is not a robot key of team {team}")
                 self.view.on_drop()
                 return
-            try:
-                msg = decode(sample.payload.to_bytes())
-            except schema.SchemaError as exc:
-                self.drops.reject(channel, exc)
+            msg = decode_or_drop(decode, sample.payload.to_bytes(), self.drops, channel)
+            if msg is None:
                 self.view.on_drop()
                 return
             if msg.id != parts[1]:  # a body that names another robot: forged or broken
