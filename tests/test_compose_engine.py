@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 from prockit import SESSION_MARK
-from test_distributed import assert_same_summary, reference
+from runkit import assert_same_summary, reference
 
 from swarm_agent.bus.session import free_tcp_port
 from world_sim.rundir import read_run_dir

@@ -17,7 +17,7 @@ import jsonschema
 import pytest
 import yaml
 from prockit import ReadyProcess
-from test_distributed import assert_same_summary, reference
+from runkit import assert_same_summary, reference
 
 from swarm_agent.bus import keys
 from swarm_agent.bus.security import TlsFiles, tls_env

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 from faultkit import position_errors
 from prockit import ReadyProcess
-from test_distributed import assert_same_summary, reference
+from runkit import assert_same_summary, reference
 
 from swarm_agent.bus import keys
 from swarm_agent.bus.security import TlsFiles, tls_env

@@ -22,7 +22,7 @@ from cryptography import x509
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric import ec
 from prockit import ReadyProcess
-from test_distributed import assert_same_summary, reference
+from runkit import assert_same_summary, reference
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.client import request_shape, send_stop

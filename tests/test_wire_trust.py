@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from faultkit import Team
 from prockit import wait_until
-from test_distributed import assert_same_summary, reference
+from runkit import assert_same_summary, reference
 
 from swarm_agent.bus import keys, schema
 from swarm_agent.bus.session import open_client
