@@ -6,6 +6,7 @@ down by the owning fixture, also when the test fails.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
@@ -14,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from prockit import wait_until
 
 from swarm_agent.bus import keys, membership, schema
 from swarm_agent.config_io import params_to_dict
@@ -23,6 +25,40 @@ from world_sim.rundir import read_run_dir
 
 STARTUP_S = 120.0  # bound on a team's start-up on a loaded 2-core machine
 PY = [sys.executable, "-m"]
+
+
+class Ticks:
+    """The ticks ``k`` of a team's clock as they arrive, on a monitor's session.
+
+    ``last`` is the latest (-1 before the first); :meth:`wait` waits for a tick, bounded.
+    Use as a context manager, or :meth:`close` it.
+    """
+
+    def __init__(self, session, team):
+        self.k: list[int] = []
+        self._sub = session.declare_subscriber(keys.tick_key(team), self._on)
+
+    def _on(self, sample):
+        with contextlib.suppress(schema.SchemaError):  # a monitor: the world-sim counts drops
+            self.k.append(schema.decode_tick(sample.payload.to_bytes()).k)
+
+    @property
+    def last(self):
+        return self.k[-1] if self.k else -1
+
+    def wait(self, k, *, timeout):
+        """Wait until tick ``k`` (or a later one) has arrived; return the latest."""
+        wait_until(lambda: self.last >= k, timeout=timeout, what=f"tick {k}")
+        return self.last
+
+    def close(self):
+        self._sub.undeclare()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 class Recorder:

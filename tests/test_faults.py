@@ -38,6 +38,24 @@ def recorders():
         r.close()
 
 
+@pytest.fixture
+def recorded_team(router, watch, tmp_path, teams, recorders):
+    """``start(name, n, mode=...)``: an S2 team on ``router``, started, with its Recorder.
+
+    Both are torn down after the test (the ``teams`` and ``recorders`` fixtures).
+    """
+
+    def start(name, n, *, mode):
+        team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode=mode)
+        teams.append(team)
+        rec = Recorder(router.session, name)
+        recorders.append(rec)
+        team.start(watch)
+        return team, rec
+
+    return start
+
+
 def _wait_team_time(rec, t, *, timeout=180.0):
     wait_until(lambda: rec.team_time() >= t, timeout=timeout, what=f"team time {t} s")
 
@@ -69,14 +87,9 @@ def _recovery_s(t, err, t_from, tol):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("policy", ["respace", "hold"])
-def test_sigkill_agent_relinks_respaces_and_rejoins(router, watch, tmp_path, teams, recorders,
-                                                    policy):
+def test_sigkill_agent_relinks_respaces_and_rejoins(tmp_path, policy, recorded_team):
     n, victim, name = 5, 2, f"kill-{policy}"
-    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="realtime")
-    teams.append(team)
-    rec = Recorder(router.session, name)
-    recorders.append(rec)
-    team.start(watch)
+    team, rec = recorded_team(name, n, mode="realtime")
     out = tmp_path / "run"
     proc = team.start_world(out, duration=60.0, extra=["--roster-policy", policy])
     _wait_team_time(rec, 8.0)
@@ -130,13 +143,9 @@ def test_sigkill_agent_relinks_respaces_and_rejoins(router, watch, tmp_path, tea
 
 
 @pytest.mark.slow
-def test_sigstop_agent_is_detected_gone_then_back(router, watch, tmp_path, teams, recorders):
+def test_sigstop_agent_is_detected_gone_then_back(tmp_path, recorded_team):
     n, victim, name = 4, 1, "freeze"
-    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="realtime")
-    teams.append(team)
-    rec = Recorder(router.session, name)
-    recorders.append(rec)
-    team.start(watch)
+    team, rec = recorded_team(name, n, mode="realtime")
     out = tmp_path / "run"
     proc = team.start_world(out, duration=40.0)
     _wait_team_time(rec, 5.0)
@@ -195,7 +204,7 @@ def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders, 
     try:
         with open_client(router.endpoint) as session:
             team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n,
-                             mode=mode)
+                        mode=mode)
             teams.append(team)
             rec = Recorder(session, name)
             recorders.append(rec)
@@ -245,13 +254,9 @@ def test_router_restart_mid_run_everyone_reconnects(tmp_path, teams, recorders, 
 
 
 @pytest.mark.slow
-def test_shape_server_then_world_sim_die(router, watch, tmp_path, teams, recorders):
+def test_shape_server_then_world_sim_die(tmp_path, recorded_team):
     n, name = 3, "orphans"
-    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="realtime")
-    teams.append(team)
-    rec = Recorder(router.session, name)
-    recorders.append(rec)
-    team.start(watch)
+    team, rec = recorded_team(name, n, mode="realtime")
     proc = team.start_world(tmp_path / "run", duration=600.0)
     _wait_team_time(rec, 3.0)
     team.group.children["shape"].kill()
@@ -314,7 +319,7 @@ def test_s2_converges_with_20_percent_loss_and_100ms_jittered_delay(router, watc
     n, duration = 5, 90.0
     clean = Team(router.endpoint, tmp_path, team="clean", scenario="S2", robots=n, mode="realtime")
     lossy = Team(router.endpoint, tmp_path, team="lossy", scenario="S2", robots=n,
-                      agent_args=["--faults", LOSSY], mode="realtime")
+                 agent_args=["--faults", LOSSY], mode="realtime")
     teams += [clean, lossy]
     clean.start(watch)
     lossy.start(watch)
@@ -351,14 +356,9 @@ def test_s2_converges_with_20_percent_loss_and_100ms_jittered_delay(router, watc
 # ------------------------------------------------------------------------- lockstep
 
 
-def test_lockstep_run_survives_a_sigkilled_agent(router, watch, tmp_path, teams, recorders):
+def test_lockstep_run_survives_a_sigkilled_agent(tmp_path, recorded_team):
     n, victim, name = 4, 2, "lockkill"
-    team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n,
-                     mode="lockstep")
-    teams.append(team)
-    rec = Recorder(router.session, name)
-    recorders.append(rec)
-    team.start(watch)
+    team, rec = recorded_team(name, n, mode="lockstep")
     out = tmp_path / "run"
     proc = team.start_world(out, duration=40.0)
     _wait_team_time(rec, 3.0)

@@ -7,7 +7,6 @@ publisher on a robot's state key going unnoticed. Every wait is bounded and on a
 a token or a process exit; every process is torn down, pass or fail.
 """
 
-import contextlib
 import subprocess
 import sys
 import threading
@@ -15,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from faultkit import Team
+from faultkit import Team, Ticks
 from prockit import wait_until
 from runkit import assert_same_summary, reference
 
@@ -123,27 +122,21 @@ def test_a_non_canonical_token_and_key_touch_nothing(router, watch, tmp_path, te
     team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="lockstep")
     teams.append(team)
     team.start(watch)
-    ticks = []
-
-    def on_tick(sample):
-        with contextlib.suppress(schema.SchemaError):
-            ticks.append(schema.decode_tick(sample.payload.to_bytes()).k)
-
     s = router.session
-    sub = s.declare_subscriber(keys.tick_key(name), on_tick)
+    ticks = Ticks(s, name)
     out = tmp_path / "canon-run"
     proc = team.start_world(out, duration=12.0, dt=0.05)
     try:
-        wait_until(lambda: ticks and ticks[-1] >= 40, timeout=180, what="tick 40")
+        ticks.wait(40, timeout=180)
         for text in ("01", "+1", "001"):
             t = s.liveliness().declare_token(f"swarm/{name}/alive/agent/{text}")
             t.undeclare()
-        cmd = schema.encode_cmd(schema.CmdMsg(1, ticks[-1] + 1, 0.0, 1.0, (0.0, 0.0), 0, None))
+        cmd = schema.encode_cmd(schema.CmdMsg(1, ticks.last + 1, 0.0, 1.0, (0.0, 0.0), 0, None))
         for text in ("01", "0001"):
             s.put(f"swarm/{name}/robot/{text}/cmd", cmd)
             s.put(f"swarm/{name}/robot/{text}/diag", _health(1))
     finally:
-        sub.undeclare()
+        ticks.close()
     summary, _ = team.finish_world(proc, out, timeout=300)
     assert_same_summary(reference("S2", n, 12.0), summary)  # robot 1 was never removed
     d = summary["distributed"]
@@ -170,14 +163,8 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
     team = Team(router.endpoint, tmp_path, team=name, scenario="E5", robots=n, mode="realtime")
     teams.append(team)
     team.start(watch)
-    ticks = []
-
-    def on_tick(sample):
-        with contextlib.suppress(schema.SchemaError):
-            ticks.append(schema.decode_tick(sample.payload.to_bytes()).k)
-
     s = router.session
-    sub = s.declare_subscriber(keys.tick_key(name), on_tick)
+    ticks = Ticks(s, name)
     out = tmp_path / "flood-run"
     proc = team.start_world(out, duration=10.0, dt=dt)
     key = keys.robot_key(name, 0, "cmd")
@@ -185,14 +172,14 @@ def test_a_command_flood_on_one_key_costs_that_key_only(router, watch, tmp_path,
     # step, and light enough that the loaded test machine itself does not stall the team
     burst = [(key, b"\xc1")] * 1000
     try:
-        wait_until(lambda: ticks and ticks[-1] >= 40, timeout=180, what="tick 40")
+        ticks.wait(40, timeout=180)
         with _Repeater(s, lambda: burst, period_s=0.04) as rep:
-            start = ticks[-1]
-            wait_until(lambda: ticks[-1] >= start + 60, timeout=120, what="3 s of flood")
-            end = ticks[-1]
+            start = ticks.last
+            wait_until(lambda: ticks.last >= start + 60, timeout=120, what="3 s of flood")
+            end = ticks.last
         sent = rep.sent
     finally:
-        sub.undeclare()
+        ticks.close()
     summary, logs = team.finish_world(proc, out, timeout=300)
     lo, hi = start + 10, end
     assert sent >= 20 * (hi - lo), f"a flood of {sent} messages over {hi - lo} ticks is no flood"
@@ -216,19 +203,13 @@ def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, 
     team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode="lockstep")
     teams.append(team)
     team.start(watch)
-    ticks = []
-
-    def on_tick(sample):
-        with contextlib.suppress(schema.SchemaError):
-            ticks.append(schema.decode_tick(sample.payload.to_bytes()).k)
-
     s = router.session
-    sub = s.declare_subscriber(keys.tick_key(name), on_tick)
+    ticks = Ticks(s, name)
     out = tmp_path / "twice-run"
     proc = team.start_world(out, duration=12.0, dt=0.05)
 
     def forged():  # robot 2, 5 m off, at the current tick: an old-style publisher, no stamp
-        k = ticks[-1] if ticks else 0
+        k = max(ticks.last, 0)
         yield keys.robot_key(name, 2, "state"), schema.encode_state(schema.StateMsg(
             2, k, 0.05 * k, 1.0, (5.0, 5.0, 0.0), (0.0, 0.0), 0.0, schema.Reading(None, 5.0)))
         # and a second source of robot 1's commands, which the world-sim sees
@@ -236,12 +217,12 @@ def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, 
             1, k, 0.05 * k, 1.0, (0.0, 0.0), 0, None))
 
     try:
-        wait_until(lambda: ticks and ticks[-1] >= 20, timeout=180, what="tick 20")
+        ticks.wait(20, timeout=180)
         with _Repeater(s, forged, period_s=0.1):
-            start = ticks[-1]
-            wait_until(lambda: ticks[-1] >= start + 60, timeout=180, what="60 forged ticks")
+            start = ticks.last
+            wait_until(lambda: ticks.last >= start + 60, timeout=180, what="60 forged ticks")
     finally:
-        sub.undeclare()
+        ticks.close()
     summary, _ = team.finish_world(proc, out, timeout=300)
     conflicts = summary["distributed"]["conflicting_publishers"]
     assert conflicts.get("robot/2/state", 0) > 0, conflicts
