@@ -179,6 +179,11 @@ def processes_of(parent_pid):
 SESSION_MARK = "NSB_SWARM_TEST_SESSION"
 
 
+#: Helpers Python's multiprocessing starts for the interpreter's life (a LocalCluster's
+#: spawned workers leave a resource tracker): they end with pytest, they are no leak.
+_INTERPRETER_HELPERS = ("multiprocessing.resource_tracker", "multiprocessing.forkserver")
+
+
 def leftover_processes(session_pid, *, mark=SESSION_MARK):
     """Live processes started by the test session ``session_pid``, as ``(pid, command line)``.
 
@@ -199,6 +204,6 @@ def leftover_processes(session_pid, *, mark=SESSION_MARK):
             argv = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
         except OSError:  # gone meanwhile, or not ours to read
             continue
-        if ours:
+        if ours and not any(helper in argv for helper in _INTERPRETER_HELPERS):
             found.append((int(entry.name), argv.strip()))
     return found
