@@ -35,7 +35,8 @@ demo-compose: $(STAMP) engine
 	cd $(COMPOSE_DIR) && eval "$$($(ENGINE_SH) env)" && \
 		export SWARM_BASE=$$($(ENGINE_SH) base | tail -n1) && \
 		export COMPOSE_HTTP_TIMEOUT=600 && \
-		{ docker-compose up --build --abort-on-container-exit --exit-code-from world-sim; rc=$$?; \
+		{ docker-compose down -v --remove-orphans > /dev/null 2>&1 || true; \
+		  docker-compose up --build --abort-on-container-exit --exit-code-from world-sim; rc=$$?; \
 		  docker-compose down -v --remove-orphans; exit $$rc; }
 	@test -f $(COMPOSE_DIR)/runs/S2-run/summary.json && echo "summary: $(COMPOSE_DIR)/runs/S2-run/summary.json"
 
