@@ -28,18 +28,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from test_kernel import _random_case
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_kernel import _random_case  # noqa: E402
-
-from swarm_agent.core import (  # noqa: E402
+from swarm_agent.core import (
     ControllerParams,
     RobotParams,
     control_step,
     control_step_one,
 )
-from swarm_agent.core.fuzzy import FuzzySystem, RuleBase  # noqa: E402
-from swarm_agent.core.params import controller_preset  # noqa: E402
+from swarm_agent.core.fuzzy import FuzzySystem, RuleBase
+from swarm_agent.core.params import controller_preset
 
 DATA = Path(__file__).parent / "data" / "kernel_golden.json"
 ROBOT = RobotParams()
