@@ -35,7 +35,7 @@ def test_batch_and_float_rules_agree():
     for i in range(400):
         prev = (inp.q_prev[i], inp.phi_prev[i]) if inp.prev_valid[i] else None
         nxt = (inp.q_next[i], inp.phi_next[i]) if inp.next_valid[i] else None
-        (q, wh, ph, qp, php, pv, qn, phn, nv, ob, present, b, sh) = sanitize_one(
+        ((q, wh, ph, qp, php, pv, qn, phn, nv, ob, present, b), sh) = sanitize_one(
             inp.q[i], inp.wheels[i], inp.phi[i], prev, nxt, inp.obstacle[i], shape)
         assert sh is shape
         assert b == bad[i]
@@ -67,5 +67,5 @@ def test_a_non_finite_shape_is_the_stop_shape(field):
     assert not shape_finite(bad)
     out = sanitize_one((0.0, 0.0, 0.0), (0.0, 0.0), 0.0, None, None, None, bad)
     assert out[-1] is STOP_SHAPE
-    assert out[-2] is True  # flagged bad: the command is a stop
-    assert sanitize_one("x", (0.0, 0.0), 0.0, None, None, None, shape)[-2] is True
+    assert out[0].bad is True  # flagged bad: the command is a stop
+    assert sanitize_one("x", (0.0, 0.0), 0.0, None, None, None, shape)[0].bad is True

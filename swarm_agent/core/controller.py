@@ -21,11 +21,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import jit
-from ._kernel_scalar import kernel as scalar_kernel
 from .fuzzy import RuleBase
 from .kernel import VECTOR, kernel
+from .kernel_float import kernel as float_kernel
 from .params import ControllerParams, RobotParams
-from .records import ControlInput, Diagnostics, KernelOut
+from .records import ControlInput, Diagnostics, KernelIn, KernelOut
 from .reference import reference_control_step
 from .sanitize import STOP_SHAPE, sanitize, sanitize_one, shape_finite
 from .shapes import ShapeState
@@ -83,9 +83,9 @@ def control_step_one(
         inp = _one_input(q, wheels, phi, prev, nxt, obstacle)
         wh, d = control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
         return _kernel_out(wh, d)
-    args = sanitize_one(q, wheels, phi, prev, nxt, obstacle, shape)
+    inp, shape = sanitize_one(q, wheels, phi, prev, nxt, obstacle, shape)
     try:
-        return scalar_kernel(*args, params, robot, rulebase)
+        return float_kernel(inp, shape, params, robot, rulebase)
     except (ArithmeticError, ValueError):
         # Python floats raise where numpy would return inf or NaN (e.g. a shape exponent
         # that overflows |cos phi|^m): the same outcome as the guard's, a stop flagged invalid.
@@ -175,9 +175,11 @@ def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: Cont
                               params, robot, rulebase)
         return _unpack(f, fl)
     with np.errstate(all="ignore"):
-        o = kernel(VECTOR, (q[:, 0], q[:, 1], q[:, 2]), (wheels[:, 0], wheels[:, 1]), phi,
-                   (qp[:, 0], qp[:, 1], qp[:, 2]), php, pv, (qn[:, 0], qn[:, 1], qn[:, 2]), phn, nv,
-                   (ob[:, 0], ob[:, 1]), present, bad, shape, params, robot, rulebase)
+        cols = KernelIn(q=(q[:, 0], q[:, 1], q[:, 2]), wheels=(wheels[:, 0], wheels[:, 1]),
+                        phi=phi, q_prev=(qp[:, 0], qp[:, 1], qp[:, 2]), phi_prev=php,
+                        prev_valid=pv, q_next=(qn[:, 0], qn[:, 1], qn[:, 2]), phi_next=phn,
+                        next_valid=nv, obstacle=(ob[:, 0], ob[:, 1]), present=present, bad=bad)
+        o = kernel(cols, xp=VECTOR, shape=shape, params=params, robot=robot, rulebase=rulebase)
     diag = Diagnostics(
         q_d=_cols(o.qd, n), sigma2_err=_cols(o.e2, n), sigma3_err=_cols(o.e3, n),
         lam2=_cols(o.lam2, n), lam3=_cols(o.lam3, n), contrib=_cols(o.contrib, n),

@@ -1,4 +1,4 @@
-"""Optional compiled back-end: the float kernel of :mod:`._kernel_scalar` through numba.
+"""Optional compiled back-end: the float kernel of :mod:`.kernel_float` through numba.
 
 numba is an optional dependency (``pip install 'nsb-swarm[jit]'``). When it is importable
 and :func:`enabled` says so, the in-process simulator runs a team as a compiled loop of the
@@ -9,7 +9,8 @@ one-robot kernel instead of numpy columns. The text compiled is the generated fl
 * the rule base is passed as a tuple of arrays, evaluated by :func:`_fuzzy_pair`, the same
   arithmetic as :meth:`.fuzzy.RuleBase.evaluate_scalar_pair` with the 64 x 36 product as a
   loop (so results agree with the Python kernel to rounding, not bit for bit);
-* the helpers ``_slot``, ``_wrap``, ``_smoothstep``, ``_exp`` are compiled too.
+* every function of the step (``kernel_float.FUNCTIONS``) and the header's helper
+  ``exp_capped`` are compiled too, with the generated module's public names as globals.
 
 Compiled code is cached on disk (numba's ``cache=True``, in ``__pycache__`` or
 ``NUMBA_CACHE_DIR``); the first run compiles, which ``swarm bench`` measures
@@ -37,8 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _kernel_scalar as _ks
-from . import fuzzy
+from . import fuzzy, kernel_float
 from .fuzzy import RuleBase, clip_input, error_grades, wheel_grades
 from .params import ControllerParams, RobotParams
 from .shapes import ShapeState
@@ -127,9 +127,10 @@ def _robot(i: int, q: Array, wheels: Array, phi: Array, qp: Array, php: Array, p
            qn: Array, phn: Array, nv: Array, ob: Array, present: Any, bad: Any, sh: Any,
            params: Any, robot: Any, rb: Any, fout: Array, bout: Any) -> None:
     """Robot ``i``: the kernel on its inputs, its outputs into row ``i``."""
-    o = _kernel((q[i, 0], q[i, 1], q[i, 2]), (wheels[i, 0], wheels[i, 1]), phi[i],
-                (qp[i, 0], qp[i, 1], qp[i, 2]), php[i], pv[i], (qn[i, 0], qn[i, 1], qn[i, 2]),
-                phn[i], nv[i], (ob[i, 0], ob[i, 1]), present[i], bad[i], sh, params, robot, rb)
+    inp = ((q[i, 0], q[i, 1], q[i, 2]), (wheels[i, 0], wheels[i, 1]), phi[i],
+           (qp[i, 0], qp[i, 1], qp[i, 2]), php[i], pv[i], (qn[i, 0], qn[i, 1], qn[i, 2]),
+           phn[i], nv[i], (ob[i, 0], ob[i, 1]), present[i], bad[i])  # the fields of KernelIn
+    o = _kernel(inp, sh, params, robot, rb)
     f = fout[i]
     f[0], f[1] = o.wl, o.wr
     f[2], f[3], f[4] = o.qd
@@ -162,16 +163,19 @@ def _compiled() -> Any:
         return numba.njit(cache=True, error_model="numpy")(
             types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__))
 
-    g = dict(vars(_ks))
-    for name in ("_max", "_min", "_exp", "_wrap", "_clip", "_smoothstep", "_slot"):
-        g[name] = jit(getattr(_ks, name), g)
+    kf = kernel_float
+    g: dict[str, Any] = {name: getattr(kf, name) for name in kf.__all__}
+    g["__name__"] = kf.__name__  # numba's cache keys on the module
+    for name in (*kf.HELPERS, *kf.FUNCTIONS):
+        g[name] = jit(getattr(kf, name), g)
     global _wheel_grades, _error_grades
-    fg = dict(vars(fuzzy))  # the module's globals (numba's cache needs its __name__) ...
-    fg["clip_input"] = numba.njit(cache=True)(clip_input)  # ... with the helper compiled
+    # the globals the two grade functions read, with their helper compiled (numba's cache
+    # needs the module's __name__)
+    fg = {"__name__": fuzzy.__name__, "clip_input": numba.njit(cache=True)(clip_input)}
     _wheel_grades = jit(wheel_grades, fg)
     _error_grades = jit(error_grades, fg)
-    g["_fuzzy"] = numba.njit(cache=True, error_model="numpy")(_fuzzy_pair)
-    _kernel = jit(_ks.kernel, g)
+    g["fuzzy_pair"] = numba.njit(cache=True, error_model="numpy")(_fuzzy_pair)
+    _kernel = g["kernel"]
     global _robot_c
     mg = dict(globals())
     mg["_kernel"] = _kernel

@@ -12,7 +12,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["ControlInput", "Diagnostics", "KernelOut"]
+__all__ = ["ControlInput", "Diagnostics", "KernelIn", "KernelOut"]
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -87,6 +87,45 @@ class Diagnostics(NamedTuple):
     invalid: BoolArray
     raw_peak: Array
     gain_bounded: BoolArray
+
+
+class KernelIn(NamedTuple):
+    """One control instant's inputs, sanitised (:mod:`.sanitize`): floats or columns ``(n,)``.
+
+    Attributes
+    ----------
+    q : tuple
+        Own pose ``(x, y, theta)``.
+    wheels : tuple
+        Own wheel speeds ``(v_L, v_R)``, m/s (an input of the fuzzy systems only).
+    phi : float or ndarray
+        Own slot angle.
+    q_prev, q_next : tuple
+        Poses of ring neighbours ``i-1`` and ``i+1`` (the robot's own where absent).
+    phi_prev, phi_next : float or ndarray
+        Their slot angles.
+    prev_valid, next_valid : float or ndarray
+        1.0 where the neighbour's data is fresh, else 0.0.
+    obstacle : tuple
+        ``(x, y)`` of the closest sensed robot (a finite placeholder where none).
+    present : bool or ndarray
+        Whether a closest robot is sensed.
+    bad : bool or ndarray
+        Own input was not finite: the command is a stop, flagged invalid.
+    """
+
+    q: tuple[Any, Any, Any]
+    wheels: tuple[Any, Any]
+    phi: Any
+    q_prev: tuple[Any, Any, Any]
+    phi_prev: Any
+    prev_valid: Any
+    q_next: tuple[Any, Any, Any]
+    phi_next: Any
+    next_valid: Any
+    obstacle: tuple[Any, Any]
+    present: Any
+    bad: Any
 
 
 class KernelOut(NamedTuple):

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .records import ControlInput
+from .records import ControlInput, KernelIn
 from .shapes import ShapeState
 
 __all__ = ["STOP_SHAPE", "sanitize", "sanitize_one", "shape_finite"]
@@ -75,15 +75,15 @@ def _angle(v: Any) -> float | None:
 def sanitize_one(
     q: Any, wheels: Any, phi: Any, prev: tuple[Any, Any] | None, nxt: tuple[Any, Any] | None,
     obstacle: Any, shape: ShapeState,
-) -> tuple[Pose, tuple[float, float], float, Pose, float, float, Pose, float, float,
-           tuple[float, float], bool, bool, ShapeState]:
-    """One robot's inputs, cleaned: the kernel's arguments up to ``shape``.
+) -> tuple[KernelIn, ShapeState]:
+    """One robot's inputs, cleaned: the kernel's input and the shape.
 
     Returns
     -------
-    tuple
-        ``(q, wheels, phi, q_prev, phi_prev, prev_valid, q_next, phi_next, next_valid,
-        obstacle, present, bad, shape)``, floats (the valid flags are 1.0 or 0.0).
+    inp : KernelIn
+        Floats (the valid flags are 1.0 or 0.0).
+    shape : ShapeState
+        ``shape``, or :data:`STOP_SHAPE` (and ``inp.bad``) where it is not finite.
     """
     bad = False
     if not shape_finite(shape):
@@ -119,8 +119,8 @@ def sanitize_one(
             ox = oy = math.nan
         if ox - ox == 0.0 and oy - oy == 0.0:
             ob, present = (ox, oy), True
-    return (own, (vl, vr), ph, qp, php, 1.0 if pv else 0.0,  # type: ignore[return-value]
-            qn, phn, 1.0 if nv else 0.0, ob, present, bad, shape)
+    return KernelIn(own, (vl, vr), ph, qp, php, 1.0 if pv else 0.0,  # type: ignore[arg-type]
+                    qn, phn, 1.0 if nv else 0.0, ob, present, bad), shape
 
 
 def sanitize(inp: ControlInput) -> tuple[ControlInput, BoolArray]:
