@@ -268,7 +268,7 @@ class _Specialise(ast.NodeTransformer):
                 k.arg is None for k in node.keywords):
             raise ValueError(f"*args or **kwargs in the call at line {node.lineno}")
         pos = [a for a in node.args if not self._is_xp(a)]
-        kw = {k.arg: k.value for k in node.keywords if k.arg != "xp"}
+        kw = {str(k.arg): k.value for k in node.keywords if k.arg != "xp"}
         names = [p.arg for p in _params(fn)]
         defaults = _defaults(fn)
         if len(pos) > len(names):
@@ -326,8 +326,10 @@ def generate(sources: tuple[str, ...] | None = None, entry: str = ENTRY) -> str:
             elif (isinstance(node, ast.Assign) and len(node.targets) == 1
                   and isinstance(node.targets[0], ast.Name) and _constant(node.value)):
                 consts[node.targets[0].id] = node
-    signatures = {k: ast.parse(ast.unparse(v)).body[0] for k, v in funcs.items()}
-    out = {name: _Specialise(signatures).visit(fn) for name, fn in funcs.items()}
+    signatures = {k: ast.parse(ast.unparse(v)).body[0] for k, v in funcs.items()}  # copies
+    assert all(isinstance(v, ast.FunctionDef) for v in signatures.values())
+    out = {name: _Specialise(signatures).visit(fn)  # type: ignore[arg-type]
+           for name, fn in funcs.items()}
     keep, todo = set(), [entry]
     while todo:  # the functions the entry reaches
         name = todo.pop()

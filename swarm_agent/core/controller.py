@@ -80,8 +80,8 @@ def control_step_one(
     if params.gains == "fuzzy" and rulebase is None:
         raise ValueError("gains='fuzzy' needs a rulebase")
     if params.composition == "position_first":
-        inp = _one_input(q, wheels, phi, prev, nxt, obstacle)
-        wh, d = control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
+        batch = _one_input(q, wheels, phi, prev, nxt, obstacle)
+        wh, d = control_step(batch, shape, params=params, robot=robot, rulebase=rulebase)
         return _kernel_out(wh, d)
     inp, shape = sanitize_one(q, wheels, phi, prev, nxt, obstacle, shape)
     try:

@@ -120,7 +120,7 @@ def sanitize_one(
         if ox - ox == 0.0 and oy - oy == 0.0:
             ob, present = (ox, oy), True
     return KernelIn(own, (vl, vr), ph, qp, php, 1.0 if pv else 0.0,  # type: ignore[arg-type]
-                    qn, phn, 1.0 if nv else 0.0, ob, present, bad), shape
+                    qn, phn, 1.0 if nv else 0.0, ob, present, bad), shape  # type: ignore[arg-type]
 
 
 def sanitize(inp: ControlInput) -> tuple[ControlInput, BoolArray]:
