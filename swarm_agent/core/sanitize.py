@@ -38,17 +38,17 @@ STOP_SHAPE = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes=
                         star_offset_dot=0.0, center_dot=(0.0, 0.0), rotation_rate=0.0)
 
 Pose = tuple[float, float, float]
+_new = tuple.__new__
 
 
 def shape_finite(shape: ShapeState) -> bool:
     """Every field finite: ``0 * x`` is 0 for a finite ``x`` and NaN for inf or NaN."""
-    s = shape
-    try:
-        z = (0.0 * s.t + 0.0 * s.a + 0.0 * s.b + 0.0 * s.m + 0.0 * s.star_offset
-             + 0.0 * s.star_lobes + 0.0 * s.center[0] + 0.0 * s.center[1] + 0.0 * s.rotation
-             + 0.0 * s.a_dot + 0.0 * s.b_dot + 0.0 * s.m_dot + 0.0 * s.star_offset_dot
-             + 0.0 * s.center_dot[0] + 0.0 * s.center_dot[1] + 0.0 * s.rotation_rate)
-    except (TypeError, IndexError, OverflowError):
+    try:  # one unpack, not 16 attribute reads (the agent's hot path)
+        t, a, b, m, so, sl, (cx, cy), rot, ad, bd, md, sod, (cdx, cdy), rr = shape
+        z = (0.0 * t + 0.0 * a + 0.0 * b + 0.0 * m + 0.0 * so + 0.0 * sl + 0.0 * cx + 0.0 * cy
+             + 0.0 * rot + 0.0 * ad + 0.0 * bd + 0.0 * md + 0.0 * sod + 0.0 * cdx + 0.0 * cdy
+             + 0.0 * rr)
+    except (TypeError, ValueError, IndexError, OverflowError):
         return False
     return bool(z == 0.0)
 
@@ -119,8 +119,9 @@ def sanitize_one(
             ox = oy = math.nan
         if ox - ox == 0.0 and oy - oy == 0.0:
             ob, present = (ox, oy), True
-    return KernelIn(own, (vl, vr), ph, qp, php, 1.0 if pv else 0.0,  # type: ignore[arg-type]
-                    qn, phn, 1.0 if nv else 0.0, ob, present, bad), shape  # type: ignore[arg-type]
+    # tuple.__new__: a NamedTuple's own __new__ is a Python call (a quarter microsecond)
+    return _new(KernelIn, (own, (vl, vr), ph, qp, php, 1.0 if pv else 0.0,
+                           qn, phn, 1.0 if nv else 0.0, ob, present, bad)), shape
 
 
 def sanitize(inp: ControlInput) -> tuple[ControlInput, BoolArray]:
