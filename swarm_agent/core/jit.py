@@ -159,15 +159,17 @@ def _compiled() -> Any:
     global _kernel
     import numba
 
-    def jit(fn: Any, g: dict[str, Any]) -> Any:
-        return numba.njit(cache=True, error_model="numpy")(
+    def jit(fn: Any, g: dict[str, Any], inline: str = "never") -> Any:
+        return numba.njit(cache=True, error_model="numpy", inline=inline)(
             types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__))
 
     kf = kernel_float
     g: dict[str, Any] = {name: getattr(kf, name) for name in kf.__all__}
     g["__name__"] = kf.__name__  # numba's cache keys on the module
+    # The step's functions are inlined into the kernel at numba's IR level: called as
+    # separate compiled functions, passing their tuples cost the team ~10% (measured).
     for name in (*kf.HELPERS, *kf.FUNCTIONS):
-        g[name] = jit(getattr(kf, name), g)
+        g[name] = jit(getattr(kf, name), g, "never" if name == "kernel" else "always")
     global _wheel_grades, _error_grades
     # the globals the two grade functions read, with their helper compiled (numba's cache
     # needs the module's __name__)
