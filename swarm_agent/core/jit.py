@@ -161,6 +161,14 @@ _wheel_grades: Any = wheel_grades  # replaced by their compiled versions in _com
 _error_grades: Any = error_grades
 
 
+#: Functions of the step compiled as functions of their own (small leaves, which LLVM
+#: inlines where it pays); every other one is inlined into the kernel at numba's IR level,
+#: as the closures of the one-function kernel were before the split. Measured on teams of
+#: 200 (docs/architecture.md): inlining these leaves too made the compiled team 15-35%
+#: slower, inlining nothing 10-15% slower; this split is as fast as the one-function kernel.
+_OWN_FUNCTIONS = ("kernel", "wrap", "clip", "smoothstep", "slot", *kernel_float.HELPERS)
+
+
 @cache
 def _compiled() -> Any:
     """Compile (or load from numba's cache) the team loop; the first call takes seconds."""
@@ -174,10 +182,8 @@ def _compiled() -> Any:
     kf = kernel_float
     g: dict[str, Any] = {name: getattr(kf, name) for name in kf.__all__}
     g["__name__"] = kf.__name__  # numba's cache keys on the module
-    # The step's functions are inlined into the kernel at numba's IR level: called as
-    # separate compiled functions, passing their tuples cost the team ~10% (measured).
     for name in (*kf.HELPERS, *kf.FUNCTIONS):
-        g[name] = jit(getattr(kf, name), g, "never" if name == "kernel" else "always")
+        g[name] = jit(getattr(kf, name), g, "never" if name in _OWN_FUNCTIONS else "always")
     global _wheel_grades, _error_grades
     # the globals the two grade functions read, with their helper compiled (numba's cache
     # needs the module's __name__)
