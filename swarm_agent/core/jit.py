@@ -33,7 +33,7 @@ import os
 import types
 from concurrent.futures import ThreadPoolExecutor
 from functools import cache
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -175,7 +175,7 @@ def _compiled() -> Any:
     global _kernel
     import numba
 
-    def jit(fn: Any, g: dict[str, Any], inline: str = "never") -> Any:
+    def jit(fn: Any, g: dict[str, Any], inline: Literal["never", "always"] = "never") -> Any:
         return numba.njit(cache=True, error_model="numpy", inline=inline)(
             types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__))
 
