@@ -301,3 +301,38 @@ def test_check_compares_to_rounding_and_refuses_any_other_difference():
     shorter = copy.deepcopy(shipped)
     shorter["lambda3"]["coefficients"].pop()
     assert _largest_difference(shipped, shorter) is None
+
+
+@pytest.mark.parametrize("n", [129, 1000, 4097])
+def test_large_team_sums_only_the_rules_that_fire(random_rulebase, n):
+    """Above SPARSE_MIN robots the pair evaluator groups robots by wheel cell (32 rules each).
+
+    Its values are those of every rule summed (evaluate_columns of each system) and of the
+    per-robot scalar evaluator, up to the order of summation; inputs include NaN, infinities,
+    values beyond the universes and wheel speeds exactly on the sets' peaks (cell edges).
+    """
+    from swarm_agent.core.fuzzy import SPARSE_MIN
+
+    assert n > SPARSE_MIN
+    rb = random_rulebase
+    rng = np.random.default_rng(n)
+    e2 = tuple(rng.normal(0.0, 1.0, n) for _ in range(3))
+    e3 = tuple(rng.normal(0.0, 1.0, n) for _ in range(3))
+    vl, vr = rng.uniform(-3.0, 3.0, n), rng.uniform(-3.0, 3.0, n)
+    peaks = np.linspace(-WHEEL_UNIVERSE, WHEEL_UNIVERSE, 4)
+    vl[:8] = [np.nan, np.inf, -np.inf, 1e9, *peaks]
+    vr[:8] = [*peaks[::-1], np.nan, -np.inf, 0.0, peaks[1]]
+    e2[0][:3] = [np.nan, np.inf, -1e300]
+    got2, got3 = rb.evaluate_columns_pair(e2, e3, vl, vr)
+    ref2 = rb.lambda2.evaluate_columns(*e2, vl, vr)
+    ref3 = rb.lambda3.evaluate_columns(*e3, vl, vr)
+    for got, ref in ((got2, ref2), (got3, ref3)):
+        for g, r in zip(got, ref, strict=True):
+            assert g.shape == (n,)
+            assert np.all(np.isfinite(g))
+            np.testing.assert_allclose(g, r, rtol=0.0, atol=1e-12)
+    for i in (*range(12), n // 2, n - 1):  # the scalar evaluator, one robot at a time
+        s2, s3 = rb.evaluate_scalar_pair((e2[0][i], e2[1][i], e2[2][i]),
+                                         (e3[0][i], e3[1][i], e3[2][i]), vl[i], vr[i])
+        np.testing.assert_allclose([g[i] for g in got2], s2, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose([g[i] for g in got3], s3, rtol=0.0, atol=1e-12)

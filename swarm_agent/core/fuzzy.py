@@ -29,6 +29,12 @@ WHEEL_SETS = ("VN", "N", "P", "VP")
 N_RULES = 2 * 2 * 2 * 4 * 4
 #: Row block of the rule-weight product in :meth:`FuzzySystem.evaluate_columns`.
 _GEMM_ROWS = 128
+#: Above this many robots :meth:`RuleBase.evaluate_columns_pair` sums only the 32 rules that
+#: can fire for each robot (robots grouped by wheel-speed cell): 4x faster at 10,000 robots,
+#: slower below about 150 (docs/benchmarks.md). At or below it, every rule is summed.
+SPARSE_MIN = 128
+#: Column block of the grouped products (keeps BLAS single-threaded, see _GEMM_ROWS).
+_SPARSE_BLOCK = 256
 
 
 def memberships(x: Array, universe: float, n_sets: int) -> Array:
@@ -110,6 +116,7 @@ class FuzzySystem:
     _we: Array = field(init=False, repr=False, compare=False)
     _pw: Array = field(init=False, repr=False, compare=False)
     _ww: Array = field(init=False, repr=False, compare=False)
+    _blocks_t: list[Array] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if np.shape(self.coefficients) != (N_RULES, 3, 6):
@@ -132,6 +139,9 @@ class FuzzySystem:
         object.__setattr__(self, "_widths", [float(p[1] - p[0]) for p in peaks])
         object.__setattr__(self, "_flat", flat)
         object.__setattr__(self, "_blocks", blocks)
+        # cell 3 i + j: blocks[i][j] transposed, (18, 32), for the grouped products
+        object.__setattr__(self, "_blocks_t", [np.ascontiguousarray(blocks[c // 3][c % 3].T)
+                                               for c in range(9)])
         object.__setattr__(self, "_Uarr", np.array(U)[:, None])
         object.__setattr__(self, "_pe", np.array(peaks[:3])[:, None, :])
         object.__setattr__(self, "_we", np.array([p[1] - p[0] for p in peaks[:3]])[:, None, None])
@@ -353,12 +363,71 @@ class RuleBase:
         x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7] = *e2, *e3, vl, vr
         U = self._Uarr
         xc = np.minimum(np.maximum(np.where(x == x, x, 0.0), -U), U)
+        if n > SPARSE_MIN:
+            return self._evaluate_grouped(xc)
         me = np.maximum(0.0, 1.0 - np.abs(xc[:6, :, None] - self._pe) / self._we)
         mw = np.maximum(0.0, 1.0 - np.abs(xc[6:, :, None] - a._pw) / a._ww)
         de = (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)
         xn = xc / U
         return (a._consequents(me[:3], de, xn[[0, 1, 2, 6, 7]]),
                 b._consequents(me[3:], de, xn[[3, 4, 5, 6, 7]]))
+
+    def _evaluate_grouped(self, xc: Array) -> tuple[tuple[Array, Array, Array], tuple[Array, Array, Array]]:
+        """:meth:`evaluate_columns_pair` of a large team: only the rules that can fire.
+
+        ``xc`` (8, n) holds the clipped inputs. Each wheel speed lies in one of the three
+        intervals between its four peaks, so for each robot only the 2 x 2 wheel sets of its
+        cell ``3 i + j`` fire, 32 of the 128 rules per system. The robots are sorted by cell
+        (a stable sort); each cell's robots are then one column range, and each system's
+        outputs there one product of its (18, 32) block with the rules' weights. Same values
+        as the dense sum up to the order of summation (about 1e-15).
+        """
+        a, b = self.lambda2, self.lambda3
+        n = xc.shape[1]
+        pw, ww = a._peaks[3], a._widths[3]
+        cell = (xc[6] >= pw[1]).astype(np.intp)
+        cell += xc[6] >= pw[2]
+        cell *= 3
+        cell += xc[7] >= pw[1]
+        cell += xc[7] >= pw[2]
+        order = np.argsort(cell, kind="stable")
+        counts = np.bincount(cell, minlength=9).tolist()
+        xs = xc[:, order]
+        cs = cell[order]
+        me = np.maximum(0.0, 1.0 - np.abs(xs[:6, None, :] - self._pe.reshape(6, 2, 1))
+                        / self._we.reshape(6, 1, 1))  # (6, 2, n): the error inputs' grades
+        peaks = np.asarray(pw)
+        lo_l, lo_r = peaks[cs // 3], peaks[cs % 3]
+        dl0 = np.maximum(0.0, 1.0 - np.abs(xs[6] - lo_l) / ww)
+        dl1 = np.maximum(0.0, 1.0 - np.abs(xs[6] - (lo_l + ww)) / ww)
+        dr0 = np.maximum(0.0, 1.0 - np.abs(xs[7] - lo_r) / ww)
+        dr1 = np.maximum(0.0, 1.0 - np.abs(xs[7] - (lo_r + ww)) / ww)
+        de = np.empty((4, n))  # the wheels' joint grades, in the blocks' row order
+        de[0], de[1], de[2], de[3] = dl0 * dr0, dl0 * dr1, dl1 * dr0, dl1 * dr1
+        xn = xs / self._Uarr
+        outs = []
+        for s, fs in ((0, a), (1, b)):
+            m = me[3 * s:3 * s + 3]
+            w = (m[0][:, None, :] * m[1][None, :, :]).reshape(4, n)
+            w = (w[:, None, :] * m[2][None, :, :]).reshape(8, n)
+            wt = (w[:, None, :] * de[None, :, :]).reshape(32, n)
+            g = np.empty((18, n))
+            start = 0
+            for c in range(9):
+                stop = start + counts[c]
+                for i in range(start, stop, _SPARSE_BLOCK):
+                    j = min(i + _SPARSE_BLOCK, stop)
+                    np.matmul(fs._blocks_t[c], wt[:, i:j], out=g[:, i:j])
+                start = stop
+            x0, x1, x2, x3, x4 = xn[3 * s], xn[3 * s + 1], xn[3 * s + 2], xn[6], xn[7]
+            res = []
+            for k in range(3):
+                o = g[6 * k:6 * k + 6]
+                out = np.empty(n)
+                out[order] = o[0] * x0 + o[1] * x1 + o[2] * x2 + o[3] * x3 + o[4] * x4 + o[5]
+                res.append(out)
+            outs.append((res[0], res[1], res[2]))
+        return outs[0], outs[1]
 
     def evaluate_scalar_pair(
         self, e2: tuple[float, float, float], e3: tuple[float, float, float], vl: float, vr: float
