@@ -49,7 +49,7 @@ test: lint
 	$(BIN)/pytest -m "not slow"
 
 test-slow: $(STAMP)
-	$(BIN)/pytest -m slow
+	$(BIN)/pytest -m slow --durations=0 --durations-min=5
 
 test-all: lint
 	$(BIN)/pytest

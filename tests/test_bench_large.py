@@ -25,3 +25,34 @@ def test_the_guard_reads_the_new_keys_the_right_way_round():
     bad = {"sim_rtf_10000": 0.3, "sim_scaling_10000_over_1000": 31.0,
            "sim_peak_rss_mb_10000": 3100.0}
     assert len(bench.check(bad, ref)) == 3
+
+
+def test_peers_reports_irsim_and_our_ratio_on_the_bench_sizes(monkeypatch):
+    """``swarm bench --peers``: IR-SIM per team size, and our robot-steps/s over it.
+
+    IR-SIM itself (the optional ``peers`` extra) is replaced by a stand-in that records its
+    calls, so this runs without it; ``test_irsim_probe_runs`` below runs the real one.
+    """
+    import world_sim.bench_peers as peers
+
+    calls = []
+
+    def fake(n, steps):
+        calls.append((n, steps))
+        return 1000.0 * n
+
+    monkeypatch.setattr(peers, "irsim_robot_steps_per_s", fake)
+    res = bench._peers(True, {"sim_robot_steps_per_s_21": [42000.0, 40000.0, 44000.0]})
+    assert calls == [(21, 600), (100, 200), (1000, 20)]  # 20,000 robot-steps, 20-600 steps
+    assert res["peer_irsim_robot_steps_per_s_21"] == [21000.0]
+    assert res["peer_ratio_21"] == [2.0]  # the median of ours over IR-SIM's
+    assert "peer_ratio_100" not in res  # no figure of ours for 100: no ratio
+
+
+def test_irsim_probe_runs():
+    import pytest
+
+    pytest.importorskip("irsim")
+    import world_sim.bench_peers as peers
+
+    assert peers.irsim_robot_steps_per_s(5, 20) > 0.0

@@ -345,7 +345,7 @@ def _distributed(agents: list[int], duration: float, repeats: int = 1) -> dict[s
 
 def _peers(quick: bool, done: dict[str, list[float]]) -> dict[str, list[float]]:
     """IR-SIM's robot-steps/s on the bench's team sizes, and ours over it (same run)."""
-    from .bench_peers import irsim_robot_steps_per_s
+    from world_sim.bench_peers import irsim_robot_steps_per_s
 
     res: dict[str, list[float]] = {}
     for n, _, _ in _SIM_CASES[quick]:
