@@ -11,6 +11,7 @@ the run, Ctrl-C, SIGTERM or the crash of any child tears the whole group down.
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import json
 import logging
 import math
@@ -19,7 +20,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+import weakref
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -179,6 +182,7 @@ class ProcessGroup:
         self.log_dir = log_dir
         self.children: dict[str, subprocess.Popen[bytes]] = {}
         self._files: list[IO[bytes]] = []
+        _LIVE_GROUPS.add(self)
 
     def start(self, name: str, argv: list[str],
               env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
@@ -222,6 +226,7 @@ class ProcessGroup:
         for fh in self._files:
             fh.close()
         self._files.clear()
+        _LIVE_GROUPS.discard(self)
 
     def __enter__(self) -> ProcessGroup:
         return self
@@ -235,14 +240,63 @@ def _signal_group(proc: subprocess.Popen[bytes], sig: signal.Signals) -> None:
         os.killpg(proc.pid, sig)
 
 
+#: Process groups of this launcher not yet stopped (what the teardown watchdog kills).
+_LIVE_GROUPS: weakref.WeakSet[ProcessGroup] = weakref.WeakSet()
+#: After Ctrl-C or SIGTERM the teardown must end within this bound, or the watchdog ends it.
+TEARDOWN_BOUND_S = 30.0
+_watchdog: threading.Timer | None = None
+
+
+def _teardown_overdue() -> None:
+    """The watchdog: print every thread's stack, SIGKILL every child's group, exit 130.
+
+    A KeyboardInterrupt can land anywhere in the main thread, also between a lock's acquire
+    and its release (in subprocess, logging or a bus callback's lock), and a teardown that
+    then waits on that lock would hang forever. This bounds it: the user's Ctrl-C always
+    ends the run, and the stacks show where it hung.
+    """
+    sys.stderr.write(f"swarm run: teardown did not finish within {TEARDOWN_BOUND_S:.0f} s "
+                     "after the interrupt; the threads' stacks:\n")
+    with contextlib.suppress(Exception):
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+    for group in list(_LIVE_GROUPS):
+        for proc in list(group.children.values()):
+            with contextlib.suppress(OSError):
+                os.killpg(proc.pid, signal.SIGKILL)
+    sys.stderr.write("swarm run: error: interrupted; every child's process group was killed, "
+                     "no summary written\n")
+    sys.stderr.flush()
+    os._exit(130)
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    """SIGINT and SIGTERM: arm the teardown watchdog (once), then raise KeyboardInterrupt."""
+    global _watchdog
+    if _watchdog is None:
+        _watchdog = threading.Timer(TEARDOWN_BOUND_S, _teardown_overdue)
+        _watchdog.daemon = True
+        _watchdog.start()
+    raise KeyboardInterrupt
+
+
 @contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM into KeyboardInterrupt so that teardown runs in ``finally``."""
-    old = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    """Turn SIGINT and SIGTERM into KeyboardInterrupt so that teardown runs in ``finally``.
+
+    Either signal also arms a watchdog (:data:`TEARDOWN_BOUND_S`) that ends a teardown that
+    hangs; a teardown that finishes disarms it.
+    """
+    global _watchdog
+    old_term = signal.signal(signal.SIGTERM, _interrupt)
+    old_int = signal.signal(signal.SIGINT, _interrupt)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int)
+        if _watchdog is not None:  # the teardown ended: whatever comes next is the caller's
+            _watchdog.cancel()
+            _watchdog = None
 
 
 def _module(name: str, *args: str) -> list[str]:

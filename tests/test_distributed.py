@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -120,7 +121,10 @@ def test_teardown_leaves_no_orphans_and_no_summary(tmp_path, how):
             os.kill(agent, signal.SIGKILL)
         else:
             proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=60)  # the teardown watchdog's bound is 30 s
+        if b"teardown did not finish" in err:  # Ctrl-C still ended it: report where it hung
+            warnings.warn("the launcher's teardown hung and its watchdog ended it:\n"
+                          + err.decode(errors="replace"), stacklevel=1)
         assert proc.returncode == (1 if how == "child-crash" else 130)
         assert (b"agent-02 exited" if how == "child-crash" else b"interrupted") in err
         assert processes_of(proc.pid) == []
