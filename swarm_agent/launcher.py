@@ -261,8 +261,7 @@ def _teardown_overdue() -> None:
         faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
     for group in list(_LIVE_GROUPS):
         for proc in list(group.children.values()):
-            with contextlib.suppress(OSError):
-                os.killpg(proc.pid, signal.SIGKILL)
+            _signal_group(proc, signal.SIGKILL)
     sys.stderr.write("swarm run: error: interrupted; every child's process group was killed, "
                      "no summary written\n")
     sys.stderr.flush()
