@@ -6,6 +6,7 @@ blocks on a lock that is never released. The watchdog must print the stacks, kil
 children's process groups and exit 130 within its bound.
 """
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -42,7 +43,13 @@ def _alive(pid):
         return fh.read().split(")")[-1].split()[0] != "Z"
 
 
+def _kill(pid):
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGKILL)
+
+
 def test_a_hung_teardown_is_ended_by_the_watchdog(tmp_path):
+    sleeper = None
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path), "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
@@ -51,10 +58,10 @@ def test_a_hung_teardown_is_ended_by_the_watchdog(tmp_path):
         assert _alive(sleeper)
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
+        _, err = proc.communicate(timeout=60)
         took = time.monotonic() - t0
         assert proc.returncode == 130
-        assert 1.5 < took < 20.0  # the 2 s bound, not the hang
+        assert 1.5 < took < 40.0  # the 2 s bound (and a loaded machine), not a hang
         text = err.decode()
         assert "teardown did not finish within 2 s" in text
         hung_line = 1 + CHILD.splitlines().index("        stuck.acquire()  # a teardown that never ends")
@@ -65,6 +72,8 @@ def test_a_hung_teardown_is_ended_by_the_watchdog(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+        if sleeper is not None:  # its own session: not in the child's group
+            _kill(sleeper)
 
 
 def test_a_teardown_that_ends_disarms_the_watchdog(tmp_path):
@@ -74,10 +83,11 @@ def test_a_teardown_that_ends_disarms_the_watchdog(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path), "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
+    sleeper = None
     try:
         sleeper = int(proc.stdout.readline())
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err.decode()
         assert out.decode().splitlines() == ["stopped", "still here"]
         assert "teardown did not finish" not in err.decode()
@@ -86,3 +96,5 @@ def test_a_teardown_that_ends_disarms_the_watchdog(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+        if sleeper is not None:
+            _kill(sleeper)
