@@ -398,10 +398,12 @@ class RuleBase:
                         / self._we.reshape(6, 1, 1))  # (6, 2, n): the error inputs' grades
         peaks = np.asarray(pw)
         lo_l, lo_r = peaks[cs // 3], peaks[cs % 3]
-        dl0 = np.maximum(0.0, 1.0 - np.abs(xs[6] - lo_l) / ww)
-        dl1 = np.maximum(0.0, 1.0 - np.abs(xs[6] - (lo_l + ww)) / ww)
-        dr0 = np.maximum(0.0, 1.0 - np.abs(xs[7] - lo_r) / ww)
-        dr1 = np.maximum(0.0, 1.0 - np.abs(xs[7] - (lo_r + ww)) / ww)
+
+        def grade(v: Array, peak: Array) -> Array:  # a triangular set's grade
+            return np.maximum(0.0, 1.0 - np.abs(v - peak) / ww)
+
+        dl0, dl1 = grade(xs[6], lo_l), grade(xs[6], lo_l + ww)
+        dr0, dr1 = grade(xs[7], lo_r), grade(xs[7], lo_r + ww)
         de = np.empty((4, n))  # the wheels' joint grades, in the blocks' row order
         de[0], de[1], de[2], de[3] = dl0 * dr0, dl0 * dr1, dl1 * dr0, dl1 * dr1
         xn = xs / self._Uarr
