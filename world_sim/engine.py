@@ -27,6 +27,7 @@ from swarm_agent.core.roster import make_roster
 
 from .backends import BackendTeam, parse_backends
 from .step import DEFAULT_SENSOR_RANGE, WorldStep, initial_poses, sensed_in_belief
+from .step_compiled import CompiledWorldStep
 from .teamlog import LogSink, TeamLog, empty_log, log_bytes
 
 __all__ = ["LogSink", "TeamLog", "initial_poses", "memory_estimate", "ring_neighbours",
@@ -186,6 +187,16 @@ def simulate(
     elif teacher is not None:
         raise ValueError("a teacher needs the in-memory TeamLog (log=None)")
     world = WorldStep(team, log, steps=K, dt=dt, robot=robot, sensor_range=sensor_range)
+    fused = None if outages or teacher is not None else CompiledWorldStep.maybe(
+        world, phi=phi, prev=prev, nxt=nxt, valid=valid, params=params, robot=robot,
+        rulebase=rulebase)
+    if fused is not None:  # numba on, every robot ideal: one compiled call a step
+        for k in range(K + 1):
+            obs, cmd, diag = fused.step(k, shape_state(scenario.schedule, k * dt))
+            world.record(k, obs, cmd, diag)
+            if progress is not None:
+                progress(k + 1, K + 1)
+        return log
     dead: frozenset[int] = frozenset()
     for k in range(K + 1):
         t = k * dt

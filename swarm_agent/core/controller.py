@@ -25,7 +25,7 @@ from .fuzzy import RuleBase
 from .kernel import VECTOR, kernel
 from .kernel_float import kernel as float_kernel
 from .params import ControllerParams, RobotParams
-from .records import ControlInput, Diagnostics, KernelIn, KernelOut
+from .records import ControlInput, Diagnostics, KernelIn, KernelOut, unpack_outputs
 from .reference import reference_control_step
 from .sanitize import STOP_SHAPE, sanitize, sanitize_one, shape_finite
 from .shapes import ShapeState
@@ -137,19 +137,7 @@ def _step_one(inp: ControlInput, params: ControllerParams, robot: RobotParams,
     f = np.array([[o.wl, o.wr, *o.qd, *o.e2, *o.e3, *o.lam2, *o.lam3, *o.contrib, o.raw_peak]],
                  dtype=float)
     b = np.array([[o.task1_active, o.saturated, o.invalid, o.gain_bounded]], dtype=bool)
-    return _unpack(f, b)
-
-
-def _unpack(f: Array, b: BoolArray) -> tuple[Array, Diagnostics]:
-    """Wheels and diagnostics as views of the packed outputs.
-
-    ``f`` (n, 21): wheels, q_d, sigma2, sigma3, lam2, lam3, contrib, raw_peak; ``b`` (n, 4):
-    task1_active, saturated, invalid, gain_bounded (the layout of :mod:`.jit` too).
-    """
-    return f[:, 0:2], Diagnostics(
-        q_d=f[:, 2:5], sigma2_err=f[:, 5:8], sigma3_err=f[:, 8:11], lam2=f[:, 11:14],
-        lam3=f[:, 14:17], contrib=f[:, 17:20], task1_active=b[:, 0], saturated=b[:, 1],
-        invalid=b[:, 2], raw_peak=f[:, 20], gain_bounded=b[:, 3])
+    return unpack_outputs(f, b)
 
 
 def _cols(values: tuple[Any, ...], n: int) -> Array:
@@ -173,7 +161,7 @@ def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: Cont
     if jit.enabled(False) and jit.supports(rulebase):  # else the numpy columns below
         f, fl = jit.team_step(q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad, shape,
                               params, robot, rulebase)
-        return _unpack(f, fl)
+        return unpack_outputs(f, fl)
     with np.errstate(all="ignore"):
         cols = KernelIn(q=(q[:, 0], q[:, 1], q[:, 2]), wheels=(wheels[:, 0], wheels[:, 1]),
                         phi=phi, q_prev=(qp[:, 0], qp[:, 1], qp[:, 2]), phi_prev=php,

@@ -41,9 +41,11 @@ from numpy.typing import NDArray
 from . import fuzzy, kernel_float
 from .fuzzy import RuleBase, clip_input, error_grades, wheel_grades
 from .params import ControllerParams, RobotParams
+from .records import Diagnostics, unpack_outputs
+from .sanitize import STOP_SHAPE, shape_finite
 from .shapes import ShapeState
 
-__all__ = ["available", "enabled", "supports", "team_step"]
+__all__ = ["WorldKernel", "available", "enabled", "supports", "team_step"]
 
 Array = NDArray[np.float64]
 #: Columns of the float output of :func:`team_step`.
@@ -138,7 +140,11 @@ def _robot(i: int, q: Array, wheels: Array, phi: Array, qp: Array, php: Array, p
     inp = ((q[i, 0], q[i, 1], q[i, 2]), (wheels[i, 0], wheels[i, 1]), phi[i],
            (qp[i, 0], qp[i, 1], qp[i, 2]), php[i], pv[i], (qn[i, 0], qn[i, 1], qn[i, 2]),
            phn[i], nv[i], (ob[i, 0], ob[i, 1]), present[i], bad[i])  # the fields of KernelIn
-    o = _kernel(inp, sh, params, robot, rb)
+    _store(i, _kernel(inp, sh, params, robot, rb), fout, bout)
+
+
+def _store(i: int, o: Any, fout: Array, bout: Any) -> None:
+    """The kernel's output ``o`` into row ``i`` of the packed outputs."""
     f = fout[i]
     f[0], f[1] = o.wl, o.wr
     f[2], f[3], f[4] = o.qd
@@ -152,8 +158,102 @@ def _robot(i: int, q: Array, wheels: Array, phi: Array, qp: Array, php: Array, p
     bout[i, 2], bout[i, 3] = o.invalid, o.gain_bounded
 
 
+def _finite(x: float) -> bool:
+    return x - x == 0.0
+
+
+def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt: Any,
+           valid: Any, ob: Array, sense_here: bool, sensor_range: float, bad_all: bool, sh: Any,
+           params: Any, robot: Any, rb: Any, advance: bool, stopped: bool, dt: float,
+           fout: Array, bout: Any, q_out: Array, w_out: Array) -> tuple[float, int]:
+    """Robots ``lo .. hi-1`` of one step of an ideal team: sense, sanitise, control, move.
+
+    The stages of :class:`world_sim.step.WorldStep` with the team's ``ideal`` backend, in
+    one compiled loop: the closest robot over all ``n`` (as
+    :func:`~swarm_agent.core.closest_robot` on :func:`~swarm_agent.core.pairwise_distances`,
+    lowest index among ties, non-finite distances infinite) when ``sense_here``, else the
+    given ``ob``; the input rule of :func:`~swarm_agent.core.sanitize.sanitize`; the kernel;
+    the command made safe as ``Backend._safe`` does (a non-finite row stops and is counted,
+    then the clip) and held over ``dt`` on the exact arc of
+    :func:`~swarm_agent.core.integrate_unicycle`. Returns the smallest distance sensed and
+    the number of rows rejected.
+    """
+    n = q.shape[0]
+    sep = np.inf
+    rejected = 0
+    wmax = robot.wheel_max_speed
+    for i in range(lo, hi):
+        x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
+        if sense_here:
+            best = np.inf
+            j = -1
+            for m in range(n):
+                if m != i:
+                    dx = x - q[m, 0]
+                    dy = y - q[m, 1]
+                    d = np.sqrt(dx * dx + dy * dy)
+                    if d < best:  # NaN and inf never are: as infinite distances
+                        best = d
+                        j = m
+            sep = min(sep, best)
+            if j >= 0 and best <= sensor_range:
+                ob[i, 0], ob[i, 1] = q[j, 0], q[j, 1]
+            else:
+                ob[i, 0], ob[i, 1] = np.nan, np.nan
+        ox, oy = ob[i, 0], ob[i, 1]
+        bad = bad_all
+        if not (_finite(x) and _finite(y) and _finite(th) and _finite(ph)):
+            x, y, th, ph, bad = 0.0, 0.0, 0.0, 0.0, True
+        vl, vr = wheels[i, 0], wheels[i, 1]
+        vl = vl if _finite(vl) else 0.0
+        vr = vr if _finite(vr) else 0.0
+        p = prev[i]
+        pv = valid[i] and _finite(q[p, 0]) and _finite(q[p, 1]) and _finite(q[p, 2]) and \
+            _finite(phi[p])
+        qp = (q[p, 0], q[p, 1], q[p, 2]) if pv else (x, y, th)
+        php = phi[p] if pv else ph
+        m = nxt[i]
+        nv = valid[i] and _finite(q[m, 0]) and _finite(q[m, 1]) and _finite(q[m, 2]) and \
+            _finite(phi[m])
+        qn = (q[m, 0], q[m, 1], q[m, 2]) if nv else (x, y, th)
+        phn = phi[m] if nv else ph
+        present = _finite(ox) and _finite(oy)
+        obst = (ox, oy) if present else (0.0, 0.0)
+        inp = ((x, y, th), (vl, vr), ph, qp, php, 1.0 if pv else 0.0, qn, phn,
+               1.0 if nv else 0.0, obst, present, bad)  # the fields of KernelIn
+        o = _kernel(inp, sh, params, robot, rb)
+        _store(i, o, fout, bout)
+        wl, wr = o.wl, o.wr
+        if not (_finite(wl) and _finite(wr)):
+            wl, wr = 0.0, 0.0
+            rejected += 1
+        wl = min(max(wl, -wmax), wmax)
+        wr = min(max(wr, -wmax), wmax)
+        if stopped:
+            wl, wr = 0.0, 0.0
+        w_out[i, 0], w_out[i, 1] = wl, wr
+        x, y, th = q[i, 0], q[i, 1], q[i, 2]  # the true pose moves, sanitised or not
+        if advance:
+            v = 0.5 * (wl + wr)
+            om = (wl - wr) / (2.0 * robot.half_axle)
+            half = 0.5 * om * dt
+            u = np.pi * (half / np.pi)
+            if u == 0.0:
+                u = _EPS
+            chord = v * dt * (np.sin(u) / u)
+            mid = th + half
+            q_out[i, 0] = x + chord * np.cos(mid)
+            q_out[i, 1] = y + chord * np.sin(mid)
+            q_out[i, 2] = (th + om * dt + np.pi) % (2.0 * np.pi) - np.pi
+        else:
+            q_out[i, 0], q_out[i, 1], q_out[i, 2] = x, y, th
+    return sep, rejected
+
+
+_EPS = float(np.finfo(np.float64).eps)  # np.sinc's stand-in for 0, as integrate_twist
 _kernel: Any = None
 _robot_c: Any = None
+_world_c: Any = None
 #: Teams at least this large are split into one slice per core, each slice run by the
 #: compiled loop in its own thread (the loop releases the GIL). Smaller teams run serially.
 PARALLEL_MIN = 1000
@@ -195,9 +295,16 @@ def _compiled() -> Any:
     global _robot_c
     mg = dict(globals())
     mg["_kernel"] = _kernel
+    mg["_store"] = numba.njit(cache=True, error_model="numpy")(
+        types.FunctionType(_store.__code__, mg, "_store"))
     _robot_c = numba.njit(cache=True, error_model="numpy")(
         types.FunctionType(_robot.__code__, mg, "_robot"))
     mg["_robot"] = _robot_c
+    mg["_finite"] = numba.njit(cache=True, inline="always")(
+        types.FunctionType(_finite.__code__, mg, "_finite"))
+    global _world_c
+    _world_c = numba.njit(cache=True, error_model="numpy", nogil=True)(
+        types.FunctionType(_world.__code__, mg, "_world"))
     return numba.njit(cache=True, error_model="numpy", nogil=True)(
         types.FunctionType(_team.__code__, mg, "_team"))
 
@@ -330,3 +437,110 @@ def _call(args: tuple[Any, ...], key: Any) -> None:
         ov = fn.overloads.get(sig)
         if ov is not None:
             _ENTRY[key] = ov.entry_point
+
+
+class WorldKernel:
+    """One compiled call a step for a team of ``ideal`` robots: sense, control and move.
+
+    Set up once per run with what does not change over it (the ring, the settings); each
+    :meth:`step` then runs :func:`_world` over the team, in one slice per core from
+    :data:`PARALLEL_MIN` robots. The in-process simulator uses it when the team is all
+    ``ideal`` (``world_sim/step_compiled.py``); everything else goes through
+    :func:`team_step`.
+
+    Parameters
+    ----------
+    phi : ndarray of shape (n,)
+        Slot angles.
+    prev, nxt : ndarray of shape (n,) of int
+        Ring neighbours.
+    valid : ndarray of shape (n,) of bool
+        Whether each robot has neighbours.
+    params, robot : ControllerParams, RobotParams
+        Settings.
+    rulebase : RuleBase or None
+        TS rule base (``gains="fuzzy"`` needs one the compiled kernel supports).
+    sensor_range, dt : float
+        Range of the emulated sensor, m, and the step, s.
+    """
+
+    def __init__(self, *, phi: Array, prev: Any, nxt: Any, valid: Any,
+                 params: ControllerParams, robot: RobotParams, rulebase: RuleBase | None,
+                 sensor_range: float, dt: float) -> None:
+        if params.gains == "fuzzy" and rulebase is None:
+            raise ValueError("gains='fuzzy' needs a rulebase")
+        n = len(phi)
+        self.n = n
+        self._ring = (np.array(phi, dtype=float), np.array(prev, dtype=np.intp),
+                      np.array(nxt, dtype=np.intp), np.array(valid, dtype=np.bool_))
+        for a in self._ring:
+            if a.shape != (n,):
+                raise ValueError(f"ring arrays must have shape ({n},), got {a.shape}")
+        self._P, self._R = _params_record(params), _robot_record(robot)
+        self._rb = _rulebase_tables(rulebase)
+        self.sensor_range, self.dt = float(sensor_range), float(dt)
+        self._entry: Any = None
+
+    def step(self, q: Array, wheels: Array, shape: ShapeState, *, obstacle: Array | None = None,
+             advance: bool = True, stopped: bool = False
+             ) -> tuple[Array, Diagnostics, Array, float, Array, Array, int]:
+        """One step from poses ``q`` (n, 3) and measured ``wheels`` (n, 2).
+
+        ``obstacle`` (n, 2), NaN where none: sensed by the caller (a large team's k-d tree);
+        None: each robot's closest robot over the team, sensed here. ``advance`` false holds
+        the poses (the last sample); ``stopped`` zeroes every command applied.
+
+        Returns
+        -------
+        wheels : ndarray of shape (n, 2)
+            The commands, as :func:`~swarm_agent.core.control_step` returns them.
+        diag : Diagnostics
+            The controller's diagnostics.
+        obstacle : ndarray of shape (n, 2)
+            What each robot sensed (NaN where none).
+        separation : float
+            Smallest distance sensed here (inf when ``obstacle`` was given).
+        q_next, w_next : ndarray
+            Poses after the step and the commands applied over it.
+        rejected : int
+            Commands that were not finite (a stop was applied instead).
+        """
+        n = self.n
+        q = np.ascontiguousarray(q, dtype=float)
+        wheels = np.ascontiguousarray(wheels, dtype=float)
+        sense_here = obstacle is None
+        ob = np.empty((n, 2)) if obstacle is None else np.array(obstacle, dtype=float)
+        bad_all = not shape_finite(shape)
+        sh = _shape_record(STOP_SHAPE if bad_all else shape)
+        fout = np.empty((n, FLOAT_COLS))
+        bout = np.empty((n, FLAG_COLS), dtype=np.bool_)
+        q_out, w_out = np.empty((n, 3)), np.empty((n, 2))
+        phi, prev, nxt, valid = self._ring
+        tail: tuple[Any, ...] = (q, wheels, phi, prev, nxt, valid, ob, sense_here, self.sensor_range, bad_all,
+                sh, self._P, self._R, self._rb, bool(advance), bool(stopped), self.dt, fout,
+                bout, q_out, w_out)
+        k = _threads() if n >= PARALLEL_MIN else 1
+        ep: Any = self._entry or self._first(tail)
+        if k <= 1:
+            sep, rejected = ep(0, n, *tail)
+        else:
+            cuts = [n * j // k for j in range(k + 1)]
+            parts = [job.result() for job in [_pool().submit(ep, lo, hi, *tail)
+                                              for lo, hi in itertools.pairwise(cuts)]]
+            sep, rejected = min(p[0] for p in parts), sum(p[1] for p in parts)
+        cmd, diag = unpack_outputs(fout, bout)
+        return cmd, diag, ob, float(sep), q_out, w_out, int(rejected)
+
+    def _first(self, tail: tuple[Any, ...]) -> Any:
+        """Compile (or load) :func:`_world` for these types; keep its entry point.
+
+        As in :func:`_call`: the arguments' types are the same at every step, so numba's
+        per-call typing of the records is skipped after the first step.
+        """
+        _compiled()
+        fn = _world_c
+        fn(0, 0, *tail)
+        sig = tuple(fn.typeof_pyval(a) for a in (0, 0, *tail))
+        ov = fn.overloads.get(sig)
+        self._entry = ov.entry_point if ov is not None else fn
+        return self._entry

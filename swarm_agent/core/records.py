@@ -12,7 +12,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["ControlInput", "Diagnostics", "KernelIn", "KernelOut"]
+__all__ = ["ControlInput", "Diagnostics", "KernelIn", "KernelOut", "unpack_outputs"]
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -144,3 +144,15 @@ class KernelOut(NamedTuple):
     invalid: Any
     raw_peak: Any
     gain_bounded: Any
+
+
+def unpack_outputs(f: Array, b: BoolArray) -> tuple[Array, Diagnostics]:
+    """Wheels and diagnostics as views of the packed outputs.
+
+    ``f`` (n, 21): wheels, q_d, sigma2, sigma3, lam2, lam3, contrib, raw_peak; ``b`` (n, 4):
+    task1_active, saturated, invalid, gain_bounded (the layout of :mod:`.jit` too).
+    """
+    return f[:, 0:2], Diagnostics(
+        q_d=f[:, 2:5], sigma2_err=f[:, 5:8], sigma3_err=f[:, 8:11], lam2=f[:, 11:14],
+        lam3=f[:, 14:17], contrib=f[:, 17:20], task1_active=b[:, 0], saturated=b[:, 1],
+        invalid=b[:, 2], raw_peak=f[:, 20], gain_bounded=b[:, 3])

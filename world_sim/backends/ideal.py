@@ -33,6 +33,15 @@ class IdealBackend(Backend):
         self._q = integrate_unicycle(self._q, w, dt=dt, half_axle=self.half_axle)
         self._w = w
 
+    def adopt(self, q: Array, wheels: Array, *, rejected: int = 0) -> None:
+        """Take the state one step of :mod:`world_sim.step_compiled` moved the robots to.
+
+        ``q`` and ``wheels`` are what :meth:`apply` would have left (the compiled step made
+        the command safe and integrated it the same way); ``rejected`` its non-finite rows.
+        """
+        self._q, self._w = q, wheels
+        self.rejected_commands += rejected
+
     def pose(self) -> Array:
         """The exact pose."""
         return self._q

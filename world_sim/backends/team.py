@@ -185,6 +185,11 @@ class BackendTeam:
                        and self.backends[0].ids == tuple(range(self.n)) else None)
 
     @property
+    def whole_backend(self) -> Backend | None:
+        """The backend that drives robots 0 .. n-1 in order, if one drives them all."""
+        return self._whole
+
+    @property
     def lockstep(self) -> bool:
         """True if every backend can follow simulated time."""
         return all(b.lockstep for b in self.backends)

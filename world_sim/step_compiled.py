@@ -1,0 +1,86 @@
+"""The world step of an all-``ideal`` team in one compiled call (numba, optional).
+
+:class:`~world_sim.step.WorldStep` runs sense, control and apply as three calls around the
+controller, each a handful of numpy operations on the team. For the paper's 21 robots
+those calls cost several times the compiled kernel itself (docs/benchmarks.md). When the
+compiled back-end is on (``SWARM_JIT=1``) and one ``ideal`` backend drives the whole team,
+:class:`CompiledWorldStep` runs the same stages in one call of
+:class:`~swarm_agent.core.jit.WorldKernel`: the closest-robot sensing (up to
+:data:`~world_sim.step.DENSE_MAX` robots; a larger team's k-d tree stays in
+:func:`~world_sim.step.sense`), the input rule, the kernel, and the ideal backend's exact
+arc. The log, the contacts and the backend's state are the world step's own, so what a
+run records is the same to rounding (``tests/test_world_step_compiled.py``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from swarm_agent.core import ControllerParams, Diagnostics, RobotParams, RuleBase, ShapeState, jit
+
+from .backends.ideal import IdealBackend
+from .step import DENSE_MAX, Observation, WorldStep, sense
+
+__all__ = ["CompiledWorldStep"]
+
+Array = NDArray[np.float64]
+Index = NDArray[np.intp]
+_NO_CODES = np.empty(0, dtype=np.int64)
+
+
+class CompiledWorldStep:
+    """Sense, control and apply of :class:`WorldStep` as one compiled call a step.
+
+    Build it with :meth:`maybe`, which says None where the compiled step does not apply.
+    """
+
+    def __init__(self, world: WorldStep, backend: IdealBackend, kernel: jit.WorldKernel) -> None:
+        self.world, self.backend, self.kernel = world, backend, kernel
+        self.dense = kernel.n <= DENSE_MAX
+
+    @classmethod
+    def maybe(cls, world: WorldStep, *, phi: Array, prev: Index, nxt: Index, valid: Any,
+              params: ControllerParams, robot: RobotParams,
+              rulebase: RuleBase | None) -> CompiledWorldStep | None:
+        """The compiled step for this team, or None where it does not apply.
+
+        It does not with numba off or absent, a backend other than ``ideal``, one robot, the
+        generic ``position_first`` composition, or a rule base the compiled kernel cannot
+        take.
+        """
+        backend = world.team.whole_backend
+        if (not isinstance(backend, IdealBackend) or world.team.n < 2
+                or params.composition == "position_first" or not jit.supports(rulebase)
+                or not jit.enabled(False)):
+            return None
+        kernel = jit.WorldKernel(phi=phi, prev=prev, nxt=nxt, valid=valid, params=params,
+                                 robot=robot, rulebase=rulebase,
+                                 sensor_range=world.sensor_range, dt=world.dt)
+        return cls(world, backend, kernel)
+
+    def step(self, k: int, shape: ShapeState) -> tuple[Observation, Array, Diagnostics]:
+        """Sample ``k``: what the robots saw, their commands and diagnostics; moves them.
+
+        The caller records them (:meth:`WorldStep.record`); the robots have already moved
+        over the step (not after the last sample, as :meth:`WorldStep.apply`).
+        """
+        world, b = self.world, self.backend
+        q, w = b.true_pose(), b.wheels()
+        contact, rng = world.contact, world.sensor_range
+        obstacle = None
+        if not self.dense:
+            s = sense(q[:, :2], sensor_range=rng, contact=contact)
+            obstacle, sep, codes = s.obstacle, s.min_separation, s.contacts
+        advance = k < world.steps
+        cmd, diag, ob, sep_here, q_next, w_next, rejected = self.kernel.step(
+            q, w, shape, obstacle=obstacle, advance=advance, stopped=b.stopped)
+        if self.dense:
+            sep, codes = sep_here, _NO_CODES
+            if sep < contact:  # robots touch: their pairs, as the dense sensing codes them
+                codes = sense(q[:, :2], sensor_range=rng, contact=contact).contacts
+        if advance:
+            b.adopt(q_next, w_next, rejected=rejected)
+        return Observation(q, q, w, ob, sep, codes), cmd, diag
