@@ -157,3 +157,67 @@ def test_the_compiled_world_step_does_not_call_the_team_kernel(monkeypatch, rule
                    params=ControllerParams(), robot=ROBOT, rulebase=rulebase)
     assert np.isfinite(log.q).all()
     assert engine.CompiledWorldStep is CompiledWorldStep
+
+
+def _point_sets(rng):
+    """Teams the grid must sense as the k-d tree does: spread, on a lattice (many ties),
+    two far clusters, sparse (most robots alone in range), and with non-finite rows.
+    """
+    for case in range(60):
+        n = int(rng.integers(2, 500))
+        kind = case % 5
+        if kind == 0:
+            pos = rng.uniform(-30, 30, (n, 2))
+        elif kind == 1:
+            pos = np.round(rng.uniform(-10, 10, (n, 2)) / 0.5) * 0.5
+        elif kind == 2:
+            pos = np.concatenate([rng.normal(0, 1, (n // 2, 2)),
+                                  rng.normal(500, 1, (n - n // 2, 2))])
+        elif kind == 3:
+            pos = rng.uniform(-1e3, 1e3, (n, 2))
+        else:
+            pos = rng.uniform(-5, 5, (n, 2))
+            pos[rng.integers(0, n, 3)] = np.nan
+            pos[rng.integers(0, n)] = [np.inf, 0.0]
+        yield pos, float(rng.choice([5.0, 0.7, 50.0, 0.0]))
+
+
+def test_grid_sensing_is_the_k_d_tree_sensing(monkeypatch):
+    """Closest robot (lowest index among ties) and smallest distance, as world_sim.step.sense."""
+    from swarm_agent.core import shape_state
+    from world_sim import step
+    from world_sim.engine import ring_neighbours
+
+    shape = shape_state(get_scenario("S2").schedule, 0.0)
+    checked = 0
+    for pos, rng_m in _point_sets(np.random.default_rng(0)):
+        n = len(pos)
+        q = np.concatenate([pos, np.zeros((n, 1))], axis=1)
+        prev, nxt = ring_neighbours(n)
+        wk = jit.WorldKernel(phi=np.zeros(n), prev=prev, nxt=nxt, valid=np.ones(n, bool),
+                             params=ControllerParams(gains="fixed"), robot=ROBOT, rulebase=None,
+                             sensor_range=rng_m, dt=0.05)
+        # the reference: the k-d tree, or all n^2 distances where a position is not finite
+        finite = bool(np.isfinite(pos).all())
+        monkeypatch.setattr(step, "DENSE_MAX", 1 if finite else 10**6)
+        with np.errstate(invalid="ignore"):
+            ref = step.sense(pos, sensor_range=rng_m, contact=0.5)
+        grid = wk.grid(q)
+        assert grid is not None
+        out = wk.step(q, np.zeros((n, 2)), shape, grid=grid)
+        np.testing.assert_array_equal(out.obstacle, ref.obstacle)
+        if out.far == 0 or out.separation <= rng_m:
+            assert out.separation == ref.min_separation
+        else:  # the search stopped at the range: only a bound, which the caller replaces
+            assert ref.min_separation > rng_m
+        checked += 1
+    assert checked == 60
+
+
+def test_a_team_the_grid_cannot_hold_is_sensed_by_the_k_d_tree(monkeypatch, rulebase):
+    q0 = initial_poses(scaled_s2(300, ROBOT), 300, seed=0, robot=ROBOT)
+    q0[5, :2] = [1e300, -1e300]  # 2^60 cells are not enough for this box
+    kw = dict(robots=300, duration=0.5, dt=0.05, seed=0, params=ControllerParams(),
+              robot=ROBOT, rulebase=rulebase, q0=q0)
+    ref, fused = _both(monkeypatch, scaled_s2(300, ROBOT), **kw)
+    assert _differing(ref, fused) == []

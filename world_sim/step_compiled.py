@@ -66,21 +66,32 @@ class CompiledWorldStep:
 
         The caller records them (:meth:`WorldStep.record`); the robots have already moved
         over the step (not after the last sample, as :meth:`WorldStep.apply`).
+
+        Up to :data:`~world_sim.step.DENSE_MAX` robots the compiled step senses over all
+        of them; above, from a grid of cells (the same answers as the k-d tree of
+        :func:`~world_sim.step.sense`, which still senses a team the grid cannot hold).
+        The pairs in contact and a smallest distance beyond the sensor's range (which the
+        grid does not search) come from :func:`~world_sim.step.sense`, only when needed.
         """
-        world, b = self.world, self.backend
+        world, b, kernel = self.world, self.backend, self.kernel
         q, w = b.true_pose(), b.wheels()
         contact, rng = world.contact, world.sensor_range
-        obstacle = None
-        if not self.dense:
-            s = sense(q[:, :2], sensor_range=rng, contact=contact)
-            obstacle, sep, codes = s.obstacle, s.min_separation, s.contacts
         advance = k < world.steps
-        cmd, diag, ob, sep_here, q_next, w_next, rejected = self.kernel.step(
-            q, w, shape, obstacle=obstacle, advance=advance, stopped=b.stopped)
-        if self.dense:
-            sep, codes = sep_here, _NO_CODES
-            if sep < contact:  # robots touch: their pairs, as the dense sensing codes them
-                codes = sense(q[:, :2], sensor_range=rng, contact=contact).contacts
+        given = grid = None
+        if not self.dense:
+            grid = kernel.grid(q)
+            if grid is None:
+                given = sense(q[:, :2], sensor_range=rng, contact=contact)
+        out = kernel.step(q, w, shape, obstacle=None if given is None else given.obstacle,
+                          grid=grid, advance=advance, stopped=b.stopped)
+        if given is not None:
+            sep, codes = given.min_separation, given.contacts
+        else:
+            sep, codes = out.separation, _NO_CODES
+            if sep < contact or (out.far and not sep <= rng):
+                # robots touch (their pairs), or the grid stopped at the range: ask the world
+                s = sense(q[:, :2], sensor_range=rng, contact=contact)
+                sep, codes = s.min_separation, s.contacts
         if advance:
-            b.adopt(q_next, w_next, rejected=rejected)
-        return Observation(q, q, w, ob, sep, codes), cmd, diag
+            b.adopt(out.q_next, out.w_next, rejected=out.rejected)
+        return Observation(q, q, w, out.obstacle, sep, codes), out.wheels, out.diag

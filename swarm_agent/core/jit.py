@@ -33,7 +33,7 @@ import os
 import types
 from concurrent.futures import ThreadPoolExecutor
 from functools import cache
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,7 +45,7 @@ from .records import Diagnostics, unpack_outputs
 from .sanitize import STOP_SHAPE, shape_finite
 from .shapes import ShapeState
 
-__all__ = ["WorldKernel", "available", "enabled", "supports", "team_step"]
+__all__ = ["WorldKernel", "WorldOut", "available", "enabled", "supports", "team_step"]
 
 Array = NDArray[np.float64]
 #: Columns of the float output of :func:`team_step`.
@@ -162,42 +162,134 @@ def _finite(x: float) -> bool:
     return x - x == 0.0
 
 
-def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt: Any,
-           valid: Any, ob: Array, sense_here: bool, sensor_range: float, bad_all: bool, sh: Any,
-           params: Any, robot: Any, rb: Any, advance: bool, stopped: bool, dt: float,
-           fout: Array, bout: Any, q_out: Array, w_out: Array) -> tuple[float, int]:
-    """Robots ``lo .. hi-1`` of one step of an ideal team: sense, sanitise, control, move.
+#: How :func:`_world` senses: the closest robots are given, over all n, or from the grid.
+SENSE_GIVEN, SENSE_DENSE, SENSE_GRID = 0, 1, 2
+#: Cell keys of robots whose position is not finite: sorted last, never a query's.
+_NO_CELL = np.iinfo(np.int64).max
 
-    The stages of :class:`world_sim.step.WorldStep` with the team's ``ideal`` backend, in
-    one compiled loop: the closest robot over all ``n`` (as
-    :func:`~swarm_agent.core.closest_robot` on :func:`~swarm_agent.core.pairwise_distances`,
-    lowest index among ties, non-finite distances infinite) when ``sense_here``, else the
-    given ``ob``; the input rule of :func:`~swarm_agent.core.sanitize.sanitize`; the kernel;
-    the command made safe as ``Backend._safe`` does (a non-finite row stops and is counted,
-    then the clip) and held over ``dt`` on the exact arc of
-    :func:`~swarm_agent.core.integrate_unicycle`. Returns the smallest distance sensed and
-    the number of rows rejected.
+
+def _grid(q: Array, h: float) -> tuple[bool, float, float, int, int, Any, Any]:
+    """Robots sorted by the square cell of side ``h`` they are in (compiled).
+
+    Returns ``(ok, x0, y0, nx, ny, order, keys)``: cell ``(cx, cy)`` of the ``nx`` by
+    ``ny`` box from ``(x0, y0)`` has key ``cy * nx + cx``; ``keys`` are the robots' keys sorted, ``order``
+    the robots in that order. ``ok`` is false when there are no finite positions or the
+    box has too many cells for 64-bit keys (the caller then senses with a k-d tree).
     """
     n = q.shape[0]
-    sep = np.inf
-    rejected = 0
-    wmax = robot.wheel_max_speed
-    for i in range(lo, hi):
-        x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
-        if sense_here:
-            best = np.inf
-            j = -1
-            for m in range(n):
+    x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+    for i in range(n):
+        x, y = q[i, 0], q[i, 1]
+        if _finite(x) and _finite(y):
+            x0, y0, x1, y1 = min(x0, x), min(y0, y), max(x1, x), max(y1, y)
+    keys = np.empty(n, dtype=np.int64)
+    fx, fy = (x1 - x0) / h + 1.0, (y1 - y0) / h + 1.0
+    if not (x0 <= x1 and fx * fy < 2.0 ** 60):
+        return False, 0.0, 0.0, 0, 0, np.empty(0, dtype=np.intp), keys
+    nx, ny = int(fx), int(fy)
+    for i in range(n):
+        x, y = q[i, 0], q[i, 1]
+        if _finite(x) and _finite(y):
+            keys[i] = int((y - y0) / h) * nx + int((x - x0) / h)
+        else:
+            keys[i] = _NO_CELL
+    order = np.argsort(keys, kind="mergesort")
+    return True, x0, y0, nx, ny, order, keys[order]
+
+
+def _grid_closest(i: int, q: Array, h: float, x0: float, y0: float, nx: int, ny: int,
+                  order: Any, keys: Any, sensor_range: float) -> tuple[int, float, bool]:
+    """Robot ``i``'s closest robot from the grid of :func:`_grid` (compiled).
+
+    Squares of ``(2R+1)^2`` cells around the robot's own are searched for R = 1, 2, ...:
+    every robot outside the square is farther than ``R h``, so the closest found is the
+    closest of all once it is nearer than that, or once the square covers the box. Ties go
+    to the lowest index, as ``argmin`` over all n does. Returns ``(j, d, exact)``: ``exact``
+    is false when the search stopped at the sensor's range with nothing in it (``j`` is then
+    no hit, and ``d`` only a bound the true distance exceeds).
+    """
+    x, y = q[i, 0], q[i, 1]
+    if not (_finite(x) and _finite(y)):
+        return -1, np.inf, True
+    cx, cy = int((x - x0) / h), int((y - y0) / h)
+    best, j = np.inf, -1
+    R = 1
+    while True:
+        for row in range(max(cy - R, 0), min(cy + R, ny - 1) + 1):
+            lo_key = row * nx + max(cx - R, 0)
+            hi_key = row * nx + min(cx + R, nx - 1)
+            t = np.searchsorted(keys, lo_key)
+            while t < keys.shape[0] and keys[t] <= hi_key:
+                m = order[t]
                 if m != i:
                     dx = x - q[m, 0]
                     dy = y - q[m, 1]
                     d = np.sqrt(dx * dx + dy * dy)
-                    if d < best:  # NaN and inf never are: as infinite distances
-                        best = d
-                        j = m
+                    if d < best or (d == best and m < j):
+                        best, j = d, m
+                t += 1
+        reach = R * h * (1.0 - 1e-9)  # every robot outside the square is farther
+        if best < reach or (nx - 1 <= R and ny - 1 <= R):  # or the square covers the box
+            return j, best, True
+        if reach > sensor_range:
+            return -1, reach, False
+        R += 1
+
+
+def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt: Any,
+           valid: Any, ob: Array, sensing: int, grid: Any, sensor_range: float, bad_all: bool,
+           sh: Any, params: Any, robot: Any, rb: Any, advance: bool, stopped: bool, dt: float,
+           fout: Array, bout: Any, q_out: Array, w_out: Array
+           ) -> tuple[float, int, int, float, int]:
+    """Robots ``lo .. hi-1`` of one step of an ideal team: sense, sanitise, control, move.
+
+    The stages of :class:`world_sim.step.WorldStep` with the team's ``ideal`` backend, in
+    one compiled loop: each robot's closest robot (``sensing``: :data:`SENSE_DENSE` over all
+    ``n``, as :func:`~swarm_agent.core.closest_robot` on
+    :func:`~swarm_agent.core.pairwise_distances`, lowest index among ties, non-finite
+    distances infinite; :data:`SENSE_GRID` the same answer from the cells ``grid`` of
+    :func:`_grid`; :data:`SENSE_GIVEN` the caller's ``ob``); the input rule of
+    :func:`~swarm_agent.core.sanitize.sanitize`; the kernel; the command made safe as
+    ``Backend._safe`` does (a non-finite row stops and is counted, then the clip) and held
+    over ``dt`` on the exact arc of :func:`~swarm_agent.core.integrate_unicycle`.
+
+    Returns the smallest distance sensed, the number of rows rejected, the number of
+    robots whose grid search stopped at the sensor's range (their closest robot is farther,
+    so the smallest distance is exact whenever it is within the range), and the sum and
+    count of the distances to the robots sensed (the next grid's cell size).
+    """
+    n = q.shape[0]
+    sep = np.inf
+    rejected = 0
+    far = 0
+    near_sum, near_n = 0.0, 0
+    wmax = robot.wheel_max_speed
+    h, x0, y0, nx, ny, order, keys = grid
+    for i in range(lo, hi):
+        x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
+        if sensing != SENSE_GIVEN:
+            if sensing == SENSE_GRID:
+                j, best, exact = _grid_closest(i, q, h, x0, y0, nx, ny, order, keys,
+                                               sensor_range)
+                if not exact:
+                    far += 1
+                    best = np.inf
+            else:
+                best = np.inf
+                j = -1
+                for m in range(n):
+                    if m != i:
+                        dx = x - q[m, 0]
+                        dy = y - q[m, 1]
+                        d = np.sqrt(dx * dx + dy * dy)
+                        if d < best:  # NaN and inf never are: as infinite distances
+                            best = d
+                            j = m
             sep = min(sep, best)
             if j >= 0 and best <= sensor_range:
                 ob[i, 0], ob[i, 1] = q[j, 0], q[j, 1]
+                near_sum += best
+                near_n += 1
             else:
                 ob[i, 0], ob[i, 1] = np.nan, np.nan
         ox, oy = ob[i, 0], ob[i, 1]
@@ -247,13 +339,14 @@ def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt
             q_out[i, 2] = (th + om * dt + np.pi) % (2.0 * np.pi) - np.pi
         else:
             q_out[i, 0], q_out[i, 1], q_out[i, 2] = x, y, th
-    return sep, rejected
+    return sep, rejected, far, near_sum, near_n
 
 
 _EPS = float(np.finfo(np.float64).eps)  # np.sinc's stand-in for 0, as integrate_twist
 _kernel: Any = None
 _robot_c: Any = None
 _world_c: Any = None
+_grid_c: Any = None
 #: Teams at least this large are split into one slice per core, each slice run by the
 #: compiled loop in its own thread (the loop releases the GIL). Smaller teams run serially.
 PARALLEL_MIN = 1000
@@ -302,7 +395,11 @@ def _compiled() -> Any:
     mg["_robot"] = _robot_c
     mg["_finite"] = numba.njit(cache=True, inline="always")(
         types.FunctionType(_finite.__code__, mg, "_finite"))
-    global _world_c
+    for name in ("_grid", "_grid_closest"):
+        mg[name] = numba.njit(cache=True, error_model="numpy")(
+            types.FunctionType(globals()[name].__code__, mg, name))
+    global _world_c, _grid_c
+    _grid_c = mg["_grid"]
     _world_c = numba.njit(cache=True, error_model="numpy", nogil=True)(
         types.FunctionType(_world.__code__, mg, "_world"))
     return numba.njit(cache=True, error_model="numpy", nogil=True)(
@@ -439,6 +536,44 @@ def _call(args: tuple[Any, ...], key: Any) -> None:
             _ENTRY[key] = ov.entry_point
 
 
+class WorldOut(NamedTuple):
+    """What one :meth:`WorldKernel.step` gives back.
+
+    Attributes
+    ----------
+    wheels : ndarray of shape (n, 2)
+        The commands, as :func:`~swarm_agent.core.control_step` returns them.
+    diag : Diagnostics
+        The controller's diagnostics.
+    obstacle : ndarray of shape (n, 2)
+        What each robot sensed (NaN where none).
+    separation : float
+        Smallest distance sensed in the step (inf when the obstacles were given).
+    far : int
+        Robots whose grid search ended at the sensor's range: ``separation`` is exact when
+        it is within the range or ``far`` is 0, else only a bound.
+    q_next, w_next : ndarray
+        Poses after the step and the commands applied over it.
+    rejected : int
+        Commands that were not finite (a stop was applied instead).
+    """
+
+    wheels: Array
+    diag: Diagnostics
+    obstacle: Array
+    separation: float
+    far: int
+    q_next: Array
+    w_next: Array
+    rejected: int
+
+
+#: First cell of the sensing grid, m; after each step it is 1.5 times the mean distance
+#: sensed (the answers do not depend on it, only the time).
+GRID_CELL = 1.25
+_NO_GRID = (1.0, 0.0, 0.0, 1, 1, np.empty(0, dtype=np.intp), np.empty(0, dtype=np.int64))
+
+
 class WorldKernel:
     """One compiled call a step for a team of ``ideal`` robots: sense, control and move.
 
@@ -479,57 +614,66 @@ class WorldKernel:
         self._P, self._R = _params_record(params), _robot_record(robot)
         self._rb = _rulebase_tables(rulebase)
         self.sensor_range, self.dt = float(sensor_range), float(dt)
+        #: Side of the sensing grid's cells, m (any side gives the same answers): first
+        #: :data:`GRID_CELL` (a quarter of the range if that is less), then adapted.
+        self.cell = min(GRID_CELL, self.sensor_range / 4.0) if self.sensor_range > 0 else 1.0
         self._entry: Any = None
 
+    def grid(self, q: Array) -> Any:
+        """The cells :meth:`step` senses from (:func:`_grid`), or None.
+
+        None where they cannot be made (no finite position, or a box too large for 64-bit
+        cell keys): the caller then senses the team itself and gives the obstacles.
+        """
+        _compiled()
+        q = np.ascontiguousarray(q, dtype=float)
+        ok, x0, y0, nx, ny, order, keys = _grid_c(q, self.cell)
+        return (self.cell, x0, y0, nx, ny, order, keys) if ok else None
+
     def step(self, q: Array, wheels: Array, shape: ShapeState, *, obstacle: Array | None = None,
-             advance: bool = True, stopped: bool = False
-             ) -> tuple[Array, Diagnostics, Array, float, Array, Array, int]:
+             grid: Any = None, advance: bool = True, stopped: bool = False) -> WorldOut:
         """One step from poses ``q`` (n, 3) and measured ``wheels`` (n, 2).
 
-        ``obstacle`` (n, 2), NaN where none: sensed by the caller (a large team's k-d tree);
-        None: each robot's closest robot over the team, sensed here. ``advance`` false holds
-        the poses (the last sample); ``stopped`` zeroes every command applied.
-
-        Returns
-        -------
-        wheels : ndarray of shape (n, 2)
-            The commands, as :func:`~swarm_agent.core.control_step` returns them.
-        diag : Diagnostics
-            The controller's diagnostics.
-        obstacle : ndarray of shape (n, 2)
-            What each robot sensed (NaN where none).
-        separation : float
-            Smallest distance sensed here (inf when ``obstacle`` was given).
-        q_next, w_next : ndarray
-            Poses after the step and the commands applied over it.
-        rejected : int
-            Commands that were not finite (a stop was applied instead).
+        Each robot's closest robot comes from ``obstacle`` (n, 2), NaN where none, when it
+        is given; else from the cells ``grid`` of :meth:`grid`; else over all ``n`` robots.
+        ``advance`` false holds the poses (the last sample); ``stopped`` zeroes every
+        command applied.
         """
         n = self.n
+        _compiled()  # sets up the grid's and the step's compiled functions
         q = np.ascontiguousarray(q, dtype=float)
         wheels = np.ascontiguousarray(wheels, dtype=float)
-        sense_here = obstacle is None
-        ob = np.empty((n, 2)) if obstacle is None else np.array(obstacle, dtype=float)
+        if obstacle is not None:
+            sensing, ob = SENSE_GIVEN, np.array(obstacle, dtype=float)
+        else:
+            sensing, ob = (SENSE_DENSE if grid is None else SENSE_GRID), np.empty((n, 2))
         bad_all = not shape_finite(shape)
         sh = _shape_record(STOP_SHAPE if bad_all else shape)
         fout = np.empty((n, FLOAT_COLS))
         bout = np.empty((n, FLAG_COLS), dtype=np.bool_)
         q_out, w_out = np.empty((n, 3)), np.empty((n, 2))
         phi, prev, nxt, valid = self._ring
-        tail: tuple[Any, ...] = (q, wheels, phi, prev, nxt, valid, ob, sense_here, self.sensor_range, bad_all,
-                sh, self._P, self._R, self._rb, bool(advance), bool(stopped), self.dt, fout,
-                bout, q_out, w_out)
+        tail: tuple[Any, ...] = (
+            q, wheels, phi, prev, nxt, valid, ob, sensing, grid or _NO_GRID, self.sensor_range,
+            bad_all, sh, self._P, self._R, self._rb, bool(advance), bool(stopped), self.dt,
+            fout, bout, q_out, w_out)
         k = _threads() if n >= PARALLEL_MIN else 1
         ep: Any = self._entry or self._first(tail)
         if k <= 1:
-            sep, rejected = ep(0, n, *tail)
+            sep, rejected, far, near_sum, near_n = ep(0, n, *tail)
         else:
             cuts = [n * j // k for j in range(k + 1)]
             parts = [job.result() for job in [_pool().submit(ep, lo, hi, *tail)
                                               for lo, hi in itertools.pairwise(cuts)]]
-            sep, rejected = min(p[0] for p in parts), sum(p[1] for p in parts)
+            sep = min(p[0] for p in parts)
+            rejected, far = sum(p[1] for p in parts), sum(p[2] for p in parts)
+            near_sum, near_n = sum(p[3] for p in parts), sum(p[4] for p in parts)
+        if grid is not None and near_n:
+            # Any cell gives the same answers; one about 1.5 mean closest distances wide
+            # finds most robots' closest robot among the 3 x 3 cells around them.
+            self.cell = min(max(1.5 * near_sum / near_n, 1e-3), max(self.sensor_range, 1e-3))
         cmd, diag = unpack_outputs(fout, bout)
-        return cmd, diag, ob, float(sep), q_out, w_out, int(rejected)
+        return WorldOut(cmd, diag, ob, float(sep), int(far), q_out, w_out, int(rejected))
 
     def _first(self, tail: tuple[Any, ...]) -> Any:
         """Compile (or load) :func:`_world` for these types; keep its entry point.
