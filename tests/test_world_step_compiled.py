@@ -160,8 +160,10 @@ def test_the_compiled_world_step_does_not_call_the_team_kernel(monkeypatch, rule
 
 
 def _point_sets(rng):
-    """Teams the grid must sense as the k-d tree does: spread, on a lattice (many ties),
-    two far clusters, sparse (most robots alone in range), and with non-finite rows.
+    """Teams the grid must sense as the k-d tree does.
+
+    Spread, on a lattice (many ties), two far clusters, sparse (most robots alone in
+    range), and with non-finite rows.
     """
     for case in range(60):
         n = int(rng.integers(2, 500))
