@@ -137,6 +137,7 @@ class ChunkedLog:
         # GIL) while the run computes the next; row groups stay in order.
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="log-writer")
         self._pending: Future[None] | None = None
+        self._spare: dict[str, Any] | None = None  # the buffers of the chunk being written
 
     def _slot(self, k: int) -> int:
         if k < self._base:
@@ -176,13 +177,31 @@ class ChunkedLog:
         self._buf["q_reported"][i], self._buf["wheels_applied"][i] = q_reported, wheels_applied
 
     def _flush(self) -> None:
+        """Hand the buffered chunk to the writer thread; record into the other buffers.
+
+        The reductions (:class:`RunStats`), the columns and the compressed row group are
+        made in the writer thread (numpy and pyarrow release the GIL), while the run
+        computes the next chunk into a second set of buffers. Chunks stay in order: one is
+        in the writer at a time, and its buffers are refilled only once it is written.
+        """
         m = self._have
         if m == 0:
             return
+        full = self._buf
+        self._wait()  # the chunk before is written: its buffers (the spare set) are free
+        self._pending = self._pool.submit(self._write_chunk, full, self._base, m, self._gain)
+        if self._spare is None:
+            self._spare = {name: np.zeros_like(v) for name, v in full.items()}
+        self._buf, self._spare = self._spare, full
+        self._base += m
+        self._have = 0
+
+    def _write_chunk(self, buf: dict[str, Any], base: int, m: int, gain: bool) -> None:
+        """Reduce and write ``m`` samples of ``buf`` from sample ``base`` (the writer thread)."""
         pa, _ = _pyarrow()
-        b = {name: v[:m] for name, v in self._buf.items()}
-        t = (self._base + np.arange(m)) * self.dt
-        chunk = {**b, "t": t, "gain_bounded": b["gain_bounded"] if self._gain else None}
+        b = {name: v[:m] for name, v in buf.items()}
+        t = (base + np.arange(m)) * self.dt
+        chunk = {**b, "t": t, "gain_bounded": b["gain_bounded"] if gain else None}
         if not self.reported:
             chunk.update(q_reported=None, wheels_applied=None)
         self.stats.update(chunk)
@@ -203,14 +222,9 @@ class ChunkedLog:
             for name, names in _REPORTED:
                 for j, col in enumerate(names):
                     cols[col] = b[name][:, :, j].reshape(rows)
-        # every column is a copy (a strided slice, np.repeat, a bit-packed bool), so the
-        # buffers can be refilled while the table is written
         table = pa.Table.from_arrays([pa.array(cols[f.name]) for f in self._schema],
                                      schema=self._schema)
-        self._wait()
-        self._pending = self._pool.submit(self._writer.write_table, table, row_group_size=rows)
-        self._base += m
-        self._have = 0
+        self._writer.write_table(table, row_group_size=rows)
 
     def _wait(self) -> None:
         """Wait for the chunk being written; re-raise its error here, in the run's thread."""
