@@ -102,12 +102,13 @@ class RunStats:
         if chunk.get("gain_bounded") is not None:
             self.gain_bound = True
             c["gain_bounded"] += int(np.count_nonzero(chunk["gain_bounded"]))
-        self._peak["wheel"] = max(self._peak["wheel"], float(np.max(np.abs(w))))
+        peak = float(max(np.max(w), -np.min(w)))  # max |w|, without the array of |w|
+        self._peak["wheel"] = max(self._peak["wheel"], peak)
         applied = chunk.get("wheels_applied")
         if applied is not None:
             self.applied = True
-        self._peak["applied"] = max(self._peak["applied"],
-                                    float(np.max(np.abs(w if applied is None else applied))))
+            peak = float(max(np.max(applied), -np.min(applied)))
+        self._peak["applied"] = max(self._peak["applied"], peak)
         self._peak["sep"] = min(self._peak["sep"], float(np.min(chunk["min_separation"])))
         if chunk.get("q_reported") is not None:
             self.reported = True
