@@ -129,9 +129,14 @@ class ChunkedLog:
         self._schema = pa.schema(fields, metadata={"nsb_swarm": json.dumps(info)})
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # No dictionary pages: the float columns hardly repeat, and trying costs 3x the
-        # write time (docs/benchmarks.md).
+        # write time. The floats' bytes split into streams (BYTE_STREAM_SPLIT, a standard
+        # encoding pandas, polars and DuckDB read) compress 2.4x instead of 1.9x, and
+        # statistics only for the time and robot columns (what a reader filters on) save a
+        # third of the write (docs/benchmarks.md, session 7).
+        floats = [name for name, kind in fields if kind == pa.float64()]
         self._writer = pq.ParquetWriter(self.path, self._schema, compression="zstd",
-                                        use_dictionary=False)
+                                        use_dictionary=False, use_byte_stream_split=floats,
+                                        write_statistics=["t", "robot"])
         self._robot = np.tile(np.arange(n, dtype=np.int32), c)
         # One chunk is compressed and written by a background thread (pyarrow releases the
         # GIL) while the run computes the next; row groups stay in order.
