@@ -18,10 +18,12 @@ def _proto_class(schema_name, b64):
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
 
 
-async def foxglove_client(url, want, start, timeout_s):
+async def foxglove_client(url, want, start, timeout_s, done=None):
     """Subscribe to every advertised channel until ``want`` topics have messages.
 
-    ``start()`` is called once the WebSocket is open. Returns {topic: [decoded messages]}.
+    ``start()`` is called once the WebSocket is open; ``done(got)``, if given, must also
+    hold before the client stops (a condition on what arrived, e.g. a scene with trails).
+    Returns {topic: [decoded messages]}.
     """
     import jsonschema
 
@@ -32,7 +34,7 @@ async def foxglove_client(url, want, start, timeout_s):
         start()
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if {t for t, m in got.items() if m} >= want:
+            if {t for t, m in got.items() if m} >= want and (done is None or done(got)):
                 break
             try:
                 msg = await ws.receive(timeout=max(0.1, deadline - time.monotonic()))

@@ -54,7 +54,11 @@ def test_live_foxglove_serves_typed_channels_that_decode_against_their_schemas(t
                      router.endpoint], stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL, start_new_session=True))
 
-            got = asyncio.run(foxglove_client(served.url, WANT, start_replay, timeout_s=90))
+            def trails_drawn(got):  # a robot's trail needs two poses: not the first scene
+                return any(e.id == "trails" and e.lines for e in got["/team/scene"][-1].entities)
+
+            got = asyncio.run(foxglove_client(served.url, WANT, start_replay, timeout_s=90,
+                                              done=trails_drawn))
         finally:
             for p in replay:
                 stop_group(p, grace=60.0)
