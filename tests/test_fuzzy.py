@@ -262,8 +262,9 @@ def test_rule_base_tables_are_a_read_only_public_view(random_rulebase):
     np.testing.assert_array_equal(tab.error_universes, [*a.error_universe, *b.error_universe])
     tree = ast.parse(Path(jit_module.__file__).read_text())
     private = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)
-               and n.attr.startswith("_") and not n.attr.startswith("__")}
-    assert private <= {"_fields"}, private  # namedtuple's public _fields only
+               and n.attr.startswith("_") and not n.attr.startswith("__")
+               and not (isinstance(n.value, ast.Name) and n.value.id == "self")}
+    assert private <= {"_fields"}, private  # namedtuple's public _fields only (and its own)
 
 
 def test_identify_reports_each_training_run_before_it_starts():

@@ -25,8 +25,8 @@ stuck.acquire()
 with launcher._sigterm_as_interrupt():
     group = launcher.ProcessGroup(Path(sys.argv[1]))
     group.start("sleeper", ["sleep", "600"])
-    print(group.children["sleeper"].pid, flush=True)
-    try:
+    try:  # ready only inside the try: a Ctrl-C right after the print is caught
+        print(group.children["sleeper"].pid, flush=True)
         while True:
             time.sleep(0.05)
     except KeyboardInterrupt:
