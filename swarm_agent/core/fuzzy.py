@@ -33,6 +33,8 @@ _GEMM_ROWS = 128
 #: can fire for each robot (robots grouped by wheel-speed cell): 4x faster at 10,000 robots,
 #: slower below about 150 (docs/benchmarks.md). At or below it, every rule is summed.
 SPARSE_MIN = 128
+#: Rows of the stacked inputs (e2, e3, vL, vR) each system's consequents read.
+_PAIR_INPUTS = np.array([[0, 1, 2, 6, 7], [3, 4, 5, 6, 7]])
 #: Column block of the grouped products (keeps BLAS single-threaded, see _GEMM_ROWS).
 _SPARSE_BLOCK = 256
 
@@ -325,6 +327,7 @@ class RuleBase:
     _pe: Array = field(init=False, repr=False, compare=False)
     _we: Array = field(init=False, repr=False, compare=False)
     _tables: PairTables | None = field(init=False, repr=False, compare=False)
+    _flat2: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a, b = self.lambda2, self.lambda3
@@ -346,6 +349,8 @@ class RuleBase:
         object.__setattr__(self, "_pe", np.concatenate([a._pe, b._pe]))
         object.__setattr__(self, "_we", np.concatenate([a._we, b._we]))
         object.__setattr__(self, "_tables", self._make_tables())
+        # both systems' (128, 18) tables, for the stacked products of _dense_pair
+        object.__setattr__(self, "_flat2", np.ascontiguousarray(np.stack([a._flat, b._flat])))
 
     def evaluate_columns_pair(
         self, e2: tuple[Array, Array, Array], e3: tuple[Array, Array, Array], vl: Array, vr: Array
@@ -365,12 +370,62 @@ class RuleBase:
         xc = np.minimum(np.maximum(np.where(x == x, x, 0.0), -U), U)
         if n > SPARSE_MIN:
             return self._evaluate_grouped(xc)
+        out = self._dense_pair(xc)
+        return (out[0, :, 0], out[0, :, 1], out[0, :, 2]), (out[1, :, 0], out[1, :, 1], out[1, :, 2])
+
+    def gains_columns(
+        self, e2: tuple[Array, Array, Array], e3: tuple[Array, Array, Array], vl: Array,
+        vr: Array, *, lo: float, hi2: float, hi3: float,
+    ) -> tuple[tuple[Array, Array, Array], tuple[Array, Array, Array]]:
+        """:meth:`evaluate_columns_pair` clipped to ``[lo, hi2]`` and ``[lo, hi3]``.
+
+        ``min(max(g, lo), hi)`` of every output, as :func:`.kernel.gains` clips them; where
+        the dense paired evaluation runs, on both systems' outputs in one pass.
+        """
+        n = np.shape(vl)[0]
+        if self._pair is None or n > SPARSE_MIN:
+            g2, g3 = self.evaluate_columns_pair(e2, e3, vl, vr)
+            return ((np.minimum(np.maximum(g2[0], lo), hi2), np.minimum(np.maximum(g2[1], lo), hi2),
+                     np.minimum(np.maximum(g2[2], lo), hi2)),
+                    (np.minimum(np.maximum(g3[0], lo), hi3), np.minimum(np.maximum(g3[1], lo), hi3),
+                     np.minimum(np.maximum(g3[2], lo), hi3)))
+        x = np.empty((8, n))
+        x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7] = *e2, *e3, vl, vr
+        U = self._Uarr
+        xc = np.minimum(np.maximum(np.where(x == x, x, 0.0), -U), U)
+        out = self._dense_pair(xc)
+        np.maximum(out, lo, out=out)
+        hi = np.array([[hi2], [hi3]])  # (2, 1): broadcast over each system's (n, 3) block
+        np.minimum(out, hi[:, :, None], out=out)
+        return (out[0, :, 0], out[0, :, 1], out[0, :, 2]), (out[1, :, 0], out[1, :, 1], out[1, :, 2])
+
+    def _dense_pair(self, xc: Array) -> Array:
+        """Both systems, every rule summed, from the clipped inputs ``xc`` (8, n): (2, n, 3).
+
+        The element-wise operations and the products of :meth:`FuzzySystem._consequents`
+        for each system, on both systems' stacked arrays (one matrix product per system as
+        before, issued as one stacked ``matmul``).
+        """
+        a = self.lambda2
+        n = xc.shape[1]
         me = np.maximum(0.0, 1.0 - np.abs(xc[:6, :, None] - self._pe) / self._we)
         mw = np.maximum(0.0, 1.0 - np.abs(xc[6:, :, None] - a._pw) / a._ww)
         de = (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)
-        xn = xc / U
-        return (a._consequents(me[:3], de, xn[[0, 1, 2, 6, 7]]),
-                b._consequents(me[3:], de, xn[[3, 4, 5, 6, 7]]))
+        xn = xc / self._Uarr
+        m = me.reshape(2, 3, n, 2)  # system, input, robot, set
+        w = (m[:, 0, :, :, None] * m[:, 1, :, None, :]).reshape(2, n, 4)
+        w = (w[:, :, :, None] * m[:, 2, :, None, :]).reshape(2, n, 8, 1)
+        w = (w * de).reshape(2, n, N_RULES)
+        x1 = np.ones((2, n, 6, 1))
+        x1[:, :, :5, 0] = xn[_PAIR_INPUTS].transpose(0, 2, 1)
+        if n <= _GEMM_ROWS:
+            g = w @ self._flat2
+        else:
+            g = np.empty((2, n, 18))
+            for s in (0, 1):
+                for i in range(0, n, _GEMM_ROWS):
+                    np.matmul(w[s, i:i + _GEMM_ROWS], self._flat2[s], out=g[s, i:i + _GEMM_ROWS])
+        return (g.reshape(2 * n, 3, 6) @ x1.reshape(2 * n, 6, 1)).reshape(2, n, 3)
 
     def _evaluate_grouped(self, xc: Array) -> tuple[tuple[Array, Array, Array], tuple[Array, Array, Array]]:
         """:meth:`evaluate_columns_pair` of a large team: only the rules that can fire.

@@ -151,6 +151,8 @@ def gains(xp: Any, *, e2: tuple[Any, ...], e3: tuple[Any, ...], wheels: tuple[An
     if params.gains == "fuzzy":
         if rulebase is None:
             raise ValueError("gains='fuzzy' needs a rulebase")
+        if xp.batched:  # a team: both systems evaluated and clipped on stacked arrays
+            return rulebase.gains_columns(e2, e3, wheels[0], wheels[1], lo=lo, hi2=hi2, hi3=hi3)
         g2, g3 = xp.fuzzy(rulebase, e2, e3, wheels[0], wheels[1])
         return ((clip(xp, g2[0], lo, hi2), clip(xp, g2[1], lo, hi2), clip(xp, g2[2], lo, hi2)),
                 (clip(xp, g3[0], lo, hi3), clip(xp, g3[1], lo, hi3), clip(xp, g3[2], lo, hi3)))

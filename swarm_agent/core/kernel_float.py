@@ -536,6 +536,7 @@ def gains(e2, e3, wheels, params, rulebase):
     if params.gains == 'fuzzy':
         if rulebase is None:
             raise ValueError("gains='fuzzy' needs a rulebase")
+        pass
         g2, g3 = fuzzy_pair(rulebase, e2, e3, wheels[0], wheels[1])
         return ((clip(g2[0], lo, hi2), clip(g2[1], lo, hi2), clip(g2[2], lo, hi2)), (clip(g3[0], lo, hi3), clip(g3[1], lo, hi3), clip(g3[2], lo, hi3)))
     if params.gains == 'fixed':
