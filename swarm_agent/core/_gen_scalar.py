@@ -15,7 +15,7 @@ arguments, calls across modules):
   ``fmin`` of the header is called instead, which keeps the evaluation conditional;
 * ``xp.both(a, b)`` -> ``(a and b)``; ``xp.any(c)`` -> ``c``; ``xp.invalid(bad, a, b)`` ->
   ``bad or not (isfinite(a) and isfinite(b))``; ``xp.batched`` -> ``False``, and the
-  branches it decides are dropped;
+  branches it decides (``if xp.batched`` and ``if xp.batched and ...``) are dropped;
 * ``xp.cos`` ... -> :mod:`math`'s functions; ``xp.exp``, ``xp.fuzzy`` -> the helpers of the
   header; ``name = xp.attr`` aliases are resolved;
 * the ``xp`` parameter is removed from every function and call, keyword-only parameters
@@ -172,6 +172,10 @@ class _Specialise(ast.NodeTransformer):
 
     def visit_If(self, node: ast.If) -> ast.AST | list[ast.stmt]:
         node.test = self.visit(node.test)
+        if (isinstance(node.test, ast.BoolOp) and isinstance(node.test.op, ast.And)
+                and any(isinstance(v, ast.Constant) and v.value is False
+                        for v in node.test.values)):  # ``if xp.batched and ...``
+            node.test = ast.Constant(False)
         if isinstance(node.test, ast.Constant):  # e.g. ``if xp.batched``: keep one branch only
             kept = node.body if node.test.value else node.orelse
             out: list[ast.stmt] = []

@@ -112,7 +112,10 @@ class _Vector:
     maximum = staticmethod(np.maximum)
     minimum = staticmethod(np.minimum)
     both = staticmethod(np.logical_and)
-    any = staticmethod(np.any)
+
+    @staticmethod
+    def any(c: Any) -> bool:
+        return np.count_nonzero(c) > 0  # a C call; np.any goes through Python wrappers
 
     @staticmethod
     def invalid(bad: Any, a: Any, b: Any) -> Any:
@@ -301,6 +304,20 @@ def saturation_guard(xp: Any, *, wl: Any, wr: Any, bad: Any,
     return w0, w1, saturated, invalid, raw_peak
 
 
+def _with_zero(lam: tuple[Any, ...]) -> tuple[Any, ...]:
+    """Gain columns ``(n,)`` (or floats) as rows 1 of ``(2, n)`` arrays whose rows 0 are zero.
+
+    The team's lower tasks are evaluated at the gains' zero (the feed-forward only, for the
+    feasibility bound) and at the gains in one pass; every entry is computed as before.
+    """
+    out = []
+    for v in lam:
+        a = np.zeros((2, np.size(v)))
+        a[1] = v
+        out.append(a)
+    return tuple(out)
+
+
 def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParams,
            robot: RobotParams, rulebase: RuleBase | None) -> KernelOut:
     r"""One control step: the loop of the paper's Fig. 2, eqs. (5)-(19) and section 4.
@@ -362,12 +379,18 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     frame = (xp.cos(q[2]), xp.sin(q[2]), robot.half_axle)
     keep3 = 1.0 - (params.soft_alpha if params.composition == "soft" else 1.0)
     lam2, lam3 = gains(xp, e2=e2, e3=e3, wheels=wheels, params=params, rulebase=rulebase)
-    f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
+    bound = params.gains == "oracle" or params.gain_bound  # the feasibility bound is evaluated
+    if xp.batched and bound:  # a team: the gains' zero (row 0) and the gains (row 1) in one pass
+        f2, f3 = lower_tasks(xp, lam2=_with_zero(lam2), lam3=_with_zero(lam3), t2=t2, t3=t3,
+                             keep3=keep3, frame=frame)
+        lower = (f2[0][1] + f3[0][1], f2[1][1] + f3[1][1])
+    else:
+        f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
+        lower = (f2[0] + f3[0], f2[1] + f3[1])
 
     # Task 1 (eqs. 9-10), active near the closest robot
     h, to_obstacle, dist, dist_safe, closing = task1_activation(
-        xp, q=q, obstacle=obstacle, present=present, lower=(f2[0] + f3[0], f2[1] + f3[1]),
-        frame=frame, params=params)
+        xp, q=q, obstacle=obstacle, present=present, lower=lower, frame=frame, params=params)
     margin = params.saturation_margin * robot.wheel_max_speed
     t1_on = xp.any(h > 0.0)
     if t1_on:
@@ -380,13 +403,22 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     # Composition (eq. 8), with the gains bounded under the margin where asked
     bounded: Any = False
     recompose = True  # whether eq. (8) is still to be composed for the current gains
-    if params.gains == "oracle" or params.gain_bound:
-        zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
-        f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3, frame=frame)
-        base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
-                       frame=frame)[0]
-        composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on, keep3=keep3,
+    if bound:
+        if xp.batched:  # rows 0 and 1 of the stacked lower tasks: one composition
+            rows = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on, keep3=keep3,
                            frame=frame)
+            base = (rows[0][0][0], rows[0][1][0], rows[0][2][0])
+            composed = ((rows[0][0][1], rows[0][1][1], rows[0][2][1]),
+                        (rows[1][0][1], rows[1][1][1], rows[1][2][1]),
+                        (rows[2][0][1], rows[2][1][1], rows[2][2][1]))
+        else:
+            zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
+            f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
+                                   frame=frame)
+            base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
+                           frame=frame)[0]
+            composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on,
+                               keep3=keep3, frame=frame)
         recompose = False
         s = feasible_scale(xp, full=composed[0], base=base, margin=margin)
         if params.gains == "oracle":  # the largest common scale of the bounds under the margin

@@ -728,8 +728,10 @@ def kernel(inp, shape, params, robot, rulebase):
     frame = (cos(q[2]), sin(q[2]), robot.half_axle)
     keep3 = 1.0 - (params.soft_alpha if params.composition == 'soft' else 1.0)
     lam2, lam3 = gains(e2, e3, wheels, params, rulebase)
+    bound = params.gains == 'oracle' or params.gain_bound
     f2, f3 = lower_tasks(lam2, lam3, t2, t3, keep3, frame)
-    h, to_obstacle, dist, dist_safe, closing = task1_activation(q, obstacle, present, (f2[0] + f3[0], f2[1] + f3[1]), frame, params)
+    lower = (f2[0] + f3[0], f2[1] + f3[1])
+    h, to_obstacle, dist, dist_safe, closing = task1_activation(q, obstacle, present, lower, frame, params)
     margin = params.saturation_margin * robot.wheel_max_speed
     t1_on = h > 0.0
     if t1_on:
@@ -739,7 +741,7 @@ def kernel(inp, shape, params, robot, rulebase):
         t1, projector = ((z, z, z), (z, z, z, z, z, z, z, z, z, z))
     bounded = False
     recompose = True
-    if params.gains == 'oracle' or params.gain_bound:
+    if bound:
         zero = (0.0, 0.0, 0.0)
         f2z, f3z = lower_tasks(zero, zero, t2, t3, keep3, frame)
         base = compose(t1, f2z, f3z, projector, t1_on, keep3, frame)[0]
