@@ -108,7 +108,8 @@ class _Vector:
     atan2 = staticmethod(np.arctan2)
     log = staticmethod(np.log)
     copysign = staticmethod(np.copysign)
-    where = staticmethod(np.where)
+    # the C function behind np.where's dispatcher (its Python wrapper costs a third of a call)
+    where = staticmethod(getattr(np.where, "_implementation", np.where))
     maximum = staticmethod(np.maximum)
     minimum = staticmethod(np.minimum)
     both = staticmethod(np.logical_and)
@@ -371,13 +372,14 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     t2 = task2(xp, error=err, slot_velocity=(tracked[2], tracked[3]), scales=(Cg, Sg, Cgd, Sgd),
                theta=q[2], rot=rot, rotation_rate=rr, axis=axis, deadband=params.heading_deadband)
     e2, ff2 = t2[0], t2[2]
+    keep3 = 1.0 - (params.soft_alpha if params.composition == "soft" else 1.0)
     t3 = task3(xp, sigma3=sigma3, neighbours=prev_valid + next_valid, scales=(Cg, Sg), rot=rot,
-               slot_rate=slot_rate if detoured else (ff2[0], ff2[1]), rotation_rate=rr)
+               slot_rate=slot_rate if detoured else (ff2[0], ff2[1]), rotation_rate=rr,
+               rows=keep3 != 0.0)
     e3 = t3[0]
 
     # Gains (section 4) and the lower tasks' velocities (eq. 7, N2 = (1 - alpha2) I)
     frame = (xp.cos(q[2]), xp.sin(q[2]), robot.half_axle)
-    keep3 = 1.0 - (params.soft_alpha if params.composition == "soft" else 1.0)
     lam2, lam3 = gains(xp, e2=e2, e3=e3, wheels=wheels, params=params, rulebase=rulebase)
     bound = params.gains == "oracle" or params.gain_bound  # the feasibility bound is evaluated
     if xp.batched and bound:  # a team: the gains' zero (row 0) and the gains (row 1) in one pass

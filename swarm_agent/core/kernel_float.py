@@ -266,7 +266,7 @@ def task2(error, slot_velocity, scales, theta, rot, rotation_rate, axis, deadban
     return ((-scx, -scy, -raw), J2, (st0, st1, st2), w)
 
 
-def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate):
+def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate, rows):
     """Task 3, synchronisation: error, normalised Jacobian rows and feed-forward (eqs. 18-19).
 
     Parameters
@@ -279,6 +279,9 @@ def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate):
         ``(Cg, Sg)``.
     slot_rate : tuple
         ``d/dt (A^-1 R^T e)`` at fixed pose of the robot's own slot (first two components).
+    rows : bool
+        Whether to evaluate the rows and the feed-forward; false where task 3 never acts
+        (``keep3 = 0``, the paper's composition): only the error is needed, the rest is zeros.
 
     Returns
     -------
@@ -300,6 +303,10 @@ def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate):
     cr, sr = rot
     k = neighbours
     live3 = k > 0.0
+    e3 = (-sigma3[0], -sigma3[1], -sigma3[2])
+    if not rows:
+        z = 0.0 * k
+        return (e3, (z, z, z, z, z, z, z, z), (z, z, z), live3)
     ks = k if live3 else 1.0
     t00, t01 = (-ks * cr / Cg, -ks * sr / Cg)
     t10, t11 = (-ks * -sr / Sg, -ks * cr / Sg)
@@ -308,7 +315,7 @@ def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate):
     c00, c01, c10, c11 = (t00 / m30, t01 / m30, t10 / m31, t11 / m31)
     J3 = (c00, c01, c10, c11, m30, m31, ks, c00 * c11 - c01 * c10)
     ff3 = (k * slot_rate[0], k * slot_rate[1], k * rotation_rate)
-    return ((-sigma3[0], -sigma3[1], -sigma3[2]), J3, ff3, live3)
+    return (e3, J3, ff3, live3)
 
 
 def G(v0, v1, v2, cth, sth, hl):
@@ -723,10 +730,10 @@ def kernel(inp, shape, params, robot, rulebase):
         detoured, tracked, err, slot_rate = detour(q, obstacle, present, own_slot, own, theta_d, rot, rr, axis, params)
     t2 = task2(err, (tracked[2], tracked[3]), (Cg, Sg, Cgd, Sgd), q[2], rot, rr, axis, params.heading_deadband)
     e2, ff2 = (t2[0], t2[2])
-    t3 = task3(sigma3, prev_valid + next_valid, (Cg, Sg), rot, slot_rate if detoured else (ff2[0], ff2[1]), rr)
+    keep3 = 1.0 - (params.soft_alpha if params.composition == 'soft' else 1.0)
+    t3 = task3(sigma3, prev_valid + next_valid, (Cg, Sg), rot, slot_rate if detoured else (ff2[0], ff2[1]), rr, keep3 != 0.0)
     e3 = t3[0]
     frame = (cos(q[2]), sin(q[2]), robot.half_axle)
-    keep3 = 1.0 - (params.soft_alpha if params.composition == 'soft' else 1.0)
     lam2, lam3 = gains(e2, e3, wheels, params, rulebase)
     bound = params.gains == 'oracle' or params.gain_bound
     f2, f3 = lower_tasks(lam2, lam3, t2, t3, keep3, frame)

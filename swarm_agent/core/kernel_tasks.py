@@ -287,8 +287,8 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
 
 
 def task3(xp: Any, *, sigma3: tuple[Any, Any, Any], neighbours: Any, scales: tuple[Any, Any],
-          rot: tuple[float, float], slot_rate: tuple[Any, Any],
-          rotation_rate: float) -> tuple[Any, ...]:
+          rot: tuple[float, float], slot_rate: tuple[Any, Any], rotation_rate: float,
+          rows: bool = True) -> tuple[Any, ...]:
     r"""Task 3, synchronisation: error, normalised Jacobian rows and feed-forward (eqs. 18-19).
 
     Parameters
@@ -301,6 +301,9 @@ def task3(xp: Any, *, sigma3: tuple[Any, Any, Any], neighbours: Any, scales: tup
         ``(Cg, Sg)``.
     slot_rate : tuple
         ``d/dt (A^-1 R^T e)`` at fixed pose of the robot's own slot (first two components).
+    rows : bool
+        Whether to evaluate the rows and the feed-forward; false where task 3 never acts
+        (``keep3 = 0``, the paper's composition): only the error is needed, the rest is zeros.
 
     Returns
     -------
@@ -322,6 +325,10 @@ def task3(xp: Any, *, sigma3: tuple[Any, Any, Any], neighbours: Any, scales: tup
     cr, sr = rot
     k = neighbours
     live3 = k > 0.0
+    e3 = (-sigma3[0], -sigma3[1], -sigma3[2])
+    if not rows:
+        z = 0.0 * k
+        return e3, (z, z, z, z, z, z, z, z), (z, z, z), live3
     ks = xp.where(live3, k, 1.0)
     t00, t01 = (-ks * cr) / Cg, (-ks * sr) / Cg
     t10, t11 = (-ks * -sr) / Sg, (-ks * cr) / Sg
@@ -330,4 +337,4 @@ def task3(xp: Any, *, sigma3: tuple[Any, Any, Any], neighbours: Any, scales: tup
     c00, c01, c10, c11 = t00 / m30, t01 / m30, t10 / m31, t11 / m31
     J3 = (c00, c01, c10, c11, m30, m31, ks, c00 * c11 - c01 * c10)
     ff3 = (k * slot_rate[0], k * slot_rate[1], k * rotation_rate)
-    return (-sigma3[0], -sigma3[1], -sigma3[2]), J3, ff3, live3
+    return e3, J3, ff3, live3
