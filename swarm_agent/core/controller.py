@@ -152,11 +152,20 @@ def _unpack(f: Array, b: BoolArray) -> tuple[Array, Diagnostics]:
         invalid=b[:, 2], raw_peak=f[:, 20], gain_bounded=b[:, 3])
 
 
-def _cols(values: tuple[Any, ...], n: int) -> Array:
-    out = np.empty((n, len(values)))
-    for j, v in enumerate(values):
-        out[:, j] = v
-    return out
+def _pack(o: KernelOut, n: int) -> tuple[Array, BoolArray]:
+    """The kernel's columns in the layout of :func:`_unpack`: one float and one flag buffer."""
+    f = np.empty((n, 21))
+    f[:, 0], f[:, 1] = o.wl, o.wr
+    f[:, 2], f[:, 3], f[:, 4] = o.qd
+    f[:, 5], f[:, 6], f[:, 7] = o.e2
+    f[:, 8], f[:, 9], f[:, 10] = o.e3
+    f[:, 11], f[:, 12], f[:, 13] = o.lam2
+    f[:, 14], f[:, 15], f[:, 16] = o.lam3
+    f[:, 17], f[:, 18], f[:, 19] = o.contrib
+    f[:, 20] = o.raw_peak
+    b = np.empty((n, 4), dtype=bool)
+    b[:, 0], b[:, 1], b[:, 2], b[:, 3] = o.task1_active, o.saturated, o.invalid, o.gain_bounded
+    return f, b
 
 
 def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: ControllerParams,
@@ -168,7 +177,8 @@ def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: Cont
     qp, php, pv = clean.q_prev, clean.phi_prev, clean.prev_valid.astype(float)
     qn, phn, nv = clean.q_next, clean.phi_next, clean.next_valid.astype(float)
     present = np.isfinite(clean.obstacle[:, 0])
-    ob = np.where(present[:, None], clean.obstacle, 0.0)
+    ob = clean.obstacle if np.count_nonzero(present) == n else np.where(present[:, None],
+                                                                       clean.obstacle, 0.0)
     bad = np.ones(n, bool) if bad_all else bad_own
     if jit.enabled(False) and jit.supports(rulebase):  # else the numpy columns below
         f, fl = jit.team_step(q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad, shape,
@@ -180,14 +190,7 @@ def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: Cont
                         prev_valid=pv, q_next=(qn[:, 0], qn[:, 1], qn[:, 2]), phi_next=phn,
                         next_valid=nv, obstacle=(ob[:, 0], ob[:, 1]), present=present, bad=bad)
         o = kernel(cols, xp=VECTOR, shape=shape, params=params, robot=robot, rulebase=rulebase)
-    diag = Diagnostics(
-        q_d=_cols(o.qd, n), sigma2_err=_cols(o.e2, n), sigma3_err=_cols(o.e3, n),
-        lam2=_cols(o.lam2, n), lam3=_cols(o.lam3, n), contrib=_cols(o.contrib, n),
-        task1_active=np.asarray(o.task1_active, bool), saturated=np.asarray(o.saturated, bool),
-        invalid=np.asarray(o.invalid, bool), raw_peak=np.asarray(o.raw_peak, float),
-        gain_bounded=np.broadcast_to(np.asarray(o.gain_bounded, bool), (n,)).copy(),
-    )
-    return _cols((o.wl, o.wr), n), diag
+    return _unpack(*_pack(o, n))
 
 
 def control_step(

@@ -413,9 +413,9 @@ class RuleBase:
         de = (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)
         xn = xc / self._Uarr
         m = me.reshape(2, 3, n, 2)  # system, input, robot, set
-        w = (m[:, 0, :, :, None] * m[:, 1, :, None, :]).reshape(2, n, 4)
-        w = (w[:, :, :, None] * m[:, 2, :, None, :]).reshape(2, n, 8, 1)
-        w = (w * de).reshape(2, n, N_RULES)
+        w4 = (m[:, 0, :, :, None] * m[:, 1, :, None, :]).reshape(2, n, 4)
+        w8 = (w4[:, :, :, None] * m[:, 2, :, None, :]).reshape(2, n, 8, 1)
+        w = (w8 * de).reshape(2, n, N_RULES)
         x1 = np.ones((2, n, 6, 1))
         x1[:, :, :5, 0] = xn[_PAIR_INPUTS].transpose(0, 2, 1)
         if n <= _GEMM_ROWS:

@@ -116,7 +116,7 @@ class _Vector:
 
     @staticmethod
     def any(c: Any) -> bool:
-        return np.count_nonzero(c) > 0  # a C call; np.any goes through Python wrappers
+        return bool(np.count_nonzero(c))  # a C call; np.any goes through Python wrappers
 
     @staticmethod
     def invalid(bad: Any, a: Any, b: Any) -> Any:

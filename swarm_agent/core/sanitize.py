@@ -138,6 +138,9 @@ def sanitize(inp: ControlInput) -> tuple[ControlInput, BoolArray]:
     """
     q = np.asarray(inp.q, dtype=float)
     phi = np.asarray(inp.phi, dtype=float)
+    fast = _nothing_to_clean(inp, q, phi)
+    if fast is not None:  # the usual case: the same result as below, in a few calls
+        return fast
     ok = np.isfinite(q).all(axis=1) & np.isfinite(phi)
     if not ok.all():
         q = np.where(ok[:, None], q, 0.0)
@@ -157,10 +160,39 @@ def sanitize(inp: ControlInput) -> tuple[ControlInput, BoolArray]:
 
     qp, php, pv = neighbour(inp.q_prev, inp.phi_prev, inp.prev_valid)
     qn, phn, nv = neighbour(inp.q_next, inp.phi_next, inp.next_valid)
-    ob = np.asarray(inp.obstacle, dtype=float)
-    present = np.isfinite(ob).all(axis=1)
-    if not present.all():
-        ob = np.where(present[:, None], ob, np.nan)
     clean = ControlInput(q=q, wheels=wheels, phi=phi, q_prev=qp, phi_prev=php, prev_valid=pv,
-                         q_next=qn, phi_next=phn, next_valid=nv, obstacle=ob)
+                         q_next=qn, phi_next=phn, next_valid=nv, obstacle=_obstacle(inp.obstacle))
     return clean, ~ok
+
+
+def _obstacle(obstacle: Any) -> Array:
+    """Obstacle rows that are finite, or all NaN."""
+    ob = np.asarray(obstacle, dtype=float)
+    present = np.isfinite(ob).all(axis=1)
+    if np.count_nonzero(present) != present.size:
+        ob = np.where(present[:, None], ob, np.nan)
+    return ob
+
+
+def _nothing_to_clean(inp: ControlInput, q: Array, phi: Array) -> tuple[ControlInput, BoolArray] | None:
+    """:func:`sanitize` of a batch with every value finite and every neighbour fresh, else None.
+
+    Then nothing is replaced: the arrays are returned as :func:`sanitize` would return them
+    (the valid flags as new bool arrays, all true). One sum tests every value: a sum of
+    floats is finite only if every term is (an overflow only sends the batch the long way).
+    """
+    n = q.shape[0] if q.ndim == 2 else -1
+    wheels = np.asarray(inp.wheels, dtype=float)
+    qp, php = np.asarray(inp.q_prev, dtype=float), np.asarray(inp.phi_prev, dtype=float)
+    qn, phn = np.asarray(inp.q_next, dtype=float), np.asarray(inp.phi_next, dtype=float)
+    pv, nv = np.array(inp.prev_valid, dtype=bool), np.array(inp.next_valid, dtype=bool)
+    if not (q.shape == qp.shape == qn.shape == (n, 3) and phi.shape == php.shape == phn.shape
+            == pv.shape == nv.shape == (n,) and wheels.ndim == 2):
+        return None
+    if np.count_nonzero(pv) + np.count_nonzero(nv) != 2 * n:
+        return None
+    if not math.isfinite(np.concatenate((q, phi, wheels, qp, php, qn, phn), axis=None).sum()):
+        return None
+    clean = ControlInput(q=q, wheels=wheels, phi=phi, q_prev=qp, phi_prev=php, prev_valid=pv,
+                         q_next=qn, phi_next=phn, next_valid=nv, obstacle=_obstacle(inp.obstacle))
+    return clean, np.zeros(n, dtype=bool)
