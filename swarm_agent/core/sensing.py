@@ -23,10 +23,12 @@ def pairwise_distances(positions: Array) -> Array:
     ndarray of shape (n, n)
         Euclidean distances; NaN positions give ``inf``.
     """
-    diff = positions[:, None, :] - positions[None, :, :]
-    d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    d = np.where(np.isfinite(d), d, np.inf)
-    np.fill_diagonal(d, np.inf)
+    x, y = positions[:, 0], positions[:, 1]
+    dx = x[:, None] - x[None, :]
+    dy = y[:, None] - y[None, :]
+    d = np.sqrt(dx * dx + dy * dy)  # as einsum("ijk,ijk->ij") summed the two squares
+    np.fmin(d, np.inf, out=d)  # NaN -> inf (d is never negative)
+    d.reshape(-1)[:: d.shape[0] + 1] = np.inf  # the diagonal
     return d
 
 
@@ -56,6 +58,8 @@ def closest_robot(
     if n < 2:
         return np.full((n, 2), np.nan), np.full(n, -1)
     j = np.argmin(d, axis=1)
-    hit = d[np.arange(n), j] <= sensor_range
-    obstacle = np.where(hit[:, None], positions[j], np.nan)
-    return obstacle, np.where(hit, j, -1)
+    hit = d.min(axis=1) <= sensor_range  # the row's minimum: the distance at j
+    obstacle = positions[j]
+    if np.count_nonzero(hit) == n:  # every robot sees one: nothing to blank
+        return obstacle, j
+    return np.where(hit[:, None], obstacle, np.nan), np.where(hit, j, -1)
