@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from .fuzzy import RuleBase
-from .kernel_task1 import G, detour, null_space1, task1, task1_activation
+from .kernel_task1 import G, detour, null_space1, task1, task1_activation, to_obstacle
 from .kernel_tasks import clip, ring_errors, smoothstep, sync_error, task2, task3
 from .params import ControllerParams, RobotParams
 from .records import KernelIn, KernelOut
@@ -305,18 +305,17 @@ def saturation_guard(xp: Any, *, wl: Any, wr: Any, bad: Any,
     return w0, w1, saturated, invalid, raw_peak
 
 
-def _with_zero(lam: tuple[Any, ...]) -> tuple[Any, ...]:
+def _with_zero(lam2: tuple[Any, ...], lam3: tuple[Any, ...]) -> tuple[tuple[Any, ...], ...]:
     """Gain columns ``(n,)`` (or floats) as rows 1 of ``(2, n)`` arrays whose rows 0 are zero.
 
     The team's lower tasks are evaluated at the gains' zero (the feed-forward only, for the
     feasibility bound) and at the gains in one pass; every entry is computed as before.
     """
-    out = []
-    for v in lam:
-        a = np.zeros((2, np.size(v)))
-        a[1] = v
-        out.append(a)
-    return tuple(out)
+    lam = (*lam2, *lam3)
+    z = np.zeros((6, 2, max(np.size(v) for v in lam)))
+    for k in range(6):
+        z[k, 1] = lam[k]
+    return (z[0], z[1], z[2]), (z[3], z[4], z[5])
 
 
 def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParams,
@@ -362,10 +361,11 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     sigma3 = sync_error(xp, own=(own[4], own[5], own[6]), prev=prev, prev_valid=prev_valid,
                         nxt=nxt, next_valid=next_valid, axis=axis)
     px, py, Cg, Sg, vx, vy, Cgd, Sgd = own_slot
+    obs = to_obstacle(xp, q=q, obstacle=obstacle, present=present)
     detoured, tracked, err, slot_rate = False, (px, py, vx, vy), own, (vx, vy)
     if params.detour_clearance > 0.0:  # local-minimum escape: task 2 may track a detour point
         detoured, tracked, err, slot_rate = detour(
-            xp, q=q, obstacle=obstacle, present=present, slot_pose=own_slot, error=own,
+            xp, q=q, to_obstacle=obs, present=present, slot_pose=own_slot, error=own,
             theta_d=theta_d, rot=rot, rotation_rate=rr, axis=axis, params=params)
 
     # Task 2 (eqs. 16-17) and task 3 (eqs. 18-19); task 3 keeps the true slot's feed-forward
@@ -383,16 +383,16 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     lam2, lam3 = gains(xp, e2=e2, e3=e3, wheels=wheels, params=params, rulebase=rulebase)
     bound = params.gains == "oracle" or params.gain_bound  # the feasibility bound is evaluated
     if xp.batched and bound:  # a team: the gains' zero (row 0) and the gains (row 1) in one pass
-        f2, f3 = lower_tasks(xp, lam2=_with_zero(lam2), lam3=_with_zero(lam3), t2=t2, t3=t3,
-                             keep3=keep3, frame=frame)
+        lam2z, lam3z = _with_zero(lam2, lam3)
+        f2, f3 = lower_tasks(xp, lam2=lam2z, lam3=lam3z, t2=t2, t3=t3, keep3=keep3, frame=frame)
         lower = (f2[0][1] + f3[0][1], f2[1][1] + f3[1][1])
     else:
         f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
         lower = (f2[0] + f3[0], f2[1] + f3[1])
 
     # Task 1 (eqs. 9-10), active near the closest robot
-    h, to_obstacle, dist, dist_safe, closing = task1_activation(
-        xp, q=q, obstacle=obstacle, present=present, lower=lower, frame=frame, params=params)
+    h, to_obs, dist, dist_safe, closing = task1_activation(
+        xp, to_obstacle=obs, present=present, lower=lower, frame=frame, params=params)
     margin = params.saturation_margin * robot.wheel_max_speed
     t1_on = xp.any(h > 0.0)
     if t1_on:
@@ -442,7 +442,7 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     phi_dot, c2, c3 = composed
 
     # Realisability of task 1's priority, then the saturation guard
-    wl, wr = realisable(xp, phi_dot=phi_dot, q=q, to_obstacle=to_obstacle, dist=dist,
+    wl, wr = realisable(xp, phi_dot=phi_dot, q=q, to_obstacle=to_obs, dist=dist,
                         dist_safe=dist_safe, present=present, h=h, frame=frame, params=params,
                         robot=robot)
     w0, w1, saturated, invalid, raw_peak = saturation_guard(xp, wl=wl, wr=wr, bad=bad,

@@ -35,9 +35,9 @@ PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
 
-__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "log", "lower_tasks", "math", "null_space1", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "wrap"]
+__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "log", "lower_tasks", "math", "null_space1", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "to_obstacle", "wrap"]
 #: The functions of the step, in the order they are written.
-FUNCTIONS = ("wrap", "clip", "smoothstep", "slot", "scaled_error", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "realisable", "saturation_guard", "kernel",)
+FUNCTIONS = ("wrap", "clip", "smoothstep", "slot", "scaled_error", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "to_obstacle", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "realisable", "saturation_guard", "kernel",)
 HELPERS = ('exp_capped', 'fmax', 'fmin')
 
 
@@ -330,11 +330,13 @@ def G_inv(w0, w1, w2, cth, sth, hl):
     return (hc * w0 + hc * w1 + -sth * w2, hs * w0 + hs * w1 + cth * w2, gl * w0 + -gl * w1)
 
 
-def detour(q, obstacle, present, slot_pose, error, theta_d, rot, rotation_rate, axis, params):
+def detour(q, to_obstacle, present, slot_pose, error, theta_d, rot, rotation_rate, axis, params):
     """Local-minimum escape: the point task 2 tracks, slid beside the closest robot.
 
     Parameters
     ----------
+    to_obstacle : tuple
+        :func:`to_obstacle`.
     slot_pose : tuple
         :func:`.kernel_tasks.slot` of the robot: ``(px, py, Cg, Sg, vx, vy, Cgd, Sgd)``.
     error : tuple
@@ -357,14 +359,11 @@ def detour(q, obstacle, present, slot_pose, error, theta_d, rot, rotation_rate, 
     .. math:: p_t = p_d + b\\, (p + c\\, s\\, u^\\perp - p_d), \\quad v_t = (1 - b) v_d
     """
     x, y, _ = q
-    ox, oy = obstacle
+    dox, doy, dob = to_obstacle
     px, py, Cg, Sg, vx, vy, Cgd, Sgd = slot_pose
     ex, ey, lx, ly, _, _, _ = error
     cr, sr = rot
     clr = params.detour_clearance
-    dox = ox - x if present else 0.0
-    doy = oy - y if present else 0.0
-    dob = sqrt(dox * dox + doy * doy)
     have_o = present and dob > 1e-09
     so = dob if have_o else 1.0
     ux, uy = (dox / so, doy / so)
@@ -390,11 +389,20 @@ def detour(q, obstacle, present, slot_pose, error, theta_d, rot, rotation_rate, 
     return (moved, point, err, slot_rate)
 
 
-def task1_activation(q, obstacle, present, lower, frame, params):
+def to_obstacle(q, obstacle, present):
+    """The vector to the closest robot (zero where none) and its length."""
+    tx = obstacle[0] - q[0] if present else 0.0
+    ty = obstacle[1] - q[1] if present else 0.0
+    return (tx, ty, sqrt(tx * tx + ty * ty))
+
+
+def task1_activation(to_obstacle, present, lower, frame, params):
     """Activation ``h`` of task 1 from the closing speed the lower tasks would produce.
 
     Parameters
     ----------
+    to_obstacle : tuple
+        :func:`to_obstacle`.
     lower : tuple
         ``(v_L, v_R)`` of tasks 2 and 3 alone (their candidate command).
 
@@ -414,14 +422,10 @@ def task1_activation(q, obstacle, present, lower, frame, params):
 
     .. math:: d_{on} = d_{act} + t_h \\max(\\dot d_{closing}, 0)
     """
-    x, y, _ = q
-    ox, oy = obstacle
+    tx, ty, dist = to_obstacle
     cth, sth, _ = frame
     pdx = 0.5 * cth * lower[0] + 0.5 * cth * lower[1]
     pdy = 0.5 * sth * lower[0] + 0.5 * sth * lower[1]
-    tx = ox - x if present else 0.0
-    ty = oy - y if present else 0.0
-    dist = sqrt(tx * tx + ty * ty)
     dsafe = dist if dist > 0.0 else 1.0
     closing = (tx * pdx + ty * pdy) / dsafe
     dtol = params.collision_distance
@@ -725,9 +729,10 @@ def kernel(inp, shape, params, robot, rulebase):
     own_slot, own, prev, nxt = ring_errors(shape, params.scale_floor, rot, axis, q, phi, q_prev, phi_prev, q_next, phi_next)
     sigma3 = sync_error((own[4], own[5], own[6]), prev, prev_valid, nxt, next_valid, axis)
     px, py, Cg, Sg, vx, vy, Cgd, Sgd = own_slot
+    obs = to_obstacle(q, obstacle, present)
     detoured, tracked, err, slot_rate = (False, (px, py, vx, vy), own, (vx, vy))
     if params.detour_clearance > 0.0:
-        detoured, tracked, err, slot_rate = detour(q, obstacle, present, own_slot, own, theta_d, rot, rr, axis, params)
+        detoured, tracked, err, slot_rate = detour(q, obs, present, own_slot, own, theta_d, rot, rr, axis, params)
     t2 = task2(err, (tracked[2], tracked[3]), (Cg, Sg, Cgd, Sgd), q[2], rot, rr, axis, params.heading_deadband)
     e2, ff2 = (t2[0], t2[2])
     keep3 = 1.0 - (params.soft_alpha if params.composition == 'soft' else 1.0)
@@ -738,7 +743,7 @@ def kernel(inp, shape, params, robot, rulebase):
     bound = params.gains == 'oracle' or params.gain_bound
     f2, f3 = lower_tasks(lam2, lam3, t2, t3, keep3, frame)
     lower = (f2[0] + f3[0], f2[1] + f3[1])
-    h, to_obstacle, dist, dist_safe, closing = task1_activation(q, obstacle, present, lower, frame, params)
+    h, to_obs, dist, dist_safe, closing = task1_activation(obs, present, lower, frame, params)
     margin = params.saturation_margin * robot.wheel_max_speed
     t1_on = h > 0.0
     if t1_on:
@@ -772,7 +777,7 @@ def kernel(inp, shape, params, robot, rulebase):
     if recompose:
         composed = compose(t1, f2, f3, projector, t1_on, keep3, frame)
     phi_dot, c2, c3 = composed
-    wl, wr = realisable(phi_dot, q, to_obstacle, dist, dist_safe, present, h, frame, params, robot)
+    wl, wr = realisable(phi_dot, q, to_obs, dist, dist_safe, present, h, frame, params, robot)
     w0, w1, saturated, invalid, raw_peak = saturation_guard(wl, wr, bad, robot.wheel_max_speed)
     contrib = (sqrt(t1[0] * t1[0] + t1[1] * t1[1]), sqrt(c2[0] * c2[0] + c2[1] * c2[1]), sqrt(c3[0] * c3[0] + c3[1] * c3[1]))
     return KernelOut(w0, w1, (px, py, theta_d), e2, e3, lam2, lam3, contrib, h > 0.0, saturated, invalid, raw_peak, bounded)

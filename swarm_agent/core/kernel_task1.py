@@ -13,7 +13,7 @@ from typing import Any
 from .kernel_tasks import scaled_error, smoothstep, wrap
 from .params import ControllerParams
 
-__all__ = ["G", "G_inv", "detour", "null_space1", "task1", "task1_activation"]
+__all__ = ["G", "G_inv", "detour", "null_space1", "task1", "task1_activation", "to_obstacle"]
 
 
 def G(v0: Any, v1: Any, v2: Any, cth: Any, sth: Any, hl: float) -> tuple[Any, Any, Any]:
@@ -28,7 +28,7 @@ def G_inv(w0: Any, w1: Any, w2: Any, cth: Any, sth: Any, hl: float) -> tuple[Any
     return (hc * w0 + hc * w1 + -sth * w2, hs * w0 + hs * w1 + cth * w2, gl * w0 + -gl * w1)
 
 
-def detour(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any], present: Any,
+def detour(xp: Any, *, q: tuple[Any, Any, Any], to_obstacle: tuple[Any, Any, Any], present: Any,
            slot_pose: tuple[Any, ...], error: tuple[Any, ...], theta_d: Any,
            rot: tuple[float, float], rotation_rate: float, axis: bool,
            params: ControllerParams) -> tuple[Any, ...]:
@@ -36,6 +36,8 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any], prese
 
     Parameters
     ----------
+    to_obstacle : tuple
+        :func:`to_obstacle`.
     slot_pose : tuple
         :func:`.kernel_tasks.slot` of the robot: ``(px, py, Cg, Sg, vx, vy, Cgd, Sgd)``.
     error : tuple
@@ -58,14 +60,11 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any], prese
     .. math:: p_t = p_d + b\, (p + c\, s\, u^\perp - p_d), \quad v_t = (1 - b) v_d
     """
     x, y, _ = q
-    ox, oy = obstacle
+    dox, doy, dob = to_obstacle
     px, py, Cg, Sg, vx, vy, Cgd, Sgd = slot_pose
     ex, ey, lx, ly, _, _, _ = error
     cr, sr = rot
     clr = params.detour_clearance
-    dox = xp.where(present, ox - x, 0.0)
-    doy = xp.where(present, oy - y, 0.0)
-    dob = xp.sqrt(dox * dox + doy * doy)
     have_o = xp.both(present, dob > 1e-9)
     so = xp.where(have_o, dob, 1.0)
     ux, uy = dox / so, doy / so
@@ -93,13 +92,23 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any], prese
     return moved, point, err, slot_rate
 
 
-def task1_activation(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any],
-                     present: Any, lower: tuple[Any, Any], frame: tuple[Any, Any, float],
+def to_obstacle(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any],
+                present: Any) -> tuple[Any, Any, Any]:
+    """The vector to the closest robot (zero where none) and its length."""
+    tx = xp.where(present, obstacle[0] - q[0], 0.0)
+    ty = xp.where(present, obstacle[1] - q[1], 0.0)
+    return tx, ty, xp.sqrt(tx * tx + ty * ty)
+
+
+def task1_activation(xp: Any, *, to_obstacle: tuple[Any, Any, Any], present: Any,
+                     lower: tuple[Any, Any], frame: tuple[Any, Any, float],
                      params: ControllerParams) -> tuple[Any, ...]:
     r"""Activation ``h`` of task 1 from the closing speed the lower tasks would produce.
 
     Parameters
     ----------
+    to_obstacle : tuple
+        :func:`to_obstacle`.
     lower : tuple
         ``(v_L, v_R)`` of tasks 2 and 3 alone (their candidate command).
 
@@ -119,14 +128,10 @@ def task1_activation(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, A
 
     .. math:: d_{on} = d_{act} + t_h \max(\dot d_{closing}, 0)
     """
-    x, y, _ = q
-    ox, oy = obstacle
+    tx, ty, dist = to_obstacle
     cth, sth, _ = frame
     pdx = 0.5 * cth * lower[0] + 0.5 * cth * lower[1]
     pdy = 0.5 * sth * lower[0] + 0.5 * sth * lower[1]
-    tx = xp.where(present, ox - x, 0.0)
-    ty = xp.where(present, oy - y, 0.0)
-    dist = xp.sqrt(tx * tx + ty * ty)
     dsafe = xp.where(dist > 0.0, dist, 1.0)
     closing = (tx * pdx + ty * pdy) / dsafe
     dtol = params.collision_distance
