@@ -239,6 +239,8 @@ def feasible_scale(xp: Any, *, full: tuple[Any, ...], base: tuple[Any, ...], mar
     The command is affine in a common scale ``s`` of ``Lambda_2`` and ``Lambda_3``: ``a`` is
     the command at zero gains (``base``, the feed-forward only), ``b`` at the full gains.
     """
+    if xp.batched:  # a team: both wheels in one pass over (2, n) arrays, the same entries
+        return _feasible_scale_stacked(base, full, margin)
     s: Any = 1.0
     for j in range(2):
         aj, bj = base[j], full[j] - base[j]
@@ -247,6 +249,20 @@ def feasible_scale(xp: Any, *, full: tuple[Any, ...], base: tuple[Any, ...], mar
         s = xp.minimum(s, xp.minimum(up, dn))
     s = xp.where(s == s, s, 0.0)
     return clip(xp, s, 0.0, 1.0)
+
+
+def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin: float) -> Any:
+    """:func:`feasible_scale` on numpy columns, the two wheels stacked."""
+    W = np.array([[base[0], base[1]], [full[0], full[1]]])
+    a = W[0]
+    b = W[1] - a
+    pos, neg = b > 0.0, b < 0.0
+    up = np.where(pos, (margin - a) / np.where(pos, b, 1.0), math.inf)
+    dn = np.where(neg, (-margin - a) / np.where(neg, b, 1.0), math.inf)
+    m = np.minimum(up, dn)
+    s = np.minimum(np.minimum(1.0, m[0]), m[1])
+    s = np.where(s == s, s, 0.0)
+    return np.minimum(np.maximum(s, 0.0), 1.0)
 
 
 def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],

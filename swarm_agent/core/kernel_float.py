@@ -197,6 +197,7 @@ def sync_error(own, prev, prev_valid, nxt, next_valid, axis):
     """
     pvb = prev_valid > 0.0
     nvb = next_valid > 0.0
+    pass
     p0, p1, p2 = (prev[0] if pvb else own[0], prev[1] if pvb else own[1], prev[2] if pvb else own[2])
     n0, n1, n2 = (nxt[0] if nvb else own[0], nxt[1] if nvb else own[1], nxt[2] if nvb else own[2])
     return (2.0 * own[0] - p0 - n0, 2.0 * own[1] - p1 - n1, wrap(2.0 * own[2] - p2 - n2, axis))
@@ -372,9 +373,10 @@ def detour(q, to_obstacle, present, slot_pose, error, theta_d, rot, rotation_rat
     _t1 = sqrt(ex * ex + ey * ey)
     gn = _t1 if _t1 >= 1e-09 else 1e-09
     miss = abs(lateral) / gn * so
-    behind = smoothstep((along - so) / 0.3)
-    blocked = smoothstep((clr - miss) / (0.5 * clr))
-    near = smoothstep((params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-09))
+    a_behind = (along - so) / 0.3
+    a_blocked = (clr - miss) / (0.5 * clr)
+    a_near = (params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-09)
+    behind, blocked, near = (smoothstep(a_behind), smoothstep(a_blocked), smoothstep(a_near))
     blend = near * behind * blocked if have_o else 0.0
     moved = blend > 0.0
     if not moved:
@@ -625,6 +627,7 @@ def feasible_scale(full, base, margin):
     The command is affine in a common scale ``s`` of ``Lambda_2`` and ``Lambda_3``: ``a`` is
     the command at zero gains (``base``, the feed-forward only), ``b`` at the full gains.
     """
+    pass
     s = 1.0
     for j in range(2):
         aj, bj = (base[j], full[j] - base[j])

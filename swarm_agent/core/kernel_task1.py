@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from .kernel_tasks import scaled_error, smoothstep, wrap
 from .params import ControllerParams
 
@@ -72,10 +74,13 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], to_obstacle: tuple[Any, Any, Any
     lateral = ux * ey - uy * ex
     gn = xp.maximum(xp.sqrt(ex * ex + ey * ey), 1e-9)
     miss = abs(lateral) / gn * so
-    behind = smoothstep(xp, (along - so) / 0.3)
-    blocked = smoothstep(xp, (clr - miss) / (0.5 * clr))
-    near = smoothstep(xp, (params.detour_start - so)
-                      / max(params.detour_start - params.collision_activation, 1e-9))
+    a_behind = (along - so) / 0.3
+    a_blocked = (clr - miss) / (0.5 * clr)
+    a_near = (params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-9)
+    if xp.batched:  # a team: the three smoothsteps in one pass over a (3, n) array
+        behind, blocked, near = smoothstep(xp, np.array([a_behind, a_blocked, a_near]))
+    else:
+        behind, blocked, near = smoothstep(xp, a_behind), smoothstep(xp, a_blocked), smoothstep(xp, a_near)
     blend = xp.where(have_o, near * behind * blocked, 0.0)
     moved = xp.any(blend > 0.0)
     if not moved:

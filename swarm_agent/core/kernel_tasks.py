@@ -181,7 +181,8 @@ def _ring_errors_stacked(xp: Any, *, shape: ShapeState, floor: float, rot: tuple
     """:func:`ring_errors` for a team: the three rows in one pass over ``3n`` entries.
 
     Only batching (numpy's cost is per call, not per entry); the arithmetic of every entry is
-    that of :func:`ring_errors`.
+    that of :func:`ring_errors`. The neighbours' errors are returned as ``(3, n)`` arrays,
+    which :func:`sync_error` takes as they are.
     """
     n = phi.shape[0]
     PHI = np.concatenate([phi, phi_prev, phi_next])
@@ -190,9 +191,9 @@ def _ring_errors_stacked(xp: Any, *, shape: ShapeState, floor: float, rot: tuple
     s = slot(xp, shape=shape, phi=PHI, floor=floor, rot=rot, velocity=True)
     e = scaled_error(slot_x=s[0], slot_y=s[1], Cg=s[2], Sg=s[3], q=Q, theta_d=PHI + shape.rotation,
                      rot=rot, axis=axis)
-    o, b, c = slice(0, n), slice(n, 2 * n), slice(2 * n, 3 * n)
-    return (tuple(v[o] for v in s), tuple(v[o] for v in e), (e[4][b], e[5][b], e[6][b]),
-            (e[4][c], e[5][c], e[6][c]))
+    o = slice(0, n)
+    E = np.array([e[4], e[5], e[6]]).reshape(3, 3, n)  # component, (own, prev, next), robot
+    return tuple(v[o] for v in s), tuple(v[o] for v in e), E[:, 1], E[:, 2]
 
 
 def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any],
@@ -215,6 +216,10 @@ def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any]
     """
     pvb = prev_valid > 0.0
     nvb = next_valid > 0.0
+    if xp.batched:  # prev, nxt: (3, n) arrays (ring_errors); each where and sum once
+        o = np.array(own)
+        s = 2.0 * o - xp.where(pvb, prev, o) - xp.where(nvb, nxt, o)
+        return s[0], s[1], wrap(s[2], axis)
     p0, p1, p2 = xp.where(pvb, prev[0], own[0]), xp.where(pvb, prev[1], own[1]), xp.where(pvb, prev[2], own[2])
     n0, n1, n2 = xp.where(nvb, nxt[0], own[0]), xp.where(nvb, nxt[1], own[1]), xp.where(nvb, nxt[2], own[2])
     return 2.0 * own[0] - p0 - n0, 2.0 * own[1] - p1 - n1, wrap(2.0 * own[2] - p2 - n2, axis)
