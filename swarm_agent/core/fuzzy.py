@@ -328,6 +328,8 @@ class RuleBase:
     _we: Array = field(init=False, repr=False, compare=False)
     _tables: PairTables | None = field(init=False, repr=False, compare=False)
     _flat2: Array = field(init=False, repr=False, compare=False)
+    _p8: Array = field(init=False, repr=False, compare=False)
+    _w8: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a, b = self.lambda2, self.lambda3
@@ -351,6 +353,13 @@ class RuleBase:
         object.__setattr__(self, "_tables", self._make_tables())
         # both systems' (128, 18) tables, for the stacked products of _dense_pair
         object.__setattr__(self, "_flat2", np.ascontiguousarray(np.stack([a._flat, b._flat])))
+        # every input's peaks and width (8, 1, 4), (8, 1, 1): the error inputs' two peaks
+        # padded with harmless ones, so that all grades are one pass (the padding is unread)
+        p8 = np.zeros((8, 1, 4))
+        p8[:6, :, :2] = self._pe
+        p8[6:] = a._pw
+        object.__setattr__(self, "_p8", p8)
+        object.__setattr__(self, "_w8", np.concatenate([self._we, a._ww]))
 
     def evaluate_columns_pair(
         self, e2: tuple[Array, Array, Array], e3: tuple[Array, Array, Array], vl: Array, vr: Array
@@ -406,10 +415,9 @@ class RuleBase:
         for each system, on both systems' stacked arrays (one matrix product per system as
         before, issued as one stacked ``matmul``).
         """
-        a = self.lambda2
         n = xc.shape[1]
-        me = np.maximum(0.0, 1.0 - np.abs(xc[:6, :, None] - self._pe) / self._we)
-        mw = np.maximum(0.0, 1.0 - np.abs(xc[6:, :, None] - a._pw) / a._ww)
+        grades = np.maximum(0.0, 1.0 - np.abs(xc[:, :, None] - self._p8) / self._w8)
+        me, mw = grades[:6, :, :2], grades[6:]
         de = (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)
         xn = xc / self._Uarr
         m = me.reshape(2, 3, n, 2)  # system, input, robot, set

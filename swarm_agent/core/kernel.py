@@ -327,8 +327,8 @@ def _with_zero(lam2: tuple[Any, ...], lam3: tuple[Any, ...]) -> tuple[tuple[Any,
     The team's lower tasks are evaluated at the gains' zero (the feed-forward only, for the
     feasibility bound) and at the gains in one pass; every entry is computed as before.
     """
-    lam = (*lam2, *lam3)
-    z = np.zeros((6, 2, max(np.size(v) for v in lam)))
+    lam = (*lam2, *lam3)  # all columns or all floats (gains)
+    z = np.zeros((6, 2, max(np.size(lam2[0]), np.size(lam3[0]))))
     for k in range(6):
         z[k, 1] = lam[k]
     return (z[0], z[1], z[2]), (z[3], z[4], z[5])
