@@ -188,12 +188,59 @@ def _ring_errors_stacked(xp: Any, *, shape: ShapeState, floor: float, rot: tuple
     PHI = np.concatenate([phi, phi_prev, phi_next])
     Q = (np.concatenate([q[0], q_prev[0], q_next[0]]), np.concatenate([q[1], q_prev[1], q_next[1]]),
          np.concatenate([q[2], q_prev[2], q_next[2]]))
-    s = slot(xp, shape=shape, phi=PHI, floor=floor, rot=rot, velocity=True)
+    s = _slot_stacked(shape=shape, phi=PHI, floor=floor, rot=rot)
     e = scaled_error(slot_x=s[0], slot_y=s[1], Cg=s[2], Sg=s[3], q=Q, theta_d=PHI + shape.rotation,
                      rot=rot, axis=axis)
     o = slice(0, n)
     E = np.array([e[4], e[5], e[6]]).reshape(3, 3, n)  # component, (own, prev, next), robot
     return tuple(v[o] for v in s), tuple(v[o] for v in e), E[:, 1], E[:, 2]
+
+
+def _slot_stacked(*, shape: ShapeState, phi: Any, floor: float,
+                  rot: tuple[float, float]) -> tuple[Any, ...]:
+    """:func:`slot` (with the rates) on numpy columns, ``C`` and ``S`` stacked as ``(2, n)``.
+
+    Only batching: every entry is computed by the operations of :func:`slot`, in its order
+    (``C`` from ``cos phi``, ``S`` from ``sin phi``, each row as :func:`slot` has it).
+    """
+    cr, sr = rot
+    n = phi.shape[0]
+    cs = np.empty((2, n))
+    np.cos(phi, out=cs[0])
+    np.sin(phi, out=cs[1])
+    c = cs[0]
+    m = shape.m
+    CS = np.copysign(abs(cs) ** m, cs)  # C, S
+    lobes = shape.star_lobes
+    star: Any = np.cos(lobes * phi) if lobes else 0.0
+    do = shape.star_offset
+    ae = shape.a + do * star
+    be = shape.b + do * star
+    ab = np.array([ae, be]) if lobes else np.array([[ae], [be]])
+    L = CS * ab
+    lx, ly = L[0], L[1]
+    cx, cy = shape.center
+    px = cx + (lx * cr - ly * sr)
+    py = cy + (lx * sr + ly * cr)
+    held = abs(CS) < floor
+    CSg = np.where(held, np.where(CS < 0.0, -floor, floor), CS)
+    md = shape.m_dot
+    # both rows of the rates' zero are slot's Cd = Sd = 0.0 * c
+    CSd = CS * np.log(np.where(cs != 0.0, abs(cs), 1.0)) * md if md != 0.0 else 0.0 * c
+    aed = shape.a_dot + shape.star_offset_dot * star
+    bed = shape.b_dot + shape.star_offset_dot * star
+    abd = np.array([aed, bed]) if lobes else np.array([[aed], [bed]])
+    Ld = CSd * ab + CS * abd
+    lxd, lyd = Ld[0], Ld[1]
+    cvx, cvy = shape.center_dot
+    rr = shape.rotation_rate
+    vx = cvx + (lxd * cr - lyd * sr)
+    vy = cvy + (lxd * sr + lyd * cr)
+    if rr != 0.0:
+        vx = cvx + (lx * (rr * -sr) + ly * (rr * -cr)) + (lxd * cr - lyd * sr)
+        vy = cvy + (lx * (rr * cr) + ly * (rr * -sr)) + (lxd * sr + lyd * cr)
+    CSgd = np.where(held, 0.0, CSd)
+    return px, py, CSg[0], CSg[1], vx, vy, CSgd[0], CSgd[1]
 
 
 def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any],
