@@ -309,6 +309,8 @@ def saturation_guard(xp: Any, *, wl: Any, wr: Any, bad: Any,
 
     .. math:: [v_L, v_R] \leftarrow [v_L, v_R] \min(1, v_{max} / \max(|v_L|, |v_R|))
     """
+    if xp.batched:  # a team: both wheels in one pass over (2, n) arrays, the same entries
+        return _saturation_guard_stacked(wl, wr, bad, limit)
     invalid = xp.invalid(bad, wl, wr)
     w0 = xp.where(invalid, 0.0, wl)
     w1 = xp.where(invalid, 0.0, wr)
@@ -332,6 +334,21 @@ def _with_zero(lam2: tuple[Any, ...], lam3: tuple[Any, ...]) -> tuple[tuple[Any,
     for k in range(6):
         z[k, 1] = lam[k]
     return (z[0], z[1], z[2]), (z[3], z[4], z[5])
+
+
+def _saturation_guard_stacked(wl: Any, wr: Any, bad: Any, limit: float) -> tuple[Any, ...]:
+    """:func:`saturation_guard` on numpy columns, the two wheels stacked."""
+    W = np.array([wl, wr])
+    fin = np.isfinite(W)
+    invalid = bad | ~(fin[0] & fin[1])  # VECTOR.invalid
+    W0 = np.where(invalid, 0.0, W)
+    A = abs(W0)
+    peak = np.maximum(A[0], A[1])
+    saturated = peak > limit
+    scale = np.where(saturated, limit / np.where(saturated, peak, 1.0), 1.0)
+    Wc = np.minimum(np.maximum(W0 * scale, -limit), limit)
+    R = np.where(W == W, abs(W), math.inf)
+    return Wc[0], Wc[1], saturated, invalid, np.maximum(R[0], R[1])
 
 
 def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParams,

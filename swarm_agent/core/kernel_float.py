@@ -680,6 +680,7 @@ def saturation_guard(wl, wr, bad, limit):
 
     .. math:: [v_L, v_R] \\leftarrow [v_L, v_R] \\min(1, v_{max} / \\max(|v_L|, |v_R|))
     """
+    pass
     invalid = bad or not (isfinite(wl) and isfinite(wr))
     w0 = 0.0 if invalid else wl
     w1 = 0.0 if invalid else wr
