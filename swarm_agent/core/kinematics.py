@@ -23,6 +23,12 @@ __all__ = [
 Array = NDArray[np.float64]
 
 _EPS = float(np.finfo(np.float64).eps)  # np.sinc's stand-in for 0
+# The constants as 0-d arrays: an array operand costs numpy less per call than a Python
+# float, and gives the same float64 operation.
+_PI = np.array(np.pi)
+_TWO_PI = np.array(2.0 * np.pi)
+_HALF = np.array(0.5)
+_EPS_0D = np.array(_EPS)
 
 
 def wrap_angle(angle: Array | float) -> Array:
@@ -38,7 +44,7 @@ def wrap_angle(angle: Array | float) -> Array:
     ndarray
         The same angles, wrapped.
     """
-    return (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+    return (np.asarray(angle, dtype=float) + _PI) % _TWO_PI - _PI
 
 
 def wheel_map(theta: Array, *, half_axle: float) -> Array:
@@ -119,7 +125,7 @@ def wheels_to_twist(v_left: Array, v_right: Array, *, half_axle: float) -> tuple
     """
     v_left = np.asarray(v_left, dtype=float)
     v_right = np.asarray(v_right, dtype=float)
-    return 0.5 * (v_left + v_right), (v_left - v_right) / (2.0 * half_axle)
+    return _HALF * (v_left + v_right), (v_left - v_right) / np.array(2.0 * half_axle)
 
 
 def twist_to_wheels(v: Array, omega: Array, *, half_axle: float) -> tuple[Array, Array]:
@@ -195,15 +201,16 @@ def integrate_twist(q: Array, v: Array, omega: Array, *, dt: float) -> Array:
     Odometry models (the ``pioneer`` backend) scale v and omega separately, so this takes
     them apart rather than as a wheel pair.
     """
-    half = 0.5 * omega * dt
+    step = np.array(dt, dtype=float)
+    half = _HALF * omega * step
     # Chord length of the arc: v dt sin(half) / half, as np.sinc(half / pi) computes it
     # (the same operations, without its Python overhead).
-    x = np.pi * (half / np.pi)
-    y = np.where(x, x, _EPS)
-    chord = v * dt * (np.sin(y) / y)
+    x = _PI * (half / _PI)
+    y = np.where(x, x, _EPS_0D)
+    chord = v * step * (np.sin(y) / y)
     mid = q[..., 2] + half
     out = np.empty_like(q)
     out[..., 0] = q[..., 0] + chord * np.cos(mid)
     out[..., 1] = q[..., 1] + chord * np.sin(mid)
-    out[..., 2] = wrap_angle(q[..., 2] + omega * dt)
+    out[..., 2] = wrap_angle(q[..., 2] + omega * step)
     return out

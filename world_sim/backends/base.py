@@ -51,7 +51,7 @@ def sanitize_wheels(wheels: Array, *, limit: float) -> tuple[Array, int]:
     """
     w = np.asarray(wheels, dtype=float).reshape(-1, 2)
     finite = np.isfinite(w)
-    if finite.all():  # the usual case: one test, and the clip makes the copy
+    if np.count_nonzero(finite) == finite.size:  # the usual case: the clip makes the copy
         return np.minimum(np.maximum(w, -limit), limit), 0
     w = w.copy()
     bad = ~np.all(finite, axis=1)
