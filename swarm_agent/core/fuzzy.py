@@ -330,6 +330,7 @@ class RuleBase:
     _flat2: Array = field(init=False, repr=False, compare=False)
     _p8: Array = field(init=False, repr=False, compare=False)
     _w8: Array = field(init=False, repr=False, compare=False)
+    _u2: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a, b = self.lambda2, self.lambda3
@@ -360,6 +361,7 @@ class RuleBase:
         p8[6:] = a._pw
         object.__setattr__(self, "_p8", p8)
         object.__setattr__(self, "_w8", np.concatenate([self._we, a._ww]))
+        object.__setattr__(self, "_u2", self._Uarr[_PAIR_INPUTS])  # (2, 5, 1)
 
     def evaluate_columns_pair(
         self, e2: tuple[Array, Array, Array], e3: tuple[Array, Array, Array], vl: Array, vr: Array
@@ -419,13 +421,12 @@ class RuleBase:
         grades = np.maximum(0.0, 1.0 - np.abs(xc[:, :, None] - self._p8) / self._w8)
         me, mw = grades[:6, :, :2], grades[6:]
         de = (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)
-        xn = xc / self._Uarr
         m = me.reshape(2, 3, n, 2)  # system, input, robot, set
         w4 = (m[:, 0, :, :, None] * m[:, 1, :, None, :]).reshape(2, n, 4)
         w8 = (w4[:, :, :, None] * m[:, 2, :, None, :]).reshape(2, n, 8, 1)
         w = (w8 * de).reshape(2, n, N_RULES)
-        x1 = np.ones((2, n, 6, 1))
-        x1[:, :, :5, 0] = xn[_PAIR_INPUTS].transpose(0, 2, 1)
+        x1 = np.ones((2, n, 6, 1))  # each system's normalised inputs x / U and a 1
+        np.divide(xc[_PAIR_INPUTS], self._u2, out=x1[:, :, :5, 0].transpose(0, 2, 1))
         if n <= _GEMM_ROWS:
             g = w @ self._flat2
         else:
