@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from .fuzzy import RuleBase
-from .kernel_task1 import G, detour, null_space1, task1, task1_activation
+from .kernel_task1 import G, detour, null_space1, task1, task1_activation, to_obstacle
 from .kernel_tasks import clip, ring_errors, smoothstep, sync_error, task2, task3
 from .params import ControllerParams, RobotParams
 from .records import KernelIn, KernelOut
@@ -108,11 +108,15 @@ class _Vector:
     atan2 = staticmethod(np.arctan2)
     log = staticmethod(np.log)
     copysign = staticmethod(np.copysign)
-    where = staticmethod(np.where)
+    # the C function behind np.where's dispatcher (its Python wrapper costs a third of a call)
+    where = staticmethod(getattr(np.where, "_implementation", np.where))
     maximum = staticmethod(np.maximum)
     minimum = staticmethod(np.minimum)
     both = staticmethod(np.logical_and)
-    any = staticmethod(np.any)
+
+    @staticmethod
+    def any(c: Any) -> bool:
+        return bool(np.count_nonzero(c))  # a C call; np.any goes through Python wrappers
 
     @staticmethod
     def invalid(bad: Any, a: Any, b: Any) -> Any:
@@ -151,6 +155,8 @@ def gains(xp: Any, *, e2: tuple[Any, ...], e3: tuple[Any, ...], wheels: tuple[An
     if params.gains == "fuzzy":
         if rulebase is None:
             raise ValueError("gains='fuzzy' needs a rulebase")
+        if xp.batched:  # a team: both systems evaluated and clipped on stacked arrays
+            return rulebase.gains_columns(e2, e3, wheels[0], wheels[1], lo=lo, hi2=hi2, hi3=hi3)
         g2, g3 = xp.fuzzy(rulebase, e2, e3, wheels[0], wheels[1])
         return ((clip(xp, g2[0], lo, hi2), clip(xp, g2[1], lo, hi2), clip(xp, g2[2], lo, hi2)),
                 (clip(xp, g3[0], lo, hi3), clip(xp, g3[1], lo, hi3), clip(xp, g3[2], lo, hi3)))
@@ -233,6 +239,8 @@ def feasible_scale(xp: Any, *, full: tuple[Any, ...], base: tuple[Any, ...], mar
     The command is affine in a common scale ``s`` of ``Lambda_2`` and ``Lambda_3``: ``a`` is
     the command at zero gains (``base``, the feed-forward only), ``b`` at the full gains.
     """
+    if xp.batched:  # a team: both wheels in one pass over (2, n) arrays, the same entries
+        return _feasible_scale_stacked(base, full, margin)
     s: Any = 1.0
     for j in range(2):
         aj, bj = base[j], full[j] - base[j]
@@ -241,6 +249,20 @@ def feasible_scale(xp: Any, *, full: tuple[Any, ...], base: tuple[Any, ...], mar
         s = xp.minimum(s, xp.minimum(up, dn))
     s = xp.where(s == s, s, 0.0)
     return clip(xp, s, 0.0, 1.0)
+
+
+def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin: float) -> Any:
+    """:func:`feasible_scale` on numpy columns, the two wheels stacked."""
+    W = np.array([[base[0], base[1]], [full[0], full[1]]])
+    a = W[0]
+    b = W[1] - a
+    pos, neg = b > 0.0, b < 0.0
+    up = np.where(pos, (margin - a) / np.where(pos, b, 1.0), math.inf)
+    dn = np.where(neg, (-margin - a) / np.where(neg, b, 1.0), math.inf)
+    m = np.minimum(up, dn)
+    s = np.minimum(np.minimum(1.0, m[0]), m[1])
+    s = np.where(s == s, s, 0.0)
+    return np.minimum(np.maximum(s, 0.0), 1.0)
 
 
 def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
@@ -287,6 +309,8 @@ def saturation_guard(xp: Any, *, wl: Any, wr: Any, bad: Any,
 
     .. math:: [v_L, v_R] \leftarrow [v_L, v_R] \min(1, v_{max} / \max(|v_L|, |v_R|))
     """
+    if xp.batched:  # a team: both wheels in one pass over (2, n) arrays, the same entries
+        return _saturation_guard_stacked(wl, wr, bad, limit)
     invalid = xp.invalid(bad, wl, wr)
     w0 = xp.where(invalid, 0.0, wl)
     w1 = xp.where(invalid, 0.0, wr)
@@ -297,6 +321,34 @@ def saturation_guard(xp: Any, *, wl: Any, wr: Any, bad: Any,
     w1 = clip(xp, w1 * scale, -limit, limit)
     raw_peak = xp.maximum(xp.where(wl == wl, abs(wl), math.inf), xp.where(wr == wr, abs(wr), math.inf))
     return w0, w1, saturated, invalid, raw_peak
+
+
+def _with_zero(lam2: tuple[Any, ...], lam3: tuple[Any, ...]) -> tuple[tuple[Any, ...], ...]:
+    """Gain columns ``(n,)`` (or floats) as rows 1 of ``(2, n)`` arrays whose rows 0 are zero.
+
+    The team's lower tasks are evaluated at the gains' zero (the feed-forward only, for the
+    feasibility bound) and at the gains in one pass; every entry is computed as before.
+    """
+    lam = (*lam2, *lam3)  # all columns or all floats (gains)
+    z = np.zeros((6, 2, max(np.size(lam2[0]), np.size(lam3[0]))))
+    for k in range(6):
+        z[k, 1] = lam[k]
+    return (z[0], z[1], z[2]), (z[3], z[4], z[5])
+
+
+def _saturation_guard_stacked(wl: Any, wr: Any, bad: Any, limit: float) -> tuple[Any, ...]:
+    """:func:`saturation_guard` on numpy columns, the two wheels stacked."""
+    W = np.array([wl, wr])
+    fin = np.isfinite(W)
+    invalid = bad | ~(fin[0] & fin[1])  # VECTOR.invalid
+    W0 = np.where(invalid, 0.0, W)
+    A = abs(W0)
+    peak = np.maximum(A[0], A[1])
+    saturated = peak > limit
+    scale = np.where(saturated, limit / np.where(saturated, peak, 1.0), 1.0)
+    Wc = np.minimum(np.maximum(W0 * scale, -limit), limit)
+    R = np.where(W == W, abs(W), math.inf)
+    return Wc[0], Wc[1], saturated, invalid, np.maximum(R[0], R[1])
 
 
 def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParams,
@@ -342,30 +394,38 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     sigma3 = sync_error(xp, own=(own[4], own[5], own[6]), prev=prev, prev_valid=prev_valid,
                         nxt=nxt, next_valid=next_valid, axis=axis)
     px, py, Cg, Sg, vx, vy, Cgd, Sgd = own_slot
+    obs = to_obstacle(xp, q=q, obstacle=obstacle, present=present)
     detoured, tracked, err, slot_rate = False, (px, py, vx, vy), own, (vx, vy)
     if params.detour_clearance > 0.0:  # local-minimum escape: task 2 may track a detour point
         detoured, tracked, err, slot_rate = detour(
-            xp, q=q, obstacle=obstacle, present=present, slot_pose=own_slot, error=own,
+            xp, q=q, to_obstacle=obs, present=present, slot_pose=own_slot, error=own,
             theta_d=theta_d, rot=rot, rotation_rate=rr, axis=axis, params=params)
 
     # Task 2 (eqs. 16-17) and task 3 (eqs. 18-19); task 3 keeps the true slot's feed-forward
     t2 = task2(xp, error=err, slot_velocity=(tracked[2], tracked[3]), scales=(Cg, Sg, Cgd, Sgd),
                theta=q[2], rot=rot, rotation_rate=rr, axis=axis, deadband=params.heading_deadband)
     e2, ff2 = t2[0], t2[2]
+    keep3 = 1.0 - (params.soft_alpha if params.composition == "soft" else 1.0)
     t3 = task3(xp, sigma3=sigma3, neighbours=prev_valid + next_valid, scales=(Cg, Sg), rot=rot,
-               slot_rate=slot_rate if detoured else (ff2[0], ff2[1]), rotation_rate=rr)
+               slot_rate=slot_rate if detoured else (ff2[0], ff2[1]), rotation_rate=rr,
+               rows=keep3 != 0.0)
     e3 = t3[0]
 
     # Gains (section 4) and the lower tasks' velocities (eq. 7, N2 = (1 - alpha2) I)
     frame = (xp.cos(q[2]), xp.sin(q[2]), robot.half_axle)
-    keep3 = 1.0 - (params.soft_alpha if params.composition == "soft" else 1.0)
     lam2, lam3 = gains(xp, e2=e2, e3=e3, wheels=wheels, params=params, rulebase=rulebase)
-    f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
+    bound = params.gains == "oracle" or params.gain_bound  # the feasibility bound is evaluated
+    if xp.batched and bound:  # a team: the gains' zero (row 0) and the gains (row 1) in one pass
+        lam2z, lam3z = _with_zero(lam2, lam3)
+        f2, f3 = lower_tasks(xp, lam2=lam2z, lam3=lam3z, t2=t2, t3=t3, keep3=keep3, frame=frame)
+        lower = (f2[0][1] + f3[0][1], f2[1][1] + f3[1][1])
+    else:
+        f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
+        lower = (f2[0] + f3[0], f2[1] + f3[1])
 
     # Task 1 (eqs. 9-10), active near the closest robot
-    h, to_obstacle, dist, dist_safe, closing = task1_activation(
-        xp, q=q, obstacle=obstacle, present=present, lower=(f2[0] + f3[0], f2[1] + f3[1]),
-        frame=frame, params=params)
+    h, to_obs, dist, dist_safe, closing = task1_activation(
+        xp, to_obstacle=obs, present=present, lower=lower, frame=frame, params=params)
     margin = params.saturation_margin * robot.wheel_max_speed
     t1_on = xp.any(h > 0.0)
     if t1_on:
@@ -378,13 +438,22 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     # Composition (eq. 8), with the gains bounded under the margin where asked
     bounded: Any = False
     recompose = True  # whether eq. (8) is still to be composed for the current gains
-    if params.gains == "oracle" or params.gain_bound:
-        zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
-        f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3, frame=frame)
-        base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
-                       frame=frame)[0]
-        composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on, keep3=keep3,
+    if bound:
+        if xp.batched:  # rows 0 and 1 of the stacked lower tasks: one composition
+            rows = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on, keep3=keep3,
                            frame=frame)
+            base = (rows[0][0][0], rows[0][1][0], rows[0][2][0])
+            composed = ((rows[0][0][1], rows[0][1][1], rows[0][2][1]),
+                        (rows[1][0][1], rows[1][1][1], rows[1][2][1]),
+                        (rows[2][0][1], rows[2][1][1], rows[2][2][1]))
+        else:
+            zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
+            f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
+                                   frame=frame)
+            base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
+                           frame=frame)[0]
+            composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on,
+                               keep3=keep3, frame=frame)
         recompose = False
         s = feasible_scale(xp, full=composed[0], base=base, margin=margin)
         if params.gains == "oracle":  # the largest common scale of the bounds under the margin
@@ -406,7 +475,7 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     phi_dot, c2, c3 = composed
 
     # Realisability of task 1's priority, then the saturation guard
-    wl, wr = realisable(xp, phi_dot=phi_dot, q=q, to_obstacle=to_obstacle, dist=dist,
+    wl, wr = realisable(xp, phi_dot=phi_dot, q=q, to_obstacle=to_obs, dist=dist,
                         dist_safe=dist_safe, present=present, h=h, frame=frame, params=params,
                         robot=robot)
     w0, w1, saturated, invalid, raw_peak = saturation_guard(xp, wl=wl, wr=wr, bad=bad,

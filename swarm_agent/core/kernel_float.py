@@ -35,9 +35,9 @@ PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
 
-__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "log", "lower_tasks", "math", "null_space1", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "wrap"]
+__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "log", "lower_tasks", "math", "null_space1", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "to_obstacle", "wrap"]
 #: The functions of the step, in the order they are written.
-FUNCTIONS = ("wrap", "clip", "smoothstep", "slot", "scaled_error", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "realisable", "saturation_guard", "kernel",)
+FUNCTIONS = ("wrap", "clip", "smoothstep", "slot", "scaled_error", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "to_obstacle", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "realisable", "saturation_guard", "kernel",)
 HELPERS = ('exp_capped', 'fmax', 'fmin')
 
 
@@ -197,6 +197,7 @@ def sync_error(own, prev, prev_valid, nxt, next_valid, axis):
     """
     pvb = prev_valid > 0.0
     nvb = next_valid > 0.0
+    pass
     p0, p1, p2 = (prev[0] if pvb else own[0], prev[1] if pvb else own[1], prev[2] if pvb else own[2])
     n0, n1, n2 = (nxt[0] if nvb else own[0], nxt[1] if nvb else own[1], nxt[2] if nvb else own[2])
     return (2.0 * own[0] - p0 - n0, 2.0 * own[1] - p1 - n1, wrap(2.0 * own[2] - p2 - n2, axis))
@@ -266,7 +267,7 @@ def task2(error, slot_velocity, scales, theta, rot, rotation_rate, axis, deadban
     return ((-scx, -scy, -raw), J2, (st0, st1, st2), w)
 
 
-def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate):
+def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate, rows):
     """Task 3, synchronisation: error, normalised Jacobian rows and feed-forward (eqs. 18-19).
 
     Parameters
@@ -279,6 +280,9 @@ def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate):
         ``(Cg, Sg)``.
     slot_rate : tuple
         ``d/dt (A^-1 R^T e)`` at fixed pose of the robot's own slot (first two components).
+    rows : bool
+        Whether to evaluate the rows and the feed-forward; false where task 3 never acts
+        (``keep3 = 0``, the paper's composition): only the error is needed, the rest is zeros.
 
     Returns
     -------
@@ -300,6 +304,10 @@ def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate):
     cr, sr = rot
     k = neighbours
     live3 = k > 0.0
+    e3 = (-sigma3[0], -sigma3[1], -sigma3[2])
+    if not rows:
+        z = 0.0 * k
+        return (e3, (z, z, z, z, z, z, z, z), (z, z, z), live3)
     ks = k if live3 else 1.0
     t00, t01 = (-ks * cr / Cg, -ks * sr / Cg)
     t10, t11 = (-ks * -sr / Sg, -ks * cr / Sg)
@@ -308,7 +316,7 @@ def task3(sigma3, neighbours, scales, rot, slot_rate, rotation_rate):
     c00, c01, c10, c11 = (t00 / m30, t01 / m30, t10 / m31, t11 / m31)
     J3 = (c00, c01, c10, c11, m30, m31, ks, c00 * c11 - c01 * c10)
     ff3 = (k * slot_rate[0], k * slot_rate[1], k * rotation_rate)
-    return ((-sigma3[0], -sigma3[1], -sigma3[2]), J3, ff3, live3)
+    return (e3, J3, ff3, live3)
 
 
 def G(v0, v1, v2, cth, sth, hl):
@@ -323,11 +331,13 @@ def G_inv(w0, w1, w2, cth, sth, hl):
     return (hc * w0 + hc * w1 + -sth * w2, hs * w0 + hs * w1 + cth * w2, gl * w0 + -gl * w1)
 
 
-def detour(q, obstacle, present, slot_pose, error, theta_d, rot, rotation_rate, axis, params):
+def detour(q, to_obstacle, present, slot_pose, error, theta_d, rot, rotation_rate, axis, params):
     """Local-minimum escape: the point task 2 tracks, slid beside the closest robot.
 
     Parameters
     ----------
+    to_obstacle : tuple
+        :func:`to_obstacle`.
     slot_pose : tuple
         :func:`.kernel_tasks.slot` of the robot: ``(px, py, Cg, Sg, vx, vy, Cgd, Sgd)``.
     error : tuple
@@ -350,14 +360,11 @@ def detour(q, obstacle, present, slot_pose, error, theta_d, rot, rotation_rate, 
     .. math:: p_t = p_d + b\\, (p + c\\, s\\, u^\\perp - p_d), \\quad v_t = (1 - b) v_d
     """
     x, y, _ = q
-    ox, oy = obstacle
+    dox, doy, dob = to_obstacle
     px, py, Cg, Sg, vx, vy, Cgd, Sgd = slot_pose
     ex, ey, lx, ly, _, _, _ = error
     cr, sr = rot
     clr = params.detour_clearance
-    dox = ox - x if present else 0.0
-    doy = oy - y if present else 0.0
-    dob = sqrt(dox * dox + doy * doy)
     have_o = present and dob > 1e-09
     so = dob if have_o else 1.0
     ux, uy = (dox / so, doy / so)
@@ -366,9 +373,10 @@ def detour(q, obstacle, present, slot_pose, error, theta_d, rot, rotation_rate, 
     _t1 = sqrt(ex * ex + ey * ey)
     gn = _t1 if _t1 >= 1e-09 else 1e-09
     miss = abs(lateral) / gn * so
-    behind = smoothstep((along - so) / 0.3)
-    blocked = smoothstep((clr - miss) / (0.5 * clr))
-    near = smoothstep((params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-09))
+    a_behind = (along - so) / 0.3
+    a_blocked = (clr - miss) / (0.5 * clr)
+    a_near = (params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-09)
+    behind, blocked, near = (smoothstep(a_behind), smoothstep(a_blocked), smoothstep(a_near))
     blend = near * behind * blocked if have_o else 0.0
     moved = blend > 0.0
     if not moved:
@@ -383,11 +391,20 @@ def detour(q, obstacle, present, slot_pose, error, theta_d, rot, rotation_rate, 
     return (moved, point, err, slot_rate)
 
 
-def task1_activation(q, obstacle, present, lower, frame, params):
+def to_obstacle(q, obstacle, present):
+    """The vector to the closest robot (zero where none) and its length."""
+    tx = obstacle[0] - q[0] if present else 0.0
+    ty = obstacle[1] - q[1] if present else 0.0
+    return (tx, ty, sqrt(tx * tx + ty * ty))
+
+
+def task1_activation(to_obstacle, present, lower, frame, params):
     """Activation ``h`` of task 1 from the closing speed the lower tasks would produce.
 
     Parameters
     ----------
+    to_obstacle : tuple
+        :func:`to_obstacle`.
     lower : tuple
         ``(v_L, v_R)`` of tasks 2 and 3 alone (their candidate command).
 
@@ -407,14 +424,10 @@ def task1_activation(q, obstacle, present, lower, frame, params):
 
     .. math:: d_{on} = d_{act} + t_h \\max(\\dot d_{closing}, 0)
     """
-    x, y, _ = q
-    ox, oy = obstacle
+    tx, ty, dist = to_obstacle
     cth, sth, _ = frame
     pdx = 0.5 * cth * lower[0] + 0.5 * cth * lower[1]
     pdy = 0.5 * sth * lower[0] + 0.5 * sth * lower[1]
-    tx = ox - x if present else 0.0
-    ty = oy - y if present else 0.0
-    dist = sqrt(tx * tx + ty * ty)
     dsafe = dist if dist > 0.0 else 1.0
     closing = (tx * pdx + ty * pdy) / dsafe
     dtol = params.collision_distance
@@ -536,6 +549,7 @@ def gains(e2, e3, wheels, params, rulebase):
     if params.gains == 'fuzzy':
         if rulebase is None:
             raise ValueError("gains='fuzzy' needs a rulebase")
+        pass
         g2, g3 = fuzzy_pair(rulebase, e2, e3, wheels[0], wheels[1])
         return ((clip(g2[0], lo, hi2), clip(g2[1], lo, hi2), clip(g2[2], lo, hi2)), (clip(g3[0], lo, hi3), clip(g3[1], lo, hi3), clip(g3[2], lo, hi3)))
     if params.gains == 'fixed':
@@ -613,6 +627,7 @@ def feasible_scale(full, base, margin):
     The command is affine in a common scale ``s`` of ``Lambda_2`` and ``Lambda_3``: ``a`` is
     the command at zero gains (``base``, the feed-forward only), ``b`` at the full gains.
     """
+    pass
     s = 1.0
     for j in range(2):
         aj, bj = (base[j], full[j] - base[j])
@@ -665,6 +680,7 @@ def saturation_guard(wl, wr, bad, limit):
 
     .. math:: [v_L, v_R] \\leftarrow [v_L, v_R] \\min(1, v_{max} / \\max(|v_L|, |v_R|))
     """
+    pass
     invalid = bad or not (isfinite(wl) and isfinite(wr))
     w0 = 0.0 if invalid else wl
     w1 = 0.0 if invalid else wr
@@ -717,18 +733,21 @@ def kernel(inp, shape, params, robot, rulebase):
     own_slot, own, prev, nxt = ring_errors(shape, params.scale_floor, rot, axis, q, phi, q_prev, phi_prev, q_next, phi_next)
     sigma3 = sync_error((own[4], own[5], own[6]), prev, prev_valid, nxt, next_valid, axis)
     px, py, Cg, Sg, vx, vy, Cgd, Sgd = own_slot
+    obs = to_obstacle(q, obstacle, present)
     detoured, tracked, err, slot_rate = (False, (px, py, vx, vy), own, (vx, vy))
     if params.detour_clearance > 0.0:
-        detoured, tracked, err, slot_rate = detour(q, obstacle, present, own_slot, own, theta_d, rot, rr, axis, params)
+        detoured, tracked, err, slot_rate = detour(q, obs, present, own_slot, own, theta_d, rot, rr, axis, params)
     t2 = task2(err, (tracked[2], tracked[3]), (Cg, Sg, Cgd, Sgd), q[2], rot, rr, axis, params.heading_deadband)
     e2, ff2 = (t2[0], t2[2])
-    t3 = task3(sigma3, prev_valid + next_valid, (Cg, Sg), rot, slot_rate if detoured else (ff2[0], ff2[1]), rr)
+    keep3 = 1.0 - (params.soft_alpha if params.composition == 'soft' else 1.0)
+    t3 = task3(sigma3, prev_valid + next_valid, (Cg, Sg), rot, slot_rate if detoured else (ff2[0], ff2[1]), rr, keep3 != 0.0)
     e3 = t3[0]
     frame = (cos(q[2]), sin(q[2]), robot.half_axle)
-    keep3 = 1.0 - (params.soft_alpha if params.composition == 'soft' else 1.0)
     lam2, lam3 = gains(e2, e3, wheels, params, rulebase)
+    bound = params.gains == 'oracle' or params.gain_bound
     f2, f3 = lower_tasks(lam2, lam3, t2, t3, keep3, frame)
-    h, to_obstacle, dist, dist_safe, closing = task1_activation(q, obstacle, present, (f2[0] + f3[0], f2[1] + f3[1]), frame, params)
+    lower = (f2[0] + f3[0], f2[1] + f3[1])
+    h, to_obs, dist, dist_safe, closing = task1_activation(obs, present, lower, frame, params)
     margin = params.saturation_margin * robot.wheel_max_speed
     t1_on = h > 0.0
     if t1_on:
@@ -738,7 +757,7 @@ def kernel(inp, shape, params, robot, rulebase):
         t1, projector = ((z, z, z), (z, z, z, z, z, z, z, z, z, z))
     bounded = False
     recompose = True
-    if params.gains == 'oracle' or params.gain_bound:
+    if bound:
         zero = (0.0, 0.0, 0.0)
         f2z, f3z = lower_tasks(zero, zero, t2, t3, keep3, frame)
         base = compose(t1, f2z, f3z, projector, t1_on, keep3, frame)[0]
@@ -762,7 +781,7 @@ def kernel(inp, shape, params, robot, rulebase):
     if recompose:
         composed = compose(t1, f2, f3, projector, t1_on, keep3, frame)
     phi_dot, c2, c3 = composed
-    wl, wr = realisable(phi_dot, q, to_obstacle, dist, dist_safe, present, h, frame, params, robot)
+    wl, wr = realisable(phi_dot, q, to_obs, dist, dist_safe, present, h, frame, params, robot)
     w0, w1, saturated, invalid, raw_peak = saturation_guard(wl, wr, bad, robot.wheel_max_speed)
     contrib = (sqrt(t1[0] * t1[0] + t1[1] * t1[1]), sqrt(c2[0] * c2[0] + c2[1] * c2[1]), sqrt(c3[0] * c3[0] + c3[1] * c3[1]))
     return KernelOut(w0, w1, (px, py, theta_d), e2, e3, lam2, lam3, contrib, h > 0.0, saturated, invalid, raw_peak, bounded)

@@ -181,18 +181,66 @@ def _ring_errors_stacked(xp: Any, *, shape: ShapeState, floor: float, rot: tuple
     """:func:`ring_errors` for a team: the three rows in one pass over ``3n`` entries.
 
     Only batching (numpy's cost is per call, not per entry); the arithmetic of every entry is
-    that of :func:`ring_errors`.
+    that of :func:`ring_errors`. The neighbours' errors are returned as ``(3, n)`` arrays,
+    which :func:`sync_error` takes as they are.
     """
     n = phi.shape[0]
     PHI = np.concatenate([phi, phi_prev, phi_next])
     Q = (np.concatenate([q[0], q_prev[0], q_next[0]]), np.concatenate([q[1], q_prev[1], q_next[1]]),
          np.concatenate([q[2], q_prev[2], q_next[2]]))
-    s = slot(xp, shape=shape, phi=PHI, floor=floor, rot=rot, velocity=True)
+    s = _slot_stacked(shape=shape, phi=PHI, floor=floor, rot=rot)
     e = scaled_error(slot_x=s[0], slot_y=s[1], Cg=s[2], Sg=s[3], q=Q, theta_d=PHI + shape.rotation,
                      rot=rot, axis=axis)
-    o, b, c = slice(0, n), slice(n, 2 * n), slice(2 * n, 3 * n)
-    return (tuple(v[o] for v in s), tuple(v[o] for v in e), (e[4][b], e[5][b], e[6][b]),
-            (e[4][c], e[5][c], e[6][c]))
+    o = slice(0, n)
+    E = np.array([e[4], e[5], e[6]]).reshape(3, 3, n)  # component, (own, prev, next), robot
+    return tuple(v[o] for v in s), tuple(v[o] for v in e), E[:, 1], E[:, 2]
+
+
+def _slot_stacked(*, shape: ShapeState, phi: Any, floor: float,
+                  rot: tuple[float, float]) -> tuple[Any, ...]:
+    """:func:`slot` (with the rates) on numpy columns, ``C`` and ``S`` stacked as ``(2, n)``.
+
+    Only batching: every entry is computed by the operations of :func:`slot`, in its order
+    (``C`` from ``cos phi``, ``S`` from ``sin phi``, each row as :func:`slot` has it).
+    """
+    cr, sr = rot
+    n = phi.shape[0]
+    cs = np.empty((2, n))
+    np.cos(phi, out=cs[0])
+    np.sin(phi, out=cs[1])
+    c = cs[0]
+    m = shape.m
+    CS = np.copysign(abs(cs) ** m, cs)  # C, S
+    lobes = shape.star_lobes
+    star: Any = np.cos(lobes * phi) if lobes else 0.0
+    do = shape.star_offset
+    ae = shape.a + do * star
+    be = shape.b + do * star
+    ab = np.array([ae, be]) if lobes else np.array([[ae], [be]])
+    L = CS * ab
+    lx, ly = L[0], L[1]
+    cx, cy = shape.center
+    px = cx + (lx * cr - ly * sr)
+    py = cy + (lx * sr + ly * cr)
+    held = abs(CS) < floor
+    CSg = np.where(held, np.where(CS < 0.0, -floor, floor), CS)
+    md = shape.m_dot
+    # both rows of the rates' zero are slot's Cd = Sd = 0.0 * c
+    CSd = CS * np.log(np.where(cs != 0.0, abs(cs), 1.0)) * md if md != 0.0 else 0.0 * c
+    aed = shape.a_dot + shape.star_offset_dot * star
+    bed = shape.b_dot + shape.star_offset_dot * star
+    abd = np.array([aed, bed]) if lobes else np.array([[aed], [bed]])
+    Ld = CSd * ab + CS * abd
+    lxd, lyd = Ld[0], Ld[1]
+    cvx, cvy = shape.center_dot
+    rr = shape.rotation_rate
+    vx = cvx + (lxd * cr - lyd * sr)
+    vy = cvy + (lxd * sr + lyd * cr)
+    if rr != 0.0:
+        vx = cvx + (lx * (rr * -sr) + ly * (rr * -cr)) + (lxd * cr - lyd * sr)
+        vy = cvy + (lx * (rr * cr) + ly * (rr * -sr)) + (lxd * sr + lyd * cr)
+    CSgd = np.where(held, 0.0, CSd)
+    return px, py, CSg[0], CSg[1], vx, vy, CSgd[0], CSgd[1]
 
 
 def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any],
@@ -215,6 +263,10 @@ def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any]
     """
     pvb = prev_valid > 0.0
     nvb = next_valid > 0.0
+    if xp.batched:  # prev, nxt: (3, n) arrays (ring_errors); each where and sum once
+        o = np.array(own)
+        s = 2.0 * o - xp.where(pvb, prev, o) - xp.where(nvb, nxt, o)
+        return s[0], s[1], wrap(s[2], axis)
     p0, p1, p2 = xp.where(pvb, prev[0], own[0]), xp.where(pvb, prev[1], own[1]), xp.where(pvb, prev[2], own[2])
     n0, n1, n2 = xp.where(nvb, nxt[0], own[0]), xp.where(nvb, nxt[1], own[1]), xp.where(nvb, nxt[2], own[2])
     return 2.0 * own[0] - p0 - n0, 2.0 * own[1] - p1 - n1, wrap(2.0 * own[2] - p2 - n2, axis)
@@ -287,8 +339,8 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
 
 
 def task3(xp: Any, *, sigma3: tuple[Any, Any, Any], neighbours: Any, scales: tuple[Any, Any],
-          rot: tuple[float, float], slot_rate: tuple[Any, Any],
-          rotation_rate: float) -> tuple[Any, ...]:
+          rot: tuple[float, float], slot_rate: tuple[Any, Any], rotation_rate: float,
+          rows: bool = True) -> tuple[Any, ...]:
     r"""Task 3, synchronisation: error, normalised Jacobian rows and feed-forward (eqs. 18-19).
 
     Parameters
@@ -301,6 +353,9 @@ def task3(xp: Any, *, sigma3: tuple[Any, Any, Any], neighbours: Any, scales: tup
         ``(Cg, Sg)``.
     slot_rate : tuple
         ``d/dt (A^-1 R^T e)`` at fixed pose of the robot's own slot (first two components).
+    rows : bool
+        Whether to evaluate the rows and the feed-forward; false where task 3 never acts
+        (``keep3 = 0``, the paper's composition): only the error is needed, the rest is zeros.
 
     Returns
     -------
@@ -322,6 +377,10 @@ def task3(xp: Any, *, sigma3: tuple[Any, Any, Any], neighbours: Any, scales: tup
     cr, sr = rot
     k = neighbours
     live3 = k > 0.0
+    e3 = (-sigma3[0], -sigma3[1], -sigma3[2])
+    if not rows:
+        z = 0.0 * k
+        return e3, (z, z, z, z, z, z, z, z), (z, z, z), live3
     ks = xp.where(live3, k, 1.0)
     t00, t01 = (-ks * cr) / Cg, (-ks * sr) / Cg
     t10, t11 = (-ks * -sr) / Sg, (-ks * cr) / Sg
@@ -330,4 +389,4 @@ def task3(xp: Any, *, sigma3: tuple[Any, Any, Any], neighbours: Any, scales: tup
     c00, c01, c10, c11 = t00 / m30, t01 / m30, t10 / m31, t11 / m31
     J3 = (c00, c01, c10, c11, m30, m31, ks, c00 * c11 - c01 * c10)
     ff3 = (k * slot_rate[0], k * slot_rate[1], k * rotation_rate)
-    return (-sigma3[0], -sigma3[1], -sigma3[2]), J3, ff3, live3
+    return e3, J3, ff3, live3
