@@ -141,7 +141,7 @@ def _step_one(inp: ControlInput, params: ControllerParams, robot: RobotParams,
 
 
 def _pack(o: KernelOut, n: int) -> tuple[Array, BoolArray]:
-    """The kernel's columns in the layout of :func:`_unpack`: one float and one flag buffer."""
+    """The kernel's columns in the layout of :func:`.records.unpack_outputs`: one float and one flag buffer."""
     f = np.empty((n, 21))
     f[:, 0], f[:, 1] = o.wl, o.wr
     f[:, 2], f[:, 3], f[:, 4] = o.qd
@@ -178,7 +178,7 @@ def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: Cont
                         prev_valid=pv, q_next=(qn[:, 0], qn[:, 1], qn[:, 2]), phi_next=phn,
                         next_valid=nv, obstacle=(ob[:, 0], ob[:, 1]), present=present, bad=bad)
         o = kernel(cols, xp=VECTOR, shape=shape, params=params, robot=robot, rulebase=rulebase)
-    return _unpack(*_pack(o, n))
+    return unpack_outputs(*_pack(o, n))
 
 
 def control_step(
