@@ -3,6 +3,8 @@
 Pure numpy: it calls the same :func:`swarm_agent.core.control_step` as the agent process,
 vectorised over the team. Each robot moves through its backend (:mod:`world_sim.backends`):
 ``ideal`` integrates eq. (1) exactly over each step, ``pioneer`` emulates a Pioneer 3-DX.
+With the compiled back-end on (``SWARM_JIT=1``) and every robot ``ideal``, the same world
+step runs as one compiled call a step (:mod:`world_sim.step_compiled`).
 """
 
 from __future__ import annotations
