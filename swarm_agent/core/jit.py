@@ -12,6 +12,11 @@ one-robot kernel instead of numpy columns. The text compiled is the generated fl
 * every function of the step (``kernel_float.FUNCTIONS``) and the header's helper
   ``exp_capped`` are compiled too, with the generated module's public names as globals.
 
+Two entry points run it over a team: :func:`team_step` on inputs the caller sanitised (the
+controller's ``control_step``), and :class:`WorldKernel`, the whole world step of an
+all-``ideal`` team in one call (sensing over all robots or from a grid of cells, the input
+rule, the kernel, the ideal backend's arc; ``world_sim/step_compiled.py``).
+
 Compiled code is cached on disk (numba's ``cache=True``, in ``__pycache__`` or
 ``NUMBA_CACHE_DIR``); the first run compiles, which ``swarm bench`` measures
 (``jit_compile_s``, ``jit_load_s``). Importing numba costs about 65 MB of memory, so the
