@@ -43,21 +43,33 @@ def _differing(a, b) -> list[str]:
     return out
 
 
-def _both(monkeypatch, scenario, **kw):
-    """The run through the three-call world step, then through the compiled one."""
-    monkeypatch.setenv("SWARM_JIT", "1")
-    used = []
-    real = CompiledWorldStep.maybe.__func__
+_REAL_MAYBE = CompiledWorldStep.maybe.__func__
+
+
+def _spy_on_maybe(monkeypatch) -> list[bool]:
+    """Whether the engine got a compiled world step, one entry per run that asked."""
+    used: list[bool] = []
 
     def spy(cls, *a, **k):
-        out = real(cls, *a, **k)
+        out = _REAL_MAYBE(cls, *a, **k)
         used.append(out is not None)
         return out
 
+    monkeypatch.setattr(CompiledWorldStep, "maybe", classmethod(spy))
+    return used
+
+
+def _without_compiled_step(monkeypatch):
     monkeypatch.setattr(CompiledWorldStep, "maybe", classmethod(lambda cls, *a, **k: None))
+
+
+def _both(monkeypatch, scenario, **kw):
+    """The run through the three-call world step, then through the compiled one."""
+    monkeypatch.setenv("SWARM_JIT", "1")
+    _without_compiled_step(monkeypatch)
     with np.errstate(invalid="ignore"):  # numpy moves a robot with an infinite heading to NaN
         ref = simulate(scenario, **kw)
-    monkeypatch.setattr(CompiledWorldStep, "maybe", classmethod(spy))
+    used = _spy_on_maybe(monkeypatch)
     fused = simulate(scenario, **kw)
     assert used == [True], "the compiled world step was not used"
     return ref, fused
@@ -105,7 +117,7 @@ def test_a_stopped_backend_holds_its_robots_and_counts_nothing(monkeypatch, rule
         team = BackendTeam(parse_backends([], 21), robot=ROBOT, seed=0)
         team.stop()
         if not fused:
-            monkeypatch.setattr(CompiledWorldStep, "maybe", classmethod(lambda cls, *a, **k: None))
+            _without_compiled_step(monkeypatch)
         else:
             monkeypatch.undo()
         monkeypatch.setenv("SWARM_JIT", "1")
@@ -120,15 +132,7 @@ def test_a_stopped_backend_holds_its_robots_and_counts_nothing(monkeypatch, rule
 
 
 def test_where_the_compiled_step_does_not_apply_the_engine_does_not_use_it(monkeypatch, rulebase):
-    calls = []
-    real = CompiledWorldStep.maybe.__func__
-
-    def spy(cls, *a, **k):
-        out = real(cls, *a, **k)
-        calls.append(out is not None)
-        return out
-
-    monkeypatch.setattr(CompiledWorldStep, "maybe", classmethod(spy))
+    calls = _spy_on_maybe(monkeypatch)
     sc = get_scenario("S2")
     kw = dict(duration=0.2, dt=0.05, seed=0, robot=ROBOT, rulebase=rulebase)
     monkeypatch.setenv("SWARM_JIT", "0")
