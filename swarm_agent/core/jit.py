@@ -684,9 +684,9 @@ class WorldKernel:
         """Compile (or load) :func:`_world` for these types; keep its entry point.
 
         As in :func:`_call`: the arguments' types are the same at every step, so numba's
-        per-call typing of the records is skipped after the first step.
+        per-call typing of the records is skipped after the first step. :meth:`step` has
+        set up the compiled functions.
         """
-        _compiled()
         fn = _world_c
         fn(0, 0, *tail)
         sig = tuple(fn.typeof_pyval(a) for a in (0, 0, *tail))
