@@ -35,9 +35,9 @@ PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
 
-__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "log", "lower_tasks", "math", "null_space1", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "to_obstacle", "wrap"]
+__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "log", "lower_tasks", "math", "null_space1", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "slot_rates", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "to_obstacle", "wrap"]
 #: The functions of the step, in the order they are written.
-FUNCTIONS = ("wrap", "clip", "smoothstep", "slot", "scaled_error", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "to_obstacle", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "realisable", "saturation_guard", "kernel",)
+FUNCTIONS = ("wrap", "clip", "smoothstep", "slot_rates", "slot", "scaled_error", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "to_obstacle", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "realisable", "saturation_guard", "kernel",)
 HELPERS = ('exp_capped', 'fmax', 'fmin')
 
 
@@ -58,6 +58,25 @@ def smoothstep(x):
     """``3 u^2 - 2 u^3`` of ``u = clip(x, 0, 1)``: the smooth activations of the departures."""
     u = clip(x, 0.0, 1.0)
     return u * u * (3.0 - 2.0 * u)
+
+
+def slot_rates(shape, local, local_rate, rot):
+    """The slot's world velocity from its shape-frame offset ``local`` and that offset's rate.
+
+    The rate rotated into the world, plus the centre's velocity and, when the shape turns,
+    the offset carried around by the rotation rate (the derivative of eq. (22)).
+    """
+    lx, ly = local
+    lxd, lyd = local_rate
+    cr, sr = rot
+    cvx, cvy = shape.center_dot
+    rr = shape.rotation_rate
+    vx = cvx + (lxd * cr - lyd * sr)
+    vy = cvy + (lxd * sr + lyd * cr)
+    if rr != 0.0:
+        vx = cvx + (lx * (rr * -sr) + ly * (rr * -cr)) + (lxd * cr - lyd * sr)
+        vy = cvy + (lx * (rr * cr) + ly * (rr * -sr)) + (lxd * sr + lyd * cr)
+    return (vx, vy)
 
 
 def slot(shape, phi, floor, rot, velocity):
@@ -124,13 +143,7 @@ def slot(shape, phi, floor, rot, velocity):
     bed = shape.b_dot + shape.star_offset_dot * star
     lxd = Cd * ae + C * aed
     lyd = Sd * be + S * bed
-    cvx, cvy = shape.center_dot
-    rr = shape.rotation_rate
-    vx = cvx + (lxd * cr - lyd * sr)
-    vy = cvy + (lxd * sr + lyd * cr)
-    if rr != 0.0:
-        vx = cvx + (lx * (rr * -sr) + ly * (rr * -cr)) + (lxd * cr - lyd * sr)
-        vy = cvy + (lx * (rr * cr) + ly * (rr * -sr)) + (lxd * sr + lyd * cr)
+    vx, vy = slot_rates(shape, (lx, ly), (lxd, lyd), rot)
     Cgd = 0.0 if held_c else Cd
     Sgd = 0.0 if held_s else Sd
     return (px, py, Cg, Sg, vx, vy, Cgd, Sgd)

@@ -46,6 +46,26 @@ def smoothstep(xp: Any, x: Any) -> Any:
     return u * u * (3.0 - 2.0 * u)
 
 
+def slot_rates(*, shape: ShapeState, local: tuple[Any, Any], local_rate: tuple[Any, Any],
+               rot: tuple[Any, Any]) -> tuple[Any, Any]:
+    """The slot's world velocity from its shape-frame offset ``local`` and that offset's rate.
+
+    The rate rotated into the world, plus the centre's velocity and, when the shape turns,
+    the offset carried around by the rotation rate (the derivative of eq. (22)).
+    """
+    lx, ly = local
+    lxd, lyd = local_rate
+    cr, sr = rot
+    cvx, cvy = shape.center_dot
+    rr = shape.rotation_rate
+    vx = cvx + (lxd * cr - lyd * sr)
+    vy = cvy + (lxd * sr + lyd * cr)
+    if rr != 0.0:
+        vx = cvx + (lx * (rr * -sr) + ly * (rr * -cr)) + (lxd * cr - lyd * sr)
+        vy = cvy + (lx * (rr * cr) + ly * (rr * -sr)) + (lxd * sr + lyd * cr)
+    return vx, vy
+
+
 def slot(xp: Any, *, shape: ShapeState, phi: Any, floor: float, rot: tuple[float, float],
          velocity: bool) -> tuple[Any, ...]:
     r"""Slot of slot angle ``phi`` on the shape, its velocity and its guarded scales.
@@ -111,13 +131,7 @@ def slot(xp: Any, *, shape: ShapeState, phi: Any, floor: float, rot: tuple[float
     bed = shape.b_dot + shape.star_offset_dot * star
     lxd = Cd * ae + C * aed
     lyd = Sd * be + S * bed
-    cvx, cvy = shape.center_dot
-    rr = shape.rotation_rate
-    vx = cvx + (lxd * cr - lyd * sr)
-    vy = cvy + (lxd * sr + lyd * cr)
-    if rr != 0.0:
-        vx = cvx + (lx * (rr * -sr) + ly * (rr * -cr)) + (lxd * cr - lyd * sr)
-        vy = cvy + (lx * (rr * cr) + ly * (rr * -sr)) + (lxd * sr + lyd * cr)
+    vx, vy = slot_rates(shape=shape, local=(lx, ly), local_rate=(lxd, lyd), rot=rot)
     Cgd = xp.where(held_c, 0.0, Cd)
     Sgd = xp.where(held_s, 0.0, Sd)
     return px, py, Cg, Sg, vx, vy, Cgd, Sgd
@@ -232,13 +246,7 @@ def _slot_stacked(*, shape: ShapeState, phi: Any, floor: float,
     abd = np.array([aed, bed]) if lobes else np.array([[aed], [bed]])
     Ld = CSd * ab + CS * abd
     lxd, lyd = Ld[0], Ld[1]
-    cvx, cvy = shape.center_dot
-    rr = shape.rotation_rate
-    vx = cvx + (lxd * cr - lyd * sr)
-    vy = cvy + (lxd * sr + lyd * cr)
-    if rr != 0.0:
-        vx = cvx + (lx * (rr * -sr) + ly * (rr * -cr)) + (lxd * cr - lyd * sr)
-        vy = cvy + (lx * (rr * cr) + ly * (rr * -sr)) + (lxd * sr + lyd * cr)
+    vx, vy = slot_rates(shape=shape, local=(lx, ly), local_rate=(lxd, lyd), rot=rot)
     CSgd = np.where(held, 0.0, CSd)
     return px, py, CSg[0], CSg[1], vx, vy, CSgd[0], CSgd[1]
 
