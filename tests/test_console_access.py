@@ -56,7 +56,9 @@ def test_token_origin_and_host_are_required_and_refusals_are_logged():
             run = asyncio.run
             assert run(_ws_status(f"{ws}?token={tok}", origin)) == 101  # the operator's page
             assert run(_ws_status(ws, origin)) == 403  # no token
-            assert run(_ws_status(f"{ws}?token={tok[:-1]}x", origin)) == 403  # a wrong one
+            wrong = tok[:-1] + ("y" if tok.endswith("x") else "x")  # never the token itself
+            assert wrong != tok
+            assert run(_ws_status(f"{ws}?token={wrong}", origin)) == 403  # a wrong one
             assert run(_ws_status(f"{ws}?token={tok}", None)) == 403  # no Origin
             assert run(_ws_status(f"{ws}?token={tok}", "http://evil.example")) == 403
             other = origin.rsplit(":", 1)[0] + f":{free_tcp_port()}"
