@@ -107,13 +107,16 @@ class ChunkedLog:
         self.stats = RunStats(self.n)
         self.overlap_pairs: set[tuple[int, int]] = set()
         c, n = self.chunk, self.n
+        # Component-major buffers, (components, samples, robots): each column of the file
+        # is then a contiguous block (pyarrow takes it without a copy) and the reductions
+        # run on contiguous (samples, robots) planes.
         self._buf: dict[str, Any] = {
-            name: np.empty((c, n, 3)) for name, _ in _VEC3}
-        self._buf.update(wheels=np.empty((c, n, 2)), contrib=np.empty((c, n, 3)),
+            name: np.empty((3, c, n)) for name, _ in _VEC3}
+        self._buf.update(wheels=np.empty((2, c, n)), contrib=np.empty((3, c, n)),
                          task1_active=np.zeros((c, n), bool), saturated=np.zeros((c, n), bool),
                          gain_bounded=np.zeros((c, n), bool), min_separation=np.empty(c))
         if reported:
-            self._buf.update(q_reported=np.empty((c, n, 3)), wheels_applied=np.empty((c, n, 2)))
+            self._buf.update(q_reported=np.empty((3, c, n)), wheels_applied=np.empty((2, c, n)))
         self._base = 0  # sample index of the buffer's first row
         self._have = 0  # samples in the buffer
         self._gain = False
@@ -162,9 +165,10 @@ class ChunkedLog:
         """Store sample ``k`` (as :meth:`world_sim.engine.TeamLog.record`)."""
         i = self._slot(k)
         b = self._buf
-        b["q"][i], b["q_d"][i], b["wheels"][i] = q, q_d, wheels
-        b["sigma2_err"][i], b["sigma3_err"][i] = sigma2_err, sigma3_err
-        b["lam2"][i], b["lam3"][i], b["contrib"][i] = lam2, lam3, contrib
+        for name, v in (("q", q), ("q_d", q_d), ("wheels", wheels), ("sigma2_err", sigma2_err),
+                        ("sigma3_err", sigma3_err), ("lam2", lam2), ("lam3", lam3),
+                        ("contrib", contrib)):
+            b[name][:, i] = np.asarray(v).T  # (n, k) into the k planes of sample i
         b["task1_active"][i], b["saturated"][i] = task1_active, saturated
         if gain_bounded is not None:
             self._gain = True
@@ -179,7 +183,8 @@ class ChunkedLog:
         i = k - self._base
         if not 0 <= i < self._have:
             raise ValueError(f"record_applied({k}) before record({k})")
-        self._buf["q_reported"][i], self._buf["wheels_applied"][i] = q_reported, wheels_applied
+        self._buf["q_reported"][:, i] = np.asarray(q_reported).T
+        self._buf["wheels_applied"][:, i] = np.asarray(wheels_applied).T
 
     def _flush(self) -> None:
         """Hand the buffered chunk to the writer thread; record into the other buffers.
@@ -204,29 +209,37 @@ class ChunkedLog:
     def _write_chunk(self, buf: dict[str, Any], base: int, m: int, gain: bool) -> None:
         """Reduce and write ``m`` samples of ``buf`` from sample ``base`` (the writer thread)."""
         pa, _ = _pyarrow()
-        b = {name: v[:m] for name, v in buf.items()}
+        # The first m samples: (m, n) planes of the flags, (m, n, k) views of the vectors
+        # (TeamLog's shapes, as RunStats takes them; their planes stay contiguous).
+        b = {name: (np.moveaxis(v[:, :m], 0, 2) if v.ndim == 3 else v[:m])
+             for name, v in buf.items()}
         t = (base + np.arange(m)) * self.dt
-        chunk = {**b, "t": t, "gain_bounded": b["gain_bounded"] if gain else None}
+        acts = b["contrib"][:, :, 1:] > ACTIVITY_THRESHOLD
+        chunk = {**b, "t": t, "gain_bounded": b["gain_bounded"] if gain else None,
+                 "task_active": acts}
         if not self.reported:
             chunk.update(q_reported=None, wheels_applied=None)
         self.stats.update(chunk)
         rows = m * self.n
+
+        def column(name: str, j: int) -> Any:  # contiguous: a view, no copy
+            return buf[name][j, :m].reshape(rows)
+
         cols: dict[str, Any] = {"t": np.repeat(t, self.n), "robot": self._robot[:rows]}
         for name, names in _VEC3[:2]:
             for j, col in enumerate(names):
-                cols[col] = b[name][:, :, j].reshape(rows)
-        cols["vL"], cols["vR"] = b["wheels"][:, :, 0].reshape(rows), b["wheels"][:, :, 1].reshape(rows)
+                cols[col] = column(name, j)
+        cols["vL"], cols["vR"] = column("wheels", 0), column("wheels", 1)
         for name, names in _VEC3[2:]:
             for j, col in enumerate(names):
-                cols[col] = b[name][:, :, j].reshape(rows)
-        acts = b["contrib"] > ACTIVITY_THRESHOLD
-        cols.update(task1=b["task1_active"].reshape(rows), task2=acts[:, :, 1].reshape(rows),
-                    task3=acts[:, :, 2].reshape(rows), saturated=b["saturated"].reshape(rows),
+                cols[col] = column(name, j)
+        cols.update(task1=b["task1_active"].reshape(rows), task2=acts[:, :, 0].reshape(rows),
+                    task3=acts[:, :, 1].reshape(rows), saturated=b["saturated"].reshape(rows),
                     gain_bounded=b["gain_bounded"].reshape(rows))
         if self.reported:
             for name, names in _REPORTED:
                 for j, col in enumerate(names):
-                    cols[col] = b[name][:, :, j].reshape(rows)
+                    cols[col] = column(name, j)
         table = pa.Table.from_arrays([pa.array(cols[f.name]) for f in self._schema],
                                      schema=self._schema)
         self._writer.write_table(table, row_group_size=rows)

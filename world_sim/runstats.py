@@ -33,11 +33,15 @@ class _Track:
     last: Array | None = None
 
     def update(self, q: Array) -> None:
-        xy = q[:, :, :2]
+        # x and y as (T, n) planes (contiguous in the columnar log's buffers)
+        x, y = q[:, :, 0], q[:, :, 1]
         if self.last is not None:
-            xy = np.concatenate([self.last[None, :, :2], xy])
-        if xy.shape[0] > 1:
-            steps = np.linalg.norm(np.diff(xy, axis=0), axis=2)
+            x = np.concatenate([self.last[None, :, 0], x])
+            y = np.concatenate([self.last[None, :, 1], y])
+        if x.shape[0] > 1:
+            dx, dy = np.diff(x, axis=0), np.diff(y, axis=0)
+            # np.linalg.norm(..., axis=2) of the (dx, dy) pairs, the same operations
+            steps = np.sqrt(dx * dx + dy * dy)
             # the running sum first, then each step: numpy's sum(axis=0) adds row by row
             self.travelled = np.add.reduce(np.concatenate([self.travelled[None], steps]), axis=0)
         self.last = np.array(q[-1])
@@ -82,7 +86,9 @@ class RunStats:
 
         Needs ``t``, ``q``, ``q_d``, ``wheels``, ``contrib``, ``task1_active``,
         ``saturated`` and ``min_separation``; ``gain_bounded``, ``q_reported`` and
-        ``wheels_applied`` where the run has them.
+        ``wheels_applied`` where the run has them; ``task_active`` (Tc, n, 2), tasks 2 and
+        3 above :data:`ACTIVITY_THRESHOLD`, when the caller has it already. Any strides:
+        the reductions take (Tc, n) planes of each component.
         """
         q, q_d, w = chunk["q"], chunk["q_d"], chunk["wheels"]
         if q.shape[0] == 0:
@@ -91,18 +97,22 @@ class RunStats:
         self.t.extend(np.asarray(chunk["t"], float).tolist())
         self._true.update(q)
         self._last_qd = np.array(q_d[-1])
-        self._wmin = np.minimum(self._wmin, w.min(axis=0))
-        self._wmax = np.maximum(self._wmax, w.max(axis=0))
+        wlo = np.stack([w[:, :, j].min(axis=0) for j in range(2)], axis=1)  # per wheel plane
+        whi = np.stack([w[:, :, j].max(axis=0) for j in range(2)], axis=1)
+        self._wmin = np.minimum(self._wmin, wlo)
+        self._wmax = np.maximum(self._wmax, whi)
         c = self._counts
         c["saturated"] += int(np.count_nonzero(chunk["saturated"]))
         c["task1"] += int(np.count_nonzero(chunk["task1_active"]))
-        active = np.asarray(chunk["contrib"]) > ACTIVITY_THRESHOLD
-        c["task2"] += int(np.count_nonzero(active[..., 1]))
-        c["task3"] += int(np.count_nonzero(active[..., 2]))
+        active = chunk.get("task_active")  # tasks 2 and 3, when the caller has them
+        if active is None:
+            active = np.asarray(chunk["contrib"])[..., 1:] > ACTIVITY_THRESHOLD
+        c["task2"] += int(np.count_nonzero(active[..., 0]))
+        c["task3"] += int(np.count_nonzero(active[..., 1]))
         if chunk.get("gain_bounded") is not None:
             self.gain_bound = True
             c["gain_bounded"] += int(np.count_nonzero(chunk["gain_bounded"]))
-        peak = float(max(np.max(w), -np.min(w)))  # max |w|, without the array of |w|
+        peak = float(max(np.max(whi), -np.min(wlo)))  # max |w| (NaN as np.max), no |w| array
         self._peak["wheel"] = max(self._peak["wheel"], peak)
         applied = chunk.get("wheels_applied")
         if applied is not None:
@@ -113,9 +123,11 @@ class RunStats:
         if chunk.get("q_reported") is not None:
             self.reported = True
             self._rep.update(chunk["q_reported"])
-        xy = np.concatenate([q[:, :, :2].reshape(-1, 2), q_d[:, :, :2].reshape(-1, 2)])
-        self._bounds = np.concatenate([np.minimum(self._bounds[:2], xy.min(axis=0)),
-                                       np.maximum(self._bounds[2:], xy.max(axis=0))])
+        # x and y extremes of poses and slots (numpy's: a NaN anywhere gives NaN)
+        lo = [np.minimum(q[:, :, j].min(), q_d[:, :, j].min()) for j in range(2)]
+        hi = [np.maximum(q[:, :, j].max(), q_d[:, :, j].max()) for j in range(2)]
+        self._bounds = np.concatenate([np.minimum(self._bounds[:2], lo),
+                                       np.maximum(self._bounds[2:], hi)])
 
     @classmethod
     def from_log(cls, log: Any) -> RunStats:
