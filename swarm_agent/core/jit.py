@@ -83,13 +83,46 @@ def supports(rulebase: RuleBase | None) -> bool:
     return rulebase is None or rulebase.tables() is not None
 
 
+def _add_rule(a: Any, w: float, M: Array, r: int, c: int) -> Any:
+    """``a[j] + w * M[r, c + j]`` for the 18 outputs of one block: one rule's consequent.
+
+    The 18 sums of a block as one tuple (registers) rather than a scratch array: numba's
+    arrays carry no no-alias information, so ``o[c] += w * M[r, c]`` loads and stores
+    ``o`` at every product; the tuple lets LLVM keep and vectorise them. The same products
+    and the same sums in the same order: the same bits.
+    """
+    return (
+            a[0] + w * M[r, c + 0],
+            a[1] + w * M[r, c + 1],
+            a[2] + w * M[r, c + 2],
+            a[3] + w * M[r, c + 3],
+            a[4] + w * M[r, c + 4],
+            a[5] + w * M[r, c + 5],
+            a[6] + w * M[r, c + 6],
+            a[7] + w * M[r, c + 7],
+            a[8] + w * M[r, c + 8],
+            a[9] + w * M[r, c + 9],
+            a[10] + w * M[r, c + 10],
+            a[11] + w * M[r, c + 11],
+            a[12] + w * M[r, c + 12],
+            a[13] + w * M[r, c + 13],
+            a[14] + w * M[r, c + 14],
+            a[15] + w * M[r, c + 15],
+            a[16] + w * M[r, c + 16],
+            a[17] + w * M[r, c + 17])
+
+
+#: The 18 sums of a block before its first rule.
+_ZERO18 = (0.0,) * 18
+
+
 def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
     """:meth:`RuleBase.evaluate_scalar_pair` on the tables of :func:`_rulebase_tables`.
 
     The paired table ``M`` is block diagonal (rows 0-31 feed columns 0-17, the first system;
     rows 32-63 columns 18-35, the second), so each rule is added to its own block only: the
     other block's products are exact zeros, whose sum would leave every value as it is.
-    One scratch array per robot; the grades stay in registers.
+    Each block's 18 sums are a tuple (:func:`_add_rule`), the grades stay in registers.
     """
     pair, pw, wu, ww, U, PK, WD = rb
     vl, il, d0, d1 = _wheel_grades(vl, wu, pw, ww)
@@ -104,8 +137,9 @@ def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
     m = (m0, m1, m2, m3, m4, m5, m6, m7, m8, m9, m10, m11)
     xs = (v0 / U[0], v1 / U[1], v2 / U[2], v3 / U[3], v4 / U[4], v5 / U[5])
     M = pair[il, ir]
-    o = np.zeros(36)
+    blocks = (_ZERO18, _ZERO18)
     for s in range(2):
+        o = _ZERO18
         b = 6 * s
         r = 32 * s
         c0 = 18 * s
@@ -117,16 +151,18 @@ def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
                     for j in range(4):
                         wr = abc * de[j]
                         if wr != 0.0:
-                            for c in range(c0, c0 + 18):
-                                o[c] += wr * M[r, c]
+                            o = _add_rule(o, wr, M, r, c0)
                         r += 1
+        blocks = (o, blocks[1]) if s == 0 else (blocks[0], o)
     x3, x4 = vl / wu, vr / wu
 
-    def out(c: int, j: int) -> float:
+    def out(o: Any, c: int, j: int) -> float:
         return (o[c] * xs[j] + o[c + 1] * xs[j + 1] + o[c + 2] * xs[j + 2] + o[c + 3] * x3
                 + o[c + 4] * x4 + o[c + 5])
 
-    return (out(0, 0), out(6, 0), out(12, 0)), (out(18, 3), out(24, 3), out(30, 3))
+    first, second = blocks
+    return ((out(first, 0, 0), out(first, 6, 0), out(first, 12, 0)),
+            (out(second, 0, 3), out(second, 6, 3), out(second, 12, 3)))
 
 
 def _team(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: Array, qn: Array,
@@ -388,6 +424,8 @@ def _compiled() -> Any:
     fg = {"__name__": fuzzy.__name__, "clip_input": numba.njit(cache=True)(clip_input)}
     _wheel_grades = jit(wheel_grades, fg)
     _error_grades = jit(error_grades, fg)
+    global _add_rule  # a global of _fuzzy_pair: compiled before it
+    _add_rule = numba.njit(cache=True, inline="always")(_add_rule)
     g["fuzzy_pair"] = numba.njit(cache=True, error_model="numpy")(_fuzzy_pair)
     _kernel = g["kernel"]
     global _robot_c
