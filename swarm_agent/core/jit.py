@@ -34,6 +34,7 @@ import collections
 import dataclasses
 import importlib.util
 import itertools
+import math
 import os
 import types
 from concurrent.futures import ThreadPoolExecutor
@@ -277,10 +278,34 @@ def _grid_closest(i: int, q: Array, h: float, x0: float, y0: float, nx: int, ny:
         R += 1
 
 
+#: Columns of :func:`_own`'s rows: the own slot (8 values), then the own error (7); the
+#: scaled error ``A^-1 q_e`` a neighbour reads is columns 12-14.
+OWN_COLS = 15
+
+
+def _own(lo: int, hi: int, q: Array, phi: Array, sh: Any, params: Any, own: Array) -> None:
+    """Rows ``lo .. hi-1`` of ``own``: each robot's own slot and scaled error (:func:`own_errors`).
+
+    From the pose as :func:`_world` sanitises it (a robot whose pose or slot angle is not
+    finite as the origin); a robot's neighbours read theirs from here only when that pose
+    is finite, so each reads the numbers :func:`ring_errors` would compute for it.
+    """
+    rot = (math.cos(sh.rotation), math.sin(sh.rotation))
+    axis = params.heading_mode == "axis"
+    for i in range(lo, hi):
+        x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
+        if not (_finite(x) and _finite(y) and _finite(th) and _finite(ph)):
+            x, y, th, ph = 0.0, 0.0, 0.0, 0.0
+        s, e = _own_errors(sh, params.scale_floor, rot, axis, (x, y, th), ph)
+        r = own[i]
+        r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7] = s
+        r[8], r[9], r[10], r[11], r[12], r[13], r[14] = e
+
+
 def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt: Any,
            valid: Any, ob: Array, sensing: int, grid: Any, sensor_range: float, bad_all: bool,
            sh: Any, params: Any, robot: Any, rb: Any, advance: bool, stopped: bool, dt: float,
-           fout: Array, bout: Any, q_out: Array, w_out: Array
+           own: Array, fout: Array, bout: Any, q_out: Array, w_out: Array
            ) -> tuple[float, int, int, float, int]:
     """Robots ``lo .. hi-1`` of one step of an ideal team: sense, sanitise, control, move.
 
@@ -290,7 +315,9 @@ def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt
     :func:`~swarm_agent.core.pairwise_distances`, lowest index among ties, non-finite
     distances infinite; :data:`SENSE_GRID` the same answer from the cells ``grid`` of
     :func:`_grid`; :data:`SENSE_GIVEN` the caller's ``ob``); the input rule of
-    :func:`~swarm_agent.core.sanitize.sanitize`; the kernel; the command made safe as
+    :func:`~swarm_agent.core.sanitize.sanitize`; the kernel from the ring's errors
+    (:func:`kernel_ring`: the robot's own and its neighbours' rows of ``own``, filled by
+    :func:`_own` for the whole team first); the command made safe as
     ``Backend._safe`` does (a non-finite row stops and is counted, then the clip) and held
     over ``dt`` on the exact arc of :func:`~swarm_agent.core.integrate_unicycle`.
 
@@ -306,6 +333,7 @@ def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt
     near_sum, near_n = 0.0, 0
     wmax = robot.wheel_max_speed
     h, x0, y0, nx, ny, order, keys = grid
+    rot = (math.cos(sh.rotation), math.sin(sh.rotation))
     for i in range(lo, hi):
         x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
         if sensing != SENSE_GIVEN:
@@ -354,7 +382,13 @@ def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt
         obst = (ox, oy) if present else (0.0, 0.0)
         inp = ((x, y, th), (vl, vr), ph, qp, php, 1.0 if pv else 0.0, qn, phn,
                1.0 if nv else 0.0, obst, present, bad)  # the fields of KernelIn
-        o = _kernel(inp, sh, params, robot, rb)
+        r = own[i]
+        a = own[p] if pv else r  # a missing neighbour: ring_errors computes the robot's own
+        b = own[m] if nv else r
+        ring = ((r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7]),
+                (r[8], r[9], r[10], r[11], r[12], r[13], r[14]),
+                (a[12], a[13], a[14]), (b[12], b[13], b[14]))
+        o = _kernel_ring(inp, ring, rot, sh, params, robot, rb)
         _store(i, o, fout, bout)
         wl, wr = o.wl, o.wr
         if not (_finite(wl) and _finite(wr)):
@@ -387,6 +421,9 @@ _EPS = float(np.finfo(np.float64).eps)  # np.sinc's stand-in for 0, as integrate
 _kernel: Any = None
 _robot_c: Any = None
 _world_c: Any = None
+_own_c: Any = None
+_kernel_ring: Any = None  # the compiled kernel_ring and own_errors, set by _compiled()
+_own_errors: Any = None
 _grid_c: Any = None
 #: Teams at least this large are split into one slice per core, each slice run by the
 #: compiled loop in its own thread (the loop releases the GIL). Smaller teams run serially.
@@ -400,7 +437,8 @@ _error_grades: Any = error_grades
 #: as the closures of the one-function kernel were before the split. Measured on teams of
 #: 200 (docs/architecture.md): inlining these leaves too made the compiled team 15-35%
 #: slower, inlining nothing 10-15% slower; this split is as fast as the one-function kernel.
-_OWN_FUNCTIONS = ("kernel", "wrap", "clip", "smoothstep", "slot", *kernel_float.HELPERS)
+_OWN_FUNCTIONS = ("kernel", "kernel_ring", "wrap", "clip", "smoothstep", "slot",
+                  *kernel_float.HELPERS)
 
 
 @cache
@@ -431,6 +469,7 @@ def _compiled() -> Any:
     global _robot_c
     mg = dict(globals())
     mg["_kernel"] = _kernel
+    mg["_kernel_ring"], mg["_own_errors"] = g["kernel_ring"], g["own_errors"]
     mg["_store"] = numba.njit(cache=True, error_model="numpy")(
         types.FunctionType(_store.__code__, mg, "_store"))
     _robot_c = numba.njit(cache=True, error_model="numpy")(
@@ -441,8 +480,10 @@ def _compiled() -> Any:
     for name in ("_grid", "_grid_closest"):
         mg[name] = numba.njit(cache=True, error_model="numpy")(
             types.FunctionType(globals()[name].__code__, mg, name))
-    global _world_c, _grid_c
+    global _world_c, _grid_c, _own_c
     _grid_c = mg["_grid"]
+    _own_c = numba.njit(cache=True, error_model="numpy", nogil=True)(
+        types.FunctionType(_own.__code__, mg, "_own"))
     _world_c = numba.njit(cache=True, error_model="numpy", nogil=True)(
         types.FunctionType(_world.__code__, mg, "_world"))
     return numba.njit(cache=True, error_model="numpy", nogil=True)(
@@ -695,19 +736,26 @@ class WorldKernel:
         fout = np.empty((n, FLOAT_COLS))
         bout = np.empty((n, FLAG_COLS), dtype=np.bool_)
         q_out, w_out = np.empty((n, 3)), np.empty((n, 2))
+        own = np.empty((n, OWN_COLS))
         phi, prev, nxt, valid = self._ring
+        head: tuple[Any, ...] = (q, phi, sh, self._P, own)
         tail: tuple[Any, ...] = (
             q, wheels, phi, prev, nxt, valid, ob, sensing, grid or _NO_GRID, self.sensor_range,
             bad_all, sh, self._P, self._R, self._rb, bool(advance), bool(stopped), self.dt,
-            fout, bout, q_out, w_out)
+            own, fout, bout, q_out, w_out)
         k = _threads() if n >= PARALLEL_MIN else 1
-        ep: Any = self._entry or self._first(tail)
+        if self._entry is None:
+            self._entry = (_entry_point(_own_c, head), _entry_point(_world_c, tail))
+        own_ep, ep = self._entry
         if k <= 1:
+            own_ep(0, n, *head)
             sep, rejected, far, near_sum, near_n = ep(0, n, *tail)
         else:
-            cuts = [n * j // k for j in range(k + 1)]
+            cuts = list(itertools.pairwise([n * j // k for j in range(k + 1)]))
+            for job in [_pool().submit(own_ep, lo, hi, *head) for lo, hi in cuts]:
+                job.result()  # every row of own before any robot reads its neighbours'
             parts = [job.result() for job in [_pool().submit(ep, lo, hi, *tail)
-                                              for lo, hi in itertools.pairwise(cuts)]]
+                                              for lo, hi in cuts]]
             sep = min(p[0] for p in parts)
             rejected, far = sum(p[1] for p in parts), sum(p[2] for p in parts)
             near_sum, near_n = sum(p[3] for p in parts), sum(p[4] for p in parts)
@@ -718,16 +766,15 @@ class WorldKernel:
         cmd, diag = unpack_outputs(fout, bout)
         return WorldOut(cmd, diag, ob, float(sep), int(far), q_out, w_out, int(rejected))
 
-    def _first(self, tail: tuple[Any, ...]) -> Any:
-        """Compile (or load) :func:`_world` for these types; keep its entry point.
 
-        As in :func:`_call`: the arguments' types are the same at every step, so numba's
-        per-call typing of the records is skipped after the first step. :meth:`step` has
-        set up the compiled functions.
-        """
-        fn = _world_c
-        fn(0, 0, *tail)
-        sig = tuple(fn.typeof_pyval(a) for a in (0, 0, *tail))
-        ov = fn.overloads.get(sig)
-        self._entry = ov.entry_point if ov is not None else fn
-        return self._entry
+def _entry_point(fn: Any, tail: tuple[Any, ...]) -> Any:
+    """Compile (or load) ``fn`` for these types, called as ``fn(lo, hi, *tail)``; its entry point.
+
+    As in :func:`_call`: the arguments' types are the same at every step, so numba's
+    per-call typing of the records is skipped after the first step (the dispatcher itself
+    where no entry point is found).
+    """
+    fn(0, 0, *tail)
+    sig = tuple(fn.typeof_pyval(a) for a in (0, 0, *tail))
+    ov = fn.overloads.get(sig)
+    return ov.entry_point if ov is not None else fn

@@ -49,7 +49,7 @@ from .records import KernelIn, KernelOut
 from .shapes import ShapeState
 
 __all__ = ["SCALAR", "VECTOR", "KernelIn", "KernelOut", "compose", "feasible_scale", "gains",
-           "kernel", "lower_tasks", "realisable", "saturation_guard"]
+           "kernel", "kernel_ring", "lower_tasks", "realisable", "saturation_guard"]
 
 
 class _Scalar:
@@ -380,17 +380,31 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     Every ``params.<switch>`` branch is a departure from the paper that ``--controller
     paper`` turns off (docs/interpretation.md).
     """
-    q, wheels, phi, q_prev, phi_prev, prev_valid, q_next, phi_next, next_valid, obstacle, \
-        present, bad = inp
-    axis = params.heading_mode == "axis"
+    q, phi, q_prev, phi_prev, q_next, phi_next = inp[0], inp[2], inp[3], inp[4], inp[6], inp[7]
     rot = (math.cos(shape.rotation), math.sin(shape.rotation))
+    # Slots (eqs. 11, 22) and the scaled errors of the robot and its neighbours (eq. 14)
+    ring = ring_errors(xp, shape=shape, floor=params.scale_floor, rot=rot,
+                       axis=params.heading_mode == "axis", q=q, phi=phi, q_prev=q_prev,
+                       phi_prev=phi_prev, q_next=q_next, phi_next=phi_next)
+    return kernel_ring(inp, ring, rot, xp=xp, shape=shape, params=params, robot=robot,
+                       rulebase=rulebase)
+
+
+def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, xp: Any,
+                shape: ShapeState, params: ControllerParams, robot: RobotParams,
+                rulebase: RuleBase | None) -> KernelOut:
+    """:func:`kernel` from the ring's errors on: everything after :func:`ring_errors`.
+
+    ``ring`` is what :func:`ring_errors` returns for ``inp`` and ``rot`` is ``(cos psi, sin
+    psi)``. A whole team's world step (:mod:`.jit`) computes each robot's own slot and
+    error once (:func:`own_errors`) and gives each robot its neighbours' from those, which
+    are the same numbers :func:`ring_errors` would compute again.
+    """
+    q, wheels, phi, _, _, prev_valid, _, _, next_valid, obstacle, present, bad = inp
+    axis = params.heading_mode == "axis"
     rr = shape.rotation_rate
     theta_d = phi + shape.rotation
-
-    # Slots (eqs. 11, 22) and the scaled errors of the robot and its neighbours (eq. 14)
-    own_slot, own, prev, nxt = ring_errors(xp, shape=shape, floor=params.scale_floor, rot=rot,
-                                           axis=axis, q=q, phi=phi, q_prev=q_prev,
-                                           phi_prev=phi_prev, q_next=q_next, phi_next=phi_next)
+    own_slot, own, prev, nxt = ring
     sigma3 = sync_error(xp, own=(own[4], own[5], own[6]), prev=prev, prev_valid=prev_valid,
                         nxt=nxt, next_valid=next_valid, axis=axis)
     px, py, Cg, Sg, vx, vy, Cgd, Sgd = own_slot

@@ -35,9 +35,9 @@ PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
 
-__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "log", "lower_tasks", "math", "null_space1", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "slot_rates", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "to_obstacle", "wrap"]
+__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "kernel_ring", "log", "lower_tasks", "math", "null_space1", "own_errors", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "slot_rates", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "to_obstacle", "wrap"]
 #: The functions of the step, in the order they are written.
-FUNCTIONS = ("wrap", "clip", "smoothstep", "slot_rates", "slot", "scaled_error", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "to_obstacle", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "realisable", "saturation_guard", "kernel",)
+FUNCTIONS = ("wrap", "clip", "smoothstep", "slot_rates", "slot", "scaled_error", "own_errors", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "to_obstacle", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "realisable", "saturation_guard", "kernel", "kernel_ring",)
 HELPERS = ('exp_capped', 'fmax', 'fmin')
 
 
@@ -171,6 +171,19 @@ def scaled_error(slot_x, slot_y, Cg, Sg, q, theta_d, rot, axis):
     return (ex, ey, lx, ly, lx / Cg, ly / Sg, wrap(theta_d - th, axis))
 
 
+def own_errors(shape, floor, rot, axis, q, phi):
+    """The robot's own slot (with its rates) and scaled error: :func:`ring_errors`'s first half.
+
+    Returns
+    -------
+    tuple
+        ``(own_slot, own_error)``: :func:`slot` and :func:`scaled_error` of the robot.
+    """
+    own_slot = slot(shape, phi, floor, rot, True)
+    own = scaled_error(own_slot[0], own_slot[1], own_slot[2], own_slot[3], q, phi + shape.rotation, rot, axis)
+    return (own_slot, own)
+
+
 def ring_errors(shape, floor, rot, axis, q, phi, q_prev, phi_prev, q_next, phi_next):
     """Own slot and the scaled errors of the robot and its two ring neighbours (eqs. 11, 14).
 
@@ -183,8 +196,7 @@ def ring_errors(shape, floor, rot, axis, q, phi, q_prev, phi_prev, q_next, phi_n
     """
     pass
     psi = shape.rotation
-    own_slot = slot(shape, phi, floor, rot, True)
-    own = scaled_error(own_slot[0], own_slot[1], own_slot[2], own_slot[3], q, phi + psi, rot, axis)
+    own_slot, own = own_errors(shape, floor, rot, axis, q, phi)
     ps = slot(shape, phi_prev, floor, rot, False)
     pe = scaled_error(ps[0], ps[1], ps[2], ps[3], q_prev, phi_prev + psi, rot, axis)
     ns = slot(shape, phi_next, floor, rot, False)
@@ -738,12 +750,25 @@ def kernel(inp, shape, params, robot, rulebase):
     Every ``params.<switch>`` branch is a departure from the paper that ``--controller
     paper`` turns off (docs/interpretation.md).
     """
-    q, wheels, phi, q_prev, phi_prev, prev_valid, q_next, phi_next, next_valid, obstacle, present, bad = inp
-    axis = params.heading_mode == 'axis'
+    q, phi, q_prev, phi_prev, q_next, phi_next = (inp[0], inp[2], inp[3], inp[4], inp[6], inp[7])
     rot = (math.cos(shape.rotation), math.sin(shape.rotation))
+    ring = ring_errors(shape, params.scale_floor, rot, params.heading_mode == 'axis', q, phi, q_prev, phi_prev, q_next, phi_next)
+    return kernel_ring(inp, ring, rot, shape, params, robot, rulebase)
+
+
+def kernel_ring(inp, ring, rot, shape, params, robot, rulebase):
+    """:func:`kernel` from the ring's errors on: everything after :func:`ring_errors`.
+
+    ``ring`` is what :func:`ring_errors` returns for ``inp`` and ``rot`` is ``(cos psi, sin
+    psi)``. A whole team's world step (:mod:`.jit`) computes each robot's own slot and
+    error once (:func:`own_errors`) and gives each robot its neighbours' from those, which
+    are the same numbers :func:`ring_errors` would compute again.
+    """
+    q, wheels, phi, _, _, prev_valid, _, _, next_valid, obstacle, present, bad = inp
+    axis = params.heading_mode == 'axis'
     rr = shape.rotation_rate
     theta_d = phi + shape.rotation
-    own_slot, own, prev, nxt = ring_errors(shape, params.scale_floor, rot, axis, q, phi, q_prev, phi_prev, q_next, phi_next)
+    own_slot, own, prev, nxt = ring
     sigma3 = sync_error((own[4], own[5], own[6]), prev, prev_valid, nxt, next_valid, axis)
     px, py, Cg, Sg, vx, vy, Cgd, Sgd = own_slot
     obs = to_obstacle(q, obstacle, present)

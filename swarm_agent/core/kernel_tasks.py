@@ -20,7 +20,7 @@ import numpy as np
 
 from .shapes import ShapeState
 
-__all__ = ["ring_errors", "scaled_error", "slot", "smoothstep", "sync_error", "task2", "task3",
+__all__ = ["own_errors", "ring_errors", "scaled_error", "slot", "smoothstep", "sync_error", "task2", "task3",
            "wrap"]
 
 PI = math.pi
@@ -160,6 +160,21 @@ def scaled_error(*, slot_x: Any, slot_y: Any, Cg: Any, Sg: Any, q: tuple[Any, An
     return ex, ey, lx, ly, lx / Cg, ly / Sg, wrap(theta_d - th, axis)
 
 
+def own_errors(xp: Any, *, shape: ShapeState, floor: float, rot: tuple[float, float],
+               axis: bool, q: Any, phi: Any) -> tuple[Any, Any]:
+    """The robot's own slot (with its rates) and scaled error: :func:`ring_errors`'s first half.
+
+    Returns
+    -------
+    tuple
+        ``(own_slot, own_error)``: :func:`slot` and :func:`scaled_error` of the robot.
+    """
+    own_slot = slot(xp, shape=shape, phi=phi, floor=floor, rot=rot, velocity=True)
+    own = scaled_error(slot_x=own_slot[0], slot_y=own_slot[1], Cg=own_slot[2], Sg=own_slot[3],
+                       q=q, theta_d=phi + shape.rotation, rot=rot, axis=axis)
+    return own_slot, own
+
+
 def ring_errors(xp: Any, *, shape: ShapeState, floor: float, rot: tuple[float, float],
                 axis: bool, q: Any, phi: Any, q_prev: Any, phi_prev: Any, q_next: Any,
                 phi_next: Any) -> tuple[Any, ...]:
@@ -177,9 +192,7 @@ def ring_errors(xp: Any, *, shape: ShapeState, floor: float, rot: tuple[float, f
                                     phi=phi, q_prev=q_prev, phi_prev=phi_prev, q_next=q_next,
                                     phi_next=phi_next)
     psi = shape.rotation
-    own_slot = slot(xp, shape=shape, phi=phi, floor=floor, rot=rot, velocity=True)
-    own = scaled_error(slot_x=own_slot[0], slot_y=own_slot[1], Cg=own_slot[2], Sg=own_slot[3],
-                       q=q, theta_d=phi + psi, rot=rot, axis=axis)
+    own_slot, own = own_errors(xp, shape=shape, floor=floor, rot=rot, axis=axis, q=q, phi=phi)
     ps = slot(xp, shape=shape, phi=phi_prev, floor=floor, rot=rot, velocity=False)
     pe = scaled_error(slot_x=ps[0], slot_y=ps[1], Cg=ps[2], Sg=ps[3], q=q_prev,
                       theta_d=phi_prev + psi, rot=rot, axis=axis)
