@@ -129,15 +129,20 @@ class ChunkedLog:
         if reported:
             fields += [(col, pa.float64()) for _, cols in _REPORTED for col in cols]
         info = {"robots": self.n, "dt_s": self.dt, "chunk_samples": self.chunk, **(meta or {})}
-        self._schema = pa.schema(fields, metadata={"nsb_swarm": json.dumps(info)})
+        # Every value is present (a NaN is a value): REQUIRED columns, with no definition
+        # level per value to encode, which halves the write (docs/benchmarks.md, session 8).
+        self._schema = pa.schema([pa.field(name, kind, nullable=False) for name, kind in fields],
+                                 metadata={"nsb_swarm": json.dumps(info)})
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # No dictionary pages: the float columns hardly repeat, and trying costs 3x the
         # write time. The floats' bytes split into streams (BYTE_STREAM_SPLIT, a standard
-        # encoding pandas, polars and DuckDB read) compress 2.4x instead of 1.9x, and
+        # encoding pandas, polars and DuckDB read) compress 2.2x instead of 1.7x, and
         # statistics only for the time and robot columns (what a reader filters on) save a
-        # third of the write (docs/benchmarks.md, session 7).
+        # third of the write (docs/benchmarks.md, session 7). LZ4 (LZ4_RAW in the file)
+        # compresses these streams as well as zstd (0.775 against 0.762 MB a sample of
+        # 10,000 robots) in two thirds of the time, and reads back faster.
         floats = [name for name, kind in fields if kind == pa.float64()]
-        self._writer = pq.ParquetWriter(self.path, self._schema, compression="zstd",
+        self._writer = pq.ParquetWriter(self.path, self._schema, compression="lz4",
                                         use_dictionary=False, use_byte_stream_split=floats,
                                         write_statistics=["t", "robot"])
         self._robot = np.tile(np.arange(n, dtype=np.int32), c)
