@@ -219,9 +219,9 @@ class ChunkedLog:
         b = {name: (np.moveaxis(v[:, :m], 0, 2) if v.ndim == 3 else v[:m])
              for name, v in buf.items()}
         t = (base + np.arange(m)) * self.dt
-        acts = b["contrib"][:, :, 1:] > ACTIVITY_THRESHOLD
+        acts = buf["contrib"][1:, :m] > ACTIVITY_THRESHOLD  # tasks 2 and 3: (2, m, n) planes
         chunk = {**b, "t": t, "gain_bounded": b["gain_bounded"] if gain else None,
-                 "task_active": acts}
+                 "task_active": np.moveaxis(acts, 0, 2)}
         if not self.reported:
             chunk.update(q_reported=None, wheels_applied=None)
         self.stats.update(chunk)
@@ -238,8 +238,8 @@ class ChunkedLog:
         for name, names in _VEC3[2:]:
             for j, col in enumerate(names):
                 cols[col] = column(name, j)
-        cols.update(task1=b["task1_active"].reshape(rows), task2=acts[:, :, 0].reshape(rows),
-                    task3=acts[:, :, 1].reshape(rows), saturated=b["saturated"].reshape(rows),
+        cols.update(task1=b["task1_active"].reshape(rows), task2=acts[0].reshape(rows),
+                    task3=acts[1].reshape(rows), saturated=b["saturated"].reshape(rows),
                     gain_bounded=b["gain_bounded"].reshape(rows))
         if self.reported:
             for name, names in _REPORTED:

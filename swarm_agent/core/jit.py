@@ -117,13 +117,33 @@ def _add_rule(a: Any, w: float, M: Array, r: int, c: int) -> Any:
 _ZERO18 = (0.0,) * 18
 
 
+def _fuzzy_block(m: Any, b: int, de: Any, M: Array, r: int, c: int) -> Any:
+    """One system's 18 sums: its 32 rules (rows ``r ..`` of ``M``) into columns ``c .. c+17``.
+
+    ``m[b .. b+5]`` are the system's error grades, ``de`` its four wheel-pair grades; a rule
+    of weight zero adds nothing and is skipped.
+    """
+    o = _ZERO18
+    for ia in range(2):
+        for ib in range(2):
+            ab = m[b + ia] * m[b + 2 + ib]
+            for ic in range(2):
+                abc = ab * m[b + 4 + ic]
+                for j in range(4):
+                    wr = abc * de[j]
+                    if wr != 0.0:
+                        o = _add_rule(o, wr, M, r, c)
+                    r += 1
+    return o
+
+
 def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
     """:meth:`RuleBase.evaluate_scalar_pair` on the tables of :func:`_rulebase_tables`.
 
     The paired table ``M`` is block diagonal (rows 0-31 feed columns 0-17, the first system;
     rows 32-63 columns 18-35, the second), so each rule is added to its own block only: the
     other block's products are exact zeros, whose sum would leave every value as it is.
-    Each block's 18 sums are a tuple (:func:`_add_rule`), the grades stay in registers.
+    Each block's 18 sums are a tuple (:func:`_fuzzy_block`), the grades stay in registers.
     """
     pair, pw, wu, ww, U, PK, WD = rb
     vl, il, d0, d1 = _wheel_grades(vl, wu, pw, ww)
@@ -138,30 +158,13 @@ def _fuzzy_pair(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
     m = (m0, m1, m2, m3, m4, m5, m6, m7, m8, m9, m10, m11)
     xs = (v0 / U[0], v1 / U[1], v2 / U[2], v3 / U[3], v4 / U[4], v5 / U[5])
     M = pair[il, ir]
-    blocks = (_ZERO18, _ZERO18)
-    for s in range(2):
-        o = _ZERO18
-        b = 6 * s
-        r = 32 * s
-        c0 = 18 * s
-        for ia in range(2):
-            for ib in range(2):
-                ab = m[b + ia] * m[b + 2 + ib]
-                for ic in range(2):
-                    abc = ab * m[b + 4 + ic]
-                    for j in range(4):
-                        wr = abc * de[j]
-                        if wr != 0.0:
-                            o = _add_rule(o, wr, M, r, c0)
-                        r += 1
-        blocks = (o, blocks[1]) if s == 0 else (blocks[0], o)
+    first, second = _fuzzy_block(m, 0, de, M, 0, 0), _fuzzy_block(m, 6, de, M, 32, 18)
     x3, x4 = vl / wu, vr / wu
 
     def out(o: Any, c: int, j: int) -> float:
         return (o[c] * xs[j] + o[c + 1] * xs[j + 1] + o[c + 2] * xs[j + 2] + o[c + 3] * x3
                 + o[c + 4] * x4 + o[c + 5])
 
-    first, second = blocks
     return ((out(first, 0, 0), out(first, 6, 0), out(first, 12, 0)),
             (out(second, 0, 3), out(second, 6, 3), out(second, 12, 3)))
 
@@ -283,19 +286,28 @@ def _grid_closest(i: int, q: Array, h: float, x0: float, y0: float, nx: int, ny:
 OWN_COLS = 15
 
 
+def _pose(q: Array, phi: Array, i: int) -> tuple[float, float, float, float, bool]:
+    """Robot ``i``'s pose and slot angle under the input rule: the origin where any is not finite.
+
+    The last value says whether they were all finite.
+    """
+    x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
+    if _finite(x) and _finite(y) and _finite(th) and _finite(ph):
+        return x, y, th, ph, True
+    return 0.0, 0.0, 0.0, 0.0, False
+
+
 def _own(lo: int, hi: int, q: Array, phi: Array, sh: Any, params: Any, own: Array) -> None:
     """Rows ``lo .. hi-1`` of ``own``: each robot's own slot and scaled error (:func:`own_errors`).
 
-    From the pose as :func:`_world` sanitises it (a robot whose pose or slot angle is not
-    finite as the origin); a robot's neighbours read theirs from here only when that pose
-    is finite, so each reads the numbers :func:`ring_errors` would compute for it.
+    From the pose as :func:`_world` sanitises it (:func:`_pose`); a robot's neighbours read
+    theirs from here only when that pose is finite, so each reads the numbers
+    :func:`ring_errors` would compute for it.
     """
     rot = (math.cos(sh.rotation), math.sin(sh.rotation))
     axis = params.heading_mode == "axis"
     for i in range(lo, hi):
-        x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
-        if not (_finite(x) and _finite(y) and _finite(th) and _finite(ph)):
-            x, y, th, ph = 0.0, 0.0, 0.0, 0.0
+        x, y, th, ph, _ = _pose(q, phi, i)
         s, e = _own_errors(sh, params.scale_floor, rot, axis, (x, y, th), ph)
         r = own[i]
         r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7] = s
@@ -362,9 +374,8 @@ def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt
             else:
                 ob[i, 0], ob[i, 1] = np.nan, np.nan
         ox, oy = ob[i, 0], ob[i, 1]
-        bad = bad_all
-        if not (_finite(x) and _finite(y) and _finite(th) and _finite(ph)):
-            x, y, th, ph, bad = 0.0, 0.0, 0.0, 0.0, True
+        x, y, th, ph, ok = _pose(q, phi, i)
+        bad = bad_all or not ok
         vl, vr = wheels[i, 0], wheels[i, 1]
         vl = vl if _finite(vl) else 0.0
         vr = vr if _finite(vr) else 0.0
@@ -462,8 +473,9 @@ def _compiled() -> Any:
     fg = {"__name__": fuzzy.__name__, "clip_input": numba.njit(cache=True)(clip_input)}
     _wheel_grades = jit(wheel_grades, fg)
     _error_grades = jit(error_grades, fg)
-    global _add_rule  # a global of _fuzzy_pair: compiled before it
+    global _add_rule, _fuzzy_block  # globals of _fuzzy_pair: compiled before it
     _add_rule = numba.njit(cache=True, inline="always")(_add_rule)
+    _fuzzy_block = numba.njit(cache=True, inline="always")(_fuzzy_block)
     g["fuzzy_pair"] = numba.njit(cache=True, error_model="numpy")(_fuzzy_pair)
     _kernel = g["kernel"]
     global _robot_c
@@ -477,6 +489,8 @@ def _compiled() -> Any:
     mg["_robot"] = _robot_c
     mg["_finite"] = numba.njit(cache=True, inline="always")(
         types.FunctionType(_finite.__code__, mg, "_finite"))
+    mg["_pose"] = numba.njit(cache=True, inline="always")(
+        types.FunctionType(_pose.__code__, mg, "_pose"))
     for name in ("_grid", "_grid_closest"):
         mg[name] = numba.njit(cache=True, error_model="numpy")(
             types.FunctionType(globals()[name].__code__, mg, name))

@@ -20,8 +20,8 @@ import numpy as np
 
 from .shapes import ShapeState
 
-__all__ = ["own_errors", "ring_errors", "scaled_error", "slot", "smoothstep", "sync_error", "task2", "task3",
-           "wrap"]
+__all__ = ["own_errors", "ring_errors", "scaled_error", "slot", "smoothstep", "sync_error",
+           "task2", "task3", "wrap"]
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
