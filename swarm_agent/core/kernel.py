@@ -293,7 +293,8 @@ def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
         have_b = xp.both(present, dist > 0.0)
         allowed = params.barrier_rate * xp.maximum(xp.where(have_b, dist, math.inf) - contact, 0.0)
         cut = xp.both(have_b, v * cos_to > allowed)
-        v = xp.where(cut, xp.where(v < 0.0, -1.0, 1.0) * allowed / xp.where(cut, abs(cos_to), 1.0), v)
+        if xp.any(cut):  # else v stays as it is
+            v = xp.where(cut, xp.where(v < 0.0, -1.0, 1.0) * allowed / xp.where(cut, abs(cos_to), 1.0), v)
     return v + om, v - om
 
 

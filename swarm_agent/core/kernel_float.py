@@ -394,13 +394,15 @@ def detour(q, to_obstacle, present, slot_pose, error, theta_d, rot, rotation_rat
     so = dob if have_o else 1.0
     ux, uy = (dox / so, doy / so)
     along = ex * ux + ey * uy
+    a_behind = (along - so) / 0.3
+    a_near = (params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-09)
+    if not (have_o and (a_near > 0.0 and a_behind > 0.0)):
+        return (False, (px, py, vx, vy), error, (vx, vy))
     lateral = ux * ey - uy * ex
     _t1 = sqrt(ex * ex + ey * ey)
     gn = _t1 if _t1 >= 1e-09 else 1e-09
     miss = abs(lateral) / gn * so
-    a_behind = (along - so) / 0.3
     a_blocked = (clr - miss) / (0.5 * clr)
-    a_near = (params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-09)
     behind, blocked, near = (smoothstep(a_behind), smoothstep(a_blocked), smoothstep(a_near))
     blend = near * behind * blocked if have_o else 0.0
     moved = blend > 0.0
@@ -690,7 +692,8 @@ def realisable(phi_dot, q, to_obstacle, dist, dist_safe, present, h, frame, para
         _t1 = (dist if have_b else math.inf) - contact
         allowed = params.barrier_rate * (_t1 if _t1 >= 0.0 else 0.0)
         cut = have_b and v * cos_to > allowed
-        v = (-1.0 if v < 0.0 else 1.0) * allowed / (abs(cos_to) if cut else 1.0) if cut else v
+        if cut:
+            v = (-1.0 if v < 0.0 else 1.0) * allowed / (abs(cos_to) if cut else 1.0) if cut else v
     return (v + om, v - om)
 
 

@@ -71,12 +71,16 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], to_obstacle: tuple[Any, Any, Any
     so = xp.where(have_o, dob, 1.0)
     ux, uy = dox / so, doy / so
     along = ex * ux + ey * uy
+    a_behind = (along - so) / 0.3
+    a_near = (params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-9)
+    # the blend is positive only where both ramps start (a smoothstep of x <= 0 or NaN is 0 or
+    # NaN): where no robot is near and behind its obstacle, nothing moves, exactly as below
+    if not xp.any(xp.both(have_o, xp.both(a_near > 0.0, a_behind > 0.0))):
+        return False, (px, py, vx, vy), error, (vx, vy)
     lateral = ux * ey - uy * ex
     gn = xp.maximum(xp.sqrt(ex * ex + ey * ey), 1e-9)
     miss = abs(lateral) / gn * so
-    a_behind = (along - so) / 0.3
     a_blocked = (clr - miss) / (0.5 * clr)
-    a_near = (params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-9)
     if xp.batched:  # a team: the three smoothsteps in one pass over a (3, n) array
         behind, blocked, near = smoothstep(xp, np.array([a_behind, a_blocked, a_near]))
     else:
