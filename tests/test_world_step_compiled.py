@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from swarm_agent.bench.suite import scaled_s2
-from swarm_agent.core import ControllerParams, RobotParams, get_scenario, jit
+from swarm_agent.core import ControllerParams, RobotParams, get_scenario, jit, jit_world
 from swarm_agent.rulebase_io import load_rulebase
 from world_sim import engine
 from world_sim.backends import BackendTeam, parse_backends
@@ -200,7 +200,7 @@ def test_grid_sensing_is_the_k_d_tree_sensing(monkeypatch):
         n = len(pos)
         q = np.concatenate([pos, np.zeros((n, 1))], axis=1)
         prev, nxt = ring_neighbours(n)
-        wk = jit.WorldKernel(phi=np.zeros(n), prev=prev, nxt=nxt, valid=np.ones(n, bool),
+        wk = jit_world.WorldKernel(phi=np.zeros(n), prev=prev, nxt=nxt, valid=np.ones(n, bool),
                              params=ControllerParams(gains="fixed"), robot=ROBOT, rulebase=None,
                              sensor_range=rng_m, dt=0.05)
         # the reference: the k-d tree, or all n^2 distances where a position is not finite

@@ -12,10 +12,11 @@ one-robot kernel instead of numpy columns. The text compiled is the generated fl
 * every function of the step (``kernel_float.FUNCTIONS``) and the header's helper
   ``exp_capped`` are compiled too, with the generated module's public names as globals.
 
-Two entry points run it over a team: :func:`team_step` on inputs the caller sanitised (the
-controller's ``control_step``), and :class:`WorldKernel`, the whole world step of an
-all-``ideal`` team in one call (sensing over all robots or from a grid of cells, the input
-rule, the kernel, the ideal backend's arc; ``world_sim/step_compiled.py``).
+Two entry points run it over a team: :func:`team_step` here, on inputs the caller sanitised
+(the controller's ``control_step``), and :class:`.jit_world.WorldKernel`, the whole world
+step of an all-``ideal`` team in one call (sensing over all robots or from a grid of cells,
+the input rule, the kernel, the ideal backend's arc; ``world_sim/step_compiled.py``). This
+module compiles the step's functions (:func:`_compiled`), which both use.
 
 Compiled code is cached on disk (numba's ``cache=True``, in ``__pycache__`` or
 ``NUMBA_CACHE_DIR``); the first run compiles, which ``swarm bench`` measures
@@ -34,7 +35,6 @@ import collections
 import dataclasses
 import importlib.util
 import itertools
-import math
 import os
 import types
 from concurrent.futures import ThreadPoolExecutor
@@ -47,11 +47,9 @@ from numpy.typing import NDArray
 from . import fuzzy, kernel_float
 from .fuzzy import RuleBase, clip_input, error_grades, wheel_grades
 from .params import ControllerParams, RobotParams
-from .records import Diagnostics, unpack_outputs
-from .sanitize import STOP_SHAPE, shape_finite
 from .shapes import ShapeState
 
-__all__ = ["WorldKernel", "WorldOut", "available", "enabled", "supports", "team_step"]
+__all__ = ["Compiled", "available", "enabled", "supports", "team_step"]
 
 Array = NDArray[np.float64]
 #: Columns of the float output of :func:`team_step`.
@@ -202,245 +200,22 @@ def _store(i: int, o: Any, fout: Array, bout: Any) -> None:
     bout[i, 0], bout[i, 1] = o.task1_active, o.saturated
     bout[i, 2], bout[i, 3] = o.invalid, o.gain_bounded
 
-
-def _finite(x: float) -> bool:
-    return x - x == 0.0
-
-
-#: How :func:`_world` senses: the closest robots are given, over all n, or from the grid.
-SENSE_GIVEN, SENSE_DENSE, SENSE_GRID = 0, 1, 2
-#: Cell keys of robots whose position is not finite: sorted last, never a query's.
-_NO_CELL = np.iinfo(np.int64).max
-
-
-def _grid(q: Array, h: float) -> tuple[bool, float, float, int, int, Any, Any]:
-    """Robots sorted by the square cell of side ``h`` they are in (compiled).
-
-    Returns ``(ok, x0, y0, nx, ny, order, keys)``: cell ``(cx, cy)`` of the ``nx`` by
-    ``ny`` box from ``(x0, y0)`` has key ``cy * nx + cx``; ``keys`` are the robots' keys sorted, ``order``
-    the robots in that order. ``ok`` is false when there are no finite positions or the
-    box has too many cells for 64-bit keys (the caller then senses with a k-d tree).
-    """
-    n = q.shape[0]
-    x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
-    for i in range(n):
-        x, y = q[i, 0], q[i, 1]
-        if _finite(x) and _finite(y):
-            x0, y0, x1, y1 = min(x0, x), min(y0, y), max(x1, x), max(y1, y)
-    keys = np.empty(n, dtype=np.int64)
-    fx, fy = (x1 - x0) / h + 1.0, (y1 - y0) / h + 1.0
-    if not (x0 <= x1 and fx * fy < 2.0 ** 60):
-        return False, 0.0, 0.0, 0, 0, np.empty(0, dtype=np.intp), keys
-    nx, ny = int(fx), int(fy)
-    for i in range(n):
-        x, y = q[i, 0], q[i, 1]
-        if _finite(x) and _finite(y):
-            keys[i] = int((y - y0) / h) * nx + int((x - x0) / h)
-        else:
-            keys[i] = _NO_CELL
-    order = np.argsort(keys, kind="mergesort")
-    return True, x0, y0, nx, ny, order, keys[order]
-
-
-def _grid_closest(i: int, q: Array, h: float, x0: float, y0: float, nx: int, ny: int,
-                  order: Any, keys: Any, sensor_range: float) -> tuple[int, float, bool]:
-    """Robot ``i``'s closest robot from the grid of :func:`_grid` (compiled).
-
-    Squares of ``(2R+1)^2`` cells around the robot's own are searched for R = 1, 2, ...:
-    every robot outside the square is farther than ``R h``, so the closest found is the
-    closest of all once it is nearer than that, or once the square covers the box. Ties go
-    to the lowest index, as ``argmin`` over all n does. Returns ``(j, d, exact)``: ``exact``
-    is false when the search stopped at the sensor's range with nothing in it (``j`` is then
-    no hit, and ``d`` only a bound the true distance exceeds).
-    """
-    x, y = q[i, 0], q[i, 1]
-    if not (_finite(x) and _finite(y)):
-        return -1, np.inf, True
-    cx, cy = int((x - x0) / h), int((y - y0) / h)
-    best, j = np.inf, -1
-    R = 1
-    while True:
-        for row in range(max(cy - R, 0), min(cy + R, ny - 1) + 1):
-            lo_key = row * nx + max(cx - R, 0)
-            hi_key = row * nx + min(cx + R, nx - 1)
-            t = np.searchsorted(keys, lo_key)
-            while t < keys.shape[0] and keys[t] <= hi_key:
-                m = order[t]
-                if m != i:
-                    dx = x - q[m, 0]
-                    dy = y - q[m, 1]
-                    d = np.sqrt(dx * dx + dy * dy)
-                    if d < best or (d == best and m < j):
-                        best, j = d, m
-                t += 1
-        reach = R * h * (1.0 - 1e-9)  # every robot outside the square is farther
-        if best < reach or (nx - 1 <= R and ny - 1 <= R):  # or the square covers the box
-            return j, best, True
-        if reach > sensor_range:
-            return -1, reach, False
-        R += 1
-
-
-#: Columns of :func:`_own`'s rows: the own slot (8 values), then the own error (7); the
-#: scaled error ``A^-1 q_e`` a neighbour reads is columns 12-14.
-OWN_COLS = 15
-
-
-def _pose(q: Array, phi: Array, i: int) -> tuple[float, float, float, float, bool]:
-    """Robot ``i``'s pose and slot angle under the input rule: the origin where any is not finite.
-
-    The last value says whether they were all finite.
-    """
-    x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
-    if _finite(x) and _finite(y) and _finite(th) and _finite(ph):
-        return x, y, th, ph, True
-    return 0.0, 0.0, 0.0, 0.0, False
-
-
-def _own(lo: int, hi: int, q: Array, phi: Array, sh: Any, params: Any, own: Array) -> None:
-    """Rows ``lo .. hi-1`` of ``own``: each robot's own slot and scaled error (:func:`own_errors`).
-
-    From the pose as :func:`_world` sanitises it (:func:`_pose`); a robot's neighbours read
-    theirs from here only when that pose is finite, so each reads the numbers
-    :func:`ring_errors` would compute for it.
-    """
-    rot = (math.cos(sh.rotation), math.sin(sh.rotation))
-    axis = params.heading_mode == "axis"
-    for i in range(lo, hi):
-        x, y, th, ph, _ = _pose(q, phi, i)
-        s, e = _own_errors(sh, params.scale_floor, rot, axis, (x, y, th), ph)
-        r = own[i]
-        r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7] = s
-        r[8], r[9], r[10], r[11], r[12], r[13], r[14] = e
-
-
-def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt: Any,
-           valid: Any, ob: Array, sensing: int, grid: Any, sensor_range: float, bad_all: bool,
-           sh: Any, params: Any, robot: Any, rb: Any, advance: bool, stopped: bool, dt: float,
-           own: Array, fout: Array, bout: Any, q_out: Array, w_out: Array
-           ) -> tuple[float, int, int, float, int]:
-    """Robots ``lo .. hi-1`` of one step of an ideal team: sense, sanitise, control, move.
-
-    The stages of :class:`world_sim.step.WorldStep` with the team's ``ideal`` backend, in
-    one compiled loop: each robot's closest robot (``sensing``: :data:`SENSE_DENSE` over all
-    ``n``, as :func:`~swarm_agent.core.closest_robot` on
-    :func:`~swarm_agent.core.pairwise_distances`, lowest index among ties, non-finite
-    distances infinite; :data:`SENSE_GRID` the same answer from the cells ``grid`` of
-    :func:`_grid`; :data:`SENSE_GIVEN` the caller's ``ob``); the input rule of
-    :func:`~swarm_agent.core.sanitize.sanitize`; the kernel from the ring's errors
-    (:func:`kernel_ring`: the robot's own and its neighbours' rows of ``own``, filled by
-    :func:`_own` for the whole team first); the command made safe as
-    ``Backend._safe`` does (a non-finite row stops and is counted, then the clip) and held
-    over ``dt`` on the exact arc of :func:`~swarm_agent.core.integrate_unicycle`.
-
-    Returns the smallest distance sensed, the number of rows rejected, the number of
-    robots whose grid search stopped at the sensor's range (their closest robot is farther,
-    so the smallest distance is exact whenever it is within the range), and the sum and
-    count of the distances to the robots sensed (the next grid's cell size).
-    """
-    n = q.shape[0]
-    sep = np.inf
-    rejected = 0
-    far = 0
-    near_sum, near_n = 0.0, 0
-    wmax = robot.wheel_max_speed
-    h, x0, y0, nx, ny, order, keys = grid
-    rot = (math.cos(sh.rotation), math.sin(sh.rotation))
-    for i in range(lo, hi):
-        x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
-        if sensing != SENSE_GIVEN:
-            if sensing == SENSE_GRID:
-                j, best, exact = _grid_closest(i, q, h, x0, y0, nx, ny, order, keys,
-                                               sensor_range)
-                if not exact:
-                    far += 1
-                    best = np.inf
-            else:
-                best = np.inf
-                j = -1
-                for m in range(n):
-                    if m != i:
-                        dx = x - q[m, 0]
-                        dy = y - q[m, 1]
-                        d = np.sqrt(dx * dx + dy * dy)
-                        if d < best:  # NaN and inf never are: as infinite distances
-                            best = d
-                            j = m
-            sep = min(sep, best)
-            if j >= 0 and best <= sensor_range:
-                ob[i, 0], ob[i, 1] = q[j, 0], q[j, 1]
-                near_sum += best
-                near_n += 1
-            else:
-                ob[i, 0], ob[i, 1] = np.nan, np.nan
-        ox, oy = ob[i, 0], ob[i, 1]
-        x, y, th, ph, ok = _pose(q, phi, i)
-        bad = bad_all or not ok
-        vl, vr = wheels[i, 0], wheels[i, 1]
-        vl = vl if _finite(vl) else 0.0
-        vr = vr if _finite(vr) else 0.0
-        p = prev[i]
-        pv = valid[i] and _finite(q[p, 0]) and _finite(q[p, 1]) and _finite(q[p, 2]) and \
-            _finite(phi[p])
-        qp = (q[p, 0], q[p, 1], q[p, 2]) if pv else (x, y, th)
-        php = phi[p] if pv else ph
-        m = nxt[i]
-        nv = valid[i] and _finite(q[m, 0]) and _finite(q[m, 1]) and _finite(q[m, 2]) and \
-            _finite(phi[m])
-        qn = (q[m, 0], q[m, 1], q[m, 2]) if nv else (x, y, th)
-        phn = phi[m] if nv else ph
-        present = _finite(ox) and _finite(oy)
-        obst = (ox, oy) if present else (0.0, 0.0)
-        inp = ((x, y, th), (vl, vr), ph, qp, php, 1.0 if pv else 0.0, qn, phn,
-               1.0 if nv else 0.0, obst, present, bad)  # the fields of KernelIn
-        r = own[i]
-        a = own[p] if pv else r  # a missing neighbour: ring_errors computes the robot's own
-        b = own[m] if nv else r
-        ring = ((r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7]),
-                (r[8], r[9], r[10], r[11], r[12], r[13], r[14]),
-                (a[12], a[13], a[14]), (b[12], b[13], b[14]))
-        o = _kernel_ring(inp, ring, rot, sh, params, robot, rb)
-        _store(i, o, fout, bout)
-        wl, wr = o.wl, o.wr
-        if not (_finite(wl) and _finite(wr)):
-            wl, wr = 0.0, 0.0
-            rejected += 1
-        wl = min(max(wl, -wmax), wmax)
-        wr = min(max(wr, -wmax), wmax)
-        if stopped:
-            wl, wr = 0.0, 0.0
-        w_out[i, 0], w_out[i, 1] = wl, wr
-        x, y, th = q[i, 0], q[i, 1], q[i, 2]  # the true pose moves, sanitised or not
-        if advance:
-            v = 0.5 * (wl + wr)
-            om = (wl - wr) / (2.0 * robot.half_axle)
-            half = 0.5 * om * dt
-            u = np.pi * (half / np.pi)
-            if u == 0.0:
-                u = _EPS
-            chord = v * dt * (np.sin(u) / u)
-            mid = th + half
-            q_out[i, 0] = x + chord * np.cos(mid)
-            q_out[i, 1] = y + chord * np.sin(mid)
-            q_out[i, 2] = (th + om * dt + np.pi) % (2.0 * np.pi) - np.pi
-        else:
-            q_out[i, 0], q_out[i, 1], q_out[i, 2] = x, y, th
-    return sep, rejected, far, near_sum, near_n
-
-
-_EPS = float(np.finfo(np.float64).eps)  # np.sinc's stand-in for 0, as integrate_twist
-_kernel: Any = None
+_kernel: Any = None  # the compiled kernel, set by _compiled()
 _robot_c: Any = None
-_world_c: Any = None
-_own_c: Any = None
-_kernel_ring: Any = None  # the compiled kernel_ring and own_errors, set by _compiled()
-_own_errors: Any = None
-_grid_c: Any = None
 #: Teams at least this large are split into one slice per core, each slice run by the
 #: compiled loop in its own thread (the loop releases the GIL). Smaller teams run serially.
 PARALLEL_MIN = 1000
 _wheel_grades: Any = wheel_grades  # replaced by their compiled versions in _compiled()
 _error_grades: Any = error_grades
+
+
+class Compiled(NamedTuple):
+    """The compiled functions :func:`_compiled` returns."""
+
+    team: Any  # the team loop of :func:`team_step`
+    kernel_ring: Any  # :func:`.kernel.kernel_ring` and :func:`.kernel_tasks.own_errors`, for
+    own_errors: Any  # the world step of :mod:`.jit_world`
+    store: Any  # :func:`_store`
 
 
 #: Functions of the step compiled as functions of their own (small leaves, which LLVM
@@ -453,8 +228,8 @@ _OWN_FUNCTIONS = ("kernel", "kernel_ring", "wrap", "clip", "smoothstep", "slot",
 
 
 @cache
-def _compiled() -> Any:
-    """Compile (or load from numba's cache) the team loop; the first call takes seconds."""
+def _compiled() -> Compiled:
+    """Compile (or load from numba's cache) the step and the team loop; the first call takes seconds."""
     global _kernel
     import numba
 
@@ -481,27 +256,14 @@ def _compiled() -> Any:
     global _robot_c
     mg = dict(globals())
     mg["_kernel"] = _kernel
-    mg["_kernel_ring"], mg["_own_errors"] = g["kernel_ring"], g["own_errors"]
     mg["_store"] = numba.njit(cache=True, error_model="numpy")(
         types.FunctionType(_store.__code__, mg, "_store"))
     _robot_c = numba.njit(cache=True, error_model="numpy")(
         types.FunctionType(_robot.__code__, mg, "_robot"))
     mg["_robot"] = _robot_c
-    mg["_finite"] = numba.njit(cache=True, inline="always")(
-        types.FunctionType(_finite.__code__, mg, "_finite"))
-    mg["_pose"] = numba.njit(cache=True, inline="always")(
-        types.FunctionType(_pose.__code__, mg, "_pose"))
-    for name in ("_grid", "_grid_closest"):
-        mg[name] = numba.njit(cache=True, error_model="numpy")(
-            types.FunctionType(globals()[name].__code__, mg, name))
-    global _world_c, _grid_c, _own_c
-    _grid_c = mg["_grid"]
-    _own_c = numba.njit(cache=True, error_model="numpy", nogil=True)(
-        types.FunctionType(_own.__code__, mg, "_own"))
-    _world_c = numba.njit(cache=True, error_model="numpy", nogil=True)(
-        types.FunctionType(_world.__code__, mg, "_world"))
-    return numba.njit(cache=True, error_model="numpy", nogil=True)(
+    team = numba.njit(cache=True, error_model="numpy", nogil=True)(
         types.FunctionType(_team.__code__, mg, "_team"))
+    return Compiled(team, g["kernel_ring"], g["own_errors"], mg["_store"])
 
 
 def _threads() -> int:
@@ -625,170 +387,10 @@ def _call(args: tuple[Any, ...], key: Any) -> None:
     if ep is not None:
         ep(*args)
         return
-    fn = _compiled()
+    fn = _compiled().team
     fn(*args)  # compiles, or loads numba's cache, for these types
     if key[-1]:  # writeable arrays only (a read-only array has a numba type of its own)
         sig = tuple(fn.typeof_pyval(a) for a in args)
         ov = fn.overloads.get(sig)
         if ov is not None:
             _ENTRY[key] = ov.entry_point
-
-
-class WorldOut(NamedTuple):
-    """What one :meth:`WorldKernel.step` gives back.
-
-    Attributes
-    ----------
-    wheels : ndarray of shape (n, 2)
-        The commands, as :func:`~swarm_agent.core.control_step` returns them.
-    diag : Diagnostics
-        The controller's diagnostics.
-    obstacle : ndarray of shape (n, 2)
-        What each robot sensed (NaN where none).
-    separation : float
-        Smallest distance sensed in the step (inf when the obstacles were given).
-    far : int
-        Robots whose grid search ended at the sensor's range: ``separation`` is exact when
-        it is within the range or ``far`` is 0, else only a bound.
-    q_next, w_next : ndarray
-        Poses after the step and the commands applied over it.
-    rejected : int
-        Commands that were not finite (a stop was applied instead).
-    """
-
-    wheels: Array
-    diag: Diagnostics
-    obstacle: Array
-    separation: float
-    far: int
-    q_next: Array
-    w_next: Array
-    rejected: int
-
-
-#: First cell of the sensing grid, m; after each step it is 1.5 times the mean distance
-#: sensed (the answers do not depend on it, only the time).
-GRID_CELL = 1.25
-_NO_GRID = (1.0, 0.0, 0.0, 1, 1, np.empty(0, dtype=np.intp), np.empty(0, dtype=np.int64))
-
-
-class WorldKernel:
-    """One compiled call a step for a team of ``ideal`` robots: sense, control and move.
-
-    Set up once per run with what does not change over it (the ring, the settings); each
-    :meth:`step` then runs :func:`_world` over the team, in one slice per core from
-    :data:`PARALLEL_MIN` robots. The in-process simulator uses it when the team is all
-    ``ideal`` (``world_sim/step_compiled.py``); everything else goes through
-    :func:`team_step`.
-
-    Parameters
-    ----------
-    phi : ndarray of shape (n,)
-        Slot angles.
-    prev, nxt : ndarray of shape (n,) of int
-        Ring neighbours.
-    valid : ndarray of shape (n,) of bool
-        Whether each robot has neighbours.
-    params, robot : ControllerParams, RobotParams
-        Settings.
-    rulebase : RuleBase or None
-        TS rule base (``gains="fuzzy"`` needs one the compiled kernel supports).
-    sensor_range, dt : float
-        Range of the emulated sensor, m, and the step, s.
-    """
-
-    def __init__(self, *, phi: Array, prev: Any, nxt: Any, valid: Any,
-                 params: ControllerParams, robot: RobotParams, rulebase: RuleBase | None,
-                 sensor_range: float, dt: float) -> None:
-        if params.gains == "fuzzy" and rulebase is None:
-            raise ValueError("gains='fuzzy' needs a rulebase")
-        n = len(phi)
-        self.n = n
-        self._ring = (np.array(phi, dtype=float), np.array(prev, dtype=np.intp),
-                      np.array(nxt, dtype=np.intp), np.array(valid, dtype=np.bool_))
-        for a in self._ring:
-            if a.shape != (n,):
-                raise ValueError(f"ring arrays must have shape ({n},), got {a.shape}")
-        self._P, self._R = _params_record(params), _robot_record(robot)
-        self._rb = _rulebase_tables(rulebase)
-        self.sensor_range, self.dt = float(sensor_range), float(dt)
-        #: Side of the sensing grid's cells, m (any side gives the same answers): first
-        #: :data:`GRID_CELL` (a quarter of the range if that is less), then adapted.
-        self.cell = min(GRID_CELL, self.sensor_range / 4.0) if self.sensor_range > 0 else 1.0
-        self._entry: Any = None
-
-    def grid(self, q: Array) -> Any:
-        """The cells :meth:`step` senses from (:func:`_grid`), or None.
-
-        None where they cannot be made (no finite position, or a box too large for 64-bit
-        cell keys): the caller then senses the team itself and gives the obstacles.
-        """
-        _compiled()
-        q = np.ascontiguousarray(q, dtype=float)
-        ok, x0, y0, nx, ny, order, keys = _grid_c(q, self.cell)
-        return (self.cell, x0, y0, nx, ny, order, keys) if ok else None
-
-    def step(self, q: Array, wheels: Array, shape: ShapeState, *, obstacle: Array | None = None,
-             grid: Any = None, advance: bool = True, stopped: bool = False) -> WorldOut:
-        """One step from poses ``q`` (n, 3) and measured ``wheels`` (n, 2).
-
-        Each robot's closest robot comes from ``obstacle`` (n, 2), NaN where none, when it
-        is given; else from the cells ``grid`` of :meth:`grid`; else over all ``n`` robots.
-        ``advance`` false holds the poses (the last sample); ``stopped`` zeroes every
-        command applied.
-        """
-        n = self.n
-        _compiled()  # sets up the grid's and the step's compiled functions
-        q = np.ascontiguousarray(q, dtype=float)
-        wheels = np.ascontiguousarray(wheels, dtype=float)
-        if obstacle is not None:
-            sensing, ob = SENSE_GIVEN, np.array(obstacle, dtype=float)
-        else:
-            sensing, ob = (SENSE_DENSE if grid is None else SENSE_GRID), np.empty((n, 2))
-        bad_all = not shape_finite(shape)
-        sh = _shape_record(STOP_SHAPE if bad_all else shape)
-        fout = np.empty((n, FLOAT_COLS))
-        bout = np.empty((n, FLAG_COLS), dtype=np.bool_)
-        q_out, w_out = np.empty((n, 3)), np.empty((n, 2))
-        own = np.empty((n, OWN_COLS))
-        phi, prev, nxt, valid = self._ring
-        head: tuple[Any, ...] = (q, phi, sh, self._P, own)
-        tail: tuple[Any, ...] = (
-            q, wheels, phi, prev, nxt, valid, ob, sensing, grid or _NO_GRID, self.sensor_range,
-            bad_all, sh, self._P, self._R, self._rb, bool(advance), bool(stopped), self.dt,
-            own, fout, bout, q_out, w_out)
-        k = _threads() if n >= PARALLEL_MIN else 1
-        if self._entry is None:
-            self._entry = (_entry_point(_own_c, head), _entry_point(_world_c, tail))
-        own_ep, ep = self._entry
-        if k <= 1:
-            own_ep(0, n, *head)
-            sep, rejected, far, near_sum, near_n = ep(0, n, *tail)
-        else:
-            cuts = list(itertools.pairwise([n * j // k for j in range(k + 1)]))
-            for job in [_pool().submit(own_ep, lo, hi, *head) for lo, hi in cuts]:
-                job.result()  # every row of own before any robot reads its neighbours'
-            parts = [job.result() for job in [_pool().submit(ep, lo, hi, *tail)
-                                              for lo, hi in cuts]]
-            sep = min(p[0] for p in parts)
-            rejected, far = sum(p[1] for p in parts), sum(p[2] for p in parts)
-            near_sum, near_n = sum(p[3] for p in parts), sum(p[4] for p in parts)
-        if grid is not None and near_n:
-            # Any cell gives the same answers; one about 1.5 mean closest distances wide
-            # finds most robots' closest robot among the 3 x 3 cells around them.
-            self.cell = min(max(1.5 * near_sum / near_n, 1e-3), max(self.sensor_range, 1e-3))
-        cmd, diag = unpack_outputs(fout, bout)
-        return WorldOut(cmd, diag, ob, float(sep), int(far), q_out, w_out, int(rejected))
-
-
-def _entry_point(fn: Any, tail: tuple[Any, ...]) -> Any:
-    """Compile (or load) ``fn`` for these types, called as ``fn(lo, hi, *tail)``; its entry point.
-
-    As in :func:`_call`: the arguments' types are the same at every step, so numba's
-    per-call typing of the records is skipped after the first step (the dispatcher itself
-    where no entry point is found).
-    """
-    fn(0, 0, *tail)
-    sig = tuple(fn.typeof_pyval(a) for a in (0, 0, *tail))
-    ov = fn.overloads.get(sig)
-    return ov.entry_point if ov is not None else fn
