@@ -11,23 +11,17 @@ the run, Ctrl-C, SIGTERM or the crash of any child tears the whole group down.
 from __future__ import annotations
 
 import contextlib
-import faulthandler
 import json
 import logging
 import math
 import os
-import signal
 import subprocess
 import sys
 import tempfile
-import threading
-import time
-import weakref
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from world_sim.rundir import read_summary
 
@@ -40,6 +34,7 @@ from .core import ControllerParams, RobotParams, Scenario
 from .core.limits import check_team_size
 from .core.roster import ROSTER_POLICIES
 from .endpoint import ENDPOINT_NAME, Endpoint, write_endpoint
+from .procgroup import ProcessGroup, interrupts_end_the_run
 
 __all__ = ["ChildFailedError", "ProcessGroup", "RunConfig", "launch"]
 
@@ -169,135 +164,6 @@ class RunConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be in [1, 65535], got {port}")
 
 
-class ProcessGroup:
-    """Children started in their own sessions, always torn down on exit.
-
-    Parameters
-    ----------
-    log_dir : Path
-        Each child's stdout and stderr go to ``log_dir / f"{name}.log"``.
-    """
-
-    def __init__(self, log_dir: Path) -> None:
-        self.log_dir = log_dir
-        self.children: dict[str, subprocess.Popen[bytes]] = {}
-        self._files: list[IO[bytes]] = []
-        _LIVE_GROUPS.add(self)
-
-    def start(self, name: str, argv: list[str],
-              env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
-        """Start ``argv`` as a new session leader (its own process group).
-
-        ``env`` adds variables to this process's environment for the child.
-        """
-        fh = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed in stop())
-        self._files.append(fh)
-        child_env = None if env is None else {**os.environ, **env}
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
-                                start_new_session=True, env=child_env)
-        self.children[name] = proc
-        return proc
-
-    def exited(self) -> dict[str, int]:
-        """Children that have exited, with their return codes."""
-        return {n: p.returncode for n, p in self.children.items() if p.poll() is not None}
-
-    def tail(self, name: str, lines: int = 15) -> str:
-        """Return the last lines of a child's output."""
-        try:
-            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
-        except OSError:
-            return ""
-        return "\n".join(text.strip().splitlines()[-lines:])
-
-    def stop(self, *, grace_s: float = 5.0) -> None:
-        """SIGTERM every process group, then SIGKILL what is left after ``grace_s``."""
-        for proc in self.children.values():
-            _signal_group(proc, signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
-        for proc in self.children.values():
-            try:
-                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                _log.warning("pid %d ignored SIGTERM; killing its group", proc.pid)
-        for proc in self.children.values():
-            _signal_group(proc, signal.SIGKILL)  # also reaps grandchildren, if any
-            proc.wait()
-        for fh in self._files:
-            fh.close()
-        self._files.clear()
-        _LIVE_GROUPS.discard(self)
-
-    def __enter__(self) -> ProcessGroup:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-
-def _signal_group(proc: subprocess.Popen[bytes], sig: signal.Signals) -> None:
-    with contextlib.suppress(ProcessLookupError):  # the group is gone already
-        os.killpg(proc.pid, sig)
-
-
-#: Process groups of this launcher not yet stopped (what the teardown watchdog kills).
-_LIVE_GROUPS: weakref.WeakSet[ProcessGroup] = weakref.WeakSet()
-#: After Ctrl-C or SIGTERM the teardown must end within this bound, or the watchdog ends it.
-TEARDOWN_BOUND_S = 30.0
-_watchdog: threading.Timer | None = None
-
-
-def _teardown_overdue() -> None:
-    """The watchdog: print every thread's stack, SIGKILL every child's group, exit 130.
-
-    A KeyboardInterrupt can land anywhere in the main thread, also between a lock's acquire
-    and its release (in subprocess, logging or a bus callback's lock), and a teardown that
-    then waits on that lock would hang forever. This bounds it: the user's Ctrl-C always
-    ends the run, and the stacks show where it hung.
-    """
-    sys.stderr.write(f"swarm run: teardown did not finish within {TEARDOWN_BOUND_S:.0f} s "
-                     "after the interrupt; the threads' stacks:\n")
-    with contextlib.suppress(Exception):
-        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
-    for group in list(_LIVE_GROUPS):
-        for proc in list(group.children.values()):
-            _signal_group(proc, signal.SIGKILL)
-    sys.stderr.write("swarm run: error: interrupted; every child's process group was killed, "
-                     "no summary written\n")
-    sys.stderr.flush()
-    os._exit(130)
-
-
-def _interrupt(signum: int, frame: Any) -> None:
-    """SIGINT and SIGTERM: arm the teardown watchdog (once), then raise KeyboardInterrupt."""
-    global _watchdog
-    if _watchdog is None:
-        _watchdog = threading.Timer(TEARDOWN_BOUND_S, _teardown_overdue)
-        _watchdog.daemon = True
-        _watchdog.start()
-    raise KeyboardInterrupt
-
-
-@contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """Turn SIGINT and SIGTERM into KeyboardInterrupt so that teardown runs in ``finally``.
-
-    Either signal also arms a watchdog (:data:`TEARDOWN_BOUND_S`) that ends a teardown that
-    hangs; a teardown that finishes disarms it.
-    """
-    global _watchdog
-    old_term = signal.signal(signal.SIGTERM, _interrupt)
-    old_int = signal.signal(signal.SIGINT, _interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old_term)
-        signal.signal(signal.SIGINT, old_int)
-        if _watchdog is not None:  # the teardown ended: whatever comes next is the caller's
-            _watchdog.cancel()
-            _watchdog = None
-
-
 def _module(name: str, *args: str) -> list[str]:
     return [sys.executable, "-m", name, *args]
 
@@ -340,7 +206,7 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
         logs.mkdir(parents=True, exist_ok=True)
         (Path(c.out) / ENDPOINT_NAME).unlink(missing_ok=True)  # a stale one of an earlier run
         env_for, router_cm = _profile(c, Path(tmp))
-        with _sigterm_as_interrupt(), router_cm as router:
+        with interrupts_end_the_run(), router_cm as router:
             connect = router.endpoint
             if router.local_endpoint is not None:
                 # secure: the team's own processes and the console use the operator listener,

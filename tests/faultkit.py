@@ -20,7 +20,7 @@ from prockit import wait_until
 from swarm_agent.bus import keys, membership, schema
 from swarm_agent.config_io import params_to_dict
 from swarm_agent.core import ControllerParams, RobotParams
-from swarm_agent.launcher import ProcessGroup
+from swarm_agent.procgroup import ProcessGroup
 from world_sim.rundir import read_run_dir
 
 STARTUP_S = 120.0  # bound on a team's start-up on a loaded 2-core machine

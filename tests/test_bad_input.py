@@ -13,7 +13,7 @@ from swarm_agent.bus.session import LivelinessWatch, embedded_router
 from swarm_agent.core import ControllerParams, RobotParams, ShapeSchedule, get_scenario
 from swarm_agent.core.feasibility import spacing_report
 from swarm_agent.core.scenarios import Scenario
-from swarm_agent.launcher import ProcessGroup
+from swarm_agent.procgroup import ProcessGroup
 from world_sim.engine import simulate
 
 BIN = Path(sys.executable).parent

@@ -26,7 +26,7 @@ from swarm_agent.config_io import load_config_file, params_to_dict
 from swarm_agent.core import ControllerParams, RobotParams
 from swarm_agent.deploy.certs import make_team_certs
 from swarm_agent.deploy.compose import compose_document, router_config, write_compose
-from swarm_agent.launcher import ProcessGroup
+from swarm_agent.procgroup import ProcessGroup
 from world_sim.rundir import read_run_dir
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,12 +18,12 @@ from prockit import wait_until
 CHILD = r"""
 import os, sys, threading, time
 from pathlib import Path
-import swarm_agent.launcher as launcher
-launcher.TEARDOWN_BOUND_S = float(sys.argv[2])
+import swarm_agent.procgroup as procgroup
+procgroup.TEARDOWN_BOUND_S = float(sys.argv[2])
 stuck = threading.Lock()
 stuck.acquire()
-with launcher._sigterm_as_interrupt():
-    group = launcher.ProcessGroup(Path(sys.argv[1]))
+with procgroup.interrupts_end_the_run():
+    group = procgroup.ProcessGroup(Path(sys.argv[1]))
     group.start("sleeper", ["sleep", "600"])
     try:  # ready only inside the try: a Ctrl-C right after the print is caught
         print(group.children["sleeper"].pid, flush=True)

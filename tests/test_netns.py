@@ -28,7 +28,7 @@ from swarm_agent.bus import keys
 from swarm_agent.bus.security import TlsFiles, tls_env
 from swarm_agent.deploy.certs import make_team_certs
 from swarm_agent.deploy.sites import Site, write_sites
-from swarm_agent.launcher import ProcessGroup
+from swarm_agent.procgroup import ProcessGroup
 from world_sim.rundir import read_run_dir
 
 pytestmark = [pytest.mark.slow, pytest.mark.zenoh]

@@ -19,7 +19,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from swarm_agent.bus.session import open_client
 from swarm_agent.core import RobotParams, twist_to_wheels, wheels_to_twist
-from swarm_agent.launcher import ProcessGroup
+from swarm_agent.procgroup import ProcessGroup
 from world_sim.ros2 import Ros2Backend, wire
 
 TS = get_typestore(Stores.ROS2_JAZZY)

@@ -35,7 +35,7 @@ from swarm_agent.bus.security import (
 )
 from swarm_agent.bus.session import BusConnectError, LivelinessWatch, client_config, open_client
 from swarm_agent.deploy.certs import make_leaf, make_team_certs, read_common_name
-from swarm_agent.launcher import ProcessGroup
+from swarm_agent.procgroup import ProcessGroup
 from world_sim.rundir import read_run_dir
 
 pytestmark = pytest.mark.zenoh

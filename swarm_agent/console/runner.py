@@ -20,7 +20,7 @@ from swarm_agent.bus import keys
 from swarm_agent.bus.session import LivelinessWatch
 from swarm_agent.config_io import params_to_dict
 from swarm_agent.core import ControllerParams, RobotParams, get_scenario
-from swarm_agent.launcher import ProcessGroup
+from swarm_agent.procgroup import ProcessGroup
 
 __all__ = ["TeamRunner"]
 
