@@ -75,5 +75,6 @@ async def foxglove_client(url, want, start, timeout_s, done=None):
                 topic, dec = subs[sub_id]
                 got.setdefault(topic, []).append(dec(data[13:]))
             else:
-                raise AssertionError(f"WebSocket ended: {msg}")
+                seen = sorted(t for t, m in got.items() if m)
+                raise AssertionError(f"WebSocket ended: {msg}; topics with messages: {seen}")
     return got

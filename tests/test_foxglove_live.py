@@ -122,7 +122,14 @@ def test_swarm_run_foxglove_serves_the_live_team(tmp_path):
         url = json.loads(endpoint.read_text())["foxglove"]
         assert url == f"ws://127.0.0.1:{port}"
         asyncio.run(_connect_when_listening(url, 60))
-        got = asyncio.run(foxglove_client(url, want, lambda: None, timeout_s=60))
+        try:
+            got = asyncio.run(foxglove_client(url, want, lambda: None, timeout_s=60))
+        except AssertionError as e:  # the socket ended early: say what the run said
+            try:
+                output, _ = proc.communicate(timeout=120)
+            except subprocess.TimeoutExpired:
+                output = "(still running 120 s later)"
+            raise AssertionError(f"{e}; swarm run exited {proc.returncode}:\n{output}") from e
         assert set(got) >= want, sorted(want - set(got))
         output, _ = proc.communicate(timeout=180)
         assert proc.returncode == 0, output
