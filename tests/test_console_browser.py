@@ -112,9 +112,13 @@ def test_console_in_chromium_start_reshape_estop_stop(tmp_path):
                     assert got["ok"], got["message"]
                     wait_until(lambda: abs(_slots(page)["0"][0] - 5.0) < 0.05, timeout=30,
                                what="robot 0's slot to move to x = 5 m")
-                    assert all(abs(_slots(page)[str(i)][0] - before_all[str(i)][0]) + abs(
-                        _slots(page)[str(i)][1] - before_all[str(i)][1]) > 0.5
-                        for i in range(ROBOTS))  # every slot moved
+
+                    def every_slot_moved():  # each robot's slot comes with its own state
+                        now = _slots(page)
+                        return all(abs(now[str(i)][0] - before_all[str(i)][0]) + abs(
+                            now[str(i)][1] - before_all[str(i)][1]) > 0.5 for i in range(ROBOTS))
+
+                    wait_until(every_slot_moved, timeout=30, what="every robot's slot to move")
                     wait_until(lambda: page.evaluate(
                         "window.consoleFrame.shape.a") == 5.0, timeout=10, what="a = 5 shown")
                     shot = tmp_path / "console.png"
