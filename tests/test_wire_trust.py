@@ -206,7 +206,11 @@ def test_a_second_publisher_on_a_state_key_is_reported(router, watch, tmp_path, 
     s = router.session
     ticks = Ticks(s, name)
     out = tmp_path / "twice-run"
-    proc = team.start_world(out, duration=12.0, dt=0.05)
+    # The agents report what they saw in their health, once a second, and the world-sim's
+    # summary holds what arrived before its last tick: the run must go on for a few health
+    # periods after the forging (1200 lockstep ticks, about 5 s here; 240 ticks, about 1 s,
+    # sometimes ended within one period of the forged messages).
+    proc = team.start_world(out, duration=60.0, dt=0.05)
 
     def forged():  # robot 2, 5 m off, at the current tick: an old-style publisher, no stamp
         k = max(ticks.last, 0)
