@@ -72,6 +72,16 @@ def _counted(x: Any) -> Any:
     return x
 
 
+def _booked(label: str, fn: Any, args: Any, kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` on plain arrays, booked under ``np.<label>``; a counted result."""
+    a, kw = _plain(list(args)), {k: _plain(v) for k, v in kwargs.items()}
+    t = _clock()
+    out = fn(*a, **kw)
+    if _PROBE is not None:
+        _PROBE.book(f"np.{label}", _clock() - t)
+    return _counted(out)
+
+
 def _shape(x: Any) -> tuple[int, ...]:
     return x.shape if isinstance(x, np.ndarray) else ()
 
@@ -96,12 +106,7 @@ class _Counted(np.ndarray):
         return _counted(out)
 
     def __array_function__(self, func: Any, types_: Any, args: Any, kwargs: Any) -> Any:
-        a, kw = _plain(list(args)), {k: _plain(v) for k, v in kwargs.items()}
-        t = _clock()
-        out = func(*a, **kw)
-        if _PROBE is not None:
-            _PROBE.book(f"np.{func.__name__}", _clock() - t)
-        return _counted(out)
+        return _booked(func.__name__, func, args, kwargs)
 
 
 def _numpy_proxy() -> types.ModuleType:
@@ -112,12 +117,7 @@ def _numpy_proxy() -> types.ModuleType:
         fn = getattr(np, name)
 
         def call(*args: Any, **kwargs: Any) -> Any:
-            a, kw = _plain(list(args)), {k: _plain(v) for k, v in kwargs.items()}
-            t = _clock()
-            out = fn(*a, **kw)
-            if _PROBE is not None:
-                _PROBE.book(f"np.{name}", _clock() - t)
-            return _counted(out)
+            return _booked(name, fn, args, kwargs)
 
         return call
 
