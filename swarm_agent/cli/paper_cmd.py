@@ -28,7 +28,7 @@ def _writable(out: Path) -> None:
 def register(app: typer.Typer) -> None:
     """Attach ``paper`` to ``app``."""
 
-    @app.command("paper")
+    @app.command("paper", short_help="Regenerate the paper's figures 4-13 and Table 1.")
     def paper(
         out: Annotated[Path, typer.Option(help="Output directory (figures/, runs/, tables.md).")],
         jobs: Annotated[int, typer.Option(
