@@ -28,6 +28,7 @@ async def foxglove_client(url, want, start, timeout_s, done=None):
     import jsonschema
 
     channels, subs, got = {}, {}, {}
+    statuses = []  # the server's status messages: it sends one before closing a backlogged client
     async with aiohttp.ClientSession() as s, s.ws_connect(
             url, protocols=("foxglove.sdk.v1",), max_msg_size=0) as ws:
         assert ws.protocol == "foxglove.sdk.v1"
@@ -44,6 +45,8 @@ async def foxglove_client(url, want, start, timeout_s, done=None):
                 body = json.loads(msg.data)
                 if body["op"] == "serverInfo":
                     assert "clientPublish" not in body.get("capabilities", [])  # read-only
+                if body["op"] == "status":
+                    statuses.append((body.get("level"), body.get("message")))
                 if body["op"] != "advertise":
                     continue
                 new = []
@@ -76,5 +79,6 @@ async def foxglove_client(url, want, start, timeout_s, done=None):
                 got.setdefault(topic, []).append(dec(data[13:]))
             else:
                 seen = sorted(t for t, m in got.items() if m)
-                raise AssertionError(f"WebSocket ended: {msg}; topics with messages: {seen}")
+                raise AssertionError(f"WebSocket ended: {msg}; topics with messages: {seen}; "
+                                     f"server status messages: {statuses or 'none'}")
     return got
