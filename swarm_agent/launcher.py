@@ -260,7 +260,7 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                         group.start("foxglove", _module(
                             "swarm_agent.cli.foxglove_cmd", "--connect", connect,
                             "--team", c.team, "--port", str(c.foxglove_port),
-                            "--parent-pid", str(os.getpid())),
+                            "--robots", str(c.robots), "--parent-pid", str(os.getpid())),
                             env_for(common_name("operator", c.team)))
                     _run(c, group, watch, common, env_for,
                          team_up=lambda: write_endpoint(c.out, where))

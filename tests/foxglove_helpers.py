@@ -2,10 +2,14 @@
 
 import base64
 import json
+import re
 import struct
 import time
 
 import aiohttp
+
+#: Subscriptions of one channel that the client repeats after the server refused them.
+RESUBSCRIBE = 5
 
 
 def _proto_class(schema_name, b64):
@@ -24,10 +28,17 @@ async def foxglove_client(url, want, start, timeout_s, done=None):
     ``start()`` is called once the WebSocket is open; ``done(got)``, if given, must also
     hold before the client stops (a condition on what arrived, e.g. a scene with trails).
     Returns {topic: [decoded messages]}.
+
+    foxglove-sdk (0.30, and its main branch) sends a channel's advertisement before it
+    enters the channel in the client's map (``ConnectedClient::advertise_channels``), so a
+    subscription that arrives in between is refused with the status error "Unknown channel
+    ID: N" and never served. The client then subscribes again, as a robust Foxglove client
+    must, at most :data:`RESUBSCRIBE` times per channel (each retry answers the server's
+    error message: no timer).
     """
     import jsonschema
 
-    channels, subs, got = {}, {}, {}
+    channels, subs, got, decoders, retried = {}, {}, {}, {}, {}
     statuses = []  # the server's status messages: it sends one before closing a backlogged client
     async with aiohttp.ClientSession() as s, s.ws_connect(
             url, protocols=("foxglove.sdk.v1",), max_msg_size=0) as ws:
@@ -47,6 +58,14 @@ async def foxglove_client(url, want, start, timeout_s, done=None):
                     assert "clientPublish" not in body.get("capabilities", [])  # read-only
                 if body["op"] == "status":
                     statuses.append((body.get("level"), body.get("message")))
+                    refused = re.fullmatch(r"Unknown channel ID: (\d+)", str(body.get("message")))
+                    cid = int(refused[1]) if refused else None
+                    if cid in decoders and retried.get(cid, 0) < RESUBSCRIBE:
+                        retried[cid] = retried.get(cid, 0) + 1
+                        sub_id = len(subs) + 1
+                        subs[sub_id] = decoders[cid]
+                        await ws.send_str(json.dumps({"op": "subscribe", "subscriptions": [
+                            {"id": sub_id, "channelId": cid}]}))
                 if body["op"] != "advertise":
                     continue
                 new = []
@@ -67,7 +86,7 @@ async def foxglove_client(url, want, start, timeout_s, done=None):
                         dec = cls.FromString
                     sub_id = len(subs) + 1
                     channels[ch["id"]] = ch
-                    subs[sub_id] = (ch["topic"], dec)
+                    subs[sub_id] = decoders[ch["id"]] = (ch["topic"], dec)
                     new.append({"id": sub_id, "channelId": ch["id"]})
                 await ws.send_str(json.dumps({"op": "subscribe", "subscriptions": new}))
             elif msg.type == aiohttp.WSMsgType.BINARY:

@@ -122,8 +122,16 @@ def test_swarm_run_foxglove_serves_the_live_team(tmp_path):
         url = json.loads(endpoint.read_text())["foxglove"]
         assert url == f"ws://127.0.0.1:{port}"
         asyncio.run(_connect_when_listening(url, 60))
+
+        def whole_team(got):  # the scene and the metrics hold what has arrived of each robot
+            labels = {t.text for e in got["/team/scene"][-1].entities if e.id == "robots"
+                      for t in e.texts}
+            return (labels == {str(i) for i in range(robots)}
+                    and max(m["robots"] for m in got["/team/metrics"]) == robots)
+
         try:
-            got = asyncio.run(foxglove_client(url, want, lambda: None, timeout_s=60))
+            got = asyncio.run(foxglove_client(url, want, lambda: None, timeout_s=60,
+                                              done=whole_team))
         except AssertionError as e:  # the socket ended early: say what the run said
             try:
                 output, _ = proc.communicate(timeout=120)

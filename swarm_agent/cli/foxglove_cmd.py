@@ -14,7 +14,8 @@ _DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def _foxglove(connect: str, team: str, host: str, port: int, tls_cert: Path | None,
-              tls_key: Path | None, parent_pid: int | None, verbose: bool) -> None:
+              tls_key: Path | None, parent_pid: int | None, verbose: bool,
+              robots: int | None = None) -> None:
     import signal
     import threading
 
@@ -30,7 +31,7 @@ def _foxglove(connect: str, team: str, host: str, port: int, tls_cert: Path | No
         fail("swarm foxglove", "needs foxglove-sdk: pip install 'nsb-swarm[foxglove]'", code=1)
     try:
         cfg = FoxgloveConfig(connect=connect, team=team, host=host, port=port,
-                             tls_cert=tls_cert, tls_key=tls_key)
+                             tls_cert=tls_cert, tls_key=tls_key, robots=robots)
     except ValueError as exc:
         fail("swarm foxglove", str(exc))
     stop = threading.Event()
@@ -65,6 +66,9 @@ def register(app: typer.Typer) -> None:
         tls_cert: Annotated[Path | None, typer.Option(
             help="Certificate (PEM): serve wss:// instead of ws://.")] = None,
         tls_key: Annotated[Path | None, typer.Option(help="The key of --tls-cert (PEM).")] = None,
+        robots: Annotated[int | None, typer.Option(
+            help="The team's size, if known: its channels are created before a client "
+                 "connects (swarm run passes it).")] = None,
         parent_pid: Annotated[int | None, typer.Option(
             help="Exit when this process is no longer the parent (swarm run --foxglove).")] = None,
         verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO.")] = False,
@@ -74,7 +78,7 @@ def register(app: typer.Typer) -> None:
         Read-only: a Foxglove client can watch the team, not steer it. Import
         docs/foxglove-layout.json in Foxglove for the scene and the plots in one step.
         """
-        _foxglove(connect, team, host, port, tls_cert, tls_key, parent_pid, verbose)
+        _foxglove(connect, team, host, port, tls_cert, tls_key, parent_pid, verbose, robots)
 
 
 def main() -> None:

@@ -239,6 +239,31 @@ class TeamChannels:
         return self._proto(topic, fx.PoseInFrame(timestamp=self._stamp(t_ns), frame_id=FRAME,
                                                  pose=self._pose(*q)))
 
+    def channels(self, robots: int) -> list[tuple[str, SchemaDef, str]]:
+        """``(topic, schema, message encoding)`` of every derived channel of robots ``0..robots-1``.
+
+        The channels :meth:`records` can produce for the team, less the raw ones: a live
+        server creates them before any client connects (foxglove-sdk advertises a channel
+        created while a client is connected before it can serve a subscription to it).
+        """
+        def js(name: str) -> tuple[SchemaDef, str]:
+            return _JSON_DEFS[name], "json"
+
+        proto = {}
+        if self.sdk:
+            proto = {k: (v, "protobuf") for k, v in self._fx_defs.items()}
+        per_robot = [("wheels", js("swarm.Wheels")), ("tasks", js("swarm.TaskActivity")),
+                     ("gains", js("swarm.Gains")), ("slot_error", js("swarm.SlotError")),
+                     ("diag", js("swarm.RobotDiag")), ("health", js("swarm.Health"))]
+        team = [("/team/shape", js("swarm.Shape")), ("/team/stop", js("swarm.Stop")),
+                ("/team/metrics", js("swarm.TeamMetrics"))]
+        if self.sdk:
+            per_robot += [("pose", proto["PoseInFrame"]), ("slot", proto["PoseInFrame"])]
+            team += [("/team/poses", proto["PosesInFrame"]), ("/team/scene", proto["SceneUpdate"])]
+        out = [(topic, sd, enc) for topic, (sd, enc) in team]
+        out += [(f"/robot/{i}/{ch}", sd, enc) for i in range(robots) for ch, (sd, enc) in per_robot]
+        return out
+
     # ------------------------------------------------------------------ messages
 
     def records(self, key: str, channel: str, rid: int | None, msg: Any, payload: bytes,

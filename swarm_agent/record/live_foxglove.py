@@ -30,6 +30,9 @@ __all__ = ["FoxgloveConfig", "FoxgloveLive", "run_foxglove"]
 
 _log = logging.getLogger("swarm_agent.record.foxglove")
 
+#: The largest team whose channels are created up front (ten channels a robot).
+MAX_ROBOTS = 10_000
+
 
 @dataclass(frozen=True)
 class FoxgloveConfig:
@@ -45,6 +48,9 @@ class FoxgloveConfig:
         Serve ``wss://`` with this certificate and key; required on a non-loopback host.
     lease_ms : int
         Zenoh transport lease, ms.
+    robots : int or None
+        The team's size, if known: every channel of robots ``0..robots-1`` and of the team
+        is created before the server accepts a client (others as their first message comes).
     """
 
     connect: str = "tcp/127.0.0.1:7447"
@@ -54,9 +60,13 @@ class FoxgloveConfig:
     tls_cert: Path | None = None
     tls_key: Path | None = None
     lease_ms: int = DEFAULT_LEASE_MS
+    robots: int | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
+        if self.robots is not None and not 1 <= self.robots <= MAX_ROBOTS:
+            raise ValueError(f"FoxgloveConfig.robots must be in [1, {MAX_ROBOTS}], "
+                             f"got {self.robots}")
         validate_endpoint(self.connect)
         if not 0 <= self.port <= 65535:
             raise ValueError(f"FoxgloveConfig.port must be in [0, 65535], got {self.port}")
@@ -82,9 +92,19 @@ class FoxgloveLive:
         Team namespace.
     context : foxglove.Context
         Where the channels live (the server, or any other sink of the context, gets them).
+    robots : int, optional
+        Create the channels of robots ``0..robots-1`` and of the team now.
+
+    Notes
+    -----
+    foxglove-sdk advertises a channel that is created while a client is connected before it
+    enters the channel in that client's map, so a client that subscribes at once may be
+    refused ("Unknown channel ID") and never get the channel (``ConnectedClient::
+    advertise_channels``); channels that exist when a client connects are advertised before
+    its subscriptions are read. Hence the channels are made up front where the team is known.
     """
 
-    def __init__(self, session: Any, team: str, context: Any) -> None:
+    def __init__(self, session: Any, team: str, context: Any, robots: int | None = None) -> None:
         import foxglove
 
         self._fg = foxglove
@@ -96,6 +116,8 @@ class FoxgloveLive:
         self._lock = threading.Lock()
         self._channels: dict[str, Any] = {}
         self._derive = TeamChannels(raw=False)
+        for topic, sd, enc in self._derive.channels(robots or 0):
+            self._channel(Record(topic, sd, enc, b""))
         subs = [keys.robot_wildcard(team, ch) for ch in ("state", "cmd", "diag")]
         subs += [keys.shape_key(team), keys.tick_key(team), keys.stop_key(team)]
         self._subs = [session.declare_subscriber(k, self._on_sample) for k in subs]
@@ -169,9 +191,13 @@ def run_foxglove(config: FoxgloveConfig, *, stop: threading.Event,
     cert = c.tls_cert.read_bytes() if c.tls_cert is not None else None
     key = c.tls_key.read_bytes() if c.tls_key is not None else None
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
-        server = foxglove.start_server(name=f"nsb-swarm {c.team}", host=c.host, port=c.port,
-                                       context=ctx, tls_cert=cert, tls_key=key)
-        live = FoxgloveLive(session, c.team, ctx)
+        live = FoxgloveLive(session, c.team, ctx, robots=c.robots)  # channels before clients
+        try:
+            server = foxglove.start_server(name=f"nsb-swarm {c.team}", host=c.host,
+                                           port=c.port, context=ctx, tls_cert=cert, tls_key=key)
+        except BaseException:
+            live.close()
+            raise
         try:
             host = f"[{c.host}]" if ":" in c.host else c.host
             if ready is not None:

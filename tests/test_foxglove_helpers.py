@@ -1,0 +1,133 @@
+"""The Foxglove test client subscribes again when the server refuses a fresh channel.
+
+foxglove-sdk advertises a channel before it enters it in the client's channel map, so a
+subscription that arrives in between gets the status error "Unknown channel ID: N" and is
+dropped (``tests/foxglove_helpers.py``). This server on loopback (aiohttp, the protocol's
+own messages) refuses the first subscription to its channel that way and serves the
+second: the client must end with the channel's message, having subscribed twice.
+"""
+
+import asyncio
+import json
+import struct
+
+from aiohttp import WSMsgType, web
+from foxglove_helpers import RESUBSCRIBE, foxglove_client
+
+SCHEMA = json.dumps({"type": "object", "properties": {"v": {"type": "number"}}})
+
+
+async def _serve(refusals):
+    subscribes = []
+
+    async def handler(request):
+        ws = web.WebSocketResponse(protocols=("foxglove.sdk.v1",))
+        await ws.prepare(request)
+        await ws.send_str(json.dumps({"op": "serverInfo", "name": "t", "capabilities": []}))
+        await ws.send_str(json.dumps({"op": "advertise", "channels": [
+            {"id": 7, "topic": "/x", "encoding": "json", "schemaName": "X",
+             "schema": SCHEMA, "schemaEncoding": "jsonschema"}]}))
+        async for msg in ws:
+            if msg.type != WSMsgType.TEXT:
+                continue
+            body = json.loads(msg.data)
+            if body["op"] != "subscribe":
+                continue
+            for sub in body["subscriptions"]:
+                subscribes.append(sub)
+                if len(subscribes) <= refusals:  # as the sdk does inside its race window
+                    await ws.send_str(json.dumps({"op": "status", "level": 2,
+                                                  "message": f"Unknown channel ID: {sub['channelId']}"}))
+                    continue
+                payload = json.dumps({"v": 1.5}).encode()
+                await ws.send_bytes(struct.pack("<BIQ", 1, sub["id"], 0) + payload)
+        return ws
+
+    app = web.Application()
+    app.router.add_get("/", handler)
+    runner = web.AppRunner(app)
+    await runner.setup()
+    site = web.TCPSite(runner, "127.0.0.1", 0)
+    await site.start()
+    port = site._server.sockets[0].getsockname()[1]
+    return runner, f"ws://127.0.0.1:{port}", subscribes
+
+
+def _run(refusals, timeout_s):
+    async def main():
+        runner, url, subscribes = await _serve(refusals)
+        try:
+            got = await foxglove_client(url, {"/x"}, lambda: None, timeout_s=timeout_s)
+        finally:
+            await runner.cleanup()
+        return got, subscribes
+
+    return asyncio.run(main())
+
+
+def test_a_refused_subscription_is_repeated_and_served():
+    got, subscribes = _run(refusals=1, timeout_s=20)
+    assert got["/x"] == [{"v": 1.5}]
+    assert [s["channelId"] for s in subscribes] == [7, 7]
+    assert subscribes[0]["id"] != subscribes[1]["id"]  # a new subscription id
+
+
+def test_the_client_gives_up_after_its_bounded_retries():
+    got, subscribes = _run(refusals=RESUBSCRIBE + 1, timeout_s=3)
+    assert "/x" not in got  # the caller then says what is missing
+    assert len(subscribes) == RESUBSCRIBE + 1  # the first and RESUBSCRIBE repeats, no more
+
+
+def test_the_live_servers_channels_made_up_front_are_those_its_messages_take(tmp_path):
+    """``TeamChannels.channels`` (created before a client connects) matches what ``records`` logs.
+
+    A recorded run's raw messages go through the live server's derivation; every record
+    must land on a declared channel with the same schema and encoding, so that creating the
+    channels up front changes nothing a client sees but the moment they are advertised.
+    """
+    import pytest
+
+    pytest.importorskip("foxglove")
+    from swarm_agent.core import ControllerParams, RobotParams, get_scenario
+    from swarm_agent.record import export_run_dir
+    from swarm_agent.record.foxglove import TeamChannels
+    from swarm_agent.record.mcap_io import decode_key, iter_raw
+    from world_sim.engine import simulate
+    from world_sim.rundir import write_run_dir
+    from world_sim.summary import summarize
+
+    robots, duration, dt = 3, 2.0, 0.1
+    sc, params, robot = get_scenario("E5"), ControllerParams(gains="fixed"), RobotParams()
+    log = simulate(sc, robots=robots, duration=duration, dt=dt, seed=0, params=params,
+                   robot=robot, rulebase=None)
+    summary = summarize(log, scenario=sc, robots=robots, duration=duration, dt=dt, seed=0,
+                        params=params, robot=robot)
+    run = write_run_dir(tmp_path / "run", log, summary, figures=False, gif=False)
+    export_run_dir(run, tmp_path / "run.mcap", team="t")
+    derive = TeamChannels(raw=False)
+    declared = {topic: (sd, enc) for topic, sd, enc in derive.channels(robots)}
+    assert len(declared) == 5 + 8 * robots  # the team's five, each robot's eight
+    seen = {}
+    for key, payload, t_ns in iter_raw(tmp_path / "run.mcap"):
+        channel, rid, msg = decode_key("t", key, payload)
+        for rec in derive.records(key, channel, rid, msg, payload, t_ns):
+            seen[rec.topic] = (rec.schema, rec.message_encoding)
+    assert set(seen) >= {"/team/scene", "/team/metrics", "/robot/2/pose", "/robot/2/gains"}
+    assert {t: declared.get(t) for t in seen} == seen
+
+
+def test_swarm_foxglove_refuses_a_bad_team_size_in_one_line():
+    import subprocess
+
+    import pytest
+
+    pytest.importorskip("foxglove")
+    from console_helpers import SWARM
+
+    for bad in ("0", "10001"):
+        r = subprocess.run([SWARM, "foxglove", "--robots", bad, "--port", "0"],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, r.stderr
+        assert "robots must be in [1, 10000]" in r.stderr
+        assert "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
