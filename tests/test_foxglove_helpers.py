@@ -124,10 +124,10 @@ def test_swarm_foxglove_refuses_a_bad_team_size_in_one_line():
     pytest.importorskip("foxglove")
     from console_helpers import SWARM
 
-    for bad in ("0", "10001"):
+    for bad in ("1", "10001"):
         r = subprocess.run([SWARM, "foxglove", "--robots", bad, "--port", "0"],
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, r.stderr
-        assert "robots must be in [1, 10000]" in r.stderr
+        assert "robots must be an integer in [2, 10000]" in r.stderr
         assert "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1

@@ -22,6 +22,7 @@ from typing import Any
 from swarm_agent.bus import DropCounter, keys, schema
 from swarm_agent.bus.link import is_loopback
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
+from swarm_agent.core.limits import check_team_size
 
 from .foxglove import Record, TeamChannels
 from .mcap_io import decode_key
@@ -29,9 +30,6 @@ from .mcap_io import decode_key
 __all__ = ["FoxgloveConfig", "FoxgloveLive", "run_foxglove"]
 
 _log = logging.getLogger("swarm_agent.record.foxglove")
-
-#: The largest team whose channels are created up front (ten channels a robot).
-MAX_ROBOTS = 10_000
 
 
 @dataclass(frozen=True)
@@ -64,9 +62,8 @@ class FoxgloveConfig:
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
-        if self.robots is not None and not 1 <= self.robots <= MAX_ROBOTS:
-            raise ValueError(f"FoxgloveConfig.robots must be in [1, {MAX_ROBOTS}], "
-                             f"got {self.robots}")
+        if self.robots is not None:  # the bus's team bounds (core/limits.py)
+            check_team_size(self.robots, what="FoxgloveConfig.robots")
         validate_endpoint(self.connect)
         if not 0 <= self.port <= 65535:
             raise ValueError(f"FoxgloveConfig.port must be in [0, 65535], got {self.port}")
