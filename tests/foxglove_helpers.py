@@ -12,6 +12,25 @@ import aiohttp
 RESUBSCRIBE = 5
 
 
+def recorded_mcap(tmp_path, *, robots, duration, dt, team):
+    """An in-process E5 run (fixed gains), its run directory and its MCAP export: the path."""
+    from swarm_agent.core import ControllerParams, RobotParams, get_scenario
+    from swarm_agent.record import export_run_dir
+    from world_sim.engine import simulate
+    from world_sim.rundir import write_run_dir
+    from world_sim.summary import summarize
+
+    sc, params, robot = get_scenario("E5"), ControllerParams(gains="fixed"), RobotParams()
+    log = simulate(sc, robots=robots, duration=duration, dt=dt, seed=0, params=params,
+                   robot=robot, rulebase=None)
+    summary = summarize(log, scenario=sc, robots=robots, duration=duration, dt=dt, seed=0,
+                        params=params, robot=robot)
+    run = write_run_dir(tmp_path / "run", log, summary, figures=False, gif=False)
+    mcap = tmp_path / "run.mcap"
+    export_run_dir(run, mcap, team=team)
+    return mcap
+
+
 def _proto_class(schema_name, b64):
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 

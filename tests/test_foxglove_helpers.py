@@ -12,7 +12,7 @@ import json
 import struct
 
 from aiohttp import WSMsgType, web
-from foxglove_helpers import RESUBSCRIBE, foxglove_client
+from foxglove_helpers import RESUBSCRIBE, foxglove_client, recorded_mcap
 
 SCHEMA = json.dumps({"type": "object", "properties": {"v": {"type": "number"}}})
 
@@ -88,27 +88,16 @@ def test_the_live_servers_channels_made_up_front_are_those_its_messages_take(tmp
     import pytest
 
     pytest.importorskip("foxglove")
-    from swarm_agent.core import ControllerParams, RobotParams, get_scenario
-    from swarm_agent.record import export_run_dir
     from swarm_agent.record.foxglove import TeamChannels
     from swarm_agent.record.mcap_io import decode_key, iter_raw
-    from world_sim.engine import simulate
-    from world_sim.rundir import write_run_dir
-    from world_sim.summary import summarize
 
-    robots, duration, dt = 3, 2.0, 0.1
-    sc, params, robot = get_scenario("E5"), ControllerParams(gains="fixed"), RobotParams()
-    log = simulate(sc, robots=robots, duration=duration, dt=dt, seed=0, params=params,
-                   robot=robot, rulebase=None)
-    summary = summarize(log, scenario=sc, robots=robots, duration=duration, dt=dt, seed=0,
-                        params=params, robot=robot)
-    run = write_run_dir(tmp_path / "run", log, summary, figures=False, gif=False)
-    export_run_dir(run, tmp_path / "run.mcap", team="t")
+    robots = 3
+    mcap = recorded_mcap(tmp_path, robots=robots, duration=2.0, dt=0.1, team="t")
     derive = TeamChannels(raw=False)
     declared = {topic: (sd, enc) for topic, sd, enc in derive.channels(robots)}
     assert len(declared) == 5 + 8 * robots  # the team's five, each robot's eight
     seen = {}
-    for key, payload, t_ns in iter_raw(tmp_path / "run.mcap"):
+    for key, payload, t_ns in iter_raw(mcap):
         channel, rid, msg = decode_key("t", key, payload)
         for rec in derive.records(key, channel, rid, msg, payload, t_ns):
             seen[rec.topic] = (rec.schema, rec.message_encoding)

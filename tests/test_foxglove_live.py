@@ -16,15 +16,10 @@ import time
 import aiohttp
 import pytest
 from console_helpers import SWARM
-from foxglove_helpers import foxglove_client
+from foxglove_helpers import foxglove_client, recorded_mcap
 from prockit import Served, end_run, stop_group
 
 from swarm_agent.bus.session import embedded_router
-from swarm_agent.core import ControllerParams, RobotParams, get_scenario
-from swarm_agent.record import export_run_dir
-from world_sim.engine import simulate
-from world_sim.rundir import write_run_dir
-from world_sim.summary import summarize
 
 pytestmark = pytest.mark.zenoh
 
@@ -36,14 +31,7 @@ WANT = {"/team/scene", "/team/poses", "/team/metrics", *(
 
 
 def test_live_foxglove_serves_typed_channels_that_decode_against_their_schemas(tmp_path):
-    sc, params, robot = get_scenario("E5"), ControllerParams(gains="fixed"), RobotParams()
-    log = simulate(sc, robots=ROBOTS, duration=DURATION, dt=DT, seed=0, params=params,
-                   robot=robot, rulebase=None)
-    summary = summarize(log, scenario=sc, robots=ROBOTS, duration=DURATION, dt=DT, seed=0,
-                        params=params, robot=robot)
-    run = write_run_dir(tmp_path / "run", log, summary, figures=False, gif=False)
-    mcap = tmp_path / "run.mcap"
-    export_run_dir(run, mcap, team="orig")
+    mcap = recorded_mcap(tmp_path, robots=ROBOTS, duration=DURATION, dt=DT, team="orig")
     replay = []
     with embedded_router() as router, Served([SWARM, "foxglove", "--connect", router.endpoint, "--team", "live",
                  "--port", "0"], prefix="foxglove: ws://") as served:
