@@ -249,17 +249,15 @@ class TeamChannels:
         def js(name: str) -> tuple[SchemaDef, str]:
             return _JSON_DEFS[name], "json"
 
-        proto = {}
-        if self.sdk:
-            proto = {k: (v, "protobuf") for k, v in self._fx_defs.items()}
         per_robot = [("wheels", js("swarm.Wheels")), ("tasks", js("swarm.TaskActivity")),
                      ("gains", js("swarm.Gains")), ("slot_error", js("swarm.SlotError")),
                      ("diag", js("swarm.RobotDiag")), ("health", js("swarm.Health"))]
         team = [("/team/shape", js("swarm.Shape")), ("/team/stop", js("swarm.Stop")),
                 ("/team/metrics", js("swarm.TeamMetrics"))]
-        if self.sdk:
-            per_robot += [("pose", proto["PoseInFrame"]), ("slot", proto["PoseInFrame"])]
-            team += [("/team/poses", proto["PosesInFrame"]), ("/team/scene", proto["SceneUpdate"])]
+        if self.sdk:  # the foxglove message types, protobuf
+            pb = {k: (v, "protobuf") for k, v in self._fx_defs.items()}
+            per_robot += [("pose", pb["PoseInFrame"]), ("slot", pb["PoseInFrame"])]
+            team += [("/team/poses", pb["PosesInFrame"]), ("/team/scene", pb["SceneUpdate"])]
         out = [(topic, sd, enc) for topic, (sd, enc) in team]
         out += [(f"/robot/{i}/{ch}", sd, enc) for i in range(robots) for ch, (sd, enc) in per_robot]
         return out

@@ -24,7 +24,7 @@ from swarm_agent.bus.link import is_loopback
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
 from swarm_agent.core.limits import check_team_size
 
-from .foxglove import Record, TeamChannels
+from .foxglove import SchemaDef, TeamChannels
 from .mcap_io import decode_key
 
 __all__ = ["FoxgloveConfig", "FoxgloveLive", "run_foxglove"]
@@ -114,7 +114,7 @@ class FoxgloveLive:
         self._channels: dict[str, Any] = {}
         self._derive = TeamChannels(raw=False)
         for topic, sd, enc in self._derive.channels(robots or 0):
-            self._channel(Record(topic, sd, enc, b""))
+            self._channel(topic, sd, enc)
         subs = [keys.robot_wildcard(team, ch) for ch in ("state", "cmd", "diag")]
         subs += [keys.shape_key(team), keys.tick_key(team), keys.stop_key(team)]
         self._subs = [session.declare_subscriber(k, self._on_sample) for k in subs]
@@ -122,14 +122,13 @@ class FoxgloveLive:
             if reply.ok is not None:
                 self._on_sample(reply.ok)
 
-    def _channel(self, rec: Record) -> Any:
-        ch = self._channels.get(rec.topic)
+    def _channel(self, topic: str, sd: SchemaDef, encoding: str) -> Any:
+        ch = self._channels.get(topic)
         if ch is None:
             fg = self._fg
-            ch = self._channels[rec.topic] = fg.Channel(
-                rec.topic, schema=fg.Schema(name=rec.schema.name, encoding=rec.schema.encoding,
-                                            data=rec.schema.data),
-                message_encoding=rec.message_encoding, context=self.context)
+            ch = self._channels[topic] = fg.Channel(
+                topic, schema=fg.Schema(name=sd.name, encoding=sd.encoding, data=sd.data),
+                message_encoding=encoding, context=self.context)
         return ch
 
     def _on_sample(self, sample: Any) -> None:
@@ -145,7 +144,8 @@ class FoxgloveLive:
             return
         with self._lock:  # zenoh calls back from several threads
             for rec in self._derive.records(key, channel, rid, msg, payload, t_ns):
-                self._channel(rec).log(rec.data, log_time=t_ns)
+                self._channel(rec.topic, rec.schema, rec.message_encoding).log(
+                    rec.data, log_time=t_ns)
             self.messages += 1
 
     def topics(self) -> list[str]:
