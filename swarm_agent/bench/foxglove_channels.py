@@ -1,0 +1,100 @@
+"""What the live Foxglove server's up-front channels cost for a team of N robots.
+
+``swarm foxglove --robots N`` creates every derived channel of robots ``0..N-1`` and of the
+team before it listens (docs/console.md, "Channels before clients"). This probe makes those
+channels in a fresh foxglove context, starts a server on loopback, connects one WebSocket
+client and reads until every channel is advertised; it prints the time to make them, the
+process's peak RSS, and the size and time of the advertisement::
+
+    python -m swarm_agent.bench.foxglove_channels 21 1000 10000
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import resource
+import socket
+import sys
+import time
+from typing import Any
+
+from swarm_agent.core.limits import check_team_size
+
+from ..record.foxglove import TeamChannels
+
+__all__ = ["advertise", "main", "probe"]
+
+
+def _free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = int(s.getsockname()[1])
+    s.close()
+    return port
+
+
+async def advertise(port: int, channels: int, timeout_s: float = 120.0) -> tuple[int, int]:
+    """Read a server's advertisements until ``channels`` are seen: ``(channels, bytes)``."""
+    import aiohttp
+
+    seen = total = 0
+    async with aiohttp.ClientSession() as s, s.ws_connect(
+            f"ws://127.0.0.1:{port}", protocols=("foxglove.sdk.v1",), max_msg_size=0) as ws:
+        while seen < channels:
+            msg = await asyncio.wait_for(ws.receive(), timeout_s)
+            if msg.type != aiohttp.WSMsgType.TEXT:
+                raise RuntimeError(f"server ended the socket after {seen} of {channels} channels")
+            total += len(msg.data)
+            body = json.loads(msg.data)
+            if body.get("op") == "advertise":
+                seen += len(body["channels"])
+    return seen, total
+
+
+def probe(robots: int) -> dict[str, Any]:
+    """Make the channels of ``robots`` robots, serve them, and time one client's advertisement."""
+    import foxglove
+
+    check_team_size(robots)
+    t0 = time.perf_counter()
+    ctx = foxglove.Context()
+    made = [foxglove.Channel(topic, schema=foxglove.Schema(name=sd.name, encoding=sd.encoding,
+                                                           data=sd.data),
+                             message_encoding=enc, context=ctx)
+            for topic, sd, enc in TeamChannels(raw=False).channels(robots)]
+    made_s = time.perf_counter() - t0
+    port = _free_port()
+    server = foxglove.start_server(host="127.0.0.1", port=port, context=ctx)
+    try:
+        t1 = time.perf_counter()
+        seen, size = asyncio.run(advertise(port, len(made)))
+        received_s = time.perf_counter() - t1
+    finally:
+        server.stop()
+    return {"robots": robots, "channels": seen, "made_s": made_s, "received_s": received_s,
+            "advertised_mb": size / 1e6,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print one line per team size."""
+    ap = argparse.ArgumentParser(prog="python -m swarm_agent.bench.foxglove_channels",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("robots", type=int, nargs="+", help="team sizes, each in [2, 10000]")
+    args = ap.parse_args(argv)
+    for n in args.robots:
+        try:
+            r = probe(n)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(f"robots {r['robots']}: {r['channels']} channels made in {r['made_s']:.3f} s, "
+              f"advertised {r['advertised_mb']:.1f} MB to one client in {r['received_s']:.2f} s, "
+              f"peak RSS so far {r['peak_rss_mb']:.0f} MB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
