@@ -275,20 +275,23 @@ def task2(error, slot_velocity, scales, theta, rot, rotation_rate, axis, deadban
     j21 = 0.0 if at_slot else -ex / safe
     ltx = vx * cr + vy * sr + rr * ly
     lty = vx * -sr + vy * cr + rr * -lx
-    st0 = ltx / Cg - lx * Cgd / (Cg * Cg)
-    st1 = lty / Sg - ly * Sgd / (Sg * Sg)
+    r00, r01 = (-cr / Cg, -sr / Cg)
+    r10, r11 = (sr / Sg, -cr / Sg)
+    m20 = sqrt(r00 * r00 + r01 * r01)
+    m21 = sqrt(r10 * r10 + r11 * r11)
+    a00, a01, a10, a11 = (r00 / m20, r01 / m20, r10 / m21, r11 / m21)
+    det2 = a00 * a11 - a01 * a10
+    CC = Cg * Cg
+    SS = Sg * Sg
+    st0 = ltx / Cg - lx * Cgd / CC
+    st1 = lty / Sg - ly * Sgd / SS
     st2 = -(j20 * vx + j21 * vy)
     den = d2 + deadband ** 2
     w = d2 / (den if den > 0.0 else 1.0) if den > 0.0 else 0.0
-    r00, r01 = (-cr / Cg, -sr / Cg)
-    r10, r11 = (sr / Sg, -cr / Sg)
     r20, r21 = (j20 * w, j21 * w)
-    m20 = sqrt(r00 * r00 + r01 * r01)
-    m21 = sqrt(r10 * r10 + r11 * r11)
     m22 = sqrt(r20 * r20 + r21 * r21 + 1.0)
-    a00, a01, a10, a11 = (r00 / m20, r01 / m20, r10 / m21, r11 / m21)
     b0, b1, b2 = (r20 / m22, r21 / m22, -1.0 / m22)
-    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, a00 * a11 - a01 * a10)
+    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, det2)
     return ((-scx, -scy, -raw), J2, (st0, st1, st2), w)
 
 

@@ -14,7 +14,8 @@ Task 1 (collision avoidance) and the gains are in :mod:`.kernel_task1`; the comp
 from __future__ import annotations
 
 import math
-from typing import Any
+import struct
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -212,34 +213,91 @@ def _ring_errors_stacked(xp: Any, *, shape: ShapeState, floor: float, rot: tuple
     which :func:`sync_error` takes as they are.
     """
     n = phi.shape[0]
-    PHI = np.concatenate([phi, phi_prev, phi_next])
+    ring = _ring_angles(shape, floor, phi, phi_prev, phi_next)
+    PHI = ring.phi
     Q = (np.concatenate([q[0], q_prev[0], q_next[0]]), np.concatenate([q[1], q_prev[1], q_next[1]]),
          np.concatenate([q[2], q_prev[2], q_next[2]]))
-    s = _slot_stacked(shape=shape, phi=PHI, floor=floor, rot=rot)
+    s = _slot_stacked(shape=shape, ring=ring, rot=rot)
     e = scaled_error(slot_x=s[0], slot_y=s[1], Cg=s[2], Sg=s[3], q=Q, theta_d=PHI + shape.rotation,
                      rot=rot, axis=axis)
     o = slice(0, n)
     E = np.array([e[4], e[5], e[6]]).reshape(3, 3, n)  # component, (own, prev, next), robot
-    return tuple(v[o] for v in s), tuple(v[o] for v in e), E[:, 1], E[:, 2]
+    own_slot = (s[0][o], s[1][o], *ring.own[:2], s[4][o], s[5][o], *ring.own[2:])
+    return own_slot, tuple(v[o] for v in e), E[:, 1], E[:, 2]
 
 
-def _slot_stacked(*, shape: ShapeState, phi: Any, floor: float,
+class _RingAngles(NamedTuple):
+    """The part of a team's ring slots that depends on the slot angles alone (numpy only).
+
+    The slot angles, the exponent ``m`` and the floor are the same from one step to the next
+    in every preset (only the radii move), so :func:`_ring_angles` keeps this part and gives
+    the same arrays back while its inputs (``key``) stay the same, bit for bit. The arrays
+    are read-only: a step that is handed them cannot change what the next step gets.
+    """
+
+    key: tuple[Any, ...]
+    phi: Any  # (3n,): the robots', their previous and their next neighbours' slot angles
+    star: Any  # cos(k phi), or 0.0 without a star
+    CS: Any  # (2, 3n): C, S of eq. (11)
+    CSg: Any  # (2, 3n): C, S guarded by the floor
+    CSd: Any  # rates of C, S: (2, 3n), or slot's zeros 0.0 * cos(phi), (3n,), where m_dot = 0
+    CSgd: Any  # (2, 3n): the guarded scales' rates
+    own: tuple[Any, ...]  # (Cg, Sg, Cgd, Sgd) of the robots, (n,): the same objects each step
+    # task 2's rows of these Cg, Sg (:func:`_task2_rows`): [(bits of rot, rows)]
+    rows: list[tuple[bytes, tuple[Any, ...]]]
+
+
+#: The last :class:`_RingAngles`, or None: one entry, replaced whole (threads see one or the other).
+_RING: list[_RingAngles | None] = [None]
+
+
+def _ring_angles(shape: ShapeState, floor: float, phi: Any, phi_prev: Any,
+                 phi_next: Any) -> _RingAngles:
+    """:class:`_RingAngles` of these slot angles: the last one where its inputs are the same.
+
+    The key holds every input of the part, floats by their bits (``-0.0`` is not ``0.0``),
+    the angles by their bytes, dtypes and lengths; a change of any of them recomputes it.
+    """
+    m, md, lobes = shape.m, shape.m_dot, shape.star_lobes
+    key = (phi.tobytes(), phi_prev.tobytes(), phi_next.tobytes(), phi.dtype, phi_prev.dtype,
+           phi_next.dtype, phi.shape, struct.pack("3d", m, md, floor), lobes)
+    last = _RING[0]
+    if last is not None and last.key == key:
+        return last
+    n = phi.shape[0]
+    PHI = np.concatenate([phi, phi_prev, phi_next])
+    cs = np.empty((2, 3 * n))
+    np.cos(PHI, out=cs[0])
+    np.sin(PHI, out=cs[1])
+    c = cs[0]
+    CS = np.copysign(abs(cs) ** m, cs)  # C, S
+    star: Any = np.cos(lobes * PHI) if lobes else 0.0
+    held = abs(CS) < floor
+    CSg = np.where(held, np.where(CS < 0.0, -floor, floor), CS)
+    # both rows of the rates' zero are slot's Cd = Sd = 0.0 * c
+    CSd = CS * np.log(np.where(cs != 0.0, abs(cs), 1.0)) * md if md != 0.0 else 0.0 * c
+    CSgd = np.where(held, 0.0, CSd)
+    arrays = [PHI, CS, CSg, CSd, CSgd] + ([star] if lobes else [])
+    for a in arrays:
+        a.flags.writeable = False
+    o = slice(0, n)
+    ring = _RingAngles(key, PHI, star, CS, CSg, CSd, CSgd,
+                       (CSg[0][o], CSg[1][o], CSgd[0][o], CSgd[1][o]), [])
+    _RING[0] = ring
+    return ring
+
+
+def _slot_stacked(*, shape: ShapeState, ring: _RingAngles,
                   rot: tuple[float, float]) -> tuple[Any, ...]:
     """:func:`slot` (with the rates) on numpy columns, ``C`` and ``S`` stacked as ``(2, n)``.
 
     Only batching: every entry is computed by the operations of :func:`slot`, in its order
-    (``C`` from ``cos phi``, ``S`` from ``sin phi``, each row as :func:`slot` has it).
+    (``C`` from ``cos phi``, ``S`` from ``sin phi``, each row as :func:`slot` has it); the
+    part of the angles alone comes from ``ring``.
     """
     cr, sr = rot
-    n = phi.shape[0]
-    cs = np.empty((2, n))
-    np.cos(phi, out=cs[0])
-    np.sin(phi, out=cs[1])
-    c = cs[0]
-    m = shape.m
-    CS = np.copysign(abs(cs) ** m, cs)  # C, S
     lobes = shape.star_lobes
-    star: Any = np.cos(lobes * phi) if lobes else 0.0
+    star, CS, CSg, CSd, CSgd = ring.star, ring.CS, ring.CSg, ring.CSd, ring.CSgd
     do = shape.star_offset
     ae = shape.a + do * star
     be = shape.b + do * star
@@ -249,19 +307,37 @@ def _slot_stacked(*, shape: ShapeState, phi: Any, floor: float,
     cx, cy = shape.center
     px = cx + (lx * cr - ly * sr)
     py = cy + (lx * sr + ly * cr)
-    held = abs(CS) < floor
-    CSg = np.where(held, np.where(CS < 0.0, -floor, floor), CS)
-    md = shape.m_dot
-    # both rows of the rates' zero are slot's Cd = Sd = 0.0 * c
-    CSd = CS * np.log(np.where(cs != 0.0, abs(cs), 1.0)) * md if md != 0.0 else 0.0 * c
     aed = shape.a_dot + shape.star_offset_dot * star
     bed = shape.b_dot + shape.star_offset_dot * star
     abd = np.array([aed, bed]) if lobes else np.array([[aed], [bed]])
     Ld = CSd * ab + CS * abd
     lxd, lyd = Ld[0], Ld[1]
     vx, vy = slot_rates(shape=shape, local=(lx, ly), local_rate=(lxd, lyd), rot=rot)
-    CSgd = np.where(held, 0.0, CSd)
     return px, py, CSg[0], CSg[1], vx, vy, CSgd[0], CSgd[1]
+
+
+def _task2_rows(Cg: Any, Sg: Any, rot: tuple[float, float]) -> tuple[Any, ...]:
+    """Task 2's rows that depend on the scales alone, for a team (numpy only).
+
+    ``(a00, a01, a10, a11, m20, m21, det2, Cg * Cg, Sg * Sg)`` as :func:`task2` computes
+    them. Where ``Cg`` and ``Sg`` are the robots' scales of the last :class:`_RingAngles`
+    (the same read-only objects), the rows of the last ``rot`` come back uncomputed.
+    """
+    ring = _RING[0]
+    memo = ring.rows if ring is not None and ring.own[0] is Cg and ring.own[1] is Sg else None
+    key = struct.pack("2d", *rot)
+    if memo and memo[0][0] == key:
+        return memo[0][1]
+    cr, sr = rot
+    r00, r01 = -cr / Cg, -sr / Cg
+    r10, r11 = sr / Sg, -cr / Sg
+    m20 = np.sqrt(r00 * r00 + r01 * r01)
+    m21 = np.sqrt(r10 * r10 + r11 * r11)
+    a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
+    rows = (a00, a01, a10, a11, m20, m21, a00 * a11 - a01 * a10, Cg * Cg, Sg * Sg)
+    if memo is not None:
+        memo[:] = [(key, rows)]
+    return rows
 
 
 def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any],
@@ -342,20 +418,26 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
     j21 = xp.where(at_slot, 0.0, -ex / safe)
     ltx = (vx * cr + vy * sr) + rr * ly
     lty = (vx * -sr + vy * cr) + rr * -lx
-    st0 = ltx / Cg - lx * Cgd / (Cg * Cg)
-    st1 = lty / Sg - ly * Sgd / (Sg * Sg)
+    if xp.batched:  # a team: the rows of the scales alone come with the slot angles
+        a00, a01, a10, a11, m20, m21, det2, CC, SS = _task2_rows(Cg, Sg, rot)
+    else:
+        r00, r01 = -cr / Cg, -sr / Cg
+        r10, r11 = sr / Sg, -cr / Sg
+        m20 = xp.sqrt(r00 * r00 + r01 * r01)
+        m21 = xp.sqrt(r10 * r10 + r11 * r11)
+        a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
+        det2 = a00 * a11 - a01 * a10
+        CC = Cg * Cg
+        SS = Sg * Sg
+    st0 = ltx / Cg - lx * Cgd / CC
+    st1 = lty / Sg - ly * Sgd / SS
     st2 = -(j20 * vx + j21 * vy)
     den = d2 + deadband**2
     w = xp.where(den > 0.0, d2 / xp.where(den > 0.0, den, 1.0), 0.0)
-    r00, r01 = -cr / Cg, -sr / Cg
-    r10, r11 = sr / Sg, -cr / Sg
     r20, r21 = j20 * w, j21 * w
-    m20 = xp.sqrt(r00 * r00 + r01 * r01)
-    m21 = xp.sqrt(r10 * r10 + r11 * r11)
     m22 = xp.sqrt(r20 * r20 + r21 * r21 + 1.0)
-    a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
     b0, b1, b2 = r20 / m22, r21 / m22, -1.0 / m22
-    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, a00 * a11 - a01 * a10)
+    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, det2)
     return (-scx, -scy, -raw), J2, (st0, st1, st2), w
 
 
