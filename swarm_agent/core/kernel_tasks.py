@@ -209,21 +209,42 @@ def _ring_errors_stacked(xp: Any, *, shape: ShapeState, floor: float, rot: tuple
     """:func:`ring_errors` for a team: the three rows in one pass over ``3n`` entries.
 
     Only batching (numpy's cost is per call, not per entry); the arithmetic of every entry is
-    that of :func:`ring_errors`. The neighbours' errors are returned as ``(3, n)`` arrays,
-    which :func:`sync_error` takes as they are.
+    that of :func:`slot` and :func:`scaled_error`, in their order, with the pairs of rows
+    ``(x, y)`` and ``(C, S)`` stacked where both take the same operation. The neighbours'
+    errors are returned as ``(3, n)`` arrays, which :func:`sync_error` takes as they are.
     """
     n = phi.shape[0]
+    N = 3 * n
     ring = _ring_angles(shape, floor, phi, phi_prev, phi_next)
-    PHI = ring.phi
-    Q = (np.concatenate([q[0], q_prev[0], q_next[0]]), np.concatenate([q[1], q_prev[1], q_next[1]]),
-         np.concatenate([q[2], q_prev[2], q_next[2]]))
-    s = _slot_stacked(shape=shape, ring=ring, rot=rot)
-    e = scaled_error(slot_x=s[0], slot_y=s[1], Cg=s[2], Sg=s[3], q=Q, theta_d=PHI + shape.rotation,
-                     rot=rot, axis=axis)
+    cr, sr, nsr, theta_d = _turn(ring, rot, shape.rotation)
+    # x, y, theta of the robot, its previous and its next neighbour: one call, not three
+    Q = np.array([q[0], q_prev[0], q_next[0], q[1], q_prev[1], q_next[1],
+                  q[2], q_prev[2], q_next[2]]).reshape(3, N)
+    P, vx, vy = _slot_stacked(shape=shape, ring=ring, rot=(cr, sr))
+    E = P - Q[:2]  # e = p_d - p
+    ex, ey = E[0], E[1]
+    L = np.empty((2, N))  # R^T e
+    np.add(ex * cr, ey * sr, out=L[0])
+    np.add(ex * nsr, ey * cr, out=L[1])
+    A = np.empty((3, N))  # A^-1 q_e
+    np.divide(L, ring.CSg, out=A[:2])
+    if axis:  # wrap(theta_d - theta, axis)
+        np.subtract((theta_d - Q[2] + _HALF_PI) % _PI, _HALF_PI, out=A[2])
+    else:
+        np.subtract((theta_d - Q[2] + _PI) % _TWO_PI, _PI, out=A[2])
     o = slice(0, n)
-    E = np.array([e[4], e[5], e[6]]).reshape(3, 3, n)  # component, (own, prev, next), robot
-    own_slot = (s[0][o], s[1][o], *ring.own[:2], s[4][o], s[5][o], *ring.own[2:])
-    return own_slot, tuple(v[o] for v in e), E[:, 1], E[:, 2]
+    Cg, Sg, Cgd, Sgd = ring.own
+    own_slot = (P[0, o], P[1, o], Cg, Sg, vx[o], vy[o], Cgd, Sgd)
+    own = (ex[o], ey[o], L[0, o], L[1, o], A[0, o], A[1, o], A[2, o])
+    A3 = A.reshape(3, 3, n)  # component, (own, prev, next), robot
+    return own_slot, own, A3[:, 1], A3[:, 2]
+
+
+# 0-d float64 constants of the team's wrap: an array operand costs numpy less than a Python
+# float (no conversion of a weak scalar), with the same float64 arithmetic.
+_HALF_PI, _PI, _TWO_PI = np.array(HALF_PI), np.array(PI), np.array(TWO_PI)
+for _c in (_HALF_PI, _PI, _TWO_PI):
+    _c.flags.writeable = False
 
 
 class _RingAngles(NamedTuple):
@@ -241,13 +262,13 @@ class _RingAngles(NamedTuple):
     CS: Any  # (2, 3n): C, S of eq. (11)
     CSg: Any  # (2, 3n): C, S guarded by the floor
     CSd: Any  # rates of C, S: (2, 3n), or slot's zeros 0.0 * cos(phi), (3n,), where m_dot = 0
-    CSgd: Any  # (2, 3n): the guarded scales' rates
     own: tuple[Any, ...]  # (Cg, Sg, Cgd, Sgd) of the robots, (n,): the same objects each step
-    # task 2's rows of these Cg, Sg (:func:`_task2_rows`): [(bits of rot, rows)]
-    rows: list[tuple[bytes, tuple[Any, ...]]]
+    # one entry each, replaced whole: (bits of the inputs, values)
+    turn: list[tuple[bytes, tuple[Any, ...]]]  # :func:`_turn`
+    rows: list[tuple[bytes, tuple[Any, ...]]]  # :func:`_task2_rows`
 
 
-#: The last :class:`_RingAngles`, or None: one entry, replaced whole (threads see one or the other).
+#: The last :class:`_RingAngles`, or None: replaced whole (a thread sees one or the other).
 _RING: list[_RingAngles | None] = [None]
 
 
@@ -256,7 +277,7 @@ def _ring_angles(shape: ShapeState, floor: float, phi: Any, phi_prev: Any,
     """:class:`_RingAngles` of these slot angles: the last one where its inputs are the same.
 
     The key holds every input of the part, floats by their bits (``-0.0`` is not ``0.0``),
-    the angles by their bytes, dtypes and lengths; a change of any of them recomputes it.
+    the angles by their bytes, dtypes and shape; a change of any of them recomputes it.
     """
     m, md, lobes = shape.m, shape.m_dot, shape.star_lobes
     key = (phi.tobytes(), phi_prev.tobytes(), phi_next.tobytes(), phi.dtype, phi_prev.dtype,
@@ -277,27 +298,42 @@ def _ring_angles(shape: ShapeState, floor: float, phi: Any, phi_prev: Any,
     # both rows of the rates' zero are slot's Cd = Sd = 0.0 * c
     CSd = CS * np.log(np.where(cs != 0.0, abs(cs), 1.0)) * md if md != 0.0 else 0.0 * c
     CSgd = np.where(held, 0.0, CSd)
-    arrays = [PHI, CS, CSg, CSd, CSgd] + ([star] if lobes else [])
-    for a in arrays:
+    for a in (PHI, CS, CSg, CSd, CSgd, *([star] if lobes else [])):
         a.flags.writeable = False
     o = slice(0, n)
-    ring = _RingAngles(key, PHI, star, CS, CSg, CSd, CSgd,
-                       (CSg[0][o], CSg[1][o], CSgd[0][o], CSgd[1][o]), [])
+    ring = _RingAngles(key, PHI, star, CS, CSg, CSd,
+                       (CSg[0, o], CSg[1, o], CSgd[0, o], CSgd[1, o]), [], [])
     _RING[0] = ring
     return ring
 
 
-def _slot_stacked(*, shape: ShapeState, ring: _RingAngles,
-                  rot: tuple[float, float]) -> tuple[Any, ...]:
-    """:func:`slot` (with the rates) on numpy columns, ``C`` and ``S`` stacked as ``(2, n)``.
+def _turn(ring: _RingAngles, rot: tuple[float, float], rotation: float) -> tuple[Any, ...]:
+    """``(cos psi, sin psi, -sin psi)`` as 0-d arrays and ``theta_d = phi + psi`` of ``ring``.
+
+    Kept in ``ring`` for the last ``(rot, rotation)``, bit for bit.
+    """
+    key = struct.pack("3d", *rot, rotation)
+    memo = ring.turn
+    if memo and memo[0][0] == key:
+        return memo[0][1]
+    cr, sr = rot
+    turn = (np.array(cr), np.array(sr), np.array(-sr), ring.phi + rotation)
+    for a in turn:
+        a.flags.writeable = False
+    memo[:] = [(key, turn)]
+    return turn
+
+
+def _slot_stacked(*, shape: ShapeState, ring: _RingAngles, rot: tuple[Any, Any]) -> tuple[Any, ...]:
+    """:func:`slot` (with the rates) on numpy columns: ``(p_d, vx, vy)``, ``p_d`` as ``(2, n)``.
 
     Only batching: every entry is computed by the operations of :func:`slot`, in its order
     (``C`` from ``cos phi``, ``S`` from ``sin phi``, each row as :func:`slot` has it); the
-    part of the angles alone comes from ``ring``.
+    part of the angles alone comes from ``ring``, the guarded scales too.
     """
     cr, sr = rot
     lobes = shape.star_lobes
-    star, CS, CSg, CSd, CSgd = ring.star, ring.CS, ring.CSg, ring.CSd, ring.CSgd
+    star, CS, CSd = ring.star, ring.CS, ring.CSd
     do = shape.star_offset
     ae = shape.a + do * star
     be = shape.b + do * star
@@ -305,15 +341,15 @@ def _slot_stacked(*, shape: ShapeState, ring: _RingAngles,
     L = CS * ab
     lx, ly = L[0], L[1]
     cx, cy = shape.center
-    px = cx + (lx * cr - ly * sr)
-    py = cy + (lx * sr + ly * cr)
+    P = np.empty(CS.shape)
+    np.add(cx, lx * cr - ly * sr, out=P[0])
+    np.add(cy, lx * sr + ly * cr, out=P[1])
     aed = shape.a_dot + shape.star_offset_dot * star
     bed = shape.b_dot + shape.star_offset_dot * star
     abd = np.array([aed, bed]) if lobes else np.array([[aed], [bed]])
     Ld = CSd * ab + CS * abd
-    lxd, lyd = Ld[0], Ld[1]
-    vx, vy = slot_rates(shape=shape, local=(lx, ly), local_rate=(lxd, lyd), rot=rot)
-    return px, py, CSg[0], CSg[1], vx, vy, CSgd[0], CSgd[1]
+    vx, vy = slot_rates(shape=shape, local=(lx, ly), local_rate=(Ld[0], Ld[1]), rot=rot)
+    return P, vx, vy
 
 
 def _task2_rows(Cg: Any, Sg: Any, rot: tuple[float, float]) -> tuple[Any, ...]:
