@@ -139,8 +139,9 @@ def task1_activation(xp: Any, *, to_obstacle: tuple[Any, Any, Any], present: Any
     """
     tx, ty, dist = to_obstacle
     cth, sth, _ = frame
-    pdx = 0.5 * cth * lower[0] + 0.5 * cth * lower[1]
-    pdy = 0.5 * sth * lower[0] + 0.5 * sth * lower[1]
+    hc, hs = 0.5 * cth, 0.5 * sth
+    pdx = hc * lower[0] + hc * lower[1]
+    pdy = hs * lower[0] + hs * lower[1]
     dsafe = xp.where(dist > 0.0, dist, 1.0)
     closing = (tx * pdx + ty * pdy) / dsafe
     dtol = params.collision_distance

@@ -28,12 +28,29 @@ PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
 
+# 0-d float64 constants of the team's arithmetic (numpy only): an array operand costs numpy
+# about 0.3 us less a call than a Python float (no conversion of a weak scalar), with the
+# same float64 arithmetic; read-only.
+_ZERO, _ONE, _TWO, _THREE, _MINUS_ONE, _TINY, _HALF_PI, _PI, _TWO_PI = (
+    np.array(v) for v in (0.0, 1.0, 2.0, 3.0, -1.0, 1e-24, HALF_PI, PI, TWO_PI))
+for _c in (_ZERO, _ONE, _TWO, _THREE, _MINUS_ONE, _TINY, _HALF_PI, _PI, _TWO_PI):
+    _c.flags.writeable = False
+#: The C function behind ``np.where``'s dispatcher (as :data:`.kernel.VECTOR` has it).
+_WHERE = getattr(np.where, "_implementation", np.where)
+
 
 def wrap(angle: Any, axis: bool) -> Any:
     """Angle wrapped to ``[-pi, pi)``, or to ``[-pi/2, pi/2)`` for an axis (``heading_mode``)."""
     if axis:
         return (angle + HALF_PI) % PI - HALF_PI
     return (angle + PI) % TWO_PI - PI
+
+
+def _wrap_team(angle: Any, axis: bool, out: Any = None) -> Any:
+    """:func:`wrap` of numpy columns with the 0-d constants (into ``out`` if given)."""
+    if axis:
+        return np.subtract((angle + _HALF_PI) % _PI, _HALF_PI, out=out)
+    return np.subtract((angle + _PI) % _TWO_PI, _PI, out=out)
 
 
 def clip(xp: Any, x: Any, lo: Any, hi: Any) -> Any:
@@ -43,6 +60,9 @@ def clip(xp: Any, x: Any, lo: Any, hi: Any) -> Any:
 
 def smoothstep(xp: Any, x: Any) -> Any:
     """``3 u^2 - 2 u^3`` of ``u = clip(x, 0, 1)``: the smooth activations of the departures."""
+    if xp.batched:  # the same arithmetic on numpy's 0-d constants
+        u = np.minimum(np.maximum(x, _ZERO), _ONE)
+        return u * u * (_THREE - _TWO * u)
     u = clip(xp, x, 0.0, 1.0)
     return u * u * (3.0 - 2.0 * u)
 
@@ -228,23 +248,13 @@ def _ring_errors_stacked(xp: Any, *, shape: ShapeState, floor: float, rot: tuple
     np.add(ex * nsr, ey * cr, out=L[1])
     A = np.empty((3, N))  # A^-1 q_e
     np.divide(L, ring.CSg, out=A[:2])
-    if axis:  # wrap(theta_d - theta, axis)
-        np.subtract((theta_d - Q[2] + _HALF_PI) % _PI, _HALF_PI, out=A[2])
-    else:
-        np.subtract((theta_d - Q[2] + _PI) % _TWO_PI, _PI, out=A[2])
+    _wrap_team(theta_d - Q[2], axis, out=A[2])
     o = slice(0, n)
     Cg, Sg, Cgd, Sgd = ring.own
     own_slot = (P[0, o], P[1, o], Cg, Sg, vx[o], vy[o], Cgd, Sgd)
     own = (ex[o], ey[o], L[0, o], L[1, o], A[0, o], A[1, o], A[2, o])
     A3 = A.reshape(3, 3, n)  # component, (own, prev, next), robot
     return own_slot, own, A3[:, 1], A3[:, 2]
-
-
-# 0-d float64 constants of the team's wrap: an array operand costs numpy less than a Python
-# float (no conversion of a weak scalar), with the same float64 arithmetic.
-_HALF_PI, _PI, _TWO_PI = np.array(HALF_PI), np.array(PI), np.array(TWO_PI)
-for _c in (_HALF_PI, _PI, _TWO_PI):
-    _c.flags.writeable = False
 
 
 class _RingAngles(NamedTuple):
@@ -298,11 +308,13 @@ def _ring_angles(shape: ShapeState, floor: float, phi: Any, phi_prev: Any,
     # both rows of the rates' zero are slot's Cd = Sd = 0.0 * c
     CSd = CS * np.log(np.where(cs != 0.0, abs(cs), 1.0)) * md if md != 0.0 else 0.0 * c
     CSgd = np.where(held, 0.0, CSd)
-    for a in (PHI, CS, CSg, CSd, CSgd, *([star] if lobes else [])):
-        a.flags.writeable = False
+    # frozen: what leaves this module (the robots' scales, views taken below, read-only too);
+    # the rest is read by this module's arithmetic only
+    CSg.setflags(write=False)
+    CSgd.setflags(write=False)
     o = slice(0, n)
     ring = _RingAngles(key, PHI, star, CS, CSg, CSd,
-                       (CSg[0, o], CSg[1, o], CSgd[0, o], CSgd[1, o]), [], [])
+                       (CSg[0, o], CSg[1, o], CSgd[0, o], CSgd[1, o]), [(b"", ())], [(b"", ())])
     _RING[0] = ring
     return ring
 
@@ -313,14 +325,13 @@ def _turn(ring: _RingAngles, rot: tuple[float, float], rotation: float) -> tuple
     Kept in ``ring`` for the last ``(rot, rotation)``, bit for bit.
     """
     key = struct.pack("3d", *rot, rotation)
-    memo = ring.turn
-    if memo and memo[0][0] == key:
-        return memo[0][1]
+    kept, turn = ring.turn[0]  # one read: another thread may replace the entry
+    if kept == key:
+        return turn
     cr, sr = rot
+    # operands of this module's arithmetic only, never handed out: not frozen (0.3 us each)
     turn = (np.array(cr), np.array(sr), np.array(-sr), ring.phi + rotation)
-    for a in turn:
-        a.flags.writeable = False
-    memo[:] = [(key, turn)]
+    ring.turn[0] = (key, turn)
     return turn
 
 
@@ -352,27 +363,40 @@ def _slot_stacked(*, shape: ShapeState, ring: _RingAngles, rot: tuple[Any, Any])
     return P, vx, vy
 
 
-def _task2_rows(Cg: Any, Sg: Any, rot: tuple[float, float]) -> tuple[Any, ...]:
-    """Task 2's rows that depend on the scales alone, for a team (numpy only).
+def _task2_rows(Cg: Any, Sg: Any, rot: tuple[float, float], rotation_rate: float,
+                deadband: float) -> tuple[Any, ...]:
+    """Task 2's rows of the scales alone and its constants, for a team (numpy only).
 
     ``(a00, a01, a10, a11, m20, m21, det2, Cg * Cg, Sg * Sg)`` as :func:`task2` computes
-    them. Where ``Cg`` and ``Sg`` are the robots' scales of the last :class:`_RingAngles`
-    (the same read-only objects), the rows of the last ``rot`` come back uncomputed.
+    them, then ``cos psi``, ``sin psi``, ``-sin psi``, the rotation rate and ``deadband**2``
+    as 0-d arrays. Where ``Cg`` and ``Sg`` are the robots' scales of the last
+    :class:`_RingAngles` (the same read-only objects), the values of the last ``rot``,
+    ``rotation_rate`` and ``deadband`` (bit for bit) come back uncomputed.
     """
     ring = _RING[0]
     memo = ring.rows if ring is not None and ring.own[0] is Cg and ring.own[1] is Sg else None
-    key = struct.pack("2d", *rot)
-    if memo and memo[0][0] == key:
-        return memo[0][1]
+    key = struct.pack("4d", *rot, rotation_rate, deadband)
+    if memo is not None:
+        kept, rows = memo[0]  # one read: another thread may replace the entry
+        if kept == key:
+            return rows
     cr, sr = rot
     r00, r01 = -cr / Cg, -sr / Cg
     r10, r11 = sr / Sg, -cr / Sg
-    m20 = np.sqrt(r00 * r00 + r01 * r01)
-    m21 = np.sqrt(r10 * r10 + r11 * r11)
-    a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
-    rows = (a00, a01, a10, a11, m20, m21, a00 * a11 - a01 * a10, Cg * Cg, Sg * Sg)
+    R = np.empty((9, Cg.shape[0]))  # one buffer, frozen once: (a00, a01, a10, a11, m20, m21, det2, CC, SS)
+    m20 = np.sqrt(r00 * r00 + r01 * r01, out=R[4])
+    m21 = np.sqrt(r10 * r10 + r11 * r11, out=R[5])
+    a00, a01 = np.divide(r00, m20, out=R[0]), np.divide(r01, m20, out=R[1])
+    a10, a11 = np.divide(r10, m21, out=R[2]), np.divide(r11, m21, out=R[3])
+    np.subtract(a00 * a11, a01 * a10, out=R[6])
+    np.multiply(Cg, Cg, out=R[7])
+    np.multiply(Sg, Sg, out=R[8])
+    R.setflags(write=False)  # the rows below are views taken after: read-only
+    # 0-d operands of task 2 only, never handed out: not frozen (0.3 us each)
+    rows = (*R, np.array(cr), np.array(sr), np.array(-sr), np.array(rotation_rate),
+            np.array(deadband**2))
     if memo is not None:
-        memo[:] = [(key, rows)]
+        memo[0] = (key, rows)
     return rows
 
 
@@ -394,12 +418,12 @@ def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any]
     .. math:: \sigma_3 = \varepsilon_i - \varepsilon_{i-1}
               = 2 A_i^{-1} q_{i,e} - A_{i-1}^{-1} q_{i-1,e} - A_{i+1}^{-1} q_{i+1,e}
     """
-    pvb = prev_valid > 0.0
-    nvb = next_valid > 0.0
     if xp.batched:  # prev, nxt: (3, n) arrays (ring_errors); each where and sum once
         o = np.array(own)
-        s = 2.0 * o - xp.where(pvb, prev, o) - xp.where(nvb, nxt, o)
-        return s[0], s[1], wrap(s[2], axis)
+        s = _TWO * o - _WHERE(prev_valid > _ZERO, prev, o) - _WHERE(next_valid > _ZERO, nxt, o)
+        return s[0], s[1], _wrap_team(s[2], axis)
+    pvb = prev_valid > 0.0
+    nvb = next_valid > 0.0
     p0, p1, p2 = xp.where(pvb, prev[0], own[0]), xp.where(pvb, prev[1], own[1]), xp.where(pvb, prev[2], own[2])
     n0, n1, n2 = xp.where(nvb, nxt[0], own[0]), xp.where(nvb, nxt[1], own[1]), xp.where(nvb, nxt[2], own[2])
     return 2.0 * own[0] - p0 - n0, 2.0 * own[1] - p1 - n1, wrap(2.0 * own[2] - p2 - n2, axis)
@@ -441,6 +465,36 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
     docs/interpretation.md) and is block lower triangular, so ``J2^+ = J2^-1`` is a 2x2
     inverse and one back-substitution; ``P2 = G J2^-1 J2 G^-1 = I``.
     """
+    if xp.batched:
+        # A team: the operations below on every entry, in their order; only the operands
+        # change: the constants are 0-d float64 arrays (a Python float costs numpy a
+        # conversion at every call, the arithmetic is the same), den > 0 is evaluated once,
+        # and the rows of the scales alone come from _task2_rows.
+        where = _WHERE
+        ex, ey, lx, ly, scx, scy, _ = error
+        vx, vy = slot_velocity
+        Cg, Sg, Cgd, Sgd = scales
+        a00, a01, a10, a11, m20, m21, det2, CC, SS, cr, sr, nsr, rr, db2 = _task2_rows(
+            Cg, Sg, rot, rotation_rate, deadband)
+        d2 = ex * ex + ey * ey
+        at_slot = d2 <= _TINY
+        safe = where(at_slot, _ONE, d2)
+        raw = where(at_slot, _ZERO, _wrap_team(np.arctan2(ey, ex) - theta, axis))
+        j20 = where(at_slot, _ZERO, ey / safe)
+        j21 = where(at_slot, _ZERO, -ex / safe)
+        ltx = (vx * cr + vy * sr) + rr * ly
+        lty = (vx * nsr + vy * cr) + rr * -lx
+        st0 = ltx / Cg - lx * Cgd / CC
+        st1 = lty / Sg - ly * Sgd / SS
+        st2 = -(j20 * vx + j21 * vy)
+        den = d2 + db2
+        live = den > _ZERO
+        w = where(live, d2 / where(live, den, _ONE), _ZERO)
+        r20, r21 = j20 * w, j21 * w
+        m22 = np.sqrt(r20 * r20 + r21 * r21 + _ONE)
+        b0, b1, b2 = r20 / m22, r21 / m22, _MINUS_ONE / m22
+        J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, det2)
+        return (-scx, -scy, -raw), J2, (st0, st1, st2), w
     ex, ey, lx, ly, scx, scy, _ = error
     vx, vy = slot_velocity
     Cg, Sg, Cgd, Sgd = scales
@@ -454,26 +508,20 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
     j21 = xp.where(at_slot, 0.0, -ex / safe)
     ltx = (vx * cr + vy * sr) + rr * ly
     lty = (vx * -sr + vy * cr) + rr * -lx
-    if xp.batched:  # a team: the rows of the scales alone come with the slot angles
-        a00, a01, a10, a11, m20, m21, det2, CC, SS = _task2_rows(Cg, Sg, rot)
-    else:
-        r00, r01 = -cr / Cg, -sr / Cg
-        r10, r11 = sr / Sg, -cr / Sg
-        m20 = xp.sqrt(r00 * r00 + r01 * r01)
-        m21 = xp.sqrt(r10 * r10 + r11 * r11)
-        a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
-        det2 = a00 * a11 - a01 * a10
-        CC = Cg * Cg
-        SS = Sg * Sg
-    st0 = ltx / Cg - lx * Cgd / CC
-    st1 = lty / Sg - ly * Sgd / SS
+    st0 = ltx / Cg - lx * Cgd / (Cg * Cg)
+    st1 = lty / Sg - ly * Sgd / (Sg * Sg)
     st2 = -(j20 * vx + j21 * vy)
     den = d2 + deadband**2
     w = xp.where(den > 0.0, d2 / xp.where(den > 0.0, den, 1.0), 0.0)
+    r00, r01 = -cr / Cg, -sr / Cg
+    r10, r11 = sr / Sg, -cr / Sg
     r20, r21 = j20 * w, j21 * w
+    m20 = xp.sqrt(r00 * r00 + r01 * r01)
+    m21 = xp.sqrt(r10 * r10 + r11 * r11)
     m22 = xp.sqrt(r20 * r20 + r21 * r21 + 1.0)
+    a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
     b0, b1, b2 = r20 / m22, r21 / m22, -1.0 / m22
-    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, det2)
+    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, a00 * a11 - a01 * a10)
     return (-scx, -scy, -raw), J2, (st0, st1, st2), w
 
 
