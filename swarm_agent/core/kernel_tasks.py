@@ -383,18 +383,15 @@ def _task2_rows(Cg: Any, Sg: Any, rot: tuple[float, float], rotation_rate: float
     cr, sr = rot
     r00, r01 = -cr / Cg, -sr / Cg
     r10, r11 = sr / Sg, -cr / Sg
-    R = np.empty((9, Cg.shape[0]))  # one buffer, frozen once: (a00, a01, a10, a11, m20, m21, det2, CC, SS)
-    m20 = np.sqrt(r00 * r00 + r01 * r01, out=R[4])
-    m21 = np.sqrt(r10 * r10 + r11 * r11, out=R[5])
-    a00, a01 = np.divide(r00, m20, out=R[0]), np.divide(r01, m20, out=R[1])
-    a10, a11 = np.divide(r10, m21, out=R[2]), np.divide(r11, m21, out=R[3])
-    np.subtract(a00 * a11, a01 * a10, out=R[6])
-    np.multiply(Cg, Cg, out=R[7])
-    np.multiply(Sg, Sg, out=R[8])
-    R.setflags(write=False)  # the rows below are views taken after: read-only
-    # 0-d operands of task 2 only, never handed out: not frozen (0.3 us each)
-    rows = (*R, np.array(cr), np.array(sr), np.array(-sr), np.array(rotation_rate),
-            np.array(deadband**2))
+    m20 = np.sqrt(r00 * r00 + r01 * r01)
+    m21 = np.sqrt(r10 * r10 + r11 * r11)
+    a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
+    J = (a00, a01, a10, a11, m20, m21, a00 * a11 - a01 * a10)
+    for v in J:  # frozen: task 2 hands these to the composition
+        v.setflags(write=False)
+    # Cg * Cg, Sg * Sg and the 0-d operands stay in task 2: not frozen (0.34 us each)
+    rows = (*J, Cg * Cg, Sg * Sg, np.array(cr), np.array(sr), np.array(-sr),
+            np.array(rotation_rate), np.array(deadband**2))
     if memo is not None:
         memo[0] = (key, rows)
     return rows
