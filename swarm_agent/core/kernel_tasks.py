@@ -261,9 +261,10 @@ class _RingAngles(NamedTuple):
     """The part of a team's ring slots that depends on the slot angles alone (numpy only).
 
     The slot angles, the exponent ``m`` and the floor are the same from one step to the next
-    in every preset (only the radii move), so :func:`_ring_angles` keeps this part and gives
-    the same arrays back while its inputs (``key``) stay the same, bit for bit. The arrays
-    are read-only: a step that is handed them cannot change what the next step gets.
+    in most presets (the radii move; S3 and E7 move ``m`` too), so :func:`_ring_angles` keeps
+    this part and gives the same arrays back while its inputs (``key``) stay the same, bit
+    for bit. What leaves the module is read-only: a step that is handed it cannot change
+    what the next step gets.
     """
 
     key: tuple[Any, ...]
