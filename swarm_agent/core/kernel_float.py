@@ -56,6 +56,7 @@ def clip(x, lo, hi):
 
 def smoothstep(x):
     """``3 u^2 - 2 u^3`` of ``u = clip(x, 0, 1)``: the smooth activations of the departures."""
+    pass
     u = clip(x, 0.0, 1.0)
     return u * u * (3.0 - 2.0 * u)
 
@@ -220,9 +221,9 @@ def sync_error(own, prev, prev_valid, nxt, next_valid, axis):
     .. math:: \\sigma_3 = \\varepsilon_i - \\varepsilon_{i-1}
               = 2 A_i^{-1} q_{i,e} - A_{i-1}^{-1} q_{i-1,e} - A_{i+1}^{-1} q_{i+1,e}
     """
+    pass
     pvb = prev_valid > 0.0
     nvb = next_valid > 0.0
-    pass
     p0, p1, p2 = (prev[0] if pvb else own[0], prev[1] if pvb else own[1], prev[2] if pvb else own[2])
     n0, n1, n2 = (nxt[0] if nvb else own[0], nxt[1] if nvb else own[1], nxt[2] if nvb else own[2])
     return (2.0 * own[0] - p0 - n0, 2.0 * own[1] - p1 - n1, wrap(2.0 * own[2] - p2 - n2, axis))
@@ -262,6 +263,7 @@ def task2(error, slot_velocity, scales, theta, rot, rotation_rate, axis, deadban
     docs/interpretation.md) and is block lower triangular, so ``J2^+ = J2^-1`` is a 2x2
     inverse and one back-substitution; ``P2 = G J2^-1 J2 G^-1 = I``.
     """
+    pass
     ex, ey, lx, ly, scx, scy, _ = error
     vx, vy = slot_velocity
     Cg, Sg, Cgd, Sgd = scales
@@ -453,8 +455,9 @@ def task1_activation(to_obstacle, present, lower, frame, params):
     """
     tx, ty, dist = to_obstacle
     cth, sth, _ = frame
-    pdx = 0.5 * cth * lower[0] + 0.5 * cth * lower[1]
-    pdy = 0.5 * sth * lower[0] + 0.5 * sth * lower[1]
+    hc, hs = (0.5 * cth, 0.5 * sth)
+    pdx = hc * lower[0] + hc * lower[1]
+    pdy = hs * lower[0] + hs * lower[1]
     dsafe = dist if dist > 0.0 else 1.0
     closing = (tx * pdx + ty * pdy) / dsafe
     dtol = params.collision_distance
