@@ -133,6 +133,7 @@ class _Vector:
 
 SCALAR = _Scalar()
 VECTOR = _Vector()
+_ZERO = np.zeros(())  # the gains' zero of a team (a 0-d array: cheaper than 0.0 on columns)
 
 
 
@@ -324,19 +325,6 @@ def saturation_guard(xp: Any, *, wl: Any, wr: Any, bad: Any,
     return w0, w1, saturated, invalid, raw_peak
 
 
-def _with_zero(lam2: tuple[Any, ...], lam3: tuple[Any, ...]) -> tuple[tuple[Any, ...], ...]:
-    """Gain columns ``(n,)`` (or floats) as rows 1 of ``(2, n)`` arrays whose rows 0 are zero.
-
-    The team's lower tasks are evaluated at the gains' zero (the feed-forward only, for the
-    feasibility bound) and at the gains in one pass; every entry is computed as before.
-    """
-    lam = (*lam2, *lam3)  # all columns or all floats (gains)
-    z = np.zeros((6, 2, max(np.size(lam2[0]), np.size(lam3[0]))))
-    for k in range(6):
-        z[k, 1] = lam[k]
-    return (z[0], z[1], z[2]), (z[3], z[4], z[5])
-
-
 def _saturation_guard_stacked(wl: Any, wr: Any, bad: Any, limit: float) -> tuple[Any, ...]:
     """:func:`saturation_guard` on numpy columns, the two wheels stacked."""
     W = np.array([wl, wr])
@@ -430,13 +418,8 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     frame = (xp.cos(q[2]), xp.sin(q[2]), robot.half_axle)
     lam2, lam3 = gains(xp, e2=e2, e3=e3, wheels=wheels, params=params, rulebase=rulebase)
     bound = params.gains == "oracle" or params.gain_bound  # the feasibility bound is evaluated
-    if xp.batched and bound:  # a team: the gains' zero (row 0) and the gains (row 1) in one pass
-        lam2z, lam3z = _with_zero(lam2, lam3)
-        f2, f3 = lower_tasks(xp, lam2=lam2z, lam3=lam3z, t2=t2, t3=t3, keep3=keep3, frame=frame)
-        lower = (f2[0][1] + f3[0][1], f2[1][1] + f3[1][1])
-    else:
-        f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
-        lower = (f2[0] + f3[0], f2[1] + f3[1])
+    f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
+    lower = (f2[0] + f3[0], f2[1] + f3[1])
 
     # Task 1 (eqs. 9-10), active near the closest robot
     h, to_obs, dist, dist_safe, closing = task1_activation(
@@ -454,21 +437,19 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     bounded: Any = False
     recompose = True  # whether eq. (8) is still to be composed for the current gains
     if bound:
-        if xp.batched:  # rows 0 and 1 of the stacked lower tasks: one composition
-            rows = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on, keep3=keep3,
-                           frame=frame)
-            base = (rows[0][0][0], rows[0][1][0], rows[0][2][0])
-            composed = ((rows[0][0][1], rows[0][1][1], rows[0][2][1]),
-                        (rows[1][0][1], rows[1][1][1], rows[1][2][1]),
-                        (rows[2][0][1], rows[2][1][1], rows[2][2][1]))
+        # A team evaluates the gains' zero on its own (n,) columns: stacked under the gains
+        # as (2, n) rows, every (n,) term of the tasks would broadcast, which costs about
+        # 2.6 equal-shape calls at 21 robots; a 0-d zero costs what an equal-shape one does.
+        if xp.batched:
+            zero = (_ZERO, _ZERO, _ZERO)
         else:
             zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
-            f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
-                                   frame=frame)
-            base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
-                           frame=frame)[0]
-            composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on,
-                               keep3=keep3, frame=frame)
+        f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
+                               frame=frame)
+        base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
+                       frame=frame)[0]
+        composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on,
+                           keep3=keep3, frame=frame)
         recompose = False
         s = feasible_scale(xp, full=composed[0], base=base, margin=margin)
         if params.gains == "oracle":  # the largest common scale of the bounds under the margin
