@@ -36,6 +36,7 @@ tests check that both agree to rounding on random configurations.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -134,6 +135,7 @@ class _Vector:
 SCALAR = _Scalar()
 VECTOR = _Vector()
 _ZERO = np.zeros(())  # the gains' zero of a team (a 0-d array: cheaper than 0.0 on columns)
+_FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
 
@@ -255,6 +257,8 @@ def feasible_scale(xp: Any, *, full: tuple[Any, ...], base: tuple[Any, ...], mar
 def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin: float) -> Any:
     """:func:`feasible_scale` on numpy columns, the two wheels stacked."""
     W = np.array([[base[0], base[1]], [full[0], full[1]]])
+    if np.count_nonzero(abs(W) <= _fast_limits(margin)) == W.size:  # NaN compares false
+        return np.ones(W.shape[2])  # every base finite, every full command within the margin
     a = W[0]
     b = W[1] - a
     pos, neg = b > 0.0, b < 0.0
@@ -264,6 +268,23 @@ def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin
     s = np.minimum(np.minimum(1.0, m[0]), m[1])
     s = np.where(s == s, s, 0.0)
     return np.minimum(np.maximum(s, 0.0), 1.0)
+
+
+@functools.lru_cache(maxsize=8)
+def _fast_limits(margin: float) -> Any:
+    """``[[[DBL_MAX]], [[margin]]]``, cached: bounds of ``|base|`` and ``|full|`` for s = 1.
+
+    Where every entry of the base command is finite (``|a| <= DBL_MAX``) and every entry of
+    the full command is within the margin (``|a + b| <= margin``), :func:`feasible_scale` is
+    exactly 1 for every robot: for ``b > 0``, ``margin - a >= a + b - a`` exactly and rounding
+    is monotone, so ``fl(margin - a) >= fl(b) > 0`` and their quotient rounds to at least 1
+    (neither difference overflows: ``|margin|`` and ``|a + b|`` are far below half an ulp of
+    DBL_MAX); for ``b < 0`` likewise with ``-margin``; ``b = 0`` imposes nothing. The minimum
+    with 1 is then 1, neither NaN nor clipped. At 21 robots the test is 3 calls of the 16.
+    """
+    lim = np.array([[[_FLOAT_MAX]], [[margin]]])
+    lim.flags.writeable = False
+    return lim
 
 
 def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
