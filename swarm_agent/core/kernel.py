@@ -347,8 +347,18 @@ def saturation_guard(xp: Any, *, wl: Any, wr: Any, bad: Any,
 
 
 def _saturation_guard_stacked(wl: Any, wr: Any, bad: Any, limit: float) -> tuple[Any, ...]:
-    """:func:`saturation_guard` on numpy columns, the two wheels stacked."""
+    """:func:`saturation_guard` on numpy columns, the two wheels stacked.
+
+    Where no input is bad and every command is finite and within ``limit`` (``|w| <= limit``
+    is false for NaN and for infinities), the guard changes nothing: no entry is invalid or
+    saturated, the scale is 1 (``w * 1.0`` is ``w``), the clip keeps every entry and the raw
+    peak is the peak of ``|w|``. That test costs 5 calls where the guard costs 19.
+    """
     W = np.array([wl, wr])
+    A = abs(W)
+    if np.count_nonzero(A <= limit) == W.size and not np.count_nonzero(bad):
+        n = W.shape[1]
+        return W[0], W[1], np.zeros(n, bool), np.zeros(n, bool), np.maximum(A[0], A[1])
     fin = np.isfinite(W)
     invalid = bad | ~(fin[0] & fin[1])  # VECTOR.invalid
     W0 = np.where(invalid, 0.0, W)
