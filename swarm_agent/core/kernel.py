@@ -307,7 +307,11 @@ def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
     v = 0.5 * (phi_dot[0] + phi_dot[1])
     om = 0.5 * (phi_dot[0] - phi_dot[1])
     cos_to = (cth * tx + sth * ty) / dist_safe
-    if params.no_closing:
+    if xp.batched and params.no_closing:  # h = 0 (not NaN) everywhere: v (1 - 0 ahead) = v
+        cut_closing = bool(np.count_nonzero(h))
+    else:
+        cut_closing = params.no_closing
+    if cut_closing:
         ahead = smoothstep(xp, (abs(cos_to) - 0.3) / 0.6)
         v = xp.where(v * cos_to > 0.0, v * (1.0 - h * ahead), v)
     if params.barrier_rate > 0.0:  # closing-speed barrier

@@ -683,7 +683,8 @@ def realisable(phi_dot, q, to_obstacle, dist, dist_safe, present, h, frame, para
     v = 0.5 * (phi_dot[0] + phi_dot[1])
     om = 0.5 * (phi_dot[0] - phi_dot[1])
     cos_to = (cth * tx + sth * ty) / dist_safe
-    if params.no_closing:
+    cut_closing = params.no_closing
+    if cut_closing:
         ahead = smoothstep((abs(cos_to) - 0.3) / 0.6)
         v = v * (1.0 - h * ahead) if v * cos_to > 0.0 else v
     if params.barrier_rate > 0.0:
