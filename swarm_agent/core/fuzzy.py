@@ -37,6 +37,8 @@ SPARSE_MIN = 128
 _PAIR_INPUTS = np.array([[0, 1, 2, 6, 7], [3, 4, 5, 6, 7]])
 #: Column block of the grouped products (keeps BLAS single-threaded, see _GEMM_ROWS).
 _SPARSE_BLOCK = 256
+#: 0-d constants: on arrays they cost an equal-shape call, a Python float about 1.7 of one.
+_ZERO, _ONE = np.zeros(()), np.ones(())
 
 
 def memberships(x: Array, universe: float, n_sets: int) -> Array:
@@ -331,9 +333,12 @@ class RuleBase:
     _p8: Array = field(init=False, repr=False, compare=False)
     _w8: Array = field(init=False, repr=False, compare=False)
     _u2: Array = field(init=False, repr=False, compare=False)
+    _bounds: dict[tuple[int, float, float, float], tuple[Array, ...]] = field(
+        init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a, b = self.lambda2, self.lambda3
+        object.__setattr__(self, "_bounds", {})
         pair = None
         if a.wheel_universe == b.wheel_universe:
             # pair[i][j]: block-diagonal (64, 36) table of both systems' 32 candidate rules.
@@ -402,13 +407,33 @@ class RuleBase:
                      np.minimum(np.maximum(g3[2], lo), hi3)))
         x = np.empty((8, n))
         x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7] = *e2, *e3, vl, vr
-        U = self._Uarr
-        xc = np.minimum(np.maximum(np.where(x == x, x, 0.0), -U), U)
+        bounds = self._bounds.get((n, lo, hi2, hi3))
+        if bounds is None:
+            bounds = self._team_bounds(n, lo, hi2, hi3)
+        nU, U, LO, HI = bounds
+        xc = np.minimum(np.maximum(np.where(x == x, x, _ZERO), nU), U)
         out = self._dense_pair(xc)
-        np.maximum(out, lo, out=out)
-        hi = np.array([[hi2], [hi3]])  # (2, 1): broadcast over each system's (n, 3) block
-        np.minimum(out, hi[:, :, None], out=out)
+        np.maximum(out, LO, out=out)
+        np.minimum(out, HI, out=out)
         return (out[0, :, 0], out[0, :, 1], out[0, :, 2]), (out[1, :, 0], out[1, :, 1], out[1, :, 2])
+
+    def _team_bounds(self, n: int, lo: float, hi2: float, hi3: float) -> tuple[Array, ...]:
+        """The bounds :meth:`gains_columns` clips to, broadcast to a team of ``n``, cached.
+
+        ``(-U, U)`` of the inputs as (8, n) and ``lo``, ``(hi2, hi3)`` of the outputs as
+        (2, n, 3), read-only: at 21 robots a call on equal shapes costs about 0.4 of one
+        that broadcasts a (8, 1) or (2, 1, 1) constant.
+        """
+        U = np.broadcast_to(self._Uarr, (8, n))
+        hi = np.array([hi2, hi3])[:, None, None]
+        bounds = tuple(np.array(np.broadcast_to(b, shape)) for b, shape in
+                       ((-U, (8, n)), (U, (8, n)), (lo, (2, n, 3)), (hi, (2, n, 3))))
+        for b in bounds:
+            b.flags.writeable = False
+        if len(self._bounds) >= 8:  # a run uses one team size and one set of bounds
+            self._bounds.clear()
+        self._bounds[(n, lo, hi2, hi3)] = bounds
+        return bounds
 
     def _dense_pair(self, xc: Array) -> Array:
         """Both systems, every rule summed, from the clipped inputs ``xc`` (8, n): (2, n, 3).
@@ -418,14 +443,19 @@ class RuleBase:
         before, issued as one stacked ``matmul``).
         """
         n = xc.shape[1]
-        grades = np.maximum(0.0, 1.0 - np.abs(xc[:, :, None] - self._p8) / self._w8)
+        grades = np.subtract(xc[:, :, None], self._p8)  # max(0, 1 - |x - p| / w), in place
+        np.abs(grades, out=grades)
+        np.divide(grades, self._w8, out=grades)
+        np.subtract(_ONE, grades, out=grades)
+        np.maximum(_ZERO, grades, out=grades)
         me, mw = grades[:6, :, :2], grades[6:]
         de = (mw[0][:, :, None] * mw[1][:, None, :]).reshape(n, 1, 16)
         m = me.reshape(2, 3, n, 2)  # system, input, robot, set
         w4 = (m[:, 0, :, :, None] * m[:, 1, :, None, :]).reshape(2, n, 4)
         w8 = (w4[:, :, :, None] * m[:, 2, :, None, :]).reshape(2, n, 8, 1)
         w = (w8 * de).reshape(2, n, N_RULES)
-        x1 = np.ones((2, n, 6, 1))  # each system's normalised inputs x / U and a 1
+        x1 = np.empty((2, n, 6, 1))  # each system's normalised inputs x / U and a 1
+        x1[:, :, 5] = 1.0
         np.divide(xc[_PAIR_INPUTS], self._u2, out=x1[:, :, :5, 0].transpose(0, 2, 1))
         if n <= _GEMM_ROWS:
             g = w @ self._flat2
