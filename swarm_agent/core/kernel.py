@@ -134,7 +134,6 @@ class _Vector:
 
 SCALAR = _Scalar()
 VECTOR = _Vector()
-_ZERO = np.zeros(())  # the gains' zero of a team (a 0-d array: cheaper than 0.0 on columns)
 _FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
@@ -255,7 +254,10 @@ def feasible_scale(xp: Any, *, full: tuple[Any, ...], base: tuple[Any, ...], mar
 
 
 def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin: float) -> Any:
-    """:func:`feasible_scale` on numpy columns, the two wheels stacked."""
+    """:func:`feasible_scale` on numpy columns, the two wheels stacked.
+
+    Returns 1 for every robot at once where :func:`_fast_limits` shows that it is.
+    """
     W = np.array([[base[0], base[1]], [full[0], full[1]]])
     if np.count_nonzero(abs(W) <= _fast_limits(margin)) == W.size:  # NaN compares false
         return np.ones(W.shape[2])  # every base finite, every full command within the margin
@@ -274,13 +276,14 @@ def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin
 def _fast_limits(margin: float) -> Any:
     """``[[[DBL_MAX]], [[margin]]]``, cached: bounds of ``|base|`` and ``|full|`` for s = 1.
 
-    Where every entry of the base command is finite (``|a| <= DBL_MAX``) and every entry of
-    the full command is within the margin (``|a + b| <= margin``), :func:`feasible_scale` is
-    exactly 1 for every robot: for ``b > 0``, ``margin - a >= a + b - a`` exactly and rounding
-    is monotone, so ``fl(margin - a) >= fl(b) > 0`` and their quotient rounds to at least 1
-    (neither difference overflows: ``|margin|`` and ``|a + b|`` are far below half an ulp of
-    DBL_MAX); for ``b < 0`` likewise with ``-margin``; ``b = 0`` imposes nothing. The minimum
-    with 1 is then 1, neither NaN nor clipped. At 21 robots the test is 3 calls of the 16.
+    Where every entry ``a`` of the base command is finite (``|a| <= DBL_MAX``) and every
+    entry ``f`` of the full command is within the margin (``|f| <= margin``, false for NaN),
+    :func:`feasible_scale` is exactly 1 for every robot. With ``b = fl(f - a) > 0``:
+    ``margin - a >= f - a`` exactly and rounding is monotone, so ``fl(margin - a) >= b > 0``
+    and their quotient rounds to at least 1 (neither difference overflows: ``margin`` and
+    ``f`` are far below half an ulp of DBL_MAX); ``b < 0`` likewise with ``-margin``; ``b =
+    0`` imposes nothing. The minimum with 1 is then 1, neither NaN nor clipped. At 21 robots
+    the test costs 3 calls where the bound costs 16.
     """
     lim = np.array([[[_FLOAT_MAX]], [[margin]]])
     lim.flags.writeable = False
@@ -307,8 +310,9 @@ def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
     v = 0.5 * (phi_dot[0] + phi_dot[1])
     om = 0.5 * (phi_dot[0] - phi_dot[1])
     cos_to = (cth * tx + sth * ty) / dist_safe
-    if xp.batched and params.no_closing:  # h = 0 (not NaN) everywhere: v (1 - 0 ahead) = v
-        cut_closing = bool(np.count_nonzero(h))
+    # (a statement, not a conditional expression: the float generator drops the first branch)
+    if xp.batched and params.no_closing:  # noqa: SIM108
+        cut_closing = bool(np.count_nonzero(h))  # h = 0 (not NaN) everywhere: v (1 - 0 ahead) = v
     else:
         cut_closing = params.no_closing
     if cut_closing:
@@ -359,10 +363,10 @@ def _saturation_guard_stacked(wl: Any, wr: Any, bad: Any, limit: float) -> tuple
     peak is the peak of ``|w|``. That test costs 5 calls where the guard costs 19.
     """
     W = np.array([wl, wr])
-    A = abs(W)
-    if np.count_nonzero(A <= limit) == W.size and not np.count_nonzero(bad):
+    mag = abs(W)
+    if np.count_nonzero(mag <= limit) == W.size and not np.count_nonzero(bad):
         n = W.shape[1]
-        return W[0], W[1], np.zeros(n, bool), np.zeros(n, bool), np.maximum(A[0], A[1])
+        return W[0], W[1], np.zeros(n, bool), np.zeros(n, bool), np.maximum(mag[0], mag[1])
     fin = np.isfinite(W)
     invalid = bad | ~(fin[0] & fin[1])  # VECTOR.invalid
     W0 = np.where(invalid, 0.0, W)
@@ -472,13 +476,10 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     bounded: Any = False
     recompose = True  # whether eq. (8) is still to be composed for the current gains
     if bound:
-        # A team evaluates the gains' zero on its own (n,) columns: stacked under the gains
-        # as (2, n) rows, every (n,) term of the tasks would broadcast, which costs about
-        # 2.6 equal-shape calls at 21 robots; a 0-d zero costs what an equal-shape one does.
-        if xp.batched:
-            zero = (_ZERO, _ZERO, _ZERO)
-        else:
-            zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
+        # A team too evaluates the gains' zero on its own (n,) columns: stacked under the
+        # gains as (2, n) rows, every (n,) term of the tasks would broadcast, which costs
+        # about 2.6 equal-shape calls at 21 robots.
+        zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
         f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
                                frame=frame)
         base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
