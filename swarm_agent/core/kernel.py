@@ -260,7 +260,7 @@ def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin
     """
     W = np.array([[base[0], base[1]], [full[0], full[1]]])
     if np.count_nonzero(abs(W) <= _fast_limits(margin)) == W.size:  # NaN compares false
-        return np.ones(W.shape[2])  # every base finite, every full command within the margin
+        return np.ones(W.shape[2:])  # every base finite, every full command within the margin
     a = W[0]
     b = W[1] - a
     pos, neg = b > 0.0, b < 0.0
@@ -365,8 +365,9 @@ def _saturation_guard_stacked(wl: Any, wr: Any, bad: Any, limit: float) -> tuple
     W = np.array([wl, wr])
     mag = abs(W)
     if np.count_nonzero(mag <= limit) == W.size and not np.count_nonzero(bad):
-        n = W.shape[1]
-        return W[0], W[1], np.zeros(n, bool), np.zeros(n, bool), np.maximum(mag[0], mag[1])
+        shape = W.shape[1:]
+        return (W[0], W[1], np.zeros(shape, bool), np.zeros(shape, bool),
+                np.maximum(mag[0], mag[1]))
     fin = np.isfinite(W)
     invalid = bad | ~(fin[0] & fin[1])  # VECTOR.invalid
     W0 = np.where(invalid, 0.0, W)
