@@ -36,6 +36,7 @@ tests check that both agree to rounding on random configurations.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -133,6 +134,7 @@ class _Vector:
 
 SCALAR = _Scalar()
 VECTOR = _Vector()
+_FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
 
@@ -252,8 +254,13 @@ def feasible_scale(xp: Any, *, full: tuple[Any, ...], base: tuple[Any, ...], mar
 
 
 def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin: float) -> Any:
-    """:func:`feasible_scale` on numpy columns, the two wheels stacked."""
+    """:func:`feasible_scale` on numpy columns, the two wheels stacked.
+
+    Returns 1 for every robot at once where :func:`_fast_limits` shows that it is.
+    """
     W = np.array([[base[0], base[1]], [full[0], full[1]]])
+    if np.count_nonzero(abs(W) <= _fast_limits(margin)) == W.size:  # NaN compares false
+        return np.ones(W.shape[2:])  # every base finite, every full command within the margin
     a = W[0]
     b = W[1] - a
     pos, neg = b > 0.0, b < 0.0
@@ -263,6 +270,24 @@ def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin
     s = np.minimum(np.minimum(1.0, m[0]), m[1])
     s = np.where(s == s, s, 0.0)
     return np.minimum(np.maximum(s, 0.0), 1.0)
+
+
+@functools.lru_cache(maxsize=8)
+def _fast_limits(margin: float) -> Any:
+    """``[[[DBL_MAX]], [[margin]]]``, cached: bounds of ``|base|`` and ``|full|`` for s = 1.
+
+    Where every entry ``a`` of the base command is finite (``|a| <= DBL_MAX``) and every
+    entry ``f`` of the full command is within the margin (``|f| <= margin``, false for NaN),
+    :func:`feasible_scale` is exactly 1 for every robot. With ``b = fl(f - a) > 0``:
+    ``margin - a >= f - a`` exactly and rounding is monotone, so ``fl(margin - a) >= b > 0``
+    and their quotient rounds to at least 1 (neither difference overflows: ``margin`` and
+    ``f`` are far below half an ulp of DBL_MAX); ``b < 0`` likewise with ``-margin``; ``b =
+    0`` imposes nothing. The minimum with 1 is then 1, neither NaN nor clipped. At 21 robots
+    the test costs 3 calls where the bound costs 16.
+    """
+    lim = np.array([[[_FLOAT_MAX]], [[margin]]])
+    lim.flags.writeable = False
+    return lim
 
 
 def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
@@ -285,7 +310,12 @@ def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
     v = 0.5 * (phi_dot[0] + phi_dot[1])
     om = 0.5 * (phi_dot[0] - phi_dot[1])
     cos_to = (cth * tx + sth * ty) / dist_safe
-    if params.no_closing:
+    # (a statement, not a conditional expression: the float generator drops the first branch)
+    if xp.batched and params.no_closing:  # noqa: SIM108
+        cut_closing = bool(np.count_nonzero(h))  # h = 0 (not NaN) everywhere: v (1 - 0 ahead) = v
+    else:
+        cut_closing = params.no_closing
+    if cut_closing:
         ahead = smoothstep(xp, (abs(cos_to) - 0.3) / 0.6)
         v = xp.where(v * cos_to > 0.0, v * (1.0 - h * ahead), v)
     if params.barrier_rate > 0.0:  # closing-speed barrier
@@ -324,22 +354,20 @@ def saturation_guard(xp: Any, *, wl: Any, wr: Any, bad: Any,
     return w0, w1, saturated, invalid, raw_peak
 
 
-def _with_zero(lam2: tuple[Any, ...], lam3: tuple[Any, ...]) -> tuple[tuple[Any, ...], ...]:
-    """Gain columns ``(n,)`` (or floats) as rows 1 of ``(2, n)`` arrays whose rows 0 are zero.
-
-    The team's lower tasks are evaluated at the gains' zero (the feed-forward only, for the
-    feasibility bound) and at the gains in one pass; every entry is computed as before.
-    """
-    lam = (*lam2, *lam3)  # all columns or all floats (gains)
-    z = np.zeros((6, 2, max(np.size(lam2[0]), np.size(lam3[0]))))
-    for k in range(6):
-        z[k, 1] = lam[k]
-    return (z[0], z[1], z[2]), (z[3], z[4], z[5])
-
-
 def _saturation_guard_stacked(wl: Any, wr: Any, bad: Any, limit: float) -> tuple[Any, ...]:
-    """:func:`saturation_guard` on numpy columns, the two wheels stacked."""
+    """:func:`saturation_guard` on numpy columns, the two wheels stacked.
+
+    Where no input is bad and every command is finite and within ``limit`` (``|w| <= limit``
+    is false for NaN and for infinities), the guard changes nothing: no entry is invalid or
+    saturated, the scale is 1 (``w * 1.0`` is ``w``), the clip keeps every entry and the raw
+    peak is the peak of ``|w|``. That test costs 5 calls where the guard costs 19.
+    """
     W = np.array([wl, wr])
+    mag = abs(W)
+    if np.count_nonzero(mag <= limit) == W.size and not np.count_nonzero(bad):
+        shape = W.shape[1:]
+        return (W[0], W[1], np.zeros(shape, bool), np.zeros(shape, bool),
+                np.maximum(mag[0], mag[1]))
     fin = np.isfinite(W)
     invalid = bad | ~(fin[0] & fin[1])  # VECTOR.invalid
     W0 = np.where(invalid, 0.0, W)
@@ -430,13 +458,8 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     frame = (xp.cos(q[2]), xp.sin(q[2]), robot.half_axle)
     lam2, lam3 = gains(xp, e2=e2, e3=e3, wheels=wheels, params=params, rulebase=rulebase)
     bound = params.gains == "oracle" or params.gain_bound  # the feasibility bound is evaluated
-    if xp.batched and bound:  # a team: the gains' zero (row 0) and the gains (row 1) in one pass
-        lam2z, lam3z = _with_zero(lam2, lam3)
-        f2, f3 = lower_tasks(xp, lam2=lam2z, lam3=lam3z, t2=t2, t3=t3, keep3=keep3, frame=frame)
-        lower = (f2[0][1] + f3[0][1], f2[1][1] + f3[1][1])
-    else:
-        f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
-        lower = (f2[0] + f3[0], f2[1] + f3[1])
+    f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
+    lower = (f2[0] + f3[0], f2[1] + f3[1])
 
     # Task 1 (eqs. 9-10), active near the closest robot
     h, to_obs, dist, dist_safe, closing = task1_activation(
@@ -454,21 +477,16 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     bounded: Any = False
     recompose = True  # whether eq. (8) is still to be composed for the current gains
     if bound:
-        if xp.batched:  # rows 0 and 1 of the stacked lower tasks: one composition
-            rows = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on, keep3=keep3,
-                           frame=frame)
-            base = (rows[0][0][0], rows[0][1][0], rows[0][2][0])
-            composed = ((rows[0][0][1], rows[0][1][1], rows[0][2][1]),
-                        (rows[1][0][1], rows[1][1][1], rows[1][2][1]),
-                        (rows[2][0][1], rows[2][1][1], rows[2][2][1]))
-        else:
-            zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
-            f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
-                                   frame=frame)
-            base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
-                           frame=frame)[0]
-            composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on,
-                               keep3=keep3, frame=frame)
+        # A team too evaluates the gains' zero on its own (n,) columns: stacked under the
+        # gains as (2, n) rows, every (n,) term of the tasks would broadcast, which costs
+        # about 2.6 equal-shape calls at 21 robots.
+        zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
+        f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
+                               frame=frame)
+        base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
+                       frame=frame)[0]
+        composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on,
+                           keep3=keep3, frame=frame)
         recompose = False
         s = feasible_scale(xp, full=composed[0], base=base, margin=margin)
         if params.gains == "oracle":  # the largest common scale of the bounds under the margin
