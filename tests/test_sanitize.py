@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from swarm_agent.core import ControlInput, ShapeSchedule, shape_state
-from swarm_agent.core.sanitize import STOP_SHAPE, sanitize, sanitize_one, shape_finite
+from swarm_agent.core.sanitize import STOP_SHAPE, sanitize, sanitize_one, sanitize_team, shape_finite
 
 BAD = (math.nan, math.inf, -math.inf)
 
@@ -69,3 +69,22 @@ def test_a_non_finite_shape_is_the_stop_shape(field):
     assert out[-1] is STOP_SHAPE
     assert out[0].bad is True  # flagged bad: the command is a stop
     assert sanitize_one("x", (0.0, 0.0), 0.0, None, None, None, shape)[0].bad is True
+
+
+@pytest.mark.parametrize("poisoned", [False, True])
+def test_team_form_is_the_batch_rule(poisoned):
+    rng = np.random.default_rng(12)
+    inp = _batch(rng, 50)
+    if not poisoned:  # every value finite, every neighbour fresh: the fast path
+        inp = ControlInput(*(np.nan_to_num(a, posinf=1.0, neginf=-1.0) if a.dtype == float
+                             else np.ones_like(a) for a in inp))
+    clean, bad = sanitize(inp)
+    team = sanitize_team(inp)
+    present = np.isfinite(clean.obstacle).all(axis=1)
+    want = (clean.q, clean.wheels, clean.phi, clean.q_prev, clean.phi_prev,
+            clean.prev_valid.astype(float), clean.q_next, clean.phi_next,
+            clean.next_valid.astype(float), np.where(present[:, None], clean.obstacle, 0.0),
+            present, bad)
+    for got, ref in zip(team, want, strict=True):
+        assert got.dtype == ref.dtype
+        assert got.tobytes() == ref.tobytes()

@@ -27,7 +27,7 @@ from .kernel_float import kernel as float_kernel
 from .params import ControllerParams, RobotParams
 from .records import ControlInput, Diagnostics, KernelIn, KernelOut, unpack_outputs
 from .reference import reference_control_step
-from .sanitize import STOP_SHAPE, sanitize, sanitize_one, shape_finite
+from .sanitize import STOP_SHAPE, sanitize_one, sanitize_team, shape_finite
 from .shapes import ShapeState
 
 __all__ = ["ControlInput", "Diagnostics", "KernelOut", "control_step", "control_step_one"]
@@ -140,34 +140,38 @@ def _step_one(inp: ControlInput, params: ControllerParams, robot: RobotParams,
     return unpack_outputs(f, b)
 
 
+def _rows(cols: list[Any], dtype: type, n: int) -> NDArray[Any]:
+    """``cols`` as the rows of one ``(len(cols), n)`` buffer (a scalar column is broadcast)."""
+    try:  # the usual case, every column an array of shape (n,): one call
+        out: NDArray[Any] = np.array(cols, dtype=dtype)
+        if out.shape == (len(cols), n):
+            return out
+    except ValueError:  # inhomogeneous: some column is a scalar
+        pass
+    out = np.empty((len(cols), n), dtype=dtype)
+    for row, col in zip(out, cols, strict=True):
+        row[...] = col
+    return out
+
+
 def _pack(o: KernelOut, n: int) -> tuple[Array, BoolArray]:
-    """The kernel's columns in the layout of :func:`.records.unpack_outputs`: one float and one flag buffer."""
-    f = np.empty((n, 21))
-    f[:, 0], f[:, 1] = o.wl, o.wr
-    f[:, 2], f[:, 3], f[:, 4] = o.qd
-    f[:, 5], f[:, 6], f[:, 7] = o.e2
-    f[:, 8], f[:, 9], f[:, 10] = o.e3
-    f[:, 11], f[:, 12], f[:, 13] = o.lam2
-    f[:, 14], f[:, 15], f[:, 16] = o.lam3
-    f[:, 17], f[:, 18], f[:, 19] = o.contrib
-    f[:, 20] = o.raw_peak
-    b = np.empty((n, 4), dtype=bool)
-    b[:, 0], b[:, 1], b[:, 2], b[:, 3] = o.task1_active, o.saturated, o.invalid, o.gain_bounded
-    return f, b
+    """The kernel's columns in the layout of :func:`.records.unpack_outputs`: one float and one flag buffer.
+
+    Returns ``(n, 21)`` and ``(n, 4)`` views (transposed) of row-major buffers, which one
+    ``np.array`` call each fills (25 column assignments cost about twice as much).
+    """
+    f = _rows([o.wl, o.wr, *o.qd, *o.e2, *o.e3, *o.lam2, *o.lam3, *o.contrib, o.raw_peak], float, n)
+    b = _rows([o.task1_active, o.saturated, o.invalid, o.gain_bounded], bool, n)
+    return f.T, b.T
 
 
 def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: ControllerParams,
                robot: RobotParams, rulebase: RuleBase | None) -> tuple[Array, Diagnostics]:
     """A team on numpy columns (the in-process simulator)."""
-    clean, bad_own = sanitize(inp)
-    q, wheels, phi = clean.q, clean.wheels, clean.phi
+    q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad = sanitize_team(inp)
     n = q.shape[0]
-    qp, php, pv = clean.q_prev, clean.phi_prev, clean.prev_valid.astype(float)
-    qn, phn, nv = clean.q_next, clean.phi_next, clean.next_valid.astype(float)
-    present = np.isfinite(clean.obstacle[:, 0])
-    ob = clean.obstacle if np.count_nonzero(present) == n else np.where(present[:, None],
-                                                                       clean.obstacle, 0.0)
-    bad = np.ones(n, bool) if bad_all else bad_own
+    if bad_all:
+        bad = np.ones(n, bool)
     if jit.enabled(False) and jit.supports(rulebase):  # else the numpy columns below
         f, fl = jit.team_step(q, wheels, phi, qp, php, pv, qn, phn, nv, ob, present, bad, shape,
                               params, robot, rulebase)

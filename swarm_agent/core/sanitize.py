@@ -10,8 +10,9 @@ compiled team and the generic reference) cleans its inputs here, with one rule:
   itself so that it adds no error to sigma3;
 * a closest robot not finite: absent.
 
-:func:`sanitize` applies it to a batch (:class:`.records.ControlInput`),
-:func:`sanitize_one` to one robot given as Python values: the same rule spelled on floats,
+:func:`sanitize` applies it to a batch (:class:`.records.ControlInput`) (and
+:func:`sanitize_team` in the form the team's kernel takes), :func:`sanitize_one` to one
+robot given as Python values: the same rule spelled on floats,
 because numpy's per-call cost would double the agent's step (``tests/test_sanitize.py``
 checks that the two agree on every kind of bad input).
 """
@@ -19,7 +20,7 @@ checks that the two agree on every kind of bad input).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +28,7 @@ from numpy.typing import NDArray
 from .records import ControlInput, KernelIn
 from .shapes import ShapeState
 
-__all__ = ["STOP_SHAPE", "sanitize", "sanitize_one", "shape_finite"]
+__all__ = ["STOP_SHAPE", "TeamInputs", "sanitize", "sanitize_one", "sanitize_team", "shape_finite"]
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -196,3 +197,67 @@ def _nothing_to_clean(inp: ControlInput, q: Array, phi: Array) -> tuple[ControlI
     clean = ControlInput(q=q, wheels=wheels, phi=phi, q_prev=qp, phi_prev=php, prev_valid=pv,
                          q_next=qn, phi_next=phn, next_valid=nv, obstacle=_obstacle(inp.obstacle))
     return clean, np.zeros(n, dtype=bool)
+
+
+class TeamInputs(NamedTuple):
+    """A team's inputs, cleaned, in the form the kernel takes (:func:`sanitize_team`).
+
+    The fields of :class:`.records.ControlInput` as float arrays (``prev_valid`` and
+    ``next_valid`` as 1.0 or 0.0), the obstacle a finite placeholder (0) where none is
+    sensed, ``present`` where one is, and ``bad`` where the robot's own input is not finite.
+    """
+
+    q: Array
+    wheels: Array
+    phi: Array
+    q_prev: Array
+    phi_prev: Array
+    prev_valid: Array
+    q_next: Array
+    phi_next: Array
+    next_valid: Array
+    obstacle: Array
+    present: BoolArray
+    bad: BoolArray
+
+
+def sanitize_team(inp: ControlInput) -> TeamInputs:
+    """:func:`sanitize` of a batch, in the form the team's kernel takes.
+
+    Returns
+    -------
+    TeamInputs
+        The arrays of :func:`sanitize` with the valid flags as floats, an absent obstacle
+        as 0 (``present`` false) and ``bad`` its second result.
+
+    Notes
+    -----
+    The usual team (every value finite, every neighbour fresh, every robot sensing one)
+    takes a fast path: one sum over all the inputs tests that they are finite (a sum of
+    floats is finite only if every term is; an overflow only sends the batch the long way),
+    and nothing is replaced. That is about ten numpy calls where :func:`sanitize` and the
+    conversions after it take about twenty-five.
+    """
+    q = np.asarray(inp.q, dtype=float)
+    phi = np.asarray(inp.phi, dtype=float)
+    n = q.shape[0] if q.ndim == 2 else -1
+    wheels = np.asarray(inp.wheels, dtype=float)
+    qp, php = np.asarray(inp.q_prev, dtype=float), np.asarray(inp.phi_prev, dtype=float)
+    qn, phn = np.asarray(inp.q_next, dtype=float), np.asarray(inp.phi_next, dtype=float)
+    pv, nv = np.asarray(inp.prev_valid, dtype=bool), np.asarray(inp.next_valid, dtype=bool)
+    ob = np.asarray(inp.obstacle, dtype=float)
+    if (q.shape == qp.shape == qn.shape == (n, 3) and wheels.shape == ob.shape == (n, 2)
+            and phi.shape == php.shape == phn.shape == pv.shape == nv.shape == (n,)
+            and np.count_nonzero(pv) + np.count_nonzero(nv) == 2 * n
+            and math.isfinite(np.concatenate((q, phi, wheels, qp, php, qn, phn, ob),
+                                             axis=None).sum())):
+        return TeamInputs(q, wheels, phi, qp, php, np.ones(n), qn, phn, np.ones(n), ob,
+                          np.ones(n, dtype=bool), np.zeros(n, dtype=bool))
+    clean, bad = sanitize(inp)
+    present = np.isfinite(clean.obstacle[:, 0])
+    ob = clean.obstacle
+    if np.count_nonzero(present) != present.size:
+        ob = np.where(present[:, None], ob, 0.0)
+    return TeamInputs(clean.q, clean.wheels, clean.phi, clean.q_prev, clean.phi_prev,
+                      clean.prev_valid.astype(float), clean.q_next, clean.phi_next,
+                      clean.next_valid.astype(float), ob, present, bad)
