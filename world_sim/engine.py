@@ -182,6 +182,7 @@ def simulate(
     phi = slot_angles(n)
     prev, nxt = ring_neighbours(n)
     valid = np.full(n, n > 1)
+    phi_prev, phi_next = phi[prev], phi[nxt]  # change only with the roster
     taught: TeamLog | None = None
     if log is None:
         log = taught = empty_log(K + 1, n, dt, reported=not team.all_ideal,
@@ -209,11 +210,13 @@ def simulate(
                 roster = make_roster(n, set(range(n)) - dead, roster_policy)
                 phi, (prev, nxt) = roster.phis(), roster.links()
                 valid = np.full(n, len(roster.live) > 1)
+                phi_prev, phi_next = phi[prev], phi[nxt]
         obs = world.sense()
         q_rep = obs.q_rep
-        inp = ControlInput(q=q_rep, wheels=obs.wheels, phi=phi, q_prev=q_rep[prev],
-                           phi_prev=phi[prev], prev_valid=valid, q_next=q_rep[nxt],
-                           phi_next=phi[nxt], next_valid=valid, obstacle=obs.obstacle)
+        # take: a quarter of the cost of fancy indexing at this size, the same rows
+        inp = ControlInput(q=q_rep, wheels=obs.wheels, phi=phi, q_prev=q_rep.take(prev, axis=0),
+                           phi_prev=phi_prev, prev_valid=valid, q_next=q_rep.take(nxt, axis=0),
+                           phi_next=phi_next, next_valid=valid, obstacle=obs.obstacle)
         shape = shape_state(scenario.schedule, t)
         cmd, diag = control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
         if dead:

@@ -23,10 +23,13 @@ def pairwise_distances(positions: Array) -> Array:
     ndarray of shape (n, n)
         Euclidean distances; NaN positions give ``inf``.
     """
-    x, y = positions[:, 0], positions[:, 1]
-    dx = x[:, None] - x[None, :]
-    dy = y[:, None] - y[None, :]
-    d = np.sqrt(dx * dx + dy * dy)  # as einsum("ijk,ijk->ij") summed the two squares
+    # Both coordinates' differences and squares in one call each, on a (2, n, n) stack of
+    # the rows x and y (contiguous: a strided broadcast costs more than the copy);
+    # dx * dx + dy * dy as einsum("ijk,ijk->ij") summed the two squares.
+    p = np.ascontiguousarray(positions.T)
+    diff = p[:, :, None] - p[:, None, :]
+    diff *= diff
+    d = np.sqrt(diff[0] + diff[1])
     np.fmin(d, np.inf, out=d)  # NaN -> inf (d is never negative)
     d.reshape(-1)[:: d.shape[0] + 1] = np.inf  # the diagonal
     return d
@@ -57,9 +60,11 @@ def closest_robot(
     n = positions.shape[0]
     if n < 2:
         return np.full((n, 2), np.nan), np.full(n, -1)
-    j = np.argmin(d, axis=1)
-    hit = d.min(axis=1) <= sensor_range  # the row's minimum: the distance at j
-    obstacle = positions[j]
+    # The ndarray methods and take: numpy's function wrappers and fancy indexing cost
+    # more than the work at this size.
+    j = d.argmin(axis=1)
+    hit = np.minimum.reduce(d, axis=1) <= sensor_range  # the row's minimum: the distance at j
+    obstacle = positions.take(j, axis=0)
     if np.count_nonzero(hit) == n:  # every robot sees one: nothing to blank
         return obstacle, j
     return np.where(hit[:, None], obstacle, np.nan), np.where(hit, j, -1)
