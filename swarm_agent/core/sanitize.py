@@ -251,8 +251,9 @@ def sanitize_team(inp: ControlInput) -> TeamInputs:
             and np.count_nonzero(pv) + np.count_nonzero(nv) == 2 * n
             and math.isfinite(np.concatenate((q, phi, wheels, qp, php, qn, phn, ob),
                                              axis=None).sum())):
-        return TeamInputs(q, wheels, phi, qp, php, np.ones(n), qn, phn, np.ones(n), ob,
-                          np.ones(n, dtype=bool), np.zeros(n, dtype=bool))
+        bad = np.zeros(n, dtype=bool)  # astype and ~: np.ones is a Python wrapper, 3x slower
+        return TeamInputs(q, wheels, phi, qp, php, pv.astype(float), qn, phn, nv.astype(float),
+                          ob, ~bad, bad)
     clean, bad = sanitize(inp)
     present = np.isfinite(clean.obstacle[:, 0])
     ob = clean.obstacle
