@@ -16,6 +16,7 @@ arguments, calls across modules):
 * ``xp.both(a, b)`` -> ``(a and b)``; ``xp.any(c)`` -> ``c``; ``xp.invalid(bad, a, b)`` ->
   ``bad or not (isfinite(a) and isfinite(b))``; ``xp.batched`` -> ``False``, and the
   branches it decides (``if xp.batched`` and ``if xp.batched and ...``) are dropped;
+* ``xp.zero``, ``xp.half`` ... (:data:`.kernel.CONSTANTS`) -> their float literals;
 * ``xp.cos`` ... -> :mod:`math`'s functions; ``xp.exp``, ``xp.fuzzy`` -> the helpers of the
   header; ``name = xp.attr`` aliases are resolved;
 * the ``xp`` parameter is removed from every function and call, keyword-only parameters
@@ -34,6 +35,8 @@ import ast
 import sys
 from pathlib import Path
 from typing import Any
+
+from .kernel import CONSTANTS
 
 __all__ = ["ENTRY", "HELPERS", "SOURCES", "TARGET", "generate", "main"]
 
@@ -222,6 +225,8 @@ class _Specialise(ast.NodeTransformer):
                 return ast.Constant(False)
             if node.attr in RENAMED:
                 return ast.Name(RENAMED[node.attr], ast.Load())
+            if node.attr in CONSTANTS:  # ``xp.zero`` -> ``0.0``
+                return ast.Constant(CONSTANTS[node.attr])
             raise ValueError(f"xp.{node.attr} at line {node.lineno} has no float rewrite")
         self.generic_visit(node)
         return node

@@ -53,10 +53,24 @@ __all__ = ["SCALAR", "VECTOR", "KernelIn", "KernelOut", "compose", "feasible_sca
            "kernel", "kernel_ring", "lower_tasks", "realisable", "saturation_guard"]
 
 
+#: Float constants of the step's text that meet its arrays, by name: ``xp.zero`` is the
+#: literal ``0.0`` on floats (the float generator writes the literal) and a read-only 0-d
+#: float64 array on numpy columns, where an array operand costs about 0.27 us less a call
+#: than a Python float (no conversion of a weak scalar, NEP 50) for the same arithmetic.
+CONSTANTS = {"zero": 0.0, "half": 0.5, "one": 1.0, "tiny": 1e-9}
+
+
+def _frozen(v: float) -> Any:
+    a = np.array(v)
+    a.flags.writeable = False
+    return a
+
+
 class _Scalar:
     """Python floats and :mod:`math`: each operation costs tens of nanoseconds."""
 
     batched = False
+    zero, half, one, tiny = (CONSTANTS[k] for k in ("zero", "half", "one", "tiny"))
 
     cos = staticmethod(math.cos)
     sin = staticmethod(math.sin)
@@ -102,6 +116,7 @@ class _Vector:
     """numpy arrays of shape ``(n,)``: each operation costs about a microsecond for small n."""
 
     batched = True
+    zero, half, one, tiny = (_frozen(CONSTANTS[k]) for k in ("zero", "half", "one", "tiny"))
 
     cos = staticmethod(np.cos)
     sin = staticmethod(np.sin)
@@ -202,7 +217,7 @@ def lower_tasks(xp: Any, *, lam2: tuple[Any, ...], lam3: tuple[Any, ...], t2: tu
     u2 = (y2 - b0 * u0 - b1 * u1) / b2
     f2 = G(u0, u1, u2, cth, sth, hl)
     if keep3 == 0.0:
-        z = 0.0 * f2[0]
+        z = xp.zero * f2[0]
         return f2, (z, z, z)
     e3, J3, ff3, live3 = t3
     c00, c01, c10, c11, m30, m31, m32, det3 = J3
@@ -307,8 +322,8 @@ def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
     """
     cth, sth, _ = frame
     tx, ty = to_obstacle
-    v = 0.5 * (phi_dot[0] + phi_dot[1])
-    om = 0.5 * (phi_dot[0] - phi_dot[1])
+    v = xp.half * (phi_dot[0] + phi_dot[1])
+    om = xp.half * (phi_dot[0] - phi_dot[1])
     cos_to = (cth * tx + sth * ty) / dist_safe
     # (a statement, not a conditional expression: the float generator drops the first branch)
     if xp.batched and params.no_closing:  # noqa: SIM108
@@ -320,8 +335,8 @@ def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
         v = xp.where(v * cos_to > 0.0, v * (1.0 - h * ahead), v)
     if params.barrier_rate > 0.0:  # closing-speed barrier
         contact = 2.0 * robot.radius + params.barrier_margin
-        have_b = xp.both(present, dist > 0.0)
-        allowed = params.barrier_rate * xp.maximum(xp.where(have_b, dist, math.inf) - contact, 0.0)
+        have_b = xp.both(present, dist > xp.zero)
+        allowed = params.barrier_rate * xp.maximum(xp.where(have_b, dist, math.inf) - contact, xp.zero)
         cut = xp.both(have_b, v * cos_to > allowed)
         if xp.any(cut):  # else v stays as it is
             v = xp.where(cut, xp.where(v < 0.0, -1.0, 1.0) * allowed / xp.where(cut, abs(cos_to), 1.0), v)
@@ -465,12 +480,13 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     h, to_obs, dist, dist_safe, closing = task1_activation(
         xp, to_obstacle=obs, present=present, lower=lower, frame=frame, params=params)
     margin = params.saturation_margin * robot.wheel_max_speed
-    t1_on = xp.any(h > 0.0)
+    acts = h > xp.zero  # task 1 acts (a NaN h does not)
+    t1_on = xp.any(acts)
     if t1_on:
         t1, projector = task1(xp, q=q, obstacle=obstacle, present=present, h=h, closing=closing,
                               frame=frame, margin=margin, params=params)
     else:  # task 1 is off for every robot: phi_dot_1 = 0 and N1 = I exactly
-        z = 0.0 * h
+        z = xp.zero * h
         t1, projector = (z, z, z), (z, z, z, z, z, z, z, z, z, z)
 
     # Composition (eq. 8), with the gains bounded under the margin where asked
@@ -495,7 +511,7 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
             lam2, lam3 = (s2h, s2h, s2h), (s3h, s3h, s3h)
             recompose = True
         elif params.gain_bound:  # feasibility bound of the adapted gains
-            bounded = s < 1.0
+            bounded = s < xp.one
             if xp.any(bounded):
                 lam2 = (lam2[0] * s, lam2[1] * s, lam2[2] * s)
                 lam3 = (lam3[0] * s, lam3[1] * s, lam3[2] * s)
@@ -516,5 +532,5 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     contrib = (xp.sqrt(t1[0] * t1[0] + t1[1] * t1[1]), xp.sqrt(c2[0] * c2[0] + c2[1] * c2[1]),
                xp.sqrt(c3[0] * c3[0] + c3[1] * c3[1]))
     # positional, in the order of KernelOut's fields (keywords cost a microsecond per step)
-    return KernelOut(w0, w1, (px, py, theta_d), e2, e3, lam2, lam3, contrib, h > 0.0,
+    return KernelOut(w0, w1, (px, py, theta_d), e2, e3, lam2, lam3, contrib, acts,
                      saturated, invalid, raw_peak, bounded)

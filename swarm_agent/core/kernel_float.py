@@ -794,7 +794,8 @@ def kernel_ring(inp, ring, rot, shape, params, robot, rulebase):
     lower = (f2[0] + f3[0], f2[1] + f3[1])
     h, to_obs, dist, dist_safe, closing = task1_activation(obs, present, lower, frame, params)
     margin = params.saturation_margin * robot.wheel_max_speed
-    t1_on = h > 0.0
+    acts = h > 0.0
+    t1_on = acts
     if t1_on:
         t1, projector = task1(q, obstacle, present, h, closing, frame, margin, params)
     else:
@@ -829,4 +830,4 @@ def kernel_ring(inp, ring, rot, shape, params, robot, rulebase):
     wl, wr = realisable(phi_dot, q, to_obs, dist, dist_safe, present, h, frame, params, robot)
     w0, w1, saturated, invalid, raw_peak = saturation_guard(wl, wr, bad, robot.wheel_max_speed)
     contrib = (sqrt(t1[0] * t1[0] + t1[1] * t1[1]), sqrt(c2[0] * c2[0] + c2[1] * c2[1]), sqrt(c3[0] * c3[0] + c3[1] * c3[1]))
-    return KernelOut(w0, w1, (px, py, theta_d), e2, e3, lam2, lam3, contrib, h > 0.0, saturated, invalid, raw_peak, bounded)
+    return KernelOut(w0, w1, (px, py, theta_d), e2, e3, lam2, lam3, contrib, acts, saturated, invalid, raw_peak, bounded)

@@ -67,7 +67,7 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], to_obstacle: tuple[Any, Any, Any
     ex, ey, lx, ly, _, _, _ = error
     cr, sr = rot
     clr = params.detour_clearance
-    have_o = xp.both(present, dob > 1e-9)
+    have_o = xp.both(present, dob > xp.tiny)
     so = xp.where(have_o, dob, 1.0)
     ux, uy = dox / so, doy / so
     along = ex * ux + ey * uy
@@ -75,7 +75,7 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], to_obstacle: tuple[Any, Any, Any
     a_near = (params.detour_start - so) / max(params.detour_start - params.collision_activation, 1e-9)
     # the blend is positive only where both ramps start (a smoothstep of x <= 0 or NaN is 0 or
     # NaN): where no robot is near and behind its obstacle, nothing moves, exactly as below
-    if not xp.any(xp.both(have_o, xp.both(a_near > 0.0, a_behind > 0.0))):
+    if not xp.any(xp.both(have_o, xp.both(a_near > xp.zero, a_behind > xp.zero))):
         return False, (px, py, vx, vy), error, (vx, vy)
     lateral = ux * ey - uy * ex
     gn = xp.maximum(xp.sqrt(ex * ex + ey * ey), 1e-9)
@@ -139,15 +139,15 @@ def task1_activation(xp: Any, *, to_obstacle: tuple[Any, Any, Any], present: Any
     """
     tx, ty, dist = to_obstacle
     cth, sth, _ = frame
-    hc, hs = 0.5 * cth, 0.5 * sth
+    hc, hs = xp.half * cth, xp.half * sth
     pdx = hc * lower[0] + hc * lower[1]
     pdy = hs * lower[0] + hs * lower[1]
-    dsafe = xp.where(dist > 0.0, dist, 1.0)
+    dsafe = xp.where(dist > xp.zero, dist, 1.0)
     closing = (tx * pdx + ty * pdy) / dsafe
     dtol = params.collision_distance
     dact = xp.where(present, dist, math.inf)
     if params.task1_smooth:
-        d_on = params.collision_activation + params.collision_headway * xp.maximum(closing, 0.0)
+        d_on = params.collision_activation + params.collision_headway * xp.maximum(closing, xp.zero)
         h = smoothstep(xp, (d_on - dact) / (d_on - dtol))
     else:  # the paper's task 1, on within collision_activation (trap 1's fix only)
         h = xp.where(dact <= params.collision_activation, 1.0, 0.0)
