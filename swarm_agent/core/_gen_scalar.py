@@ -13,7 +13,7 @@ arguments, calls across modules):
   (numba cannot compile ``:=``); where the call is evaluated only conditionally (inside a
   branch of a ``where``, ``if``-expression or ``and``/``or``), the helper ``fmax`` /
   ``fmin`` of the header is called instead, which keeps the evaluation conditional;
-* ``xp.both(a, b)`` -> ``(a and b)``; ``xp.any(c)`` -> ``c``; ``xp.invalid(bad, a, b)`` ->
+* ``xp.both(a, b)`` -> ``(a and b)``; ``xp.any(c)``, ``xp.all(c)`` -> ``c``; ``xp.invalid(bad, a, b)`` ->
   ``bad or not (isfinite(a) and isfinite(b))``; ``xp.batched`` -> ``False``, and the
   branches it decides (``if xp.batched`` and ``if xp.batched and ...``) are dropped;
 * ``xp.zero``, ``xp.half`` ... (:data:`.kernel.CONSTANTS`) -> their float literals;
@@ -261,7 +261,7 @@ class _Specialise(ast.NodeTransformer):
             return self._pick(args[0], args[1], ast.LtE(), "fmin")
         if name == "both":
             return ast.BoolOp(ast.And(), [args[0], args[1]])
-        if name == "any":
+        if name in ("any", "all"):
             return args[0]
         if name == "invalid":
             fin = ast.BoolOp(ast.And(), [ast.Call(ast.Name("isfinite", ast.Load()), [a], [])

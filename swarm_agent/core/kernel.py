@@ -36,7 +36,6 @@ tests check that both agree to rounding on random configurations.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any
 
@@ -50,7 +49,7 @@ from .records import KernelIn, KernelOut
 from .shapes import ShapeState
 
 __all__ = ["SCALAR", "VECTOR", "KernelIn", "KernelOut", "compose", "feasible_scale", "gains",
-           "kernel", "kernel_ring", "lower_tasks", "realisable", "saturation_guard"]
+           "kernel", "kernel_ring", "lower_tasks", "realisable", "saturation_guard", "within_margin"]
 
 
 #: Float constants of the step's text that meet its arrays, by name: ``xp.zero`` is the
@@ -104,6 +103,10 @@ class _Scalar:
         return bool(c)
 
     @staticmethod
+    def all(c: Any) -> bool:
+        return bool(c)
+
+    @staticmethod
     def invalid(bad: bool, a: float, b: float) -> bool:
         return bad or not (math.isfinite(a) and math.isfinite(b))
 
@@ -135,6 +138,10 @@ class _Vector:
         return bool(np.count_nonzero(c))  # a C call; np.any goes through Python wrappers
 
     @staticmethod
+    def all(c: Any) -> bool:
+        return int(np.count_nonzero(c)) == np.size(c)
+
+    @staticmethod
     def invalid(bad: Any, a: Any, b: Any) -> Any:
         return bad | ~(np.isfinite(a) & np.isfinite(b))
 
@@ -149,7 +156,6 @@ class _Vector:
 
 SCALAR = _Scalar()
 VECTOR = _Vector()
-_FLOAT_MAX = float(np.finfo(np.float64).max)
 
 
 
@@ -269,13 +275,8 @@ def feasible_scale(xp: Any, *, full: tuple[Any, ...], base: tuple[Any, ...], mar
 
 
 def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin: float) -> Any:
-    """:func:`feasible_scale` on numpy columns, the two wheels stacked.
-
-    Returns 1 for every robot at once where :func:`_fast_limits` shows that it is.
-    """
+    """:func:`feasible_scale` on numpy columns, the two wheels stacked."""
     W = np.array([[base[0], base[1]], [full[0], full[1]]])
-    if np.count_nonzero(abs(W) <= _fast_limits(margin)) == W.size:  # NaN compares false
-        return np.ones(W.shape[2:])  # every base finite, every full command within the margin
     a = W[0]
     b = W[1] - a
     pos, neg = b > 0.0, b < 0.0
@@ -287,22 +288,14 @@ def _feasible_scale_stacked(base: tuple[Any, ...], full: tuple[Any, ...], margin
     return np.minimum(np.maximum(s, 0.0), 1.0)
 
 
-@functools.lru_cache(maxsize=8)
-def _fast_limits(margin: float) -> Any:
-    """``[[[DBL_MAX]], [[margin]]]``, cached: bounds of ``|base|`` and ``|full|`` for s = 1.
+def within_margin(xp: Any, *, full: tuple[Any, ...], margin: float) -> Any:
+    """Where both wheels of the command ``full`` are within ``margin`` (false for NaN).
 
-    Where every entry ``a`` of the base command is finite (``|a| <= DBL_MAX``) and every
-    entry ``f`` of the full command is within the margin (``|f| <= margin``, false for NaN),
-    :func:`feasible_scale` is exactly 1 for every robot. With ``b = fl(f - a) > 0``:
-    ``margin - a >= f - a`` exactly and rounding is monotone, so ``fl(margin - a) >= b > 0``
-    and their quotient rounds to at least 1 (neither difference overflows: ``margin`` and
-    ``f`` are far below half an ulp of DBL_MAX); ``b < 0`` likewise with ``-margin``; ``b =
-    0`` imposes nothing. The minimum with 1 is then 1, neither NaN nor clipped. At 21 robots
-    the test costs 3 calls where the bound costs 16.
+    There the feasibility scale is 1: the command at the full gains keeps the margin, so the
+    bound has nothing to take (:func:`feasible_scale` gives 1 too wherever the command at
+    the gains' zero is finite).
     """
-    lim = np.array([[[_FLOAT_MAX]], [[margin]]])
-    lim.flags.writeable = False
-    return lim
+    return xp.both(abs(full[0]) <= margin, abs(full[1]) <= margin)
 
 
 def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
@@ -493,29 +486,38 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     bounded: Any = False
     recompose = True  # whether eq. (8) is still to be composed for the current gains
     if bound:
-        # A team too evaluates the gains' zero on its own (n,) columns: stacked under the
-        # gains as (2, n) rows, every (n,) term of the tasks would broadcast, which costs
-        # about 2.6 equal-shape calls at 21 robots.
-        zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
-        f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
-                               frame=frame)
-        base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on, keep3=keep3,
-                       frame=frame)[0]
         composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on,
                            keep3=keep3, frame=frame)
         recompose = False
-        s = feasible_scale(xp, full=composed[0], base=base, margin=margin)
-        if params.gains == "oracle":  # the largest common scale of the bounds under the margin
-            s = xp.maximum(s, params.gain_min / max(params.tracking_gain_max, 1e-12))
-            s2h, s3h = s * params.tracking_gain_max, s * params.sync_gain_max
-            lam2, lam3 = (s2h, s2h, s2h), (s3h, s3h, s3h)
-            recompose = True
-        elif params.gain_bound:  # feasibility bound of the adapted gains
-            bounded = s < xp.one
-            if xp.any(bounded):
-                lam2 = (lam2[0] * s, lam2[1] * s, lam2[2] * s)
-                lam3 = (lam3[0] * s, lam3[1] * s, lam3[2] * s)
+        # s = 1 where the command at the full gains is already within the margin; the
+        # command at the gains' zero (the feed-forward alone) is composed only otherwise.
+        oracle = params.gains == "oracle"
+        inside: Any = False  # the oracle scales every robot's bounds
+        if not oracle:
+            inside = within_margin(xp, full=composed[0], margin=margin)
+            bounded = xp.where(inside, False, True)
+        if oracle or not xp.all(inside):
+            # A team too evaluates the gains' zero on its own (n,) columns: stacked under
+            # the gains as (2, n) rows, every (n,) term of the tasks would broadcast, which
+            # costs about 2.6 equal-shape calls at 21 robots.
+            zero = (xp.zero, xp.zero, xp.zero)  # the gains' zero: feed-forward only
+            f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
+                                   frame=frame)
+            base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on,
+                           keep3=keep3, frame=frame)[0]
+            s = feasible_scale(xp, full=composed[0], base=base, margin=margin)
+            if oracle:  # the largest common scale of the bounds under the margin
+                s = xp.maximum(s, params.gain_min / max(params.tracking_gain_max, 1e-12))
+                s2h, s3h = s * params.tracking_gain_max, s * params.sync_gain_max
+                lam2, lam3 = (s2h, s2h, s2h), (s3h, s3h, s3h)
                 recompose = True
+            else:  # feasibility bound of the adapted gains
+                s = xp.where(inside, 1.0, s)
+                bounded = s < xp.one
+                if xp.any(bounded):
+                    lam2 = (lam2[0] * s, lam2[1] * s, lam2[2] * s)
+                    lam3 = (lam3[0] * s, lam3[1] * s, lam3[2] * s)
+                    recompose = True
         if recompose:
             f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
     if recompose:

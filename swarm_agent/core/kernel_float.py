@@ -35,9 +35,9 @@ PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
 
-__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "kernel_ring", "log", "lower_tasks", "math", "null_space1", "own_errors", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "slot_rates", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "to_obstacle", "wrap"]
+__all__ = ["FUNCTIONS", "G", "G_inv", "HALF_PI", "HELPERS", "KernelOut", "PI", "TWO_PI", "atan2", "clip", "compose", "copysign", "cos", "detour", "exp_capped", "feasible_scale", "fmax", "fmin", "fuzzy_pair", "gains", "isfinite", "kernel", "kernel_ring", "log", "lower_tasks", "math", "null_space1", "own_errors", "realisable", "ring_errors", "saturation_guard", "scaled_error", "sin", "slot", "slot_rates", "smoothstep", "sqrt", "sync_error", "task1", "task1_activation", "task2", "task3", "to_obstacle", "within_margin", "wrap"]
 #: The functions of the step, in the order they are written.
-FUNCTIONS = ("wrap", "clip", "smoothstep", "slot_rates", "slot", "scaled_error", "own_errors", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "to_obstacle", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "realisable", "saturation_guard", "kernel", "kernel_ring",)
+FUNCTIONS = ("wrap", "clip", "smoothstep", "slot_rates", "slot", "scaled_error", "own_errors", "ring_errors", "sync_error", "task2", "task3", "G", "G_inv", "detour", "to_obstacle", "task1_activation", "task1", "null_space1", "gains", "lower_tasks", "compose", "feasible_scale", "within_margin", "realisable", "saturation_guard", "kernel", "kernel_ring",)
 HELPERS = ('exp_capped', 'fmax', 'fmin')
 
 
@@ -669,6 +669,16 @@ def feasible_scale(full, base, margin):
     return clip(s, 0.0, 1.0)
 
 
+def within_margin(full, margin):
+    """Where both wheels of the command ``full`` are within ``margin`` (false for NaN).
+
+    There the feasibility scale is 1: the command at the full gains keeps the margin, so the
+    bound has nothing to take (:func:`feasible_scale` gives 1 too wherever the command at
+    the gains' zero is finite).
+    """
+    return abs(full[0]) <= margin and abs(full[1]) <= margin
+
+
 def realisable(phi_dot, q, to_obstacle, dist, dist_safe, present, h, frame, params, robot):
     """Wheel speeds ``(v_L, v_R)`` of ``phi_dot``, with task 1's priority made realisable.
 
@@ -804,24 +814,31 @@ def kernel_ring(inp, ring, rot, shape, params, robot, rulebase):
     bounded = False
     recompose = True
     if bound:
-        zero = (0.0, 0.0, 0.0)
-        f2z, f3z = lower_tasks(zero, zero, t2, t3, keep3, frame)
-        base = compose(t1, f2z, f3z, projector, t1_on, keep3, frame)[0]
         composed = compose(t1, f2, f3, projector, t1_on, keep3, frame)
         recompose = False
-        s = feasible_scale(composed[0], base, margin)
-        if params.gains == 'oracle':
-            _t1 = params.gain_min / max(params.tracking_gain_max, 1e-12)
-            s = s if s >= _t1 else _t1
-            s2h, s3h = (s * params.tracking_gain_max, s * params.sync_gain_max)
-            lam2, lam3 = ((s2h, s2h, s2h), (s3h, s3h, s3h))
-            recompose = True
-        elif params.gain_bound:
-            bounded = s < 1.0
-            if bounded:
-                lam2 = (lam2[0] * s, lam2[1] * s, lam2[2] * s)
-                lam3 = (lam3[0] * s, lam3[1] * s, lam3[2] * s)
+        oracle = params.gains == 'oracle'
+        inside = False
+        if not oracle:
+            inside = within_margin(composed[0], margin)
+            bounded = False if inside else True
+        if oracle or not inside:
+            zero = (0.0, 0.0, 0.0)
+            f2z, f3z = lower_tasks(zero, zero, t2, t3, keep3, frame)
+            base = compose(t1, f2z, f3z, projector, t1_on, keep3, frame)[0]
+            s = feasible_scale(composed[0], base, margin)
+            if oracle:
+                _t1 = params.gain_min / max(params.tracking_gain_max, 1e-12)
+                s = s if s >= _t1 else _t1
+                s2h, s3h = (s * params.tracking_gain_max, s * params.sync_gain_max)
+                lam2, lam3 = ((s2h, s2h, s2h), (s3h, s3h, s3h))
                 recompose = True
+            else:
+                s = 1.0 if inside else s
+                bounded = s < 1.0
+                if bounded:
+                    lam2 = (lam2[0] * s, lam2[1] * s, lam2[2] * s)
+                    lam3 = (lam3[0] * s, lam3[1] * s, lam3[2] * s)
+                    recompose = True
         if recompose:
             f2, f3 = lower_tasks(lam2, lam3, t2, t3, keep3, frame)
     if recompose:
