@@ -58,3 +58,23 @@ def test_bound_leaves_feasible_commands_alone():
     w_off, _ = control_step(near, SHAPE, params=p.replace(gain_bound=False), robot=ROBOT)
     assert not d_on.gain_bounded.any()
     np.testing.assert_array_equal(w_on, w_off)
+
+
+def test_in_a_mixed_team_only_the_robots_beyond_the_margin_are_bounded():
+    """s = 1 wherever the command at the full gains keeps the margin, robot by robot."""
+    rng = np.random.default_rng(9)
+    far = _far_team(rng, 40)
+    q = far.q.copy()
+    q[::2] = np.column_stack([8.0 * np.cos(far.phi[::2]), 10.0 * np.sin(far.phi[::2]),
+                              far.phi[::2] + np.pi / 2]) + rng.normal(0, 0.05, (20, 3))
+    inp = far._replace(q=q, q_prev=q[(np.arange(40) - 1) % 40], q_next=q[(np.arange(40) + 1) % 40])
+    p = ControllerParams(gains="fixed", fixed_gain=2.0)
+    w_on, d_on = control_step(inp, SHAPE, params=p, robot=ROBOT)
+    w_off, d_off = control_step(inp, SHAPE, params=p.replace(gain_bound=False), robot=ROBOT)
+    margin = p.saturation_margin * ROBOT.wheel_max_speed
+    inside = np.all(np.abs(w_off) <= margin, axis=1)
+    assert 5 < inside.sum() < 35  # some robots within the margin, some beyond
+    np.testing.assert_array_equal(d_on.gain_bounded, ~inside)
+    np.testing.assert_array_equal(w_on[inside], w_off[inside])
+    np.testing.assert_array_equal(d_on.lam2[inside], d_off.lam2[inside])
+    assert np.abs(w_on).max() <= margin + 1e-9

@@ -223,6 +223,7 @@ def reference_control_step(
         a, _ = command(np.zeros((n, 3)), np.zeros((n, 3)), tv1)
         full, _ = command(lam2, lam3, tv1)
         s = _oracle_scale(a, full - a, margin)
+        s = np.where(np.all(np.abs(full) <= margin, axis=1), 1.0, s)  # within it: nothing to take
         bounded = s < 1.0
         lam2, lam3 = lam2 * s[:, None], lam3 * s[:, None]
     phi_dot, contrib = command(lam2, lam3, tv1)
