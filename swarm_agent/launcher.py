@@ -91,6 +91,9 @@ class RunConfig:
         on loopback.
     foxglove_port : int or None
         Also serve the run live to Foxglove (``swarm foxglove``) on this port, on loopback.
+    foxglove_robot_channels : int or None
+        ``swarm foxglove --robot-channels``: per-robot channels of robots below this id
+        only (None: every robot).
     console_token : str or None
         The console's secret token (handed over in its environment, not its arguments);
         None lets the console draw one, which then nobody but its log knows.
@@ -135,6 +138,7 @@ class RunConfig:
     console_port: int | None = None
     console_token: str | None = field(default=None, repr=False)
     foxglove_port: int | None = None
+    foxglove_robot_channels: int | None = None
     secure: bool = False
     cert_dir: Path | None = None
     keep_going: bool = False
@@ -260,7 +264,9 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
                         group.start("foxglove", _module(
                             "swarm_agent.cli.foxglove_cmd", "--connect", connect,
                             "--team", c.team, "--port", str(c.foxglove_port),
-                            "--robots", str(c.robots), "--parent-pid", str(os.getpid())),
+                            "--robots", str(c.robots), "--parent-pid", str(os.getpid()),
+                            *(() if c.foxglove_robot_channels is None else
+                              ("--robot-channels", str(c.foxglove_robot_channels)))),
                             env_for(common_name("operator", c.team)))
                     _run(c, group, watch, common, env_for,
                          team_up=lambda: write_endpoint(c.out, where))

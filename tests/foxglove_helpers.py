@@ -41,11 +41,12 @@ def _proto_class(schema_name, b64):
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
 
 
-async def foxglove_client(url, want, start, timeout_s, done=None):
+async def foxglove_client(url, want, start, timeout_s, done=None, advertised=None):
     """Subscribe to every advertised channel until ``want`` topics have messages.
 
     ``start()`` is called once the WebSocket is open; ``done(got)``, if given, must also
     hold before the client stops (a condition on what arrived, e.g. a scene with trails).
+    ``advertised``, if given, is a set that receives every topic the server advertised.
     Returns {topic: [decoded messages]}.
 
     foxglove-sdk (0.30, and its main branch) sends a channel's advertisement before it
@@ -89,6 +90,8 @@ async def foxglove_client(url, want, start, timeout_s, done=None):
                     continue
                 new = []
                 for ch in body["channels"]:
+                    if advertised is not None:
+                        advertised.add(ch["topic"])
                     if ch["encoding"] == "json":
                         assert ch["schemaEncoding"] == "jsonschema"
                         body_schema = json.loads(ch["schema"])

@@ -70,6 +70,51 @@ def test_live_foxglove_serves_typed_channels_that_decode_against_their_schemas(t
     assert pose.frame_id == "world"
 
 
+def test_robot_channels_serve_the_first_robots_and_the_whole_team_scene(tmp_path):
+    """``--robot-channels 1``: robot 0's own channels, every robot in the team's scene."""
+    mcap = recorded_mcap(tmp_path, robots=ROBOTS, duration=DURATION, dt=DT, team="orig")
+    replay = []
+    want = {"/team/scene", "/team/metrics", "/robot/0/pose", "/robot/0/wheels"}
+    with embedded_router() as router, Served(
+            [SWARM, "foxglove", "--connect", router.endpoint, "--team", "live", "--port", "0",
+             "--robots", str(ROBOTS), "--robot-channels", "1"],
+            prefix="foxglove: ws://") as served:
+        try:
+            def start_replay():
+                replay.append(subprocess.Popen(
+                    [SWARM, "replay", str(mcap), "--team", "live", "--connect",
+                     router.endpoint], stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL, start_new_session=True))
+
+            def whole_team_for_a_while(got):  # robot 2's messages have come many times
+                labels = {t.text for e in got["/team/scene"][-1].entities if e.id == "robots"
+                          for t in e.texts}
+                return labels == {str(i) for i in range(ROBOTS)} and len(got["/team/metrics"]) >= 20
+
+            advertised = set()
+            got = asyncio.run(foxglove_client(served.url, want, start_replay, timeout_s=90,
+                                              done=whole_team_for_a_while,
+                                              advertised=advertised))
+        finally:
+            for p in replay:
+                stop_group(p, grace=60.0)
+    assert set(got) >= want, sorted(want - set(got))
+    others = sorted(t for t in advertised if t.startswith("/robot/") and not t.startswith("/robot/0/"))
+    assert others == []
+    assert {t for t in advertised if t.startswith("/robot/0/")} >= {"/robot/0/pose", "/robot/0/diag"}
+    assert max(m["robots"] for m in got["/team/metrics"]) == ROBOTS
+
+
+def test_a_bad_robot_channels_is_one_line():
+    for bad in ("-1", "10001"):
+        r = subprocess.run([SWARM, "foxglove", "--robot-channels", bad, "--port", "0"],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, r.stderr
+        assert "robot channels must be an integer in [0, 10000]" in r.stderr
+        assert "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+
+
 def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

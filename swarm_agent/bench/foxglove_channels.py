@@ -7,6 +7,7 @@ client and reads until every channel is advertised; it prints the time to make t
 process's peak RSS, and the size and time of the advertisement::
 
     python -m swarm_agent.bench.foxglove_channels 21 1000 10000
+    python -m swarm_agent.bench.foxglove_channels 10000 --robot-channels 100
 """
 
 from __future__ import annotations
@@ -53,17 +54,27 @@ async def advertise(port: int, channels: int, timeout_s: float = 120.0) -> tuple
     return seen, total
 
 
-def probe(robots: int) -> dict[str, Any]:
-    """Make the channels of ``robots`` robots, serve them, and time one client's advertisement."""
+def probe(robots: int, robot_channels: int | None = None) -> dict[str, Any]:
+    """Make the channels of ``robots`` robots, serve them, and time one client's advertisement.
+
+    ``robot_channels``: as ``swarm foxglove --robot-channels``, the per-robot channels of
+    robots below it only (None: every robot).
+    """
     import foxglove
 
     check_team_size(robots)
+    if robot_channels is not None:
+        if not 0 <= robot_channels <= robots:
+            raise ValueError(f"--robot-channels must be in [0, {robots}], got {robot_channels}")
+        robots_served = robot_channels
+    else:
+        robots_served = robots
     t0 = time.perf_counter()
     ctx = foxglove.Context()
     made = [foxglove.Channel(topic, schema=foxglove.Schema(name=sd.name, encoding=sd.encoding,
                                                            data=sd.data),
                              message_encoding=enc, context=ctx)
-            for topic, sd, enc in TeamChannels(raw=False).channels(robots)]
+            for topic, sd, enc in TeamChannels(raw=False).channels(robots_served)]
     made_s = time.perf_counter() - t0
     port = _free_port()
     server = foxglove.start_server(host="127.0.0.1", port=port, context=ctx)
@@ -73,7 +84,7 @@ def probe(robots: int) -> dict[str, Any]:
         received_s = time.perf_counter() - t1
     finally:
         server.stop()
-    return {"robots": robots, "channels": seen, "made_s": made_s, "received_s": received_s,
+    return {"robots": robots, "robot_channels": robots_served, "channels": seen, "made_s": made_s, "received_s": received_s,
             "advertised_mb": size / 1e6,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
@@ -83,14 +94,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m swarm_agent.bench.foxglove_channels",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("robots", type=int, nargs="+", help="team sizes, each in [2, 10000]")
+    ap.add_argument("--robot-channels", type=int, default=None,
+                    help="per-robot channels of robots 0..K-1 only (swarm foxglove's option)")
     args = ap.parse_args(argv)
     for n in args.robots:
         try:
-            r = probe(n)
+            r = probe(n, None if args.robot_channels is None else min(args.robot_channels, n))
         except ValueError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-        print(f"robots {r['robots']}: {r['channels']} channels made in {r['made_s']:.3f} s, "
+        print(f"robots {r['robots']} ({r['robot_channels']} with their own channels): "
+              f"{r['channels']} channels made in {r['made_s']:.3f} s, "
               f"advertised {r['advertised_mb']:.1f} MB to one client in {r['received_s']:.2f} s, "
               f"peak RSS so far {r['peak_rss_mb']:.0f} MB")
     return 0

@@ -15,7 +15,7 @@ _DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 def _foxglove(connect: str, team: str, host: str, port: int, tls_cert: Path | None,
               tls_key: Path | None, parent_pid: int | None, verbose: bool,
-              robots: int | None = None) -> None:
+              robots: int | None = None, robot_channels: int | None = None) -> None:
     import signal
     import threading
 
@@ -31,7 +31,8 @@ def _foxglove(connect: str, team: str, host: str, port: int, tls_cert: Path | No
         fail("swarm foxglove", "needs foxglove-sdk: pip install 'nsb-swarm[foxglove]'", code=1)
     try:
         cfg = FoxgloveConfig(connect=connect, team=team, host=host, port=port,
-                             tls_cert=tls_cert, tls_key=tls_key, robots=robots)
+                             tls_cert=tls_cert, tls_key=tls_key, robots=robots,
+                             robot_channels=robot_channels)
     except ValueError as exc:
         fail("swarm foxglove", str(exc))
     stop = threading.Event()
@@ -69,6 +70,10 @@ def register(app: typer.Typer) -> None:
         robots: Annotated[int | None, typer.Option(
             help="The team's size, if known: its channels are created before a client "
                  "connects (swarm run passes it).")] = None,
+        robot_channels: Annotated[int | None, typer.Option(
+            help="Serve the per-robot channels (/robot/{i}/...) of robots 0..K-1 only; the "
+                 "team's scene, poses and metrics still show every robot (for large teams: "
+                 "10,000 robots have 80,005 channels). Default: every robot.")] = None,
         parent_pid: Annotated[int | None, typer.Option(
             help="Exit when this process is no longer the parent (swarm run --foxglove).")] = None,
         verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO.")] = False,
@@ -78,7 +83,8 @@ def register(app: typer.Typer) -> None:
         Read-only: a Foxglove client can watch the team, not steer it. Import
         docs/foxglove-layout.json in Foxglove for the scene and the plots in one step.
         """
-        _foxglove(connect, team, host, port, tls_cert, tls_key, parent_pid, verbose, robots)
+        _foxglove(connect, team, host, port, tls_cert, tls_key, parent_pid, verbose, robots,
+                  robot_channels)
 
 
 def main() -> None:

@@ -90,6 +90,9 @@ def register(app: typer.Typer) -> None:
             "--foxglove", help="Serve the run live to Foxglove (swarm foxglove).")] = False,
         foxglove_port: Annotated[int, typer.Option(
             help="WebSocket port of the live Foxglove server.")] = 8765,
+        foxglove_robot_channels: Annotated[int | None, typer.Option(
+            help="Foxglove: per-robot channels of robots 0..K-1 only (swarm foxglove "
+                 "--robot-channels); the team's channels show every robot.")] = None,
         secure: Annotated[bool, typer.Option(
             "--secure", help="Mutual TLS and access control by certificate name "
             "(docs/security.md); a throw-away CA in a temporary directory unless --cert-dir.")] = False,
@@ -114,6 +117,9 @@ def register(app: typer.Typer) -> None:
         try:
             check_port(console_port, "--console-port")
             check_port(foxglove_port, "--foxglove-port")
+            if foxglove_robot_channels is not None and not 0 <= foxglove_robot_channels <= MAX_ROBOTS:
+                raise BadInputError("--foxglove-robot-channels must be an integer in "
+                                    f"[0, {MAX_ROBOTS}], got {foxglove_robot_channels}")
             if with_foxglove:
                 check_listen("127.0.0.1", foxglove_port, host_flag="--router-host",
                              port_flag="--foxglove-port")
@@ -147,6 +153,7 @@ def register(app: typer.Typer) -> None:
                             console_port=console_port if with_console else None,
                             console_token=console_token() if with_console else None,
                             foxglove_port=foxglove_port if with_foxglove else None,
+                            foxglove_robot_channels=foxglove_robot_channels,
                             secure=secure or cert_dir is not None, cert_dir=cert_dir,
                             roster_policy=roster_policy, faults=faults, keep_going=keep_going,
                             # every agent imports numpy and opens a session: on 2 cores a

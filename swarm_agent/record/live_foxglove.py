@@ -22,7 +22,7 @@ from typing import Any
 from swarm_agent.bus import DropCounter, keys, schema
 from swarm_agent.bus.link import is_loopback
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
-from swarm_agent.core.limits import check_team_size
+from swarm_agent.core.limits import MAX_ROBOTS, check_team_size
 
 from .foxglove import SchemaDef, TeamChannels
 from .mcap_io import decode_key
@@ -49,6 +49,11 @@ class FoxgloveConfig:
     robots : int or None
         The team's size, if known: every channel of robots ``0..robots-1`` and of the team
         is created before the server accepts a client (others as their first message comes).
+    robot_channels : int or None
+        Serve the per-robot channels (``/robot/{i}/...``) of robots ``0..robot_channels-1``
+        only; None: of every robot. The team's channels (the scene, the poses, the metrics)
+        always show the whole team. A team of 10,000 robots has 80,005 channels, about
+        69 MB of advertisement for each client that connects (docs/console.md).
     """
 
     connect: str = "tcp/127.0.0.1:7447"
@@ -59,11 +64,15 @@ class FoxgloveConfig:
     tls_key: Path | None = None
     lease_ms: int = DEFAULT_LEASE_MS
     robots: int | None = None
+    robot_channels: int | None = None
 
     def __post_init__(self) -> None:
         keys.validate_team(self.team)
         if self.robots is not None:  # the bus's team bounds (core/limits.py)
             check_team_size(self.robots, what="FoxgloveConfig.robots")
+        rc = self.robot_channels
+        if rc is not None and (type(rc) is not int or not 0 <= rc <= MAX_ROBOTS):
+            raise ValueError(f"robot channels must be an integer in [0, {MAX_ROBOTS}], got {rc!r}")
         validate_endpoint(self.connect)
         if not 0 <= self.port <= 65535:
             raise ValueError(f"FoxgloveConfig.port must be in [0, 65535], got {self.port}")
@@ -91,6 +100,9 @@ class FoxgloveLive:
         Where the channels live (the server, or any other sink of the context, gets them).
     robots : int, optional
         Create the channels of robots ``0..robots-1`` and of the team now.
+    robot_channels : int, optional
+        Log the per-robot channels of robots below this id only (None: every robot); the
+        others still appear in the team's channels.
 
     Notes
     -----
@@ -101,7 +113,8 @@ class FoxgloveLive:
     its subscriptions are read. Hence the channels are made up front where the team is known.
     """
 
-    def __init__(self, session: Any, team: str, context: Any, robots: int | None = None) -> None:
+    def __init__(self, session: Any, team: str, context: Any, robots: int | None = None,
+                 robot_channels: int | None = None) -> None:
         import foxglove
 
         self._fg = foxglove
@@ -113,7 +126,11 @@ class FoxgloveLive:
         self._lock = threading.Lock()
         self._channels: dict[str, Any] = {}
         self._derive = TeamChannels(raw=False)
-        for topic, sd, enc in self._derive.channels(robots or 0):
+        self._robot_channels = robot_channels
+        up_front = robots or 0
+        if robot_channels is not None:
+            up_front = min(up_front, robot_channels)
+        for topic, sd, enc in self._derive.channels(up_front):
             self._channel(topic, sd, enc)
         subs = [keys.robot_wildcard(team, ch) for ch in ("state", "cmd", "diag")]
         subs += [keys.shape_key(team), keys.tick_key(team), keys.stop_key(team)]
@@ -142,10 +159,14 @@ class FoxgloveLive:
                 self.dropped[key] = self.dropped.get(key, 0) + 1
             self.drops.reject(key, exc)
             return
+        limit = self._robot_channels
+        own = rid is None or limit is None or rid < limit  # its /robot/{rid}/... are served
         with self._lock:  # zenoh calls back from several threads
+            # the records update the team's state (scene, metrics) whether or not logged
             for rec in self._derive.records(key, channel, rid, msg, payload, t_ns):
-                self._channel(rec.topic, rec.schema, rec.message_encoding).log(
-                    rec.data, log_time=t_ns)
+                if own or not rec.topic.startswith("/robot/"):
+                    self._channel(rec.topic, rec.schema, rec.message_encoding).log(
+                        rec.data, log_time=t_ns)
             self.messages += 1
 
     def topics(self) -> list[str]:
@@ -188,7 +209,8 @@ def run_foxglove(config: FoxgloveConfig, *, stop: threading.Event,
     cert = c.tls_cert.read_bytes() if c.tls_cert is not None else None
     key = c.tls_key.read_bytes() if c.tls_key is not None else None
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
-        live = FoxgloveLive(session, c.team, ctx, robots=c.robots)  # channels before clients
+        live = FoxgloveLive(session, c.team, ctx, robots=c.robots,  # channels before clients
+                            robot_channels=c.robot_channels)
         try:
             server = foxglove.start_server(name=f"nsb-swarm {c.team}", host=c.host,
                                            port=c.port, context=ctx, tls_cert=cert, tls_key=key)
