@@ -61,7 +61,7 @@ def test_bound_leaves_feasible_commands_alone():
 
 
 def test_in_a_mixed_team_only_the_robots_beyond_the_margin_are_bounded():
-    """s = 1 wherever the command at the full gains keeps the margin, robot by robot."""
+    """The scale is 1 wherever the command at the full gains keeps the margin, robot by robot."""
     rng = np.random.default_rng(9)
     far = _far_team(rng, 40)
     q = far.q.copy()

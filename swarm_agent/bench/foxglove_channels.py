@@ -84,7 +84,8 @@ def probe(robots: int, robot_channels: int | None = None) -> dict[str, Any]:
         received_s = time.perf_counter() - t1
     finally:
         server.stop()
-    return {"robots": robots, "robot_channels": robots_served, "channels": seen, "made_s": made_s, "received_s": received_s,
+    return {"robots": robots, "robot_channels": robots_served, "channels": seen,
+            "made_s": made_s, "received_s": received_s,
             "advertised_mb": size / 1e6,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
