@@ -9,6 +9,7 @@ schema (JSON Schema, or protobuf from the advertised file descriptor set).
 
 import asyncio
 import json
+import os
 import socket
 import subprocess
 import time
@@ -20,6 +21,7 @@ from foxglove_helpers import foxglove_client, recorded_mcap
 from prockit import Served, end_run, stop_group
 
 from swarm_agent.bus.session import embedded_router
+from swarm_agent.endpoint import Endpoint, write_endpoint
 
 pytestmark = pytest.mark.zenoh
 
@@ -71,37 +73,46 @@ def test_live_foxglove_serves_typed_channels_that_decode_against_their_schemas(t
 
 
 def test_robot_channels_serve_the_first_robots_and_the_whole_team_scene(tmp_path):
-    """``--robot-channels 1``: robot 0's own channels, every robot in the team's scene."""
+    """``--robot-channels 1``: robot 0's own channels, every robot in the team's scene.
+
+    The server finds the team through ``--run DIR`` (a run directory's endpoint.json), as
+    the README shows.
+    """
     mcap = recorded_mcap(tmp_path, robots=ROBOTS, duration=DURATION, dt=DT, team="orig")
     replay = []
     want = {"/team/scene", "/team/metrics", "/robot/0/pose", "/robot/0/wheels"}
-    with embedded_router() as router, Served(
-            [SWARM, "foxglove", "--connect", router.endpoint, "--team", "live", "--port", "0",
-             "--robots", str(ROBOTS), "--robot-channels", "1"],
-            prefix="foxglove: ws://") as served:
-        try:
-            def start_replay():
-                replay.append(subprocess.Popen(
-                    [SWARM, "replay", str(mcap), "--team", "live", "--connect",
-                     router.endpoint], stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL, start_new_session=True))
+    run = tmp_path / "run"
+    with embedded_router() as router:
+        write_endpoint(run, Endpoint(connect=router.endpoint, router=router.endpoint,
+                                     team="live", run_dir=str(run), pid=os.getpid()))
+        with Served([SWARM, "foxglove", "--run", str(run), "--port", "0", "--robots",
+                     str(ROBOTS), "--robot-channels", "1"], prefix="foxglove: ws://") as served:
+            try:
+                def start_replay():
+                    replay.append(subprocess.Popen(
+                        [SWARM, "replay", str(mcap), "--team", "live", "--connect",
+                         router.endpoint], stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL, start_new_session=True))
 
-            def whole_team_for_a_while(got):  # robot 2's messages have come many times
-                labels = {t.text for e in got["/team/scene"][-1].entities if e.id == "robots"
-                          for t in e.texts}
-                return labels == {str(i) for i in range(ROBOTS)} and len(got["/team/metrics"]) >= 20
+                def whole_team_for_a_while(got):  # robots 1 and 2 have sent many times
+                    labels = {t.text for e in got["/team/scene"][-1].entities
+                              if e.id == "robots" for t in e.texts}
+                    return (labels == {str(i) for i in range(ROBOTS)}
+                            and len(got["/team/metrics"]) >= 20)
 
-            advertised = set()
-            got = asyncio.run(foxglove_client(served.url, want, start_replay, timeout_s=90,
-                                              done=whole_team_for_a_while,
-                                              advertised=advertised))
-        finally:
-            for p in replay:
-                stop_group(p, grace=60.0)
+                advertised = set()
+                got = asyncio.run(foxglove_client(served.url, want, start_replay, timeout_s=90,
+                                                  done=whole_team_for_a_while,
+                                                  advertised=advertised))
+            finally:
+                for p in replay:
+                    stop_group(p, grace=60.0)
     assert set(got) >= want, sorted(want - set(got))
-    others = sorted(t for t in advertised if t.startswith("/robot/") and not t.startswith("/robot/0/"))
+    others = sorted(t for t in advertised
+                    if t.startswith("/robot/") and not t.startswith("/robot/0/"))
     assert others == []
-    assert {t for t in advertised if t.startswith("/robot/0/")} >= {"/robot/0/pose", "/robot/0/diag"}
+    assert {t for t in advertised if t.startswith("/robot/0/")} >= {"/robot/0/pose",
+                                                                   "/robot/0/diag"}
     assert max(m["robots"] for m in got["/team/metrics"]) == ROBOTS
 
 

@@ -8,9 +8,9 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["main", "register"]
+from .companion import RunOpt, target
 
-_DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+__all__ = ["main", "register"]
 
 
 def _foxglove(connect: str, team: str, host: str, port: int, tls_cert: Path | None,
@@ -58,8 +58,10 @@ def register(app: typer.Typer) -> None:
 
     @app.command("foxglove")
     def foxglove_cmd(
-        connect: Annotated[str, typer.Option(help="Router endpoint.")] = _DEFAULT_CONNECT,
-        team: Annotated[str, typer.Option(help="Team namespace.")] = "run",
+        connect: Annotated[str | None, typer.Option(
+            help="Router endpoint [default: tcp/127.0.0.1:7447].")] = None,
+        team: Annotated[str | None, typer.Option(help="Team namespace [default: run].")] = None,
+        run: RunOpt = None,
         port: Annotated[int, typer.Option(
             help="WebSocket port (0: a free one; Foxglove's default is 8765).")] = 8765,
         host: Annotated[str, typer.Option(
@@ -83,6 +85,7 @@ def register(app: typer.Typer) -> None:
         Read-only: a Foxglove client can watch the team, not steer it. Import
         docs/foxglove-layout.json in Foxglove for the scene and the plots in one step.
         """
+        connect, team = target("swarm foxglove", run, connect, team)
         _foxglove(connect, team, host, port, tls_cert, tls_key, parent_pid, verbose, robots,
                   robot_channels)
 
