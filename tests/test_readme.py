@@ -106,3 +106,42 @@ def test_endpoint_record_round_trips_and_validates(tmp_path):
         read_endpoint(tmp_path)
     with pytest.raises(ValueError, match="not found"):
         read_endpoint(tmp_path / "missing")
+
+
+def _commands_block() -> list[str]:
+    """The command lines of the README's "Commands" block (``swarm ...``, ``swarm-agent ...``)."""
+    text = (ROOT / "README.md").read_text()
+    after = text[text.index("## Commands"):]
+    block = re.search(r"```\n(.*?)```", after, flags=re.S)
+    assert block is not None, "README.md: no ``` block under ## Commands"
+    lines = [ln.split("#", 1)[0].strip() for ln in block.group(1).splitlines()]
+    return [ln for ln in lines if ln.startswith(("swarm ", "swarm-agent "))]
+
+
+def test_every_option_the_readme_commands_name_exists():
+    """Each ``--option`` of a README command is one its ``--help`` lists.
+
+    A renamed or missing option is caught here, not by a user.
+    """
+    lines = _commands_block()
+    assert len(lines) > 30
+    helps: dict[tuple[str, ...], str] = {}
+    missing = []
+    for line in lines:
+        words = line.split()
+        prog, rest = words[0], words[1:]
+        sub = []
+        for w in rest:  # the subcommand path: the words before the first option or argument
+            if w.startswith("-") or "/" in w or "." in w or w[:1].isupper() or w[:1].isdigit():
+                break
+            sub.append(w)
+        key = (prog, *sub)
+        if key not in helps:
+            r = subprocess.run([str(BIN / prog), *sub, "--help"], capture_output=True,
+                               text=True, timeout=120, check=False)
+            assert r.returncode == 0, f"{' '.join(key)} --help: {r.stderr[-500:]}"
+            helps[key] = r.stdout
+        for opt in re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*)", line):
+            if opt not in helps[key]:
+                missing.append(f"{line}: {opt}")
+    assert missing == []
