@@ -1,6 +1,6 @@
-"""The team's ring of slots keeps the part of the slot angles alone, exactly (kernel_tasks).
+"""The team's ring of slots keeps the part of the slot angles alone, exactly (kernel_ring).
 
-On numpy columns, :func:`ring_errors` keeps the part of the slots that depends only on the
+On numpy columns, :func:`ring_errors_team` keeps the part of the slots that depends only on the
 slot angles, the exponent and the floor (:class:`_RingAngles`) and gives it back while those
 inputs stay the same, bit for bit. These tests change every input of that part, one at a
 time and back, and check that a step with the kept part is the step computed from nothing,
@@ -14,6 +14,7 @@ import pytest
 from test_kernel import _random_case
 
 from swarm_agent.core import ControllerParams, RobotParams, control_step
+from swarm_agent.core import kernel_ring as kr
 from swarm_agent.core import kernel_tasks as kt
 from swarm_agent.core.kernel import VECTOR
 
@@ -31,20 +32,20 @@ def _bytes(x):
 
 
 def _ring(inp, shape, *, floor=0.05, rot=None, axis=True):
-    """:func:`kernel_tasks.ring_errors` of a :class:`ControlInput` on numpy columns."""
+    """:func:`kernel_ring.ring_errors_team` of a :class:`ControlInput` (numpy columns)."""
     rot = rot if rot is not None else (math.cos(shape.rotation), math.sin(shape.rotation))
 
     def cols(a):
         return (a[:, 0], a[:, 1], a[:, 2])
 
-    return kt.ring_errors(VECTOR, shape=shape, floor=floor, rot=rot, axis=axis, q=cols(inp.q),
-                          phi=inp.phi, q_prev=cols(inp.q_prev), phi_prev=inp.phi_prev,
-                          q_next=cols(inp.q_next), phi_next=inp.phi_next)
+    return kr.ring_errors_team(shape=shape, floor=floor, rot=rot, axis=axis, q=cols(inp.q),
+                               phi=inp.phi, q_prev=cols(inp.q_prev), phi_prev=inp.phi_prev,
+                               q_next=cols(inp.q_next), phi_next=inp.phi_next)
 
 
 def _cold(fn):
     """``fn()`` with nothing kept from an earlier step."""
-    kt._RING[0] = None
+    kr._RING[0] = None
     return fn()
 
 
@@ -116,7 +117,7 @@ def test_kept_arrays_are_read_only():
     for v in own_slot[2:4] + own_slot[6:8]:  # Cg, Sg, Cgd, Sgd: the kept ones
         with pytest.raises(ValueError, match="read-only"):
             v[0] = 1.0
-    ring = kt._RING[0]
+    ring = kr._RING[0]
     assert ring is not None
     assert not ring.CSg.flags.writeable
 
@@ -128,3 +129,18 @@ def test_team_steps_with_a_kept_ring_are_the_steps_computed_from_nothing(random_
         cold = _cold(lambda inp=inp, shape=shape: control_step(
             inp, shape, params=params, robot=ROBOT, rulebase=random_rulebase))
         assert _bytes((warm[0], tuple(warm[1]))) == _bytes((cold[0], tuple(cold[1]))), name
+
+
+@pytest.mark.parametrize("axis", [True, False])
+def test_team_ring_is_the_generic_ring_on_numpy_columns(axis):
+    # ring_errors_team is only a batching of kernel_tasks.ring_errors: the same bytes
+    for name, inp, shape, floor, rot in _variants():
+        team = _cold(lambda inp=inp, shape=shape, floor=floor, rot=rot:
+                     _ring(inp, shape, floor=floor, rot=rot, axis=axis))
+        generic = kt.ring_errors(VECTOR, shape=shape, floor=floor, rot=rot, axis=axis,
+                                 q=tuple(inp.q.T), phi=inp.phi, q_prev=tuple(inp.q_prev.T),
+                                 phi_prev=inp.phi_prev, q_next=tuple(inp.q_next.T),
+                                 phi_next=inp.phi_next)
+        for t, g in zip(team, generic, strict=True):
+            assert _bytes(tuple(np.asarray(v) for v in t)) == _bytes(
+                tuple(np.asarray(v) for v in g)), name

@@ -2,8 +2,8 @@
 
 At the paper's 21 robots a numpy call costs its dispatch, not its arithmetic, so the numpy
 team step is as fast as the number and the kind of its calls. This probe counts them: the
-kernel's modules (:mod:`.kernel`, :mod:`.kernel_tasks`, :mod:`.kernel_task1`,
-:mod:`.fuzzy`) see a ``numpy`` whose array constructors and ``where`` are wrapped, and the
+kernel's modules (:mod:`.kernel`, :mod:`.kernel_tasks`, :mod:`.kernel_ring`,
+:mod:`.kernel_task1`, :mod:`.fuzzy`) see a ``numpy`` whose array constructors and ``where`` are wrapped, and the
 step's inputs are views of an ndarray subclass whose ``__array_ufunc__`` and
 ``__array_function__`` record each call (the calling function of the step, the ufunc, and
 whether it met equal shapes, a Python scalar or a broadcast) and its time. Everything the
@@ -148,6 +148,7 @@ def count(*, scenario: str = "S2", robots: int = 21, duration: float = 20.0) -> 
         controller,
         fuzzy,
         get_scenario,
+        kernel_ring,
         kernel_task1,
         kernel_tasks,
     )
@@ -164,7 +165,7 @@ def count(*, scenario: str = "S2", robots: int = 21, duration: float = 20.0) -> 
                         params=params, robot=robot, rulebase=rulebase)
 
     plain = run()
-    modules = (kmod, kernel_tasks, kernel_task1, fuzzy)
+    modules = (kmod, kernel_tasks, kernel_ring, kernel_task1, fuzzy)
     saved_np = [m.np for m in modules]
     saved_where, saved_kernel = vars(kmod._Vector)["where"], controller.kernel  # the staticmethod
     proxy = _numpy_proxy()

@@ -8,6 +8,8 @@ arithmetic on the components of each vector, one function per piece of the paper
 
 * :mod:`.kernel_tasks`: the slot (eqs. 11, 22), the scaled errors (eq. 14), task 2 (eqs.
   16-17) and task 3 (eqs. 15, 18-19);
+* :mod:`.kernel_ring`: a team's (numpy-only) form of the ring's slots and errors, with the
+  memo of their slot angles' part and of task 2's rows of the scales alone;
 * :mod:`.kernel_task1`: task 1 (eqs. 9-10), its activation and null space, the detour;
 * this module: the gains (section 4), the lower tasks' velocities (eqs. 5-7), the
   composition (eq. 8), the feasibility bound, the realisability cuts, the saturation guard
@@ -43,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from .fuzzy import RuleBase
+from .kernel_ring import ring_errors_team, task2_rows
 from .kernel_task1 import G, detour, null_space1, task1, task1_activation, to_obstacle
 from .kernel_tasks import clip, ring_errors, smoothstep, sync_error, task2, task3
 from .params import ControllerParams, RobotParams
@@ -145,6 +148,10 @@ class _Vector:
     @staticmethod
     def fuzzy(rb: RuleBase, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
         return rb.evaluate_columns_pair(e2, e3, vl, vr)
+
+    # task 2's rows of the scales alone, kept from one step to the next (team only: reached
+    # from an ``if xp.batched:`` branch of kernel_tasks.task2, which cannot import kernel_ring)
+    task2_rows = staticmethod(task2_rows)
 
 
 SCALAR = _Scalar()
@@ -427,9 +434,15 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     q, phi, q_prev, phi_prev, q_next, phi_next = inp[0], inp[2], inp[3], inp[4], inp[6], inp[7]
     rot = (math.cos(shape.rotation), math.sin(shape.rotation))
     # Slots (eqs. 11, 22) and the scaled errors of the robot and its neighbours (eq. 14)
-    ring = ring_errors(xp, shape=shape, floor=params.scale_floor, rot=rot,
-                       axis=params.heading_mode == "axis", q=q, phi=phi, q_prev=q_prev,
-                       phi_prev=phi_prev, q_next=q_next, phi_next=phi_next)
+    axis = params.heading_mode == "axis"
+    if xp.batched:  # a team: the same numbers, the three rows stacked (kernel_ring)
+        ring = ring_errors_team(shape=shape, floor=params.scale_floor, rot=rot, axis=axis, q=q,
+                                phi=phi, q_prev=q_prev, phi_prev=phi_prev, q_next=q_next,
+                                phi_next=phi_next)
+    else:
+        ring = ring_errors(xp, shape=shape, floor=params.scale_floor, rot=rot, axis=axis, q=q,
+                           phi=phi, q_prev=q_prev, phi_prev=phi_prev, q_next=q_next,
+                           phi_next=phi_next)
     return kernel_ring(inp, ring, rot, xp=xp, shape=shape, params=params, robot=robot,
                        rulebase=rulebase)
 

@@ -194,8 +194,12 @@ def ring_errors(shape, floor, rot, axis, q, phi, q_prev, phi_prev, q_next, phi_n
         ``(own_slot, own_error, prev_error, next_error)``: :func:`slot` of the robot (with
         its rates), :func:`scaled_error` of the robot, and ``A^-1 q_e`` (three components)
         of the previous and the next robot.
+
+    Notes
+    -----
+    A team (:data:`.kernel.VECTOR`) runs :func:`.kernel_ring.ring_errors_team` instead, the
+    same numbers in fewer numpy calls; :func:`.kernel.kernel` chooses it.
     """
-    pass
     psi = shape.rotation
     own_slot, own = own_errors(shape, floor, rot, axis, q, phi)
     ps = slot(shape, phi_prev, floor, rot, False)
@@ -759,7 +763,8 @@ def kernel(inp, shape, params, robot, rulebase):
     """
     q, phi, q_prev, phi_prev, q_next, phi_next = (inp[0], inp[2], inp[3], inp[4], inp[6], inp[7])
     rot = (math.cos(shape.rotation), math.sin(shape.rotation))
-    ring = ring_errors(shape, params.scale_floor, rot, params.heading_mode == 'axis', q, phi, q_prev, phi_prev, q_next, phi_next)
+    axis = params.heading_mode == 'axis'
+    ring = ring_errors(shape, params.scale_floor, rot, axis, q, phi, q_prev, phi_prev, q_next, phi_next)
     return kernel_ring(inp, ring, rot, shape, params, robot, rulebase)
 
 

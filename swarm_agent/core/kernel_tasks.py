@@ -8,21 +8,22 @@ powers"), ``A^-1 = diag(1/C, 1/S, 1)`` floored at ``scale_floor``, ``R = R(psi)`
 rotation given as ``rot = (cos psi, sin psi)``, ``e = p_d - p``.
 
 Task 1 (collision avoidance) and the gains are in :mod:`.kernel_task1`; the composition
-(eqs. 5-8), the feasibility bound and the saturation guard in :mod:`.kernel`.
+(eqs. 5-8), the feasibility bound and the saturation guard in :mod:`.kernel`. A team's
+stacked form of the ring's slots and errors, and the memo of their slot angles' part, are
+in :mod:`.kernel_ring` (numpy only), which :mod:`.kernel` chooses where ``xp.batched``.
 """
 
 from __future__ import annotations
 
 import math
-import struct
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from .shapes import ShapeState
 
-__all__ = ["own_errors", "ring_errors", "scaled_error", "slot", "smoothstep", "sync_error",
-           "task2", "task3", "wrap"]
+__all__ = ["own_errors", "ring_errors", "scaled_error", "slot", "slot_rates", "smoothstep",
+           "sync_error", "task2", "task3", "wrap", "wrap_team"]
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
@@ -46,7 +47,7 @@ def wrap(angle: Any, axis: bool) -> Any:
     return (angle + PI) % TWO_PI - PI
 
 
-def _wrap_team(angle: Any, axis: bool, out: Any = None) -> Any:
+def wrap_team(angle: Any, axis: bool, out: Any = None) -> Any:
     """:func:`wrap` of numpy columns with the 0-d constants (into ``out`` if given)."""
     if axis:
         return np.subtract((angle + _HALF_PI) % _PI, _HALF_PI, out=out)
@@ -207,11 +208,12 @@ def ring_errors(xp: Any, *, shape: ShapeState, floor: float, rot: tuple[float, f
         ``(own_slot, own_error, prev_error, next_error)``: :func:`slot` of the robot (with
         its rates), :func:`scaled_error` of the robot, and ``A^-1 q_e`` (three components)
         of the previous and the next robot.
+
+    Notes
+    -----
+    A team (:data:`.kernel.VECTOR`) runs :func:`.kernel_ring.ring_errors_team` instead, the
+    same numbers in fewer numpy calls; :func:`.kernel.kernel` chooses it.
     """
-    if xp.batched:
-        return _ring_errors_stacked(xp, shape=shape, floor=floor, rot=rot, axis=axis, q=q,
-                                    phi=phi, q_prev=q_prev, phi_prev=phi_prev, q_next=q_next,
-                                    phi_next=phi_next)
     psi = shape.rotation
     own_slot, own = own_errors(xp, shape=shape, floor=floor, rot=rot, axis=axis, q=q, phi=phi)
     ps = slot(xp, shape=shape, phi=phi_prev, floor=floor, rot=rot, velocity=False)
@@ -221,181 +223,6 @@ def ring_errors(xp: Any, *, shape: ShapeState, floor: float, rot: tuple[float, f
     ne = scaled_error(slot_x=ns[0], slot_y=ns[1], Cg=ns[2], Sg=ns[3], q=q_next,
                       theta_d=phi_next + psi, rot=rot, axis=axis)
     return own_slot, own, (pe[4], pe[5], pe[6]), (ne[4], ne[5], ne[6])
-
-
-def _ring_errors_stacked(xp: Any, *, shape: ShapeState, floor: float, rot: tuple[float, float],
-                         axis: bool, q: Any, phi: Any, q_prev: Any, phi_prev: Any, q_next: Any,
-                         phi_next: Any) -> tuple[Any, ...]:
-    """:func:`ring_errors` for a team: the three rows in one pass over ``3n`` entries.
-
-    Only batching (numpy's cost is per call, not per entry); the arithmetic of every entry is
-    that of :func:`slot` and :func:`scaled_error`, in their order, with the pairs of rows
-    ``(x, y)`` and ``(C, S)`` stacked where both take the same operation. The neighbours'
-    errors are returned as ``(3, n)`` arrays, which :func:`sync_error` takes as they are.
-    """
-    n = phi.shape[0]
-    N = 3 * n
-    ring = _ring_angles(shape, floor, phi, phi_prev, phi_next)
-    cr, sr, nsr, theta_d = _turn(ring, rot, shape.rotation)
-    # x, y, theta of the robot, its previous and its next neighbour: one call, not three
-    Q = np.array([q[0], q_prev[0], q_next[0], q[1], q_prev[1], q_next[1],
-                  q[2], q_prev[2], q_next[2]]).reshape(3, N)
-    P, vx, vy = _slot_stacked(shape=shape, ring=ring, rot=(cr, sr))
-    E = P - Q[:2]  # e = p_d - p
-    ex, ey = E[0], E[1]
-    L = np.empty((2, N))  # R^T e
-    np.add(ex * cr, ey * sr, out=L[0])
-    np.add(ex * nsr, ey * cr, out=L[1])
-    A = np.empty((3, N))  # A^-1 q_e
-    np.divide(L, ring.CSg, out=A[:2])
-    _wrap_team(theta_d - Q[2], axis, out=A[2])
-    o = slice(0, n)
-    Cg, Sg, Cgd, Sgd = ring.own
-    own_slot = (P[0, o], P[1, o], Cg, Sg, vx[o], vy[o], Cgd, Sgd)
-    own = (ex[o], ey[o], L[0, o], L[1, o], A[0, o], A[1, o], A[2, o])
-    A3 = A.reshape(3, 3, n)  # component, (own, prev, next), robot
-    return own_slot, own, A3[:, 1], A3[:, 2]
-
-
-class _RingAngles(NamedTuple):
-    """The part of a team's ring slots that depends on the slot angles alone (numpy only).
-
-    The slot angles, the exponent ``m`` and the floor are the same from one step to the next
-    in most presets (the radii move; S3 and E7 move ``m`` too), so :func:`_ring_angles` keeps
-    this part and gives the same arrays back while its inputs (``key``) stay the same, bit
-    for bit. What leaves the module is read-only: a step that is handed it cannot change
-    what the next step gets.
-    """
-
-    key: tuple[Any, ...]
-    phi: Any  # (3n,): the robots', their previous and their next neighbours' slot angles
-    star: Any  # cos(k phi), or 0.0 without a star
-    CS: Any  # (2, 3n): C, S of eq. (11)
-    CSg: Any  # (2, 3n): C, S guarded by the floor
-    CSd: Any  # rates of C, S: (2, 3n), or slot's zeros 0.0 * cos(phi), (3n,), where m_dot = 0
-    own: tuple[Any, ...]  # (Cg, Sg, Cgd, Sgd) of the robots, (n,): the same objects each step
-    # one entry each, replaced whole: (bits of the inputs, values)
-    turn: list[tuple[bytes, tuple[Any, ...]]]  # :func:`_turn`
-    rows: list[tuple[bytes, tuple[Any, ...]]]  # :func:`_task2_rows`
-
-
-#: The last :class:`_RingAngles`, or None: replaced whole (a thread sees one or the other).
-_RING: list[_RingAngles | None] = [None]
-
-
-def _ring_angles(shape: ShapeState, floor: float, phi: Any, phi_prev: Any,
-                 phi_next: Any) -> _RingAngles:
-    """:class:`_RingAngles` of these slot angles: the last one where its inputs are the same.
-
-    The key holds every input of the part, floats by their bits (``-0.0`` is not ``0.0``),
-    the angles by their bytes, dtypes and shape; a change of any of them recomputes it.
-    """
-    m, md, lobes = shape.m, shape.m_dot, shape.star_lobes
-    key = (phi.tobytes(), phi_prev.tobytes(), phi_next.tobytes(), phi.dtype, phi_prev.dtype,
-           phi_next.dtype, phi.shape, struct.pack("3d", m, md, floor), lobes)
-    last = _RING[0]
-    if last is not None and last.key == key:
-        return last
-    n = phi.shape[0]
-    PHI = np.concatenate([phi, phi_prev, phi_next])
-    cs = np.empty((2, 3 * n))
-    np.cos(PHI, out=cs[0])
-    np.sin(PHI, out=cs[1])
-    c = cs[0]
-    CS = np.copysign(abs(cs) ** m, cs)  # C, S
-    star: Any = np.cos(lobes * PHI) if lobes else 0.0
-    held = abs(CS) < floor
-    CSg = np.where(held, np.where(CS < 0.0, -floor, floor), CS)
-    # both rows of the rates' zero are slot's Cd = Sd = 0.0 * c
-    CSd = CS * np.log(np.where(cs != 0.0, abs(cs), 1.0)) * md if md != 0.0 else 0.0 * c
-    CSgd = np.where(held, 0.0, CSd)
-    # frozen: what leaves this module (the robots' scales, views taken below, read-only too);
-    # the rest is read by this module's arithmetic only
-    CSg.setflags(write=False)
-    CSgd.setflags(write=False)
-    o = slice(0, n)
-    ring = _RingAngles(key, PHI, star, CS, CSg, CSd,
-                       (CSg[0, o], CSg[1, o], CSgd[0, o], CSgd[1, o]), [(b"", ())], [(b"", ())])
-    _RING[0] = ring
-    return ring
-
-
-def _turn(ring: _RingAngles, rot: tuple[float, float], rotation: float) -> tuple[Any, ...]:
-    """``(cos psi, sin psi, -sin psi)`` as 0-d arrays and ``theta_d = phi + psi`` of ``ring``.
-
-    Kept in ``ring`` for the last ``(rot, rotation)``, bit for bit.
-    """
-    key = struct.pack("3d", *rot, rotation)
-    kept, turn = ring.turn[0]  # one read: another thread may replace the entry
-    if kept == key:
-        return turn
-    cr, sr = rot
-    # operands of this module's arithmetic only, never handed out: not frozen (0.3 us each)
-    turn = (np.array(cr), np.array(sr), np.array(-sr), ring.phi + rotation)
-    ring.turn[0] = (key, turn)
-    return turn
-
-
-def _slot_stacked(*, shape: ShapeState, ring: _RingAngles, rot: tuple[Any, Any]) -> tuple[Any, ...]:
-    """:func:`slot` (with the rates) on numpy columns: ``(p_d, vx, vy)``, ``p_d`` as ``(2, n)``.
-
-    Only batching: every entry is computed by the operations of :func:`slot`, in its order
-    (``C`` from ``cos phi``, ``S`` from ``sin phi``, each row as :func:`slot` has it); the
-    part of the angles alone comes from ``ring``, the guarded scales too.
-    """
-    cr, sr = rot
-    lobes = shape.star_lobes
-    star, CS, CSd = ring.star, ring.CS, ring.CSd
-    do = shape.star_offset
-    ae = shape.a + do * star
-    be = shape.b + do * star
-    ab = np.array([ae, be]) if lobes else np.array([[ae], [be]])
-    L = CS * ab
-    lx, ly = L[0], L[1]
-    cx, cy = shape.center
-    P = np.empty(CS.shape)
-    np.add(cx, lx * cr - ly * sr, out=P[0])
-    np.add(cy, lx * sr + ly * cr, out=P[1])
-    aed = shape.a_dot + shape.star_offset_dot * star
-    bed = shape.b_dot + shape.star_offset_dot * star
-    abd = np.array([aed, bed]) if lobes else np.array([[aed], [bed]])
-    Ld = CSd * ab + CS * abd
-    vx, vy = slot_rates(shape=shape, local=(lx, ly), local_rate=(Ld[0], Ld[1]), rot=rot)
-    return P, vx, vy
-
-
-def _task2_rows(Cg: Any, Sg: Any, rot: tuple[float, float], rotation_rate: float,
-                deadband: float) -> tuple[Any, ...]:
-    """Task 2's rows of the scales alone and its constants, for a team (numpy only).
-
-    ``(a00, a01, a10, a11, m20, m21, det2, Cg * Cg, Sg * Sg)`` as :func:`task2` computes
-    them, then ``cos psi``, ``sin psi``, ``-sin psi``, the rotation rate and ``deadband**2``
-    as 0-d arrays. Where ``Cg`` and ``Sg`` are the robots' scales of the last
-    :class:`_RingAngles` (the same read-only objects), the values of the last ``rot``,
-    ``rotation_rate`` and ``deadband`` (bit for bit) come back uncomputed.
-    """
-    ring = _RING[0]
-    memo = ring.rows if ring is not None and ring.own[0] is Cg and ring.own[1] is Sg else None
-    key = struct.pack("4d", *rot, rotation_rate, deadband)
-    if memo is not None:
-        kept, rows = memo[0]  # one read: another thread may replace the entry
-        if kept == key:
-            return rows
-    cr, sr = rot
-    r00, r01 = -cr / Cg, -sr / Cg
-    r10, r11 = sr / Sg, -cr / Sg
-    m20 = np.sqrt(r00 * r00 + r01 * r01)
-    m21 = np.sqrt(r10 * r10 + r11 * r11)
-    a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
-    J = (a00, a01, a10, a11, m20, m21, a00 * a11 - a01 * a10)
-    for v in J:  # frozen: task 2 hands these to the composition
-        v.setflags(write=False)
-    # Cg * Cg, Sg * Sg and the 0-d operands stay in task 2: not frozen (0.34 us each)
-    rows = (*J, Cg * Cg, Sg * Sg, np.array(cr), np.array(sr), np.array(-sr),
-            np.array(rotation_rate), np.array(deadband**2))
-    if memo is not None:
-        memo[0] = (key, rows)
-    return rows
 
 
 def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any],
@@ -419,7 +246,7 @@ def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any]
     if xp.batched:  # prev, nxt: (3, n) arrays (ring_errors); each where and sum once
         o = np.array(own)
         s = _TWO * o - _WHERE(prev_valid > _ZERO, prev, o) - _WHERE(next_valid > _ZERO, nxt, o)
-        return s[0], s[1], _wrap_team(s[2], axis)
+        return s[0], s[1], wrap_team(s[2], axis)
     pvb = prev_valid > 0.0
     nvb = next_valid > 0.0
     p0, p1, p2 = xp.where(pvb, prev[0], own[0]), xp.where(pvb, prev[1], own[1]), xp.where(pvb, prev[2], own[2])
@@ -467,17 +294,17 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
         # A team: the operations below on every entry, in their order; only the operands
         # change: the constants are 0-d float64 arrays (a Python float costs numpy a
         # conversion at every call, the arithmetic is the same), den > 0 is evaluated once,
-        # and the rows of the scales alone come from _task2_rows.
+        # and the rows of the scales alone come from xp.task2_rows (kernel_ring's, kept).
         where = _WHERE
         ex, ey, lx, ly, scx, scy, _ = error
         vx, vy = slot_velocity
         Cg, Sg, Cgd, Sgd = scales
-        a00, a01, a10, a11, m20, m21, det2, CC, SS, cr, sr, nsr, rr, db2 = _task2_rows(
+        a00, a01, a10, a11, m20, m21, det2, CC, SS, cr, sr, nsr, rr, db2 = xp.task2_rows(
             Cg, Sg, rot, rotation_rate, deadband)
         d2 = ex * ex + ey * ey
         at_slot = d2 <= _TINY
         safe = where(at_slot, _ONE, d2)
-        raw = where(at_slot, _ZERO, _wrap_team(np.arctan2(ey, ex) - theta, axis))
+        raw = where(at_slot, _ZERO, wrap_team(np.arctan2(ey, ex) - theta, axis))
         j20 = where(at_slot, _ZERO, ey / safe)
         j21 = where(at_slot, _ZERO, -ex / safe)
         ltx = (vx * cr + vy * sr) + rr * ly
