@@ -189,3 +189,20 @@ def test_swarm_bench_rejects_bad_options(args, words):
                           check=False)
     assert proc.returncode == 2
     assert words in proc.stderr
+
+
+def test_back_ends_read_the_one_table_of_constants():
+    # xp.<name> is the table's float on SCALAR and the table's own read-only 0-d array on
+    # VECTOR, by name (the class bodies unpack the table by position)
+    from swarm_agent.core.constants import ARRAYS, CONSTANTS
+    from swarm_agent.core.kernel import SCALAR, VECTOR
+
+    for name, value in CONSTANTS.items():
+        assert type(getattr(SCALAR, name)) is float
+        assert getattr(SCALAR, name) == value
+        arr = getattr(VECTOR, name)
+        assert arr is getattr(ARRAYS, name)
+        assert arr.shape == ()
+        assert arr.dtype == np.float64
+        assert not arr.flags.writeable
+        assert arr.tobytes() == np.float64(value).tobytes()

@@ -16,7 +16,7 @@ arguments, calls across modules):
 * ``xp.both(a, b)`` -> ``(a and b)``; ``xp.any(c)`` -> ``c``; ``xp.invalid(bad, a, b)`` ->
   ``bad or not (isfinite(a) and isfinite(b))``; ``xp.batched`` -> ``False``, and the
   branches it decides (``if xp.batched`` and ``if xp.batched and ...``) are dropped;
-* ``xp.zero``, ``xp.half`` ... (:data:`.kernel.CONSTANTS`) -> their float literals;
+* ``xp.zero``, ``xp.half`` ... (:data:`.constants.CONSTANTS`) -> their float literals;
 * ``xp.cos`` ... -> :mod:`math`'s functions; ``xp.exp``, ``xp.fuzzy`` -> the helpers of the
   header; ``name = xp.attr`` aliases are resolved;
 * the ``xp`` parameter is removed from every function and call, keyword-only parameters
@@ -36,7 +36,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .kernel import CONSTANTS
+from .constants import CONSTANTS
 
 __all__ = ["ENTRY", "HELPERS", "SOURCES", "TARGET", "generate", "main"]
 

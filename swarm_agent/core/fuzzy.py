@@ -21,6 +21,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .constants import ARRAYS
+
 __all__ = ["ERROR_SETS", "N_RULES", "WHEEL_SETS", "FuzzySystem", "PairTables", "RuleBase", "memberships"]
 
 Array = NDArray[np.float64]
@@ -37,8 +39,9 @@ SPARSE_MIN = 128
 _PAIR_INPUTS = np.array([[0, 1, 2, 6, 7], [3, 4, 5, 6, 7]])
 #: Column block of the grouped products (keeps BLAS single-threaded, see _GEMM_ROWS).
 _SPARSE_BLOCK = 256
-#: 0-d constants: on arrays they cost an equal-shape call, a Python float about 1.7 of one.
-_ZERO, _ONE = np.zeros(()), np.ones(())
+#: 0-d constants (the table of constants.py): on arrays they cost an equal-shape call, a
+#: Python float about 1.7 of one.
+_ZERO, _ONE = ARRAYS.zero, ARRAYS.one
 
 
 def memberships(x: Array, universe: float, n_sets: int) -> Array:

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from .constants import ARRAYS, FLOATS
 from .fuzzy import RuleBase
 from .kernel_ring import ring_errors_team, task2_rows
 from .kernel_task1 import G, detour, null_space1, task1, task1_activation, to_obstacle
@@ -56,24 +57,13 @@ __all__ = ["SCALAR", "VECTOR", "KernelIn", "KernelOut", "compose", "feasible_sca
            "kernel", "kernel_ring", "lower_tasks", "realisable", "saturation_guard"]
 
 
-#: Float constants of the step's text that meet its arrays, by name: ``xp.zero`` is the
-#: literal ``0.0`` on floats (the float generator writes the literal) and a read-only 0-d
-#: float64 array on numpy columns, where an array operand costs about 0.27 us less a call
-#: than a Python float (no conversion of a weak scalar, NEP 50) for the same arithmetic.
-CONSTANTS = {"zero": 0.0, "half": 0.5, "one": 1.0, "tiny": 1e-9}
-
-
-def _frozen(v: float) -> Any:
-    a = np.array(v)
-    a.flags.writeable = False
-    return a
-
-
 class _Scalar:
     """Python floats and :mod:`math`: each operation costs tens of nanoseconds."""
 
     batched = False
-    zero, half, one, tiny = (CONSTANTS[k] for k in ("zero", "half", "one", "tiny"))
+    # the step's constants that meet its arrays (constants.py): floats here, the float
+    # generator writes them as literals
+    zero, half, one, two, three, minus_one, tiny, tiny_sq, half_pi, pi, two_pi = FLOATS
 
     cos = staticmethod(math.cos)
     sin = staticmethod(math.sin)
@@ -119,7 +109,9 @@ class _Vector:
     """numpy arrays of shape ``(n,)``: each operation costs about a microsecond for small n."""
 
     batched = True
-    zero, half, one, tiny = (_frozen(CONSTANTS[k]) for k in ("zero", "half", "one", "tiny"))
+    # the same constants as read-only 0-d float64 arrays (constants.py): an array operand
+    # costs numpy about 0.27 us less a call than a Python float, for the same arithmetic
+    zero, half, one, two, three, minus_one, tiny, tiny_sq, half_pi, pi, two_pi = ARRAYS
 
     cos = staticmethod(np.cos)
     sin = staticmethod(np.sin)

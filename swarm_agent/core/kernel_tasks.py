@@ -20,22 +20,18 @@ from typing import Any
 
 import numpy as np
 
+from .constants import ARRAYS
 from .shapes import ShapeState
 
 __all__ = ["own_errors", "ring_errors", "scaled_error", "slot", "slot_rates", "smoothstep",
            "sync_error", "task2", "task3", "wrap", "wrap_team"]
 
+# the generic text's constants (the float generator carries these assignments over)
 PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
-
-# 0-d float64 constants of the team's arithmetic (numpy only): an array operand costs numpy
-# about 0.3 us less a call than a Python float (no conversion of a weak scalar), with the
-# same float64 arithmetic; read-only.
-_ZERO, _ONE, _TWO, _THREE, _MINUS_ONE, _TINY, _HALF_PI, _PI, _TWO_PI = (
-    np.array(v) for v in (0.0, 1.0, 2.0, 3.0, -1.0, 1e-24, HALF_PI, PI, TWO_PI))
-for _c in (_ZERO, _ONE, _TWO, _THREE, _MINUS_ONE, _TINY, _HALF_PI, _PI, _TWO_PI):
-    _c.flags.writeable = False
+# wrap_team's operands, the 0-d arrays of the one table (module names: read as globals)
+_HALF_PI, _PI, _TWO_PI = ARRAYS.half_pi, ARRAYS.pi, ARRAYS.two_pi
 #: The C function behind ``np.where``'s dispatcher (as :data:`.kernel.VECTOR` has it).
 _WHERE = getattr(np.where, "_implementation", np.where)
 
@@ -62,8 +58,8 @@ def clip(xp: Any, x: Any, lo: Any, hi: Any) -> Any:
 def smoothstep(xp: Any, x: Any) -> Any:
     """``3 u^2 - 2 u^3`` of ``u = clip(x, 0, 1)``: the smooth activations of the departures."""
     if xp.batched:  # the same arithmetic on numpy's 0-d constants
-        u = np.minimum(np.maximum(x, _ZERO), _ONE)
-        return u * u * (_THREE - _TWO * u)
+        u = np.minimum(np.maximum(x, xp.zero), xp.one)
+        return u * u * (xp.three - xp.two * u)
     u = clip(xp, x, 0.0, 1.0)
     return u * u * (3.0 - 2.0 * u)
 
@@ -245,7 +241,7 @@ def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any]
     """
     if xp.batched:  # prev, nxt: (3, n) arrays (ring_errors); each where and sum once
         o = np.array(own)
-        s = _TWO * o - _WHERE(prev_valid > _ZERO, prev, o) - _WHERE(next_valid > _ZERO, nxt, o)
+        s = xp.two * o - _WHERE(prev_valid > xp.zero, prev, o) - _WHERE(next_valid > xp.zero, nxt, o)
         return s[0], s[1], wrap_team(s[2], axis)
     pvb = prev_valid > 0.0
     nvb = next_valid > 0.0
@@ -302,22 +298,22 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
         a00, a01, a10, a11, m20, m21, det2, CC, SS, cr, sr, nsr, rr, db2 = xp.task2_rows(
             Cg, Sg, rot, rotation_rate, deadband)
         d2 = ex * ex + ey * ey
-        at_slot = d2 <= _TINY
-        safe = where(at_slot, _ONE, d2)
-        raw = where(at_slot, _ZERO, wrap_team(np.arctan2(ey, ex) - theta, axis))
-        j20 = where(at_slot, _ZERO, ey / safe)
-        j21 = where(at_slot, _ZERO, -ex / safe)
+        at_slot = d2 <= xp.tiny_sq
+        safe = where(at_slot, xp.one, d2)
+        raw = where(at_slot, xp.zero, wrap_team(np.arctan2(ey, ex) - theta, axis))
+        j20 = where(at_slot, xp.zero, ey / safe)
+        j21 = where(at_slot, xp.zero, -ex / safe)
         ltx = (vx * cr + vy * sr) + rr * ly
         lty = (vx * nsr + vy * cr) + rr * -lx
         st0 = ltx / Cg - lx * Cgd / CC
         st1 = lty / Sg - ly * Sgd / SS
         st2 = -(j20 * vx + j21 * vy)
         den = d2 + db2
-        live = den > _ZERO
-        w = where(live, d2 / where(live, den, _ONE), _ZERO)
+        live = den > xp.zero
+        w = where(live, d2 / where(live, den, xp.one), xp.zero)
         r20, r21 = j20 * w, j21 * w
-        m22 = np.sqrt(r20 * r20 + r21 * r21 + _ONE)
-        b0, b1, b2 = r20 / m22, r21 / m22, _MINUS_ONE / m22
+        m22 = np.sqrt(r20 * r20 + r21 * r21 + xp.one)
+        b0, b1, b2 = r20 / m22, r21 / m22, xp.minus_one / m22
         J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, det2)
         return (-scx, -scy, -raw), J2, (st0, st1, st2), w
     ex, ey, lx, ly, scx, scy, _ = error

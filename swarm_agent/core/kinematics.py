@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from .constants import ARRAYS
+
 __all__ = [
     "integrate_twist",
     "integrate_unicycle",
@@ -23,11 +25,9 @@ __all__ = [
 Array = NDArray[np.float64]
 
 _EPS = float(np.finfo(np.float64).eps)  # np.sinc's stand-in for 0
-# The constants as 0-d arrays: an array operand costs numpy less per call than a Python
-# float, and gives the same float64 operation.
-_PI = np.array(np.pi)
-_TWO_PI = np.array(2.0 * np.pi)
-_HALF = np.array(0.5)
+# The constants as 0-d arrays (the table of constants.py, and eps): an array operand costs
+# numpy less per call than a Python float, and gives the same float64 operation.
+_PI, _TWO_PI, _HALF = ARRAYS.pi, ARRAYS.two_pi, ARRAYS.half
 _EPS_0D = np.array(_EPS)
 
 
