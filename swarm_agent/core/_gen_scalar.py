@@ -18,7 +18,8 @@ arguments, calls across modules):
   branches it decides (``if xp.batched`` and ``if xp.batched and ...``) are dropped;
 * ``xp.zero``, ``xp.half`` ... (:data:`.constants.CONSTANTS`) -> their float literals;
 * ``xp.cos`` ... -> :mod:`math`'s functions; ``xp.exp``, ``xp.fuzzy`` -> the helpers of the
-  header; ``name = xp.attr`` aliases are resolved;
+  header; ``xp.wrap`` -> the step's :func:`.kernel_tasks.wrap`; ``name = xp.attr`` aliases
+  are resolved;
 * the ``xp`` parameter is removed from every function and call, keyword-only parameters
   become positional, and every call to a function of the step passes its arguments by
   position (keywords cost per call), defaults filled in;
@@ -46,9 +47,9 @@ SOURCES = (HERE / "kernel_tasks.py", HERE / "kernel_task1.py", HERE / "kernel.py
 TARGET = HERE / "kernel_float.py"
 #: The function the generated module is for; it keeps what this one reaches.
 ENTRY = "kernel"
-#: ``xp.<name>`` -> a module-level name of the generated file.
+#: ``xp.<name>`` -> a module-level name of the generated file (``wrap``: the step's own).
 RENAMED = {"cos": "cos", "sin": "sin", "sqrt": "sqrt", "atan2": "atan2", "log": "log",
-           "copysign": "copysign", "exp": "exp_capped", "fuzzy": "fuzzy_pair"}
+           "copysign": "copysign", "exp": "exp_capped", "fuzzy": "fuzzy_pair", "wrap": "wrap"}
 #: Names of the header that the generated functions may use (the module's public face).
 HEADER_NAMES = ("KernelOut", "atan2", "copysign", "cos", "exp_capped", "fmax", "fmin",
                 "fuzzy_pair", "isfinite", "log", "math", "sin", "sqrt")

@@ -48,7 +48,7 @@ from .constants import ARRAYS, FLOATS
 from .fuzzy import RuleBase
 from .kernel_ring import ring_errors_team, task2_rows
 from .kernel_task1 import G, detour, null_space1, task1, task1_activation, to_obstacle
-from .kernel_tasks import clip, ring_errors, smoothstep, sync_error, task2, task3
+from .kernel_tasks import clip, ring_errors, smoothstep, sync_error, task2, task3, wrap, wrap_team
 from .params import ControllerParams, RobotParams
 from .records import KernelIn, KernelOut
 from .shapes import ShapeState
@@ -71,6 +71,7 @@ class _Scalar:
     atan2 = staticmethod(math.atan2)
     log = staticmethod(math.log)
     copysign = staticmethod(math.copysign)
+    wrap = staticmethod(wrap)
 
     @staticmethod
     def exp(x: float) -> float:
@@ -119,6 +120,7 @@ class _Vector:
     atan2 = staticmethod(np.arctan2)
     log = staticmethod(np.log)
     copysign = staticmethod(np.copysign)
+    wrap = staticmethod(wrap_team)  # wrap on the 0-d constants
     # the C function behind np.where's dispatcher (its Python wrapper costs a third of a call)
     where = staticmethod(getattr(np.where, "_implementation", np.where))
     maximum = staticmethod(np.maximum)

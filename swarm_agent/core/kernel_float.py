@@ -56,7 +56,6 @@ def clip(x, lo, hi):
 
 def smoothstep(x):
     """``3 u^2 - 2 u^3`` of ``u = clip(x, 0, 1)``: the smooth activations of the departures."""
-    pass
     u = clip(x, 0.0, 1.0)
     return u * u * (3.0 - 2.0 * u)
 
@@ -225,9 +224,9 @@ def sync_error(own, prev, prev_valid, nxt, next_valid, axis):
     .. math:: \\sigma_3 = \\varepsilon_i - \\varepsilon_{i-1}
               = 2 A_i^{-1} q_{i,e} - A_{i-1}^{-1} q_{i-1,e} - A_{i+1}^{-1} q_{i+1,e}
     """
-    pass
     pvb = prev_valid > 0.0
     nvb = next_valid > 0.0
+    pass
     p0, p1, p2 = (prev[0] if pvb else own[0], prev[1] if pvb else own[1], prev[2] if pvb else own[2])
     n0, n1, n2 = (nxt[0] if nvb else own[0], nxt[1] if nvb else own[1], nxt[2] if nvb else own[2])
     return (2.0 * own[0] - p0 - n0, 2.0 * own[1] - p1 - n1, wrap(2.0 * own[2] - p2 - n2, axis))
@@ -267,12 +266,18 @@ def task2(error, slot_velocity, scales, theta, rot, rotation_rate, axis, deadban
     docs/interpretation.md) and is block lower triangular, so ``J2^+ = J2^-1`` is a 2x2
     inverse and one back-substitution; ``P2 = G J2^-1 J2 G^-1 = I``.
     """
-    pass
     ex, ey, lx, ly, scx, scy, _ = error
     vx, vy = slot_velocity
     Cg, Sg, Cgd, Sgd = scales
     cr, sr = rot
-    rr = rotation_rate
+    nsr, rr, db2 = (-sr, rotation_rate, deadband ** 2)
+    r00, r01 = (-cr / Cg, -sr / Cg)
+    r10, r11 = (sr / Sg, -cr / Sg)
+    m20 = sqrt(r00 * r00 + r01 * r01)
+    m21 = sqrt(r10 * r10 + r11 * r11)
+    a00, a01, a10, a11 = (r00 / m20, r01 / m20, r10 / m21, r11 / m21)
+    det2 = a00 * a11 - a01 * a10
+    CC, SS = (Cg * Cg, Sg * Sg)
     d2 = ex * ex + ey * ey
     at_slot = d2 <= 1e-24
     safe = 1.0 if at_slot else d2
@@ -280,21 +285,17 @@ def task2(error, slot_velocity, scales, theta, rot, rotation_rate, axis, deadban
     j20 = 0.0 if at_slot else ey / safe
     j21 = 0.0 if at_slot else -ex / safe
     ltx = vx * cr + vy * sr + rr * ly
-    lty = vx * -sr + vy * cr + rr * -lx
-    st0 = ltx / Cg - lx * Cgd / (Cg * Cg)
-    st1 = lty / Sg - ly * Sgd / (Sg * Sg)
+    lty = vx * nsr + vy * cr + rr * -lx
+    st0 = ltx / Cg - lx * Cgd / CC
+    st1 = lty / Sg - ly * Sgd / SS
     st2 = -(j20 * vx + j21 * vy)
-    den = d2 + deadband ** 2
-    w = d2 / (den if den > 0.0 else 1.0) if den > 0.0 else 0.0
-    r00, r01 = (-cr / Cg, -sr / Cg)
-    r10, r11 = (sr / Sg, -cr / Sg)
+    den = d2 + db2
+    live = den > 0.0
+    w = d2 / (den if live else 1.0) if live else 0.0
     r20, r21 = (j20 * w, j21 * w)
-    m20 = sqrt(r00 * r00 + r01 * r01)
-    m21 = sqrt(r10 * r10 + r11 * r11)
     m22 = sqrt(r20 * r20 + r21 * r21 + 1.0)
-    a00, a01, a10, a11 = (r00 / m20, r01 / m20, r10 / m21, r11 / m21)
     b0, b1, b2 = (r20 / m22, r21 / m22, -1.0 / m22)
-    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, a00 * a11 - a01 * a10)
+    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, det2)
     return ((-scx, -scy, -raw), J2, (st0, st1, st2), w)
 
 
