@@ -182,21 +182,34 @@ def _nothing_to_clean(inp: ControlInput, q: Array, phi: Array) -> tuple[ControlI
     (the valid flags as new bool arrays, all true). One sum tests every value: a sum of
     floats is finite only if every term is (an overflow only sends the batch the long way).
     """
-    n = q.shape[0] if q.ndim == 2 else -1
     wheels = np.asarray(inp.wheels, dtype=float)
     qp, php = np.asarray(inp.q_prev, dtype=float), np.asarray(inp.phi_prev, dtype=float)
     qn, phn = np.asarray(inp.q_next, dtype=float), np.asarray(inp.phi_next, dtype=float)
     pv, nv = np.array(inp.prev_valid, dtype=bool), np.array(inp.next_valid, dtype=bool)
-    if not (q.shape == qp.shape == qn.shape == (n, 3) and phi.shape == php.shape == phn.shape
-            == pv.shape == nv.shape == (n,) and wheels.ndim == 2):
-        return None
-    if np.count_nonzero(pv) + np.count_nonzero(nv) != 2 * n:
-        return None
-    if not math.isfinite(np.concatenate((q, phi, wheels, qp, php, qn, phn), axis=None).sum()):
+    if not _clean_already(q, wheels, phi, qp, php, pv, qn, phn, nv, None):
         return None
     clean = ControlInput(q=q, wheels=wheels, phi=phi, q_prev=qp, phi_prev=php, prev_valid=pv,
                          q_next=qn, phi_next=phn, next_valid=nv, obstacle=_obstacle(inp.obstacle))
-    return clean, np.zeros(n, dtype=bool)
+    return clean, np.zeros(q.shape[0], dtype=bool)
+
+
+def _clean_already(q: Array, wheels: Array, phi: Array, qp: Array, php: Array, pv: BoolArray,
+                   qn: Array, phn: Array, nv: BoolArray, ob: Array | None) -> bool:
+    """Whether a batch of ``n`` has nothing to clean: the fast tests of the two sanitisers.
+
+    The arrays have the shapes of a team of ``n`` (``(n, 3)`` poses, ``(n, 2)`` wheels and,
+    if given, obstacle, ``(n,)`` the rest), every neighbour is fresh, and every value is
+    finite (the obstacle's too, if given): one sum tests them all, since a sum of floats is
+    finite only if every term is (an overflow only sends the batch the long way).
+    """
+    n = q.shape[0] if q.ndim == 2 else -1
+    if not (q.shape == qp.shape == qn.shape == (n, 3) and wheels.shape == (n, 2)
+            and phi.shape == php.shape == phn.shape == pv.shape == nv.shape == (n,)
+            and (ob is None or ob.shape == (n, 2))
+            and np.count_nonzero(pv) + np.count_nonzero(nv) == 2 * n):
+        return False
+    values = (q, phi, wheels, qp, php, qn, phn) if ob is None else (q, phi, wheels, qp, php, qn, phn, ob)
+    return math.isfinite(np.concatenate(values, axis=None).sum())
 
 
 class TeamInputs(NamedTuple):
@@ -240,18 +253,14 @@ def sanitize_team(inp: ControlInput) -> TeamInputs:
     """
     q = np.asarray(inp.q, dtype=float)
     phi = np.asarray(inp.phi, dtype=float)
-    n = q.shape[0] if q.ndim == 2 else -1
     wheels = np.asarray(inp.wheels, dtype=float)
     qp, php = np.asarray(inp.q_prev, dtype=float), np.asarray(inp.phi_prev, dtype=float)
     qn, phn = np.asarray(inp.q_next, dtype=float), np.asarray(inp.phi_next, dtype=float)
+    # no copies of the flags (they become float arrays below), unlike _nothing_to_clean
     pv, nv = np.asarray(inp.prev_valid, dtype=bool), np.asarray(inp.next_valid, dtype=bool)
     ob = np.asarray(inp.obstacle, dtype=float)
-    if (q.shape == qp.shape == qn.shape == (n, 3) and wheels.shape == ob.shape == (n, 2)
-            and phi.shape == php.shape == phn.shape == pv.shape == nv.shape == (n,)
-            and np.count_nonzero(pv) + np.count_nonzero(nv) == 2 * n
-            and math.isfinite(np.concatenate((q, phi, wheels, qp, php, qn, phn, ob),
-                                             axis=None).sum())):
-        bad = np.zeros(n, dtype=bool)  # astype and ~: np.ones is a Python wrapper, 3x slower
+    if _clean_already(q, wheels, phi, qp, php, pv, qn, phn, nv, ob):  # every robot senses one
+        bad = np.zeros(q.shape[0], dtype=bool)  # astype and ~: np.ones is a Python wrapper, 3x slower
         return TeamInputs(q, wheels, phi, qp, php, pv.astype(float), qn, phn, nv.astype(float),
                           ob, ~bad, bad)
     clean, bad = sanitize(inp)
