@@ -142,6 +142,8 @@ def _step_one(inp: ControlInput, params: ControllerParams, robot: RobotParams,
 
 def _rows(cols: list[Any], dtype: type, n: int) -> NDArray[Any]:
     """``cols`` as the rows of one ``(len(cols), n)`` buffer (a scalar column is broadcast)."""
+    # A try, not a type test of every column: the test costs about 0.6 us a step where no
+    # column is a scalar (the default controller), the try nothing until one is.
     try:  # the usual case, every column an array of shape (n,): one call
         out: NDArray[Any] = np.array(cols, dtype=dtype)
         if out.shape == (len(cols), n):
