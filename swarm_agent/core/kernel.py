@@ -8,6 +8,8 @@ arithmetic on the components of each vector, one function per piece of the paper
 
 * :mod:`.kernel_tasks`: the slot (eqs. 11, 22), the scaled errors (eq. 14), task 2 (eqs.
   16-17) and task 3 (eqs. 15, 18-19);
+* :mod:`.kernel_ring`: a team's (numpy-only) form of the ring's slots and errors, with the
+  memo of their slot angles' part and of task 2's rows of the scales alone;
 * :mod:`.kernel_task1`: task 1 (eqs. 9-10), its activation and null space, the detour;
 * this module: the gains (section 4), the lower tasks' velocities (eqs. 5-7), the
   composition (eq. 8), the feasibility bound, the realisability cuts, the saturation guard
@@ -41,9 +43,11 @@ from typing import Any
 
 import numpy as np
 
+from .constants import ARRAYS, FLOATS
 from .fuzzy import RuleBase
+from .kernel_ring import ring_errors_team, task2_rows
 from .kernel_task1 import G, detour, null_space1, task1, task1_activation, to_obstacle
-from .kernel_tasks import clip, ring_errors, smoothstep, sync_error, task2, task3
+from .kernel_tasks import clip, ring_errors, smoothstep, sync_error, task2, task3, wrap, wrap_team
 from .params import ControllerParams, RobotParams
 from .records import KernelIn, KernelOut
 from .shapes import ShapeState
@@ -52,24 +56,13 @@ __all__ = ["SCALAR", "VECTOR", "KernelIn", "KernelOut", "compose", "feasible_sca
            "kernel", "kernel_ring", "lower_tasks", "realisable", "saturation_guard", "within_margin"]
 
 
-#: Float constants of the step's text that meet its arrays, by name: ``xp.zero`` is the
-#: literal ``0.0`` on floats (the float generator writes the literal) and a read-only 0-d
-#: float64 array on numpy columns, where an array operand costs about 0.27 us less a call
-#: than a Python float (no conversion of a weak scalar, NEP 50) for the same arithmetic.
-CONSTANTS = {"zero": 0.0, "half": 0.5, "one": 1.0, "tiny": 1e-9}
-
-
-def _frozen(v: float) -> Any:
-    a = np.array(v)
-    a.flags.writeable = False
-    return a
-
-
 class _Scalar:
     """Python floats and :mod:`math`: each operation costs tens of nanoseconds."""
 
     batched = False
-    zero, half, one, tiny = (CONSTANTS[k] for k in ("zero", "half", "one", "tiny"))
+    # the step's constants that meet its arrays (constants.py): floats here, the float
+    # generator writes them as literals
+    zero, half, one, two, three, minus_one, tiny, tiny_sq, half_pi, pi, two_pi = FLOATS
 
     cos = staticmethod(math.cos)
     sin = staticmethod(math.sin)
@@ -77,6 +70,7 @@ class _Scalar:
     atan2 = staticmethod(math.atan2)
     log = staticmethod(math.log)
     copysign = staticmethod(math.copysign)
+    wrap = staticmethod(wrap)
 
     @staticmethod
     def exp(x: float) -> float:
@@ -119,7 +113,9 @@ class _Vector:
     """numpy arrays of shape ``(n,)``: each operation costs about a microsecond for small n."""
 
     batched = True
-    zero, half, one, tiny = (_frozen(CONSTANTS[k]) for k in ("zero", "half", "one", "tiny"))
+    # the same constants as read-only 0-d float64 arrays (constants.py): an array operand
+    # costs numpy about 0.27 us less a call than a Python float, for the same arithmetic
+    zero, half, one, two, three, minus_one, tiny, tiny_sq, half_pi, pi, two_pi = ARRAYS
 
     cos = staticmethod(np.cos)
     sin = staticmethod(np.sin)
@@ -127,6 +123,7 @@ class _Vector:
     atan2 = staticmethod(np.arctan2)
     log = staticmethod(np.log)
     copysign = staticmethod(np.copysign)
+    wrap = staticmethod(wrap_team)  # wrap on the 0-d constants
     # the C function behind np.where's dispatcher (its Python wrapper costs a third of a call)
     where = staticmethod(getattr(np.where, "_implementation", np.where))
     maximum = staticmethod(np.maximum)
@@ -152,6 +149,10 @@ class _Vector:
     @staticmethod
     def fuzzy(rb: RuleBase, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
         return rb.evaluate_columns_pair(e2, e3, vl, vr)
+
+    # task 2's rows of the scales alone, kept from one step to the next (team only: reached
+    # from an ``if xp.batched:`` branch of kernel_tasks.task2, which cannot import kernel_ring)
+    task2_rows = staticmethod(task2_rows)
 
 
 SCALAR = _Scalar()
@@ -420,9 +421,15 @@ def kernel(inp: KernelIn, *, xp: Any, shape: ShapeState, params: ControllerParam
     q, phi, q_prev, phi_prev, q_next, phi_next = inp[0], inp[2], inp[3], inp[4], inp[6], inp[7]
     rot = (math.cos(shape.rotation), math.sin(shape.rotation))
     # Slots (eqs. 11, 22) and the scaled errors of the robot and its neighbours (eq. 14)
-    ring = ring_errors(xp, shape=shape, floor=params.scale_floor, rot=rot,
-                       axis=params.heading_mode == "axis", q=q, phi=phi, q_prev=q_prev,
-                       phi_prev=phi_prev, q_next=q_next, phi_next=phi_next)
+    axis = params.heading_mode == "axis"
+    if xp.batched:  # a team: the same numbers, the three rows stacked (kernel_ring)
+        ring = ring_errors_team(shape=shape, floor=params.scale_floor, rot=rot, axis=axis, q=q,
+                                phi=phi, q_prev=q_prev, phi_prev=phi_prev, q_next=q_next,
+                                phi_next=phi_next)
+    else:
+        ring = ring_errors(xp, shape=shape, floor=params.scale_floor, rot=rot, axis=axis, q=q,
+                           phi=phi, q_prev=q_prev, phi_prev=phi_prev, q_next=q_next,
+                           phi_next=phi_next)
     return kernel_ring(inp, ring, rot, xp=xp, shape=shape, params=params, robot=robot,
                        rulebase=rulebase)
 

@@ -8,35 +8,30 @@ powers"), ``A^-1 = diag(1/C, 1/S, 1)`` floored at ``scale_floor``, ``R = R(psi)`
 rotation given as ``rot = (cos psi, sin psi)``, ``e = p_d - p``.
 
 Task 1 (collision avoidance) and the gains are in :mod:`.kernel_task1`; the composition
-(eqs. 5-8), the feasibility bound and the saturation guard in :mod:`.kernel`.
+(eqs. 5-8), the feasibility bound and the saturation guard in :mod:`.kernel`. A team's
+stacked form of the ring's slots and errors, and the memo of their slot angles' part, are
+in :mod:`.kernel_ring` (numpy only), which :mod:`.kernel` chooses where ``xp.batched``.
 """
 
 from __future__ import annotations
 
 import math
-import struct
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
+from .constants import ARRAYS
 from .shapes import ShapeState
 
-__all__ = ["own_errors", "ring_errors", "scaled_error", "slot", "smoothstep", "sync_error",
-           "task2", "task3", "wrap"]
+__all__ = ["own_errors", "ring_errors", "scaled_error", "slot", "slot_rates", "smoothstep",
+           "sync_error", "task2", "task3", "wrap", "wrap_team"]
 
+# the generic text's constants (the float generator carries these assignments over)
 PI = math.pi
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
-
-# 0-d float64 constants of the team's arithmetic (numpy only): an array operand costs numpy
-# about 0.3 us less a call than a Python float (no conversion of a weak scalar), with the
-# same float64 arithmetic; read-only.
-_ZERO, _ONE, _TWO, _THREE, _MINUS_ONE, _TINY, _HALF_PI, _PI, _TWO_PI = (
-    np.array(v) for v in (0.0, 1.0, 2.0, 3.0, -1.0, 1e-24, HALF_PI, PI, TWO_PI))
-for _c in (_ZERO, _ONE, _TWO, _THREE, _MINUS_ONE, _TINY, _HALF_PI, _PI, _TWO_PI):
-    _c.flags.writeable = False
-#: The C function behind ``np.where``'s dispatcher (as :data:`.kernel.VECTOR` has it).
-_WHERE = getattr(np.where, "_implementation", np.where)
+# wrap_team's operands, the 0-d arrays of the one table (module names: read as globals)
+_HALF_PI, _PI, _TWO_PI = ARRAYS.half_pi, ARRAYS.pi, ARRAYS.two_pi
 
 
 def wrap(angle: Any, axis: bool) -> Any:
@@ -46,8 +41,12 @@ def wrap(angle: Any, axis: bool) -> Any:
     return (angle + PI) % TWO_PI - PI
 
 
-def _wrap_team(angle: Any, axis: bool, out: Any = None) -> Any:
-    """:func:`wrap` of numpy columns with the 0-d constants (into ``out`` if given)."""
+def wrap_team(angle: Any, axis: bool, out: Any = None) -> Any:
+    """:func:`wrap` of numpy columns with the 0-d constants (into ``out`` if given).
+
+    :data:`.kernel.VECTOR`'s ``xp.wrap`` (on floats, ``xp.wrap`` is :func:`wrap`): the same
+    float64 operations, each on an array operand rather than a Python float (cheaper a call).
+    """
     if axis:
         return np.subtract((angle + _HALF_PI) % _PI, _HALF_PI, out=out)
     return np.subtract((angle + _PI) % _TWO_PI, _PI, out=out)
@@ -60,11 +59,8 @@ def clip(xp: Any, x: Any, lo: Any, hi: Any) -> Any:
 
 def smoothstep(xp: Any, x: Any) -> Any:
     """``3 u^2 - 2 u^3`` of ``u = clip(x, 0, 1)``: the smooth activations of the departures."""
-    if xp.batched:  # the same arithmetic on numpy's 0-d constants
-        u = np.minimum(np.maximum(x, _ZERO), _ONE)
-        return u * u * (_THREE - _TWO * u)
-    u = clip(xp, x, 0.0, 1.0)
-    return u * u * (3.0 - 2.0 * u)
+    u = clip(xp, x, xp.zero, xp.one)
+    return u * u * (xp.three - xp.two * u)
 
 
 def slot_rates(*, shape: ShapeState, local: tuple[Any, Any], local_rate: tuple[Any, Any],
@@ -207,11 +203,12 @@ def ring_errors(xp: Any, *, shape: ShapeState, floor: float, rot: tuple[float, f
         ``(own_slot, own_error, prev_error, next_error)``: :func:`slot` of the robot (with
         its rates), :func:`scaled_error` of the robot, and ``A^-1 q_e`` (three components)
         of the previous and the next robot.
+
+    Notes
+    -----
+    A team (:data:`.kernel.VECTOR`) runs :func:`.kernel_ring.ring_errors_team` instead, the
+    same numbers in fewer numpy calls; :func:`.kernel.kernel` chooses it.
     """
-    if xp.batched:
-        return _ring_errors_stacked(xp, shape=shape, floor=floor, rot=rot, axis=axis, q=q,
-                                    phi=phi, q_prev=q_prev, phi_prev=phi_prev, q_next=q_next,
-                                    phi_next=phi_next)
     psi = shape.rotation
     own_slot, own = own_errors(xp, shape=shape, floor=floor, rot=rot, axis=axis, q=q, phi=phi)
     ps = slot(xp, shape=shape, phi=phi_prev, floor=floor, rot=rot, velocity=False)
@@ -221,181 +218,6 @@ def ring_errors(xp: Any, *, shape: ShapeState, floor: float, rot: tuple[float, f
     ne = scaled_error(slot_x=ns[0], slot_y=ns[1], Cg=ns[2], Sg=ns[3], q=q_next,
                       theta_d=phi_next + psi, rot=rot, axis=axis)
     return own_slot, own, (pe[4], pe[5], pe[6]), (ne[4], ne[5], ne[6])
-
-
-def _ring_errors_stacked(xp: Any, *, shape: ShapeState, floor: float, rot: tuple[float, float],
-                         axis: bool, q: Any, phi: Any, q_prev: Any, phi_prev: Any, q_next: Any,
-                         phi_next: Any) -> tuple[Any, ...]:
-    """:func:`ring_errors` for a team: the three rows in one pass over ``3n`` entries.
-
-    Only batching (numpy's cost is per call, not per entry); the arithmetic of every entry is
-    that of :func:`slot` and :func:`scaled_error`, in their order, with the pairs of rows
-    ``(x, y)`` and ``(C, S)`` stacked where both take the same operation. The neighbours'
-    errors are returned as ``(3, n)`` arrays, which :func:`sync_error` takes as they are.
-    """
-    n = phi.shape[0]
-    N = 3 * n
-    ring = _ring_angles(shape, floor, phi, phi_prev, phi_next)
-    cr, sr, nsr, theta_d = _turn(ring, rot, shape.rotation)
-    # x, y, theta of the robot, its previous and its next neighbour: one call, not three
-    Q = np.array([q[0], q_prev[0], q_next[0], q[1], q_prev[1], q_next[1],
-                  q[2], q_prev[2], q_next[2]]).reshape(3, N)
-    P, vx, vy = _slot_stacked(shape=shape, ring=ring, rot=(cr, sr))
-    E = P - Q[:2]  # e = p_d - p
-    ex, ey = E[0], E[1]
-    L = np.empty((2, N))  # R^T e
-    np.add(ex * cr, ey * sr, out=L[0])
-    np.add(ex * nsr, ey * cr, out=L[1])
-    A = np.empty((3, N))  # A^-1 q_e
-    np.divide(L, ring.CSg, out=A[:2])
-    _wrap_team(theta_d - Q[2], axis, out=A[2])
-    o = slice(0, n)
-    Cg, Sg, Cgd, Sgd = ring.own
-    own_slot = (P[0, o], P[1, o], Cg, Sg, vx[o], vy[o], Cgd, Sgd)
-    own = (ex[o], ey[o], L[0, o], L[1, o], A[0, o], A[1, o], A[2, o])
-    A3 = A.reshape(3, 3, n)  # component, (own, prev, next), robot
-    return own_slot, own, A3[:, 1], A3[:, 2]
-
-
-class _RingAngles(NamedTuple):
-    """The part of a team's ring slots that depends on the slot angles alone (numpy only).
-
-    The slot angles, the exponent ``m`` and the floor are the same from one step to the next
-    in most presets (the radii move; S3 and E7 move ``m`` too), so :func:`_ring_angles` keeps
-    this part and gives the same arrays back while its inputs (``key``) stay the same, bit
-    for bit. What leaves the module is read-only: a step that is handed it cannot change
-    what the next step gets.
-    """
-
-    key: tuple[Any, ...]
-    phi: Any  # (3n,): the robots', their previous and their next neighbours' slot angles
-    star: Any  # cos(k phi), or 0.0 without a star
-    CS: Any  # (2, 3n): C, S of eq. (11)
-    CSg: Any  # (2, 3n): C, S guarded by the floor
-    CSd: Any  # rates of C, S: (2, 3n), or slot's zeros 0.0 * cos(phi), (3n,), where m_dot = 0
-    own: tuple[Any, ...]  # (Cg, Sg, Cgd, Sgd) of the robots, (n,): the same objects each step
-    # one entry each, replaced whole: (bits of the inputs, values)
-    turn: list[tuple[bytes, tuple[Any, ...]]]  # :func:`_turn`
-    rows: list[tuple[bytes, tuple[Any, ...]]]  # :func:`_task2_rows`
-
-
-#: The last :class:`_RingAngles`, or None: replaced whole (a thread sees one or the other).
-_RING: list[_RingAngles | None] = [None]
-
-
-def _ring_angles(shape: ShapeState, floor: float, phi: Any, phi_prev: Any,
-                 phi_next: Any) -> _RingAngles:
-    """:class:`_RingAngles` of these slot angles: the last one where its inputs are the same.
-
-    The key holds every input of the part, floats by their bits (``-0.0`` is not ``0.0``),
-    the angles by their bytes, dtypes and shape; a change of any of them recomputes it.
-    """
-    m, md, lobes = shape.m, shape.m_dot, shape.star_lobes
-    key = (phi.tobytes(), phi_prev.tobytes(), phi_next.tobytes(), phi.dtype, phi_prev.dtype,
-           phi_next.dtype, phi.shape, struct.pack("3d", m, md, floor), lobes)
-    last = _RING[0]
-    if last is not None and last.key == key:
-        return last
-    n = phi.shape[0]
-    PHI = np.concatenate([phi, phi_prev, phi_next])
-    cs = np.empty((2, 3 * n))
-    np.cos(PHI, out=cs[0])
-    np.sin(PHI, out=cs[1])
-    c = cs[0]
-    CS = np.copysign(abs(cs) ** m, cs)  # C, S
-    star: Any = np.cos(lobes * PHI) if lobes else 0.0
-    held = abs(CS) < floor
-    CSg = np.where(held, np.where(CS < 0.0, -floor, floor), CS)
-    # both rows of the rates' zero are slot's Cd = Sd = 0.0 * c
-    CSd = CS * np.log(np.where(cs != 0.0, abs(cs), 1.0)) * md if md != 0.0 else 0.0 * c
-    CSgd = np.where(held, 0.0, CSd)
-    # frozen: what leaves this module (the robots' scales, views taken below, read-only too);
-    # the rest is read by this module's arithmetic only
-    CSg.setflags(write=False)
-    CSgd.setflags(write=False)
-    o = slice(0, n)
-    ring = _RingAngles(key, PHI, star, CS, CSg, CSd,
-                       (CSg[0, o], CSg[1, o], CSgd[0, o], CSgd[1, o]), [(b"", ())], [(b"", ())])
-    _RING[0] = ring
-    return ring
-
-
-def _turn(ring: _RingAngles, rot: tuple[float, float], rotation: float) -> tuple[Any, ...]:
-    """``(cos psi, sin psi, -sin psi)`` as 0-d arrays and ``theta_d = phi + psi`` of ``ring``.
-
-    Kept in ``ring`` for the last ``(rot, rotation)``, bit for bit.
-    """
-    key = struct.pack("3d", *rot, rotation)
-    kept, turn = ring.turn[0]  # one read: another thread may replace the entry
-    if kept == key:
-        return turn
-    cr, sr = rot
-    # operands of this module's arithmetic only, never handed out: not frozen (0.3 us each)
-    turn = (np.array(cr), np.array(sr), np.array(-sr), ring.phi + rotation)
-    ring.turn[0] = (key, turn)
-    return turn
-
-
-def _slot_stacked(*, shape: ShapeState, ring: _RingAngles, rot: tuple[Any, Any]) -> tuple[Any, ...]:
-    """:func:`slot` (with the rates) on numpy columns: ``(p_d, vx, vy)``, ``p_d`` as ``(2, n)``.
-
-    Only batching: every entry is computed by the operations of :func:`slot`, in its order
-    (``C`` from ``cos phi``, ``S`` from ``sin phi``, each row as :func:`slot` has it); the
-    part of the angles alone comes from ``ring``, the guarded scales too.
-    """
-    cr, sr = rot
-    lobes = shape.star_lobes
-    star, CS, CSd = ring.star, ring.CS, ring.CSd
-    do = shape.star_offset
-    ae = shape.a + do * star
-    be = shape.b + do * star
-    ab = np.array([ae, be]) if lobes else np.array([[ae], [be]])
-    L = CS * ab
-    lx, ly = L[0], L[1]
-    cx, cy = shape.center
-    P = np.empty(CS.shape)
-    np.add(cx, lx * cr - ly * sr, out=P[0])
-    np.add(cy, lx * sr + ly * cr, out=P[1])
-    aed = shape.a_dot + shape.star_offset_dot * star
-    bed = shape.b_dot + shape.star_offset_dot * star
-    abd = np.array([aed, bed]) if lobes else np.array([[aed], [bed]])
-    Ld = CSd * ab + CS * abd
-    vx, vy = slot_rates(shape=shape, local=(lx, ly), local_rate=(Ld[0], Ld[1]), rot=rot)
-    return P, vx, vy
-
-
-def _task2_rows(Cg: Any, Sg: Any, rot: tuple[float, float], rotation_rate: float,
-                deadband: float) -> tuple[Any, ...]:
-    """Task 2's rows of the scales alone and its constants, for a team (numpy only).
-
-    ``(a00, a01, a10, a11, m20, m21, det2, Cg * Cg, Sg * Sg)`` as :func:`task2` computes
-    them, then ``cos psi``, ``sin psi``, ``-sin psi``, the rotation rate and ``deadband**2``
-    as 0-d arrays. Where ``Cg`` and ``Sg`` are the robots' scales of the last
-    :class:`_RingAngles` (the same read-only objects), the values of the last ``rot``,
-    ``rotation_rate`` and ``deadband`` (bit for bit) come back uncomputed.
-    """
-    ring = _RING[0]
-    memo = ring.rows if ring is not None and ring.own[0] is Cg and ring.own[1] is Sg else None
-    key = struct.pack("4d", *rot, rotation_rate, deadband)
-    if memo is not None:
-        kept, rows = memo[0]  # one read: another thread may replace the entry
-        if kept == key:
-            return rows
-    cr, sr = rot
-    r00, r01 = -cr / Cg, -sr / Cg
-    r10, r11 = sr / Sg, -cr / Sg
-    m20 = np.sqrt(r00 * r00 + r01 * r01)
-    m21 = np.sqrt(r10 * r10 + r11 * r11)
-    a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
-    J = (a00, a01, a10, a11, m20, m21, a00 * a11 - a01 * a10)
-    for v in J:  # frozen: task 2 hands these to the composition
-        v.setflags(write=False)
-    # Cg * Cg, Sg * Sg and the 0-d operands stay in task 2: not frozen (0.34 us each)
-    rows = (*J, Cg * Cg, Sg * Sg, np.array(cr), np.array(sr), np.array(-sr),
-            np.array(rotation_rate), np.array(deadband**2))
-    if memo is not None:
-        memo[0] = (key, rows)
-    return rows
 
 
 def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any],
@@ -416,15 +238,15 @@ def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any]
     .. math:: \sigma_3 = \varepsilon_i - \varepsilon_{i-1}
               = 2 A_i^{-1} q_{i,e} - A_{i-1}^{-1} q_{i-1,e} - A_{i+1}^{-1} q_{i+1,e}
     """
-    if xp.batched:  # prev, nxt: (3, n) arrays (ring_errors); each where and sum once
+    pvb = prev_valid > xp.zero
+    nvb = next_valid > xp.zero
+    if xp.batched:  # a team: the three components stacked, each where and each sum once
         o = np.array(own)
-        s = _TWO * o - _WHERE(prev_valid > _ZERO, prev, o) - _WHERE(next_valid > _ZERO, nxt, o)
-        return s[0], s[1], _wrap_team(s[2], axis)
-    pvb = prev_valid > 0.0
-    nvb = next_valid > 0.0
+        s = xp.two * o - xp.where(pvb, prev, o) - xp.where(nvb, nxt, o)
+        return s[0], s[1], xp.wrap(s[2], axis)
     p0, p1, p2 = xp.where(pvb, prev[0], own[0]), xp.where(pvb, prev[1], own[1]), xp.where(pvb, prev[2], own[2])
     n0, n1, n2 = xp.where(nvb, nxt[0], own[0]), xp.where(nvb, nxt[1], own[1]), xp.where(nvb, nxt[2], own[2])
-    return 2.0 * own[0] - p0 - n0, 2.0 * own[1] - p1 - n1, wrap(2.0 * own[2] - p2 - n2, axis)
+    return xp.two * own[0] - p0 - n0, xp.two * own[1] - p1 - n1, wrap(xp.two * own[2] - p2 - n2, axis)
 
 
 def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
@@ -463,63 +285,43 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
     docs/interpretation.md) and is block lower triangular, so ``J2^+ = J2^-1`` is a 2x2
     inverse and one back-substitution; ``P2 = G J2^-1 J2 G^-1 = I``.
     """
-    if xp.batched:
-        # A team: the operations below on every entry, in their order; only the operands
-        # change: the constants are 0-d float64 arrays (a Python float costs numpy a
-        # conversion at every call, the arithmetic is the same), den > 0 is evaluated once,
-        # and the rows of the scales alone come from _task2_rows.
-        where = _WHERE
-        ex, ey, lx, ly, scx, scy, _ = error
-        vx, vy = slot_velocity
-        Cg, Sg, Cgd, Sgd = scales
-        a00, a01, a10, a11, m20, m21, det2, CC, SS, cr, sr, nsr, rr, db2 = _task2_rows(
-            Cg, Sg, rot, rotation_rate, deadband)
-        d2 = ex * ex + ey * ey
-        at_slot = d2 <= _TINY
-        safe = where(at_slot, _ONE, d2)
-        raw = where(at_slot, _ZERO, _wrap_team(np.arctan2(ey, ex) - theta, axis))
-        j20 = where(at_slot, _ZERO, ey / safe)
-        j21 = where(at_slot, _ZERO, -ex / safe)
-        ltx = (vx * cr + vy * sr) + rr * ly
-        lty = (vx * nsr + vy * cr) + rr * -lx
-        st0 = ltx / Cg - lx * Cgd / CC
-        st1 = lty / Sg - ly * Sgd / SS
-        st2 = -(j20 * vx + j21 * vy)
-        den = d2 + db2
-        live = den > _ZERO
-        w = where(live, d2 / where(live, den, _ONE), _ZERO)
-        r20, r21 = j20 * w, j21 * w
-        m22 = np.sqrt(r20 * r20 + r21 * r21 + _ONE)
-        b0, b1, b2 = r20 / m22, r21 / m22, _MINUS_ONE / m22
-        J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, det2)
-        return (-scx, -scy, -raw), J2, (st0, st1, st2), w
     ex, ey, lx, ly, scx, scy, _ = error
     vx, vy = slot_velocity
     Cg, Sg, Cgd, Sgd = scales
-    cr, sr = rot
-    rr = rotation_rate
+    if xp.batched:
+        # A team: the rows of the scales alone (and cos psi, sin psi, -sin psi, the rotation
+        # rate, deadband**2 as 0-d arrays: a Python float costs numpy a conversion at every
+        # call) from kernel_ring.task2_rows, computed as below and kept from the last step
+        a00, a01, a10, a11, m20, m21, det2, CC, SS, cr, sr, nsr, rr, db2 = xp.task2_rows(
+            Cg, Sg, rot, rotation_rate, deadband)
+    else:
+        cr, sr = rot
+        nsr, rr, db2 = -sr, rotation_rate, deadband**2
+        r00, r01 = -cr / Cg, -sr / Cg
+        r10, r11 = sr / Sg, -cr / Sg
+        m20 = xp.sqrt(r00 * r00 + r01 * r01)
+        m21 = xp.sqrt(r10 * r10 + r11 * r11)
+        a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
+        det2 = a00 * a11 - a01 * a10
+        CC, SS = Cg * Cg, Sg * Sg
     d2 = ex * ex + ey * ey
-    at_slot = d2 <= 1e-24
-    safe = xp.where(at_slot, 1.0, d2)
-    raw = xp.where(at_slot, 0.0, wrap(xp.atan2(ey, ex) - theta, axis))
-    j20 = xp.where(at_slot, 0.0, ey / safe)
-    j21 = xp.where(at_slot, 0.0, -ex / safe)
+    at_slot = d2 <= xp.tiny_sq
+    safe = xp.where(at_slot, xp.one, d2)
+    raw = xp.where(at_slot, xp.zero, xp.wrap(xp.atan2(ey, ex) - theta, axis))
+    j20 = xp.where(at_slot, xp.zero, ey / safe)
+    j21 = xp.where(at_slot, xp.zero, -ex / safe)
     ltx = (vx * cr + vy * sr) + rr * ly
-    lty = (vx * -sr + vy * cr) + rr * -lx
-    st0 = ltx / Cg - lx * Cgd / (Cg * Cg)
-    st1 = lty / Sg - ly * Sgd / (Sg * Sg)
+    lty = (vx * nsr + vy * cr) + rr * -lx
+    st0 = ltx / Cg - lx * Cgd / CC
+    st1 = lty / Sg - ly * Sgd / SS
     st2 = -(j20 * vx + j21 * vy)
-    den = d2 + deadband**2
-    w = xp.where(den > 0.0, d2 / xp.where(den > 0.0, den, 1.0), 0.0)
-    r00, r01 = -cr / Cg, -sr / Cg
-    r10, r11 = sr / Sg, -cr / Sg
+    den = d2 + db2
+    live = den > xp.zero
+    w = xp.where(live, d2 / xp.where(live, den, xp.one), xp.zero)
     r20, r21 = j20 * w, j21 * w
-    m20 = xp.sqrt(r00 * r00 + r01 * r01)
-    m21 = xp.sqrt(r10 * r10 + r11 * r11)
-    m22 = xp.sqrt(r20 * r20 + r21 * r21 + 1.0)
-    a00, a01, a10, a11 = r00 / m20, r01 / m20, r10 / m21, r11 / m21
-    b0, b1, b2 = r20 / m22, r21 / m22, -1.0 / m22
-    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, a00 * a11 - a01 * a10)
+    m22 = xp.sqrt(r20 * r20 + r21 * r21 + xp.one)
+    b0, b1, b2 = r20 / m22, r21 / m22, xp.minus_one / m22
+    J2 = (a00, a01, a10, a11, b0, b1, b2, m20, m21, m22, det2)
     return (-scx, -scy, -raw), J2, (st0, st1, st2), w
 
 
