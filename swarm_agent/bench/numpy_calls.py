@@ -167,6 +167,9 @@ def count(*, scenario: str = "S2", robots: int = 21, duration: float = 20.0) -> 
     plain = run()
     modules = (kmod, kernel_tasks, kernel_ring, kernel_task1, fuzzy)
     saved_np = [m.np for m in modules]
+    # modules that call numpy's C count_nonzero (core/npcalls.py) get the dispatching one,
+    # which the probe's arrays book
+    direct = [(m, vars(m)["count_nonzero"]) for m in modules if "count_nonzero" in vars(m)]
     saved_where, saved_kernel = vars(kmod._Vector)["where"], controller.kernel  # the staticmethod
     proxy = _numpy_proxy()
 
@@ -177,12 +180,16 @@ def count(*, scenario: str = "S2", robots: int = 21, duration: float = 20.0) -> 
     try:  # the patches are undone whatever happens
         for m in modules:
             vars(m)["np"] = proxy
+        for m, _ in direct:
+            vars(m)["count_nonzero"] = np.count_nonzero
         setattr(kmod._Vector, "where", staticmethod(proxy.where))  # noqa: B010
         vars(controller)["kernel"] = kernel
         probed = run()
     finally:
         for m, saved in zip(modules, saved_np, strict=True):
             vars(m)["np"] = saved
+        for m, fn in direct:
+            vars(m)["count_nonzero"] = fn
         setattr(kmod._Vector, "where", saved_where)  # noqa: B010
         vars(controller)["kernel"] = saved_kernel
         _PROBE = None

@@ -43,11 +43,13 @@ from typing import Any
 
 import numpy as np
 
+from . import npcalls
 from .constants import ARRAYS, FLOATS
 from .fuzzy import RuleBase
 from .kernel_ring import ring_errors_team, task2_rows
 from .kernel_task1 import G, detour, null_space1, task1, task1_activation, to_obstacle
 from .kernel_tasks import clip, ring_errors, smoothstep, sync_error, task2, task3, wrap, wrap_team
+from .npcalls import count_nonzero
 from .params import ControllerParams, RobotParams
 from .records import KernelIn, KernelOut
 from .shapes import ShapeState
@@ -125,18 +127,18 @@ class _Vector:
     copysign = staticmethod(np.copysign)
     wrap = staticmethod(wrap_team)  # wrap on the 0-d constants
     # the C function behind np.where's dispatcher (its Python wrapper costs a third of a call)
-    where = staticmethod(getattr(np.where, "_implementation", np.where))
+    where = staticmethod(npcalls.where)
     maximum = staticmethod(np.maximum)
     minimum = staticmethod(np.minimum)
     both = staticmethod(np.logical_and)
 
     @staticmethod
     def any(c: Any) -> bool:
-        return bool(np.count_nonzero(c))  # a C call; np.any goes through Python wrappers
+        return bool(count_nonzero(c))  # the C call; np.any goes through Python wrappers
 
     @staticmethod
     def all(c: Any) -> bool:
-        return int(np.count_nonzero(c)) == np.size(c)
+        return int(count_nonzero(c)) == c.size
 
     @staticmethod
     def invalid(bad: Any, a: Any, b: Any) -> Any:
@@ -321,7 +323,7 @@ def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
     cos_to = (cth * tx + sth * ty) / dist_safe
     # (a statement, not a conditional expression: the float generator drops the first branch)
     if xp.batched and params.no_closing:  # noqa: SIM108
-        cut_closing = bool(np.count_nonzero(h))  # h = 0 (not NaN) everywhere: v (1 - 0 ahead) = v
+        cut_closing = bool(count_nonzero(h))  # h = 0 (not NaN) everywhere: v (1 - 0 ahead) = v
     else:
         cut_closing = params.no_closing
     if cut_closing:
@@ -373,7 +375,7 @@ def _saturation_guard_stacked(wl: Any, wr: Any, bad: Any, limit: float) -> tuple
     """
     W = np.array([wl, wr])
     mag = abs(W)
-    if np.count_nonzero(mag <= limit) == W.size and not np.count_nonzero(bad):
+    if count_nonzero(mag <= limit) == W.size and not count_nonzero(bad):
         shape = W.shape[1:]
         return (W[0], W[1], np.zeros(shape, bool), np.zeros(shape, bool),
                 np.maximum(mag[0], mag[1]))

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from .npcalls import count_nonzero
+
 __all__ = ["closest_robot", "pairwise_distances"]
 
 Array = NDArray[np.float64]
@@ -65,6 +67,6 @@ def closest_robot(
     j = d.argmin(axis=1)
     hit = np.minimum.reduce(d, axis=1) <= sensor_range  # the row's minimum: the distance at j
     obstacle = positions.take(j, axis=0)
-    if np.count_nonzero(hit) == n:  # every robot sees one: nothing to blank
+    if count_nonzero(hit) == n:  # every robot sees one: nothing to blank
         return obstacle, j
     return np.where(hit[:, None], obstacle, np.nan), np.where(hit, j, -1)
