@@ -11,6 +11,7 @@ import asyncio
 import json
 import struct
 
+import pytest
 from aiohttp import WSMsgType, web
 from foxglove_helpers import RESUBSCRIBE, foxglove_client, recorded_mcap
 
@@ -85,8 +86,6 @@ def test_the_live_servers_channels_made_up_front_are_those_its_messages_take(tmp
     must land on a declared channel with the same schema and encoding, so that creating the
     channels up front changes nothing a client sees but the moment they are advertised.
     """
-    import pytest
-
     pytest.importorskip("foxglove")
     from swarm_agent.record.foxglove import TeamChannels
     from swarm_agent.record.mcap_io import decode_key, iter_raw
@@ -105,18 +104,20 @@ def test_the_live_servers_channels_made_up_front_are_those_its_messages_take(tmp
     assert {t: declared.get(t) for t in seen} == seen
 
 
-def test_swarm_foxglove_refuses_a_bad_team_size_in_one_line():
+@pytest.mark.parametrize(("option", "values", "message"), [
+    ("--robots", ("1", "10001"), "robots must be an integer in [2, 10000]"),
+    ("--robot-channels", ("-1", "10001"), "robot channels must be an integer in [0, 10000]"),
+])
+def test_swarm_foxglove_refuses_a_bad_size_in_one_line(option, values, message):
     import subprocess
-
-    import pytest
 
     pytest.importorskip("foxglove")
     from console_helpers import SWARM
 
-    for bad in ("1", "10001"):
-        r = subprocess.run([SWARM, "foxglove", "--robots", bad, "--port", "0"],
+    for bad in values:
+        r = subprocess.run([SWARM, "foxglove", option, bad, "--port", "0"],
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, r.stderr
-        assert "robots must be an integer in [2, 10000]" in r.stderr
+        assert message in r.stderr
         assert "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1

@@ -32,17 +32,23 @@ WANT = {"/team/scene", "/team/poses", "/team/metrics", *(
     for ch in ("pose", "slot", "wheels", "slot_error", "tasks", "gains", "diag"))}
 
 
+def _replayer(mcap, endpoint, procs):
+    """A ``start()`` for the client: ``swarm replay`` of ``mcap`` into team ``live``, kept in ``procs``."""
+    def start():
+        procs.append(subprocess.Popen(
+            [SWARM, "replay", str(mcap), "--team", "live", "--connect", endpoint],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+
+    return start
+
+
 def test_live_foxglove_serves_typed_channels_that_decode_against_their_schemas(tmp_path):
     mcap = recorded_mcap(tmp_path, robots=ROBOTS, duration=DURATION, dt=DT, team="orig")
     replay = []
     with embedded_router() as router, Served([SWARM, "foxglove", "--connect", router.endpoint, "--team", "live",
                  "--port", "0"], prefix="foxglove: ws://") as served:
         try:
-            def start_replay():
-                replay.append(subprocess.Popen(
-                    [SWARM, "replay", str(mcap), "--team", "live", "--connect",
-                     router.endpoint], stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL, start_new_session=True))
+            start_replay = _replayer(mcap, router.endpoint, replay)
 
             def trails_drawn(got):  # a robot's trail needs two poses: not the first scene
                 return any(e.id == "trails" and e.lines for e in got["/team/scene"][-1].entities)
@@ -88,11 +94,7 @@ def test_robot_channels_serve_the_first_robots_and_the_whole_team_scene(tmp_path
         with Served([SWARM, "foxglove", "--run", str(run), "--port", "0", "--robots",
                      str(ROBOTS), "--robot-channels", "1"], prefix="foxglove: ws://") as served:
             try:
-                def start_replay():
-                    replay.append(subprocess.Popen(
-                        [SWARM, "replay", str(mcap), "--team", "live", "--connect",
-                         router.endpoint], stdout=subprocess.DEVNULL,
-                        stderr=subprocess.DEVNULL, start_new_session=True))
+                start_replay = _replayer(mcap, router.endpoint, replay)
 
                 def whole_team_for_a_while(got):  # robots 1 and 2 have sent many times
                     labels = {t.text for e in got["/team/scene"][-1].entities
@@ -114,16 +116,6 @@ def test_robot_channels_serve_the_first_robots_and_the_whole_team_scene(tmp_path
     assert {t for t in advertised if t.startswith("/robot/0/")} >= {"/robot/0/pose",
                                                                    "/robot/0/diag"}
     assert max(m["robots"] for m in got["/team/metrics"]) == ROBOTS
-
-
-def test_a_bad_robot_channels_is_one_line():
-    for bad in ("-1", "10001"):
-        r = subprocess.run([SWARM, "foxglove", "--robot-channels", bad, "--port", "0"],
-                           capture_output=True, text=True, timeout=60)
-        assert r.returncode == 2, r.stderr
-        assert "robot channels must be an integer in [0, 10000]" in r.stderr
-        assert "Traceback" not in r.stderr
-        assert len(r.stderr.strip().splitlines()) == 1
 
 
 def _free_port():

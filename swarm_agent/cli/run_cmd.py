@@ -18,7 +18,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from swarm_agent.bus.keys import DEFAULT_TEAM
 from swarm_agent.bus.schema import MODES
 from swarm_agent.core import SCENARIOS
-from swarm_agent.core.limits import MAX_ROBOTS
+from swarm_agent.core.limits import MAX_ROBOTS, check_team_size
 from swarm_agent.endpoint import Endpoint
 from swarm_agent.entrypoint import check_cert_dir, check_listen, check_port, check_writable_dir, fail
 from world_sim.report import report_rows
@@ -117,9 +117,8 @@ def register(app: typer.Typer) -> None:
         try:
             check_port(console_port, "--console-port")
             check_port(foxglove_port, "--foxglove-port")
-            if foxglove_robot_channels is not None and not 0 <= foxglove_robot_channels <= MAX_ROBOTS:
-                raise BadInputError("--foxglove-robot-channels must be an integer in "
-                                    f"[0, {MAX_ROBOTS}], got {foxglove_robot_channels}")
+            if foxglove_robot_channels is not None:
+                check_team_size(foxglove_robot_channels, what="--foxglove-robot-channels", lo=0)
             if with_foxglove:
                 check_listen("127.0.0.1", foxglove_port, host_flag="--router-host",
                              port_flag="--foxglove-port")

@@ -182,9 +182,10 @@ def task2_rows(Cg: Any, Sg: Any, rot: tuple[float, float], rotation_rate: float,
 
     ``(a00, a01, a10, a11, m20, m21, det2, Cg * Cg, Sg * Sg)`` as
     :func:`.kernel_tasks.task2` computes them, then ``cos psi``, ``sin psi``, ``-sin psi``,
-    the rotation rate and ``deadband**2`` as 0-d arrays. Where ``Cg`` and ``Sg`` are the robots' scales of the last
-    :class:`_RingAngles` (the same read-only objects), the values of the last ``rot``,
-    ``rotation_rate`` and ``deadband`` (bit for bit) come back uncomputed.
+    the rotation rate and ``deadband**2`` as 0-d arrays. Where ``Cg`` and ``Sg`` are the
+    robots' scales of the last :class:`_RingAngles` (the same read-only objects), the values
+    of the last ``rot``, ``rotation_rate`` and ``deadband`` (bit for bit) come back
+    uncomputed.
     """
     ring = _RING[0]
     memo = ring.rows if ring is not None and ring.own[0] is Cg and ring.own[1] is Sg else None

@@ -18,8 +18,11 @@ MAX_ROBOTS = 10_000
 MAX_SIM_ROBOTS = 100_000
 
 
-def check_team_size(robots: object, *, what: str = "--robots", hi: int = MAX_ROBOTS) -> int:
-    """Return ``robots`` if it is an integer in [MIN_ROBOTS, hi] (default MAX_ROBOTS).
+def check_team_size(robots: object, *, what: str = "--robots", hi: int = MAX_ROBOTS,
+                    lo: int = MIN_ROBOTS) -> int:
+    """Return ``robots`` if it is an integer in [lo, hi] (default [MIN_ROBOTS, MAX_ROBOTS]).
+
+    ``lo = 0`` checks a number of robots out of a team (e.g. how many get their own channels).
 
     Raises
     ------
@@ -27,7 +30,7 @@ def check_team_size(robots: object, *, what: str = "--robots", hi: int = MAX_ROB
         Naming ``what`` and the allowed range.
     """
     ok = isinstance(robots, int) and not isinstance(robots, bool)
-    if not (ok and MIN_ROBOTS <= robots <= hi):  # type: ignore[operator]
-        raise ValueError(f"{what} must be an integer in [{MIN_ROBOTS}, {hi}], "
+    if not (ok and lo <= robots <= hi):  # type: ignore[operator]
+        raise ValueError(f"{what} must be an integer in [{lo}, {hi}], "
                          f"got {robots!r}")
     return int(robots)  # type: ignore[call-overload]

@@ -22,7 +22,7 @@ from typing import Any
 from swarm_agent.bus import DropCounter, keys, schema
 from swarm_agent.bus.link import is_loopback
 from swarm_agent.bus.session import DEFAULT_LEASE_MS, open_client, validate_endpoint
-from swarm_agent.core.limits import MAX_ROBOTS, check_team_size
+from swarm_agent.core.limits import check_team_size
 
 from .foxglove import SchemaDef, TeamChannels
 from .mcap_io import decode_key
@@ -70,9 +70,8 @@ class FoxgloveConfig:
         keys.validate_team(self.team)
         if self.robots is not None:  # the bus's team bounds (core/limits.py)
             check_team_size(self.robots, what="FoxgloveConfig.robots")
-        rc = self.robot_channels
-        if rc is not None and (type(rc) is not int or not 0 <= rc <= MAX_ROBOTS):
-            raise ValueError(f"robot channels must be an integer in [0, {MAX_ROBOTS}], got {rc!r}")
+        if self.robot_channels is not None:
+            check_team_size(self.robot_channels, what="robot channels", lo=0)
         validate_endpoint(self.connect)
         if not 0 <= self.port <= 65535:
             raise ValueError(f"FoxgloveConfig.port must be in [0, 65535], got {self.port}")
