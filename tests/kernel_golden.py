@@ -13,7 +13,10 @@ through each host of the step and collects every output as numbers:
 raw-byte digests every host had matched since issue 14), on an AMD EPYC with AVX-512 and
 numpy 2.4.6; re-recorded for issue 28 (the default controller's deadlock resolution, which
 changes the ``default-*`` sets on purpose) after checking that all 750 arrays of the
-``paper-*`` sets still matched the old recording within the tolerance.
+``paper-*`` sets still matched the old recording within the tolerance. The
+``*-position_first-*`` sets were added for issue 27 at 9789dce (``--add``: the other arrays
+kept as they were), recorded from the generic oracle (``core/reference.py``) that ran that
+composition then, before the one kernel text took it over and the oracle left the core.
 ``tests/test_kernel_golden.py`` compares the current code with them to a stated tolerance,
 not byte for byte: numpy picks its SIMD loops for ``exp``, ``log``, ``arctan2`` and ``**``
 by CPU at import, OpenBLAS its dgemm kernel, numba its LLVM target, so the last bits
@@ -23,6 +26,9 @@ exactly, and so must where the outputs are NaN. Regenerate only for a change tha
 change the numbers::
 
     python tests/kernel_golden.py --write
+
+``--add`` records only the arrays the file does not hold yet (a new parameter set), and
+keeps every recorded one.
 """
 
 from __future__ import annotations
@@ -79,7 +85,7 @@ def param_sets() -> dict[str, ControllerParams]:
            "paper-identified": controller_preset("paper")}
     for controller in ("default", "paper"):
         for gains in ("fuzzy", "fixed", "oracle"):
-            for composition in ("paper", "soft"):
+            for composition in ("paper", "soft", "position_first"):
                 for heading in ("axis", "bearing"):
                     for bound in (True, False):
                         key = f"{controller}-{gains}-{composition}-{heading}-bound{int(bound)}"
@@ -214,6 +220,12 @@ def compare(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> list[str
 
 def main(argv: list[str]) -> int:
     got = outputs()
+    if "--add" in argv:
+        old = load()
+        new = {k: v for k, v in got.items() if k not in old}
+        np.savez_compressed(DATA, **old, **new)
+        print(f"added {len(new)} arrays to {DATA}, kept {len(old)}")
+        return 0
     if "--write" in argv:
         DATA.parent.mkdir(exist_ok=True)
         np.savez_compressed(DATA, **got)
