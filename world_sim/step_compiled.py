@@ -48,13 +48,12 @@ class CompiledWorldStep:
               rulebase: RuleBase | None) -> CompiledWorldStep | None:
         """The compiled step for this team, or None where it does not apply.
 
-        It does not with numba off or absent, a backend other than ``ideal``, one robot, the
-        generic ``position_first`` composition, or a rule base the compiled kernel cannot
-        take.
+        It does not with numba off or absent, a backend other than ``ideal``, one robot, or a
+        rule base the compiled kernel cannot take.
         """
         backend = world.team.whole_backend
         if (not isinstance(backend, IdealBackend) or world.team.n < 2
-                or params.composition == "position_first" or not jit.supports(rulebase)
+                or not jit.supports(rulebase)
                 or not jit.enabled(False)):
             return None
         kernel = jit_world.WorldKernel(phi=phi, prev=prev, nxt=nxt, valid=valid, params=params,

@@ -7,9 +7,7 @@ task velocities with eq. (8) and passes the result through the saturation guard.
 process calls it with ``n = 1``, the in-process simulator with the team.
 
 The algebra is the closed-form kernel of :mod:`.kernel`, run on Python floats for one robot
-and on numpy columns for a team. The ``position_first`` ablation (a 4-row task 3) runs
-through the generic :func:`.reference.reference_control_step`, which is also the oracle the
-tests compare the kernel against.
+and on numpy columns for a team, every composition alike.
 """
 
 from __future__ import annotations
@@ -25,14 +23,12 @@ from .fuzzy import RuleBase
 from .kernel import SCALAR, VECTOR, kernel
 from .params import ControllerParams, RobotParams
 from .records import ControlInput, Diagnostics, KernelOut, pack_outputs, unpack_outputs
-from .reference import reference_control_step
 from .sanitize import STOP_SHAPE, sanitize_one, sanitize_team, shape_finite
 from .shapes import ShapeState
 
 __all__ = ["ControlInput", "Diagnostics", "KernelOut", "control_step", "control_step_one"]
 
 Array = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 _NAN3 = (math.nan, math.nan, math.nan)
 #: The kernel's result for a step that raised: a stop, flagged invalid.
@@ -78,10 +74,6 @@ def control_step_one(
     """
     if params.gains == "fuzzy" and rulebase is None:
         raise ValueError("gains='fuzzy' needs a rulebase")
-    if params.composition == "position_first":
-        batch = _one_input(q, wheels, phi, prev, nxt, obstacle)
-        wh, d = control_step(batch, shape, params=params, robot=robot, rulebase=rulebase)
-        return _kernel_out(wh, d)
     inp, shape = sanitize_one(q, wheels, phi, prev, nxt, obstacle, shape)
     try:
         return kernel(inp, xp=SCALAR, shape=shape, params=params, robot=robot, rulebase=rulebase)
@@ -89,32 +81,6 @@ def control_step_one(
         # Python floats raise where numpy would return inf or NaN (e.g. a shape exponent
         # that overflows |cos phi|^m): the same outcome as the guard's, a stop flagged invalid.
         return _FAILED
-
-
-def _one_input(q: Any, wheels: Any, phi: Any, prev: tuple[Any, Any] | None,
-               nxt: tuple[Any, Any] | None, obstacle: Any) -> ControlInput:
-    def nb(v: tuple[Any, Any] | None) -> tuple[Array, Array, BoolArray]:
-        if v is None:
-            return np.full((1, 3), np.nan), np.full(1, np.nan), np.zeros(1, bool)
-        return (np.asarray(v[0], dtype=float).reshape(1, 3), np.asarray([v[1]], dtype=float),
-                np.ones(1, bool))
-    (qp, php, pv), (qn, phn, nv) = nb(prev), nb(nxt)
-    ob = np.full((1, 2), np.nan) if obstacle is None else np.asarray(obstacle, dtype=float).reshape(1, 2)
-    return ControlInput(q=np.asarray(q, dtype=float).reshape(1, 3),
-                        wheels=np.asarray(wheels, dtype=float).reshape(1, 2),
-                        phi=np.asarray([phi], dtype=float), q_prev=qp, phi_prev=php, prev_valid=pv,
-                        q_next=qn, phi_next=phn, next_valid=nv, obstacle=ob)
-
-
-def _kernel_out(wheels: Array, d: Diagnostics) -> KernelOut:
-    def t3(a: Array) -> tuple[float, float, float]:
-        r = a[0].tolist()
-        return r[0], r[1], r[2]
-    return KernelOut(wl=float(wheels[0, 0]), wr=float(wheels[0, 1]), qd=t3(d.q_d),
-                     e2=t3(d.sigma2_err), e3=t3(d.sigma3_err), lam2=t3(d.lam2), lam3=t3(d.lam3),
-                     contrib=t3(d.contrib), task1_active=bool(d.task1_active[0]),
-                     saturated=bool(d.saturated[0]), invalid=bool(d.invalid[0]),
-                     raw_peak=float(d.raw_peak[0]), gain_bounded=bool(d.gain_bounded[0]))
 
 
 def _row(a: Any) -> list[Any]:
@@ -178,8 +144,6 @@ def control_step(
     """
     if params.gains == "fuzzy" and rulebase is None:
         raise ValueError("gains='fuzzy' needs a rulebase")
-    if params.composition == "position_first":
-        return reference_control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
     if np.shape(inp.q)[0] == 1:
         return _step_one(inp, params, robot, rulebase, shape)
     bad = False

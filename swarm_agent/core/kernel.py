@@ -91,7 +91,8 @@ def gains(xp: Any, *, e2: tuple[Any, ...], e3: tuple[Any, ...], wheels: tuple[An
 
 
 def lower_tasks(xp: Any, *, lam2: tuple[Any, ...], lam3: tuple[Any, ...], t2: tuple[Any, ...],
-                t3: tuple[Any, ...], keep3: float, frame: tuple[Any, Any, float]) -> tuple[Any, Any]:
+                t3: tuple[Any, ...], keep3: float, first: bool,
+                frame: tuple[Any, Any, float]) -> tuple[Any, Any]:
     r"""Velocities of tasks 2 and 3 in wheel space: ``phi_dot_2`` and ``N2 phi_dot_3`` (eqs. 5-7).
 
     Parameters
@@ -103,6 +104,11 @@ def lower_tasks(xp: Any, *, lam2: tuple[Any, ...], lam3: tuple[Any, ...], t2: tu
     keep3 : float
         ``1 - alpha2``: ``N2 = (1 - alpha2) I`` exactly (``P2 = I``); 0 for the paper's
         composition, where task 3 never acts (PAPER-NOTES, "task 3 may never act").
+    first : bool
+        The ``position_first`` composition: task 2 is ``sigma_2``'s position rows alone
+        (``P2 = G diag(1, 1, 0) G^-1``), task 3 ``sigma_2``'s heading row stacked on
+        ``sigma_3``'s three (4 x 3, solved in least squares); ``N2 phi_dot_3`` keeps the
+        heading rate of that solution only (below).
 
     Notes
     -----
@@ -111,6 +117,15 @@ def lower_tasks(xp: Any, *, lam2: tuple[Any, ...], lam3: tuple[Any, ...], t2: tu
 
     .. math:: \dot\varphi_k = G J_k^{-1} (\dot\sigma_{d,k} + \Lambda_k \tilde\sigma_k),
               \quad \dot\sigma_{d,k} = -\partial\sigma_k / \partial t
+
+    ``position_first``'s task 3, rows ``[b_p, b_2]`` (task 2's heading), ``[C, 0]`` and
+    ``[0, 0, -1]`` (task 3's) with right-hand sides ``y_h, y_c, y_3``: its least-squares
+    heading rate, with ``v = C^{-1} y_c`` and ``g = C^{-T} b_p``, is
+
+    .. math:: \dot\theta_3 = \frac{\gamma b_2 (y_h - b_p \cdot v) - y_3}{\gamma b_2^2 + 1},
+              \quad \gamma = \frac{1}{1 + |g|^2}
+
+    (``b_2 y_h``, the heading row's own, where task 3 has no rows).
     """
     cth, sth, hl = frame
     e2, J2, ff2, w = t2
@@ -120,8 +135,10 @@ def lower_tasks(xp: Any, *, lam2: tuple[Any, ...], lam3: tuple[Any, ...], t2: tu
     y2 = (w * (-ff2[2] + lam2[2] * e2[2])) / m22
     u0 = (a11 * y0 - a01 * y1) / det2
     u1 = (a00 * y1 - a10 * y0) / det2
-    u2 = (y2 - b0 * u0 - b1 * u1) / b2
-    f2 = G(u0, u1, u2, cth, sth, hl)
+    if first:
+        f2 = G(u0, u1, 0.0, cth, sth, hl)
+    else:
+        f2 = G(u0, u1, (y2 - b0 * u0 - b1 * u1) / b2, cth, sth, hl)
     if keep3 == 0.0:
         z = 0.0 * f2[0]
         return f2, (z, z, z)
@@ -132,6 +149,13 @@ def lower_tasks(xp: Any, *, lam2: tuple[Any, ...], lam3: tuple[Any, ...], t2: tu
     z2 = (-ff3[2] + lam3[2] * e3[2]) / m32
     v0 = (c11 * z0 - c01 * z1) / det3
     v1 = (c00 * z1 - c10 * z0) / det3
+    if first:  # N2 = G diag(0, 0, 1) G^-1: the heading rate of task 3's least squares
+        g0 = (c11 * b0 - c10 * b1) / det3
+        g1 = (c00 * b1 - c01 * b0) / det3
+        gam = 1.0 / (1.0 + g0 * g0 + g1 * g1)
+        th3 = xp.where(live3, (gam * b2 * (y2 - b0 * v0 - b1 * v1) - z2) / (gam * b2 * b2 + 1.0),
+                       b2 * y2)
+        return f2, G(0.0, 0.0, th3, cth, sth, hl)
     f3 = G(v0, v1, -z2, cth, sth, hl)
     return f2, (xp.where(live3, keep3 * f3[0], 0.0), xp.where(live3, keep3 * f3[1], 0.0),
                 xp.where(live3, keep3 * f3[2], 0.0))
@@ -308,7 +332,8 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     t2 = task2(xp, error=err, slot_velocity=(tracked[2], tracked[3]), scales=(Cg, Sg, Cgd, Sgd),
                theta=q[2], rot=rot, rotation_rate=rr, axis=axis, deadband=params.heading_deadband)
     e2, ff2 = t2[0], t2[2]
-    keep3 = 1.0 - (params.soft_alpha if params.composition == "soft" else 1.0)
+    first = params.composition == "position_first"  # task 3 acts, on sigma2's heading too
+    keep3 = 1.0 if first else 1.0 - (params.soft_alpha if params.composition == "soft" else 1.0)
     t3 = task3(xp, sigma3=sigma3, neighbours=prev_valid + next_valid, scales=(Cg, Sg), rot=rot,
                slot_rate=slot_rate if detoured else (ff2[0], ff2[1]), rotation_rate=rr,
                rows=keep3 != 0.0)
@@ -320,7 +345,8 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     if params.approach_gain > 0.0:  # the gain trap far from the slot (core/deadlock.py)
         lam2 = approach_floor(xp, lam2=lam2, error=err, floor=params.approach_gain)
     bound = params.gains == "oracle" or params.gain_bound  # the feasibility bound is evaluated
-    f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
+    f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, first=first,
+                         frame=frame)
     lower = (f2[0] + f3[0], f2[1] + f3[1])
 
     # Task 1 (eqs. 9-10), active near the closest robot
@@ -357,7 +383,7 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
             # costs about 2.6 equal-shape calls at 21 robots.
             zero = (0.0, 0.0, 0.0)  # the gains' zero: feed-forward only
             f2z, f3z = lower_tasks(xp, lam2=zero, lam3=zero, t2=t2, t3=t3, keep3=keep3,
-                                   frame=frame)
+                                   first=first, frame=frame)
             base = compose(t1=t1, f2=f2z, f3=f3z, projector=projector, active=t1_on,
                            keep3=keep3, frame=frame)[0]
             s = feasible_scale(xp, full=composed[0], base=base, margin=margin)
@@ -374,7 +400,8 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
                     lam3 = (lam3[0] * s, lam3[1] * s, lam3[2] * s)
                     recompose = True
         if recompose:
-            f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3, frame=frame)
+            f2, f3 = lower_tasks(xp, lam2=lam2, lam3=lam3, t2=t2, t3=t3, keep3=keep3,
+                                 first=first, frame=frame)
     if recompose:
         composed = compose(t1=t1, f2=f2, f3=f3, projector=projector, active=t1_on, keep3=keep3,
                            frame=frame)
