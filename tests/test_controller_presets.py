@@ -9,9 +9,10 @@ import zlib
 
 import numpy as np
 import pytest
+from oracle.reference import reference_control_step
 from test_kernel import _assert_agree, _random_case
 
-from swarm_agent.core import ControlInput, ControllerParams, RobotParams, control_step, reference_control_step
+from swarm_agent.core import ControlInput, ControllerParams, RobotParams, control_step
 from swarm_agent.core.params import CONTROLLERS, PAPER_SWITCHES, controller_preset
 
 ROBOT = RobotParams()

@@ -7,6 +7,7 @@ two mechanisms that remove that, on the smallest cases that show it.
 
 import numpy as np
 import pytest
+from oracle.detour import detour_slots
 
 from swarm_agent.core import (
     ControlInput,
@@ -19,7 +20,6 @@ from swarm_agent.core import (
     slot_angles,
     slots,
 )
-from swarm_agent.core.detour import detour_slots
 
 ROBOT = RobotParams()
 CONTACT = 2.0 * ROBOT.radius

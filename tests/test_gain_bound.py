@@ -7,9 +7,9 @@ Lambda_2 and Lambda_3 by the largest common factor that keeps the composed comma
 
 import numpy as np
 import pytest
+from oracle.reference import reference_control_step
 
 from swarm_agent.core import ControlInput, ControllerParams, RobotParams, ShapeSchedule, control_step, shape_state
-from swarm_agent.core.reference import reference_control_step
 
 ROBOT = RobotParams()
 SHAPE = shape_state(ShapeSchedule(a_i=8.0, a_f=8.0, b_i=10.0, b_f=10.0, profile="step"), 0.0)

@@ -9,11 +9,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from oracle.tasks import heading_fade, sigma1, sigma2, sigma3, wrap_half
 
-from swarm_agent.core import ControllerParams, get_scenario, shape_state, sigma1, sigma2, sigma3
+from swarm_agent.core import ControllerParams, get_scenario, shape_state
 from swarm_agent.core import slots as make_slots
 from swarm_agent.core.kinematics import wrap_angle
-from swarm_agent.core.tasks import heading_fade, wrap_half
 
 FLOOR = ControllerParams().scale_floor
 N_SHAPES = 8

@@ -16,6 +16,7 @@ import zlib
 
 import numpy as np
 import pytest
+from oracle.reference import reference_control_step
 from test_kernel import _assert_agree, _random_case
 
 from swarm_agent.core import (
@@ -26,7 +27,6 @@ from swarm_agent.core import (
     control_step_one,
     get_scenario,
     jit,
-    reference_control_step,
     shape_state,
 )
 from swarm_agent.core.params import controller_preset
@@ -98,7 +98,7 @@ def test_swarm_jit_values_are_checked(monkeypatch):
 
 @numba_present
 @pytest.mark.parametrize("gains", ["fuzzy", "fixed", "oracle"])
-@pytest.mark.parametrize("composition", ["paper", "soft"])
+@pytest.mark.parametrize("composition", ["paper", "soft", "position_first"])
 @pytest.mark.parametrize("heading", ["axis", "bearing"])
 def test_compiled_team_agrees_with_the_reference(gains, composition, heading, random_rulebase,
                                                   use_jit):

@@ -9,6 +9,7 @@ import zlib
 
 import numpy as np
 import pytest
+from oracle.reference import reference_control_step
 
 from swarm_agent.bench.suite import check, recorded
 from swarm_agent.core import (
@@ -17,7 +18,6 @@ from swarm_agent.core import (
     RobotParams,
     ShapeSchedule,
     control_step,
-    reference_control_step,
     shape_state,
     slot_angles,
 )
@@ -61,7 +61,7 @@ def _assert_agree(fast, ref, i=None, *, atol=1e-10):
 
 
 @pytest.mark.parametrize("gains", ["fuzzy", "fixed", "oracle"])
-@pytest.mark.parametrize("composition", ["paper", "soft"])
+@pytest.mark.parametrize("composition", ["paper", "soft", "position_first"])
 @pytest.mark.parametrize("heading", ["axis", "bearing"])
 @pytest.mark.parametrize("bound", [True, False])
 def test_kernel_agrees_with_the_reference(gains, composition, heading, bound, random_rulebase):

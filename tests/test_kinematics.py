@@ -2,12 +2,11 @@
 
 import numpy as np
 import pytest
+from oracle.nsb import wheel_map, wheel_map_inv
 
 from swarm_agent.core import (
     integrate_unicycle,
     twist_to_wheels,
-    wheel_map,
-    wheel_map_inv,
     wheels_to_twist,
     wrap_angle,
 )

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from oracle.nsb import TaskVelocity, compose, task_velocity, wheel_map, wheel_map_inv
+from oracle.tasks import sigma1
 
 from swarm_agent.core import (
     ControllerParams,
@@ -9,13 +11,9 @@ from swarm_agent.core import (
     control_step,
     get_scenario,
     shape_state,
-    sigma1,
     slot_angles,
     slots,
-    wheel_map,
-    wheel_map_inv,
 )
-from swarm_agent.core.nsb import TaskVelocity, compose, task_velocity
 
 ROBOT = RobotParams()
 

@@ -4,9 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from oracle.reference import sanitize
 
 from swarm_agent.core import ControlInput, ShapeSchedule, shape_state
-from swarm_agent.core.sanitize import STOP_SHAPE, sanitize, sanitize_one, sanitize_team, shape_finite
+from swarm_agent.core.sanitize import STOP_SHAPE, sanitize_one, sanitize_team, shape_finite
 
 SHAPE = shape_state(ShapeSchedule(a_i=4, a_f=5, b_i=4, b_f=6, m_i=1, m_f=2, tau=10), 3.0)
 

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from oracle.saturation import saturate
 
 from swarm_agent.core import (
     ControlInput,
@@ -19,7 +20,6 @@ from swarm_agent.core import (
     ShapeSchedule,
     control_step,
     get_scenario,
-    saturate,
     shape_state,
     slot_angles,
 )

@@ -83,6 +83,14 @@ def test_compiled_world_step_logs_what_the_world_step_logs(monkeypatch, rulebase
     assert _differing(ref, fused) == []
 
 
+def test_the_position_first_composition_runs_compiled_and_logs_the_same(monkeypatch, rulebase):
+    """``position_first`` is in the one kernel text: the compiled world step runs it too."""
+    kw = dict(robots=21, duration=6.0, dt=0.05, seed=0, robot=ROBOT, rulebase=rulebase,
+              params=ControllerParams(composition="position_first"))
+    ref, fused = _both(monkeypatch, get_scenario("S2"), **kw)
+    assert _differing(ref, fused) == []
+
+
 @pytest.mark.parametrize("gains", ["fuzzy", "fixed"])
 def test_bad_start_poses_and_touching_robots_log_the_same(monkeypatch, rulebase, gains):
     sc = get_scenario("S2")
@@ -139,10 +147,9 @@ def test_where_the_compiled_step_does_not_apply_the_engine_does_not_use_it(monke
     simulate(sc, robots=21, params=ControllerParams(), **kw)
     monkeypatch.setenv("SWARM_JIT", "1")
     simulate(sc, robots=1, params=ControllerParams(), **kw)
-    simulate(sc, robots=21, params=ControllerParams(composition="position_first"), **kw)
     pioneer = BackendTeam(parse_backends(["0-2=pioneer"], 21), robot=ROBOT, seed=0)
     simulate(sc, robots=21, params=ControllerParams(), backends=pioneer, **kw)
-    assert calls == [False, False, False, False]
+    assert calls == [False, False, False]
     n_before = len(calls)
     simulate(sc, robots=21, params=ControllerParams(), outages=[(2, 0.05, 0.1)], **kw)
     assert len(calls) == n_before  # outages re-link the ring: the generic loop, not asked

@@ -2,8 +2,7 @@
 
 ``swarm bench [--quick] [--json FILE]`` (or ``python -m swarm_agent.bench.suite``) runs it, prints a
 table and writes flat JSON: each figure's median under its key and ``[min, max]`` of the
-repeats under ``<key>_spread``. Where two things are compared (the closed-form kernel and the
-generic reference controller) they are measured in the same run and reported as a ratio.
+repeats under ``<key>_spread``.
 
 The regression guard (:func:`check`) compares a run with the figures recorded in
 ``docs/data/bench-baseline.json`` (``quick`` and ``full``) and fails only on a gross
@@ -37,12 +36,10 @@ from swarm_agent.core import (
     control_step_one,
     get_scenario,
     jit,
-    reference_control_step,
     shape_state,
 )
 from swarm_agent.core.scaling import scale_scenario, team_scale
 from swarm_agent.rulebase_io import load_rulebase
-from world_sim import engine
 from world_sim.engine import simulate
 
 from .distributed import measure, wire_bytes
@@ -53,8 +50,7 @@ __all__ = ["BASELINE", "check", "machine", "main", "recorded", "run"]
 BASELINE = Path(__file__).resolve().parents[2] / "docs" / "data" / "bench-baseline.json"
 
 #: Figures where larger is better; every other figure is a time or a size.
-HIGHER_IS_BETTER = ("sim_rtf_", "sim_robot_steps_per_s_", "controller_speedup", "sim_speedup",
-                    "lockstep_rtf_", "peer_ratio_")
+HIGHER_IS_BETTER = ("sim_rtf_", "sim_robot_steps_per_s_", "lockstep_rtf_", "peer_ratio_")
 
 
 def _one_robot_input(obstacle: bool) -> ControlInput:
@@ -95,16 +91,6 @@ def _controller(quick: bool) -> dict[str, list[float]]:
     arr = _one_robot_input(True)
     res["controller_step_us_arrays"] = _per_call_us(
         lambda: control_step(arr, shape, params=ControllerParams(), robot=r, rulebase=rb), 400, reps)
-    p = ControllerParams()
-    inp = _one_robot_input(True)
-    ref, fast = [], []
-    for _ in range(reps):  # interleaved, so that both see the same load
-        ref += _per_call_us(lambda: reference_control_step(inp, shape, params=p, robot=r,
-                                                           rulebase=rb), 40, 1)
-        fast += _per_call_us(lambda: control_step(inp, shape, params=p, robot=r, rulebase=rb),
-                             400, 1)
-    res["controller_step_us_reference"] = ref
-    res["controller_speedup"] = [a / b for a, b in zip(ref, fast, strict=True)]
     return res
 
 
@@ -174,25 +160,8 @@ _SIM_CASES = {True: ((21, 30.0, 3), (100, 10.0, 3), (1000, 1.0, 3)),
 
 
 def _sim_numpy(quick: bool) -> dict[str, list[float]]:
-    rb, p, r = load_rulebase(), ControllerParams(), RobotParams()
-    sc = get_scenario("S2")
     res = _sim_runs(_SIM_CASES[quick], "")
     res.update({f"sim_duration_s_{n}": [d] for n, d, _ in _SIM_CASES[quick]})
-    # The same 21-robot run with the generic reference controller, interleaved pairs.
-    ref: list[float] = []
-    fast: list[float] = []
-    span = 10.0 if quick else 30.0
-    for _ in range(2 if quick else 3):
-        for impl, out in ((reference_control_step, ref), (control_step, fast)):
-            engine.control_step = impl
-            try:
-                t0 = time.perf_counter()
-                simulate(sc, robots=21, duration=span, dt=0.05, seed=0, params=p, robot=r,
-                         rulebase=rb)
-                out.append(time.perf_counter() - t0)
-            finally:
-                engine.control_step = control_step
-    res["sim_speedup_21"] = [a / b for a, b in zip(ref, fast, strict=True)]
     return res
 
 

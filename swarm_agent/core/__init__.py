@@ -5,15 +5,11 @@ from .fuzzy import FuzzySystem, RuleBase, memberships
 from .kinematics import (
     integrate_unicycle,
     twist_to_wheels,
-    wheel_map,
-    wheel_map_inv,
     wheels_to_twist,
     wrap_angle,
 )
 from .metrics import per_robot_table1, team_table1
 from .params import COMPOSITIONS, GAIN_MODES, ControllerParams, RobotParams
-from .reference import reference_control_step
-from .saturation import saturate
 from .scenarios import PAPER_TABLE1, READINGS, SCENARIOS, TABLE1_KEYS, Scenario, get_scenario
 from .sensing import closest_robot, pairwise_distances
 from .shapes import (
@@ -26,7 +22,6 @@ from .shapes import (
     slot_angles,
     slots,
 )
-from .tasks import Task, sigma1, sigma2, sigma3
 
 __all__ = [
     "COMPOSITIONS",
@@ -45,7 +40,6 @@ __all__ = [
     "ShapeSchedule",
     "ShapeState",
     "SlotSet",
-    "Task",
     "closest_robot",
     "control_step",
     "control_step_one",
@@ -55,19 +49,12 @@ __all__ = [
     "min_slot_spacing",
     "pairwise_distances",
     "per_robot_table1",
-    "reference_control_step",
-    "saturate",
     "shape_state",
-    "sigma1",
-    "sigma2",
-    "sigma3",
     "signed_power",
     "slot_angles",
     "slots",
     "team_table1",
     "twist_to_wheels",
-    "wheel_map",
-    "wheel_map_inv",
     "wheels_to_twist",
     "wrap_angle",
 ]

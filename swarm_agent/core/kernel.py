@@ -135,10 +135,8 @@ def lower_tasks(xp: Any, *, lam2: tuple[Any, ...], lam3: tuple[Any, ...], t2: tu
     y2 = (w * (-ff2[2] + lam2[2] * e2[2])) / m22
     u0 = (a11 * y0 - a01 * y1) / det2
     u1 = (a00 * y1 - a10 * y0) / det2
-    if first:
-        f2 = G(u0, u1, 0.0, cth, sth, hl)
-    else:
-        f2 = G(u0, u1, (y2 - b0 * u0 - b1 * u1) / b2, cth, sth, hl)
+    u2 = 0.0 if first else (y2 - b0 * u0 - b1 * u1) / b2  # position_first: position rows only
+    f2 = G(u0, u1, u2, cth, sth, hl)
     if keep3 == 0.0:
         z = 0.0 * f2[0]
         return f2, (z, z, z)

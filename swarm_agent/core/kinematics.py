@@ -18,8 +18,6 @@ __all__ = [
     "integrate_twist",
     "integrate_unicycle",
     "twist_to_wheels",
-    "wheel_map",
-    "wheel_map_inv",
     "wheels_to_twist",
     "wrap_angle",
 ]
@@ -43,67 +41,6 @@ def wrap_angle(angle: Array | float) -> Array:
         The same angles, wrapped.
     """
     return (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def wheel_map(theta: Array, *, half_axle: float) -> Array:
-    """Build the matrix G(q) of eq. (2).
-
-    Parameters
-    ----------
-    theta : ndarray of shape (n,)
-        Headings, rad.
-    half_axle : float
-        ``l``, m.
-
-    Returns
-    -------
-    ndarray of shape (n, 3, 3)
-        ``G`` such that ``G @ q_dot = [v_L, v_R, lateral]``; the lateral entry is zero for
-        any motion the robot can make.
-
-    Notes
-    -----
-    .. math:: G = [[c, s, l], [c, s, -l], [-s, c, 0]]
-    """
-    c, s = np.cos(theta), np.sin(theta)
-    G = np.zeros((*np.shape(theta), 3, 3))
-    G[..., 0, 0] = c
-    G[..., 0, 1] = s
-    G[..., 0, 2] = half_axle
-    G[..., 1, 0] = c
-    G[..., 1, 1] = s
-    G[..., 1, 2] = -half_axle
-    G[..., 2, 0] = -s
-    G[..., 2, 1] = c
-    return G
-
-
-def wheel_map_inv(theta: Array, *, half_axle: float) -> Array:
-    """Closed-form inverse of G(q), eq. (2).
-
-    Parameters
-    ----------
-    theta : ndarray of shape (n,)
-        Headings, rad.
-    half_axle : float
-        ``l``, m.
-
-    Returns
-    -------
-    ndarray of shape (n, 3, 3)
-        ``G^-1`` with ``q_dot = G^-1 @ [v_L, v_R, lateral]``.
-    """
-    c, s = np.cos(theta), np.sin(theta)
-    Gi = np.zeros((*np.shape(theta), 3, 3))
-    Gi[..., 0, 0] = 0.5 * c
-    Gi[..., 0, 1] = 0.5 * c
-    Gi[..., 0, 2] = -s
-    Gi[..., 1, 0] = 0.5 * s
-    Gi[..., 1, 1] = 0.5 * s
-    Gi[..., 1, 2] = c
-    Gi[..., 2, 0] = 0.5 / half_axle
-    Gi[..., 2, 1] = -0.5 / half_axle
-    return Gi
 
 
 def wheels_to_twist(v_left: Array, v_right: Array, *, half_axle: float) -> tuple[Array, Array]:

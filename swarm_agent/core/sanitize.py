@@ -28,10 +28,9 @@ from . import xp_float, xp_numpy
 from .records import ControlInput, KernelIn
 from .shapes import ShapeState
 
-__all__ = ["STOP_SHAPE", "robot_input", "sanitize", "sanitize_one", "sanitize_team", "shape_finite"]
+__all__ = ["STOP_SHAPE", "robot_input", "sanitize_one", "sanitize_team", "shape_finite"]
 
 Array = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 #: What a non-finite shape is replaced with: every robot stops, flagged invalid.
 STOP_SHAPE = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes=0,
@@ -160,22 +159,3 @@ def sanitize_team(inp: ControlInput, *, bad: bool = False) -> KernelIn:
         next_fresh=np.asarray(inp.next_valid, dtype=bool), obstacle=cols(inp.obstacle, 2),
         bad=np.full(n, bad))
 
-
-def sanitize(inp: ControlInput) -> tuple[ControlInput, BoolArray]:
-    """A batch of inputs, cleaned, and the robots whose own input was not finite.
-
-    Returns
-    -------
-    clean : ControlInput
-        :func:`sanitize_team`'s columns as arrays; ``prev_valid``/``next_valid`` bool,
-        ``obstacle`` rows finite or all NaN.
-    bad : ndarray of shape (n,) of bool
-        Own pose or slot angle not finite.
-    """
-    k = sanitize_team(inp)
-    ob = np.where(k.present[:, None], np.column_stack(k.obstacle), np.nan)
-    clean = ControlInput(q=np.column_stack(k.q), wheels=np.column_stack(k.wheels), phi=k.phi,
-                         q_prev=np.column_stack(k.q_prev), phi_prev=k.phi_prev,
-                         prev_valid=k.prev_valid > 0.0, q_next=np.column_stack(k.q_next),
-                         phi_next=k.phi_next, next_valid=k.next_valid > 0.0, obstacle=ob)
-    return clean, k.bad

@@ -3,13 +3,13 @@
 :func:`reference_control_step` is the controller as first written, with batched
 ``np.linalg.pinv`` and 3x3 projector matrices. :func:`swarm_agent.core.control_step` (the
 fast closed-form kernel in ``kernel.py``) must agree with it to rounding; the tests check that
-on random configurations, and the ``position_first`` ablation still runs through it.
+on random configurations (it ran ``position_first`` until 9789dce, and left the core after).
 It implements the loop of the paper's Fig. 2 for a batch of robots: it
 evaluates the three task functions and their Jacobians, adapts ``Lambda_2`` and
 ``Lambda_3`` (TS fuzzy, fixed, or the oracle that teaches the fuzzy system), composes the
 task velocities with eq. (8) and passes the result through the saturation guard, as
-``control_step`` does. Any change to the controller's behaviour goes into both files;
-``tests/test_kernel.py`` fails when they drift apart.
+``control_step`` does. A change of the law shows in ``tests/test_kernel.py`` as a drift
+from this text: follow it here, or compare against the golden alone.
 """
 
 from __future__ import annotations
@@ -17,22 +17,42 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .deadlock import BRANCH, ESCAPE, FAR, NEAR, SPEED_FLOOR, TIE
+from swarm_agent.core.deadlock import BRANCH, ESCAPE, FAR, NEAR, SPEED_FLOOR, TIE
+from swarm_agent.core.fuzzy import RuleBase
+from swarm_agent.core.params import ControllerParams, RobotParams
+from swarm_agent.core.records import ControlInput, Diagnostics
+from swarm_agent.core.sanitize import STOP_SHAPE, sanitize_team, shape_finite
+from swarm_agent.core.shapes import ShapeState, slots
+
 from .detour import detour_slots
-from .fuzzy import RuleBase
-from .kinematics import wheel_map, wheel_map_inv
-from .nsb import TaskVelocity, compose, task_velocity
-from .params import ControllerParams, RobotParams
-from .records import ControlInput, Diagnostics
-from .sanitize import STOP_SHAPE, sanitize, shape_finite
+from .nsb import TaskVelocity, compose, task_velocity, wheel_map, wheel_map_inv
 from .saturation import saturate
-from .shapes import ShapeState, slots
 from .tasks import heading_fade, sigma1, sigma2, sigma3, smoothstep
 
 __all__ = ["ControlInput", "Diagnostics", "reference_control_step"]
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+
+def sanitize(inp: ControlInput) -> tuple[ControlInput, BoolArray]:
+    """A batch of inputs, cleaned, and the robots whose own input was not finite.
+
+    Returns
+    -------
+    clean : ControlInput
+        :func:`sanitize_team`'s columns as arrays; ``prev_valid``/``next_valid`` bool,
+        ``obstacle`` rows finite or all NaN.
+    bad : ndarray of shape (n,) of bool
+        Own pose or slot angle not finite.
+    """
+    k = sanitize_team(inp)
+    ob = np.where(k.present[:, None], np.column_stack(k.obstacle), np.nan)
+    clean = ControlInput(q=np.column_stack(k.q), wheels=np.column_stack(k.wheels), phi=k.phi,
+                         q_prev=np.column_stack(k.q_prev), phi_prev=k.phi_prev,
+                         prev_valid=k.prev_valid > 0.0, q_next=np.column_stack(k.q_next),
+                         phi_next=k.phi_next, next_valid=k.next_valid > 0.0, obstacle=ob)
+    return clean, k.bad
 
 
 def _oracle_scale(a: Array, b: Array, vmax: float) -> Array:

@@ -15,9 +15,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from .kinematics import wrap_angle
-from .params import ControllerParams
-from .shapes import SlotSet
+from swarm_agent.core.kinematics import wrap_angle
+from swarm_agent.core.params import ControllerParams
+from swarm_agent.core.shapes import SlotSet
 
 __all__ = ["Task", "heading_fade", "sigma1", "sigma2", "sigma3", "slot_error", "smoothstep", "wrap_half"]
 

@@ -21,8 +21,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .kernel_task1 import DETOUR_BAND, DETOUR_MOVING
-from .shapes import SlotSet
+from swarm_agent.core.kernel_task1 import DETOUR_BAND, DETOUR_MOVING
+from swarm_agent.core.shapes import SlotSet
+
 from .tasks import smoothstep
 
 __all__ = ["detour_slots"]
