@@ -304,27 +304,30 @@ def test_check_compares_to_rounding_and_refuses_any_other_difference():
     assert _largest_difference(shipped, shorter) is None
 
 
-@pytest.mark.parametrize("n", [129, 1000, 4097])
-def test_large_team_sums_only_the_rules_that_fire(random_rulebase, n):
-    """Above SPARSE_MIN robots the pair evaluator groups robots by wheel cell (32 rules each).
+@pytest.mark.parametrize("n", [2, 21, 129, 1000, 4097])
+def test_the_one_evaluator_agrees_with_the_definition_on_columns_and_floats(random_rulebase, n):
+    """The one evaluator gives the definition, on columns and on floats.
 
-    Its values are those of every rule summed (evaluate_columns of each system) and of the
-    per-robot scalar evaluator, up to the order of summation; inputs include NaN, infinities,
-    values beyond the universes and wheel speeds exactly on the sets' peaks (cell edges).
+    :func:`pair_gains` on numpy columns (robots grouped by wheel cell, 32 rules each) and
+    on floats, one robot at a time, gives every rule summed (``FuzzySystem.evaluate``) up to
+    the order of summation, ``atol = 1e-12``; inputs include NaN, infinities, values beyond
+    the universes and wheel speeds exactly on the sets' peaks (cell edges).
     """
-    from swarm_agent.core.fuzzy import SPARSE_MIN
+    from swarm_agent.core import xp_float, xp_numpy
 
-    assert n > SPARSE_MIN
     rb = random_rulebase
     rng = np.random.default_rng(n)
-    e2 = tuple(rng.normal(0.0, 1.0, n) for _ in range(3))
-    e3 = tuple(rng.normal(0.0, 1.0, n) for _ in range(3))
-    vl, vr = rng.uniform(-3.0, 3.0, n), rng.uniform(-3.0, 3.0, n)
+    n0 = max(n, 8)
+    e2 = tuple(rng.normal(0.0, 1.0, n0) for _ in range(3))
+    e3 = tuple(rng.normal(0.0, 1.0, n0) for _ in range(3))
+    vl, vr = rng.uniform(-3.0, 3.0, n0), rng.uniform(-3.0, 3.0, n0)
     peaks = np.linspace(-WHEEL_UNIVERSE, WHEEL_UNIVERSE, 4)
     vl[:8] = [np.nan, np.inf, -np.inf, 1e9, *peaks]
     vr[:8] = [*peaks[::-1], np.nan, -np.inf, 0.0, peaks[1]]
     e2[0][:3] = [np.nan, np.inf, -1e300]
-    got2, got3 = rb.evaluate_columns_pair(e2, e3, vl, vr)
+    e2, e3 = tuple(e[:n] for e in e2), tuple(e[:n] for e in e3)
+    vl, vr = vl[:n], vr[:n]
+    got2, got3 = xp_numpy.fuzzy(rb, e2, e3, vl, vr)
     ref2 = tuple(rb.lambda2.evaluate(np.column_stack(e2), np.column_stack([vl, vr])).T)
     ref3 = tuple(rb.lambda3.evaluate(np.column_stack(e3), np.column_stack([vl, vr])).T)
     for got, ref in ((got2, ref2), (got3, ref3)):
@@ -332,8 +335,9 @@ def test_large_team_sums_only_the_rules_that_fire(random_rulebase, n):
             assert g.shape == (n,)
             assert np.all(np.isfinite(g))
             np.testing.assert_allclose(g, r, rtol=0.0, atol=1e-12)
-    for i in (*range(12), n // 2, n - 1):  # the scalar evaluator, one robot at a time
-        s2, s3 = rb.evaluate_scalar_pair((e2[0][i], e2[1][i], e2[2][i]),
-                                         (e3[0][i], e3[1][i], e3[2][i]), vl[i], vr[i])
+    for i in sorted({*range(min(n, 12)), n // 2, n - 1}):  # floats, one robot at a time
+        s2, s3 = xp_float.fuzzy(rb, (float(e2[0][i]), float(e2[1][i]), float(e2[2][i])),
+                                (float(e3[0][i]), float(e3[1][i]), float(e3[2][i])),
+                                float(vl[i]), float(vr[i]))
         np.testing.assert_allclose([g[i] for g in got2], s2, rtol=0.0, atol=1e-12)
         np.testing.assert_allclose([g[i] for g in got3], s3, rtol=0.0, atol=1e-12)

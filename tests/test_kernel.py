@@ -20,6 +20,7 @@ from swarm_agent.core import (
     control_step,
     shape_state,
     slot_angles,
+    xp_float,
 )
 
 ROBOT = RobotParams()
@@ -117,8 +118,8 @@ def test_fast_fuzzy_evaluators_agree_with_evaluate(random_rulebase):
     l2, l3 = random_rulebase.lambda2.evaluate(errors, wheels), random_rulebase.lambda3.evaluate(
         errors[::-1], wheels)
     for i in range(0, n, 11):
-        a, b = random_rulebase.evaluate_scalar_pair(tuple(errors[i]), tuple(errors[n - 1 - i]),
-                                                    *wheels[i])
+        a, b = xp_float.fuzzy(random_rulebase, tuple(errors[i].tolist()),
+                              tuple(errors[n - 1 - i].tolist()), *wheels[i].tolist())
         np.testing.assert_allclose(a, l2[i], rtol=0, atol=1e-12)
         np.testing.assert_allclose(b, l3[i], rtol=0, atol=1e-12)
 

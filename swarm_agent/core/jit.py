@@ -140,13 +140,14 @@ def _fuzzy_block(m: Any, b: int, de: Any, M: Array, r: int, c: int) -> Any:
     return o
 
 
-def _rule_sums(m: Any, de: Any, M: Array) -> Any:
+def _rule_sums(m: Any, de: Any, pair: Array, il: int, ir: int) -> Any:
     """:func:`.xp_float.rule_sums` as loops: each system's 32 rules into its 18 columns.
 
     The paired table is block diagonal (rows 0-31 feed columns 0-17, rows 32-63 columns
     18-35), so each rule is added to its own block only; the other block's products are
     exact zeros. The same products and sums in the same order as the float host's product.
     """
+    M = pair[il, ir]
     return _fuzzy_block(m, 0, de, M, 0, 0) + _fuzzy_block(m, 6, de, M, 32, 18)
 
 

@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import builtins
 import math
+import sys
 from math import atan2, copysign, cos, isfinite, log, sin, sqrt
 from typing import Any
 
 import numpy as np
+
+from .fuzzy import pair_gains
 
 __all__ = ["all", "any", "atan2", "both", "clip", "copysign", "cos", "exp", "finite", "fuzzy", "invalid",
            "isfinite", "log", "maximum", "minimum", "rule_sums", "sin", "sqrt", "where"]
@@ -68,13 +71,13 @@ def invalid(bad: bool, a: float, b: float) -> bool:
     return bad or not (math.isfinite(a) and math.isfinite(b))
 
 
-def rule_sums(m: Any, de: Any, M: Any) -> Any:
+def rule_sums(m: Any, de: Any, pair: Any, il: int, ir: int) -> Any:
     """The 36 sums ``w @ M`` of one robot's 64 candidate rules (both TS systems).
 
     ``m`` holds the 12 error grades (two per input, sigma2's three inputs then sigma3's),
-    ``de`` the four joint wheel grades, ``M`` the (64, 36) table of the wheel cell; the
-    weight of rule ``(a, b, c, j)`` of a system is ``m_a m_b m_c de_j``, in that order
-    (:func:`.fuzzy.pair_gains`; :mod:`.jit` compiles the same sums as loops).
+    ``de`` the four joint wheel grades, ``pair[il][ir]`` is the (64, 36) table of the wheel
+    cell; the weight of rule ``(a, b, c, j)`` of a system is ``m_a m_b m_c de_j``, in that
+    order (:func:`.fuzzy.pair_gains`; :mod:`.jit` compiles the same sums as loops).
     """
     w: list[float] = []
     for s in (0, 6):
@@ -82,12 +85,17 @@ def rule_sums(m: Any, de: Any, M: Any) -> Any:
             for c in (m[s + 4], m[s + 5]):
                 abc = ab * c
                 w += (abc * de[0], abc * de[1], abc * de[2], abc * de[3])
-    return (np.array(w) @ M).tolist()
+    return (np.array(w) @ pair[il][ir]).tolist()
 
 
 def fuzzy(rb: Any, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
     """Both TS systems of ``rb`` (before the clip to the gain bounds)."""
-    return rb.evaluate_scalar_pair(e2, e3, vl, vr)
+    t = rb._float_tables
+    if t is None:  # systems on two wheel universes: the definition, on one-row columns
+        g2, g3 = rb.evaluate(*(tuple(np.array([v]) for v in e) for e in (e2, e3)),
+                             np.array([vl]), np.array([vr]))
+        return tuple(float(g[0]) for g in g2), tuple(float(g[0]) for g in g3)
+    return pair_gains(sys.modules[__name__], t, e2, e3, vl, vr)
 
 
 _ = (atan2, copysign, cos, isfinite, log, sin, sqrt)  # math's, re-exported as the back-end's

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -12,8 +13,10 @@ from numpy import all, any, copysign, cos, isfinite, log, maximum, minimum, sin,
 from numpy import arctan2 as atan2
 from numpy import logical_and as both
 
+from .fuzzy import pair_gains
+
 __all__ = ["all", "any", "atan2", "both", "clip", "copysign", "cos", "exp", "finite", "fuzzy", "invalid",
-           "isfinite", "log", "maximum", "minimum", "sin", "sqrt", "where"]
+           "isfinite", "log", "maximum", "minimum", "rule_sums", "sin", "sqrt", "where"]
 
 
 def exp(x: Any) -> Any:
@@ -36,6 +39,31 @@ def invalid(bad: Any, a: Any, b: Any) -> Any:
     return bad | ~(np.isfinite(a) & np.isfinite(b))
 
 
+def rule_sums(m: Any, de: Any, pair: Any, il: Any, ir: Any) -> Any:
+    """:func:`.xp_float.rule_sums` of a team: (36, n), one product per occupied wheel cell.
+
+    Each robot's 64 candidate rules' weights, in the float host's order and association,
+    are contracted with its cell's table ``pair[il, ir]``; the robots of one cell take one
+    product (9 cells at most, so a team's cost grows with its robots, not its cells).
+    """
+    M, D = np.array(m), np.array(de)  # (12, n), (4, n)
+    n = D.shape[1]
+    w = np.empty((64, n))
+    for k, s in enumerate((0, 6)):
+        ab = (M[s:s + 2, None] * M[s + 2:s + 4][None]).reshape(4, n)
+        abc = (ab[:, None] * M[s + 4:s + 6][None]).reshape(8, n)
+        w[32 * k:32 * k + 32] = (abc[:, None] * D[None]).reshape(32, n)
+    cell = 3 * il + ir
+    out = np.empty((36, n))
+    for c in np.unique(cell).tolist():
+        sel = np.flatnonzero(cell == c)
+        out[:, sel] = pair[c // 3, c % 3].T @ w[:, sel]
+    return out
+
+
 def fuzzy(rb: Any, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
     """Both TS systems of ``rb`` on columns (before the clip to the gain bounds)."""
-    return rb.evaluate_columns_pair(e2, e3, vl, vr)
+    t = rb.tables()
+    if t is None:  # systems on two wheel universes: the definition
+        return rb.evaluate(e2, e3, vl, vr)
+    return pair_gains(sys.modules[__name__], t, e2, e3, vl, vr)
