@@ -33,8 +33,8 @@ The closed forms (docs/data/benchmarks-history-2026-12-18.md, "Where the time we
   (dead rows get a unit diagonal and a zero row, which gives ``pinv``'s zero column).
 * ``N1 v = v - G J1^+ H1 J1 G^-1 v`` is applied to vectors, never formed as a matrix.
 
-:func:`swarm_agent.core.reference.reference_control_step` keeps the generic version; the
-tests check that both agree to rounding on random configurations.
+The generic version (batched ``pinv``, explicit projectors) is a test-only oracle,
+``tests/oracle``; the tests check that both agree to rounding on random configurations.
 """
 
 from __future__ import annotations

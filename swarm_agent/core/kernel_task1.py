@@ -66,7 +66,7 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], to_obstacle: tuple[Any, Any, Any
 
     Notes
     -----
-    A departure from the paper (``params.detour_clearance > 0``; core/detour.py and
+    A departure from the paper (``params.detour_clearance > 0``;
     docs/interpretation.md): with ``u`` the unit vector to the obstacle at distance ``d_o``,
     the blend ``b = near(d_o) behind(e.u) blocked(miss)`` moves the tracked point
 

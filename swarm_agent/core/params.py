@@ -143,7 +143,7 @@ class ControllerParams:
     saturation_margin : float
         The oracle keeps predicted wheel speeds below ``margin * wheel_max_speed``.
     detour_clearance : float
-        Local-minimum escape (swarm_agent/core/detour.py): distance of the waypoint beside
+        Local-minimum escape (``kernel_task1.detour``): distance of the waypoint beside
         the closest robot, m; 0 turns the escape off (the paper's controller).
     detour_start : float
         The escape starts blending in at this distance from the closest robot, m, and is

@@ -1,8 +1,8 @@
 """Records shared by the core's control-step modules: inputs, outputs and diagnostics.
 
-:mod:`.controller` (the entry points), :mod:`.kernel` (the closed forms), :mod:`.reference`
-(the generic oracle) and :mod:`.jit` all speak these types; keeping them here lets each of
-those modules import only downward (no controller <-> reference circle).
+:mod:`.controller` (the entry points), :mod:`.kernel` (the closed forms) and :mod:`.jit` all
+speak these types (and the tests' oracle); keeping them here lets each of those modules
+import only downward.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The one sanitiser of the controller's inputs: no NaN or inf reaches the algebra.
 
 Every host of the control step (the agent's float path, the team's numpy columns, the
-compiled team and the generic reference) cleans its inputs here, with one rule:
+compiled team, and the tests' generic oracle) cleans its inputs here, with one rule:
 
 * own pose or slot angle not finite, or a non-finite shape: the robot is flagged ``bad``
   (its command is a stop, flagged invalid) and the algebra runs on a zero pose;
