@@ -9,6 +9,7 @@ import zlib
 
 import numpy as np
 import pytest
+from oracle.reference import reference_control_step
 
 from swarm_agent.bench.suite import check, recorded
 from swarm_agent.core import (
@@ -17,9 +18,9 @@ from swarm_agent.core import (
     RobotParams,
     ShapeSchedule,
     control_step,
-    reference_control_step,
     shape_state,
     slot_angles,
+    xp_float,
 )
 
 ROBOT = RobotParams()
@@ -61,7 +62,7 @@ def _assert_agree(fast, ref, i=None, *, atol=1e-10):
 
 
 @pytest.mark.parametrize("gains", ["fuzzy", "fixed", "oracle"])
-@pytest.mark.parametrize("composition", ["paper", "soft"])
+@pytest.mark.parametrize("composition", ["paper", "soft", "position_first"])
 @pytest.mark.parametrize("heading", ["axis", "bearing"])
 @pytest.mark.parametrize("bound", [True, False])
 def test_kernel_agrees_with_the_reference(gains, composition, heading, bound, random_rulebase):
@@ -117,8 +118,8 @@ def test_fast_fuzzy_evaluators_agree_with_evaluate(random_rulebase):
     l2, l3 = random_rulebase.lambda2.evaluate(errors, wheels), random_rulebase.lambda3.evaluate(
         errors[::-1], wheels)
     for i in range(0, n, 11):
-        a, b = random_rulebase.evaluate_scalar_pair(tuple(errors[i]), tuple(errors[n - 1 - i]),
-                                                    *wheels[i])
+        a, b = xp_float.fuzzy(random_rulebase, tuple(errors[i].tolist()),
+                              tuple(errors[n - 1 - i].tolist()), *wheels[i].tolist())
         np.testing.assert_allclose(a, l2[i], rtol=0, atol=1e-12)
         np.testing.assert_allclose(b, l3[i], rtol=0, atol=1e-12)
 
