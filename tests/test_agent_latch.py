@@ -307,3 +307,35 @@ def test_held_is_a_plain_pair():
     h = Held("m", 1.5)
     assert h.msg == "m"
     assert h.recv == 1.5
+
+
+# ------------------------------------------------------------------ real time: newest first
+
+
+def test_the_newest_valid_message_of_a_ring_is_taken_and_older_ones_are_not_decoded():
+    latch = _latch()
+    src = "robot/0/state"
+    older = [schema.encode_state(_state(0, k)) for k in (3, 4)]
+    bad_id = schema.encode_state(_state(5, 6))  # names robot 5 under robot 0's key
+    # the newest is broken, the one before names another robot: both dropped and counted,
+    # then tick 4 is held and tick 3 is never decoded
+    assert latch.receive_newest(0, "state", src, [*older, bad_id, b"\xc1"], 1.0) == 3
+    assert latch.prev.msg.k == 4
+    assert latch.drops.counts["state"] == 2
+    assert latch.drops.by_source[src] == 2
+    # a garbled older message behind a valid newest one is neither decoded nor counted
+    assert latch.receive_newest(0, "state", src, [b"\xc1", older[1]], 1.1) == 1
+    assert latch.drops.counts["state"] == 2
+    # nothing valid: every one is dropped and counted, the held data stays
+    assert latch.receive_newest(0, "state", src, [b"\xc1", b"\xc2"], 1.2) == 2
+    assert latch.drops.counts["state"] == 4
+    assert latch.prev.msg.k == 4
+    # the own state, newest first as well (the reading rides in it)
+    own = [schema.encode_state(_state(1, k, reading=schema.Reading((1.0, 2.0), 5.0)))
+           for k in (7, 8)]
+    assert latch.receive_newest(1, "state", "robot/1/state", own, 1.3) == 1
+    assert latch.own.msg.k == 8
+    assert latch.sensed.msg.k == 8
+    # a channel an agent does not take is refused whole
+    assert latch.receive_newest(0, "cmd", "robot/0/cmd", [b"x"], 1.4) == 0
+    assert latch.drops.counts["cmd"] == 1

@@ -127,6 +127,28 @@ class InputLatch:
         self._watch(source, msg, recv)
         return self.offer(rid, channel, msg, recv)
 
+    def receive_newest(self, rid: int, channel: str, source: str, payloads: list[bytes],
+                       recv: float) -> int:
+        """:meth:`receive_from` for the messages of one key that waited together, oldest first.
+
+        The newest valid one supersedes every older one of its key, so they are tried newest
+        first and the older ones after the first valid one are not decoded (neither held nor
+        checked nor counted). An invalid one is dropped and counted, and the next older one
+        is tried. Returns how many were decoded.
+        """
+        if channel not in ("state", "sensed"):
+            self.drops.reject(channel, f"an agent takes no {channel} message", source=source)
+            return 0
+        decoded = 0
+        for payload in reversed(payloads):
+            decoded += 1
+            msg = decode_from(rid, channel, payload, self.drops, source)
+            if msg is not None:
+                self._watch(source, msg, recv)
+                self.offer(rid, channel, msg, recv)
+                break
+        return decoded
+
     def _watch(self, source: str, msg: Any, recv: float) -> None:
         src = getattr(msg, "src", None)
         if not self.sources.observe(source, src, getattr(msg, "seq", None), recv, msg.k):

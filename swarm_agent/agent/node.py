@@ -247,17 +247,19 @@ class AgentNode:
         """Real time: take every message waiting in the ring channels; return how many.
 
         Their age counts from ``now`` (the cycle that takes them): at most one loop period
-        later than their arrival.
+        later than their arrival. Each key's newest valid message supersedes the older ones
+        that waited with it; those are not decoded (:meth:`InputLatch.receive_newest`).
         """
         n = 0
         for rid, channel, source, sub in self.rings.values():
-            taken = 0
+            waiting = []
             while (sample := sub.try_recv()) is not None:
-                self.latch.receive_from(rid, channel, source, sample.payload.to_bytes(), now)
-                taken += 1
-            if taken >= RING_SIZE:  # full: older messages may have been dropped uncounted
+                waiting.append(sample.payload.to_bytes())
+            if len(waiting) >= RING_SIZE:  # full: older messages may have been dropped uncounted
                 self.counters["ring_full"] += 1
-            n += taken
+            n += len(waiting)
+            if waiting:
+                self.latch.receive_newest(rid, channel, source, waiting, now)
         return n
 
     def receive(self, key: str, payload: bytes, recv: float) -> bool:

@@ -62,9 +62,22 @@ def _status(pid: int) -> dict[str, int]:
     return out
 
 
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def _cpu_s(pid: int, task: str = "") -> float:
+    fields = Path(f"/proc/{pid}{task}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) * _TICKS_S  # utime, stime
+
+
+def _thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU time (s) of each of the process's threads, by thread name (``comm``; the main
+    thread is ``main``), threads of one name summed."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = "main" if task.name == str(pid) else (task / "comm").read_text().strip()
+            out[name] = out.get(name, 0.0) + _cpu_s(pid, f"/task/{task.name}")
+        except OSError:  # the thread ended meanwhile
+            continue
+    return out
 
 
 class _FirstCommands:
@@ -147,12 +160,14 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
         time.sleep(warmup)  # a measurement window, not a wait on a condition
         pids = {i: procs[i].pid for i in range(n)}
         cpu0 = {i: _cpu_s(p) for i, p in pids.items()}
+        thr0 = {i: _thread_cpu_s(p) for i, p in pids.items()}
         st0 = {i: _status(p) for i, p in pids.items()}
         cnt0 = dict(cmds.count)
         t0 = time.monotonic()
         time.sleep(window)
         span = time.monotonic() - t0
         cpu1 = {i: _cpu_s(p) for i, p in pids.items()}
+        thr1 = {i: _thread_cpu_s(p) for i, p in pids.items()}
         st1 = {i: _status(p) for i, p in pids.items()}
         cnt1 = dict(cmds.count)
         restart: dict[int, list[float]] = {}
@@ -174,6 +189,8 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
             "cpu_pct": [round(100 * (cpu1[i] - cpu0[i]) / span, 3) for i in ids],
             "cpu_pct_mean": round(statistics.fmean(100 * (cpu1[i] - cpu0[i]) / span
                                                    for i in ids), 3),
+            "thread_cpu_pct": [{name: round(100 * (v - thr0[i].get(name, 0.0)) / span, 3)
+                                for name, v in sorted(thr1[i].items())} for i in ids],
             "ctx_switches_per_s": [round((st1[i]["ctx"] - st0[i]["ctx"]) / span, 1)
                                    for i in ids],
             "threads": [st1[i]["Threads"] for i in ids],
