@@ -24,7 +24,8 @@ def test_each_threads_cpu_is_read_and_the_main_thread_is_named_main():
     during = _thread_cpu_s(os.getpid())  # read while the worker is still alive
     release.set()
     worker.join(60.0)
-    assert "main" in before and "main" in during
+    assert "main" in before
+    assert "main" in during
     others = sum(v for k, v in during.items() if k != "main")
     assert others - sum(v for k, v in before.items() if k != "main") >= 0.2
     # the threads' times add up to the process's, within the clock's ticks per thread

@@ -9,7 +9,7 @@ step runs on threads from 1000 robots); the ratio is new over old, the median of
 blocks' ratios and the best over the best. The first call of each checks that both give the
 same wheels to 1e-9::
 
-    python -m swarm_agent.bench.ab_hosts aea3b5d
+    python -m swarm_agent.bench.ab_hosts aea3b5d          # --controller paper, the shared law
     python -m swarm_agent.bench.ab_hosts --tree /path/to/old/checkout --blocks 21
 """
 
@@ -31,17 +31,26 @@ from .ab_core import OLD_PACKAGE, old_core
 __all__ = ["main"]
 
 
-def _agent(c: Any, gains: str, obstacle: bool, rb: Any) -> Callable[[], Any]:
+def _params(c: Any, controller: str, **changes: Any) -> Any:
+    """The tree ``c``'s preset ``controller``.
+
+    ``paper`` is the same law on every tree since aea3b5d; the default controller changed
+    with issue 28.
+    """
+    return importlib.import_module(f"{c.__name__}.params").controller_preset(controller, **changes)
+
+
+def _agent(c: Any, gains: str, obstacle: bool, rb: Any, controller: str) -> Callable[[], Any]:
     shape = c.shape_state(c.get_scenario("S2").schedule, 30.0)
-    p, r = c.ControllerParams(gains=gains), c.RobotParams()
+    p, r = _params(c, controller, gains=gains), c.RobotParams()
     ob = (9.5, 0.5) if obstacle else None
     return lambda: c.control_step_one((9.0, 0.1, 1.5), (0.1, 0.12), 0.0, ((8.0, -2.0, 1.2), -0.3),
                                       ((8.0, 2.0, 1.8), 0.3), ob, shape, params=p, robot=r,
                                       rulebase=rb).wl
 
 
-def _world(c: Any, jw: Any, n: int, rb: Any) -> Callable[[], Any]:
-    p, r = c.ControllerParams(), c.RobotParams()
+def _world(c: Any, jw: Any, n: int, rb: Any, controller: str) -> Callable[[], Any]:
+    p, r = _params(c, controller), c.RobotParams()
     rng = np.random.default_rng(0)
     side = 20.0 * np.sqrt(n / 21)
     q = np.column_stack([rng.uniform(-side, side, (n, 2)), rng.uniform(-3, 3, n)])
@@ -78,6 +87,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("rev", nargs="?", default="main", help="git revision of the old tree")
     ap.add_argument("--tree", type=Path, default=None, help="an old checkout instead of a revision")
     ap.add_argument("--blocks", type=int, default=41)
+    ap.add_argument("--controller", choices=("paper", "default"), default="paper",
+                    help="the preset both trees run (default: paper, the law both trees share)")
     args = ap.parse_args(argv)
     import swarm_agent.core as new
     from swarm_agent.rulebase_io import load_rulebase
@@ -89,15 +100,17 @@ def main(argv: list[str] | None = None) -> None:
         for name, gains, obstacle in (("controller_step_us", "fuzzy", True),
                                       ("controller_step_us_free", "fuzzy", False),
                                       ("controller_step_us_fixed", "fixed", True)):
-            print(f"{name}: " + _time(_agent(old, gains, obstacle, rb_old),
-                                      _agent(new, gains, obstacle, rb), args.blocks, 200))
+            print(f"{name}: " + _time(_agent(old, gains, obstacle, rb_old, args.controller),
+                                      _agent(new, gains, obstacle, rb, args.controller),
+                                      args.blocks, 200))
         if not new.jit.available():
             return
         os.environ["SWARM_JIT"] = "1"
         old_jw = importlib.import_module(f"{OLD_PACKAGE}.jit_world")
         for n, blocks, calls in ((21, args.blocks, 200), (10000, max(args.blocks // 4, 3), 3)):
-            print(f"world_step_jit_{n}: " + _time(_world(old, old_jw, n, rb_old),
-                                                  _world(new, jit_world, n, rb), blocks, calls))
+            print(f"world_step_jit_{n}: " + _time(_world(old, old_jw, n, rb_old, args.controller),
+                                                  _world(new, jit_world, n, rb, args.controller),
+                                                  blocks, calls))
 
 
 if __name__ == "__main__":

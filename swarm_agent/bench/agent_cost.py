@@ -68,8 +68,11 @@ def _cpu_s(pid: int, task: str = "") -> float:
 
 
 def _thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU time (s) of each of the process's threads, by thread name (``comm``; the main
-    thread is ``main``), threads of one name summed."""
+    """CPU time (s) of each of the process's threads, by thread name.
+
+    The name is the thread's ``comm`` (the main thread: ``main``); threads of one name are
+    summed.
+    """
     out: dict[str, float] = {}
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
