@@ -1,6 +1,9 @@
-"""The agent-cost bench's readers of /proc (swarm_agent/bench/agent_cost.py), on this process."""
+"""The per-agent benches: agent_cost's readers of /proc (on this process) and the tick floor probe."""
 
+import json
 import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -30,3 +33,24 @@ def test_each_threads_cpu_is_read_and_the_main_thread_is_named_main():
     assert others - sum(v for k, v in before.items() if k != "main") >= 0.2
     # the threads' times add up to the process's, within the clock's ticks per thread
     assert abs(sum(during.values()) - _cpu_s(os.getpid())) <= 0.5
+
+
+def test_the_tick_floor_probe_runs_both_layouts_with_real_agent_processes():
+    """`python -m swarm_agent.bench.tick_floor`: a router, 3 agent processes, both layouts."""
+    out = subprocess.run([sys.executable, "-m", "swarm_agent.bench.tick_floor", "--robots", "3",
+                          "--ticks", "5", "state", "bundle"], capture_output=True, text=True,
+                         timeout=240, check=True)
+    rows = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+    assert [r["layout"] for r in rows] == ["state", "bundle"]
+    for r in rows:
+        assert r["robots"] == 3
+        assert r["ticks"] == 5
+        assert r["tick_ms_p50"] > 0.0
+        assert r["agents_cpu_ms_per_tick"] >= 0.0
+
+
+def test_the_tick_floor_probe_refuses_a_team_of_one():
+    out = subprocess.run([sys.executable, "-m", "swarm_agent.bench.tick_floor", "--robots", "1",
+                          "state"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "--robots must be at least 2" in out.stderr
