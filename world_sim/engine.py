@@ -28,6 +28,7 @@ from swarm_agent.core import (
 from swarm_agent.core.roster import make_roster
 
 from .backends import BackendTeam, parse_backends
+from .impair import ImpairedLink, Impairments
 from .step import DEFAULT_SENSOR_RANGE, WorldStep, initial_poses, sensed_in_belief
 from .step_compiled import CompiledWorldStep
 from .teamlog import LogSink, TeamLog, empty_log, log_bytes
@@ -79,6 +80,7 @@ def simulate(
     teacher: ControllerParams | None = None,
     outages: Sequence[tuple[int, float, float]] = (),
     roster_policy: str = "respace",
+    impairments: Impairments | None = None,
     log: None = None,
 ) -> TeamLog: ...
 
@@ -101,6 +103,7 @@ def simulate(
     teacher: ControllerParams | None = None,
     outages: Sequence[tuple[int, float, float]] = (),
     roster_policy: str = "respace",
+    impairments: Impairments | None = None,
     log: _Sink,
 ) -> _Sink: ...
 
@@ -122,6 +125,7 @@ def simulate(
     teacher: ControllerParams | None = None,
     outages: Sequence[tuple[int, float, float]] = (),
     roster_policy: str = "respace",
+    impairments: Impairments | None = None,
     log: LogSink | None = None,
 ) -> LogSink:
     """Run a whole team in process.
@@ -159,6 +163,9 @@ def simulate(
         ``roster_policy`` (:mod:`swarm_agent.core.roster`), as the distributed runtime does.
     roster_policy : str
         ``"respace"`` or ``"hold"``.
+    impairments : Impairments, optional
+        Sensing noise, state and command delay, packet loss between the world and the
+        controllers (:mod:`world_sim.impair`); default none, the exact link.
     log : LogSink, optional
         Where the samples go: default a new in-memory :class:`TeamLog`; a streaming log
         (:mod:`world_sim.columnar`) writes them to a file as the run goes, so that memory
@@ -190,7 +197,9 @@ def simulate(
     elif teacher is not None:
         raise ValueError("a teacher needs the in-memory TeamLog (log=None)")
     world = WorldStep(team, log, steps=K, dt=dt, robot=robot, sensor_range=sensor_range)
-    fused = None if outages or teacher is not None else CompiledWorldStep.maybe(
+    link = (ImpairedLink(impairments, n, dt=dt, seed=seed)
+            if impairments is not None and impairments.active else None)
+    fused = None if outages or teacher is not None or link is not None else CompiledWorldStep.maybe(
         world, phi=phi, prev=prev, nxt=nxt, valid=valid, params=params, robot=robot,
         rulebase=rulebase)
     if fused is not None:  # numba on, every robot ideal: one compiled call a step
@@ -213,10 +222,17 @@ def simulate(
                 phi_prev, phi_next = phi[prev], phi[nxt]
         obs = world.sense()
         q_rep = obs.q_rep
-        # take: a quarter of the cost of fancy indexing at this size, the same rows
-        inp = ControlInput(q=q_rep, wheels=obs.wheels, phi=phi, q_prev=q_rep.take(prev, axis=0),
-                           phi_prev=phi_prev, prev_valid=valid, q_next=q_rep.take(nxt, axis=0),
-                           phi_next=phi_next, next_valid=valid, obstacle=obs.obstacle)
+        if link is None:
+            # take: a quarter of the cost of fancy indexing at this size, the same rows
+            inp = ControlInput(q=q_rep, wheels=obs.wheels, phi=phi,
+                               q_prev=q_rep.take(prev, axis=0), phi_prev=phi_prev,
+                               prev_valid=valid, q_next=q_rep.take(nxt, axis=0),
+                               phi_next=phi_next, next_valid=valid, obstacle=obs.obstacle)
+        else:
+            seen = link.inputs(q_rep, obs.wheels, obs.obstacle, prev, nxt)
+            inp = ControlInput(q=seen.q, wheels=seen.wheels, phi=phi, q_prev=seen.q_prev,
+                               phi_prev=phi_prev, prev_valid=valid, q_next=seen.q_next,
+                               phi_next=phi_next, next_valid=valid, obstacle=seen.obstacle)
         shape = shape_state(scenario.schedule, t)
         cmd, diag = control_step(inp, shape, params=params, robot=robot, rulebase=rulebase)
         if dead:
@@ -226,7 +242,7 @@ def simulate(
             _, tdiag = control_step(inp, shape, params=teacher, robot=robot, rulebase=rulebase)
             taught.lam2_teacher[k], taught.lam3_teacher[k] = tdiag.lam2, tdiag.lam3
         world.record(k, obs, cmd, diag)
-        world.apply(k, obs, cmd)
+        world.apply(k, obs, cmd if link is None else link.command(cmd))
         if progress is not None:
             progress(k + 1, K + 1)
     return log

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BOX_FIGURES", "group_values", "write_box_plots"]
+__all__ = ["BOX_FIGURES", "group_label", "group_values", "write_box_plots"]
 
 #: Figures drawn, with their axis labels (issue 18's robustness figures).
 BOX_FIGURES = {
@@ -13,7 +13,25 @@ BOX_FIGURES = {
     "saturation_events": "saturation events",
     "gain_bound_events": "gain-bound events",
     "min_separation_m": "minimum separation [m]",
+    "converge_time_s": "time to converge [s] (converged runs)",
 }
+
+
+def group_label(r: dict[str, Any]) -> str:
+    """A row's box label.
+
+    Scenario, start, backend, team size, controller, parameter and impairment sets; the
+    axes left at their defaults are not named.
+    """
+    head = r["scenario"]
+    if r.get("start") not in (None, "", "preset"):
+        head += f" {r['start']}"
+    if r.get("backend"):
+        head += f" {r['backend']}"
+    tail = f"{r['controller']}/{r['variant']}"
+    if r.get("impairment") not in (None, "", "none"):
+        tail += f"\n{r['impairment']}"
+    return f"{head} n={r['robots']}\n{tail}"
 
 
 def group_values(rows: list[dict[str, Any]], key: str) -> dict[str, list[float]]:
@@ -22,7 +40,7 @@ def group_values(rows: list[dict[str, Any]], key: str) -> dict[str, list[float]]
 
     groups: dict[str, list[float]] = {}
     for r in rows:
-        label = f"{r['scenario']} n={r['robots']}\n{r['controller']}/{r['variant']}"
+        label = group_label(r)
         groups.setdefault(label, [])
         v = r.get(key)
         if r.get("status") == "ok" and v is not None and math.isfinite(float(v)):

@@ -25,15 +25,16 @@ from typing import Any
 
 from swarm_agent.core import TABLE1_KEYS
 
-from .cell import RESULT_KEYS, run_cell
+from .cell import CONVERGE_KEYS, RESULT_KEYS, run_cell
 from .plots import write_box_plots
 from .spec import Cell, SweepSpec
 
 __all__ = ["COLUMNS", "SweepReport", "load_results", "run_sweep", "write_results"]
 
 #: Columns of the results table.
-COLUMNS = ("key", "scenario", "robots", "controller", "variant", "seed", "duration_s", "dt_s",
-           "status", "error", *TABLE1_KEYS, *RESULT_KEYS, "wall_s", "worker")
+COLUMNS = ("key", "scenario", "start", "backend", "robots", "controller", "variant", "impairment",
+           "seed", "duration_s", "dt_s", "status", "error", *TABLE1_KEYS, *RESULT_KEYS,
+           *CONVERGE_KEYS, "wall_s", "worker")
 
 
 @dataclass(frozen=True)
@@ -149,9 +150,10 @@ def run_sweep(
 
 
 def _settings(cell: Cell) -> dict[str, Any]:
-    return {"scenario": cell.scenario, "robots": cell.robots, "controller": cell.controller,
-            "variant": cell.variant, "seed": cell.seed, "duration_s": cell.duration,
-            "dt_s": cell.dt, "params": cell.params}
+    return {"scenario": cell.scenario, "start": cell.start, "backend": cell.backend,
+            "robots": cell.robots, "controller": cell.controller, "variant": cell.variant,
+            "impairment": cell.impair_variant, "seed": cell.seed, "duration_s": cell.duration,
+            "dt_s": cell.dt, "params": cell.params, "impair": cell.impair}
 
 
 def table_rows(cells: Iterable[Cell], found: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
@@ -162,6 +164,7 @@ def table_rows(cells: Iterable[Cell], found: dict[str, dict[str, Any]]) -> list[
         row = {k: rec.get(k) for k in COLUMNS}
         row.update(_settings(c), key=c.key)
         row.pop("params")
+        row.pop("impair")
         rows.append(row)
     return rows
 
@@ -192,8 +195,9 @@ def write_results(out: Path, rows: list[dict[str, Any]]) -> Path:
 
 def _schema(pa: Any) -> Any:
     types = {"robots": pa.int64(), "seed": pa.int64(), "saturation_events": pa.int64(),
-             "gain_bound_events": pa.int64(), "collisions": pa.int64()}
-    strings = ("key", "scenario", "controller", "variant", "status", "error", "worker")
+             "gain_bound_events": pa.int64(), "collisions": pa.int64(),
+             "converged": pa.bool_()}
+    strings = _TEXT
     return pa.schema([(k, pa.string() if k in strings else types.get(k, pa.float64()))
                       for k in COLUMNS])
 
@@ -202,6 +206,22 @@ def load_results(out: Path) -> list[dict[str, Any]]:
     """Read ``results.csv`` of a sweep directory back (numbers as floats, empty as None)."""
     with (Path(out) / "results.csv").open(encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
-    text = {"key", "scenario", "controller", "variant", "status", "error", "worker"}
-    return [{k: (v if k in text else (float(v) if v != "" else None)) if v != "" or k in text
-             else None for k, v in r.items()} for r in rows]
+    return [{k: _cell_value(k, v) for k, v in r.items()} for r in rows]
+
+
+_TEXT = ("key", "scenario", "start", "backend", "controller", "variant", "impairment", "status",
+         "error", "worker")
+
+
+def _cell_value(key: str, text: str) -> Any:
+    """One CSV field back.
+
+    Text columns as text, ``converged`` as a bool, numbers as floats, empty as None.
+    """
+    if key in _TEXT:
+        return text
+    if text == "":
+        return None
+    if key == "converged":
+        return text == "True"
+    return float(text)

@@ -1,6 +1,7 @@
 """Sweep specifications: a grid of in-process runs read from a TOML or YAML file.
 
-A spec crosses five axes: scenarios x team sizes x controllers x parameter sets x seeds.
+A spec crosses scenarios x starts x backends x team sizes x controllers x parameter sets x
+impairment sets x seeds (starts, backends and impairments default to the preset's and none).
 Every combination is one *cell*, identified by a hash of its resolved settings, so that a
 sweep re-run with the same spec skips the cells it already finished (resume), and a cell
 whose settings changed (an edited parameter, another duration) is run again. Example::
@@ -17,6 +18,13 @@ whose settings changed (an edited parameter, another duration) is run again. Exa
     [params.no_escape]
     detour_clearance = 0.0
     barrier_rate = 0.0
+
+    starts = ["preset", "random"]      # the preset's start, or S1's random positions
+    backends = ["", "pioneer"]         # --backend specs for every robot; "": the preset's
+    spacing = "auto"                   # other team sizes: grow the shape as swarm sim does
+    [impairments.none]                 # named sets of world_sim.impair.Impairments
+    [impairments.loss_10]
+    loss = 0.1
 
 The spec is checked whole before anything runs: unknown keys, scenarios, controllers or
 parameter names, and values out of range are errors that name the key.
@@ -37,14 +45,19 @@ from typing import Any
 from swarm_agent.core import SCENARIOS, ControllerParams, get_scenario
 from swarm_agent.core.params import CONTROLLERS, controller_preset
 
-__all__ = ["CONTROLLERS", "Cell", "SweepSpec", "load_spec", "parse_spec"]
+__all__ = ["CONTROLLERS", "STARTS", "Cell", "SweepSpec", "load_spec", "parse_spec"]
 
 # Controller presets a spec may name (``controllers``): CONTROLLERS of core.params,
 # ``default`` (the project's controller) and ``paper`` (the paper's method as written,
 # docs/interpretation.md); a cell's ``params`` apply on top of its preset.
 
 _TOP_KEYS = {"scenarios", "seeds", "robots", "duration", "dt", "controllers", "params", "jit",
-             "name"}
+             "name", "starts", "backends", "impairments", "spacing"}
+
+#: Values of the ``starts`` axis: the preset's own start, S1's random positions in the
+#: preset's square (``start = "random"``), or on the slots with seeded random headings.
+STARTS = ("preset", "random", "random_heading")
+SPACINGS = ("paper", "auto")
 _MAX_CELLS = 100_000
 
 
@@ -70,6 +83,17 @@ class Cell:
         The parameter set's overrides of ControllerParams (JSON-ready).
     jit : bool
         Compiled team kernel.
+    start : str
+        One of :data:`STARTS`.
+    backend : str
+        ``--backend`` spec for every robot (``""``: the preset's assignment).
+    impair_variant : str
+        Name of the impairment set (a label; not part of the hash).
+    impair : dict
+        The set's :class:`~world_sim.impair.Impairments` fields (JSON-ready; empty: none).
+    spacing : str
+        ``"paper"`` (the preset's shape at any team size) or ``"auto"`` (grown to keep the
+        preset's slot spacing, as ``swarm sim --spacing auto``).
     """
 
     scenario: str
@@ -81,6 +105,11 @@ class Cell:
     variant: str
     params: dict[str, Any]
     jit: bool = False
+    start: str = "preset"
+    backend: str = ""
+    impair_variant: str = "none"
+    impair: dict[str, Any] = dataclasses.field(default_factory=dict)
+    spacing: str = "paper"
 
     def controller_params(self) -> ControllerParams:
         """The resolved controller settings of this cell."""
@@ -92,6 +121,12 @@ class Cell:
         settings = {"scenario": self.scenario, "robots": self.robots, "seed": self.seed,
                     "duration": self.duration, "dt": self.dt, "jit": self.jit,
                     "controller": dataclasses.asdict(self.controller_params())}
+        # Only settings off their defaults enter the hash: the keys of older sweeps stay.
+        for name, default in (("start", "preset"), ("backend", ""), ("spacing", "paper")):
+            if getattr(self, name) != default:
+                settings[name] = getattr(self, name)
+        if self.impair:
+            settings["impair"] = self.impair
         text = json.dumps(settings, sort_keys=True, allow_nan=False)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -187,6 +222,40 @@ def _param_set(name: str, raw: Any) -> dict[str, Any]:
     return out
 
 
+def _backends(raw: Any) -> list[str]:
+    from world_sim.backends import parse_backends
+
+    if isinstance(raw, str):
+        raw = [raw]
+    if not (isinstance(raw, list) and raw and all(isinstance(v, str) for v in raw)):
+        raise _fail("backends: expected a non-empty list of --backend specs (\"\": the preset's)")
+    if len(set(raw)) != len(raw):
+        raise _fail("backends: the list repeats a spec")
+    for b in raw:
+        if b:
+            try:
+                parse_backends([b], 1000)
+            except ValueError as exc:
+                raise _fail(f"backends: {exc}") from None
+    return list(raw)
+
+
+def _impair_set(name: str, raw: Any, dt: float) -> dict[str, Any]:
+    from world_sim.impair import Impairments
+
+    if not isinstance(raw, dict):
+        raise _fail(f"impairments.{name}: expected a table of impairments (e.g. loss = 0.1)")
+    for key, value in raw.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise _fail(f"impairments.{name}.{key}: expected a number, got {value!r}")
+    try:
+        imp = Impairments.from_dict({k: float(v) for k, v in raw.items()})
+        imp.steps(dt)
+    except ValueError as exc:
+        raise _fail(f"impairments.{name}: {exc}") from None
+    return imp.to_dict()
+
+
 def parse_spec(data: dict[str, Any], *, name: str = "sweep") -> SweepSpec:
     """Check a spec (the parsed TOML/YAML mapping) and expand its cells.
 
@@ -234,9 +303,21 @@ def parse_spec(data: dict[str, Any], *, name: str = "sweep") -> SweepSpec:
     jit = data.get("jit", False)
     if not isinstance(jit, bool):
         raise _fail(f"jit: expected true or false, got {jit!r}")
+    starts = _str_list(data.get("starts", ["preset"]), "starts")
+    for st in starts:
+        if st not in STARTS:
+            raise _fail(f"starts: unknown start {st!r}; choose from {', '.join(STARTS)}")
+    backends = _backends(data.get("backends", [""]))
+    spacing = data.get("spacing", "paper")
+    if spacing not in SPACINGS:
+        raise _fail(f"spacing: expected one of {', '.join(SPACINGS)}, got {spacing!r}")
+    raw_imp = data.get("impairments", {"none": {}})
+    if not (isinstance(raw_imp, dict) and raw_imp):
+        raise _fail("impairments: expected a table of named impairment sets")
+    impairs = {str(k): _impair_set(str(k), v, dt) for k, v in raw_imp.items()}
     cells: list[Cell] = []
-    for scen, ctrl, (variant, overrides) in itertools.product(scenarios, controllers,
-                                                               params.items()):
+    for scen, start, backend, ctrl, (variant, overrides), (iname, imp) in itertools.product(
+            scenarios, starts, backends, controllers, params.items(), impairs.items()):
         sc = get_scenario(scen)
         duration = numbers["duration"] or sc.duration
         if dt > duration:
@@ -244,14 +325,17 @@ def parse_spec(data: dict[str, Any], *, name: str = "sweep") -> SweepSpec:
         for n in robots_raw or [sc.robots]:
             for seed in seeds:
                 cells.append(Cell(scenario=scen, robots=n, seed=seed, duration=duration, dt=dt,
-                                  controller=ctrl, variant=variant, params=overrides, jit=jit))
+                                  controller=ctrl, variant=variant, params=overrides, jit=jit,
+                                  start=start, backend=backend, impair_variant=iname,
+                                  impair=imp, spacing=spacing))
                 if len(cells) > _MAX_CELLS:
                     raise _fail(f"the spec spans more than {_MAX_CELLS} cells")
     keys = [c.key for c in cells]
     if len(set(keys)) != len(keys):
         raise _fail("two cells have the same settings (two parameter sets are equal?)")
-    axes = {"scenarios": scenarios, "robots": robots_raw, "controllers": controllers,
-            "params": list(params), "seeds": seeds}
+    axes = {"scenarios": scenarios, "starts": starts, "backends": backends,
+            "robots": robots_raw, "controllers": controllers, "params": list(params),
+            "impairments": list(impairs), "seeds": seeds}
     return SweepSpec(name=str(data.get("name", name)), cells=tuple(cells), axes=axes)
 
 
