@@ -88,8 +88,55 @@ def summarize_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "seeds_with_collisions": sum(float(r["collisions"]) > 0 for r in ok),
             "min_separation_m_min": min((float(r["min_separation_m"]) for r in ok), default=None),
             "abs_error_odometry_mm_median": _q(odo, 50),
+            "seeds_odometry_below_10mm": sum(e < 10.0 for e in odo) if odo else None,
+            **{f"{k}_median": _q([float(r[k]) for r in ok], 50) for k in _WHEELS},
+            "within_25pct_median": _q([float(_within(r)) for r in ok], 50),
         })
     return out
+
+
+_WHEELS = ("vL_min_mm_s", "vL_max_mm_s", "vR_min_mm_s", "vR_max_mm_s", "travelled_mm")
+
+
+def _within(r: dict[str, Any]) -> int:
+    """How many of Table 1's five columns (wheel extremes, travel) are within 25 % of it.
+
+    Against the paper's row of the run's scenario, as the readings of docs/results.md count.
+    """
+    from swarm_agent.core.scenarios import PAPER_TABLE1
+
+    paper = PAPER_TABLE1[r["scenario"]]
+    return sum(abs(float(r[k]) - p) <= 0.25 * abs(p) for k, p in zip(_WHEELS, paper, strict=False))
+
+
+def markdown_table1(summary: list[dict[str, Any]]) -> str:
+    """The like-for-like rows beside Table 1: medians of its columns over the seeds."""
+    from swarm_agent.core.scenarios import PAPER_TABLE1
+
+    lines = ["| run | seeds | vL min | vL max | vR min | vR max | travelled mm | abs err mm, median "
+             "/ p90 / max | seeds > 50 mm | converged | within 25 % (of 5), median | sat. events, "
+             "median | seeds with overlap | min sep. m | odometry abs err mm, median |",
+             "|" + "---|" * 15]
+    last = None
+    for s in summary:
+        if last is not None and s["scenario"] != last:
+            p = PAPER_TABLE1[last]
+            lines.append(f"| Table 1, {last} | | {' | '.join(f'{v:.1f}' for v in p[:5])} | "
+                         f"{p[5]:.1f} | | | | | | | |")
+        last = s["scenario"]
+        lines.append(
+            f"| {s['group']} | {s['ok']} | "
+            + " | ".join(_f(s[f"{k}_median"]) for k in _WHEELS)
+            + f" | {_f(s['abs_error_mm_median'])} / {_f(s['abs_error_mm_p90'])} / "
+            f"{_f(s['abs_error_mm_max'])} | {s['seeds_above_50mm']} | {s['converged']} of "
+            f"{s['ok']} | {_f(s['within_25pct_median'], '.0f')} | "
+            f"{_f(s['saturation_events_median'], '.0f')} | {s['seeds_with_collisions']} | "
+            f"{_f(s['min_separation_m_min'], '.3f')} | {_f(s['abs_error_odometry_mm_median'])} |")
+    if last is not None:
+        p = PAPER_TABLE1[last]
+        lines.append(f"| Table 1, {last} | | {' | '.join(f'{v:.1f}' for v in p[:5])} | "
+                     f"{p[5]:.1f} | | | | | | | |")
+    return "\n".join(lines)
 
 
 def _f(v: Any, fmt: str = ".1f") -> str:
@@ -100,7 +147,7 @@ def markdown(summary: list[dict[str, Any]]) -> str:
     """The summary as a markdown table."""
     head = ("| row | seeds | converged | time to converge s, median [p10, p90] | abs err mm, "
             "median / p90 / max | seeds > 50 mm | worst robot mm, median | sat. events, "
-            "median | seeds with collisions | min sep. m | odometry abs err mm, median |")
+            "median | seeds with collisions | min sep. m | odometry abs err mm, median (seeds < 10 mm) |")
     lines = [head, "|" + "---|" * 11]
     for s in summary:
         lines.append(
@@ -111,7 +158,9 @@ def markdown(summary: list[dict[str, Any]]) -> str:
             f"{_f(s['abs_error_mm_max'])} | {s['seeds_above_50mm']} "
             f"| {_f(s['worst_robot_mm_median'])} | {_f(s['saturation_events_median'], '.0f')} "
             f"| {s['seeds_with_collisions']} | {_f(s['min_separation_m_min'], '.3f')} "
-            f"| {_f(s['abs_error_odometry_mm_median'])} |")
+            f"| {_f(s['abs_error_odometry_mm_median'])}"
+            + (f" ({s['seeds_odometry_below_10mm']})" if s["seeds_odometry_below_10mm"] is not None
+               else "") + " |")
     return "\n".join(lines)
 
 
@@ -164,6 +213,8 @@ def summarize(runs: Path, data: Path, figures: Path, commit: str) -> None:
         figs = plots(name, [r for r in rows if r["status"] == "ok"], figures, commit)
         print(f"\n### {name} ({sum(r['status'] == 'ok' for r in rows)} of {len(rows)} cells)\n")
         print(markdown(summ))
+        if name == "like-for-like":
+            print("\n" + markdown_table1(summ))
         print("\n" + "\n".join(f"![{p.stem}]({os.path.relpath(p, ROOT / 'docs')})"
                                for p in figs))
     data.mkdir(parents=True, exist_ok=True)
