@@ -157,7 +157,8 @@ def test_the_link_delays_loses_and_blurs_as_specified():
     assert out == [0.0, 1.0, 2.0]  # one period late, still before the first
     noisy = ImpairedLink(Impairments(range_noise_m=0.1, bearing_noise_rad=0.1), n, dt=dt,
                          seed=1).inputs(q, np.zeros((n, 2)), obstacle, prev, nxt).obstacle
-    assert np.isnan(noisy[1]).all() and np.isfinite(noisy[[0, 2]]).all()
+    assert np.isnan(noisy[1]).all()
+    assert np.isfinite(noisy[[0, 2]]).all()
     assert not np.allclose(noisy[[0, 2]], obstacle[[0, 2]])
     lossy = ImpairedLink(Impairments(loss=0.5), 200, dt=dt, seed=2)
     q200 = np.zeros((200, 3))
@@ -181,4 +182,5 @@ def test_box_plots_from_real_rows_are_non_empty_pngs(tmp_path):
     assert {"box_abs_error_mm.png", "box_converge_time_s.png"} <= names
     for p in paths:
         data = p.read_bytes()
-        assert data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) > 5000
+        assert data.startswith(b"\x89PNG\r\n\x1a\n")
+        assert len(data) > 5000
