@@ -36,8 +36,8 @@ from typing import Any
 
 from prockit import end_run
 
-__all__ = ["AckWatch", "HandshakeFlood", "SessionFill", "environment", "start_secure_run",
-           "timed_stop", "wait_team"]
+__all__ = ["AckWatch", "HandshakeFlood", "SessionFill", "Stops", "environment",
+           "start_secure_run", "timed_stop", "wait_team"]
 
 
 class HandshakeFlood:
@@ -185,6 +185,45 @@ def _fill(endpoint: str, cert_dir: Path, cn: str, limit: int, open_timeout_ms: i
             break
     print(f"full {len(held)} {time.monotonic() - t0:.2f}", flush=True)
     sys.stdin.read()  # hold the sessions until killed (or stdin closes)
+
+
+class Stops:
+    """A robot's subscription to the team's stop, on its own session (``files``: its TLS)."""
+
+    def __init__(self, endpoint: str, team: str, files: object) -> None:
+        import zenoh
+
+        from swarm_agent.bus import keys
+        from swarm_agent.bus.security import secure_client_config
+
+        self.got: list[tuple[float, Any]] = []
+        self.cond = threading.Condition()
+        self.session = zenoh.open(secure_client_config(endpoint, files))
+        self.sub = self.session.declare_subscriber(keys.stop_key(team), self._on)
+
+    def _on(self, sample: Any) -> None:
+        from swarm_agent.bus import schema
+
+        with self.cond:
+            self.got.append((time.monotonic(), schema.decode_stop(sample.payload.to_bytes())))
+            self.cond.notify_all()
+
+    def wait(self, n: int, timeout: float) -> tuple[float, Any]:
+        """The ``n``-th stop received (monotonic time, message); AssertionError after ``timeout``."""
+        with self.cond:
+            assert self.cond.wait_for(lambda: len(self.got) >= n, timeout), self.got
+            return self.got[n - 1]
+
+    def wait_reason(self, reason: str, timeout: float) -> float | None:
+        """When the first stop with ``reason`` arrived (monotonic), or None after ``timeout``."""
+        with self.cond:
+            self.cond.wait_for(lambda: any(m.reason == reason for _, m in self.got), timeout)
+            return next((t for t, m in self.got if m.reason == reason), None)
+
+    def close(self) -> None:
+        """Undeclare and close the session."""
+        self.sub.undeclare()
+        self.session.close()
 
 
 @contextmanager

@@ -84,13 +84,14 @@ def test_compose_file_is_valid_against_the_compose_schema(secure, router, host_n
 def test_compose_services_use_explicit_endpoints_and_their_own_certificates():
     doc = compose_document(robots=4, scenario="S2", team="lab", secure=True)
     svc = doc["services"]
-    assert sorted(svc) == sorted(["router", "shape-server", "world-sim",
+    assert sorted(svc) == sorted(["router", "operator-router", "shape-server", "world-sim",
                                   *(f"agent-{i}" for i in range(4))])
     for name, s in svc.items():
-        if name == "router":
+        if name.endswith("router"):
             continue
         cmd = s["command"]
-        assert cmd[cmd.index("--connect") + 1] == "tls/router:7447"
+        # the operator's router (its own session table), linked to the public one
+        assert cmd[cmd.index("--connect") + 1] == "tls/operator-router:7448"
         cn = s["environment"]["SWARM_TLS_CERT"].removeprefix("/certs/").removesuffix(".pem")
         expect = {"world-sim": "world-sim.lab", "shape-server": "shape-server.lab"}.get(
             name, f"robot-{name.removeprefix('agent-')}.lab")

@@ -127,10 +127,12 @@ class Team:
             return {"SWARM_TLS_CA": "", "SWARM_TLS_CERT": "", "SWARM_TLS_KEY": ""}
         return tls_env(TlsFiles.in_dir(self.certs, f"{cn}.{self.team}"))
 
-    def start_router(self, site):
-        self.routers[site] = ReadyProcess(self.hosts.argv(site, [
+    def start_router(self, site, name="router"):
+        """The site's public router, or (``name="operator-router"``, secure) the operator's."""
+        key = site if name == "router" else f"{site}-{name}"
+        self.routers[key] = ReadyProcess(self.hosts.argv(site, [
             str(Path(sys.executable).parent / "swarm"), "deploy", "router", "--config",
-            str(self.dirs[site] / "router.json5")]), ready="ready zid=", timeout=WAIT_S)
+            str(self.dirs[site] / f"{name}.json5")]), ready="ready zid=", timeout=WAIT_S)
 
     def kill_router(self, site):
         self.routers.pop(site).close(grace=0)
@@ -138,6 +140,9 @@ class Team:
     def start(self, *, agent_faults=None):
         for s in SITES:
             self.start_router(s)
+        if self.certs is not None:  # each site's processes use its operator's router
+            for s in SITES:
+                self.start_router(s, "operator-router")
         for s in SITES:
             cfg = str(self.dirs[s] / "team.json")
             if "shape-server" in ROLES[s]:

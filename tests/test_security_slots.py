@@ -10,10 +10,10 @@ Real certificates, real router processes, real sessions; the attacker is a proce
 
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
+import floodkit
 import pytest
 import zenoh
 from floodkit import HandshakeFlood, SessionFill
@@ -52,27 +52,9 @@ def _opens(endpoint, certs, role, timeout_ms=3000):
     return True
 
 
-class Stops:
-    """A robot's subscription to the team's stop, on its own session."""
-
-    def __init__(self, endpoint, certs):
-        self.got, self.cond = [], threading.Condition()
-        self.session = zenoh.open(secure_client_config(endpoint, _files(certs, "robot-0")))
-        self.sub = self.session.declare_subscriber(keys.stop_key(TEAM), self._on)
-
-    def _on(self, sample):
-        with self.cond:
-            self.got.append((time.monotonic(), schema.decode_stop(sample.payload.to_bytes())))
-            self.cond.notify_all()
-
-    def wait(self, n, timeout):
-        with self.cond:
-            assert self.cond.wait_for(lambda: len(self.got) >= n, timeout), self.got
-            return self.got[n - 1]
-
-    def close(self):
-        self.sub.undeclare()
-        self.session.close()
+def Stops(endpoint, certs):
+    """A robot's subscription to the team's stop (robot-0's certificate)."""
+    return floodkit.Stops(endpoint, TEAM, _files(certs, "robot-0"))
 
 
 def _swarm_stop(endpoint, certs, reason):

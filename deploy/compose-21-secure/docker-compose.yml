@@ -13,10 +13,18 @@ services:
     volumes: ['./router.json5:/etc/zenoh/router.json5:ro', './certs/ca.pem:/certs/ca.pem:ro', './certs/router.run.pem:/certs/router.run.pem:ro',
       './certs/router.run.key:/certs/router.run.key:ro']
     ports: ['0.0.0.0:7447:7447']
+  operator-router:
+    image: eclipse/zenoh:1.10.2
+    command: [-c, /etc/zenoh/router.json5]
+    depends_on: [router]
+    restart: unless-stopped
+    volumes: ['./operator-router.json5:/etc/zenoh/router.json5:ro', './certs/ca.pem:/certs/ca.pem:ro',
+      './certs/router.run.pem:/certs/router.run.pem:ro', './certs/router.run.key:/certs/router.run.key:ro']
+    ports: ['127.0.0.1:7448:7448']
   shape-server:
     image: nsb-swarm:0.1.0
-    command: [shape-server, --scenario, S2, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router]
+    command: [shape-server, --scenario, S2, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router]
     restart: on-failure
     build:
       context: ../..
@@ -29,8 +37,8 @@ services:
       './certs/shape-server.run.key:/certs/shape-server.run.key:ro']
   agent-0:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '0', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '0', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-0.run.pem, SWARM_TLS_KEY: /certs/robot-0.run.key}
@@ -38,8 +46,8 @@ services:
       './certs/robot-0.run.key:/certs/robot-0.run.key:ro']
   agent-1:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '1', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '1', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-1.run.pem, SWARM_TLS_KEY: /certs/robot-1.run.key}
@@ -47,8 +55,8 @@ services:
       './certs/robot-1.run.key:/certs/robot-1.run.key:ro']
   agent-2:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '2', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '2', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-2.run.pem, SWARM_TLS_KEY: /certs/robot-2.run.key}
@@ -56,8 +64,8 @@ services:
       './certs/robot-2.run.key:/certs/robot-2.run.key:ro']
   agent-3:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '3', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '3', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-3.run.pem, SWARM_TLS_KEY: /certs/robot-3.run.key}
@@ -65,8 +73,8 @@ services:
       './certs/robot-3.run.key:/certs/robot-3.run.key:ro']
   agent-4:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '4', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '4', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-4.run.pem, SWARM_TLS_KEY: /certs/robot-4.run.key}
@@ -74,8 +82,8 @@ services:
       './certs/robot-4.run.key:/certs/robot-4.run.key:ro']
   agent-5:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '5', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '5', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-5.run.pem, SWARM_TLS_KEY: /certs/robot-5.run.key}
@@ -83,8 +91,8 @@ services:
       './certs/robot-5.run.key:/certs/robot-5.run.key:ro']
   agent-6:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '6', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '6', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-6.run.pem, SWARM_TLS_KEY: /certs/robot-6.run.key}
@@ -92,8 +100,8 @@ services:
       './certs/robot-6.run.key:/certs/robot-6.run.key:ro']
   agent-7:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '7', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '7', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-7.run.pem, SWARM_TLS_KEY: /certs/robot-7.run.key}
@@ -101,8 +109,8 @@ services:
       './certs/robot-7.run.key:/certs/robot-7.run.key:ro']
   agent-8:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '8', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '8', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-8.run.pem, SWARM_TLS_KEY: /certs/robot-8.run.key}
@@ -110,8 +118,8 @@ services:
       './certs/robot-8.run.key:/certs/robot-8.run.key:ro']
   agent-9:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '9', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '9', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-9.run.pem, SWARM_TLS_KEY: /certs/robot-9.run.key}
@@ -119,8 +127,8 @@ services:
       './certs/robot-9.run.key:/certs/robot-9.run.key:ro']
   agent-10:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '10', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '10', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-10.run.pem, SWARM_TLS_KEY: /certs/robot-10.run.key}
@@ -128,8 +136,8 @@ services:
       './certs/robot-10.run.key:/certs/robot-10.run.key:ro']
   agent-11:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '11', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '11', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-11.run.pem, SWARM_TLS_KEY: /certs/robot-11.run.key}
@@ -137,8 +145,8 @@ services:
       './certs/robot-11.run.key:/certs/robot-11.run.key:ro']
   agent-12:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '12', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '12', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-12.run.pem, SWARM_TLS_KEY: /certs/robot-12.run.key}
@@ -146,8 +154,8 @@ services:
       './certs/robot-12.run.key:/certs/robot-12.run.key:ro']
   agent-13:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '13', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '13', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-13.run.pem, SWARM_TLS_KEY: /certs/robot-13.run.key}
@@ -155,8 +163,8 @@ services:
       './certs/robot-13.run.key:/certs/robot-13.run.key:ro']
   agent-14:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '14', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '14', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-14.run.pem, SWARM_TLS_KEY: /certs/robot-14.run.key}
@@ -164,8 +172,8 @@ services:
       './certs/robot-14.run.key:/certs/robot-14.run.key:ro']
   agent-15:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '15', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '15', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-15.run.pem, SWARM_TLS_KEY: /certs/robot-15.run.key}
@@ -173,8 +181,8 @@ services:
       './certs/robot-15.run.key:/certs/robot-15.run.key:ro']
   agent-16:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '16', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '16', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-16.run.pem, SWARM_TLS_KEY: /certs/robot-16.run.key}
@@ -182,8 +190,8 @@ services:
       './certs/robot-16.run.key:/certs/robot-16.run.key:ro']
   agent-17:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '17', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '17', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-17.run.pem, SWARM_TLS_KEY: /certs/robot-17.run.key}
@@ -191,8 +199,8 @@ services:
       './certs/robot-17.run.key:/certs/robot-17.run.key:ro']
   agent-18:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '18', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '18', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-18.run.pem, SWARM_TLS_KEY: /certs/robot-18.run.key}
@@ -200,8 +208,8 @@ services:
       './certs/robot-18.run.key:/certs/robot-18.run.key:ro']
   agent-19:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '19', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '19', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-19.run.pem, SWARM_TLS_KEY: /certs/robot-19.run.key}
@@ -209,8 +217,8 @@ services:
       './certs/robot-19.run.key:/certs/robot-19.run.key:ro']
   agent-20:
     image: nsb-swarm:0.1.0
-    command: [swarm-agent, --id, '20', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447']
-    depends_on: [router, shape-server]
+    command: [swarm-agent, --id, '20', --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448']
+    depends_on: [router, operator-router, shape-server]
     restart: on-failure
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/robot-20.run.pem, SWARM_TLS_KEY: /certs/robot-20.run.key}
@@ -218,11 +226,11 @@ services:
       './certs/robot-20.run.key:/certs/robot-20.run.key:ro']
   world-sim:
     image: nsb-swarm:0.1.0
-    command: [world-sim, --scenario, S2, --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/router:7447',
+    command: [world-sim, --scenario, S2, --robots, '21', --mode, lockstep, --team, run, --connect, 'tls/operator-router:7448',
       --out, /runs/S2-run, --wait-s, '300']
-    depends_on: [router, shape-server, agent-0, agent-1, agent-2, agent-3, agent-4, agent-5, agent-6,
-      agent-7, agent-8, agent-9, agent-10, agent-11, agent-12, agent-13, agent-14, agent-15, agent-16,
-      agent-17, agent-18, agent-19, agent-20]
+    depends_on: [router, operator-router, shape-server, agent-0, agent-1, agent-2, agent-3, agent-4, agent-5,
+      agent-6, agent-7, agent-8, agent-9, agent-10, agent-11, agent-12, agent-13, agent-14, agent-15,
+      agent-16, agent-17, agent-18, agent-19, agent-20]
     restart: 'no'
     user: ${SWARM_UID:-10001}:${SWARM_GID:-10001}
     environment: {SWARM_TLS_CA: /certs/ca.pem, SWARM_TLS_CERT: /certs/world-sim.run.pem, SWARM_TLS_KEY: /certs/world-sim.run.key}

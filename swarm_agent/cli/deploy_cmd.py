@@ -92,8 +92,9 @@ def register(app: typer.Typer) -> None:
             help="zenohd (official eclipse/zenoh image, REST on 127.0.0.1:8000 when open) "
                  "or python (this project's router).")] = "zenohd",
         mode: Annotated[str, typer.Option(help="lockstep or realtime.")] = "lockstep",
-        out: Annotated[Path, typer.Option(help="Directory for docker-compose.yml and "
-                                               "router.json5.")] = Path("deploy/compose"),
+        out: Annotated[Path, typer.Option(
+            help="Directory for docker-compose.yml and router.json5 (secure: "
+                 "operator-router.json5 too).")] = Path("deploy/compose"),
         host_network: Annotated[bool, typer.Option(
             "--host-network", help="network_mode: host, every endpoint on 127.0.0.1 (engines "
             "without bridge networking).")] = False,
@@ -114,13 +115,13 @@ def register(app: typer.Typer) -> None:
         from swarm_agent.deploy.compose import build_context, write_compose
 
         try:
-            write_compose(out, robots=robots, scenario=scenario, team=team, secure=secure,
-                          router=router, mode=mode, host_network=host_network, duration=duration,
-                          publish=publish,
-                          context=context if context is not None else build_context(out))
+            files = write_compose(
+                out, robots=robots, scenario=scenario, team=team, secure=secure,
+                router=router, mode=mode, host_network=host_network, duration=duration,
+                publish=publish, context=context if context is not None else build_context(out))
         except (ValueError, OSError) as exc:
             fail("swarm deploy compose", str(exc))
-        typer.echo(f"wrote {out / 'docker-compose.yml'} and {out / 'router.json5'}")
+        typer.echo("wrote " + " and ".join(str(out / name) for name in files))
         if secure and not (out / "certs" / "ca.pem").is_file():
             typer.echo(f"next: swarm deploy certs --robots {robots} --team {team} "
                        f"--out {out / 'certs'}")

@@ -54,8 +54,8 @@ CA_CERT = "ca.pem"
 CA_KEY = "ca.key"
 ROUTER_NAME = "router"
 _ROLES = ("world-sim", "shape-server", "operator")
-#: Names the router's certificate is valid for by default (loopback, the compose service).
-DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "::1", "router")
+#: Names the router's certificate is valid for by default (loopback, the compose services).
+DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "::1", "router", "operator-router")
 
 
 def common_name(role: str, team: str, robot_id: int | None = None) -> str:

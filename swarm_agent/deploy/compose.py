@@ -1,7 +1,12 @@
 """docker-compose files for a team on one host.
 
 A router, the shape server, the world-sim and one container per agent, each connected to
-the router by an explicit endpoint (no scouting).
+the router by an explicit endpoint (no scouting). In the secure profile there are two
+routers, as in ``swarm run --secure``: the **public** one (``router``, port 7447, published
+for robots on the network) and the **operator's** (``operator-router``, port 7448, published
+on the host's loopback only), a router of its own with its own session table and TLS accept
+loop, linked to the public one; the team's services and the operator's ``swarm stop`` use
+the operator's (docs/security.md, "The operator's router").
 
 The router is the official ``eclipse/zenoh`` image (``zenohd``) with the REST plugin for
 inspection, or (``router="python"``) this project's own image running ``swarm deploy router``
@@ -30,6 +35,8 @@ __all__ = [
     "DEFAULT_BASE",
     "DEFAULT_CONTEXT",
     "IMAGE",
+    "OPERATOR_PORT",
+    "OPERATOR_ROUTER",
     "ZENOHD_IMAGE",
     "ComposeFiles",
     "build_context",
@@ -43,6 +50,9 @@ IMAGE = "nsb-swarm:0.1.0"
 #: Official Zenoh router image, the same release as the Python binding.
 ZENOHD_IMAGE = "eclipse/zenoh:1.10.2"
 ROUTER_PORT = 7447
+#: The operator's router of the secure profile: service name and port.
+OPERATOR_ROUTER = "operator-router"
+OPERATOR_PORT = 7448
 REST_PORT = 8000
 _ROUTERS = ("zenohd", "python")
 #: Build context of the checked-in examples (deploy/<name>/ -> the repository's root).
@@ -55,12 +65,20 @@ class ComposeFiles(dict[str, str]):
     """File name -> text of a compose deployment (``docker-compose.yml``, ``router.json5``)."""
 
 
-def router_config(*, robots: int, team: str, secure: bool, rest: bool) -> dict[str, Any]:
-    """Config of the compose file's router (JSON, read by zenohd and by ``swarm deploy router``)."""
+def router_config(*, robots: int, team: str, secure: bool, rest: bool,
+                  operator: bool = False, public: str = "router") -> dict[str, Any]:
+    """Config of the compose file's router (JSON, read by zenohd and by ``swarm deploy router``).
+
+    ``operator``: the secure profile's operator's router instead, listening on port
+    :data:`OPERATOR_PORT` and linked to the public router at ``public`` (a host name).
+    """
+    if operator and (not secure or rest):
+        raise ValueError("the operator's router is the secure profile's, without REST")
     proto = "tls" if secure else "tcp"
     conf: dict[str, Any] = {
         "mode": "router",
-        "listen": {"endpoints": [f"{proto}/0.0.0.0:{ROUTER_PORT}"]},
+        "listen": {"endpoints": [f"{proto}/0.0.0.0:{OPERATOR_PORT if operator else ROUTER_PORT}"]},
+        **({"connect": {"endpoints": [f"tls/{public}:{ROUTER_PORT}"]}} if operator else {}),
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"link": {"tx": {"lease": 1000}}},
     }
@@ -154,6 +172,8 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
         raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
     host = "127.0.0.1" if host_network else "router"
     endpoint = f"{'tls' if secure else 'tcp'}/{host}:{ROUTER_PORT}"
+    if secure:  # the team's services use the operator's router (its own session table)
+        endpoint = f"tls/{'127.0.0.1' if host_network else OPERATOR_ROUTER}:{OPERATOR_PORT}"
     rest = router == "zenohd" and not secure
     router_vols = ["./router.json5:/etc/zenoh/router.json5:ro"]
     if secure:
@@ -176,17 +196,35 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
         router_svc["ports"] = [f"{addr}:{host_port or ''}:{ROUTER_PORT}"]
         if rest:
             router_svc["ports"].append(f"127.0.0.1:{REST_PORT}:{REST_PORT}")
+    services: dict[str, Any] = {"router": router_svc}
+    if secure:
+        # The operator's router: a process (container) of its own, so a robot's certificate
+        # that fills the public router's session table, or a handshake flood on its port,
+        # leaves the operator's stop and the team's services their own table and listener.
+        op_vols = [f"./{OPERATOR_ROUTER}.json5:/etc/zenoh/router.json5:ro", *router_vols[1:]]
+        op_svc: dict[str, Any] = (
+            {"image": ZENOHD_IMAGE, "command": ["-c", "/etc/zenoh/router.json5"]}
+            if router == "zenohd" else
+            {"image": IMAGE, "user": _USER,
+             "command": ["swarm", "deploy", "router", "--config", "/etc/zenoh/router.json5"]})
+        op_svc |= {"depends_on": ["router"], "restart": "unless-stopped", "volumes": op_vols}
+        if host_network:
+            op_svc["network_mode"] = "host"
+        else:  # the host's loopback only: the operator's swarm stop on the router's host
+            op_svc["ports"] = [f"127.0.0.1:{OPERATOR_PORT}:{OPERATOR_PORT}"]
+        services[OPERATOR_ROUTER] = op_svc
     # The first service of the image in dependency order builds it (compose v1 builds each
     # service that has ``build:``; the others wait for it through depends_on).
     builder = "router" if router == "python" else "shape-server"
-    after = ["router"] if router == "python" else ["router", "shape-server"]
+    routers = list(services)
+    after = routers if router == "python" else [*routers, "shape-server"]
 
     def service(cn: str, command: list[str], **extra: Any) -> dict[str, Any]:
         svc: dict[str, Any] = {"image": IMAGE, "command": command, "depends_on": list(after),
                                "restart": "on-failure"}
         if cn.startswith("shape-server") and builder == "shape-server":
             svc |= _image_extras(context)
-            svc["depends_on"] = ["router"]
+            svc["depends_on"] = list(routers)
         else:
             svc["user"] = _USER
         if host_network:
@@ -200,7 +238,6 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
         return svc
 
     common = ["--team", team, "--connect", endpoint]
-    services: dict[str, Any] = {"router": router_svc}
     services["shape-server"] = service(common_name("shape-server", team),
                                        ["shape-server", "--scenario", scenario, *common])
     for i in range(robots):
@@ -212,7 +249,7 @@ def compose_document(*, robots: int, scenario: str = "S2", team: str = DEFAULT_T
          "--out", f"/runs/{scenario}-{team}", "--wait-s", "300",
          *(["--duration", repr(float(duration))] if duration is not None else [])],
         volumes=["./runs:/runs"], restart="no",
-        depends_on=["router", "shape-server", *(f"agent-{i}" for i in range(robots))])
+        depends_on=[*routers, "shape-server", *(f"agent-{i}" for i in range(robots))])
     return {"services": services}
 
 
@@ -260,6 +297,8 @@ def write_compose(out_dir: Path, *, robots: int, scenario: str = "S2", team: str
                   env_file: bool = True) -> ComposeFiles:
     """Write ``docker-compose.yml`` and ``router.json5`` to ``out_dir``; return their texts.
 
+    Secure: also ``operator-router.json5`` (the operator's router, linked to the public one).
+
     With ``env_file`` it also writes ``.env`` (``SWARM_UID``/``SWARM_GID`` of this process,
     the container user; not part of the returned texts) and creates ``runs/``, so that the
     containers write the run directory as the user who generated the files.
@@ -285,6 +324,12 @@ def write_compose(out_dir: Path, *, robots: int, scenario: str = "S2", team: str
         if rest:
             conf["plugins"]["rest"]["http_port"] = f"127.0.0.1:{REST_PORT}"
     files["router.json5"] = json.dumps(conf, indent=2) + "\n"
+    if secure:
+        op = router_config(robots=robots, team=team, secure=True, rest=False, operator=True,
+                           public="127.0.0.1" if host_network else "router")
+        if host_network:
+            op["listen"]["endpoints"] = [f"tls/127.0.0.1:{OPERATOR_PORT}"]
+        files[f"{OPERATOR_ROUTER}.json5"] = json.dumps(op, indent=2) + "\n"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for name, text in files.items():

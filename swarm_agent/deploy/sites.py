@@ -1,4 +1,4 @@
-"""Per-host configs of a team that spans several sites, one router per site.
+"""Per-host configs of a team that spans several sites: one router per site, two if secure.
 
 ``swarm deploy sites --robots 6 --site a=10.0.0.1:0-1 --site b=10.0.0.2:2-3 ...`` writes,
 for each site, a folder with:
@@ -7,6 +7,12 @@ for each site, a folder with:
   routers of every earlier site (a full mesh: any one site's router can restart and the
   others still reach each other), no scouting; secure: mutual TLS with the ``router``
   certificate and the team's access control.
+- secure only, ``operator-router.json5``: the site's **operator's router**, a router process
+  of its own on the host's loopback (port: the public one + 1 unless the site says), linked
+  to the site's public router. It has its own session table and TLS accept loop, so a
+  robot's certificate that fills the public router's table, or a handshake flood on the
+  public port, does not keep the site's processes or the operator's ``swarm stop`` out
+  (docs/security.md, "The operator's router"); the site's processes use it.
 - ``team.json``: the ``--config`` file of every process on that host (team, the local
   router's endpoint, the controller settings).
 - ``site.json``: which processes run there (agents' ids, shape server, world-sim).
@@ -49,6 +55,13 @@ class Site:
     agents: tuple[int, ...]
     roles: tuple[str, ...] = ()
     port: int = 7447
+    #: The secure profile's operator's router on the host's loopback (default: ``port + 1``).
+    operator_port: int | None = None
+
+    @property
+    def local_port(self) -> int:
+        """Port of the site's operator's router (secure profile), on 127.0.0.1."""
+        return self.operator_port if self.operator_port is not None else self.port + 1
 
 
 def _ids(text: str) -> tuple[int, ...]:
@@ -116,6 +129,14 @@ def _router(site: Site, earlier: list[Site], *, proto: str, team: str, robots: i
     return conf
 
 
+def _operator_router(site: Site, *, team: str, robots: int, cert_dir: str) -> dict[str, Any]:
+    """The site's operator's router: loopback, its own table, linked to the site's router."""
+    conf = _router(site, [], proto="tls", team=team, robots=robots, cert_dir=cert_dir)
+    conf["listen"] = {"endpoints": [f"tls/127.0.0.1:{site.local_port}"]}
+    conf["connect"] = {"endpoints": [f"tls/{site.host}:{site.port}"]}
+    return conf
+
+
 def _start_script(site: Site, *, robots: int, scenario: str, mode: str,
                   cert_dir: str | None, team: str) -> str:
     q = shlex.quote
@@ -130,6 +151,8 @@ def _start_script(site: Site, *, robots: int, scenario: str, mode: str,
                 f"SWARM_TLS_KEY={q(f'{d}/{cn}.key')} ")
 
     lines.append("swarm deploy router --config router.json5 &")
+    if cert_dir is not None:
+        lines.append("swarm deploy router --config operator-router.json5 &")
     if "shape-server" in site.roles:
         lines.append(f"{tls(f'shape-server.{team}')}shape-server --scenario {scenario} "
                      "--config team.json &")
@@ -182,14 +205,19 @@ def write_sites(out: Path, sites: list[Site], *, robots: int, team: str = keys.D
         d.mkdir(parents=True, exist_ok=True)
         conf = _router(site, sites[:k], proto=proto, team=team, robots=robots, cert_dir=cdir)
         (d / "router.json5").write_text(json.dumps(conf, indent=2) + "\n")
+        local = f"{proto}/{site.host}:{site.port}"
+        extra: dict[str, Any] = {}
+        if cdir is not None:
+            op = _operator_router(site, team=team, robots=robots, cert_dir=cdir)
+            (d / "operator-router.json5").write_text(json.dumps(op, indent=2) + "\n")
+            local = extra["operator_router"] = op["listen"]["endpoints"][0]
         (d / "team.json").write_text(json.dumps(
-            {"team": team, "connect": f"{proto}/{site.host}:{site.port}", **tables},
-            indent=1) + "\n")
+            {"team": team, "connect": local, **tables}, indent=1) + "\n")
         (d / "site.json").write_text(json.dumps(
             {"site": site.name, "team": team, "robots": robots, "agents": list(site.agents),
              "roles": list(site.roles), "router": f"{proto}/{site.host}:{site.port}",
-             "peers": conf["connect"]["endpoints"], "scenario": scenario, "mode": mode,
-             "cert_dir": cdir}, indent=1) + "\n")
+             **extra, "peers": conf["connect"]["endpoints"], "scenario": scenario,
+             "mode": mode, "cert_dir": cdir}, indent=1) + "\n")
         script = d / "start.sh"
         script.write_text(_start_script(site, robots=robots, scenario=scenario, mode=mode,
                                         cert_dir=cdir, team=team))
