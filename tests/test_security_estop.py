@@ -70,7 +70,7 @@ def _check(acks, engaged, since):
     return max(first.values())
 
 
-@pytest.mark.parametrize("attack,via", [
+@pytest.mark.parametrize(("attack", "via"), [
     ("session-fill", "local"), ("handshake-flood", "local"),
     ("session-fill", "remote"), ("handshake-flood", "remote"),
     ("operator-port-fill", "remote")])
