@@ -138,8 +138,9 @@ class Team:
     """
 
     def __init__(self, endpoint, tmp_path, *, team, scenario, robots, mode, gains="fixed",
-                 agent_args=(), lease_ms=None):
+                 agent_args=(), lease_ms=None, certs=None):
         self.endpoint, self.team, self.scenario, self.robots = endpoint, team, scenario, robots
+        self.certs = certs  # the secure profile: each process gets its own certificate
         self.mode = mode
         self.dir = tmp_path / team
         self.dir.mkdir()
@@ -154,14 +155,22 @@ class Team:
         self.group = ProcessGroup(self.dir)
         self.restarts = 0
 
+    def tls(self, cn):
+        """The environment that gives a process certificate ``cn.team`` (None: open profile)."""
+        if self.certs is None:
+            return None
+        from swarm_agent.bus.security import TlsFiles, tls_env
+
+        return tls_env(TlsFiles.in_dir(self.certs, f"{cn}.{self.team}"))
+
     def start_shape(self):
         return self.group.start("shape", [*PY, "shape_server.cli", "--scenario", self.scenario,
-                                          *self.common])
+                                          *self.common], self.tls("shape-server"))
 
     def start_agent(self, i, name=None):
         return self.group.start(name or f"agent-{i}", [
             *PY, "swarm_agent.cli.agent_cmd", "--id", str(i), "--robots", str(self.robots),
-            "--mode", self.mode, *self.agent_args, *self.common])
+            "--mode", self.mode, *self.agent_args, *self.common], self.tls(f"robot-{i}"))
 
     def start(self, watch):
         self.start_shape()
@@ -179,7 +188,7 @@ class Team:
         argv = [*PY, "world_sim.cli", "--scenario", self.scenario, "--robots", str(self.robots),
                 "--mode", self.mode, "--duration", repr(duration), "--dt", repr(dt),
                 "--out", str(out), "--no-figures", *extra, *self.common]
-        return self.group.start("world", argv)
+        return self.group.start("world", argv, self.tls("world-sim"))
 
     def finish_world(self, proc, out, *, timeout):
         code = proc.wait(timeout=timeout)

@@ -1,9 +1,14 @@
 """Fault tolerance on real processes and a real router: robots die, freeze, rejoin.
 
+The tests on ``recorded_team`` run in both profiles: ``[open]``, and ``[secure]`` (slow), a
+secure router of the team (mutual TLS, the team's access control) with a certificate per
+process, so that a feature the access control misses fails here (issue 30: the roster).
+
 Measured figures are printed and appended to ``$FAULT_FIGURES`` (JSON lines) when that
 variable is set, which is how docs/reliability.md was filled.
 """
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -24,10 +29,11 @@ pytestmark = pytest.mark.zenoh
 
 
 def _figures(name, **values):
-    print(f"FIGURES {name}: {values}")
+    test = os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0]  # with its [open]/[secure]
+    print(f"FIGURES {name} ({test}): {values}")
     dest = os.environ.get("FAULT_FIGURES")
     if dest:
-        write_figures(Path(dest), {"fault": name, **values})
+        write_figures(Path(dest), {"fault": name, "test": test, **values})
 
 
 @pytest.fixture
@@ -38,19 +44,48 @@ def recorders():
         r.close()
 
 
+@pytest.fixture(params=["open", pytest.param("secure", marks=pytest.mark.slow)])
+def profile(request):
+    """``open`` (the default profile) or ``secure`` (a secure router per team)."""
+    return request.param
+
+
 @pytest.fixture
-def recorded_team(router, watch, tmp_path, teams, recorders):
+def secure_routers():
+    """Secure routers a test opens; closed after its teams and recorders (set up first)."""
+    with contextlib.ExitStack() as stack:
+        yield stack
+
+
+@pytest.fixture
+def recorded_team(secure_routers, profile, router, watch, tmp_path, teams, recorders):
     """``start(name, n, mode=...)``: an S2 team on ``router``, started, with its Recorder.
 
-    Both are torn down after the test (the ``teams`` and ``recorders`` fixtures).
+    Both are torn down after the test (the ``teams`` and ``recorders`` fixtures). Under the
+    ``secure`` profile the team runs on a secure router of its own (its CA, its access
+    control), its processes each with their own certificate; the recorder and the watch
+    are on that router's own session, which the access control does not see.
     """
 
     def start(name, n, *, mode):
-        team = Team(router.endpoint, tmp_path, team=name, scenario="S2", robots=n, mode=mode)
+        endpoint, session, w, certs = router.endpoint, router.session, watch, None
+        if profile == "secure":
+            from swarm_agent.bus.security import TlsFiles, secure_router
+            from swarm_agent.deploy.certs import make_team_certs
+
+            certs = tmp_path / f"certs-{name}"
+            make_team_certs(certs, team=name, robots=n)
+            r = secure_routers.enter_context(secure_router(
+                TlsFiles.in_dir(certs, f"router.{name}"), team=name, robots=n,
+                operator_listener=False))
+            w = secure_routers.enter_context(LivelinessWatch(r.session, "swarm/**"))
+            endpoint, session = r.endpoint, r.session
+        team = Team(endpoint, tmp_path, team=name, scenario="S2", robots=n, mode=mode,
+                    certs=certs)
         teams.append(team)
-        rec = Recorder(router.session, name)
+        rec = Recorder(session, name)
         recorders.append(rec)
-        team.start(watch)
+        team.start(w)
         return team, rec
 
     return start
