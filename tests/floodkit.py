@@ -15,6 +15,14 @@ port, through the public port and through the operator's router (docs/security.m
 "The operator's router")::
 
     python tests/floodkit.py --robots 3 --repeat 3
+
+``--refused-declarations N`` measures instead what refused declarations cost a router: a
+secure public router (``python -m swarm_agent.router_cmd``, a process of its own) and a
+client with robot-1's certificate that declares N liveliness tokens and then N publishers
+that the access control refuses, in rounds of one session each; it prints the router's
+resident memory (``VmRSS``) after each step (docs/security.md, "Refused declarations")::
+
+    python tests/floodkit.py --refused-declarations 4000
 """
 
 from __future__ import annotations
@@ -442,6 +450,59 @@ def _one_stop(attack: str, via: str, eps: dict[str, str], certs: Path, team: str
             "public_shut_after_s": blocked, **extra}
 
 
+def _refused_declarations(n: int, rounds: int = 3) -> dict[str, object]:
+    """A router's resident memory, kB, around ``rounds`` sessions of ``n`` refused declarations.
+
+    One router process per kind (tokens, publishers), so that neither reuses the other's
+    freed memory; each round is a new session of robot-1's certificate, closed at its end.
+    """
+    import zenoh
+    from prockit import ReadyProcess
+
+    from swarm_agent.bus.security import TlsFiles, secure_client_config
+    from swarm_agent.bus.session import free_tcp_port
+    from swarm_agent.deploy.certs import make_team_certs
+
+    out: dict[str, object] = {"declarations_per_round": n}
+    with tempfile.TemporaryDirectory() as tmp:
+        certs = Path(tmp)
+        make_team_certs(certs, team="rd", robots=3)
+        for kind in ("token", "publisher"):
+            endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+            router = ReadyProcess([sys.executable, "-m", "swarm_agent.router_cmd", "--listen",
+                                   endpoint, "--cert-dir", str(certs), "--team", "rd",
+                                   "--robots", "3"], ready="router ready", timeout=60)
+
+            def rss(pid: int = router.proc.pid) -> int:
+                with open(f"/proc/{pid}/status") as fh:
+                    return next(int(ln.split()[1]) for ln in fh if ln.startswith("VmRSS"))
+
+            steps: list[str] = []
+            try:
+                time.sleep(1.0)
+                steps.append(f"router alone {rss()} kB")
+                for r in range(rounds):
+                    s = zenoh.open(secure_client_config(endpoint,
+                                                        TlsFiles.in_dir(certs, "robot-1.rd")))
+                    time.sleep(1.0)
+                    before = rss()
+                    held = [s.liveliness().declare_token(f"swarm/rd/alive/agent/x{i}")
+                            if kind == "token" else
+                            s.declare_publisher(f"swarm/rd/robot/{i}/refused")
+                            for i in range(n)]
+                    time.sleep(2.0)
+                    after = rss()
+                    s.close()
+                    time.sleep(2.0)
+                    steps.append(f"round {r}: {len(held)} declared {after} kB "
+                                 f"({(after - before) * 1024 / n:.0f} B each), "
+                                 f"session closed {rss()} kB")
+            finally:
+                router.close()
+            out[kind] = steps
+    return out
+
+
 def main() -> None:
     """Print the measurement as JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -453,7 +514,12 @@ def main() -> None:
     ap.add_argument("--cn")
     ap.add_argument("--limit", type=int, default=2000)
     ap.add_argument("--open-timeout-ms", type=int, default=2000)
+    ap.add_argument("--refused-declarations", type=int, metavar="N",
+                    help="measure a router's memory around N refused declarations")
     a = ap.parse_args()
+    if a.refused_declarations:
+        print(json.dumps(_refused_declarations(a.refused_declarations), indent=1))
+        return
     if a.fill:
         _fill(a.fill, a.cert_dir, a.cn, a.limit, a.open_timeout_ms)
         return

@@ -227,10 +227,12 @@ def test_systemd_units_verify_with_this_installation(tmp_path):
     if analyze is None:
         pytest.skip("systemd-analyze is not installed (Debian package systemd)")
     bindir = str(Path(sys.executable).parent)
-    for unit in ("swarm-agent@.service", "swarm-router.service"):
+    for unit in ("swarm-agent@.service", "swarm-router.service",
+                 "swarm-operator-router.service"):
         text = (ROOT / "deploy" / "systemd" / unit).read_text()
         (tmp_path / unit).write_text(text.replace("/opt/nsb-swarm/venv/bin", bindir))
-    units = [str(tmp_path / "swarm-agent@3.service"), str(tmp_path / "swarm-router.service")]
+    units = [str(tmp_path / "swarm-agent@3.service"), str(tmp_path / "swarm-router.service"),
+             str(tmp_path / "swarm-operator-router.service")]
     (tmp_path / "swarm-agent@3.service").symlink_to(tmp_path / "swarm-agent@.service")
     done = subprocess.run([analyze, "verify", "--man=no", *units], capture_output=True,
                           text=True, timeout=120, check=False)
