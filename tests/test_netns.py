@@ -114,8 +114,9 @@ class Team:
         self.certs = None
         if secure:
             self.certs = tmp_path / "certs"
+            # 127.0.0.1 too: each site's operator's router listens on its loopback
             make_team_certs(self.certs, team=team, robots=robots,
-                            router_hosts=tuple(hosts.addr.values()))
+                            router_hosts=(*hosts.addr.values(), "127.0.0.1"))
         sites = [Site(s, hosts.addr[s], SPLIT[s], ROLES[s]) for s in SITES]
         self.dirs = write_sites(tmp_path / "sites", sites, robots=robots, team=team, mode=mode,
                                 secure=secure, cert_dir=str(self.certs) if secure else None)

@@ -156,7 +156,9 @@ def register(app: typer.Typer) -> None:
             fail("swarm deploy sites", str(exc))
         typer.echo(f"wrote {len(made)} site folders in {out}: {', '.join(made)}")
         if secure:
-            hosts = " ".join(f"--router-host {parse_site(s).host}" for s in site)
+            # 127.0.0.1: each site's operator's router listens on its host's loopback
+            hosts = " ".join(f"--router-host {h}" for h in dict.fromkeys(
+                [*(parse_site(s).host for s in site), "127.0.0.1"]))
             typer.echo(f"next: swarm deploy certs --robots {robots} --team {team} {hosts} "
                        f"--out {out}/certs (copy it to each site)")
 
