@@ -217,3 +217,86 @@ def test_when_the_public_router_dies_the_operators_router_relinks_once_it_is_bac
     assert relink < 15.0, relink
     print(f"link: public router up again in {restart:.2f} s, stop through the link "
           f"{relink:.2f} s after that")
+
+
+@pytest.mark.slow
+def test_robots_behind_a_dead_public_router_are_stopped_by_the_deadman(certs, tmp_path):
+    """Two secure sites in real time; site b's public router dies, then comes back.
+
+    Site a runs the world-sim, the shape server and agent 0 on its operator's router; site
+    b runs agents 1 and 2 on its own. Their only path to the world-sim is site b's
+    operator's router -> site b's public router -> site a's public router -> site a's
+    operator's router. With site b's public router SIGKILLed, the world-sim loses their
+    tokens and commands, and applies zero wheels to robots 1 and 2 (its deadman) while
+    robot 0 drives on; site b's router started again, the links come back by themselves
+    and robots 1 and 2 drive again.
+    """
+    from faultkit import Ticks
+    from prockit import wait_until
+
+    from swarm_agent.bus.session import LivelinessWatch
+    from swarm_agent.procgroup import ProcessGroup
+    from world_sim.rundir import read_run_dir
+
+    dt, duration = 0.1, 40.0
+    pa, pb, oa, ob = (free_tcp_port() for _ in range(4))
+    sites = [Site("a", "127.0.0.1", (0,), ("world-sim", "shape-server"), pa, oa),
+             Site("b", "127.0.0.1", (1, 2), (), pb, ob)]
+    dirs = write_sites(tmp_path / "sites", sites, robots=ROBOTS, team=TEAM, secure=True,
+                       mode="realtime", cert_dir=str(certs))
+    cfg = {s: str(dirs[s] / "team.json") for s in dirs}
+    py = [sys.executable, "-m"]
+    routers = {}
+    out = tmp_path / "run"
+    try:
+        for s in ("a", "b"):
+            routers[s] = _router(dirs[s] / "router.json5")
+            routers[f"{s}-op"] = _router(dirs[s] / "operator-router.json5")
+        with ProcessGroup(tmp_path) as group, zenoh.open(secure_client_config(
+                f"tls/127.0.0.1:{oa}", _files(certs, "operator"))) as mon, \
+                LivelinessWatch(mon, keys.alive_wildcard(TEAM)) as watch, \
+                Ticks(mon, TEAM) as ticks:
+            def tls(cn):
+                return tls_env(_files(certs, cn))
+
+            group.start("shape", [*py, "shape_server.cli", "--scenario", "S2", "--config",
+                                  cfg["a"]], tls("shape-server"))
+            for i, s in ((0, "a"), (1, "b"), (2, "b")):
+                group.start(f"agent-{i}", [*py, "swarm_agent.cli.agent_cmd", "--id", str(i),
+                                           "--robots", str(ROBOTS), "--mode", "realtime",
+                                           "--config", cfg[s]], tls(f"robot-{i}"))
+            want = [keys.alive_key(TEAM, "agent", i) for i in range(ROBOTS)]
+            watch.wait_for(want, timeout=120.0,
+                           abort=lambda: str(group.exited()) if group.exited() else None)
+            world = group.start("world", [*py, "world_sim.cli", "--scenario", "S2",
+                                          "--robots", str(ROBOTS), "--mode", "realtime",
+                                          "--duration", repr(duration), "--dt", repr(dt),
+                                          "--out", str(out), "--no-figures", "--config",
+                                          cfg["a"]], tls("world-sim"))
+            ticks.wait(round(8.0 / dt), timeout=120.0)
+            routers.pop("b").close(grace=0)  # SIGKILL
+            k_kill = ticks.last
+            gone = {keys.alive_key(TEAM, "agent", i) for i in (1, 2)}
+            wait_until(lambda: not gone & watch.alive(), timeout=10.0,
+                       what="site b's agents' tokens to vanish at site a")
+            ticks.wait(k_kill + round(4.0 / dt), timeout=60.0)  # 4 s of team time without b
+            k_back = ticks.last
+            routers["b"] = _router(dirs["b"] / "router.json5")
+            wait_until(lambda: gone <= watch.alive(), timeout=60.0,
+                       what="site b's agents back at site a")
+            k_relinked = ticks.last
+            assert world.wait(timeout=300) == 0, group.tail("world")
+    finally:
+        for r in routers.values():
+            r.close()
+    _, logs = read_run_dir(out)
+    speed = [abs(g["vL"]) + abs(g["vR"]) for g in logs]
+    t = logs[0]["t"]
+    cut = (t > (k_kill + round(0.6 / dt)) * dt) & (t < k_back * dt)
+    assert cut.sum() >= 20, cut.sum()  # at least 2 s of team time with site b cut off
+    for i in (1, 2):
+        assert float(speed[i][cut].max()) == 0.0, (i, speed[i][cut].max())  # the deadman
+        after = t > k_relinked * dt + 1.0
+        assert float(speed[i][after].max()) > 0.0, i  # driving again after the relink
+    assert float(speed[0][cut].max()) > 0.0  # robot 0, on site a, drove on meanwhile
+    print(f"deadman: site b cut off from tick {k_kill} to {k_back}, back at {k_relinked}")
