@@ -174,6 +174,20 @@ def test_the_secure_sites_configs_run_an_operators_router_per_site(certs, tmp_pa
     print(f"sites: swarm stop through site a's operator's router to site b {took:.2f} s")
 
 
+def test_secure_sites_refuse_two_routers_on_one_port(tmp_path):
+    sites = [Site("a", "127.0.0.1", (0,), ("world-sim", "shape-server"), 7447),
+             Site("b", "127.0.0.1", (1, 2), (), 7448)]  # a's operator's router takes 7448
+    with pytest.raises(ValueError, match="port 7448 on 127.0.0.1 is also site a's"):
+        write_sites(tmp_path, sites, robots=ROBOTS, team=TEAM, secure=True)
+    write_sites(tmp_path, sites, robots=ROBOTS, team=TEAM)  # the open profile has one each
+    done = subprocess.run([SWARM, "deploy", "sites", "--robots", "3", "--secure",
+                           "--site", "a=127.0.0.1:7447:0+world-sim+shape-server",
+                           "--site", "b=127.0.0.1:7448:1-2", "--out", str(tmp_path / "cli")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
 def test_when_the_public_router_dies_the_operators_router_relinks_once_it_is_back(
         certs, tmp_path):
     """The pair's link breaking: kill (SIGKILL) the public router and start it again.

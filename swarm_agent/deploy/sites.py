@@ -196,6 +196,15 @@ def write_sites(out: Path, sites: list[Site], *, robots: int, team: str = keys.D
     if mode not in ("lockstep", "realtime"):
         raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
     _check(sites, robots)
+    if secure:  # each site's operator's router listens on its host's loopback
+        taken: dict[tuple[str, int], str] = {}
+        for site in sites:
+            for where in ((site.host, site.port), ("127.0.0.1", site.local_port)):
+                if where in taken:
+                    raise ValueError(f"site {site.name}: port {where[1]} on {where[0]} is "
+                                     f"also site {taken[where]}'s (the operator's router of "
+                                     f"a secure site takes the site's port + 1)")
+                taken[where] = site.name
     proto = "tls" if secure else "tcp"
     cdir = (cert_dir or "certs") if secure else None
     tables = params_to_dict(params or ControllerParams(), RobotParams())
