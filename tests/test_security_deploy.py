@@ -177,7 +177,7 @@ def test_the_secure_sites_configs_run_an_operators_router_per_site(certs, tmp_pa
 def test_secure_sites_refuse_two_routers_on_one_port(tmp_path):
     sites = [Site("a", "127.0.0.1", (0,), ("world-sim", "shape-server"), 7447),
              Site("b", "127.0.0.1", (1, 2), (), 7448)]  # a's operator's router takes 7448
-    with pytest.raises(ValueError, match="port 7448 on 127.0.0.1 is also site a's"):
+    with pytest.raises(ValueError, match=r"port 7448 on 127\.0\.0\.1 is also site a's"):
         write_sites(tmp_path, sites, robots=ROBOTS, team=TEAM, secure=True)
     write_sites(tmp_path, sites, robots=ROBOTS, team=TEAM)  # the open profile has one each
     done = subprocess.run([SWARM, "deploy", "sites", "--robots", "3", "--secure",
