@@ -284,9 +284,8 @@ def test_replay_refuses_a_namespace_with_a_live_team(run_dir, tmp_path):
     assert done.returncode == 1
     # Refused at the start, or (the start's 2 s liveliness query unanswered on a loaded
     # host: seen once at load 20) before the first message: nothing is published either way.
-    assert ("team busy is running" in done.stderr
-            or "team busy came up" in done.stderr and "stopped after 0 messages" in done.stderr
-            ), done.stderr
+    refused_late = "team busy came up" in done.stderr and "stopped after 0 messages" in done.stderr
+    assert "team busy is running" in done.stderr or refused_late, done.stderr
 
 
 def test_replay_of_a_file_that_is_not_a_recording_is_a_clear_error(tmp_path):
