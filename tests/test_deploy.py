@@ -84,13 +84,14 @@ def test_compose_file_is_valid_against_the_compose_schema(secure, router, host_n
 def test_compose_services_use_explicit_endpoints_and_their_own_certificates():
     doc = compose_document(robots=4, scenario="S2", team="lab", secure=True)
     svc = doc["services"]
-    assert sorted(svc) == sorted(["router", "shape-server", "world-sim",
+    assert sorted(svc) == sorted(["router", "operator-router", "shape-server", "world-sim",
                                   *(f"agent-{i}" for i in range(4))])
     for name, s in svc.items():
-        if name == "router":
+        if name.endswith("router"):
             continue
         cmd = s["command"]
-        assert cmd[cmd.index("--connect") + 1] == "tls/router:7447"
+        # the operator's router (its own session table), linked to the public one
+        assert cmd[cmd.index("--connect") + 1] == "tls/operator-router:7448"
         cn = s["environment"]["SWARM_TLS_CERT"].removeprefix("/certs/").removesuffix(".pem")
         expect = {"world-sim": "world-sim.lab", "shape-server": "shape-server.lab"}.get(
             name, f"robot-{name.removeprefix('agent-')}.lab")
@@ -226,10 +227,12 @@ def test_systemd_units_verify_with_this_installation(tmp_path):
     if analyze is None:
         pytest.skip("systemd-analyze is not installed (Debian package systemd)")
     bindir = str(Path(sys.executable).parent)
-    for unit in ("swarm-agent@.service", "swarm-router.service"):
+    for unit in ("swarm-agent@.service", "swarm-router.service",
+                 "swarm-operator-router.service"):
         text = (ROOT / "deploy" / "systemd" / unit).read_text()
         (tmp_path / unit).write_text(text.replace("/opt/nsb-swarm/venv/bin", bindir))
-    units = [str(tmp_path / "swarm-agent@3.service"), str(tmp_path / "swarm-router.service")]
+    units = [str(tmp_path / "swarm-agent@3.service"), str(tmp_path / "swarm-router.service"),
+             str(tmp_path / "swarm-operator-router.service")]
     (tmp_path / "swarm-agent@3.service").symlink_to(tmp_path / "swarm-agent@.service")
     done = subprocess.run([analyze, "verify", "--man=no", *units], capture_output=True,
                           text=True, timeout=120, check=False)
