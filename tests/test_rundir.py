@@ -240,3 +240,27 @@ def test_envelope_keeps_extremes_in_order():
     assert np.all(tt[-1] == t[-1])
     _, short_y = _envelope(t[:50], y[:50], buckets=500)
     np.testing.assert_array_equal(short_y, y[:50])
+
+
+def test_summary_text_is_json_dumps_indented():
+    """The fast writer gives json.dumps(indent=1)'s text, long lists of numbers included."""
+    rng = np.random.default_rng(3)
+    col = rng.normal(size=200).tolist()
+    col[5], col[7] = None, 12  # None and ints as summarize writes them
+    doc = {"per_robot": {"a": col, "b": [1.5e-300, -0.0] * 40, "short": [1.0, 2.0]},
+           "nested": [[3.0] * 70, [True] * 70, [], ["x"] * 80], "flag": True, "n": None,
+           "deep": {"deeper": {"col": list(range(100))}}}
+    assert rundir.summary_text(doc) == json.dumps(doc, indent=1, allow_nan=False) + "\n"
+    assert json.loads(rundir.summary_text(doc)) == doc
+    with pytest.raises(ValueError, match="JSON compliant"):
+        rundir.summary_text({"c": [float("nan")] * 100})
+
+
+
+def test_summary_numbers_list_puts_none_for_non_finite():
+    from world_sim.summary import _nums
+
+    a = np.array([1.0, np.nan, -np.inf, 2.5, np.inf, -0.0])
+    out = _nums(a)
+    assert out == [1.0, None, None, 2.5, None, -0.0]
+    assert all(type(x) is float for x in out if x is not None)

@@ -172,9 +172,49 @@ def write_run_dir(
                                   wheel_limit=wheel_limit)
             if gif:
                 fig.write_gif(out / GIF_NAME, log, schedule=schedule, radius=radius, title=title)
-    text = json.dumps(summary, indent=1, allow_nan=False) + "\n"
-    _write_atomic(out / SUMMARY_NAME, text)
+    _write_atomic(out / SUMMARY_NAME, summary_text(summary))
     return out
+
+
+#: Lists at least this long are written by :func:`summary_text`'s fast path.
+_LONG_LIST = 64
+_NUMBER_TYPES = {float, int, type(None)}
+
+
+def summary_text(summary: dict[str, Any]) -> str:
+    """``json.dumps(summary, indent=1, allow_nan=False) + "\\n"``, the same text, faster.
+
+    With an indent, :mod:`json` encodes in Python (about 5 us a number: 3.3 s for the
+    per-robot columns of 100,000 robots). Each long list of numbers (floats, ints, None)
+    is encoded by json's C encoder on one line instead and its items put one a line, as
+    the indented encoder puts them; the rest goes through ``json.dumps`` as before.
+    """
+    lists: list[list[Any]] = []
+
+    def swap(v: Any) -> Any:
+        if isinstance(v, dict):
+            return {k: swap(x) for k, x in v.items()}
+        if isinstance(v, list):
+            if len(v) >= _LONG_LIST and set(map(type, v)) <= _NUMBER_TYPES:
+                lists.append(v)
+                return f"\x00{len(lists) - 1}\x00"
+            return [swap(x) for x in v]
+        return v
+
+    text = json.dumps(swap(summary), indent=1, allow_nan=False) + "\n"
+    if not lists:
+        return text
+    parts = re.split(r'"\\u0000(\d+)\\u0000"', text)
+    out = [parts[0]]
+    for j in range(1, len(parts), 2):
+        head = out[-1]
+        line = head[head.rfind("\n") + 1:]
+        pad = " " * (len(line) - len(line.lstrip(" ")))
+        items = json.dumps(lists[int(parts[j])], allow_nan=False)[1:-1].split(", ")
+        inner = pad + " "
+        out.append("[\n" + inner + (",\n" + inner).join(items) + "\n" + pad + "]")
+        out.append(parts[j + 1])
+    return "".join(out)
 
 
 def _write_csv_logs(out: Path, log: TeamLog) -> None:

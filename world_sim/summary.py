@@ -43,6 +43,15 @@ def _num(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _nums(a: np.ndarray) -> list[float | None]:
+    """:func:`_num` of each value of ``a``: one list of Python floats, None where not finite."""
+    a = np.asarray(a, dtype=float)
+    out: list[float | None] = a.tolist()
+    for i in np.flatnonzero(~np.isfinite(a)).tolist():
+        out[i] = None
+    return out
+
+
 def _slot_spacing(scenario: Scenario, robots: int, t: np.ndarray) -> float:
     """Smallest neighbouring-slot distance the schedule demands, sampled about every 1 s."""
     if robots < 2 or t.size == 0:
@@ -123,7 +132,7 @@ def summarize(
         "samples": int(stats.samples),
         "seed": int(seed),
         "table1": {k: _num(v) for k, v in team_table1(per).items()},
-        "per_robot": {k: [_num(x) for x in per[k]] for k in TABLE1_KEYS},
+        "per_robot": {k: _nums(per[k]) for k in TABLE1_KEYS},
     }
     real = backends.non_ideal() if backends is not None else []
     hw = real or [i for i in scenario.hardware if i < robots]
