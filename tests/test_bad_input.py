@@ -193,9 +193,9 @@ ONE_LINE_CASES = [
 # bus; the in-process simulator, whose robots have no key, takes up to MAX_SIM_ROBOTS (and
 # refuses a run whose memory estimate does not fit).
 BOUND = "--robots must be an integer in [2, 10000]"
-SIM_BOUND = "--robots must be an integer in [2, 100000]"
+SIM_BOUND = "--robots must be an integer in [2, 1000000]"
 BOUND_CASES = [
-    (["swarm", "sim", "S2", "--robots", "100001", "--out", "{run}"], SIM_BOUND),
+    (["swarm", "sim", "S2", "--robots", "1000001", "--out", "{run}"], SIM_BOUND),
     (["swarm", "run", "S2", "--robots", "10001", "--out", "{run}"], BOUND),
     (["world-sim", "--scenario", "S2", "--robots", "10001"], BOUND),
     (["swarm-agent", "--id", "0", "--robots", "10001"], BOUND),

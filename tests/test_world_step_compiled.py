@@ -196,6 +196,7 @@ def test_grid_sensing_is_the_k_d_tree_sensing(monkeypatch):
 
     shape = shape_state(get_scenario("S2").schedule, 0.0)
     checked = 0
+    rng_move = np.random.default_rng(1)
     for pos, rng_m in _point_sets(np.random.default_rng(0)):
         n = len(pos)
         q = np.concatenate([pos, np.zeros((n, 1))], axis=1)
@@ -216,6 +217,18 @@ def test_grid_sensing_is_the_k_d_tree_sensing(monkeypatch):
             assert out.separation == ref.min_separation
         else:  # the search stopped at the range: only a bound, which the caller replaces
             assert ref.min_separation > rng_m
+        # the next grid starts from this one's order (the hint): moved a little, then
+        # shuffled far (past the insertion sort's budget), the same answers as the tree
+        for moved in (pos + rng_move.normal(0, 0.05, pos.shape), rng_move.permutation(pos)):
+            q2 = np.concatenate([moved, np.zeros((n, 1))], axis=1)
+            with np.errstate(invalid="ignore"):
+                ref2 = step.sense(moved, sensor_range=rng_m, contact=0.5)
+            grid2 = wk.grid(q2)
+            assert grid2 is not None
+            np.testing.assert_array_equal(np.sort(grid2[5]), np.arange(n))  # a permutation
+            assert (np.diff(grid2[6]) >= 0).all()
+            out2 = wk.step(q2, np.zeros((n, 2)), shape, grid=grid2)
+            np.testing.assert_array_equal(out2.obstacle, ref2.obstacle)
         checked += 1
     assert checked == 60
 

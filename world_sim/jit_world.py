@@ -69,13 +69,19 @@ SENSE_GIVEN, SENSE_DENSE, SENSE_GRID = 0, 1, 2
 _NO_CELL = np.iinfo(np.int64).max
 
 
-def _grid(q: Array, h: float) -> tuple[bool, float, float, int, int, Any, Any]:
+def _grid(q: Array, h: float, hint: Any) -> tuple[bool, float, float, int, int, Any, Any, Any]:
     """Robots sorted by the square cell of side ``h`` they are in (compiled).
 
-    Returns ``(ok, x0, y0, nx, ny, order, keys)``: cell ``(cx, cy)`` of the ``nx`` by
-    ``ny`` box from ``(x0, y0)`` has key ``cy * nx + cx``; ``keys`` are the robots' keys sorted, ``order``
-    the robots in that order. ``ok`` is false when there are no finite positions or the
-    box has too many cells for 64-bit keys (the caller then senses with a k-d tree).
+    Returns ``(ok, x0, y0, nx, ny, order, keys, rank)``: cell ``(cx, cy)`` of the ``nx`` by
+    ``ny`` box from ``(x0, y0)`` has key ``cy * nx + cx``; ``keys`` are the robots' keys
+    sorted, ``order`` the robots in that order and ``rank`` each robot's place in it. ``ok``
+    is false when there are no finite positions or the box has too many cells for 64-bit
+    keys (the caller then senses with a k-d tree).
+
+    ``hint``, the order of the step before (or an empty array), is sorted by insertion: the
+    robots move a fraction of a cell a step, so few change places (O(n) work, against
+    argsort's O(n log n)); past ``4 n`` moves the sort is argsort's. Robots of one cell may
+    come in any order: :func:`_grid_closest` breaks ties by index.
     """
     n = q.shape[0]
     x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
@@ -86,7 +92,7 @@ def _grid(q: Array, h: float) -> tuple[bool, float, float, int, int, Any, Any]:
     keys = np.empty(n, dtype=np.int64)
     fx, fy = (x1 - x0) / h + 1.0, (y1 - y0) / h + 1.0
     if not (x0 <= x1 and fx * fy < 2.0 ** 60):
-        return False, 0.0, 0.0, 0, 0, np.empty(0, dtype=np.intp), keys
+        return False, 0.0, 0.0, 0, 0, np.empty(0, dtype=np.intp), keys, keys
     nx, ny = int(fx), int(fy)
     for i in range(n):
         x, y = q[i, 0], q[i, 1]
@@ -94,12 +100,66 @@ def _grid(q: Array, h: float) -> tuple[bool, float, float, int, int, Any, Any]:
             keys[i] = int((y - y0) / h) * nx + int((x - x0) / h)
         else:
             keys[i] = _NO_CELL
-    order = np.argsort(keys, kind="mergesort")
-    return True, x0, y0, nx, ny, order, keys[order]
+    sorted_ok = False
+    if hint.shape[0] == n:
+        order = hint.copy()
+        sk = keys[order]
+        budget = 4 * n + 64
+        for t in range(1, n):
+            k, m = sk[t], order[t]
+            u = t
+            while u > 0 and sk[u - 1] > k:
+                sk[u], order[u] = sk[u - 1], order[u - 1]
+                u -= 1
+            sk[u], order[u] = k, m
+            budget -= t - u
+            if budget < 0:
+                break
+        sorted_ok = budget >= 0
+    if not sorted_ok:
+        order = np.argsort(keys, kind="mergesort")
+        sk = keys[order]
+    rank = np.empty(n, dtype=np.int64)
+    for t in range(n):
+        rank[order[t]] = t
+    return True, x0, y0, nx, ny, order, sk, rank
+
+
+def _seek(keys: Any, key: int, t: int) -> int:
+    """The first place in the sorted ``keys`` whose key is ``key`` or more, from place ``t``.
+
+    A galloping search out from ``t`` (a robot's own place): the cells next to a robot's
+    are near its own in the order, so this takes a few steps, not ``log2 n``.
+    """
+    m = keys.shape[0]
+    if t >= m or keys[t] >= key:  # the answer is at or before t
+        step, hi = 1, t
+        lo = t - 1
+        while lo >= 0 and keys[lo] >= key:
+            hi = lo
+            lo = t - 2 * step
+            step *= 2
+        lo = max(lo, -1)
+        # keys[lo] < key (or lo = -1), keys[hi] >= key (or hi = m)
+    else:  # keys[t] < key: the answer is after t
+        step, lo = 1, t
+        hi = t + 1
+        while hi < m and keys[hi] < key:
+            lo = hi
+            hi = t + 2 * step
+            step *= 2
+        hi = min(hi, m)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if keys[mid] >= key:
+            hi = mid
+        else:
+            lo = mid
+    return hi
 
 
 def _grid_closest(i: int, q: Array, h: float, x0: float, y0: float, nx: int, ny: int,
-                  order: Any, keys: Any, sensor_range: float) -> tuple[int, float, bool]:
+                  order: Any, keys: Any, rank: Any, sensor_range: float) -> tuple[int, float, bool]:
     """Robot ``i``'s closest robot from the grid of :func:`_grid` (compiled).
 
     Squares of ``(2R+1)^2`` cells around the robot's own are searched for R = 1, 2, ...:
@@ -114,12 +174,13 @@ def _grid_closest(i: int, q: Array, h: float, x0: float, y0: float, nx: int, ny:
         return -1, np.inf, True
     cx, cy = int((x - x0) / h), int((y - y0) / h)
     best, j = np.inf, -1
+    own = rank[i]
     R = 1
     while True:
         for row in range(max(cy - R, 0), min(cy + R, ny - 1) + 1):
             lo_key = row * nx + max(cx - R, 0)
             hi_key = row * nx + min(cx + R, nx - 1)
-            t = np.searchsorted(keys, lo_key)
+            t = _seek(keys, lo_key, own)
             while t < keys.shape[0] and keys[t] <= hi_key:
                 m = order[t]
                 if m != i:
@@ -193,13 +254,13 @@ def _world(lo: int, hi: int, q: Array, wheels: Array, phi: Array, prev: Any, nxt
     far = 0
     near_sum, near_n = 0.0, 0
     wmax = robot.wheel_max_speed
-    h, x0, y0, nx, ny, order, keys = grid
+    h, x0, y0, nx, ny, order, keys, rank = grid
     rot = (math.cos(sh.rotation), math.sin(sh.rotation))
     for i in range(lo, hi):
         x, y, th, ph = q[i, 0], q[i, 1], q[i, 2], phi[i]
         if sensing != SENSE_GIVEN:
             if sensing == SENSE_GRID:
-                j, best, exact = _grid_closest(i, q, h, x0, y0, nx, ny, order, keys,
+                j, best, exact = _grid_closest(i, q, h, x0, y0, nx, ny, order, keys, rank,
                                                sensor_range)
                 if not exact:
                     far += 1
@@ -277,7 +338,7 @@ def _compiled_world() -> _World:
             types.FunctionType(globals()[name].__code__, mg, name))
 
     mg["_finite"] = compiled("_finite", inline="always")
-    for name in ("_grid", "_grid_closest"):
+    for name in ("_grid", "_seek", "_grid_closest"):
         mg[name] = compiled(name, error_model="numpy")
     return _World(mg["_grid"], compiled("_own", error_model="numpy", nogil=True),
                   compiled("_world", error_model="numpy", nogil=True))
@@ -318,7 +379,8 @@ class WorldOut(NamedTuple):
 #: First cell of the sensing grid, m; after each step it is 1.5 times the mean distance
 #: sensed (the answers do not depend on it, only the time).
 GRID_CELL = 1.25
-_NO_GRID = (1.0, 0.0, 0.0, 1, 1, np.empty(0, dtype=np.intp), np.empty(0, dtype=np.int64))
+_NO_GRID = (1.0, 0.0, 0.0, 1, 1, np.empty(0, dtype=np.intp), np.empty(0, dtype=np.int64),
+            np.empty(0, dtype=np.int64))
 
 
 class WorldKernel:
@@ -365,6 +427,7 @@ class WorldKernel:
         #: :data:`GRID_CELL` (a quarter of the range if that is less), then adapted.
         self.cell = min(GRID_CELL, self.sensor_range / 4.0) if self.sensor_range > 0 else 1.0
         self._entry: Any = None
+        self._order: Any = _NO_GRID[5]  # the last grid's order: the next one's hint
 
     def grid(self, q: Array) -> Any:
         """The cells :meth:`step` senses from (:func:`_grid`), or None.
@@ -373,8 +436,12 @@ class WorldKernel:
         cell keys): the caller then senses the team itself and gives the obstacles.
         """
         q = np.ascontiguousarray(q, dtype=float)
-        ok, x0, y0, nx, ny, order, keys = _compiled_world().grid(q, self.cell)
-        return (self.cell, x0, y0, nx, ny, order, keys) if ok else None
+        hint = self._order if self._order.shape[0] == q.shape[0] else _NO_GRID[5]
+        ok, x0, y0, nx, ny, order, keys, rank = _compiled_world().grid(q, self.cell, hint)
+        if not ok:
+            return None
+        self._order = order
+        return (self.cell, x0, y0, nx, ny, order, keys, rank)
 
     def step(self, q: Array, wheels: Array, shape: ShapeState, *, obstacle: Array | None = None,
              grid: Any = None, advance: bool = True, stopped: bool = False) -> WorldOut:

@@ -15,7 +15,7 @@ MIN_ROBOTS = 2
 MAX_ROBOTS = 10_000
 #: Largest team of the in-process simulator (swarm sim), which puts no id on a key; a run is
 #: also refused when its memory estimate exceeds what is available (swarm sim).
-MAX_SIM_ROBOTS = 100_000
+MAX_SIM_ROBOTS = 1_000_000
 
 
 def check_team_size(robots: object, *, what: str = "--robots", hi: int = MAX_ROBOTS,

@@ -39,7 +39,7 @@ SLOT_MARGIN = 0.3
 #: Named large teams of ``swarm sim``: name -> (preset, robots).
 LARGE_TEAMS: dict[str, tuple[str, int]] = {
     "S1-1k": ("S1", 1000), "S2-1k": ("S2", 1000), "S2-10k": ("S2", 10000),
-    "S2-100k": ("S2", 100000), "S4-10k": ("S4", 10000),
+    "S2-100k": ("S2", 100000), "S2-1M": ("S2", 1000000), "S4-10k": ("S4", 10000),
 }
 
 Array = NDArray[np.float64]

@@ -111,9 +111,9 @@ class ShapeSchedule:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"ShapeSchedule.{f.name} must be a finite number, got {v!r}")
-        for name in ("a_i", "a_f", "b_i", "b_f"):  # 1e6 m: a preset scaled for 10^5 robots fits
-            if not 0.0 < getattr(self, name) <= 1e6:
-                raise ValueError(f"ShapeSchedule.{name} must be in (0, 1e6] m, got {getattr(self, name)!r}")
+        for name in ("a_i", "a_f", "b_i", "b_f"):  # 1e7 m: a preset scaled for 10^6 robots fits
+            if not 0.0 < getattr(self, name) <= 1e7:
+                raise ValueError(f"ShapeSchedule.{name} must be in (0, 1e7] m, got {getattr(self, name)!r}")
         for name in ("m_i", "m_f"):
             if not 0.05 <= getattr(self, name) <= 20.0:
                 raise ValueError(f"ShapeSchedule.{name} must be in [0.05, 20], got {getattr(self, name)!r}")
@@ -123,8 +123,8 @@ class ShapeSchedule:
                 raise ValueError(f"ShapeSchedule.|{d}| must be below {a} so that radii stay positive")
         if not isinstance(self.star_lobes, int) or not 0 <= self.star_lobes <= 64:
             raise ValueError(f"ShapeSchedule.star_lobes must be an integer in [0, 64], got {self.star_lobes!r}")
-        if not 0.0 < self.tau <= 1e6:
-            raise ValueError(f"ShapeSchedule.tau must be in (0, 1e6] s, got {self.tau!r}")
+        if not 0.0 < self.tau <= 1e7:
+            raise ValueError(f"ShapeSchedule.tau must be in (0, 1e7] s, got {self.tau!r}")
         for name in ("center_vx", "center_vy"):
             if abs(getattr(self, name)) > 10.0:
                 raise ValueError(f"ShapeSchedule.{name} must be within +-10 m/s")
