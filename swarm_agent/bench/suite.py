@@ -24,7 +24,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -116,14 +116,60 @@ def _sim(quick: bool, large_duration: float = 300.0) -> dict[str, list[float]]:
         res.update(_sim_jit(_SIM_CASES[quick], cache))
         res.update(_sim_e2e(quick, cache))
     if not quick:
+        res.update(_sim_huge())
         res.update(_sim_large(large_duration, res))
+    return res
+
+
+#: ``swarm sim S2-100k --jit``'s simulated seconds in :func:`_sim_huge` (200 steps), and the
+#: million robots' (10 steps).
+HUGE_E2E_S = 10.0
+MILLION_S = 0.5
+
+
+def _sim_huge() -> dict[str, list[float]]:
+    """The compiled team at 1,000,000 and 100,000 robots, end to end and in the loop.
+
+    * ``sim_wall_s_1000000_jit``, ``sim_robot_steps_per_s_1000000_jit``,
+      ``sim_peak_rss_mb_1000000_jit``: :mod:`.probe_large`'s loop of 10 steps (11 samples),
+      S2 scaled to a million robots, into the columnar log; the child's peak RSS;
+    * ``sim_wall_s_1000000_jit_e2e``, ``sim_peak_rss_mb_1000000_jit_e2e``: ``swarm sim
+      S2-1M --jit --duration 0.5 --no-figures`` end to end;
+    * ``sim_wall_s_100000_jit_e2e``, ``sim_rtf_100000_jit_e2e``,
+      ``sim_peak_rss_mb_100000_jit_e2e``: ``swarm sim S2-100k --jit --duration 10
+      --no-figures`` end to end (issue 31's figure), after one untimed short run that
+      completes the numba cache for that size.
+
+    Absent without numba. Each peak RSS is that child's own (``wait4``).
+    """
+    if not jit.available():
+        return {}
+    res: dict[str, list[float]] = {}
+    env = {**os.environ, "SWARM_JIT": "1"}
+    n = 1_000_000
+    got = run_child([sys.executable, "-m", "swarm_agent.bench.probe_large", str(n),
+                     str(MILLION_S)], env=env)
+    if got.code != 0 or not got.out.split():
+        raise RuntimeError(f"the {n}-robot bench run failed (exit {got.code})")
+    loop = float(got.out.split()[0])
+    res[f"sim_wall_s_{n}_jit"] = [loop]
+    res[f"sim_robot_steps_per_s_{n}_jit"] = [n * (round(MILLION_S / 0.05) + 1) / loop]
+    res[f"sim_peak_rss_mb_{n}_jit"] = [got.rss_mb]
+    wall, rss = sim_e2e_run(["S2-1M", "--duration", f"{MILLION_S:g}"], compiled=True)
+    res[f"sim_wall_s_{n}_jit_e2e"], res[f"sim_peak_rss_mb_{n}_jit_e2e"] = [wall], [rss]
+    n = 100_000
+    sim_e2e_run(["S2-100k", "--duration", "0.2"], compiled=True)  # completes the cache
+    wall, rss = sim_e2e_run(["S2-100k", "--duration", f"{HUGE_E2E_S:g}"], compiled=True)
+    res[f"sim_wall_s_{n}_jit_e2e"], res[f"sim_rtf_{n}_jit_e2e"] = [wall], [HUGE_E2E_S / wall]
+    res[f"sim_peak_rss_mb_{n}_jit_e2e"] = [rss]
+    res[f"sim_duration_s_{n}_jit_e2e"] = [HUGE_E2E_S]
     return res
 
 
 #: Team sizes of the full bench's large runs, with their simulated seconds (None: the
 #: ``large_duration`` argument, 300 s by default). 100,000 robots run 100 steps.
 _LARGE_CASES: tuple[tuple[int, float | None, tuple[str, ...]], ...] = (
-    (10000, None, ("0", "1")), (100000, 5.0, ("0",)))
+    (10000, None, ("0", "1")), (100000, 5.0, ("0", "1")))
 
 
 def _sim_large(large_duration: float, done: dict[str, list[float]]) -> dict[str, list[float]]:
@@ -132,8 +178,6 @@ def _sim_large(large_duration: float, done: dict[str, list[float]]) -> dict[str,
     The engine's own time is the loop (``simulate``); the peak resident memory is the whole
     child's (``wait4``), import, log and summary included.
     """
-    import subprocess
-
     from swarm_agent.core import jit
 
     res: dict[str, list[float]] = {}
@@ -144,23 +188,17 @@ def _sim_large(large_duration: float, done: dict[str, list[float]]) -> dict[str,
                 continue
             suffix = "_jit" if mode == "1" else ""
             env = {**os.environ, "SWARM_JIT": mode}
-            child = subprocess.Popen([sys.executable, "-m", "swarm_agent.bench.probe_large",
-                                      str(n), str(duration)], env=env, stdout=subprocess.PIPE,
-                                     text=True)
-            assert child.stdout is not None
-            with child.stdout:
-                out = child.stdout.read()
-            _, status, usage = os.wait4(child.pid, 0)  # reaps it, with its resource usage
-            child.returncode = os.waitstatus_to_exitcode(status)
-            if child.returncode != 0 or not out.split():
-                raise RuntimeError(f"the {n}-robot bench run failed (exit {child.returncode})")
+            got = run_child([sys.executable, "-m", "swarm_agent.bench.probe_large", str(n),
+                             str(duration)], env=env)
+            if got.code != 0 or not got.out.split():
+                raise RuntimeError(f"the {n}-robot bench run failed (exit {got.code})")
+            out = got.out
             loop = float(out.split()[0])
             res[f"sim_wall_s_{n}{suffix}"] = [loop]
             res[f"sim_rtf_{n}{suffix}"] = [duration / loop]
             res[f"sim_robot_steps_per_s_{n}{suffix}"] = [n * (round(duration / 0.05) + 1) / loop]
             res[f"sim_duration_s_{n}{suffix}"] = [duration]
-            if mode == "0":
-                res[f"sim_peak_rss_mb_{n}"] = [usage.ru_maxrss * 1024 / 1e6]  # KiB on Linux
+            res[f"sim_peak_rss_mb_{n}{suffix}"] = [got.rss_mb]
     if "sim_wall_s_1000" in done and "sim_wall_s_10000" in res:
         per_1000 = statistics.median(done["sim_wall_s_1000"]) / (_SIM_CASES[False][2][1] / 0.05 + 1)
         per_10000 = res["sim_wall_s_10000"][0] / (round(large_duration / 0.05) + 1)
@@ -278,27 +316,80 @@ _E2E_CASES = {True: (21, 30.0, 1), False: (21, 300.0, 3)}
 _SWARM = ("-c", "import sys; from swarm_agent.cli.main import main; sys.exit(main())")
 
 
-def sim_e2e_wall(n: int, duration: float, *, compiled: bool = False,
-                 env: dict[str, str] | None = None, timeout: float = 3600.0) -> float:
-    """Wall seconds of ``swarm sim S2 --robots n --duration d --no-figures`` in a child.
+class Child(NamedTuple):
+    """What :func:`run_child` saw of a child process."""
+
+    out: str
+    err: str
+    code: int
+    wall: float  # s, spawn to exit
+    rss_mb: float  # the child's own peak resident memory (wait4's ru_maxrss), MB
+
+
+def run_child(cmd: list[str], *, env: dict[str, str] | None = None,
+              timeout: float = 3600.0) -> Child:
+    """Run ``cmd`` to its end; its output, exit code, wall time and peak RSS (``wait4``).
+
+    Killed after ``timeout`` s (its exit code is then the signal's).
+    """
+    import threading
+
+    t0 = time.perf_counter()
+    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=env)
+    timer = threading.Timer(timeout, child.kill)
+    timer.start()
+    try:
+        out, err = _read_both(child)
+        _, status, usage = os.wait4(child.pid, 0)  # reaps it, with its resource usage
+    finally:
+        timer.cancel()
+    child.returncode = os.waitstatus_to_exitcode(status)
+    wall = time.perf_counter() - t0
+    return Child(out, err, child.returncode, wall, usage.ru_maxrss * 1024 / 1e6)  # KiB
+
+
+def _read_both(child: subprocess.Popen[str]) -> tuple[str, str]:
+    """A child's whole stdout and stderr, read in two threads (neither pipe fills)."""
+    import threading
+
+    assert child.stdout is not None and child.stderr is not None
+    got: dict[str, str] = {}
+    reader = threading.Thread(target=lambda: got.update(err=child.stderr.read()))  # type: ignore[union-attr]
+    reader.start()
+    with child.stdout:
+        out = child.stdout.read()
+    reader.join()
+    child.stderr.close()
+    return out, got.get("err", "")
+
+
+def sim_e2e_run(args: list[str], *, compiled: bool = False, env: dict[str, str] | None = None,
+                timeout: float = 3600.0) -> tuple[float, float]:
+    """``swarm sim ARGS --no-figures`` in a child: wall seconds and the child's peak RSS, MB.
 
     From spawn to exit: the interpreter, the imports, the run, its log and ``summary.json``
     (checked to be there), as a user's command takes. ``compiled`` adds ``--jit``.
     """
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "run"
-        cmd = [sys.executable, *_SWARM, "sim", "S2", "--robots", str(n), "--duration",
-               f"{duration:g}", "--no-figures", "--quiet", "--out", str(out)]
+        cmd = [sys.executable, *_SWARM, "sim", *args, "--no-figures", "--quiet", "--out",
+               str(out)]
         if compiled:
             cmd.append("--jit")
-        t0 = time.perf_counter()
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False,
-                              env={**os.environ, **(env or {}), "MPLBACKEND": "Agg"})
-        wall = time.perf_counter() - t0
-        if done.returncode != 0 or not (out / "summary.json").is_file():
-            tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
-            raise RuntimeError(f"swarm sim S2 --robots {n} failed (exit {done.returncode}): {tail}")
-    return wall
+        got = run_child(cmd, env={**os.environ, **(env or {}), "MPLBACKEND": "Agg"},
+                        timeout=timeout)
+        if got.code != 0 or not (out / "summary.json").is_file():
+            tail = (got.err.strip().splitlines() or ["no output"])[-1]
+            raise RuntimeError(f"swarm sim {' '.join(args)} failed (exit {got.code}): {tail}")
+    return got.wall, got.rss_mb
+
+
+def sim_e2e_wall(n: int, duration: float, *, compiled: bool = False,
+                 env: dict[str, str] | None = None, timeout: float = 3600.0) -> float:
+    """Wall seconds of ``swarm sim S2 --robots n --duration d --no-figures`` in a child (:func:`sim_e2e_run`)."""
+    return sim_e2e_run(["S2", "--robots", str(n), "--duration", f"{duration:g}"],
+                       compiled=compiled, env=env, timeout=timeout)[0]
 
 
 def _sim_e2e(quick: bool, cache: str | None = None) -> dict[str, list[float]]:
