@@ -353,14 +353,16 @@ def _read_both(child: subprocess.Popen[str]) -> tuple[str, str]:
     """A child's whole stdout and stderr, read in two threads (neither pipe fills)."""
     import threading
 
-    assert child.stdout is not None and child.stderr is not None
+    stdout, stderr = child.stdout, child.stderr
+    assert stdout is not None
+    assert stderr is not None
     got: dict[str, str] = {}
-    reader = threading.Thread(target=lambda: got.update(err=child.stderr.read()))  # type: ignore[union-attr]
+    reader = threading.Thread(target=lambda: got.update(err=stderr.read()))
     reader.start()
-    with child.stdout:
-        out = child.stdout.read()
+    with stdout:
+        out = stdout.read()
     reader.join()
-    child.stderr.close()
+    stderr.close()
     return out, got.get("err", "")
 
 
