@@ -461,8 +461,10 @@ class WorldKernel:
             sensing, ob = (SENSE_DENSE if grid is None else SENSE_GRID), np.empty((n, 2))
         bad_all = not shape_finite(shape)
         sh = shape_record(STOP_SHAPE if bad_all else shape)
-        fout = np.empty((n, FLOAT_COLS))
-        bout = np.empty((n, FLAG_COLS), dtype=np.bool_)
+        # column-major: each output a contiguous column, as the log stores them (one block
+        # copy a column per sample, not a strided gather)
+        fout = np.empty((FLOAT_COLS, n)).T
+        bout = np.empty((FLAG_COLS, n), dtype=np.bool_).T
         q_out, w_out = np.empty((n, 3)), np.empty((n, 2))
         own = np.empty((n, OWN_COLS))
         phi, prev, nxt, valid = self._ring

@@ -58,7 +58,8 @@ def _slot_spacing(scenario: Scenario, robots: int, t: np.ndarray) -> float:
         return math.inf
     dt = float(t[1] - t[0]) if t.size > 1 else 1.0
     stride = max(1, round(1.0 / dt))
-    times = np.unique(np.append(t[::stride], t[-1]))
+    # sorted(set()) as np.unique, which imports numpy.ma (0.1 s of a command's start-up)
+    times = sorted(set(np.append(t[::stride], t[-1]).tolist()))
     return min(min_slot_spacing(shape_state(scenario.schedule, float(s)), robots) for s in times)
 
 

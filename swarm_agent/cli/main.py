@@ -1,27 +1,37 @@
-"""The umbrella ``swarm`` command. Each sub-command lives in its own module."""
+"""The umbrella ``swarm`` command. Each sub-command lives in its own module.
+
+``swarm NAME ...`` imports only the module of ``NAME`` (:data:`COMMANDS`): a command's
+start-up does not pay for the imports of the others (``swarm sim`` does not import the bus,
+zenoh or the console). ``swarm`` alone, ``swarm --help`` and an unknown name get the
+whole tree, :data:`app`.
+"""
 
 from __future__ import annotations
 
+import importlib
+import sys
 from typing import Any
 
 import typer
 
 from swarm_agent.entrypoint import run_app
 
-from . import (
-    bench_cmd,
-    console_cmd,
-    deploy_cmd,
-    foxglove_cmd,
-    fuzzy_cmd,
-    paper_cmd,
-    record_cmd,
-    run_cmd,
-    shape_cmd,
-    sim_cmd,
-    stop_cmd,
-    sweep_cmd,
-)
+#: Command modules, in the order of ``swarm --help``, with the names each registers.
+COMMANDS: dict[str, tuple[str, ...]] = {
+    "sim_cmd": ("sim", "report"),
+    "fuzzy_cmd": ("fuzzy",),
+    "paper_cmd": ("paper",),
+    "run_cmd": ("run",),
+    "shape_cmd": ("shape",),
+    "stop_cmd": ("stop",),
+    "console_cmd": ("console",),
+    "foxglove_cmd": ("foxglove",),
+    "record_cmd": ("record", "export", "replay"),
+    "deploy_cmd": ("deploy",),
+    "bench_cmd": ("bench",),
+    "sweep_cmd": ("sweep",),
+}
+_MODULE_OF = {name: mod for mod, names in COMMANDS.items() for name in names}
 
 
 class _Swarm(typer.Typer):
@@ -33,28 +43,35 @@ class _Swarm(typer.Typer):
         run_app(self, "swarm")
 
 
-app = _Swarm(
-    name="swarm",
-    rich_markup_mode=None,  # plain help: brackets, flags and docstrings print as written
-    help="Decentralized NSB formation control of differential-drive robot teams.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
-sim_cmd.register(app)
-fuzzy_cmd.register(app)
-paper_cmd.register(app)
-run_cmd.register(app)
-shape_cmd.register(app)
-stop_cmd.register(app)
-console_cmd.register(app)
-foxglove_cmd.register(app)
-record_cmd.register(app)
-deploy_cmd.register(app)
-bench_cmd.register(app)
-sweep_cmd.register(app)
+def build(modules: tuple[str, ...] | None = None) -> _Swarm:
+    """The ``swarm`` app with the commands of ``modules`` (default: all of :data:`COMMANDS`)."""
+    new = _Swarm(
+        name="swarm",
+        rich_markup_mode=None,  # plain help: brackets, flags and docstrings print as written
+        help="Decentralized NSB formation control of differential-drive robot teams.",
+        no_args_is_help=True,
+        add_completion=False,
+        pretty_exceptions_enable=False,
+    )
+    for mod in COMMANDS if modules is None else modules:
+        importlib.import_module(f"{__package__}.{mod}").register(new)
+    if modules is not None:
+        @new.callback()
+        def _group() -> None:  # a group even with one command: `swarm NAME ...` as in the tree
+            """Decentralized NSB formation control of differential-drive robot teams."""
+    return new
+
+
+def __getattr__(name: str) -> Any:
+    """``app``, the whole tree, built on first use (tests, ``python -m``, the docs)."""
+    if name == "app":
+        whole = build()
+        globals()["app"] = whole
+        return whole
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def main() -> None:
     """Console-script entry point (``swarm``): a usage error is one line, exit 2."""
-    run_app(app, "swarm")
+    mod = _MODULE_OF.get(sys.argv[1]) if len(sys.argv) > 1 else None
+    run_app(build(None if mod is None else (mod,)), "swarm")
