@@ -70,3 +70,33 @@ def test_a_bad_text_is_caught():  # the checks themselves
     assert _problems("until ``swarm stop --release``.")
     assert _problems("see :func:`send_stop`")
     assert not _problems("--robots <int> Team size [default: preset's]. Run length, s.")
+
+
+def test_each_command_module_registers_the_names_the_lazy_entry_routes():
+    """``swarm NAME`` builds the app of NAME's module only (cli.main.COMMANDS): the names
+    must be those the module registers, and their help the same as in the whole tree."""
+    from swarm_agent.cli import main as cli_main
+
+    whole = set(typer.main.get_command(app).commands)
+    assert whole == {n for names in cli_main.COMMANDS.values() for n in names}
+    runner = CliRunner()
+    for mod, names in cli_main.COMMANDS.items():
+        part = cli_main.build((mod,))
+        assert set(typer.main.get_command(part).commands) == set(names), mod
+        for name in names:
+            one = runner.invoke(part, [name, "--help"], terminal_width=100)
+            assert one.exit_code == 0, (mod, name, one.output)
+            assert one.output == runner.invoke(app, [name, "--help"], terminal_width=100).output
+
+
+def test_swarm_sim_does_not_import_the_bus():
+    """A sim's start-up pays for the simulator's imports only (zenoh, the console's are not)."""
+    code = ("import sys; sys.argv = ['swarm', 'sim', '--help']\n"
+            "from swarm_agent.cli.main import main\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('zenoh', 'swarm_agent.bus.session', 'numpy.ma') "
+            "if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]"
