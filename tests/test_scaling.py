@@ -46,7 +46,7 @@ def test_small_teams_do_not_shrink_and_spacing_sets_the_gap():
     with pytest.raises(ValueError, match="spacing"):
         team_scale(sc, 100, radius=R, spacing=-1.0)
     with pytest.raises(ValueError, match="a_i"):
-        scale_scenario(sc, 1e6)  # beyond ShapeSchedule's bounds
+        scale_scenario(sc, 1e7)  # beyond ShapeSchedule's bounds (1e7 m)
 
 
 def test_clearance_is_the_smallest_neighbour_distance_over_the_run():
@@ -78,3 +78,14 @@ def test_large_team_names():
         assert sc is get_scenario(preset)
         assert robots == n
     assert large_team("S2") is None
+
+
+def test_a_million_robot_team_scales_within_the_shape_bounds():
+    """S2-1M: S2 grown for 1,000,000 robots is a valid schedule (bounds 1e7 m and s) whose
+    neighbouring slots keep the paper's spacing."""
+    sc, n = large_team("S2-1M")
+    f = team_scale(sc, n, radius=R)
+    big = scale_scenario(sc, f)
+    assert 1e4 < f and big.schedule.tau <= 1e7
+    paper = slot_clearance(sc.schedule, sc.robots)
+    assert slot_clearance(big.schedule, n) >= min(paper, 2 * R + SLOT_MARGIN) * (1 - 1e-9)
