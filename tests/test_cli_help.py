@@ -73,8 +73,10 @@ def test_a_bad_text_is_caught():  # the checks themselves
 
 
 def test_each_command_module_registers_the_names_the_lazy_entry_routes():
-    """``swarm NAME`` builds the app of NAME's module only (cli.main.COMMANDS): the names
-    must be those the module registers, and their help the same as in the whole tree."""
+    """``swarm NAME`` builds the app of NAME's module only (cli.main.COMMANDS).
+
+    The names must be those the module registers, and their help the same as in the tree.
+    """
     from swarm_agent.cli import main as cli_main
 
     whole = set(typer.main.get_command(app).commands)

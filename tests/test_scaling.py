@@ -81,11 +81,14 @@ def test_large_team_names():
 
 
 def test_a_million_robot_team_scales_within_the_shape_bounds():
-    """S2-1M: S2 grown for 1,000,000 robots is a valid schedule (bounds 1e7 m and s) whose
-    neighbouring slots keep the paper's spacing."""
+    """S2-1M: S2 grown for 1,000,000 robots is a valid schedule (bounds 1e7 m and s).
+
+    Its neighbouring slots keep the paper's spacing.
+    """
     sc, n = large_team("S2-1M")
     f = team_scale(sc, n, radius=R)
     big = scale_scenario(sc, f)
-    assert 1e4 < f and big.schedule.tau <= 1e7
+    assert f > 1e4
+    assert big.schedule.tau <= 1e7
     paper = slot_clearance(sc.schedule, sc.robots)
     assert slot_clearance(big.schedule, n) >= min(paper, 2 * R + SLOT_MARGIN) * (1 - 1e-9)
