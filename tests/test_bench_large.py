@@ -1,6 +1,9 @@
 """The full bench's large-team figures: a child process per run, RTF and peak RSS (VmHWM)."""
 
+import pytest
+
 from swarm_agent.bench import suite as bench
+from swarm_agent.core import jit
 
 
 def test_large_runs_report_rtf_peak_rss_and_scaling(monkeypatch):
@@ -77,3 +80,20 @@ def test_irsim_probe_runs():
     import world_sim.bench_peers as peers
 
     assert peers.irsim_robot_steps_per_s(5, 20) > 0.0
+
+
+@pytest.mark.slow
+def test_huge_runs_report_loop_end_to_end_rss_and_cpu():
+    """_sim_huge's code path on small stand-ins (the real sizes: swarm bench, full)."""
+    if not jit.available():
+        pytest.skip("needs numba (the jit extra)")
+    res = bench._sim_huge(big=(300, ("S2", "--robots", "300"), 0.1),
+                          e2e=(200, ("S2", "--robots", "200"), 0.5))
+    assert res["sim_robot_steps_per_s_300_jit"][0] == 300 * 3 / res["sim_wall_s_300_jit"][0]
+    for key in ("sim_peak_rss_mb_300_jit", "sim_peak_rss_mb_300_jit_e2e",
+                "sim_peak_rss_mb_200_jit_e2e"):
+        assert 30.0 < res[key][0] < 4000.0, key  # a Python with numpy and numba
+    for key in ("sim_cpu_s_300_jit", "sim_cpu_s_300_jit_e2e", "sim_cpu_s_200_jit_e2e"):
+        assert res[key][0] > 0.1, key
+    assert res["sim_rtf_200_jit_e2e"][0] == 0.5 / res["sim_wall_s_200_jit_e2e"][0]
+    assert res["sim_duration_s_200_jit_e2e"] == [0.5]

@@ -127,42 +127,49 @@ HUGE_E2E_S = 10.0
 MILLION_S = 0.5
 
 
-def _sim_huge() -> dict[str, list[float]]:
+def _sim_huge(big: tuple[int, tuple[str, ...], float] = (1_000_000, ("S2-1M",), MILLION_S),
+              e2e: tuple[int, tuple[str, ...], float] = (100_000, ("S2-100k",), HUGE_E2E_S)
+              ) -> dict[str, list[float]]:
     """The compiled team at 1,000,000 and 100,000 robots, end to end and in the loop.
 
     * ``sim_wall_s_1000000_jit``, ``sim_robot_steps_per_s_1000000_jit``,
-      ``sim_peak_rss_mb_1000000_jit``: :mod:`.probe_large`'s loop of 10 steps (11 samples),
-      S2 scaled to a million robots, into the columnar log; the child's peak RSS;
-    * ``sim_wall_s_1000000_jit_e2e``, ``sim_peak_rss_mb_1000000_jit_e2e``: ``swarm sim
-      S2-1M --jit --duration 0.5 --no-figures`` end to end;
+      ``sim_peak_rss_mb_1000000_jit``, ``sim_cpu_s_1000000_jit``: :mod:`.probe_large`'s loop
+      of 10 steps (11 samples), S2 scaled to a million robots, into the columnar log; the
+      child's peak RSS and CPU time;
+    * ``sim_wall_s_1000000_jit_e2e``, ``sim_peak_rss_mb_1000000_jit_e2e``,
+      ``sim_cpu_s_1000000_jit_e2e``: ``swarm sim S2-1M --jit --duration 0.5 --no-figures``
+      end to end;
     * ``sim_wall_s_100000_jit_e2e``, ``sim_rtf_100000_jit_e2e``,
-      ``sim_peak_rss_mb_100000_jit_e2e``: ``swarm sim S2-100k --jit --duration 10
-      --no-figures`` end to end (issue 31's figure), after one untimed short run that
-      completes the numba cache for that size.
+      ``sim_peak_rss_mb_100000_jit_e2e``, ``sim_cpu_s_100000_jit_e2e``: ``swarm sim S2-100k
+      --jit --duration 10 --no-figures`` end to end (issue 31's figure), after one untimed
+      short run that completes the numba cache for that size.
 
-    Absent without numba. Each peak RSS is that child's own (``wait4``).
+    ``big`` and ``e2e`` are (robots, ``swarm sim`` preset arguments, simulated seconds).
+    Absent without numba. Each peak RSS and CPU time is that child's own (``wait4``).
     """
     if not jit.available():
         return {}
     res: dict[str, list[float]] = {}
     env = {**os.environ, "SWARM_JIT": "1"}
-    n = 1_000_000
+    n, preset, duration = big
     got = run_child([sys.executable, "-m", "swarm_agent.bench.probe_large", str(n),
-                     str(MILLION_S)], env=env)
+                     str(duration)], env=env)
     if got.code != 0 or not got.out.split():
         raise RuntimeError(f"the {n}-robot bench run failed (exit {got.code})")
     loop = float(got.out.split()[0])
     res[f"sim_wall_s_{n}_jit"] = [loop]
-    res[f"sim_robot_steps_per_s_{n}_jit"] = [n * (round(MILLION_S / 0.05) + 1) / loop]
-    res[f"sim_peak_rss_mb_{n}_jit"] = [got.rss_mb]
-    wall, rss = sim_e2e_run(["S2-1M", "--duration", f"{MILLION_S:g}"], compiled=True)
-    res[f"sim_wall_s_{n}_jit_e2e"], res[f"sim_peak_rss_mb_{n}_jit_e2e"] = [wall], [rss]
-    n = 100_000
-    sim_e2e_run(["S2-100k", "--duration", "0.2"], compiled=True)  # completes the cache
-    wall, rss = sim_e2e_run(["S2-100k", "--duration", f"{HUGE_E2E_S:g}"], compiled=True)
-    res[f"sim_wall_s_{n}_jit_e2e"], res[f"sim_rtf_{n}_jit_e2e"] = [wall], [HUGE_E2E_S / wall]
-    res[f"sim_peak_rss_mb_{n}_jit_e2e"] = [rss]
-    res[f"sim_duration_s_{n}_jit_e2e"] = [HUGE_E2E_S]
+    res[f"sim_robot_steps_per_s_{n}_jit"] = [n * (round(duration / 0.05) + 1) / loop]
+    res[f"sim_peak_rss_mb_{n}_jit"], res[f"sim_cpu_s_{n}_jit"] = [got.rss_mb], [got.cpu_s]
+    got = sim_e2e_run([*preset, "--duration", f"{duration:g}"], compiled=True)
+    res[f"sim_wall_s_{n}_jit_e2e"], res[f"sim_peak_rss_mb_{n}_jit_e2e"] = [got.wall], [got.rss_mb]
+    res[f"sim_cpu_s_{n}_jit_e2e"] = [got.cpu_s]
+    n, preset, duration = e2e
+    sim_e2e_run([*preset, "--duration", "0.2"], compiled=True)  # completes the cache
+    got = sim_e2e_run([*preset, "--duration", f"{duration:g}"], compiled=True)
+    res[f"sim_wall_s_{n}_jit_e2e"] = [got.wall]
+    res[f"sim_rtf_{n}_jit_e2e"] = [duration / got.wall]
+    res[f"sim_peak_rss_mb_{n}_jit_e2e"], res[f"sim_cpu_s_{n}_jit_e2e"] = [got.rss_mb], [got.cpu_s]
+    res[f"sim_duration_s_{n}_jit_e2e"] = [duration]
     return res
 
 
@@ -324,6 +331,7 @@ class Child(NamedTuple):
     code: int
     wall: float  # s, spawn to exit
     rss_mb: float  # the child's own peak resident memory (wait4's ru_maxrss), MB
+    cpu_s: float  # the child's user + system CPU time, s (all its threads)
 
 
 def run_child(cmd: list[str], *, env: dict[str, str] | None = None,
@@ -346,7 +354,8 @@ def run_child(cmd: list[str], *, env: dict[str, str] | None = None,
         timer.cancel()
     child.returncode = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - t0
-    return Child(out, err, child.returncode, wall, usage.ru_maxrss * 1024 / 1e6)  # KiB
+    return Child(out, err, child.returncode, wall, usage.ru_maxrss * 1024 / 1e6,  # KiB
+                 usage.ru_utime + usage.ru_stime)
 
 
 def _read_both(child: subprocess.Popen[str]) -> tuple[str, str]:
@@ -367,8 +376,8 @@ def _read_both(child: subprocess.Popen[str]) -> tuple[str, str]:
 
 
 def sim_e2e_run(args: list[str], *, compiled: bool = False, env: dict[str, str] | None = None,
-                timeout: float = 3600.0) -> tuple[float, float]:
-    """``swarm sim ARGS --no-figures`` in a child: wall seconds and the child's peak RSS, MB.
+                timeout: float = 3600.0) -> Child:
+    """``swarm sim ARGS --no-figures`` in a child (:func:`run_child`): wall, peak RSS, CPU.
 
     From spawn to exit: the interpreter, the imports, the run, its log and ``summary.json``
     (checked to be there), as a user's command takes. ``compiled`` adds ``--jit``.
@@ -384,14 +393,14 @@ def sim_e2e_run(args: list[str], *, compiled: bool = False, env: dict[str, str] 
         if got.code != 0 or not (out / "summary.json").is_file():
             tail = (got.err.strip().splitlines() or ["no output"])[-1]
             raise RuntimeError(f"swarm sim {' '.join(args)} failed (exit {got.code}): {tail}")
-    return got.wall, got.rss_mb
+    return got
 
 
 def sim_e2e_wall(n: int, duration: float, *, compiled: bool = False,
                  env: dict[str, str] | None = None, timeout: float = 3600.0) -> float:
     """Wall seconds of ``swarm sim S2 --robots n --duration d --no-figures`` in a child (:func:`sim_e2e_run`)."""
     return sim_e2e_run(["S2", "--robots", str(n), "--duration", f"{duration:g}"],
-                       compiled=compiled, env=env, timeout=timeout)[0]
+                       compiled=compiled, env=env, timeout=timeout).wall
 
 
 def _sim_e2e(quick: bool, cache: str | None = None) -> dict[str, list[float]]:
