@@ -26,7 +26,7 @@ def test_the_quick_path_reports_the_end_to_end_figures(monkeypatch):
 
 
 def test_a_failing_command_is_an_error_not_a_figure():
-    with pytest.raises(RuntimeError, match="swarm sim S2 --robots 0 failed"):
+    with pytest.raises(RuntimeError, match="swarm sim S2 --robots 0 --duration 1 failed"):
         bench.sim_e2e_wall(0, 1.0)
 
 
