@@ -134,7 +134,7 @@ def test_sim_prints_table_next_to_paper(tmp_path):
         # was a MemoryError traceback; an in-memory (CSV) log of 100,000 robots does not fit
         (["S2", "--robots", "100000", "--log", "csv"], "GiB are available"),
         (["S3", "--robots", "200", "--spacing", "paper"], "closer than two footprint radii"),
-        (["S3", "--robots", "10000"], "beyond the shape's bounds"),
+        (["S3", "--robots", "100000"], "beyond the shape's bounds"),  # bounds: 1e7 m and s
         (["S2", "--spacing", "0.3"], "--spacing must be more than two footprint radii"),
         (["S2", "--spacing", "wide"], "--spacing must be auto, paper or a distance"),
     ],
