@@ -43,13 +43,23 @@ def _num(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _nums(a: np.ndarray) -> list[float | None]:
+    """:func:`_num` of each value of ``a``: one list of Python floats, None where not finite."""
+    a = np.asarray(a, dtype=float)
+    out: list[float | None] = a.tolist()
+    for i in np.flatnonzero(~np.isfinite(a)).tolist():
+        out[i] = None
+    return out
+
+
 def _slot_spacing(scenario: Scenario, robots: int, t: np.ndarray) -> float:
     """Smallest neighbouring-slot distance the schedule demands, sampled about every 1 s."""
     if robots < 2 or t.size == 0:
         return math.inf
     dt = float(t[1] - t[0]) if t.size > 1 else 1.0
     stride = max(1, round(1.0 / dt))
-    times = np.unique(np.append(t[::stride], t[-1]))
+    # sorted(set()) as np.unique, which imports numpy.ma (0.1 s of a command's start-up)
+    times = sorted(set(np.append(t[::stride], t[-1]).tolist()))
     return min(min_slot_spacing(shape_state(scenario.schedule, float(s)), robots) for s in times)
 
 
@@ -123,7 +133,7 @@ def summarize(
         "samples": int(stats.samples),
         "seed": int(seed),
         "table1": {k: _num(v) for k, v in team_table1(per).items()},
-        "per_robot": {k: [_num(x) for x in per[k]] for k in TABLE1_KEYS},
+        "per_robot": {k: _nums(per[k]) for k in TABLE1_KEYS},
     }
     real = backends.non_ideal() if backends is not None else []
     hw = real or [i for i in scenario.hardware if i < robots]
