@@ -68,12 +68,6 @@ def test_s1_other_random_starts_converge_without_contact(seed: int) -> None:
     assert not log.overlap_pairs
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 28: the identification runs use the default controller, whose law the deadlock "
-    "resolution changed (the headway's capped closing speed and the detour's side are not "
-    "behind a switch), so they regenerate another rule base (largest difference 15); the "
-    "shipped one is kept until it is re-identified on purpose, since that changes every "
-    "fuzzy figure and the goldens' identified sets"))
 def test_shipped_rulebase_regenerates_to_rounding() -> None:
     swarm = Path(sys.executable).with_name("swarm")
     res = subprocess.run([str(swarm), "fuzzy", "identify", "--check"], capture_output=True, text=True,

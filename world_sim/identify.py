@@ -31,7 +31,7 @@ from swarm_agent.core.fuzzy import N_RULES
 
 from .engine import simulate
 
-__all__ = ["IDENTIFICATION_RUNS", "fit_system", "identify"]
+__all__ = ["IDENTIFICATION_LAW", "IDENTIFICATION_RUNS", "fit_system", "identify"]
 
 Array = NDArray[np.float64]
 
@@ -39,6 +39,18 @@ Array = NDArray[np.float64]
 IDENTIFICATION_RUNS: tuple[tuple[str, int, float], ...] = (
     ("S1", 11, 120.0), ("S1", 12, 120.0), ("S2", 0, 300.0), ("S3", 0, 300.0), ("S4", 0, 300.0),
 )
+#: The control law of the identification's runs: the default controller with the departures
+#: that came after the shipped rule base's identification turned off (issue 28: the deadlock
+#: resolution, the far-from-slot gain floor, the headway's capped closing speed and the
+#: detour's moving side). Under this law ``swarm fuzzy identify`` regenerates the shipped
+#: rule base; the default's later switches change how a rule base is used, not which one.
+#: Recorded in the rule base's ``meta["law"]``.
+IDENTIFICATION_LAW: dict[str, float | bool] = {
+    "deadlock_turn": 0.0,
+    "approach_gain": 0.0,
+    "headway_cap": False,
+    "detour_moving_side": False,
+}
 ERROR_UNIVERSE_2 = (30.0, 30.0, float(np.pi))
 ERROR_UNIVERSE_3 = (60.0, 60.0, float(np.pi))
 WHEEL_UNIVERSE = 2.0  # m/s: the paper's +-2000 mm/s
@@ -127,7 +139,8 @@ def identify(
     Parameters
     ----------
     params : ControllerParams, optional
-        Controller settings; ``gains`` is forced to ``"oracle"``.
+        Controller settings; ``gains`` is forced to ``"oracle"``. None: the default
+        controller with ``IDENTIFICATION_LAW`` applied.
     robot : RobotParams, optional
         Robot geometry.
     dt : float
@@ -146,7 +159,7 @@ def identify(
     RuleBase
         Both systems, with the procedure and fit statistics in ``meta``.
     """
-    p = (params or ControllerParams()).replace(gains="oracle")
+    p = (params or ControllerParams().replace(**IDENTIFICATION_LAW)).replace(gains="oracle")
     r = robot or RobotParams()
     e2, e3, wh, l2, l3 = [], [], [], [], []
 
@@ -196,6 +209,7 @@ def identify(
         "dagger_rounds": dagger_rounds,
         "dt": dt,
         "stride": stride,
+        "law": {k: getattr(p, k) for k in IDENTIFICATION_LAW},
         "saturation_margin": p.saturation_margin,
         "tracking_gain_max": p.tracking_gain_max,
         "sync_gain_max": p.sync_gain_max,

@@ -31,7 +31,8 @@ Array = NDArray[np.float64]
 
 
 def detour_slots(q: Array, obstacle: Array, slot: SlotSet, *, start: float, near: float,
-                 clearance: float, wheels: Array | None = None) -> tuple[SlotSet, Array]:
+                 clearance: float, wheels: Array | None = None,
+                 moving_side: bool = True) -> tuple[SlotSet, Array]:
     """Return the slots that task 2 should track, and the blend per robot.
 
     Parameters
@@ -50,6 +51,9 @@ def detour_slots(q: Array, obstacle: Array, slot: SlotSet, *, start: float, near
     wheels : ndarray of shape (n, 2), optional
         Current wheel speeds: within 45 degrees of the line to the obstacle the side is the
         one the robot moves to (``kernel_task1.DETOUR_BAND``); None: standing still.
+    moving_side : bool
+        ``ControllerParams.detour_moving_side``; False: the slot's side (right when straight
+        behind) everywhere, aea3b5d's law.
 
     Returns
     -------
@@ -78,10 +82,12 @@ def detour_slots(q: Array, obstacle: Array, slot: SlotSet, *, start: float, near
     # and the slot's side (right when straight behind) when it stands still
     v = np.zeros(len(p)) if wheels is None else 0.5 * (wheels[:, 0] + wheels[:, 1])
     moving = v * (u[:, 0] * np.sin(q[:, 2]) - u[:, 1] * np.cos(q[:, 2]))
+    slot_side = np.where(lateral > 0.05, 1.0, -1.0)
     side = np.where(np.abs(lateral) > DETOUR_BAND * gn, np.where(lateral > 0.0, 1.0, -1.0),
                     np.where(moving > DETOUR_MOVING, 1.0,
-                             np.where(moving < -DETOUR_MOVING, -1.0,
-                                      np.where(lateral > 0.05, 1.0, -1.0))))
+                             np.where(moving < -DETOUR_MOVING, -1.0, slot_side)))
+    if not moving_side:
+        side = slot_side
     normal = side[:, None] * np.stack([-u[:, 1], u[:, 0]], axis=1)
     waypoint = p + clearance * normal
     pos = slot.pos + blend[:, None] * (waypoint - slot.pos)

@@ -100,12 +100,16 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], to_obstacle: tuple[Any, Any, Any
     rr = rotation_rate
     slot_rate = (((vx * cr + vy * sr) + rr * ly) / Cg - lx * Cgd / (Cg * Cg),
                  ((vx * -sr + vy * cr) + rr * -lx) / Sg - ly * Sgd / (Sg * Sg))
-    # the slot's side where it is clearly off the line; else the side the robot moves to
-    moving = 0.5 * (wheels[0] + wheels[1]) * (ux * xp.sin(q[2]) - uy * xp.cos(q[2]))
-    side = xp.where(abs(lateral) > DETOUR_BAND * gn, xp.where(lateral > 0.0, 1.0, -1.0),
-                    xp.where(moving > DETOUR_MOVING, 1.0,
-                             xp.where(moving < -DETOUR_MOVING, -1.0,
-                                      xp.where(lateral > 0.05, 1.0, -1.0))))
+    # ``detour_moving_side``: the slot's side where it is clearly off the line; else the
+    # side the robot moves to
+    slot_side = xp.where(lateral > 0.05, 1.0, -1.0)  # right when straight behind
+    if params.detour_moving_side:
+        moving = 0.5 * (wheels[0] + wheels[1]) * (ux * xp.sin(q[2]) - uy * xp.cos(q[2]))
+        side = xp.where(abs(lateral) > DETOUR_BAND * gn, xp.where(lateral > 0.0, 1.0, -1.0),
+                        xp.where(moving > DETOUR_MOVING, 1.0,
+                                 xp.where(moving < -DETOUR_MOVING, -1.0, slot_side)))
+    else:  # aea3b5d's law: the slot's side
+        side = slot_side
     tx = px + blend * ((x + clr * side * -uy) - px)
     ty = py + blend * ((y + clr * side * ux) - py)
     point = (tx, ty, vx * (1.0 - blend), vy * (1.0 - blend))
@@ -155,7 +159,8 @@ def task1_activation(xp: Any, *, to_obstacle: tuple[Any, Any, Any], present: Any
 
     (the candidate's closing speed, scaled as the feasibility bound will scale the candidate
     under the margin ``v_m``: an unbounded candidate of 10 m/s would switch task 1 on 6 m
-    away, off at the next step, and chatter; issue 28).
+    away, off at the next step, and chatter; issue 28). ``headway_cap`` off: the factor
+    ``min(1, ...)`` is 1 (aea3b5d's law, which the shipped rule base was identified under).
     """
     tx, ty, dist = to_obstacle
     cth, sth, _ = frame
@@ -167,10 +172,12 @@ def task1_activation(xp: Any, *, to_obstacle: tuple[Any, Any, Any], present: Any
     dtol = params.collision_distance
     dact = xp.where(present, dist, math.inf)
     if params.task1_smooth:
-        peak = xp.maximum(abs(lower[0]), abs(lower[1]))
-        cap = xp.where(peak > margin, margin / xp.where(peak > margin, peak, 1.0), 1.0)
-        d_on = params.collision_activation + params.collision_headway * (
-            xp.maximum(closing, 0.0) * cap)
+        ahead = xp.maximum(closing, 0.0)
+        if params.headway_cap:  # the candidate's closing speed scaled under the margin
+            peak = xp.maximum(abs(lower[0]), abs(lower[1]))
+            ahead = ahead * xp.where(peak > margin, margin / xp.where(peak > margin, peak, 1.0),
+                                     1.0)
+        d_on = params.collision_activation + params.collision_headway * ahead
         h = smoothstep(xp, (d_on - dact) / (d_on - dtol))
     else:  # the paper's task 1, on within collision_activation (trap 1's fix only)
         h = xp.where(dact <= params.collision_activation, 1.0, 0.0)

@@ -68,7 +68,8 @@ class RobotParams:
 
 
 #: The on/off departures from the paper besides ``gain_bound`` (fields of ControllerParams).
-_SWITCHES = ("task1_smooth", "bearing_gate", "task1_scale", "no_closing")
+_SWITCHES = ("task1_smooth", "bearing_gate", "task1_scale", "no_closing", "headway_cap",
+             "detour_moving_side")
 
 #: ``--controller paper``: every departure from the paper's method turned off. What stays is
 #: the documented fixes of its errors (docs/interpretation.md) and the saturation guard.
@@ -85,6 +86,8 @@ PAPER_SWITCHES: dict[str, object] = {
     "barrier_rate": 0.0,  # no closing-speed barrier
     "deadlock_turn": 0.0,  # eq. (8): the dropped lateral part stays dropped
     "approach_gain": 0.0,  # section 4: the TS gains alone, also far from the slot
+    "headway_cap": False,  # (moot: task1_smooth is off) no headway to cap
+    "detour_moving_side": False,  # (moot: detour_clearance is 0) no detour to side
     "composition": "paper",  # eq. (8) as written
     "gains": "fuzzy",  # section 4
 }
@@ -165,6 +168,18 @@ class ControllerParams:
         from 0.5 m; swarm_agent/core/deadlock.py): the TS system answers ``gain_min`` for
         scaled errors beyond its universe, and the robot creeps (beyond the paper). 0: the
         TS gains alone.
+    headway_cap : bool
+        The headway term of ``task1_smooth`` takes the candidate's closing speed scaled under
+        ``saturation_margin * wheel_max_speed``, as the feasibility bound will scale the
+        candidate (beyond the paper; issue 28: an unbounded candidate of 10 m/s switched
+        task 1 on 6 m away and off at the next step). False: the candidate's closing speed as
+        it is (aea3b5d's law, under which the shipped rule base was identified).
+    detour_moving_side : bool
+        The detour passes the closest robot on the slot's side only where the slot is more
+        than 45 degrees off the line to it; within that band on the side the robot already
+        moves to (its current wheel speeds), the slot's side when it stands still (beyond
+        the paper; issue 28, the closest-robot flicker of seeds 27 and 53). False: the
+        slot's side everywhere, right when straight behind (aea3b5d's law).
     task1_smooth : bool
         Smooth activation of task 1 (beyond the paper): rows fully on at ``d_TOL``, off
         beyond ``collision_activation + collision_headway * closing``, smoothstep between.
@@ -215,6 +230,8 @@ class ControllerParams:
     deadlock_turn: float = 2.0
     approach_gain: float = 0.3
     gain_bound: bool = True
+    headway_cap: bool = True
+    detour_moving_side: bool = True
     task1_smooth: bool = True
     bearing_gate: bool = True
     task1_scale: bool = True

@@ -193,7 +193,8 @@ def reference_control_step(
     if params.detour_clearance > 0.0:  # local-minimum escape (core/detour.py)
         s_track, _ = detour_slots(inp.q, inp.obstacle, s_own, start=params.detour_start,
                                   near=params.collision_activation,
-                                  clearance=params.detour_clearance, wheels=inp.wheels)
+                                  clearance=params.detour_clearance, wheels=inp.wheels,
+                                  moving_side=params.detour_moving_side)
     T2 = sigma2(inp.q, s_track, params=params)
     T3 = sigma3(inp.q, s_own, inp.q_prev, s_prev, inp.q_next, s_next,
                 prev_valid=inp.prev_valid, next_valid=inp.next_valid,
@@ -249,6 +250,8 @@ def reference_control_step(
     # the headway's closing speed: of the candidate scaled under the margin, as the bound will
     peak = np.max(np.abs(candidate[:, :2]), axis=1)
     cap = np.where(peak > margin, margin / np.where(peak > margin, peak, 1.0), 1.0)
+    if not params.headway_cap:  # aea3b5d's law: the candidate's closing speed as it is
+        cap = np.ones_like(peak)
     activation = _task1_activation(inp.obstacle, inp.q, closing * cap, params)
     # The bearing row binds only while the obstacle is ahead (sigma_tilde_1b large); a row
     # whose error is ~0 must not freeze the robot's rotation.
