@@ -46,7 +46,7 @@ from typing import Any
 
 from .kernel_tasks import HALF_PI, smoothstep
 
-__all__ = ["BRANCH", "ESCAPE", "FAR", "NEAR", "SPEED_FLOOR", "TIE", "approach_floor", "resolve"]
+__all__ = ["BRANCH", "COMMIT_TURN", "ESCAPE", "FAR", "NEAR", "SPEED_FLOOR", "TIE", "approach_floor", "resolve"]
 
 #: The gain floor of :func:`approach_floor` ramps in from ``FAR`` to ``2 FAR`` m of error.
 FAR = 0.5
@@ -61,6 +61,8 @@ BRANCH = 0.25 * math.pi
 #: The largest forward speed the tangent adds, m/s: only the closest robot is sensed, and a
 #: robot that escapes it fast may run into the second closest (seen at 1.9 m/s).
 ESCAPE = 0.5
+#: ``v_L - v_R``, m/s, above which the current wheels decide the branch (``deadlock_commit``).
+COMMIT_TURN = 0.05
 #: Tangential speed, m/s, below which the composed velocity counts as straight at the
 #: obstacle and the fixed sense (right) decides.
 TIE = 0.05
@@ -68,7 +70,8 @@ TIE = 0.05
 
 def resolve(xp: Any, *, phi_dot: tuple[Any, Any, Any], to_obstacle: tuple[Any, Any],
             dist_safe: Any, h: Any, error: tuple[Any, ...], frame: tuple[Any, Any, float],
-            axis: bool, gain: float, margin: float) -> tuple[Any, Any, Any]:
+            axis: bool, gain: float, margin: float, wheels: tuple[Any, Any] = (0.0, 0.0),
+            commit: bool = False) -> tuple[Any, Any, Any]:
     r"""``phi_dot`` with its blocked and dropped parts turned into a turn (module docstring).
 
     Parameters
@@ -121,7 +124,11 @@ def resolve(xp: Any, *, phi_dot: tuple[Any, Any, Any], to_obstacle: tuple[Any, A
     g1 = xp.atan2(lat, fwd)  # the angle to drive forward along it, in (-pi, pi]
     if axis:  # or backward: the other branch; of two about as far, the composed turn's
         g2 = g1 - xp.where(g1 > 0.0, math.pi, -math.pi)
-        agree = g1 * (p0 - p1) >= 0.0  # (no composed turn: the forward branch)
+        turn = p0 - p1
+        if commit:  # the robot's current turn, where it turns: the branch it already took
+            now = wheels[0] - wheels[1]
+            turn = xp.where(abs(now) > COMMIT_TURN, now, turn)
+        agree = g1 * turn >= 0.0  # (no composed turn: the forward branch)
         g1 = xp.where(xp.where(agree, abs(g1) < HALF_PI + BRANCH, abs(g1) < HALF_PI - BRANCH),
                       g1, g2)
     gamma = g1

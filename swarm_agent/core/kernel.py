@@ -196,6 +196,12 @@ def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
     ``1 - h * ahead``, and the barrier (``barrier_rate > 0``) caps the closing speed:
 
     .. math:: v \cos\beta \le \kappa \max(d - d_{contact}, 0)
+
+    The reach bound (``reach_period`` ``T > 0``) caps the forward speed itself,
+    ``|v| <= max(m, d - d_contact) / (2 T)`` with ``m = barrier_margin``: every other robot
+    is at least ``d`` away, so in one control period no pair can close by more than
+    ``d - d_contact + m`` (half each), and no footprints overlap, though only the closest
+    robot is sensed (docs/interpretation.md).
     """
     cth, sth, _ = frame
     tx, ty = to_obstacle
@@ -213,6 +219,12 @@ def realisable(xp: Any, *, phi_dot: tuple[Any, ...], q: tuple[Any, Any, Any],
         cut = xp.both(have_b, v * cos_to > allowed)
         if xp.any(cut):  # else v stays as it is
             v = xp.where(cut, xp.where(v < 0.0, -1.0, 1.0) * allowed / xp.where(cut, abs(cos_to), 1.0), v)
+    if params.reach_period > 0.0:  # one step's reach toward a robot beyond the closest
+        contact = 2.0 * robot.radius + params.barrier_margin
+        have_r = xp.both(present, dist > 0.0)
+        bound = xp.maximum(params.barrier_margin, xp.where(have_r, dist, math.inf) - contact) / (
+            2.0 * params.reach_period)
+        v = xp.clip(v, -bound, bound)
     return v + om, v - om
 
 
@@ -382,7 +394,7 @@ def kernel_ring(inp: KernelIn, ring: tuple[Any, ...], rot: tuple[Any, Any], *, x
     if params.deadlock_turn > 0.0:  # deadlock resolution: the blocked and dropped parts turn
         phi_dot = resolve(xp, phi_dot=phi_dot, to_obstacle=to_obs, dist_safe=dist_safe, h=h,
                           error=err, frame=frame, axis=axis, gain=params.deadlock_turn,
-                          margin=margin)
+                          margin=margin, wheels=wheels, commit=params.deadlock_commit)
 
     # Realisability of task 1's priority, then the saturation guard
     wl, wr = realisable(xp, phi_dot=phi_dot, q=q, to_obstacle=to_obs, dist=dist,

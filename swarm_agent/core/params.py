@@ -69,7 +69,7 @@ class RobotParams:
 
 #: The on/off departures from the paper besides ``gain_bound`` (fields of ControllerParams).
 _SWITCHES = ("task1_smooth", "bearing_gate", "task1_scale", "no_closing", "headway_cap",
-             "detour_moving_side")
+             "detour_moving_side", "deadlock_commit")
 
 #: ``--controller paper``: every departure from the paper's method turned off. What stays is
 #: the documented fixes of its errors (docs/interpretation.md) and the saturation guard.
@@ -86,6 +86,8 @@ PAPER_SWITCHES: dict[str, object] = {
     "barrier_rate": 0.0,  # no closing-speed barrier
     "deadlock_turn": 0.0,  # eq. (8): the dropped lateral part stays dropped
     "approach_gain": 0.0,  # section 4: the TS gains alone, also far from the slot
+    "reach_period": 0.0,  # no bound on the forward speed near a robot
+    "deadlock_commit": False,  # (moot: deadlock_turn is 0)
     "headway_cap": False,  # (moot: task1_smooth is off) no headway to cap
     "detour_moving_side": False,  # (moot: detour_clearance is 0) no detour to side
     "composition": "paper",  # eq. (8) as written
@@ -163,6 +165,18 @@ class ControllerParams:
         obstacle's tangent (on the side it passes, right when head on) and the robot turns
         toward the result at this gain times the angle to it; 0 turns it off (eq. 8 as
         written: the lateral part is dropped).
+    reach_period : float
+        The reach bound (beyond the paper; issue 28), s: near the closest robot, at distance
+        ``d``, the forward speed is at most ``max(barrier_margin, d - d_contact) / (2 T)``, so
+        that in one control period ``T`` no two robots close by more than the barrier's
+        margin beyond their contact distance, whichever robot each one senses (only the
+        closest is). Set it to the control period; 0 turns it off.
+    deadlock_commit : bool
+        Of the two branches of the deadlock term's turn (``axis`` mode), the one the robot
+        already turns along, read from its current wheel speeds where ``|v_L - v_R|`` is
+        above ``deadlock.COMMIT_TURN``, else the composed command's (beyond the paper;
+        issue 28, seeds 1 and 81: a spin in place that reversed every step). False: always
+        the composed command's turn.
     approach_gain : float
         Floor of ``Lambda_2``, 1/s, where the tracked point is more than 1 m away (ramped in
         from 0.5 m; swarm_agent/core/deadlock.py): the TS system answers ``gain_min`` for
@@ -228,8 +242,10 @@ class ControllerParams:
     barrier_rate: float = 2.0
     barrier_margin: float = 0.02
     deadlock_turn: float = 2.0
+    reach_period: float = 0.05
     approach_gain: float = 0.3
     gain_bound: bool = True
+    deadlock_commit: bool = True
     headway_cap: bool = True
     detour_moving_side: bool = True
     task1_smooth: bool = True
@@ -255,6 +271,7 @@ class ControllerParams:
         _check_range(self, "barrier_rate", 0.0, 1e3)
         _check_range(self, "barrier_margin", 0.0, 10.0)
         _check_range(self, "deadlock_turn", 0.0, 100.0)
+        _check_range(self, "reach_period", 0.0, 10.0)
         _check_range(self, "approach_gain", 0.0, self.tracking_gain_max)
         for name in ("gain_bound", *_SWITCHES):
             if not isinstance(getattr(self, name), bool):

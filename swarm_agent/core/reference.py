@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .deadlock import BRANCH, ESCAPE, FAR, NEAR, SPEED_FLOOR, TIE
+from .deadlock import BRANCH, COMMIT_TURN, ESCAPE, FAR, NEAR, SPEED_FLOOR, TIE
 from .detour import detour_slots
 from .fuzzy import RuleBase
 from .kinematics import wheel_map, wheel_map_inv
@@ -102,8 +102,22 @@ def _barrier(phi_dot: Array, q: Array, toward: Array, dist: Array, *, rate: floa
     return out
 
 
+def _reach(phi_dot: Array, dist: Array, *, period: float, margin: float,
+           contact: float) -> Array:
+    """The forward speed within ``max(m, d - contact) / (2 T)`` (kernel.realisable)."""
+    v = 0.5 * (phi_dot[:, 0] + phi_dot[:, 1])
+    w = 0.5 * (phi_dot[:, 0] - phi_dot[:, 1])
+    have = np.isfinite(dist) & (dist > 0.0)
+    bound = np.maximum(margin, np.where(have, dist, np.inf) - contact) / (2.0 * period)
+    v = np.clip(v, -bound, bound)
+    out = phi_dot.copy()
+    out[:, 0], out[:, 1] = v + w, v - w
+    return out
+
+
 def _deadlock(phi_dot: Array, q: Array, toward: Array, dist: Array, h: Array, error: Array, *,
-              params: ControllerParams, half_axle: float, margin: float) -> Array:
+              params: ControllerParams, half_axle: float, margin: float,
+              wheels: Array) -> Array:
     """Deadlock resolution (core/deadlock.py, docs/interpretation.md), on whole vectors.
 
     The composed holonomic velocity ``u`` (lateral entry included) with its closing part
@@ -128,7 +142,11 @@ def _deadlock(phi_dot: Array, q: Array, toward: Array, dist: Array, h: Array, er
     g = np.arctan2(np.einsum("ij,ij->i", w, e_left), np.einsum("ij,ij->i", w, e))
     if params.heading_mode == "axis":  # the branch that turns as the composed command does
         g2 = g - np.where(g > 0.0, np.pi, -np.pi)
-        agree = g * (phi_dot[:, 0] - phi_dot[:, 1]) >= 0.0
+        turn = phi_dot[:, 0] - phi_dot[:, 1]
+        if params.deadlock_commit:  # the robot's current turn, where it turns
+            now = wheels[:, 0] - wheels[:, 1]
+            turn = np.where(np.abs(now) > COMMIT_TURN, now, turn)
+        agree = g * turn >= 0.0
         keep = np.where(agree, np.abs(g) < 0.5 * np.pi + BRANCH, np.abs(g) < 0.5 * np.pi - BRANCH)
         g = np.where(keep, g, g2)
     far = smoothstep((np.linalg.norm(error, axis=1) - NEAR) / NEAR)
@@ -283,12 +301,16 @@ def reference_control_step(
     if params.deadlock_turn > 0.0:
         phi_dot = _deadlock(phi_dot, inp.q, toward, dist, activation[:, 0],
                             s_track.pos - inp.q[:, :2], params=params,
-                            half_axle=robot.half_axle, margin=margin)
+                            half_axle=robot.half_axle, margin=margin, wheels=inp.wheels)
     if params.no_closing:
         phi_dot = _no_closing(phi_dot, inp, toward, dist, activation[:, 0], robot.half_axle)
     if params.barrier_rate > 0.0:
         phi_dot = _barrier(phi_dot, inp.q, toward, np.where(np.isfinite(inp.obstacle[:, 0]), dist, np.inf),
                            rate=params.barrier_rate, contact=2.0 * robot.radius + params.barrier_margin)
+    if params.reach_period > 0.0:  # one step's reach toward a robot beyond the closest
+        phi_dot = _reach(phi_dot, np.where(np.isfinite(inp.obstacle[:, 0]), dist, np.inf),
+                         period=params.reach_period, margin=params.barrier_margin,
+                         contact=2.0 * robot.radius + params.barrier_margin)
     raw = np.where(bad[:, None], np.nan, phi_dot[:, :2])
     wheels, saturated, invalid = saturate(raw, limit=robot.wheel_max_speed)
     with np.errstate(invalid="ignore"):
