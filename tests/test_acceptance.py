@@ -52,11 +52,7 @@ def test_s1_meets_issue_targets() -> None:
     assert not log.overlap_pairs
 
 
-@pytest.mark.parametrize("seed", [
-    # seed 1 froze under issue 28's deadlock resolution (docs/results.md, "Converging from any
-    # start": one robot spins in place at the barrier); strict, so that it reports a fix
-    pytest.param(1, marks=pytest.mark.xfail(strict=True, reason="issue 28: seed 1 still frozen")),
-    2, 3])
+@pytest.mark.parametrize("seed", [1, 2, 3])  # seed 1: tests/test_deadlock.py as well
 def test_s1_other_random_starts_converge_without_contact(seed: int) -> None:
     # The escape and the barrier are not tuned to seed 0: other starts converge as well.
     sc = get_scenario("S1")

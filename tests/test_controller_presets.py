@@ -29,7 +29,8 @@ def test_the_presets():
     assert {k for k, _ in SINGLE} == {"heading_mode", "heading_deadband", "task1_smooth",
                                       "bearing_gate", "task1_scale", "no_closing", "gain_bound",
                                       "detour_clearance", "barrier_rate", "deadlock_turn",
-                                      "approach_gain", "headway_cap", "detour_moving_side"}
+                                      "approach_gain", "headway_cap", "detour_moving_side",
+                                      "reach_period", "deadlock_commit"}
     assert controller_preset("paper", barrier_rate=1.0).barrier_rate == 1.0
     with pytest.raises(ValueError, match="controller must be one of"):
         controller_preset("papr")

@@ -41,15 +41,17 @@ IDENTIFICATION_RUNS: tuple[tuple[str, int, float], ...] = (
 )
 #: The control law of the identification's runs: the default controller with the departures
 #: that came after the shipped rule base's identification turned off (issue 28: the deadlock
-#: resolution, the far-from-slot gain floor, the headway's capped closing speed and the
-#: detour's moving side). Under this law ``swarm fuzzy identify`` regenerates the shipped
-#: rule base; the default's later switches change how a rule base is used, not which one.
-#: Recorded in the rule base's ``meta["law"]``.
+#: resolution and its committed branch, the far-from-slot gain floor, the reach bound, the
+#: headway's capped closing speed and the detour's moving side). Under this law ``swarm fuzzy
+#: identify`` regenerates the shipped rule base; the default's later switches change how a
+#: rule base is used, not which one. Recorded in the rule base's ``meta["law"]``.
 IDENTIFICATION_LAW: dict[str, float | bool] = {
     "deadlock_turn": 0.0,
     "approach_gain": 0.0,
     "headway_cap": False,
     "detour_moving_side": False,
+    "deadlock_commit": False,
+    "reach_period": 0.0,
 }
 ERROR_UNIVERSE_2 = (30.0, 30.0, float(np.pi))
 ERROR_UNIVERSE_3 = (60.0, 60.0, float(np.pi))
