@@ -34,14 +34,17 @@ __all__ = ["FIGURES", "RUNS", "TABLES", "RunSpec", "generate", "parse_markdown_t
            "render_tables"]
 
 #: The four S1 variants of docs/results.md, from the paper's controller to the default.
-_NO_DEADLOCK: dict[str, Any] = {"deadlock_turn": 0.0, "approach_gain": 0.0}
+#: The first four have issue 28's six switches off (the law of 2026-12-17, aea3b5d).
+_NO_DEADLOCK: dict[str, Any] = {"deadlock_turn": 0.0, "approach_gain": 0.0, "headway_cap": False,
+                                "detour_moving_side": False, "deadlock_commit": False,
+                                "reach_period": 0.0}
 S1_VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("paper's controller (no escape, no barrier, TS gains alone)",
      {"detour_clearance": 0.0, "barrier_rate": 0.0, "gain_bound": False, **_NO_DEADLOCK}),
     ("+ escape", {"barrier_rate": 0.0, "gain_bound": False, **_NO_DEADLOCK}),
     ("+ escape + barrier", {"gain_bound": False, **_NO_DEADLOCK}),
     ("+ escape + barrier + gain bound", dict(_NO_DEADLOCK)),
-    ("+ deadlock resolution + approach floor (default)", {}),
+    ("+ issue 28's deadlock resolution (default)", {}),
 )
 S1_SEEDS = (0, 1, 2, 3)
 
