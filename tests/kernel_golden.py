@@ -16,7 +16,11 @@ changes the ``default-*`` sets on purpose) after checking that all 750 arrays of
 ``paper-*`` sets still matched the old recording within the tolerance. The
 ``*-position_first-*`` sets were added for issue 27 at 9789dce (``--add``: the other arrays
 kept as they were), recorded from the generic oracle (``core/reference.py``) that ran that
-composition then, before the one kernel text took it over and the oracle left the core.
+composition then, before the one kernel text took it over and the oracle left the core;
+when issue 28's deadlock_commit and reach_period joined the default law, the position_first
+sets were recorded again with ``--add`` from the one kernel text (its ``paper-*`` arrays,
+510, matched the oracle's recording within the tolerance; the 210 ``default-*`` ones changed
+on purpose).
 ``tests/test_kernel_golden.py`` compares the current code with them to a stated tolerance,
 not byte for byte: numpy picks its SIMD loops for ``exp``, ``log``, ``arctan2`` and ``**``
 by CPU at import, OpenBLAS its dgemm kernel, numba its LLVM target, so the last bits

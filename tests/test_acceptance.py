@@ -52,11 +52,7 @@ def test_s1_meets_issue_targets() -> None:
     assert not log.overlap_pairs
 
 
-@pytest.mark.parametrize("seed", [
-    # seed 1 froze under issue 28's deadlock resolution (docs/results.md, "Converging from any
-    # start": one robot spins in place at the barrier); strict, so that it reports a fix
-    pytest.param(1, marks=pytest.mark.xfail(strict=True, reason="issue 28: seed 1 still frozen")),
-    2, 3])
+@pytest.mark.parametrize("seed", [1, 2, 3])  # seed 1: tests/test_deadlock.py as well
 def test_s1_other_random_starts_converge_without_contact(seed: int) -> None:
     # The escape and the barrier are not tuned to seed 0: other starts converge as well.
     sc = get_scenario("S1")
@@ -68,12 +64,6 @@ def test_s1_other_random_starts_converge_without_contact(seed: int) -> None:
     assert not log.overlap_pairs
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 28: the identification runs use the default controller, whose law the deadlock "
-    "resolution changed (the headway's capped closing speed and the detour's side are not "
-    "behind a switch), so they regenerate another rule base (largest difference 15); the "
-    "shipped one is kept until it is re-identified on purpose, since that changes every "
-    "fuzzy figure and the goldens' identified sets"))
 def test_shipped_rulebase_regenerates_to_rounding() -> None:
     swarm = Path(sys.executable).with_name("swarm")
     res = subprocess.run([str(swarm), "fuzzy", "identify", "--check"], capture_output=True, text=True,

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from swarm_agent.core.deadlock import BRANCH, ESCAPE, FAR, NEAR, SPEED_FLOOR, TIE
+from swarm_agent.core.deadlock import BRANCH, COMMIT_TURN, ESCAPE, FAR, NEAR, SPEED_FLOOR, TIE
 from swarm_agent.core.fuzzy import RuleBase
 from swarm_agent.core.params import ControllerParams, RobotParams
 from swarm_agent.core.records import ControlInput, Diagnostics
@@ -122,8 +122,22 @@ def _barrier(phi_dot: Array, q: Array, toward: Array, dist: Array, *, rate: floa
     return out
 
 
+def _reach(phi_dot: Array, dist: Array, *, period: float, margin: float,
+           contact: float) -> Array:
+    """The forward speed within ``max(m, d - contact) / (2 T)`` (kernel.realisable)."""
+    v = 0.5 * (phi_dot[:, 0] + phi_dot[:, 1])
+    w = 0.5 * (phi_dot[:, 0] - phi_dot[:, 1])
+    have = np.isfinite(dist) & (dist > 0.0)
+    bound = np.maximum(margin, np.where(have, dist, np.inf) - contact) / (2.0 * period)
+    v = np.clip(v, -bound, bound)
+    out = phi_dot.copy()
+    out[:, 0], out[:, 1] = v + w, v - w
+    return out
+
+
 def _deadlock(phi_dot: Array, q: Array, toward: Array, dist: Array, h: Array, error: Array, *,
-              params: ControllerParams, half_axle: float, margin: float) -> Array:
+              params: ControllerParams, half_axle: float, margin: float,
+              wheels: Array) -> Array:
     """Deadlock resolution (core/deadlock.py, docs/interpretation.md), on whole vectors.
 
     The composed holonomic velocity ``u`` (lateral entry included) with its closing part
@@ -148,7 +162,11 @@ def _deadlock(phi_dot: Array, q: Array, toward: Array, dist: Array, h: Array, er
     g = np.arctan2(np.einsum("ij,ij->i", w, e_left), np.einsum("ij,ij->i", w, e))
     if params.heading_mode == "axis":  # the branch that turns as the composed command does
         g2 = g - np.where(g > 0.0, np.pi, -np.pi)
-        agree = g * (phi_dot[:, 0] - phi_dot[:, 1]) >= 0.0
+        turn = phi_dot[:, 0] - phi_dot[:, 1]
+        if params.deadlock_commit:  # the robot's current turn, where it turns
+            now = wheels[:, 0] - wheels[:, 1]
+            turn = np.where(np.abs(now) > COMMIT_TURN, now, turn)
+        agree = g * turn >= 0.0
         keep = np.where(agree, np.abs(g) < 0.5 * np.pi + BRANCH, np.abs(g) < 0.5 * np.pi - BRANCH)
         g = np.where(keep, g, g2)
     far = smoothstep((np.linalg.norm(error, axis=1) - NEAR) / NEAR)
@@ -213,7 +231,8 @@ def reference_control_step(
     if params.detour_clearance > 0.0:  # local-minimum escape (core/detour.py)
         s_track, _ = detour_slots(inp.q, inp.obstacle, s_own, start=params.detour_start,
                                   near=params.collision_activation,
-                                  clearance=params.detour_clearance, wheels=inp.wheels)
+                                  clearance=params.detour_clearance, wheels=inp.wheels,
+                                  moving_side=params.detour_moving_side)
     T2 = sigma2(inp.q, s_track, params=params)
     T3 = sigma3(inp.q, s_own, inp.q_prev, s_prev, inp.q_next, s_next,
                 prev_valid=inp.prev_valid, next_valid=inp.next_valid,
@@ -269,6 +288,8 @@ def reference_control_step(
     # the headway's closing speed: of the candidate scaled under the margin, as the bound will
     peak = np.max(np.abs(candidate[:, :2]), axis=1)
     cap = np.where(peak > margin, margin / np.where(peak > margin, peak, 1.0), 1.0)
+    if not params.headway_cap:  # aea3b5d's law: the candidate's closing speed as it is
+        cap = np.ones_like(peak)
     activation = _task1_activation(inp.obstacle, inp.q, closing * cap, params)
     # The bearing row binds only while the obstacle is ahead (sigma_tilde_1b large); a row
     # whose error is ~0 must not freeze the robot's rotation.
@@ -300,12 +321,16 @@ def reference_control_step(
     if params.deadlock_turn > 0.0:
         phi_dot = _deadlock(phi_dot, inp.q, toward, dist, activation[:, 0],
                             s_track.pos - inp.q[:, :2], params=params,
-                            half_axle=robot.half_axle, margin=margin)
+                            half_axle=robot.half_axle, margin=margin, wheels=inp.wheels)
     if params.no_closing:
         phi_dot = _no_closing(phi_dot, inp, toward, dist, activation[:, 0], robot.half_axle)
     if params.barrier_rate > 0.0:
         phi_dot = _barrier(phi_dot, inp.q, toward, np.where(np.isfinite(inp.obstacle[:, 0]), dist, np.inf),
                            rate=params.barrier_rate, contact=2.0 * robot.radius + params.barrier_margin)
+    if params.reach_period > 0.0:  # one step's reach toward a robot beyond the closest
+        phi_dot = _reach(phi_dot, np.where(np.isfinite(inp.obstacle[:, 0]), dist, np.inf),
+                         period=params.reach_period, margin=params.barrier_margin,
+                         contact=2.0 * robot.radius + params.barrier_margin)
     raw = np.where(bad[:, None], np.nan, phi_dot[:, :2])
     wheels, saturated, invalid = saturate(raw, limit=robot.wheel_max_speed)
     with np.errstate(invalid="ignore"):
