@@ -288,6 +288,12 @@ def test_pose_sources_frames_and_formats(router):
             for b in (odo, bridge, mocap):
                 b.reset(start)
             pub = router.session.declare_publisher(odo.keys[0][1])
+            # The odometry readings are not re-sent (the drop count below is exact): they are
+            # put once the backend's subscriber has reached the router (bounded wait).
+            deadline = time.monotonic() + 10.0
+            while not pub.matching_status.matching:
+                assert time.monotonic() < deadline, "the odometry subscriber never reached the router"
+                time.sleep(0.01)
             pub.put(_odometry_bytes(5.0, 5.0, 0.0))  # no attachment: rejected by rmw_zenoh form
             pub.put(_odometry_bytes(5.0, 5.0, 0.0), attachment=att)
             pub.put(_odometry_bytes(6.0, 5.0, 0.0), attachment=att)  # 1 m ahead in its frame
