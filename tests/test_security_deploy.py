@@ -186,6 +186,11 @@ def test_secure_sites_refuse_two_routers_on_one_port(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2, done.stdout + done.stderr
     assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    # Two hosts: each operator's router is on its own host's loopback, so one port is fine
+    # (tests/test_netns.py runs such a team).
+    apart = [Site("a", "10.213.7.1", (0,), ("world-sim", "shape-server"), 7447),
+             Site("b", "10.213.7.2", (1, 2), (), 7447)]
+    write_sites(tmp_path / "apart", apart, robots=ROBOTS, team=TEAM, secure=True)
 
 
 def test_when_the_public_router_dies_the_operators_router_relinks_once_it_is_back(

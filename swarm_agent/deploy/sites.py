@@ -196,12 +196,15 @@ def write_sites(out: Path, sites: list[Site], *, robots: int, team: str = keys.D
     if mode not in ("lockstep", "realtime"):
         raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
     _check(sites, robots)
-    if secure:  # each site's operator's router listens on its host's loopback
-        taken: dict[tuple[str, int], str] = {}
+    if secure:  # each site's operator's router listens on its own host's loopback
+        # Listeners clash only on one machine: sites named by one host address share it (the
+        # loopback of 10.0.0.1 is not the loopback of 10.0.0.2).
+        taken: dict[tuple[str, str, int], str] = {}
         for site in sites:
-            for where in ((site.host, site.port), ("127.0.0.1", site.local_port)):
+            for where in ((site.host, site.host, site.port),
+                          (site.host, "127.0.0.1", site.local_port)):
                 if where in taken:
-                    raise ValueError(f"site {site.name}: port {where[1]} on {where[0]} is "
+                    raise ValueError(f"site {site.name}: port {where[2]} on {where[1]} is "
                                      f"also site {taken[where]}'s (the operator's router of "
                                      f"a secure site takes the site's port + 1)")
                 taken[where] = site.name
