@@ -195,6 +195,21 @@ def _fill(endpoint: str, cert_dir: Path, cn: str, limit: int, open_timeout_ms: i
     sys.stdin.read()  # hold the sessions until killed (or stdin closes)
 
 
+def opens(endpoint: str, files: Any, timeout_ms: int = 3000) -> bool:
+    """Whether a new session with the TLS ``files`` opens on ``endpoint``."""
+    import zenoh
+
+    from swarm_agent.bus.security import secure_client_config
+
+    conf = secure_client_config(endpoint, files)
+    conf.insert_json5("transport/unicast/open_timeout", str(timeout_ms))
+    try:
+        zenoh.open(conf).close()
+    except zenoh.ZError:
+        return False
+    return True
+
+
 class Stops:
     """A robot's subscription to the team's stop, on its own session (``files``: its TLS)."""
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from floodkit import SessionFill, Stops
+from floodkit import SessionFill, Stops, opens
 from prockit import ReadyProcess
 
 from swarm_agent.bus import keys, schema
@@ -58,13 +58,7 @@ def _router(conf_path):
 
 
 def _opens(endpoint, certs, role="operator", timeout_ms=3000):
-    conf = secure_client_config(endpoint, _files(certs, role))
-    conf.insert_json5("transport/unicast/open_timeout", str(timeout_ms))
-    try:
-        zenoh.open(conf).close()
-    except zenoh.ZError:
-        return False
-    return True
+    return opens(endpoint, _files(certs, role), timeout_ms)
 
 
 def _swarm_stop(endpoint, certs, reason):

@@ -43,13 +43,7 @@ def _files(certs, role):
 
 def _opens(endpoint, certs, role, timeout_ms=3000):
     """Whether a new session with ``role``'s certificate opens on ``endpoint``."""
-    conf = secure_client_config(endpoint, _files(certs, role))
-    conf.insert_json5("transport/unicast/open_timeout", str(timeout_ms))
-    try:
-        zenoh.open(conf).close()
-    except zenoh.ZError:
-        return False
-    return True
+    return floodkit.opens(endpoint, _files(certs, role), timeout_ms)
 
 
 def Stops(endpoint, certs):
