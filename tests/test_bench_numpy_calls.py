@@ -20,7 +20,9 @@ def run():
     return log.wheels.tobytes() + log.lam2.tobytes()
 before, first = controller.kernel, run()
 rep = count(robots=3, duration=1.0)
-assert all(m.np is numpy for m in (xp_numpy, sanitize, records, fuzzy))
+import sys
+assert xp_numpy.np is numpy and sys.modules["numpy"] is numpy
+assert not any(hasattr(m, "np") for m in (sanitize, records, fuzzy))  # numpy imported where used
 assert xp_numpy.where is numpy.where
 assert controller.kernel is before
 assert run() == first  # the numpy host steps as before the count

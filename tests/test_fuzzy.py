@@ -32,7 +32,7 @@ def _coefficients():
         from swarm_agent.rulebase_io import load_rulebase
 
         fs = load_rulebase().lambda2
-        return fs.coefficients, fs.error_universe, fs.wheel_universe
+        return np.asarray(fs.coefficients), fs.error_universe, fs.wheel_universe
     return _random_coefficients()
 
 

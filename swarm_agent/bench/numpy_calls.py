@@ -164,8 +164,12 @@ def count(*, scenario: str = "S2", robots: int = 21, duration: float = 20.0) -> 
                         params=params, robot=robot, rulebase=rulebase)
 
     plain = run()
-    modules = (xp_numpy, sanitize, records, fuzzy)
+    # xp_numpy binds numpy at its top; sanitize, records, fuzzy (and the rest of the core)
+    # import it in the function that uses it (no numpy in an agent), so they see the proxy
+    # through ``sys.modules`` while the probed run lasts.
+    modules = (xp_numpy,)
     saved_np = [m.np for m in modules]
+    _ = (sanitize, records, fuzzy)
     saved_where, saved_kernel = xp_numpy.where, controller.kernel
     proxy = _numpy_proxy()
 
@@ -176,10 +180,12 @@ def count(*, scenario: str = "S2", robots: int = 21, duration: float = 20.0) -> 
     try:  # the patches are undone whatever happens
         for m in modules:
             vars(m)["np"] = proxy
+        sys.modules["numpy"] = proxy
         vars(xp_numpy)["where"] = proxy.where
         vars(controller)["kernel"] = kernel
         probed = run()
     finally:
+        sys.modules["numpy"] = np
         for m, saved in zip(modules, saved_np, strict=True):
             vars(m)["np"] = saved
         vars(xp_numpy)["where"] = saved_where

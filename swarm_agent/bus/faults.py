@@ -25,9 +25,10 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["ChannelFaults", "FaultInjector", "parse_faults"]
 
@@ -97,6 +98,8 @@ class FaultInjector:
     """
 
     def __init__(self, spec: dict[str, ChannelFaults], *, salt: int = 0) -> None:
+        import numpy as np  # here, not at the top: an agent without faults runs without numpy
+
         self.spec = dict(spec)
         self._rng = {ch: np.random.default_rng([f.seed, salt]) for ch, f in self.spec.items()}
         self.dropped: dict[str, int] = {}

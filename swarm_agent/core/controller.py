@@ -13,14 +13,10 @@ and on numpy columns for a team, every composition alike.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-from numpy.typing import NDArray
-
-from . import jit
 from .fuzzy import RuleBase
-from .kernel import SCALAR, VECTOR, kernel
+from .kernel import SCALAR, kernel
 from .params import ControllerParams, RobotParams
 from .records import ControlInput, Diagnostics, KernelOut, pack_outputs, unpack_outputs
 from .sanitize import STOP_SHAPE, sanitize_one, sanitize_team, shape_finite
@@ -28,7 +24,14 @@ from .shapes import ShapeState
 
 __all__ = ["ControlInput", "Diagnostics", "KernelOut", "control_step", "control_step_one"]
 
-Array = NDArray[np.float64]
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    Array = NDArray[np.float64]
+
+# numpy (and the compiled back-end) are imported by the team's functions only: the agent's
+# path (control_step_one) runs on Python floats and an agent process never loads numpy.
 
 _NAN3 = (math.nan, math.nan, math.nan)
 #: The kernel's result for a step that raised: a stop, flagged invalid.
@@ -85,6 +88,8 @@ def control_step_one(
 
 def _row(a: Any) -> list[Any]:
     """First row of an input field as Python values (one ``tolist``, no copies)."""
+    import numpy as np
+
     if not isinstance(a, np.ndarray):
         a = np.asarray(a)
     r = a.tolist()
@@ -104,11 +109,15 @@ def _step_one(inp: ControlInput, params: ControllerParams, robot: RobotParams,
 def _step_team(inp: ControlInput, shape: ShapeState, bad_all: bool, params: ControllerParams,
                robot: RobotParams, rulebase: RuleBase | None) -> tuple[Array, Diagnostics]:
     """A team on numpy columns (the in-process simulator), or compiled (``SWARM_JIT=1``)."""
+    import numpy as np
+
+    from . import jit, xp_numpy
+
     if jit.enabled(False) and jit.supports(rulebase):
         return unpack_outputs(*jit.team_step(inp, bad_all, shape, params, robot, rulebase))
     with np.errstate(all="ignore"):
         cols = sanitize_team(inp, bad=bad_all)
-        o = kernel(cols, xp=VECTOR, shape=shape, params=params, robot=robot, rulebase=rulebase)
+        o = kernel(cols, xp=xp_numpy, shape=shape, params=params, robot=robot, rulebase=rulebase)
     return unpack_outputs(*pack_outputs(o, np.shape(inp.q)[0]))
 
 
@@ -142,6 +151,8 @@ def control_step(
     diag : Diagnostics
         Task errors, gains, contributions and guard flags.
     """
+    import numpy as np
+
     if params.gains == "fuzzy" and rulebase is None:
         raise ValueError("gains='fuzzy' needs a rulebase")
     if np.shape(inp.q)[0] == 1:

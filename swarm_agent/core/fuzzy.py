@@ -15,19 +15,68 @@ only evaluates it.
 
 from __future__ import annotations
 
+import math
+import sys
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
-import numpy as np
-from numpy.typing import NDArray
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    Array = NDArray[np.float64]
+else:
+    Array = Any
 
 __all__ = ["ERROR_SETS", "N_RULES", "WHEEL_SETS", "FuzzySystem", "PairTables", "RuleBase", "memberships",
            "pair_gains"]
 
-Array = NDArray[np.float64]
 ERROR_SETS = ("N", "P")
 WHEEL_SETS = ("VN", "N", "P", "VP")
 N_RULES = 2 * 2 * 2 * 4 * 4
+
+
+def _ndarray_type() -> type:
+    """numpy's ``ndarray`` if numpy is loaded, else a type nothing is (no import for it)."""
+    np = sys.modules.get("numpy")
+    return np.ndarray if np is not None else type(None)
+
+
+def _nested_lists(c: Any) -> Any:
+    """Coefficients (an ndarray or nested tuples) as nested lists of Python floats."""
+    return c.tolist() if isinstance(c, _ndarray_type()) else [[list(o) for o in r] for r in c]
+
+
+def _rules_18(c: Any) -> list[tuple[float, ...]]:
+    """The ``(128, 3, 6)`` coefficients as 128 rows of 18 Python floats, checked.
+
+    Raises
+    ------
+    ValueError
+        If ``c`` is not of shape ``(128, 3, 6)`` or holds a non-finite value.
+    """
+    if isinstance(c, _ndarray_type()):
+        if c.shape != (N_RULES, 3, 6):
+            raise ValueError(f"coefficients must have shape (128, 3, 6), got {c.shape}")
+        c = c.tolist()
+    try:
+        shaped = len(c) == N_RULES and all(len(r) == 3 and all(len(o) == 6 for o in r) for r in c)
+    except TypeError:
+        shaped = False
+    if not shaped:
+        raise ValueError("coefficients must have shape (128, 3, 6)")
+    rows = [tuple(float(v) for o in r for v in o) for r in c]
+    if not all(math.isfinite(v) for r in rows for v in r):
+        raise ValueError("coefficients must be finite")
+    return rows
+
+
+def _linspace(lo: float, hi: float, n: int) -> list[float]:
+    """``numpy.linspace(lo, hi, n).tolist()``: ``lo + k * step``, the last exactly ``hi``."""
+    step = (hi - lo) / (n - 1)
+    return [lo + k * step for k in range(n - 1)] + [hi]
+
+
 def memberships(x: Array, universe: float, n_sets: int) -> Array:
     """Triangular memberships of a uniform partition of ``[-universe, universe]``.
 
@@ -45,6 +94,8 @@ def memberships(x: Array, universe: float, n_sets: int) -> Array:
     ndarray of shape (n, n_sets)
         Grades in [0, 1]; each row sums to 1.
     """
+    import numpy as np
+
     xc = np.clip(np.nan_to_num(np.asarray(x, dtype=float)), -universe, universe)
     peaks = np.linspace(-universe, universe, n_sets)
     width = peaks[1] - peaks[0]
@@ -128,27 +179,29 @@ class FuzzySystem:
     _U: list[float] = field(init=False, repr=False, compare=False)
     _peaks: list[list[float]] = field(init=False, repr=False, compare=False)
     _widths: list[float] = field(init=False, repr=False, compare=False)
-    _blocks: list[list[Array]] = field(init=False, repr=False, compare=False)
+    _blocks: list[list[tuple[tuple[float, ...], ...]]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if np.shape(self.coefficients) != (N_RULES, 3, 6):
-            raise ValueError(f"coefficients must have shape (128, 3, 6), got {np.shape(self.coefficients)}")
-        if not np.all(np.isfinite(self.coefficients)):
-            raise ValueError("coefficients must be finite")
+        # Plain Python on purpose: an agent loads its rule base without numpy (an ndarray
+        # given stays one, a JSON list becomes nested tuples; both are read the same way).
+        flat = _rules_18(self.coefficients)
+        if not isinstance(self.coefficients, _ndarray_type()):
+            object.__setattr__(self, "coefficients", tuple(
+                (r[0:6], r[6:12], r[12:18]) for r in flat))
         if len(self.error_universe) != 3 or min(self.error_universe) <= 0.0 or self.wheel_universe <= 0.0:
             raise ValueError("universes must be positive")
         # Tables of the fast evaluators (not fields: equality and repr ignore them).
         U = [float(u) for u in self.error_universe] + [float(self.wheel_universe)] * 2
-        peaks = [np.linspace(-u, u, 2 if k < 3 else 4) for k, u in enumerate(U)]
-        flat = np.ascontiguousarray(np.asarray(self.coefficients, dtype=float).reshape(N_RULES, 18))
+        peaks = [_linspace(-u, u, 2 if k < 3 else 4) for k, u in enumerate(U)]
         # blocks[i][j]: the 32 rules that can fire when the wheel inputs lie in the i-th and
         # j-th interval of their partitions, rows in the order (e0, e1, e2, vL, vR).
-        c6 = flat.reshape(2, 2, 2, 4, 4, 18)
-        blocks = [[np.ascontiguousarray(c6[:, :, :, i:i + 2, j:j + 2, :].reshape(32, 18))
+        blocks = [[tuple(flat[(((a * 2 + b) * 2 + c) * 4 + d) * 4 + e]
+                         for a in (0, 1) for b in (0, 1) for c in (0, 1)
+                         for d in (i, i + 1) for e in (j, j + 1))
                    for j in range(3)] for i in range(3)]
         object.__setattr__(self, "_U", U)
-        object.__setattr__(self, "_peaks", [[float(v) for v in p] for p in peaks])
-        object.__setattr__(self, "_widths", [float(p[1] - p[0]) for p in peaks])
+        object.__setattr__(self, "_peaks", peaks)
+        object.__setattr__(self, "_widths", [p[1] - p[0] for p in peaks])
         object.__setattr__(self, "_blocks", blocks)
 
     def regressors(self, errors: Array, wheels: Array) -> tuple[Array, Array]:
@@ -168,6 +221,8 @@ class FuzzySystem:
         x1 : ndarray of shape (n, 6)
             Clipped, normalised inputs and a trailing 1.
         """
+        import numpy as np
+
         U = np.array([*self.error_universe, self.wheel_universe, self.wheel_universe])
         x = np.concatenate([errors, wheels], axis=1)
         xn = np.clip(np.nan_to_num(x), -U, U) / U
@@ -190,15 +245,17 @@ class FuzzySystem:
         ndarray of shape (n, 3)
             ``[lambda_x, lambda_y, lambda_theta]`` before clipping to the gain bounds.
         """
+        import numpy as np
+
         w, x1 = self.regressors(errors, wheels)
-        return np.einsum("nr,rkj,nj->nk", w, self.coefficients, x1)
+        return np.einsum("nr,rkj,nj->nk", w, np.asarray(self.coefficients, dtype=float), x1)
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-ready description."""
         return {
             "error_universe": list(self.error_universe),
             "wheel_universe": self.wheel_universe,
-            "coefficients": self.coefficients.tolist(),
+            "coefficients": _nested_lists(self.coefficients),
         }
 
     @classmethod
@@ -210,7 +267,7 @@ class FuzzySystem:
         return cls(
             error_universe=(eu[0], eu[1], eu[2]),
             wheel_universe=float(data["wheel_universe"]),
-            coefficients=np.asarray(data["coefficients"], dtype=float),
+            coefficients=data["coefficients"],
         )
 
 
@@ -246,33 +303,24 @@ class RuleBase:
     lambda2: FuzzySystem
     lambda3: FuzzySystem
     meta: dict[str, Any]
-    _pair: list[list[Array]] | None = field(init=False, repr=False, compare=False)
-    _tables: PairTables | None = field(init=False, repr=False, compare=False)
+    _tables: PairTables | None = field(default=None, init=False, repr=False, compare=False)
     _float_tables: PairTables | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a, b = self.lambda2, self.lambda3
-        pair = None
+        tab = None
         if a.wheel_universe == b.wheel_universe:
-            # pair[i][j]: block-diagonal (64, 36) table of both systems' 32 candidate rules.
-            pair = []
-            for i in range(3):
-                row = []
-                for j in range(3):
-                    t = np.zeros((64, 36))
-                    t[:32, :18] = a._blocks[i][j]
-                    t[32:, 18:] = b._blocks[i][j]
-                    row.append(t)
-                pair.append(row)
-        object.__setattr__(self, "_pair", pair)
-        object.__setattr__(self, "_tables", self._make_tables())
-        tab: Any = self._tables
-        # the same tables as Python floats for one robot (a numpy scalar costs more a read)
-        object.__setattr__(self, "_float_tables", None if tab is None else PairTables(
-            pair=self._pair, wheel_peaks=tab.wheel_peaks.tolist(),  # type: ignore[arg-type]
-            wheel_universe=tab.wheel_universe, wheel_width=tab.wheel_width,
-            error_universes=tab.error_universes.tolist(), error_peaks=tab.error_peaks.tolist(),
-            error_widths=tab.error_widths.tolist()))
+            # Python floats for one robot (plain Python: no numpy in an agent). pair[i][j]:
+            # the columns of both systems' 32 candidate rules for the wheel cell (i, j),
+            # sigma2's 18 then sigma3's 18 (the block-diagonal (64, 36) table of tables()).
+            pair = [[tuple(zip(*a._blocks[i][j])) + tuple(zip(*b._blocks[i][j])) for j in range(3)]
+                    for i in range(3)]
+            tab = PairTables(pair=pair, wheel_peaks=a._peaks[3],  # type: ignore[arg-type]
+                             wheel_universe=a._U[3], wheel_width=a._widths[3],
+                             error_universes=a._U[:3] + b._U[:3],  # type: ignore[arg-type]
+                             error_peaks=a._peaks[:3] + b._peaks[:3],  # type: ignore[arg-type]
+                             error_widths=a._widths[:3] + b._widths[:3])  # type: ignore[arg-type]
+        object.__setattr__(self, "_float_tables", tab)
 
     def evaluate(self, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
         """Both systems by the definition (:meth:`FuzzySystem.evaluate`), on columns.
@@ -280,6 +328,8 @@ class RuleBase:
         The evaluation of a rule base whose systems do not share one wheel universe (it
         has no paired tables for :func:`pair_gains`).
         """
+        import numpy as np
+
         w = np.column_stack([vl, vr])
         g2 = self.lambda2.evaluate(np.column_stack(e2), w)
         g3 = self.lambda3.evaluate(np.column_stack(e3), w)
@@ -289,13 +339,16 @@ class RuleBase:
         """The paired tables of both systems as read-only arrays, or None.
 
         None where the two systems do not share one wheel universe (then no pair table
-        exists). The compiled back-end (:mod:`.jit`) evaluates the rule base from these.
+        exists). The compiled back-end (:mod:`.jit`) and the team's columns evaluate the
+        rule base from these; they are built (with numpy) at the first call.
         """
+        if self._tables is None and self._float_tables is not None:
+            object.__setattr__(self, "_tables", self._make_tables())
         return self._tables
 
-    def _make_tables(self) -> PairTables | None:
-        if self._pair is None:
-            return None
+    def _make_tables(self) -> PairTables:
+        import numpy as np
+
         a, b = self.lambda2, self.lambda3
 
         def ro(x: Any) -> Array:
@@ -303,7 +356,12 @@ class RuleBase:
             arr.flags.writeable = False
             return arr
 
-        return PairTables(pair=ro(self._pair), wheel_peaks=ro(a._peaks[3]),
+        pair = np.zeros((3, 3, 64, 36))
+        for i in range(3):
+            for j in range(3):
+                pair[i, j, :32, :18] = a._blocks[i][j]
+                pair[i, j, 32:, 18:] = b._blocks[i][j]
+        return PairTables(pair=ro(pair), wheel_peaks=ro(a._peaks[3]),
                           wheel_universe=float(a._U[3]), wheel_width=float(a._widths[3]),
                           error_universes=ro(a._U[:3] + b._U[:3]),
                           error_peaks=ro(a._peaks[:3] + b._peaks[:3]),

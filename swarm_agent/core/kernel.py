@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from . import xp_float, xp_numpy
+from . import xp_float
 from .deadlock import approach_floor, resolve
 from .fuzzy import RuleBase
 from .kernel_task1 import G, detour, null_space1, task1, task1_activation, to_obstacle
@@ -57,8 +57,17 @@ __all__ = ["SCALAR", "VECTOR", "KernelIn", "KernelOut", "compose", "feasible_sca
 
 #: One robot on Python floats (the agent).
 SCALAR = xp_float
-#: A team on numpy columns.
-VECTOR = xp_numpy
+#: A team on numpy columns: ``VECTOR``, :mod:`.xp_numpy`, loaded at the first use of the
+#: name (an agent, which runs :data:`SCALAR` only, never loads numpy).
+VECTOR: Any
+
+
+def __getattr__(name: str) -> Any:
+    if name == "VECTOR":
+        from . import xp_numpy
+
+        return xp_numpy
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def gains(xp: Any, *, e2: tuple[Any, ...], e3: tuple[Any, ...], wheels: tuple[Any, Any],

@@ -7,16 +7,20 @@ import only downward.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
-import numpy as np
-from numpy.typing import NDArray
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    Array = NDArray[np.float64]
+    BoolArray = NDArray[np.bool_]
+else:
+    Array = BoolArray = Any
 
 __all__ = ["FLAG_COLS", "FLOAT_COLS", "ControlInput", "Diagnostics", "KernelIn", "KernelOut",
            "pack_outputs", "store", "unpack_outputs"]
 
-Array = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 
 class ControlInput(NamedTuple):
@@ -173,6 +177,8 @@ def store(o: KernelOut, f: Any, b: Any) -> None:
 
 def pack_outputs(o: KernelOut, n: int) -> tuple[Array, BoolArray]:
     """The kernel's output for ``n`` robots as the buffers :func:`unpack_outputs` reads."""
+    import numpy as np
+
     f = np.empty((n, FLOAT_COLS))
     b = np.empty((n, FLAG_COLS), dtype=bool)
     store(o, f.T, b.T)

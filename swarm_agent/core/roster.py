@@ -22,9 +22,11 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
-from numpy.typing import NDArray
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
 
 __all__ = ["ROSTER_POLICIES", "Roster", "make_roster"]
 
@@ -69,6 +71,8 @@ class Roster:
 
     def phis(self) -> NDArray[np.float64]:
         """Slot angles of all ``n`` robots (a dead robot's as if it rejoined now), rad."""
+        import numpy as np
+
         if self.policy == "hold" or len(self.live) == self.n:
             return 2.0 * math.pi * np.arange(self.n) / self.n
         return np.array([self.phi(i) for i in range(self.n)])
@@ -86,6 +90,8 @@ class Roster:
 
     def links(self) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         """Prev and next neighbour of every id ``0 .. n-1``, as index arrays."""
+        import numpy as np
+
         if len(self.live) == self.n:
             idx = np.arange(self.n)
             return (idx - 1) % self.n, (idx + 1) % self.n

@@ -19,18 +19,19 @@ run it compiled.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-from numpy.typing import NDArray
-
-from . import xp_float, xp_numpy
+from . import xp_float
 from .records import ControlInput, KernelIn
 from .shapes import ShapeState
 
 __all__ = ["STOP_SHAPE", "robot_input", "sanitize_one", "sanitize_team", "shape_finite"]
 
-Array = NDArray[np.float64]
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    Array = NDArray[np.float64]
 
 #: What a non-finite shape is replaced with: every robot stops, flagged invalid.
 STOP_SHAPE = ShapeState(t=0.0, a=1.0, b=1.0, m=1.0, star_offset=0.0, star_lobes=0,
@@ -145,6 +146,10 @@ def sanitize_one(
 
 def sanitize_team(inp: ControlInput, *, bad: bool = False) -> KernelIn:
     """A team's inputs, cleaned by :func:`robot_input` on numpy columns of shape ``(n,)``."""
+    import numpy as np
+
+    from . import xp_numpy
+
     def cols(a: Any, k: int) -> tuple[Array, ...]:
         a = np.asarray(a, dtype=float)
         return tuple(a[:, j] for j in range(k))

@@ -9,10 +9,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
-import numpy as np
-from numpy.typing import NDArray
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    Array = NDArray[np.float64]
+else:
+    Array = Any
 
 __all__ = [
     "PROFILES",
@@ -26,7 +31,6 @@ __all__ = [
     "slots",
 ]
 
-Array = NDArray[np.float64]
 PROFILES = ("exp", "linear", "step")
 
 
@@ -45,6 +49,8 @@ def signed_power(x: Array, m: Array | float) -> Array:
     ndarray
         The signed power; zero where ``x`` is zero.
     """
+    import numpy as np
+
     return np.sign(x) * np.abs(x) ** m
 
 
@@ -225,6 +231,8 @@ def slot_angles(n: int) -> Array:
     ndarray of shape (n,)
         Angles, rad, counter-clockwise as the paper's robot indices.
     """
+    import numpy as np
+
     if n < 1:
         raise ValueError(f"team size must be at least 1, got {n}")
     return 2.0 * np.pi * np.arange(n) / n
@@ -284,6 +292,8 @@ def slots(state: ShapeState, phi: Array, *, scale_floor: float) -> SlotSet:
     The guard replaces ``C`` by ``sgn(C) max(|C|, floor)`` (sign of 0 taken as +1) in
     ``A^-1`` only; the slot position uses the true ``C``.
     """
+    import numpy as np
+
     phi = np.asarray(phi, dtype=float)
     cph, sph = np.cos(phi), np.sin(phi)
     m = state.m
@@ -328,6 +338,8 @@ def slots(state: ShapeState, phi: Array, *, scale_floor: float) -> SlotSet:
 
 def min_slot_spacing(state: ShapeState, n: int) -> float:
     """Smallest distance between neighbouring slots of an ``n``-robot team, m."""
+    import numpy as np
+
     if n < 2:
         return math.inf
     p = slots(state, slot_angles(n), scale_floor=1e-9).pos

@@ -12,9 +12,8 @@ import builtins
 import math
 import sys
 from math import atan2, copysign, cos, isfinite, log, sin, sqrt
+from operator import mul
 from typing import Any
-
-import numpy as np
 
 from .fuzzy import pair_gains
 
@@ -75,8 +74,8 @@ def rule_sums(m: Any, de: Any, pair: Any, il: int, ir: int) -> Any:
     """The 36 sums ``w @ M`` of one robot's 64 candidate rules (both TS systems).
 
     ``m`` holds the 12 error grades (two per input, sigma2's three inputs then sigma3's),
-    ``de`` the four joint wheel grades, ``pair[il][ir]`` is the (64, 36) table of the wheel
-    cell; the weight of rule ``(a, b, c, j)`` of a system is ``m_a m_b m_c de_j``, in that
+    ``de`` the four joint wheel grades, ``pair[il][ir]`` the 36 columns of the wheel cell's
+    block-diagonal (64, 36) table, each system's 18 on its 32 rules only; the weight of rule ``(a, b, c, j)`` of a system is ``m_a m_b m_c de_j``, in that
     order (:func:`.fuzzy.pair_gains`; :mod:`.jit` compiles the same sums as loops).
     """
     w: list[float] = []
@@ -85,13 +84,16 @@ def rule_sums(m: Any, de: Any, pair: Any, il: int, ir: int) -> Any:
             for c in (m[s + 4], m[s + 5]):
                 abc = ab * c
                 w += (abc * de[0], abc * de[1], abc * de[2], abc * de[3])
-    return (np.array(w) @ pair[il][ir]).tolist()
+    cols, wa, wb = pair[il][ir], w[:32], w[32:]
+    return [sum(map(mul, wa, c)) for c in cols[:18]] + [sum(map(mul, wb, c)) for c in cols[18:]]
 
 
 def fuzzy(rb: Any, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
     """Both TS systems of ``rb`` (before the clip to the gain bounds)."""
     t = rb._float_tables
     if t is None:  # systems on two wheel universes: the definition, on one-row columns
+        import numpy as np
+
         g2, g3 = rb.evaluate(*(tuple(np.array([v]) for v in e) for e in (e2, e3)),
                              np.array([vl]), np.array([vr]))
         return tuple(float(g[0]) for g in g2), tuple(float(g[0]) for g in g3)
