@@ -11,11 +11,16 @@ this interpreter; the agents come from the interpreters given, robot ``i`` from 
   ``--window`` s that starts ``--warmup`` s after the world's first tick;
 - the context switches (``voluntary_ctxt_switches``, ``nonvoluntary_ctxt_switches``) and
   the threads over the same window;
-- the peak resident set (``VmHWM``);
+- the peak resident set (``VmHWM``), and whether numpy is mapped into the process
+  (``/proc/PID/maps``: an agent runs without it);
 - the time from its start (``Popen``) to its first command on the bus, first at the team's
   start (the world then waits for the slowest agent) and then once more per install, for
   an agent restarted into the running team (``restart_first_cmd_s``): the time a robot's
   process takes from its start to driving.
+
+``--controller NAME`` gives every agent that preset (``swarm-agent --controller``) and no
+controller settings in its config file, so that trees whose settings differ (an A/B
+against an older commit) run one law.
 
 ``--python PY@DIR`` runs that install's interpreter on the source tree ``DIR``
 (``PYTHONPATH``); every agent runs with ``PYTHONSAFEPATH=1``, so the working directory is
@@ -60,6 +65,11 @@ def _status(pid: int) -> dict[str, int]:
         out["ctx"] += sum(int(line.split()[1]) for line in text.splitlines()
                           if line.partition(":")[0].endswith("ctxt_switches"))
     return out
+
+
+def _maps_numpy(pid: int) -> bool:
+    """Whether a file of numpy (its package directory) is mapped into process ``pid``."""
+    return any("/numpy/" in line for line in Path(f"/proc/{pid}/maps").read_text().splitlines())
 
 
 def _cpu_s(pid: int, task: str = "") -> float:
@@ -123,7 +133,8 @@ class _FirstCommands:
 
 
 def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
-            window: float = 10.0, restarts: int = 1, logs: Path | None = None) -> dict[str, Any]:
+            window: float = 10.0, restarts: int = 1, logs: Path | None = None,
+            controller: str | None = None) -> dict[str, Any]:
     """Run the team and return the figures per install (see the module's docstring)."""
     n = max(2, per_python * len(pythons))
     team = "cost"
@@ -136,6 +147,11 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
         cfg.write_text(json.dumps({"team": team, "connect": endpoint,
                                    **params_to_dict(ControllerParams(), RobotParams())}))
         common = ["--config", str(cfg)]
+        agent_common = common
+        if controller is not None:
+            agent_cfg = Path(tmp) / "agents.json"
+            agent_cfg.write_text(json.dumps({"team": team, "connect": endpoint}))
+            agent_common = ["--config", str(agent_cfg), "--controller", controller]
         watch = LivelinessWatch(session, keys.alive_wildcard(team))
         cmds = _FirstCommands(session, team)
         group.start("shape", [sys.executable, "-m", "shape_server.cli", "--scenario", "S2",
@@ -150,7 +166,7 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
             env = {"PYTHONSAFEPATH": "1", **({"PYTHONPATH": path} if path else {})}
             procs[i] = group.start(f"agent-{i}-{started[i]:.0f}", [
                 py, "-m", "swarm_agent.cli.agent_cmd", "--id", str(i),
-                "--robots", str(n), "--mode", "realtime", *common], env=env)
+                "--robots", str(n), "--mode", "realtime", *agent_common], env=env)
 
         for i in range(n):
             start_agent(i)
@@ -173,6 +189,7 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
         thr1 = {i: _thread_cpu_s(p) for i, p in pids.items()}
         st1 = {i: _status(p) for i, p in pids.items()}
         cnt1 = dict(cmds.count)
+        numpy_mapped = {i: _maps_numpy(p) for i, p in pids.items()}
         restart: dict[int, list[float]] = {}
         for r in range(restarts):
             for j in range(len(pythons)):
@@ -198,6 +215,7 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
                                    for i in ids],
             "threads": [st1[i]["Threads"] for i in ids],
             "peak_rss_mb": [round(st1[i]["VmHWM"] * 1024 / 1e6, 1) for i in ids],
+            "numpy_mapped": [numpy_mapped[i] for i in ids],
             "commands_per_s": [round((cnt1.get(i, 0) - cnt0.get(i, 0)) / span, 2) for i in ids],
             "team_start_first_cmd_s": [round(first_team[i], 3) for i in ids],
             "restart_first_cmd_s": [round(x, 3) for x in restart.get(j, [])],
@@ -216,11 +234,14 @@ def main() -> None:
     ap.add_argument("--window", type=float, default=10.0)
     ap.add_argument("--restarts", type=int, default=1)
     ap.add_argument("--logs", type=Path, help="keep every process's output in this directory")
+    ap.add_argument("--controller", help="every agent runs this preset (default: the config's "
+                                         "settings of this tree)")
     a = ap.parse_args()
     if a.logs is not None:
         a.logs.mkdir(parents=True, exist_ok=True)
     print(json.dumps(measure(a.python, per_python=a.per_python, warmup=a.warmup,
-                             window=a.window, restarts=a.restarts, logs=a.logs), indent=1))
+                             window=a.window, restarts=a.restarts, logs=a.logs,
+                             controller=a.controller), indent=1))
 
 
 if __name__ == "__main__":
