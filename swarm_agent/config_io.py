@@ -8,7 +8,6 @@ optionally a ``controller`` and a ``robot`` table with :class:`ControllerParams`
 from __future__ import annotations
 
 import json
-import tomllib
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -31,7 +30,12 @@ def load_config_file(path: str | Path | None) -> dict[str, Any]:
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
-        data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
+        if p.suffix.lower() == ".toml":
+            import tomllib  # here: an agent given JSON (the launcher's) never loads it
+
+            data = tomllib.loads(text)
+        else:
+            data = json.loads(text)
     except (OSError, ValueError) as exc:
         raise ValueError(f"cannot read config file {p}: {exc}") from exc
     if not isinstance(data, dict):

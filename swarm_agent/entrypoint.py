@@ -7,7 +7,6 @@ import math
 import os
 import socket
 import sys
-import tempfile
 import threading
 from pathlib import Path
 from typing import Any, NoReturn
@@ -98,6 +97,8 @@ def check_writable_dir(path: Path, flag: str) -> Path:
         raise ValueError(f"{flag} {p} is a file, not a directory; give a directory to write to")
     try:
         p.mkdir(parents=True, exist_ok=True)
+        import tempfile  # here, not at the top: an agent process never writes a directory
+
         with tempfile.TemporaryFile(dir=p):
             pass
     except OSError as exc:

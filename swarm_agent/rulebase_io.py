@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from importlib import resources
 from pathlib import Path
 
 from .core.fuzzy import RuleBase
@@ -11,6 +10,11 @@ from .core.fuzzy import RuleBase
 __all__ = ["DEFAULT_RULEBASE", "dump_rulebase", "load_rulebase"]
 
 DEFAULT_RULEBASE = "rulebase.json"
+
+#: The shipped file, package data of :mod:`swarm_agent.core` (read as a plain file: the
+#: package is always installed as a directory, and ``importlib.resources`` brings tempfile,
+#: shutil, bz2, lzma and random into every agent process).
+_SHIPPED = Path(__file__).with_name("core") / "data" / DEFAULT_RULEBASE
 
 
 def load_rulebase(path: str | Path | None = None) -> RuleBase:
@@ -24,7 +28,7 @@ def load_rulebase(path: str | Path | None = None) -> RuleBase:
     where = f"package data {DEFAULT_RULEBASE}" if path is None else str(path)
     try:
         if path is None:
-            text = resources.files("swarm_agent.core").joinpath("data", DEFAULT_RULEBASE).read_text()
+            text = _SHIPPED.read_text()
         else:
             text = Path(path).read_text()
         return RuleBase.from_dict(json.loads(text))
