@@ -311,10 +311,15 @@ class RuleBase:
         tab = None
         if a.wheel_universe == b.wheel_universe:
             # Python floats for one robot (plain Python: no numpy in an agent). pair[i][j]:
-            # the columns of both systems' 32 candidate rules for the wheel cell (i, j),
-            # sigma2's 18 then sigma3's 18 (the block-diagonal (64, 36) table of tables()).
-            pair = [[tuple(zip(*a._blocks[i][j])) + tuple(zip(*b._blocks[i][j])) for j in range(3)]
-                    for i in range(3)]
+            # per system, the columns of its 32 candidate rules for the wheel cell (i, j)
+            # (the block-diagonal (64, 36) table of tables()): 18, or 6 where the system's
+            # three outputs have the same coefficients (the shipped rule base's), their
+            # sums then the same numbers (:func:`.xp_float.rule_sums` repeats them).
+            def columns(s: FuzzySystem, i: int, j: int) -> tuple[tuple[float, ...], ...]:
+                cols = tuple(zip(*s._blocks[i][j]))
+                return cols[:6] if cols[:6] * 3 == cols else cols
+
+            pair = [[(columns(a, i, j), columns(b, i, j)) for j in range(3)] for i in range(3)]
             tab = PairTables(pair=pair, wheel_peaks=a._peaks[3],  # type: ignore[arg-type]
                              wheel_universe=a._U[3], wheel_width=a._widths[3],
                              error_universes=a._U[:3] + b._U[:3],  # type: ignore[arg-type]

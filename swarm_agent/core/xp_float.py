@@ -74,8 +74,9 @@ def rule_sums(m: Any, de: Any, pair: Any, il: int, ir: int) -> Any:
     """The 36 sums ``w @ M`` of one robot's 64 candidate rules (both TS systems).
 
     ``m`` holds the 12 error grades (two per input, sigma2's three inputs then sigma3's),
-    ``de`` the four joint wheel grades, ``pair[il][ir]`` the 36 columns of the wheel cell's
-    block-diagonal (64, 36) table, each system's 18 on its 32 rules only; the weight of rule ``(a, b, c, j)`` of a system is ``m_a m_b m_c de_j``, in that
+    ``de`` the four joint wheel grades, ``pair[il][ir]`` the columns of the wheel cell's
+    block-diagonal (64, 36) table, per system its 18 on its 32 rules only, or 6 where its
+    three outputs share their coefficients (then their sums repeat); the weight of rule ``(a, b, c, j)`` of a system is ``m_a m_b m_c de_j``, in that
     order (:func:`.fuzzy.pair_gains`; :mod:`.jit` compiles the same sums as loops).
     """
     w: list[float] = []
@@ -84,8 +85,11 @@ def rule_sums(m: Any, de: Any, pair: Any, il: int, ir: int) -> Any:
             for c in (m[s + 4], m[s + 5]):
                 abc = ab * c
                 w += (abc * de[0], abc * de[1], abc * de[2], abc * de[3])
-    cols, wa, wb = pair[il][ir], w[:32], w[32:]
-    return [sum(map(mul, wa, c)) for c in cols[:18]] + [sum(map(mul, wb, c)) for c in cols[18:]]
+    ca, cb = pair[il][ir]
+    wa, wb = w[:32], w[32:]
+    sa = [sum(map(mul, wa, c)) for c in ca]
+    sb = [sum(map(mul, wb, c)) for c in cb]
+    return sa * (18 // len(ca)) + sb * (18 // len(cb))
 
 
 def fuzzy(rb: Any, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
