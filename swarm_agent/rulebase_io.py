@@ -27,10 +27,7 @@ def load_rulebase(path: str | Path | None = None) -> RuleBase:
     """
     where = f"package data {DEFAULT_RULEBASE}" if path is None else str(path)
     try:
-        if path is None:
-            text = _SHIPPED.read_text()
-        else:
-            text = Path(path).read_text()
+        text = _SHIPPED.read_text() if path is None else Path(path).read_text()
         return RuleBase.from_dict(json.loads(text))
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"cannot load fuzzy rule base from {where}: {exc}") from exc

@@ -47,8 +47,10 @@ def test_the_agents_modules_load_and_step_without_numpy():
     rep = json.loads(done.stdout.splitlines()[-1])
     assert rep["loaded"] == []
     (wl, wr, bad), (sl, sr, nan_bad), (fl, fr, _) = rep["wheels"]
-    assert not bad and (wl, wr) != (0.0, 0.0)  # a real command
-    assert nan_bad and (sl, sr) == (0.0, 0.0)  # a NaN pose is a stop, flagged
+    assert not bad
+    assert (wl, wr) != (0.0, 0.0)
+    assert nan_bad
+    assert (sl, sr) == (0.0, 0.0)
     assert max(abs(v) for v in (wl, wr, fl, fr)) <= rep["limit"]  # never above saturation
 
 

@@ -395,8 +395,8 @@ class AgentNode:
     def health(self) -> None:
         """Publish the health report (hold ``lock``)."""
         self.estop_changed = False
-        def pct(d: deque[float], p: float) -> float:
-            return _percentile(sorted(d), p) * 1e3 if d else math.nan
+        def pct(ordered: list[float], p: float) -> float:
+            return _percentile(ordered, p) * 1e3 if ordered else math.nan
 
         stale_shape = time.monotonic() - self.shape_recv > self.config.shape_stale_s
         if stale_shape and not self.counters["shape_stale"]:
@@ -406,9 +406,9 @@ class AgentNode:
         if self.injector is not None:
             self.counters["fault_dropped"] = sum(self.injector.dropped.values())
             self.counters["fault_passed"] = sum(self.injector.delivered.values())
-        timing = {"step_p50_ms": pct(self.step_s, 50), "step_p99_ms": pct(self.step_s, 99),
-                  "jitter_p50_ms": pct(self.jitter_s, 50),
-                  "jitter_p99_ms": pct(self.jitter_s, 99)}
+        steps, jitter = sorted(self.step_s), sorted(self.jitter_s)  # each sorted once a report
+        timing = {"step_p50_ms": pct(steps, 50), "step_p99_ms": pct(steps, 99),
+                  "jitter_p50_ms": pct(jitter, 50), "jitter_p99_ms": pct(jitter, 99)}
         self.diag_pub.put(schema.encode_health(schema.HealthMsg(
             self.config.robot_id, "agent", time.time(), str(self.session.zid()),
             self.config.mode, dict(self.drops.counts), dict(self.counters), timing)))

@@ -36,8 +36,8 @@ WHEEL_SETS = ("VN", "N", "P", "VP")
 N_RULES = 2 * 2 * 2 * 4 * 4
 
 
-def _ndarray_type() -> type:
-    """numpy's ``ndarray`` if numpy is loaded, else a type nothing is (no import for it)."""
+def _ndarray_type() -> Any:
+    """The type ``numpy.ndarray`` if numpy is loaded, else a type nothing is (no import for it)."""
     np = sys.modules.get("numpy")
     return np.ndarray if np is not None else type(None)
 
@@ -316,7 +316,7 @@ class RuleBase:
             # three outputs have the same coefficients (the shipped rule base's), their
             # sums then the same numbers (:func:`.xp_float.rule_sums` repeats them).
             def columns(s: FuzzySystem, i: int, j: int) -> tuple[tuple[float, ...], ...]:
-                cols = tuple(zip(*s._blocks[i][j]))
+                cols = tuple(zip(*s._blocks[i][j], strict=True))
                 return cols[:6] if cols[:6] * 3 == cols else cols
 
             pair = [[(columns(a, i, j), columns(b, i, j)) for j in range(3)] for i in range(3)]

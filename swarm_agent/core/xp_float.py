@@ -76,8 +76,9 @@ def rule_sums(m: Any, de: Any, pair: Any, il: int, ir: int) -> Any:
     ``m`` holds the 12 error grades (two per input, sigma2's three inputs then sigma3's),
     ``de`` the four joint wheel grades, ``pair[il][ir]`` the columns of the wheel cell's
     block-diagonal (64, 36) table, per system its 18 on its 32 rules only, or 6 where its
-    three outputs share their coefficients (then their sums repeat); the weight of rule ``(a, b, c, j)`` of a system is ``m_a m_b m_c de_j``, in that
-    order (:func:`.fuzzy.pair_gains`; :mod:`.jit` compiles the same sums as loops).
+    three outputs share their coefficients (then their sums repeat); the weight of rule
+    ``(a, b, c, j)`` of a system is ``m_a m_b m_c de_j``, in that order
+    (:func:`.fuzzy.pair_gains`; :mod:`.jit` compiles the same sums as loops).
     """
     w: list[float] = []
     for s in (0, 6):
