@@ -108,3 +108,23 @@ def test_the_slim_install_runs_an_agent_without_numpy(tmp_path):
     assert agents["numpy_mapped"] == [False, False]
     assert all(8.0 <= r <= 11.0 for r in agents["commands_per_s"]), agents
     assert max(agents["peak_rss_mb"]) < 42.0, agents
+
+
+@pytest.mark.parametrize("bad", [None, 5, "abc", [[1.0, 2.0]], "one string row", "nan", "nested"])
+def test_a_bad_rule_base_file_is_one_clear_error(bad, tmp_path):
+    """JSON coefficients are read without numpy: a wrong shape or value is a ValueError."""
+    from swarm_agent.rulebase_io import _SHIPPED, load_rulebase
+
+    data = json.loads(_SHIPPED.read_text())
+    good = data["lambda2"]["coefficients"]
+    if bad == "one string row":
+        bad = [[["x", 0, 0, 0, 0, 0], *good[0][1:]], *good[1:]]
+    elif bad == "nan":
+        bad = [[[float("nan"), *good[0][0][1:]], *good[0][1:]], *good[1:]]
+    elif bad == "nested":
+        bad = [[[[0.0]] * 6, *good[0][1:]], *good[1:]]
+    data["lambda2"]["coefficients"] = bad
+    path = tmp_path / "rb.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="cannot load fuzzy rule base from .*(shape|finite|float)"):
+        load_rulebase(path)

@@ -36,10 +36,14 @@ WHEEL_SETS = ("VN", "N", "P", "VP")
 N_RULES = 2 * 2 * 2 * 4 * 4
 
 
+class _NoArray:
+    """A type no value is: what :func:`_ndarray_type` gives while numpy is not loaded."""
+
+
 def _ndarray_type() -> Any:
     """The type ``numpy.ndarray`` if numpy is loaded, else a type nothing is (no import for it)."""
     np = sys.modules.get("numpy")
-    return np.ndarray if np is not None else type(None)
+    return np.ndarray if np is not None else _NoArray
 
 
 def _nested_lists(c: Any) -> Any:
