@@ -126,5 +126,5 @@ def test_a_bad_rule_base_file_is_one_clear_error(bad, tmp_path):
     data["lambda2"]["coefficients"] = bad
     path = tmp_path / "rb.json"
     path.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match="cannot load fuzzy rule base from .*(shape|finite|float)"):
+    with pytest.raises(ValueError, match=r"cannot load fuzzy rule base from .*(shape|finite|float)"):
         load_rulebase(path)
