@@ -20,12 +20,10 @@ from pathlib import Path
 from typing import Any
 
 
-def one(job: tuple[int, int, bool, dict[str, Any], float, str, str]) -> dict[str, Any]:
-    """Run one seed; the row of figures."""
-    seed, robots, jit, changes, duration, controller, scenario = job
+def run(seed: int, robots: int, jit: bool, changes: dict[str, Any], duration: float,
+        controller: str, scenario: str) -> tuple[Any, dict[str, Any]]:
+    """Run one seed as ``swarm sim`` would; its log and its summary."""
     os.environ["SWARM_JIT"] = "1" if jit else "0"
-    import numpy as np
-
     from swarm_agent.cli.sim_settings import _scaled
     from swarm_agent.core import RobotParams, get_scenario
     from swarm_agent.core.params import controller_preset
@@ -39,7 +37,6 @@ def one(job: tuple[int, int, bool, dict[str, Any], float, str, str]) -> dict[str
     if robots != sc.robots:
         sc, _ = _scaled(sc, robots, "auto", robot)
     params = controller_preset(controller, **changes)
-    t0 = time.time()
     dur = duration or sc.duration
     specs = default_specs(sc) if robots == sc.robots else []  # a reading's backend, as swarm sim
     team = BackendTeam(parse_backends(specs, robots), robot=robot, seed=seed)
@@ -48,6 +45,16 @@ def one(job: tuple[int, int, bool, dict[str, Any], float, str, str]) -> dict[str
                           robot=robot, rulebase=load_rulebase(), q0=q0, backends=team)
     s = summarize(log, scenario=sc, robots=robots, duration=dur, dt=0.05, seed=seed,
                   params=params, robot=robot)
+    return log, s
+
+
+def one(job: tuple[int, int, bool, dict[str, Any], float, str, str]) -> dict[str, Any]:
+    """Run one seed; the row of figures."""
+    import numpy as np
+
+    t0 = time.time()
+    _, s = run(*job)
+    seed = job[0]
     per = s["per_robot"]["abs_error_mm"]
     return {"seed": seed, "abs": s["table1"]["abs_error_mm"], "maxr": max(per),
             "worst": int(np.argmax(per)), "sat": s["saturation_events"], "col": s["collisions"],
@@ -59,6 +66,15 @@ def ok(r: dict[str, Any]) -> bool:
     """Issue 28's acceptance of one seed."""
     return (r["abs"] < 10 and r["maxr"] < 50 and r["sat"] == 0 and r["col"] == 0
             and r["sep"] >= 0.5)
+
+
+def parse_changes(items: list[str]) -> dict[str, Any]:
+    """``NAME=VALUE`` settings (floats, ``true``/``false``) as a dict."""
+    changes: dict[str, Any] = {}
+    for item in items:
+        k, v = item.split("=")
+        changes[k] = (v == "true") if v in ("true", "false") else float(v)
+    return changes
 
 
 def _seeds(text: str) -> list[int]:
@@ -82,10 +98,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path)
     a = ap.parse_args()
-    changes: dict[str, Any] = {}
-    for item in a.param:
-        k, v = item.split("=")
-        changes[k] = (v == "true") if v in ("true", "false") else float(v)
+    changes = parse_changes(a.param)
     jobs = [(s, a.robots, a.jit, changes, a.duration, a.controller, a.scenario)
             for s in _seeds(a.seeds)]
     rows = []
