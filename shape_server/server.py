@@ -130,10 +130,14 @@ class _Server:
         self.robots = c.robots
         self.drops = DropCounter(_log)
         self.pub = session.declare_publisher(keys.shape_key(c.team))
+        #: The newest tick only, in zenoh's ring (no Python runs per tick): read when a
+        #: retarget needs the team's time (:meth:`_team_clock`).
+        self.ticks = session.declare_subscriber(keys.tick_key(c.team),
+                                                zenoh.handlers.RingChannel(1))
         self.entities = [
             session.declare_queryable(keys.shape_key(c.team), self._on_get),
             session.declare_queryable(keys.shape_set_key(c.team), self._on_set),
-            session.declare_subscriber(keys.tick_key(c.team), self._on_tick),
+            self.ticks,
         ]
 
     def payload(self) -> bytes:
@@ -146,11 +150,13 @@ class _Server:
     def _on_get(self, query: zenoh.Query) -> None:
         query.reply(keys.shape_key(self.config.team), self.payload())
 
-    def _on_tick(self, sample: zenoh.Sample) -> None:
-        tick = decode_or_drop(schema.decode_tick, sample.payload.to_bytes(), self.drops, "tick")
-        if tick is None:
+    def _team_clock(self) -> None:
+        """Take the newest tick waiting, if any, as the team's time and size (hold ``lock``)."""
+        sample = self.ticks.try_recv()
+        if sample is None:
             return
-        with self.lock:
+        tick = decode_or_drop(schema.decode_tick, sample.payload.to_bytes(), self.drops, "tick")
+        if tick is not None:
             self.team_time = tick.t
             self.robots = tick.robots
 
@@ -159,6 +165,7 @@ class _Server:
         try:
             req = schema.decode_shape_set(raw)
             with self.lock:
+                self._team_clock()
                 new = retarget(self.schedule, self.team_time, a=req.a, b=req.b, m=req.m,
                                star_offset=req.star_offset, ramp_s=req.ramp_s,
                                center_x=req.center_x, center_y=req.center_y,

@@ -18,10 +18,13 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import zenoh
 
 from world_sim.rundir import read_summary
 
@@ -177,6 +180,43 @@ def _module(name: str, *args: str) -> list[str]:
     return [sys.executable, "-m", name, *args]
 
 
+class _TickProgress:
+    """``progress(step, total)`` from the team clock, read ``1 / period_s`` times a second.
+
+    The newest tick waits in a zenoh ring of one (no Python runs per tick in the router's
+    process); a thread of its own takes it every ``period_s`` and once more at :meth:`close`.
+    """
+
+    def __init__(self, session: zenoh.Session, team: str, total: int,
+                 progress: Callable[[int, int], None], *, period_s: float = 0.1) -> None:
+        self.total, self.progress, self.period_s = total, progress, period_s
+        self.ring = session.declare_subscriber(keys.tick_key(team), zenoh.handlers.RingChannel(1))
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="tick-progress", daemon=True)
+        self.thread.start()
+
+    def _poll(self) -> None:
+        sample = self.ring.try_recv()
+        if sample is None:
+            return
+        try:
+            tick = schema.decode_tick(sample.payload.to_bytes())
+        except schema.SchemaError:
+            return  # a monitor only: the world-sim counts what matters
+        self.progress(min(tick.k + 1, self.total), self.total)
+
+    def _run(self) -> None:
+        while not self.done.wait(self.period_s):
+            self._poll()
+        self._poll()
+
+    def close(self) -> None:
+        """Stop following (after a last look at the newest tick) and undeclare the ring."""
+        self.done.set()
+        self.thread.join()
+        self.ring.undeclare()
+
+
 def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = None,
            log_dir: Path | None = None,
            on_ready: Callable[[Endpoint], None] | None = None) -> dict[str, Any]:
@@ -187,7 +227,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
     config : RunConfig
         Checked settings.
     progress : callable, optional
-        Called as ``progress(step, total)`` from the team clock.
+        Called as ``progress(step, total)`` from the team clock, about ten times a
+        second (the newest tick; :class:`_TickProgress`).
     log_dir : Path, optional
         Keep the children's logs here (default: a temporary directory, removed).
     on_ready : callable, optional
@@ -241,15 +282,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
             common = ["--config", str(cfg_file), "--parent-pid", str(os.getpid())]
             total = round(c.duration / c.dt) + 1
 
-            def on_tick(sample: Any) -> None:
-                try:
-                    tick = schema.decode_tick(sample.payload.to_bytes())
-                except schema.SchemaError:
-                    return  # a monitor only: the world-sim counts what matters
-                if progress is not None:
-                    progress(min(tick.k + 1, total), total)
-
-            tick_sub = router.session.declare_subscriber(keys.tick_key(c.team), on_tick)
+            follow = (_TickProgress(router.session, c.team, total, progress)
+                      if progress is not None else None)
             watch = LivelinessWatch(router.session, keys.alive_wildcard(c.team))
             token = router.session.liveliness().declare_token(
                 keys.alive_key(c.team, "launcher", os.getpid()))
@@ -283,7 +317,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
             finally:
                 token.undeclare()
                 watch.close()
-                tick_sub.undeclare()
+                if follow is not None:
+                    follow.close()
 
         return read_summary(c.out)
 

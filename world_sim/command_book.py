@@ -170,6 +170,14 @@ class CommandBook:
         """Live robots whose command for the expected tick is missing."""
         return {i for i in self.live if i < self.robots and i not in self.got}
 
+    def complete(self) -> bool:
+        """Lockstep: no live robot's command for the expected tick is missing.
+
+        :meth:`pending` is empty; decided without building the set while fewer commands
+        than live robots are in (every command but the tick's last).
+        """
+        return len(self.got) >= len(self.live) and not self.pending()
+
     def take(self) -> dict[int, schema.CmdMsg]:
         """The commands collected for the expected tick, by robot id; closes the tick."""
         got, self.want_k, self.got = self.got, None, {}

@@ -151,7 +151,7 @@ class WorldBus:
             with self.cond:
                 cmd = self.book.offer(key, payload, recv)
                 if (cmd is not None and self.config.mode == "lockstep"
-                        and not self.book.pending()):
+                        and self.book.complete()):
                     self.cond.notify_all()
         except Exception as exc:  # re-raised in the main thread
             _log.exception("world-sim: failure while handling %s", key)

@@ -5,13 +5,20 @@ prints (docs/benchmarks.md records the figures). It runs ``swarm run`` in lockst
 real time, samples the peak RSS (``VmHWM``) and the proportional set size (``Pss``, shared
 pages divided among the processes that map them) of every child process while they run,
 and reads every process's CPU time (``/proc/<pid>/stat``) at a quarter and at three
-quarters of the run, so that start-up is left out of the CPU figures.
+quarters of the run, so that start-up is left out of the CPU figures. The same two snapshots
+split each role's CPU per tick by thread (zenoh's ``rx``/``tx``/``app`` workers, the
+interpreter's ``python`` threads) with their voluntary context switches (wake-ups) per tick.
+
+A/B in the same minutes: ``--tree /tmp/old --tree . --pairs 3 --modes lockstep`` runs the
+team's processes from each source tree in turn (on ``PYTHONPATH``; the router stays in this
+process) and ends with a summary per tree.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import tempfile
@@ -79,6 +86,64 @@ def _cpu_snapshot(parent: int) -> dict[str, tuple[str, float]]:
     return out
 
 
+def _threads(pid: str) -> dict[str, tuple[str, float, int]]:
+    """``{tid: (name, CPU s, voluntary context switches)}`` of a process's threads."""
+    out = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            stat = (task / "stat").read_text()
+            status = (task / "status").read_text()
+        except OSError:
+            continue
+        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        fields = stat.rsplit(")", 1)[1].split()
+        switches = next((int(line.split()[1]) for line in status.splitlines()
+                         if line.startswith("voluntary_ctxt_switches:")), 0)
+        out[task.name] = (name, (int(fields[11]) + int(fields[12])) / tick, switches)
+    return out
+
+
+def _thread_snapshot(parent: int) -> dict[str, tuple[str, dict[str, tuple[str, float, int]]]]:
+    return {pid: (role, _threads(pid)) for pid, role in _children(parent).items()}
+
+
+def thread_split(before: dict[str, tuple[str, dict[str, tuple[str, float, int]]]],
+                 after: dict[str, tuple[str, dict[str, tuple[str, float, int]]]],
+                 ticks: int) -> dict[str, dict[str, dict[str, float]]]:
+    """CPU (ms) and voluntary context switches per tick, per process of a role and thread name.
+
+    Threads are grouped by name within a role (zenoh's ``rx-0``, ``tx-0``, ``app-0`` ...,
+    ``python`` for the interpreter's threads) and averaged over the role's processes; a
+    thread that started or ended inside the window is left out.
+    """
+    cpu: dict[str, dict[str, float]] = {}
+    switches: dict[str, dict[str, float]] = {}
+    procs: dict[str, int] = {}
+    for pid, (role, threads) in after.items():
+        if pid not in before:
+            continue
+        procs[role] = procs.get(role, 0) + 1
+        for tid, (name, used, sw) in threads.items():
+            old = before[pid][1].get(tid)
+            if old is None:
+                continue
+            cpu.setdefault(role, {})[name] = cpu.get(role, {}).get(name, 0.0) + used - old[1]
+            switches.setdefault(role, {})[name] = (switches.get(role, {}).get(name, 0.0)
+                                                   + sw - old[2])
+    per = max(1, ticks)
+    return {"cpu_ms_per_tick_by_thread": {
+                r: {n: round(1e3 * v / per / procs[r], 3) for n, v in sorted(t.items())}
+                for r, t in sorted(cpu.items())},
+            "switches_per_tick_by_thread": {
+                r: {n: round(v / per / procs[r], 2) for n, v in sorted(t.items())}
+                for r, t in sorted(switches.items())}}
+
+
 def measure(*, scenario: str, robots: int, duration: float, mode: str, gains: str,
             rate_hz: float = 10.0, agent_nice: int = 0) -> dict[str, Any]:
     """Run one distributed run and return its timing, CPU and memory figures."""
@@ -97,10 +162,13 @@ def measure(*, scenario: str, robots: int, duration: float, mode: str, gains: st
                     peak[pid] = max(peak.get(pid, 0), mem[0])
                     pss[pid] = max(pss.get(pid, 0), mem[1])
 
+    threads: dict[float, Any] = {}
+
     def progress(k: int, total: int) -> None:
         for frac in (0.25, 0.75):
             if frac not in marks and k >= int(total * frac):
                 marks[frac] = (k, time.monotonic(), _cpu_snapshot(os.getpid()))
+                threads[frac] = _thread_snapshot(os.getpid())
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = RunConfig(scenario=get_scenario(scenario), robots=robots, out=Path(tmp) / "run",
@@ -133,7 +201,8 @@ def measure(*, scenario: str, robots: int, duration: float, mode: str, gains: st
         cpu = {"cpu_ms_per_tick": {r: 1e3 * statistics.mean(v) / ticks for r, v in by_role.items()},
                "cpu_pct": {r: 100.0 * statistics.mean(v) / wall for r, v in by_role.items()},
                "cpu_ms_per_tick_all": 1e3 * sum(map(sum, by_role.values())) / ticks,
-               "cpu_window_ticks": ticks}
+               "cpu_window_ticks": ticks,
+               **thread_split(threads[0.25], threads[0.75], ticks)}
     agent_cpu = cpu.get("cpu_pct", {}).get("agent")
     return {
         "mode": mode, "robots": robots, "duration_s": duration, "gains": gains,
@@ -194,15 +263,62 @@ def main() -> None:
     ap.add_argument("--gains", default="fuzzy")
     ap.add_argument("--modes", default="lockstep,realtime")
     ap.add_argument("--agent-nice", type=int, default=0)
+    ap.add_argument("--tree", action="append", default=[], metavar="DIR",
+                    help="A/B: run the team's processes from this source tree (on PYTHONPATH; "
+                         "'.' is the installed one), repeatable; the trees alternate, "
+                         "--pairs times, and a summary per tree follows the runs.")
+    ap.add_argument("--pairs", type=int, default=1)
     a = ap.parse_args()
+    if a.pairs < 1:
+        ap.error("--pairs must be at least 1")
+    for tree in a.tree:
+        if tree != "." and not (Path(tree) / "swarm_agent" / "__init__.py").is_file():
+            ap.error(f"--tree {tree}: no swarm_agent package there")
+    trees = a.tree or ["."]
     res = []
-    for m in a.modes.split(","):
+    for _ in range(a.pairs):
+        for tree in trees:
+            for m in a.modes.split(","):
+                res.append(_run_in(tree, scenario=a.scenario, robots=a.robots,
+                                   duration=a.duration, mode=m, gains=a.gains,
+                                   agent_nice=a.agent_nice))
+    if not a.tree:
+        print(json.dumps(res, indent=1))
+        return
+    summary = {}
+    for tree in trees:
+        for m in a.modes.split(","):
+            runs = [r for r in res if r["tree"] == tree and r["mode"] == m]
+            summary[f"{tree} {m}"] = {
+                "tick_ms_p50": [round(r["tick_ms"]["p50"], 2) for r in runs],
+                "real_time_factor": [round(r["real_time_factor"], 3) for r in runs],
+                "cpu_ms_per_tick_all": [round(r.get("cpu_ms_per_tick_all", math.nan), 2)
+                                        for r in runs],
+                "loadavg_start_end": [[round(x, 1) for x in r["loadavg_start_end"]]
+                                      for r in runs]}
+    print(json.dumps({"runs": res, "summary": summary}, indent=1))
+
+
+def _run_in(tree: str, **kw: Any) -> dict[str, Any]:
+    """:func:`measure` with the team's processes importing from ``tree`` (``.``: this one).
+
+    The router stays in this process (the calling tree's launcher); the world-sim, the
+    shape server and the agents are children and take ``PYTHONPATH`` from here.
+    """
+    old = os.environ.get("PYTHONPATH")
+    if tree != ".":
+        os.environ["PYTHONPATH"] = str(Path(tree).resolve())
+    try:
         load0 = os.getloadavg()[0]
-        r = measure(scenario=a.scenario, robots=a.robots, duration=a.duration, mode=m,
-                    gains=a.gains, agent_nice=a.agent_nice)
+        r = measure(**kw)
         r["loadavg_start_end"] = [load0, os.getloadavg()[0]]
-        res.append(r)
-    print(json.dumps(res, indent=1))
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = old
+    r["tree"] = tree
+    return r
 
 
 if __name__ == "__main__":
