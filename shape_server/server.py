@@ -120,6 +120,11 @@ class ShapeServerConfig:
                              f"got {self.period_s!r}")
 
 
+#: Ticks the shape server's ring holds between two looks at it (a republication, period_s
+#: apart, or a retarget): a second of a lockstep run at 200 ticks a second.
+TICK_RING = 256
+
+
 class _Server:
     def __init__(self, config: ShapeServerConfig, session: zenoh.Session) -> None:
         c = self.config = config
@@ -130,10 +135,10 @@ class _Server:
         self.robots = c.robots
         self.drops = DropCounter(_log)
         self.pub = session.declare_publisher(keys.shape_key(c.team))
-        #: The newest tick only, in zenoh's ring (no Python runs per tick): read when a
-        #: retarget needs the team's time (:meth:`_team_clock`).
+        #: The ticks wait in zenoh's ring (no Python runs per tick) until a retarget needs
+        #: the team's time or the next republication (:meth:`_team_clock`).
         self.ticks = session.declare_subscriber(keys.tick_key(c.team),
-                                                zenoh.handlers.RingChannel(1))
+                                                zenoh.handlers.RingChannel(TICK_RING))
         self.entities = [
             session.declare_queryable(keys.shape_key(c.team), self._on_get),
             session.declare_queryable(keys.shape_set_key(c.team), self._on_set),
@@ -151,14 +156,23 @@ class _Server:
         query.reply(keys.shape_key(self.config.team), self.payload())
 
     def _team_clock(self) -> None:
-        """Take the newest tick waiting, if any, as the team's time and size (hold ``lock``)."""
-        sample = self.ticks.try_recv()
-        if sample is None:
-            return
-        tick = decode_or_drop(schema.decode_tick, sample.payload.to_bytes(), self.drops, "tick")
-        if tick is not None:
-            self.team_time = tick.t
-            self.robots = tick.robots
+        """Take the ticks waiting: the newest valid one is the team's time and size.
+
+        Hold ``lock``. Each waiting tick is decoded, so that a malformed one is dropped and
+        counted; the ring keeps the newest :data:`TICK_RING` (older ones go uncounted).
+        """
+        while (sample := self.ticks.try_recv()) is not None:
+            tick = decode_or_drop(schema.decode_tick, sample.payload.to_bytes(), self.drops,
+                                  "tick")
+            if tick is not None:
+                self.team_time = tick.t
+                self.robots = tick.robots
+
+    def republish(self) -> None:
+        """Catch up with the team's clock, then publish the shape (the periodic republication)."""
+        with self.lock:
+            self._team_clock()
+        self.publish()
 
     def _on_set(self, query: zenoh.Query) -> None:
         raw = query.payload.to_bytes() if query.payload is not None else b""
@@ -206,7 +220,7 @@ def run_shape_server(config: ShapeServerConfig, *, stop: threading.Event | None 
         token = session.liveliness().declare_token(keys.alive_key(c.team, "shape", 0))
         try:
             while True:
-                server.publish()
+                server.republish()
                 if stop.wait(c.period_s):
                     break
         finally:

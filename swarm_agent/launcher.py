@@ -19,7 +19,7 @@ import subprocess
 import sys
 import tempfile
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +31,7 @@ from world_sim.rundir import read_summary
 from .bus import keys, schema
 from .bus.faults import parse_faults
 from .bus.security import ENV_CA, ENV_CERT, ENV_KEY, TlsFiles, tls_env
-from .bus.session import LivelinessWatch, Router, embedded_router
+from .bus.session import LivelinessWatch, Router, embedded_router, use_lean_runtime
 from .config_io import params_to_dict
 from .core import ControllerParams, RobotParams, Scenario
 from .core.limits import check_team_size
@@ -178,6 +178,30 @@ class RunConfig:
 
 def _module(name: str, *args: str) -> list[str]:
     return [sys.executable, "-m", name, *args]
+
+
+@contextlib.contextmanager
+def _lean_router(*, host: str, port: int | None) -> Iterator[Router]:
+    """The open profile's embedded router on zenoh's lean runtime (one worker thread).
+
+    Routing a lockstep tick hands each message from an ``rx`` thread to a ``tx`` thread in
+    zenoh's default runtime (about 35 wake-ups a tick at 21 robots); on one worker it takes
+    about 8 and 0.8 of the CPU (docs/benchmarks.md). ``ZENOH_RUNTIME`` is set only while
+    the router opens (zenoh reads it once per process, at its first session), so the
+    children do not inherit it. No Python runs in that worker: the launcher's subscribers
+    are a ring (the ticks) and an indirect callback (liveliness).
+    """
+    had = os.environ.get("ZENOH_RUNTIME")
+    use_lean_runtime()
+    try:
+        cm = embedded_router(host=host, port=port)
+        router = cm.__enter__()
+    finally:
+        if had is None:
+            os.environ.pop("ZENOH_RUNTIME", None)
+    with contextlib.ExitStack() as stack:
+        stack.push(cm)
+        yield router
 
 
 class _TickProgress:
@@ -357,7 +381,7 @@ def _profile(c: RunConfig, tmp: Path, logs: Path) -> tuple[
     operator's certificate.
     """
     if not c.secure:
-        return (lambda cn: _NO_TLS), embedded_router(host=c.router_host, port=c.router_port)
+        return (lambda cn: _NO_TLS), _lean_router(host=c.router_host, port=c.router_port)
     from .deploy.certs import common_name, make_team_certs
 
     cert_dir = _cert_dir(c, tmp)

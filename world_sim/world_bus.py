@@ -24,7 +24,7 @@ import zenoh
 from swarm_agent.bus import DropCounter, keys, membership, schema
 from swarm_agent.bus.faults import FaultInjector, parse_faults
 from swarm_agent.bus.inbound import source_of
-from swarm_agent.bus.session import LivelinessWatch
+from swarm_agent.bus.session import LivelinessWatch, direct_callback
 from swarm_agent.core import ShapeSchedule
 from swarm_agent.core.roster import Roster
 
@@ -88,9 +88,7 @@ class WorldBus:
         self.injector = FaultInjector(parse_faults(c.faults), salt=10**6) if c.faults else None
         on_cmd = self.injector.wrap("cmd", self._cb) if self.injector is not None else self._cb
 
-        def direct(cb: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback[zenoh.Sample]:
-            return zenoh.handlers.Callback(cb, indirect=False)
-
+        direct = direct_callback
         # Real time without fault injection: commands and health reports wait in one ring
         # channel per robot and channel (no Python per arrival; bounded per key) and each
         # step takes them in one batch.

@@ -45,7 +45,7 @@ import zenoh
 from swarm_agent.bus import DropCounter, keys, membership, schema
 from swarm_agent.bus.faults import FaultInjector, parse_faults
 from swarm_agent.bus.inbound import decode_or_drop, source_of
-from swarm_agent.bus.session import open_client
+from swarm_agent.bus.session import direct_callback, open_client
 from swarm_agent.core import RuleBase, control_step_one, shape_state
 from swarm_agent.rulebase_io import load_rulebase
 
@@ -203,7 +203,7 @@ class AgentNode:
                         self.lockstep(own)
             except Exception as exc:  # re-raised in the main thread
                 self._failed(source, exc)
-        return zenoh.handlers.Callback(cb, indirect=False)
+        return direct_callback(cb)
 
     def _failed(self, what: str, exc: Exception) -> None:
         _log.exception("agent %d: failure while handling %s", self.config.robot_id, what)
@@ -226,7 +226,7 @@ class AgentNode:
 
         def cb(sample: zenoh.Sample) -> None:
             wrapped(sample.payload.to_bytes())
-        return zenoh.handlers.Callback(cb, indirect=False)
+        return direct_callback(cb)
 
     def on_message(self, key: str, payload: bytes, recv: float) -> None:
         """Handle one message in the receiving thread (lockstep data: maybe answer).

@@ -10,8 +10,8 @@ split each role's CPU per tick by thread (zenoh's ``rx``/``tx``/``app`` workers,
 interpreter's ``python`` threads) with their voluntary context switches (wake-ups) per tick.
 
 A/B in the same minutes: ``--tree /tmp/old --tree . --pairs 3 --modes lockstep`` runs the
-team's processes from each source tree in turn (on ``PYTHONPATH``; the router stays in this
-process) and ends with a summary per tree.
+team from each source tree in turn (another tree whole, first on ``PYTHONPATH`` in a child
+interpreter: its own launcher and ``measure``) and ends with a summary per tree.
 """
 
 from __future__ import annotations
@@ -21,6 +21,8 @@ import json
 import math
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -299,24 +301,29 @@ def main() -> None:
     print(json.dumps({"runs": res, "summary": summary}, indent=1))
 
 
-def _run_in(tree: str, **kw: Any) -> dict[str, Any]:
-    """:func:`measure` with the team's processes importing from ``tree`` (``.``: this one).
+_IN_TREE = ("import json, sys\n"
+            "from swarm_agent.bench.distributed import measure\n"
+            "print(json.dumps(measure(**json.loads(sys.argv[1]))))\n")
 
-    The router stays in this process (the calling tree's launcher); the world-sim, the
-    shape server and the agents are children and take ``PYTHONPATH`` from here.
+
+def _run_in(tree: str, **kw: Any) -> dict[str, Any]:
+    """:func:`measure` from source tree ``tree`` (``.``: this one), with the load around it.
+
+    Another tree runs whole in a child interpreter with ``tree`` first on ``PYTHONPATH``:
+    its own launcher (and router), world-sim, shape server and agents, and its own
+    ``measure`` (an older one may not split the CPU by thread).
     """
-    old = os.environ.get("PYTHONPATH")
-    if tree != ".":
-        os.environ["PYTHONPATH"] = str(Path(tree).resolve())
-    try:
-        load0 = os.getloadavg()[0]
+    load0 = os.getloadavg()[0]
+    if tree == ".":
         r = measure(**kw)
-        r["loadavg_start_end"] = [load0, os.getloadavg()[0]]
-    finally:
-        if old is None:
-            os.environ.pop("PYTHONPATH", None)
-        else:
-            os.environ["PYTHONPATH"] = old
+    else:
+        env = {**os.environ, "PYTHONPATH": str(Path(tree).resolve())}
+        done = subprocess.run([sys.executable, "-c", _IN_TREE, json.dumps(kw)], env=env,
+                              cwd=tree, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise RuntimeError(f"--tree {tree}: the measurement failed:\n{done.stderr[-2000:]}")
+        r = json.loads(done.stdout.strip().splitlines()[-1])
+    r["loadavg_start_end"] = [load0, os.getloadavg()[0]]
     r["tree"] = tree
     return r
 

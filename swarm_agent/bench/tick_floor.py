@@ -45,9 +45,13 @@ def _key(i: int, channel: str) -> str:
     return f"{_TEAM}/robot/{i}/{channel}"
 
 
-def _agent(endpoint: str, i: int, n: int, layout: str) -> None:
-    """One agent: answer each tick once its states are in; ends when stdin closes."""
-    from swarm_agent.bus.session import open_client, use_lean_runtime
+def _agent(endpoint: str, i: int, n: int, layout: str, plain: bool = False) -> None:
+    """One agent: answer each tick once its states are in; ends when stdin closes.
+
+    Its callbacks are the agent's (:func:`~swarm_agent.bus.session.direct_callback`), or
+    with ``plain`` a bare ``zenoh.handlers.Callback(..., indirect=False)``.
+    """
+    from swarm_agent.bus.session import direct_callback, open_client, use_lean_runtime
 
     use_lean_runtime()
     import msgpack
@@ -76,13 +80,14 @@ def _agent(endpoint: str, i: int, n: int, layout: str) -> None:
                     schema.decode_state(part)
                 pub.put(cmd)
 
+        def handler(fn: Any) -> Any:
+            return zenoh.handlers.Callback(fn, indirect=False) if plain else direct_callback(fn)
+
         if layout == "state":
-            subs = [session.declare_subscriber(_key(j, "state"),
-                                               zenoh.handlers.Callback(on_state, indirect=False))
+            subs = [session.declare_subscriber(_key(j, "state"), handler(on_state))
                     for j in ring]
         else:
-            subs = [session.declare_subscriber(_key(i, "bundle"),
-                                               zenoh.handlers.Callback(on_bundle, indirect=False))]
+            subs = [session.declare_subscriber(_key(i, "bundle"), handler(on_bundle))]
         token = session.liveliness().declare_token(f"{_TEAM}/alive/{i}")
         sys.stdin.read()  # the parent closes it at the end
         token.undeclare()
@@ -90,8 +95,13 @@ def _agent(endpoint: str, i: int, n: int, layout: str) -> None:
             sub.undeclare()
 
 
-def measure(layout: str, *, robots: int, ticks: int) -> dict[str, Any]:
-    """Run one layout (``state`` or ``bundle``) and return its figures."""
+def measure(layout: str, *, robots: int, ticks: int, plain_every: int = 0) -> dict[str, Any]:
+    """Run one layout (``state`` or ``bundle``) and return its figures.
+
+    With ``plain_every`` k > 0, every k-th agent (``i % k == 0``) takes its messages with a
+    bare zenoh callback instead of the agent's :func:`direct_callback`, and the agents' CPU
+    is reported per group as well: an A/B of the two in the same ticks.
+    """
     from swarm_agent.bus.session import LivelinessWatch, embedded_router, open_client, use_lean_runtime
 
     use_lean_runtime()
@@ -103,7 +113,8 @@ def measure(layout: str, *, robots: int, ticks: int) -> dict[str, Any]:
     n = robots
     with embedded_router() as router:
         procs = [subprocess.Popen([sys.executable, "-m", "swarm_agent.bench.tick_floor",
-                                   "--agent", router.endpoint, str(i), str(n), layout],
+                                   "--agent", router.endpoint, str(i), str(n), layout,
+                                   str(int(_plain(i, plain_every)))],
                                   stdin=subprocess.PIPE, start_new_session=True)
                  for i in range(n)]
         try:
@@ -160,7 +171,8 @@ def measure(layout: str, *, robots: int, ticks: int) -> dict[str, Any]:
                     tick(k)
                     lat.append(time.perf_counter() - a)
                 wall = time.perf_counter() - t0
-                agents = sum(_cpu_s(p.pid) - c0[p.pid] for p in procs)
+                used = {i: _cpu_s(p.pid) - c0[p.pid] for i, p in enumerate(procs)}
+                agents = sum(used.values())
                 mine = _cpu_s(me) - m0
                 sub.undeclare()
         finally:
@@ -180,25 +192,46 @@ def measure(layout: str, *, robots: int, ticks: int) -> dict[str, Any]:
             "agents_cpu_ms_per_tick": round(agents / ticks * 1e3, 3),
             "agent_cpu_ms_per_tick": round(agents / ticks / n * 1e3, 3),
             "router_and_publisher_cpu_ms_per_tick": round(mine / ticks * 1e3, 3),
+            **_groups(used, ticks, plain_every),
             "loadavg": round(os.getloadavg()[0], 2)}
+
+
+def _plain(i: int, every: int) -> bool:
+    return every > 0 and i % every == 0
+
+
+def _groups(used: dict[int, float], ticks: int, every: int) -> dict[str, float]:
+    """Per-agent CPU per tick of the plain-callback and the kept-state agents (A/B)."""
+    if every <= 0:
+        return {}
+    out = {}
+    for name, plain in (("plain", True), ("kept", False)):
+        group = [v for i, v in used.items() if _plain(i, every) == plain]
+        if group:
+            out[f"agent_cpu_ms_per_tick_{name}"] = round(sum(group) / len(group) / ticks * 1e3,
+                                                         3)
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
     """Command line (see the module's docstring)."""
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--agent"]:
-        _agent(argv[1], int(argv[2]), int(argv[3]), argv[4])
+        _agent(argv[1], int(argv[2]), int(argv[3]), argv[4], argv[5] == "1")
         return
     ap = argparse.ArgumentParser(prog="python -m swarm_agent.bench.tick_floor",
                                  description=(__doc__ or "").splitlines()[0])
     ap.add_argument("layouts", nargs="+", choices=("state", "bundle"))
     ap.add_argument("--robots", type=int, default=21)
     ap.add_argument("--ticks", type=int, default=300)
+    ap.add_argument("--plain-every", type=int, default=0, metavar="K",
+                    help="A/B: every K-th agent uses a bare zenoh callback (0: none)")
     a = ap.parse_args(argv)
-    if a.robots < 2 or a.ticks < 1:
-        ap.error("--robots must be at least 2 and --ticks at least 1")
+    if a.robots < 2 or a.ticks < 1 or a.plain_every < 0:
+        ap.error("--robots must be at least 2, --ticks at least 1, --plain-every at least 0")
     for layout in a.layouts:
-        print(json.dumps(measure(layout, robots=a.robots, ticks=a.ticks)), flush=True)
+        print(json.dumps(measure(layout, robots=a.robots, ticks=a.ticks,
+                                 plain_every=a.plain_every)), flush=True)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ session.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import threading
@@ -36,6 +37,7 @@ __all__ = [
     "LivelinessWatch",
     "Router",
     "client_config",
+    "direct_callback",
     "embedded_router",
     "free_tcp_port",
     "open_client",
@@ -67,6 +69,41 @@ def use_lean_runtime() -> bool:
         return False
     os.environ["ZENOH_RUNTIME"] = LEAN_RUNTIME
     return True
+
+
+#: Ids (``threading.get_ident``) of the threads whose Python thread state :func:`direct_callback` keeps.
+_KEPT: set[int] = set()
+
+
+def _keep_thread_state() -> None:
+    """Keep the calling (zenoh) thread's Python thread state for the life of the process.
+
+    zenoh-python enters Python from its own threads with ``PyGILState_Ensure`` and leaves
+    with ``PyGILState_Release``; on a thread that Python did not start, that creates a
+    thread state for each callback and deletes it after, and the state's first frame maps
+    a fresh 16 KiB data stack (an ``mmap``, its page faults and a ``munmap`` a callback:
+    3 of each per agent and tick in lockstep, 21 in the world-sim; docs/benchmarks.md).
+    One ``PyGILState_Ensure`` that is never released keeps the state, so later callbacks
+    of the thread reuse it. Call with the GIL held, on the thread to keep.
+    """
+    ctypes.pythonapi.PyGILState_Ensure()
+    _KEPT.add(threading.get_ident())
+
+
+def direct_callback(fn: Callable[[Any], None]) -> zenoh.handlers.Callback[Any]:
+    """``zenoh.handlers.Callback(fn, indirect=False)`` that keeps its thread's Python state.
+
+    ``fn`` runs in zenoh's receiving thread (no Python thread, no queue hop); the first
+    call on each of zenoh's threads keeps that thread's Python thread state
+    (:func:`_keep_thread_state`). Use it only in a process that closes its sessions before
+    the interpreter exits (a callback after the interpreter's finalisation would find its
+    kept state gone).
+    """
+    def run(item: Any) -> None:
+        if threading.get_ident() not in _KEPT:
+            _keep_thread_state()
+        fn(item)
+    return zenoh.handlers.Callback(run, indirect=False)
 
 
 def _common(lease_ms: int) -> dict[str, Any]:
