@@ -98,6 +98,59 @@ def _agent(bus, team, mode, **kw):
     return a
 
 
+_MARKS = r"""
+import json, threading, time
+import zenoh
+from swarm_agent.bus.session import direct_callback, embedded_router, open_client
+
+def marks(r, s, handler, key, n=20):
+    # per zenoh thread: what a thread-local mark set by the previous callback reads as
+    local, seen, done = threading.local(), {}, threading.Event()
+    def cb(sample):
+        seen.setdefault(threading.get_ident(), []).append(getattr(local, "mark", None))
+        local.mark = sample.payload.to_bytes().decode()
+        if sum(map(len, seen.values())) >= n:
+            done.set()
+    sub = r.session.declare_subscriber(key, handler(cb))
+    deadline, i = time.monotonic() + 20.0, 0
+    while not done.is_set():  # until n arrived (the first puts may precede the route)
+        assert time.monotonic() < deadline, "callbacks never arrived"
+        s.put(key, str(i).encode())
+        i += 1
+        done.wait(0.02)
+    sub.undeclare()
+    return list(seen.values())
+
+with embedded_router() as r, open_client(r.endpoint) as s:
+    plain = marks(r, s, lambda cb: zenoh.handlers.Callback(cb, indirect=False), "t/plain")
+    kept = marks(r, s, direct_callback, "t/kept")
+print(json.dumps({"plain": plain, "kept": kept}))
+"""
+
+
+def test_a_direct_callback_keeps_its_threads_python_state():
+    """A direct callback's zenoh thread keeps one Python thread state across callbacks.
+
+    zenoh enters Python from its own threads; without a kept state each callback gets a new
+    one (a fresh data stack mapped and unmapped, its thread-locals lost). In a fresh
+    interpreter: zenoh's threads are shared by every session of a process, and once kept a
+    thread's state stays (the plain contrast must come first).
+    """
+    import json
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _MARKS], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert all(m is None for marks in got["plain"] for m in marks), got["plain"]  # zenoh's own
+    assert any(len(marks) >= 2 for marks in got["kept"])
+    for marks in got["kept"]:  # after its first callback, a thread sees its last mark
+        assert marks[0] is None, marks
+        assert None not in marks[1:], marks
+
+
 def _cmds(session, team):
     """Commands of robot 1 as they arrive (list), and an event set on each."""
     got, ev = [], threading.Event()

@@ -8,6 +8,7 @@ Every wait is on a liveliness token, a message or a process exit, with a bound; 
 process is torn down in a fixture or a ``finally``, also when the test fails.
 """
 
+import itertools
 import json
 import math
 import os
@@ -51,6 +52,24 @@ def test_lockstep_run_equals_in_process(tmp_path):
     assert d["deadline_misses"] == 0
     assert len(logs) == 5
     assert len(logs[0]["t"]) == 301
+
+
+def test_launch_reports_progress_from_the_team_clock_to_the_last_step(tmp_path):
+    """The launcher's progress comes from the newest tick, polled (no Python per tick)."""
+    from swarm_agent.core import ControllerParams, get_scenario
+    from swarm_agent.launcher import RunConfig, launch
+
+    seen = []
+    cfg = RunConfig(scenario=get_scenario("S2"), robots=3, out=tmp_path / "run",
+                    mode="lockstep", duration=4.0, params=ControllerParams(gains="fixed"),
+                    figures=False, team="progress")
+    summary = launch(cfg, progress=lambda k, total: seen.append((k, total)))
+    steps = summary["distributed"]["steps"]
+    assert seen, "no progress reported"
+    assert seen[-1] == (steps, steps)  # the final tick
+    assert all(total == steps for _, total in seen)
+    assert all(a <= b for (a, _), (b, _) in itertools.pairwise(seen))
+    assert len(seen) <= 10 * summary["distributed"]["wall_time_s"] + 20  # polled, not per tick
 
 
 @pytest.mark.slow

@@ -90,7 +90,7 @@ def _cpu_snapshot(parent: int) -> dict[str, tuple[str, float]]:
 
 def _threads(pid: str) -> dict[str, tuple[str, float, int]]:
     """``{tid: (name, CPU s, voluntary context switches)}`` of a process's threads."""
-    out = {}
+    out: dict[str, tuple[str, float, int]] = {}
     tick = os.sysconf("SC_CLK_TCK")
     try:
         tasks = list(Path(f"/proc/{pid}/task").iterdir())
