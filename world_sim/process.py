@@ -14,9 +14,9 @@ Real time steps at a fixed rate and applies each robot's latest command, a stop 
 older than ``cmd_timeout_s``.
 
 Threads: in lockstep every received message is validated and stored in zenoh's receiving
-thread, under the world's condition variable (``zenoh.handlers.Callback(...,
-indirect=False)``), and the main thread sleeps until the last live agent's command for the
-tick arrives (one wake-up per tick, not one per command). In real time the commands and
+thread, under the world's condition variable
+(:func:`~swarm_agent.bus.session.direct_callback`), and the main thread sleeps until the
+last live agent's command for the tick arrives (one wake-up per tick, not one per command). In real time the commands and
 health reports wait in zenoh ring channels and each step takes them in one batch. The live
 agents are tracked from liveliness changes, not re-parsed per message. That bus side
 (subscriptions, publishers, liveliness, roster) is :class:`world_sim.world_bus.WorldBus`;

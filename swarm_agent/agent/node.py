@@ -15,8 +15,8 @@ neighbours' states and its sensed message for ``k``. In real-time mode it runs i
 at ``rate_hz`` on the latest data, and treats data older than ``stale_s`` as lost.
 
 Threads: in lockstep the data messages (states, sensed) are decoded and latched in zenoh's
-receiving thread, under the node's lock (``zenoh.handlers.Callback(..., indirect=False)``:
-no Python thread per subscriber, no queue hop), and the message that completes a tick's
+receiving thread, under the node's lock (:func:`~swarm_agent.bus.session.direct_callback`:
+no Python thread per subscriber, no queue hop, one kept Python thread state), and the message that completes a tick's
 inputs also computes and publishes the answer there, so a tick costs the agent no thread
 wake-up. In real time the data messages wait in a ring channel per key (zenoh's own bounded
 buffer, no Python on arrival: a flood on one key overflows that key's ring only) and the
