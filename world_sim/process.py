@@ -16,13 +16,13 @@ older than ``cmd_timeout_s``.
 Threads: in lockstep every received message is validated and stored in zenoh's receiving
 thread, under the world's condition variable
 (:func:`~swarm_agent.bus.session.direct_callback`), and the main thread sleeps until the
-last live agent's command for the tick arrives (one wake-up per tick, not one per
-command). In real time the commands and health reports wait in zenoh ring channels and each
-step takes them in one batch. The live agents are tracked from liveliness changes, not re-parsed per message. That bus side
-(subscriptions, publishers, liveliness, roster) is :class:`world_sim.world_bus.WorldBus`;
-the world side of a step (sensing, the log, the backends) is
-:class:`world_sim.step.WorldStep`, the same as the in-process engine's. This module is the
-loop between the two; the settings are :class:`world_sim.config.WorldConfig`.
+last live agent's command for the tick arrives (one wake-up per tick, not one per command).
+In real time the commands and health reports wait in zenoh ring channels and each step takes
+them in one batch. The live agents are tracked from liveliness changes, not re-parsed per
+message. That bus side (subscriptions, publishers, liveliness, roster) is
+:class:`world_sim.world_bus.WorldBus`; the world side of a step (sensing, the log, the
+backends) is :class:`world_sim.step.WorldStep`, the same as the in-process engine's. This
+module is the loop between the two; the settings are :class:`world_sim.config.WorldConfig`.
 """
 
 from __future__ import annotations
