@@ -16,6 +16,11 @@ It prints one JSON line per layout: tick p50, wall time per tick, and the CPU pe
 all agents together and of this process (router and publisher), from ``/proc``, over the
 timed ticks after 20 untimed ones. What it tells: the CPU an agent process costs per tick
 before any control work, and whether fewer messages per agent lower it.
+
+The agents take their messages as the real agent does
+(:func:`~swarm_agent.bus.session.direct_callback`: zenoh's thread keeps its Python thread
+state); with ``--plain-every K`` every K-th agent uses zenoh's plain callback instead, and the
+line adds ``agent_cpu_ms_per_tick_plain`` and ``_kept``: the two in the same ticks.
 """
 
 from __future__ import annotations
