@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-compose compose-check engine engine-down test test-hosts test-slow test-all lint sim bench bench-guard paper clean
+.PHONY: demo demo-compose compose-check engine engine-down test test-hosts test-slow test-all lint sim bench bench-guard bench-tick paper clean
 
 # Every extra (sim, console, record, deploy) plus test, at the versions of constraints.txt.
 $(STAMP): pyproject.toml constraints.txt
@@ -70,6 +70,11 @@ bench: $(STAMP)
 
 bench-guard: $(STAMP)
 	$(BIN)/swarm bench --quick
+
+# make demo's lockstep tick (21 agents, S2, 60 s): tick p50/p99, real-time factor, CPU per tick
+# by process and thread (docs/benchmarks.md, "The lockstep tick").
+bench-tick: $(STAMP)
+	$(BIN)/python -m swarm_agent.bench.distributed --robots 21 --duration 60 --modes lockstep
 
 # Every figure and table of the paper and of docs/results.md (docs/results.md, "swarm paper").
 paper: $(STAMP)
