@@ -120,6 +120,11 @@ class ShapeServerConfig:
                              f"got {self.period_s!r}")
 
 
+#: Ticks the shape server's ring holds between two looks at it (a republication, period_s
+#: apart, or a retarget): a second of a lockstep run at 200 ticks a second.
+TICK_RING = 256
+
+
 class _Server:
     def __init__(self, config: ShapeServerConfig, session: zenoh.Session) -> None:
         c = self.config = config
@@ -130,10 +135,14 @@ class _Server:
         self.robots = c.robots
         self.drops = DropCounter(_log)
         self.pub = session.declare_publisher(keys.shape_key(c.team))
+        #: The ticks wait in zenoh's ring (no Python runs per tick) until a retarget needs
+        #: the team's time or the next republication (:meth:`_team_clock`).
+        self.ticks = session.declare_subscriber(keys.tick_key(c.team),
+                                                zenoh.handlers.RingChannel(TICK_RING))
         self.entities = [
             session.declare_queryable(keys.shape_key(c.team), self._on_get),
             session.declare_queryable(keys.shape_set_key(c.team), self._on_set),
-            session.declare_subscriber(keys.tick_key(c.team), self._on_tick),
+            self.ticks,
         ]
 
     def payload(self) -> bytes:
@@ -146,19 +155,31 @@ class _Server:
     def _on_get(self, query: zenoh.Query) -> None:
         query.reply(keys.shape_key(self.config.team), self.payload())
 
-    def _on_tick(self, sample: zenoh.Sample) -> None:
-        tick = decode_or_drop(schema.decode_tick, sample.payload.to_bytes(), self.drops, "tick")
-        if tick is None:
-            return
+    def _team_clock(self) -> None:
+        """Take the ticks waiting: the newest valid one is the team's time and size.
+
+        Hold ``lock``. Each waiting tick is decoded, so that a malformed one is dropped and
+        counted; the ring keeps the newest :data:`TICK_RING` (older ones go uncounted).
+        """
+        while (sample := self.ticks.try_recv()) is not None:
+            tick = decode_or_drop(schema.decode_tick, sample.payload.to_bytes(), self.drops,
+                                  "tick")
+            if tick is not None:
+                self.team_time = tick.t
+                self.robots = tick.robots
+
+    def republish(self) -> None:
+        """Catch up with the team's clock, then publish the shape (the periodic republication)."""
         with self.lock:
-            self.team_time = tick.t
-            self.robots = tick.robots
+            self._team_clock()
+        self.publish()
 
     def _on_set(self, query: zenoh.Query) -> None:
         raw = query.payload.to_bytes() if query.payload is not None else b""
         try:
             req = schema.decode_shape_set(raw)
             with self.lock:
+                self._team_clock()
                 new = retarget(self.schedule, self.team_time, a=req.a, b=req.b, m=req.m,
                                star_offset=req.star_offset, ramp_s=req.ramp_s,
                                center_x=req.center_x, center_y=req.center_y,
@@ -199,7 +220,7 @@ def run_shape_server(config: ShapeServerConfig, *, stop: threading.Event | None 
         token = session.liveliness().declare_token(keys.alive_key(c.team, "shape", 0))
         try:
             while True:
-                server.publish()
+                server.republish()
                 if stop.wait(c.period_s):
                     break
         finally:

@@ -18,17 +18,20 @@ import os
 import subprocess
 import sys
 import tempfile
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import zenoh
 
 from world_sim.rundir import read_summary
 
 from .bus import keys, schema
 from .bus.faults import parse_faults
 from .bus.security import ENV_CA, ENV_CERT, ENV_KEY, TlsFiles, tls_env
-from .bus.session import LivelinessWatch, Router, embedded_router
+from .bus.session import LivelinessWatch, Router, embedded_router, use_lean_runtime
 from .config_io import params_to_dict
 from .core import ControllerParams, RobotParams, Scenario
 from .core.limits import check_team_size
@@ -177,6 +180,67 @@ def _module(name: str, *args: str) -> list[str]:
     return [sys.executable, "-m", name, *args]
 
 
+@contextlib.contextmanager
+def _lean_router(*, host: str, port: int | None) -> Iterator[Router]:
+    """The open profile's embedded router on zenoh's lean runtime (one worker thread).
+
+    Routing a lockstep tick hands each message from an ``rx`` thread to a ``tx`` thread in
+    zenoh's default runtime (about 35 wake-ups a tick at 21 robots); on one worker it takes
+    about 8 and 0.8 of the CPU (docs/benchmarks.md). ``ZENOH_RUNTIME`` is set only while
+    the router opens (zenoh reads it once per process, at its first session), so the
+    children do not inherit it. No Python runs in that worker: the launcher's subscribers
+    are a ring (the ticks) and an indirect callback (liveliness).
+    """
+    had = os.environ.get("ZENOH_RUNTIME")
+    use_lean_runtime()
+    try:
+        cm = embedded_router(host=host, port=port)
+        router = cm.__enter__()
+    finally:
+        if had is None:
+            os.environ.pop("ZENOH_RUNTIME", None)
+    with contextlib.ExitStack() as stack:
+        stack.push(cm)
+        yield router
+
+
+class _TickProgress:
+    """``progress(step, total)`` from the team clock, read ``1 / period_s`` times a second.
+
+    The newest tick waits in a zenoh ring of one (no Python runs per tick in the router's
+    process); a thread of its own takes it every ``period_s`` and once more at :meth:`close`.
+    """
+
+    def __init__(self, session: zenoh.Session, team: str, total: int,
+                 progress: Callable[[int, int], None], *, period_s: float = 0.1) -> None:
+        self.total, self.progress, self.period_s = total, progress, period_s
+        self.ring = session.declare_subscriber(keys.tick_key(team), zenoh.handlers.RingChannel(1))
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="tick-progress", daemon=True)
+        self.thread.start()
+
+    def _poll(self) -> None:
+        sample = self.ring.try_recv()
+        if sample is None:
+            return
+        try:
+            tick = schema.decode_tick(sample.payload.to_bytes())
+        except schema.SchemaError:
+            return  # a monitor only: the world-sim counts what matters
+        self.progress(min(tick.k + 1, self.total), self.total)
+
+    def _run(self) -> None:
+        while not self.done.wait(self.period_s):
+            self._poll()
+        self._poll()
+
+    def close(self) -> None:
+        """Stop following (after a last look at the newest tick) and undeclare the ring."""
+        self.done.set()
+        self.thread.join()
+        self.ring.undeclare()
+
+
 def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = None,
            log_dir: Path | None = None,
            on_ready: Callable[[Endpoint], None] | None = None) -> dict[str, Any]:
@@ -187,7 +251,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
     config : RunConfig
         Checked settings.
     progress : callable, optional
-        Called as ``progress(step, total)`` from the team clock.
+        Called as ``progress(step, total)`` from the team clock, about ten times a
+        second (the newest tick; :class:`_TickProgress`).
     log_dir : Path, optional
         Keep the children's logs here (default: a temporary directory, removed).
     on_ready : callable, optional
@@ -241,15 +306,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
             common = ["--config", str(cfg_file), "--parent-pid", str(os.getpid())]
             total = round(c.duration / c.dt) + 1
 
-            def on_tick(sample: Any) -> None:
-                try:
-                    tick = schema.decode_tick(sample.payload.to_bytes())
-                except schema.SchemaError:
-                    return  # a monitor only: the world-sim counts what matters
-                if progress is not None:
-                    progress(min(tick.k + 1, total), total)
-
-            tick_sub = router.session.declare_subscriber(keys.tick_key(c.team), on_tick)
+            follow = (_TickProgress(router.session, c.team, total, progress)
+                      if progress is not None else None)
             watch = LivelinessWatch(router.session, keys.alive_wildcard(c.team))
             token = router.session.liveliness().declare_token(
                 keys.alive_key(c.team, "launcher", os.getpid()))
@@ -283,7 +341,8 @@ def launch(config: RunConfig, *, progress: Callable[[int, int], None] | None = N
             finally:
                 token.undeclare()
                 watch.close()
-                tick_sub.undeclare()
+                if follow is not None:
+                    follow.close()
 
         return read_summary(c.out)
 
@@ -322,7 +381,7 @@ def _profile(c: RunConfig, tmp: Path, logs: Path) -> tuple[
     operator's certificate.
     """
     if not c.secure:
-        return (lambda cn: _NO_TLS), embedded_router(host=c.router_host, port=c.router_port)
+        return (lambda cn: _NO_TLS), _lean_router(host=c.router_host, port=c.router_port)
     from .deploy.certs import common_name, make_team_certs
 
     cert_dir = _cert_dir(c, tmp)
