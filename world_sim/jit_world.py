@@ -325,10 +325,9 @@ class _World(NamedTuple):
 @cache
 def _compiled_world() -> _World:
     """Compile (or load from numba's cache) the grid and the two passes of the step."""
-    import numba
-
     jit.cache_with_step(sys.modules[__name__])  # its cached loops inline the step
-    k = jit.compiled_step()
+    k = jit.compiled_step()  # first: it imports numba as the step is compiled (jit._numba)
+    import numba
     mg = dict(globals())
     mg["_kernel_ring"], mg["_own_errors"], mg["_store"] = k.kernel_ring, k.own_errors, k.store
     mg["_robot_input"], mg["_arc"] = k.robot_input, k.arc

@@ -361,11 +361,34 @@ def refresh_cache(*callers: Any) -> None:
             continue
 
 
+def _numba() -> Any:
+    """numba, imported with its SLP vectoriser on unless ``NUMBA_SLP_VECTORIZE`` says otherwise.
+
+    numba turns LLVM's SLP (straight-line) vectoriser off by default (numba#8705, a
+    miscompilation of some integer code under an older LLVM); without it nothing of the step
+    vectorises: its values are tuples, not arrays the loop vectoriser sees. With it, the
+    18 sums of :func:`_add_rule` run as AVX-512 / AVX2 vector multiplies and adds, each
+    output's own sum in the same order (no reassociation: the same bits), and the compiled
+    world step costs about a fifth less a robot (docs/benchmarks.md). The numpy and the
+    compiled step are held to agree by ``tests/test_jit.py``.
+
+    The setting is numba's, per process, and read when numba builds its first compiler:
+    a process that compiled other numba code before this one keeps its own setting (and
+    a cache compiled either way loads either way: the same results, not the same speed).
+    """
+    if "NUMBA_SLP_VECTORIZE" not in os.environ:
+        os.environ["NUMBA_SLP_VECTORIZE"] = "1"  # read when numba is first imported ...
+        if "numba" in sys.modules:  # ... or here, if something imported it first
+            sys.modules["numba"].core.config.SLP_VECTORIZE = 1
+    import numba
+    return numba
+
+
 @cache
 def compiled_step() -> Compiled:
     """Compile (or load from numba's cache) the step and the team loop; the first call takes seconds."""
     global _kernel, _add_rule, _fuzzy_block, _pair_gains
-    import numba
+    numba = _numba()
 
     refresh_cache(*_CALLERS)
 
