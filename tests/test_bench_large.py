@@ -31,44 +31,54 @@ def test_the_guard_reads_the_new_keys_the_right_way_round():
 
 
 def test_peers_reports_irsim_and_our_ratio_on_the_bench_sizes(monkeypatch):
-    """``swarm bench --peers``: IR-SIM per team size and world, and ours over it.
+    """``swarm bench --peers``: IR-SIM per team size and world, and ours over it, interleaved.
 
-    IR-SIM itself (the optional ``peers`` extra) and our end-to-end child are replaced by
-    stand-ins that record their calls, so this runs without either; ``test_irsim_probe_runs``
-    below and tests/test_bench_honest.py run the real ones.
+    IR-SIM's child and our end-to-end child are replaced by stand-ins that record their
+    calls, so this runs without either; ``test_irsim_probe_runs`` below and
+    tests/test_bench_honest.py run the real ones.
     """
-    import world_sim.bench_peers as peers
+    calls = []
 
-    calls, ours = [], []
-
-    def fake(n, steps, world):
-        calls.append((n, steps, world))
+    def fake_irsim(n, steps, world):
+        calls.append(("irsim", n, steps, world))
         rate = 1000.0 * n * (2.0 if world == "moving" else 1.0)
         return {"robot_steps_per_s": rate, "moving_fraction": 1.0, "colliding_fraction": 0.0,
-                "e2e_s": 4.0 if world == "moving" else 2.0}
+                "e2e_s": 4.0 if world == "moving" else 2.0, "cpu_s": 3.0}
 
-    def fake_e2e(n, duration, *, compiled=False, env=None):
-        ours.append((n, duration, compiled))
-        return 0.5 if compiled else 1.0
+    def fake_run(args, *, compiled=False, env=None):
+        n, d = int(args[2]), float(args[4])
+        calls.append(("ours", n, round(d, 6), compiled))
+        return bench.Child("", "", 0, 0.5 if compiled else 1.0, 100.0, 0.25 if compiled else 1.5)
 
-    monkeypatch.setattr(peers, "irsim_run", fake)
-    monkeypatch.setattr(bench, "sim_e2e_wall", fake_e2e)
+    def fake_warm(n, duration, *, compiled=False, env=None):
+        calls.append(("warm", n, round(duration, 6), compiled))
+        return 0.1
+
+    monkeypatch.setattr(bench, "_irsim_child", fake_irsim)
+    monkeypatch.setattr(bench, "sim_e2e_run", fake_run)
+    monkeypatch.setattr(bench, "sim_e2e_wall", fake_warm)
     monkeypatch.setattr(bench.jit, "available", lambda: True)
     res = bench._peers(True, {"sim_robot_steps_per_s_21": [42000.0, 40000.0, 44000.0]})
-    # 20,000 robot-steps, 20-600 steps, each size in both worlds
-    assert calls == [(n, s, w) for n, s in ((21, 600), (100, 200), (1000, 20))
-                     for w in ("dash", "moving")]
-    # each size: numpy, an untimed --jit run that compiles, then the timed --jit run
-    assert [(n, round(d, 6), c) for n, d, c in ours] == [
-        (21, 30.0, False), (21, 0.1, True), (21, 30.0, True),
-        (100, 10.0, False), (100, 0.1, True), (100, 10.0, True),
-        (1000, 1.0, False), (1000, 0.1, True), (1000, 1.0, True)]
+    # 20,000 robot-steps (20-600 steps); each size: an untimed --jit run that compiles, the
+    # dash world's pair, then the moving world's rounds, IR-SIM's child before each of ours
+    want = []
+    for n, s in ((21, 600), (100, 200), (1000, 20)):
+        want += [("warm", n, 0.1, True), ("irsim", n, s, "dash"), ("ours", n, s * 0.05, False)]
+        for _ in range(bench.PEER_ROUNDS[True]):
+            for mode in (False, True):
+                want += [("irsim", n, s, "moving"), ("ours", n, s * 0.05, mode)]
+    assert calls == [c if c[0] != "ours" else (c[0], c[1], round(c[2], 6), c[3]) for c in want]
     assert res["peer_irsim_robot_steps_per_s_21"] == [21000.0]
     assert res["peer_ratio_21"] == [2.0]  # the median of ours over IR-SIM's
     assert res["peer_irsim_moving_robot_steps_per_s_21"] == [42000.0]
     assert res["peer_ratio_moving_21"] == [1.0]
     assert res["peer_ratio_e2e_100"] == [2.0]  # IR-SIM's wall over ours, same steps
-    assert res["peer_ratio_moving_e2e_1000_jit"] == [8.0]
+    assert res["peer_ratio_moving_e2e_1000_jit"] == [8.0, 8.0]  # one a round
+    assert res["peer_ratio_moving_e2e_1000"] == [4.0, 4.0]
+    assert res["peer_ratio_moving_e2e_cpu_1000"] == [2.0, 2.0]  # CPU: 3 s over 1.5 s
+    assert res["peer_ratio_moving_e2e_cpu_21_jit"] == [12.0, 12.0]
+    assert res["peer_ours_moving_e2e_cpu_s_100_jit"] == [0.25, 0.25]
+    assert res["peer_irsim_moving_e2e_cpu_s_100"] == [3.0] * 4
     assert res["peer_irsim_moving_in_motion_1000"] == [1.0]
     assert "peer_ratio_100" not in res  # no figure of ours for 100: no stepping ratio
 

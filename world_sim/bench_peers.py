@@ -28,8 +28,8 @@ import sys
 import time
 from typing import Any
 
-__all__ = ["WORLDS", "available", "irsim_robot_steps_per_s", "irsim_run", "main", "shuttle",
-           "world_yaml"]
+__all__ = ["WORLDS", "available", "child_command", "child_env", "child_result",
+           "irsim_robot_steps_per_s", "irsim_run", "main", "shuttle", "world_yaml"]
 
 #: The worlds: ``dash`` is the first probe's (the circle distribution, every robot to the
 #: antipodal point and no further, robots pass through each other (no collision check),
@@ -178,16 +178,31 @@ def irsim_run(n: int, steps: int, world: str = "dash", *, timeout: float = 3600.
     ``steps + 1`` steps).
     """
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "world_sim.bench_peers", str(n), str(steps),
-                           world], capture_output=True, text=True, timeout=timeout, check=False,
-                          env={**os.environ, "MPLBACKEND": "Agg"})
+    done = subprocess.run(child_command(n, steps, world), capture_output=True, text=True,
+                          timeout=timeout, check=False, env=child_env())
     wall = time.perf_counter() - t0
-    lines = done.stdout.strip().splitlines()
-    if done.returncode != 0 or not lines:
-        tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
+    out = child_result(n, world, done.returncode, done.stdout, done.stderr)
+    out["e2e_s"] = wall
+    return out
+
+
+def child_command(n: int, steps: int, world: str) -> list[str]:
+    """The command of one IR-SIM child (:func:`main`), for a caller that times it itself."""
+    return [sys.executable, "-m", "world_sim.bench_peers", str(n), str(steps), world]
+
+
+def child_env() -> dict[str, str]:
+    """The IR-SIM child's environment: this one, matplotlib without a display."""
+    return {**os.environ, "MPLBACKEND": "Agg"}
+
+
+def child_result(n: int, world: str, code: int, stdout: str, stderr: str) -> dict[str, Any]:
+    """The IR-SIM child's JSON line, or a RuntimeError with its last error line."""
+    lines = stdout.strip().splitlines()
+    if code != 0 or not lines:
+        tail = (stderr.strip().splitlines() or ["no output"])[-1]
         raise RuntimeError(f"IR-SIM with {n} robots ({world}) failed: {tail}")
     out: dict[str, Any] = json.loads(lines[-1])
-    out["e2e_s"] = wall
     return out
 
 

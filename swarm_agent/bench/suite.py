@@ -489,46 +489,72 @@ def _distributed(agents: list[int], duration: float, repeats: int = 1) -> dict[s
 
 #: The worlds of the peer probe (world_sim/bench_peers.py) and their keys' infix.
 _PEER_WORLDS = (("dash", ""), ("moving", "moving_"))
+#: Rounds of the end-to-end comparison with the moving world per team size (quick, full):
+#: each round runs IR-SIM's child, ours with numpy, IR-SIM's again, ours with ``--jit``.
+PEER_ROUNDS = {True: 2, False: 3}
+
+
+def _irsim_child(n: int, steps: int, world: str) -> dict[str, Any]:
+    """One IR-SIM child (:mod:`world_sim.bench_peers`): its JSON, wall (``e2e_s``) and CPU (``cpu_s``)."""
+    from world_sim import bench_peers
+
+    got = run_child(bench_peers.child_command(n, steps, world), env=bench_peers.child_env())
+    out = bench_peers.child_result(n, world, got.code, got.out, got.err)
+    out["e2e_s"], out["cpu_s"] = got.wall, got.cpu_s
+    return out
 
 
 def _peers(quick: bool, done: dict[str, list[float]]) -> dict[str, list[float]]:
     """IR-SIM on the bench's team sizes in both worlds, and ours over it (same run).
 
     For each size: IR-SIM's stepping figure in each world and our stepping loop's over it
-    (``peer_ratio_N``, ``peer_ratio_moving_N``, and ``_jit``); then end to end, IR-SIM's
-    child and ``swarm sim S2 --robots N --no-figures`` (numpy and ``--jit``) on the same
-    number of steps, each from spawn to exit: ``peer_ratio_[moving_]e2e_N[_jit]`` is
-    IR-SIM's wall time over ours.
+    (``peer_ratio_N``, ``peer_ratio_moving_N``, and ``_jit``). Then end to end on the same
+    number of steps, each child from spawn to exit: IR-SIM's ``dash`` child against
+    ``swarm sim S2 --robots N --no-figures`` once (``peer_ratio_e2e_N``), and the moving
+    world in :data:`PEER_ROUNDS` interleaved rounds, IR-SIM's child before each of ours
+    (numpy, then ``--jit``: A B A B, so that a change of the machine's load falls on both):
+    ``peer_ratio_moving_e2e_N[_jit]`` is each pair's IR-SIM wall over ours,
+    ``peer_ratio_moving_e2e_cpu_N[_jit]`` the same on the children's CPU time (user +
+    system, ``wait4``), the figure a shared machine changes least.
     """
-    from world_sim import bench_peers
-
     res: dict[str, list[float]] = {}
-    jit_env = {"SWARM_JIT": "0"}
+    env = {"SWARM_JIT": "0"}
+    modes = [False] + ([True] if jit.available() else [])
     with tempfile.TemporaryDirectory() as cache:
-        jit_env["NUMBA_CACHE_DIR"] = cache
+        env["NUMBA_CACHE_DIR"] = cache
         for n, _, _ in _SIM_CASES[quick]:
             steps = max(20, min(600, 20000 // n))
-            ours_e2e = {"": sim_e2e_wall(n, steps * 0.05, env=jit_env)}
             if jit.available():
                 # untimed: a team size's first --jit run compiles what the size needs (at
                 # 1000 robots 11 s against 5-6 s for the next ones, 25 Dec 2026)
-                sim_e2e_wall(n, 0.1, compiled=True, env=jit_env)
-                ours_e2e["_jit"] = sim_e2e_wall(n, steps * 0.05, compiled=True, env=jit_env)
-            for key, wall in ours_e2e.items():
-                res[f"peer_ours_e2e_s_{n}{key}"] = [wall]
+                sim_e2e_wall(n, 0.1, compiled=True, env=env)
+            order = [("dash", False)] + [("moving", m) for _ in range(PEER_ROUNDS[quick])
+                                         for m in modes]
+            runs = []  # (world, key, IR-SIM's child, ours just after it)
+            for world, mode in order:
+                g = _irsim_child(n, steps, world)
+                c = sim_e2e_run(["S2", "--robots", str(n), "--duration", f"{steps * 0.05:g}"],
+                                compiled=mode, env=env)
+                runs.append((world, "_jit" if mode else "", g, c))
+            for world, key, g, c in runs:
+                infix = dict(_PEER_WORLDS)[world]
+                res.setdefault(f"peer_ours_{infix}e2e_s_{n}{key}", []).append(c.wall)
+                res.setdefault(f"peer_ours_{infix}e2e_cpu_s_{n}{key}", []).append(c.cpu_s)
+                res.setdefault(f"peer_ratio_{infix}e2e_{n}{key}", []).append(g["e2e_s"] / c.wall)
+                res.setdefault(f"peer_ratio_{infix}e2e_cpu_{n}{key}", []).append(
+                    g["cpu_s"] / c.cpu_s)
             for world, infix in _PEER_WORLDS:
-                got = bench_peers.irsim_run(n, steps, world)
-                rate = float(got["robot_steps_per_s"])
+                got = [g for w, _, g, _ in runs if w == world]
+                rate = statistics.median(float(g["robot_steps_per_s"]) for g in got)
                 res[f"peer_irsim_{infix}robot_steps_per_s_{n}"] = [rate]
-                res[f"peer_irsim_{infix}in_motion_{n}"] = [float(got["moving_fraction"])]
-                res[f"peer_irsim_{infix}colliding_{n}"] = [float(got["colliding_fraction"])]
-                res[f"peer_irsim_{infix}e2e_s_{n}"] = [float(got["e2e_s"])]
+                res[f"peer_irsim_{infix}in_motion_{n}"] = [min(g["moving_fraction"] for g in got)]
+                res[f"peer_irsim_{infix}colliding_{n}"] = [max(g["colliding_fraction"] for g in got)]
+                res[f"peer_irsim_{infix}e2e_s_{n}"] = [g["e2e_s"] for g in got]
+                res[f"peer_irsim_{infix}e2e_cpu_s_{n}"] = [g["cpu_s"] for g in got]
                 for key in ("", "_jit"):
-                    ours = done.get(f"sim_robot_steps_per_s_{n}{key}")
-                    if ours:
-                        res[f"peer_ratio_{infix}{n}{key}"] = [statistics.median(ours) / rate]
-                    if key in ours_e2e:
-                        res[f"peer_ratio_{infix}e2e_{n}{key}"] = [float(got["e2e_s"]) / ours_e2e[key]]
+                    mine = done.get(f"sim_robot_steps_per_s_{n}{key}")
+                    if mine:
+                        res[f"peer_ratio_{infix}{n}{key}"] = [statistics.median(mine) / rate]
     return res
 
 
