@@ -381,7 +381,31 @@ def _numba() -> Any:
         if "numba" in sys.modules:  # ... or here, if something imported it first
             sys.modules["numba"].core.config.SLP_VECTORIZE = 1
     import numba
+
+    _registries_without_scipy()
     return numba
+
+
+def _registries_without_scipy() -> None:
+    """Import numba's numpy implementations without importing scipy.linalg.
+
+    numba imports them at its first compile or cache load, and ``numba.np.arraymath``
+    then imports ``scipy.linalg`` (when scipy is installed) for one flag only: whether
+    ``np.correlate`` and ``np.convolve`` may call BLAS. That import was about 0.45 s of
+    the 1.2 s a ``--jit`` run spent loading the compiled step from the cache (cProfile, 25
+    Dec 2026). The step calls neither; with the module hidden while numba looks, the flag
+    is false (those two functions, if some other compiled code calls them, use numba's own
+    loop), and scipy is imported later by whoever needs it, as before.
+    """
+    name = "scipy.linalg.cython_blas"
+    if "numba.np.arraymath" in sys.modules or name in sys.modules:
+        return
+    sys.modules[name] = None  # type: ignore[assignment]  # import raises ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        if sys.modules.get(name, 0) is None:
+            del sys.modules[name]
 
 
 @cache
