@@ -107,3 +107,23 @@ def test_huge_runs_report_loop_end_to_end_rss_and_cpu():
         assert res[key][0] > 0.1, key
     assert res["sim_rtf_200_jit_e2e"][0] == 0.5 / res["sim_wall_s_200_jit_e2e"][0]
     assert res["sim_duration_s_200_jit_e2e"] == [0.5]
+
+
+@pytest.mark.slow  # loads (or compiles) the compiled step: the slow tier
+def test_step_probe_times_the_compiled_world_step(capsys):
+    """``python -m swarm_agent.bench.probe_step``: CPU a robot of each part, least <= median."""
+    if not jit.available():
+        pytest.skip("needs numba (the jit extra)")
+    import json
+
+    from swarm_agent.bench import probe_step
+
+    out = probe_step.main(["300", "1", "2"])
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == out
+    assert (out["n"], out["threads"], out["reps"]) == (300, 1, 2)
+    for key in ("grid_us", "step_grid_us", "step_given_us"):
+        least, median = out[key]
+        assert 0.0 <= least <= median < 1e4, (key, out[key])
+    assert out["step_grid_us"][0] > 0.0  # 300 robots' step takes measurable CPU
+    with pytest.raises(SystemExit):
+        probe_step.main(["1"])
