@@ -361,11 +361,58 @@ def refresh_cache(*callers: Any) -> None:
             continue
 
 
+def _numba() -> Any:
+    """numba, imported with its SLP vectoriser on unless ``NUMBA_SLP_VECTORIZE`` says otherwise.
+
+    numba turns LLVM's SLP (straight-line) vectoriser off by default (numba#8705, a
+    miscompilation of some integer code under an older LLVM); without it nothing of the step
+    vectorises: its values are tuples, not arrays the loop vectoriser sees. With it, the
+    18 sums of :func:`_add_rule` run as AVX-512 / AVX2 vector multiplies and adds, each
+    output's own sum in the same order (no reassociation: the same bits), and the compiled
+    world step costs about a fifth less a robot (docs/benchmarks.md). The numpy and the
+    compiled step are held to agree by ``tests/test_jit.py``.
+
+    The setting is numba's, per process, and read when numba builds its first compiler:
+    a process that compiled other numba code before this one keeps its own setting (and
+    a cache compiled either way loads either way: the same results, not the same speed).
+    """
+    if "NUMBA_SLP_VECTORIZE" not in os.environ:
+        os.environ["NUMBA_SLP_VECTORIZE"] = "1"  # read when numba is first imported ...
+        if "numba" in sys.modules:  # ... or here, if something imported it first
+            sys.modules["numba"].core.config.SLP_VECTORIZE = 1
+    import numba
+
+    _registries_without_scipy()
+    return numba
+
+
+def _registries_without_scipy() -> None:
+    """Import numba's numpy implementations without importing scipy.linalg.
+
+    numba imports them at its first compile or cache load, and ``numba.np.arraymath``
+    then imports ``scipy.linalg`` (when scipy is installed) for one flag only: whether
+    ``np.correlate`` and ``np.convolve`` may call BLAS. That import was about 0.45 s of
+    the 1.2 s a ``--jit`` run spent loading the compiled step from the cache (cProfile, 25
+    Dec 2026). The step calls neither; with the module hidden while numba looks, the flag
+    is false (those two functions, if some other compiled code calls them, use numba's own
+    loop), and scipy is imported later by whoever needs it, as before.
+    """
+    name = "scipy.linalg.cython_blas"
+    if "numba.np.arraymath" in sys.modules or name in sys.modules:
+        return
+    sys.modules[name] = None  # type: ignore[assignment]  # import raises ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        if sys.modules.get(name, 0) is None:
+            del sys.modules[name]
+
+
 @cache
 def compiled_step() -> Compiled:
     """Compile (or load from numba's cache) the step and the team loop; the first call takes seconds."""
     global _kernel, _add_rule, _fuzzy_block, _pair_gains
-    import numba
+    numba = _numba()
 
     refresh_cache(*_CALLERS)
 
