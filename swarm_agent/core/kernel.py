@@ -263,14 +263,21 @@ def saturation_guard(xp: Any, *, wl: Any, wr: Any, bad: Any,
     .. math:: [v_L, v_R] \leftarrow [v_L, v_R] \min(1, v_{max} / \max(|v_L|, |v_R|))
     """
     invalid = xp.invalid(bad, wl, wr)
-    w0 = xp.where(invalid, 0.0, wl)
-    w1 = xp.where(invalid, 0.0, wr)
+    w0, w1 = wl, wr
+    stopped = xp.any(invalid)
+    if stopped:  # else the command is finite: nothing to stop, and its peak is the raw one
+        w0 = xp.where(invalid, 0.0, wl)
+        w1 = xp.where(invalid, 0.0, wr)
     peak = xp.maximum(abs(w0), abs(w1))
     saturated = peak > limit
-    scale = xp.where(saturated, limit / xp.where(saturated, peak, 1.0), 1.0)
-    w0 = xp.clip(w0 * scale, -limit, limit)
-    w1 = xp.clip(w1 * scale, -limit, limit)
-    raw_peak = xp.maximum(xp.where(wl == wl, abs(wl), math.inf), xp.where(wr == wr, abs(wr), math.inf))
+    if xp.any(saturated):  # else |v_L|, |v_R| <= limit already: the scale is 1, the clip none
+        scale = xp.where(saturated, limit / xp.where(saturated, peak, 1.0), 1.0)
+        w0 = xp.clip(w0 * scale, -limit, limit)
+        w1 = xp.clip(w1 * scale, -limit, limit)
+    raw_peak = peak
+    if stopped:
+        raw_peak = xp.maximum(xp.where(wl == wl, abs(wl), math.inf),
+                              xp.where(wr == wr, abs(wr), math.inf))
     return w0, w1, saturated, invalid, raw_peak
 
 

@@ -216,8 +216,9 @@ def task1(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any], presen
     ox, oy = obstacle
     cth, sth, hl = frame
     where = xp.where
-    dx = where(present, ox - x, 1e3)
-    dy = where(present, oy - y, 1e3)
+    dx, dy = ox - x, oy - y
+    if not xp.all(present):  # no robot sensed somewhere: one far away there (its h is 0)
+        dx, dy = where(present, dx, 1e3), where(present, dy, 1e3)
     dd2 = xp.maximum(dx * dx + dy * dy, 1e-18)
     dd = xp.sqrt(dd2)
     alpha1 = wrap(xp.atan2(dy, dx) - th, False)
@@ -235,16 +236,23 @@ def task1(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any], presen
     nq1 = xp.sqrt(q10 * q10 + q11 * q11 + q12 * q12)
     live0 = xp.both(nq0 > 1e-300, h0 > 0.0)
     live1 = xp.both(nq1 > 1e-300, h1 > 0.0)
-    sq0 = where(live0, nq0, 1.0)
-    sq1 = where(live1, nq1, 1.0)
-    i00, i01 = where(live0, q00 / sq0, 0.0), where(live0, q01 / sq0, 0.0)
-    i10, i11, i12 = where(live1, q10 / sq1, 0.0), where(live1, q11 / sq1, 0.0), where(live1, q12 / sq1, 0.0)
+    dead = not xp.all(xp.both(live0, live1))  # else both rows are live for every robot
+    sq0 = where(live0, nq0, 1.0) if dead else nq0
+    sq1 = where(live1, nq1, 1.0) if dead else nq1
+    i00, i01 = q00 / sq0, q01 / sq0
+    i10, i11, i12 = q10 / sq1, q11 / sq1, q12 / sq1
     gain1 = params.collision_gain
-    y10 = where(live0, h0 * (gain1 * (1.0 - s1)) / sq0, 0.0)
-    y11 = where(live1, h1 * (gain1 * (1.0 - s2)) / sq1, 0.0)
-    # pinv of the two live-masked rows through their Gram matrix
-    g00 = where(live0, i00 * i00 + i01 * i01, 1.0)
-    g11 = where(live1, i10 * i10 + i11 * i11 + i12 * i12, 1.0)
+    y10 = h0 * (gain1 * (1.0 - s1)) / sq0
+    y11 = h1 * (gain1 * (1.0 - s2)) / sq1
+    if dead:  # a dead row is a zero row
+        i00, i01, y10 = where(live0, i00, 0.0), where(live0, i01, 0.0), where(live0, y10, 0.0)
+        i10, i11 = where(live1, i10, 0.0), where(live1, i11, 0.0)
+        i12, y11 = where(live1, i12, 0.0), where(live1, y11, 0.0)
+    # pinv of the two live-masked rows through their Gram matrix (a dead row's diagonal is 1)
+    g00 = i00 * i00 + i01 * i01
+    g11 = i10 * i10 + i11 * i11 + i12 * i12
+    if dead:
+        g00, g11 = where(live0, g00, 1.0), where(live1, g11, 1.0)
     g01 = i00 * i10 + i01 * i11
     gdet = g00 * g11 - g01 * g01
     gdet = where(gdet != 0.0, gdet, 1.0)

@@ -109,8 +109,9 @@ def slot(xp: Any, *, shape: ShapeState, phi: Any, floor: float, rot: tuple[float
     py = cy + (lx * sr + ly * cr)
     held_c = abs(C) < floor
     held_s = abs(S) < floor
-    Cg = xp.where(held_c, xp.where(C < 0.0, -floor, floor), C)
-    Sg = xp.where(held_s, xp.where(S < 0.0, -floor, floor), S)
+    any_c, any_s = xp.any(held_c), xp.any(held_s)  # else the floor holds nowhere: C, S as they are
+    Cg = xp.where(held_c, xp.where(C < 0.0, -floor, floor), C) if any_c else C
+    Sg = xp.where(held_s, xp.where(S < 0.0, -floor, floor), S) if any_s else S
     if not velocity:  # position only; the rates are not evaluated (zeros keep one return type)
         z = 0.0 * c
         return px, py, Cg, Sg, z, z, z, z
@@ -125,8 +126,8 @@ def slot(xp: Any, *, shape: ShapeState, phi: Any, floor: float, rot: tuple[float
     lxd = Cd * ae + C * aed
     lyd = Sd * be + S * bed
     vx, vy = slot_rates(shape=shape, local=(lx, ly), local_rate=(lxd, lyd), rot=rot)
-    Cgd = xp.where(held_c, 0.0, Cd)
-    Sgd = xp.where(held_s, 0.0, Sd)
+    Cgd = xp.where(held_c, 0.0, Cd) if any_c else Cd
+    Sgd = xp.where(held_s, 0.0, Sd) if any_s else Sd
     return px, py, Cg, Sg, vx, vy, Cgd, Sgd
 
 
@@ -212,8 +213,10 @@ def sync_error(xp: Any, *, own: tuple[Any, Any, Any], prev: tuple[Any, Any, Any]
     """
     pvb = prev_valid > 0.0
     nvb = next_valid > 0.0
-    p0, p1, p2 = xp.where(pvb, prev[0], own[0]), xp.where(pvb, prev[1], own[1]), xp.where(pvb, prev[2], own[2])
-    n0, n1, n2 = xp.where(nvb, nxt[0], own[0]), xp.where(nvb, nxt[1], own[1]), xp.where(nvb, nxt[2], own[2])
+    (p0, p1, p2), (n0, n1, n2) = prev, nxt
+    if not xp.all(xp.both(pvb, nvb)):  # a neighbour missing somewhere: it counts as the robot
+        p0, p1, p2 = xp.where(pvb, p0, own[0]), xp.where(pvb, p1, own[1]), xp.where(pvb, p2, own[2])
+        n0, n1, n2 = xp.where(nvb, n0, own[0]), xp.where(nvb, n1, own[1]), xp.where(nvb, n2, own[2])
     return 2.0 * own[0] - p0 - n0, 2.0 * own[1] - p1 - n1, wrap(2.0 * own[2] - p2 - n2, axis)
 
 
@@ -267,10 +270,14 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
     CC, SS = Cg * Cg, Sg * Sg
     d2 = ex * ex + ey * ey
     at_slot = d2 <= 1e-24
-    safe = xp.where(at_slot, 1.0, d2)
-    raw = xp.where(at_slot, 0.0, wrap(xp.atan2(ey, ex) - theta, axis))
-    j20 = xp.where(at_slot, 0.0, ey / safe)
-    j21 = xp.where(at_slot, 0.0, -ex / safe)
+    raw = wrap(xp.atan2(ey, ex) - theta, axis)
+    if xp.any(at_slot):  # the bearing is undefined at the slot: no heading error, no row
+        safe = xp.where(at_slot, 1.0, d2)
+        raw = xp.where(at_slot, 0.0, raw)
+        j20 = xp.where(at_slot, 0.0, ey / safe)
+        j21 = xp.where(at_slot, 0.0, -ex / safe)
+    else:
+        j20, j21 = ey / d2, -ex / d2
     ltx = (vx * cr + vy * sr) + rr * ly
     lty = (vx * nsr + vy * cr) + rr * -lx
     st0 = ltx / Cg - lx * Cgd / CC
@@ -278,7 +285,7 @@ def task2(xp: Any, *, error: tuple[Any, ...], slot_velocity: tuple[Any, Any],
     st2 = -(j20 * vx + j21 * vy)
     den = d2 + db2
     live = den > 0.0
-    w = xp.where(live, d2 / xp.where(live, den, 1.0), 0.0)
+    w = d2 / den if xp.all(live) else xp.where(live, d2 / xp.where(live, den, 1.0), 0.0)
     r20, r21 = j20 * w, j21 * w
     m22 = xp.sqrt(r20 * r20 + r21 * r21 + 1.0)
     b0, b1, b2 = r20 / m22, r21 / m22, -1.0 / m22

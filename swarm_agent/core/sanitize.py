@@ -79,7 +79,9 @@ def robot_input(xp: Any, *, q: tuple[Any, ...], wheels: tuple[Any, ...], phi: An
     finite, both, where = xp.finite, xp.both, xp.where
     x, y, th = q
     ok = finite((x, y, th, phi))
-    x, y, th, phi = where(ok, x, 0.0), where(ok, y, 0.0), where(ok, th, 0.0), where(ok, phi, 0.0)
+    if not xp.all(ok):  # a robot that does not know where it is: a zero pose, and a stop
+        x, y, th, phi = where(ok, x, 0.0), where(ok, y, 0.0), where(ok, th, 0.0), where(ok, phi, 0.0)
+        bad = where(ok, bad, True)
     vl, vr = wheels
     pv = both(prev_fresh, finite((q_prev[0], q_prev[1], q_prev[2], phi_prev)))
     nv = both(next_fresh, finite((q_next[0], q_next[1], q_next[2], phi_next)))
@@ -92,7 +94,7 @@ def robot_input(xp: Any, *, q: tuple[Any, ...], wheels: tuple[Any, ...], phi: An
         prev_valid=where(pv, 1.0, 0.0), q_next=(qn0, qn1, qn2), phi_next=where(nv, phi_next, phi),
         next_valid=where(nv, 1.0, 0.0),
         obstacle=(where(present, obstacle[0], 0.0), where(present, obstacle[1], 0.0)),
-        present=present, bad=where(ok, bad, True))
+        present=present, bad=bad)
 
 
 def _number(v: Any) -> float:
