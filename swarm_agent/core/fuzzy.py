@@ -57,9 +57,14 @@ def clip_input(xp: Any, v: Any, u: float) -> Any:
 
 
 def error_grades(xp: Any, v: Any, u: float, p0: float, p1: float, wd: float) -> tuple[Any, Any, Any]:
-    """An error input on two sets: ``v`` clipped to ``[-u, u]`` (NaN read as 0), its two grades."""
+    """An error input on two sets: ``v`` clipped to ``[-u, u]`` (NaN read as 0), its two grades.
+
+    The two peaks are the universe's ends (``p0 = -u``, ``p1 = u``, ``wd = p1 - p0``), so
+    ``|v - p| <= wd`` for either peak, also in floating point (rounding is monotone): both
+    grades lie in [0, 1] and need no clamp at 0, unlike a wheel input's (:func:`wheel_grades`).
+    """
     v = clip_input(xp, v, u)
-    return v, xp.maximum(1.0 - abs(v - p0) / wd, 0.0), xp.maximum(1.0 - abs(v - p1) / wd, 0.0)
+    return v, 1.0 - abs(v - p0) / wd, 1.0 - abs(v - p1) / wd
 
 
 def wheel_grades(xp: Any, v: Any, u: float, pw: Any, ww: float) -> tuple[Any, Any, Any, Any]:

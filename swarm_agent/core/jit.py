@@ -223,11 +223,8 @@ def _isfinite(x: float) -> bool:
     return math.isfinite(x)
 
 
-def _finite(values: Any) -> bool:
-    for v in values:  # noqa: SIM110 - a loop numba compiles (no generator)
-        if not math.isfinite(v):
-            return False
-    return True
+def _truth(c: Any) -> bool:
+    return bool(c)
 
 
 def _fuzzy(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
@@ -238,9 +235,9 @@ def _fuzzy(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
 #: own (:mod:`.xp_float`) where numba compiles it, math's functions wrapped for numba.
 _METHODS: dict[str, Any] = {
     **{name: getattr(xp_float, name) for name in ("where", "maximum", "minimum", "clip", "both",
-                                                   "any", "all", "invalid", "exp")},
-    "cos": _cos, "sin": _sin, "sqrt": _sqrt,
-    "log": _log, "atan2": _atan2, "copysign": _copysign, "isfinite": _isfinite, "finite": _finite,
+                                                   "invalid", "exp", "finite")},
+    "any": _truth, "all": _truth, "cos": _cos, "sin": _sin, "sqrt": _sqrt,
+    "log": _log, "atan2": _atan2, "copysign": _copysign, "isfinite": _isfinite,
     "rule_sums": _rule_sums, "fuzzy": _fuzzy}
 
 

@@ -121,8 +121,9 @@ def detour(xp: Any, *, q: tuple[Any, Any, Any], to_obstacle: tuple[Any, Any, Any
 def to_obstacle(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any],
                 present: Any) -> tuple[Any, Any, Any]:
     """The vector to the closest robot (zero where none) and its length."""
-    tx = xp.where(present, obstacle[0] - q[0], 0.0)
-    ty = xp.where(present, obstacle[1] - q[1], 0.0)
+    tx, ty = obstacle[0] - q[0], obstacle[1] - q[1]
+    if not xp.all(present):  # no robot sensed somewhere: a zero vector there
+        tx, ty = xp.where(present, tx, 0.0), xp.where(present, ty, 0.0)
     return tx, ty, xp.sqrt(tx * tx + ty * ty)
 
 
@@ -163,6 +164,9 @@ def task1_activation(xp: Any, *, to_obstacle: tuple[Any, Any, Any], present: Any
     ``min(1, ...)`` is 1 (aea3b5d's law, which the shipped rule base was identified under).
     """
     tx, ty, dist = to_obstacle
+    if not xp.any(present):  # no robot sensed anywhere: task 1 is off (h = 0, as d = inf gives)
+        z = 0.0 * dist
+        return z, (tx, ty), dist, z + 1.0, z
     cth, sth, _ = frame
     hc, hs = 0.5 * cth, 0.5 * sth
     pdx = hc * lower[0] + hc * lower[1]

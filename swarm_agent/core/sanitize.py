@@ -86,13 +86,16 @@ def robot_input(xp: Any, *, q: tuple[Any, ...], wheels: tuple[Any, ...], phi: An
     pv = both(prev_fresh, finite((q_prev[0], q_prev[1], q_prev[2], phi_prev)))
     nv = both(next_fresh, finite((q_next[0], q_next[1], q_next[2], phi_next)))
     present = finite(obstacle)
-    qp0, qp1, qp2 = where(pv, q_prev, (x, y, th))  # a missing neighbour: the robot itself
-    qn0, qn1, qn2 = where(nv, q_next, (x, y, th))
+    (qp0, qp1, qp2), (qn0, qn1, qn2) = q_prev, q_next
+    if not xp.all(both(pv, nv)):  # a missing neighbour: the robot itself
+        qp0, qp1, qp2 = where(pv, q_prev, (x, y, th))
+        qn0, qn1, qn2 = where(nv, q_next, (x, y, th))
+        phi_prev, phi_next = where(pv, phi_prev, phi), where(nv, phi_next, phi)
     return KernelIn(
         q=(x, y, th), wheels=(where(xp.isfinite(vl), vl, 0.0), where(xp.isfinite(vr), vr, 0.0)),
-        phi=phi, q_prev=(qp0, qp1, qp2), phi_prev=where(pv, phi_prev, phi),
-        prev_valid=where(pv, 1.0, 0.0), q_next=(qn0, qn1, qn2), phi_next=where(nv, phi_next, phi),
-        next_valid=where(nv, 1.0, 0.0),
+        phi=phi, q_prev=(qp0, qp1, qp2), phi_prev=phi_prev,
+        prev_valid=1.0 * pv, q_next=(qn0, qn1, qn2), phi_next=phi_next,
+        next_valid=1.0 * nv,  # 1.0 where fresh, else 0.0
         obstacle=(where(present, obstacle[0], 0.0), where(present, obstacle[1], 0.0)),
         present=present, bad=bad)
 

@@ -8,7 +8,6 @@ its arguments on every back-end (they are Python arguments), so the text guards 
 
 from __future__ import annotations
 
-import builtins
 import math
 import sys
 from math import atan2, copysign, cos, isfinite, log, sin, sqrt
@@ -53,17 +52,16 @@ def both(a: Any, b: Any) -> Any:
     return a and b
 
 
-def any(c: Any) -> bool:
-    """Whether ``c`` is true."""
-    return bool(c)
-
-
-all = any
+#: ``any`` and ``all`` of one robot's condition: its truth.
+any = all = bool
 
 
 def finite(values: tuple[float, ...]) -> bool:
-    """Whether every value is finite."""
-    return builtins.all(map(isfinite, values))
+    """Whether every value is finite (the first that is not answers)."""
+    for v in values:  # noqa: SIM110 - a loop numba compiles too (no generator)
+        if not isfinite(v):
+            return False
+    return True
 
 
 def invalid(bad: bool, a: float, b: float) -> bool:
