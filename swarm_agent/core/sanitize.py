@@ -80,20 +80,25 @@ def robot_input(xp: Any, *, q: tuple[Any, ...], wheels: tuple[Any, ...], phi: An
     finite, both, where = xp.finite, xp.both, xp.where
     x, y, th = q
     ok = finite((x, y, th, phi))
-    x, y, th, phi = where(ok, x, 0.0), where(ok, y, 0.0), where(ok, th, 0.0), where(ok, phi, 0.0)
+    if not xp.all(ok):  # a robot that does not know where it is: a zero pose, and a stop
+        x, y, th, phi = where(ok, x, 0.0), where(ok, y, 0.0), where(ok, th, 0.0), where(ok, phi, 0.0)
+        bad = where(ok, bad, True)
     vl, vr = wheels
     pv = both(prev_fresh, finite((q_prev[0], q_prev[1], q_prev[2], phi_prev)))
     nv = both(next_fresh, finite((q_next[0], q_next[1], q_next[2], phi_next)))
     present = finite(obstacle)
-    qp0, qp1, qp2 = where(pv, q_prev, (x, y, th))  # a missing neighbour: the robot itself
-    qn0, qn1, qn2 = where(nv, q_next, (x, y, th))
+    (qp0, qp1, qp2), (qn0, qn1, qn2) = q_prev, q_next
+    if not xp.all(both(pv, nv)):  # a missing neighbour: the robot itself
+        qp0, qp1, qp2 = where(pv, q_prev, (x, y, th))
+        qn0, qn1, qn2 = where(nv, q_next, (x, y, th))
+        phi_prev, phi_next = where(pv, phi_prev, phi), where(nv, phi_next, phi)
     return KernelIn(
         q=(x, y, th), wheels=(where(xp.isfinite(vl), vl, 0.0), where(xp.isfinite(vr), vr, 0.0)),
-        phi=phi, q_prev=(qp0, qp1, qp2), phi_prev=where(pv, phi_prev, phi),
-        prev_valid=where(pv, 1.0, 0.0), q_next=(qn0, qn1, qn2), phi_next=where(nv, phi_next, phi),
-        next_valid=where(nv, 1.0, 0.0),
+        phi=phi, q_prev=(qp0, qp1, qp2), phi_prev=phi_prev,
+        prev_valid=1.0 * pv, q_next=(qn0, qn1, qn2), phi_next=phi_next,
+        next_valid=1.0 * nv,  # 1.0 where fresh, else 0.0
         obstacle=(where(present, obstacle[0], 0.0), where(present, obstacle[1], 0.0)),
-        present=present, bad=where(ok, bad, True))
+        present=present, bad=bad)
 
 
 def _number(v: Any) -> float:
