@@ -224,6 +224,32 @@ def test_control_step_in_range_is_safe_and_warning_free(n, gains, random_rulebas
     assert not diag.invalid.any()
 
 
+@pytest.mark.parametrize("offset", [(0.0, 1.23842225e-169), (1e-12, -3e-13), (0.0, 0.0)])
+@pytest.mark.parametrize("gains", GAINS)
+def test_a_robot_within_a_nanometre_is_dead_ahead_not_invalid(offset, gains, random_rulebase):
+    # Hypothesis found (2026-12-25) a sensed robot 1.2e-169 m away: d^2 underflowed, the
+    # clamp of d^2 alone shrank eq. (9)'s distance row to ~d / 1e-9, its normalisation blew
+    # task 1's velocity up to inf, and the guard stopped the robot flagged invalid. Within
+    # a nanometre the direction is rounding: the robot is taken dead ahead, at 1 nm.
+    n = 5
+    params, rulebase = _params_and_rulebase(gains, "paper", random_rulebase)
+    q = np.zeros((n, 3))  # the example's: every robot at the origin
+    obstacle = np.full((n, 2), np.nan)
+    obstacle[0] = q[0, :2] + np.array(offset)
+    phi = slot_angles(n)
+    valid = np.full(n, True)
+    inp = ControlInput(q=q, wheels=np.zeros((n, 2)), phi=phi, q_prev=np.roll(q, 1, axis=0),
+                       phi_prev=np.roll(phi, 1), prev_valid=valid,
+                       q_next=np.roll(q, -1, axis=0), phi_next=np.roll(phi, -1),
+                       next_valid=valid, obstacle=obstacle)
+    wheels, diag = control_step(inp, shape_state(get_scenario("S1").schedule, 0.0),
+                                params=params, robot=ROBOT, rulebase=rulebase)
+    _assert_safe(wheels, n)
+    assert not diag.invalid.any()
+    assert np.all(np.isfinite(diag.raw_peak))
+    assert diag.task1_active[0]
+
+
 @pytest.mark.parametrize("field", ["rotation", "t", "a", "m", "center", "m_dot"])
 @pytest.mark.parametrize("value", [np.inf, -np.inf, np.nan])
 def test_nonfinite_shape_gives_stops(ring_input, field, value):

@@ -223,7 +223,11 @@ def task1(xp: Any, *, q: tuple[Any, Any, Any], obstacle: tuple[Any, Any], presen
     dx, dy = ox - x, oy - y
     if not xp.all(present):  # no robot sensed somewhere: one far away there (its h is 0)
         dx, dy = where(present, dx, 1e3), where(present, dy, 1e3)
-    dd2 = xp.maximum(dx * dx + dy * dy, 1e-18)
+    dd2 = dx * dx + dy * dy
+    if xp.any(dd2 < 1e-18):  # within a nanometre: its direction is rounding, so dead ahead
+        near = dd2 < 1e-18  # (d^2 alone clamped would leave eq. 9's distance row ~d/1e-9)
+        dx, dy = where(near, 1e-9 * cth, dx), where(near, 1e-9 * sth, dy)
+        dd2 = where(near, 1e-18, dd2)
     dd = xp.sqrt(dd2)
     alpha1 = wrap(xp.atan2(dy, dx) - th, False)
     k1, k2 = params.sigmoid_gain_distance, params.sigmoid_gain_angle
