@@ -352,7 +352,10 @@ def generate(
                 progress(len(res), total, spec.key, time.monotonic() - t0)
     else:
         t0 = time.monotonic()
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        # each run in a fresh interpreter: a worker that ran other runs before gave a chaotic
+        # row other last bits (S1's paper-controller seeds, S3 soft; 2026-12-25), so a
+        # table would depend on which worker took which run
+        with ProcessPoolExecutor(max_workers=jobs, max_tasks_per_child=1) as pool:
             futures = {pool.submit(_run_one, spec, out): spec.key for spec in runs}
             for fut in as_completed(futures):
                 res[futures[fut]] = fut.result()
