@@ -224,5 +224,9 @@ def run_shape_server(config: ShapeServerConfig, *, stop: threading.Event | None 
                 if stop.wait(c.period_s):
                     break
         finally:
-            token.undeclare()
+            try:
+                with server.lock:  # the ticks that came since the last republication: a
+                    server._team_clock()  # malformed one is counted and logged before exit
+            finally:
+                token.undeclare()
     return 0
