@@ -120,9 +120,12 @@ class ShapeServerConfig:
                              f"got {self.period_s!r}")
 
 
-#: Ticks the shape server's ring holds between two looks at it (a republication, period_s
-#: apart, or a retarget): a second of a lockstep run at 200 ticks a second.
-TICK_RING = 256
+#: Ticks the shape server's ring holds between two looks at it.
+TICK_RING = 1024
+#: The longest time between two looks at the ring, s: with TICK_RING it holds 10,000 ticks
+#: a second, several times the fastest lockstep team (one robot, about 2,000 a second), so
+#: every tick, a malformed one too, is decoded and a malformed one counted.
+TICK_DRAIN_S = 0.1
 
 
 class _Server:
@@ -134,6 +137,10 @@ class _Server:
         self.team_time = 0.0
         self.robots = c.robots
         self.drops = DropCounter(_log)
+        #: World ticks the ring overwrote before they were read (a gap in ``k``); they are
+        #: counted and logged, never lost silently.
+        self.unread = DropCounter(_log)
+        self._last_k: int | None = None
         self.pub = session.declare_publisher(keys.shape_key(c.team))
         #: The ticks wait in zenoh's ring (no Python runs per tick) until a retarget needs
         #: the team's time or the next republication (:meth:`_team_clock`).
@@ -159,14 +166,27 @@ class _Server:
         """Take the ticks waiting: the newest valid one is the team's time and size.
 
         Hold ``lock``. Each waiting tick is decoded, so that a malformed one is dropped and
-        counted; the ring keeps the newest :data:`TICK_RING` (older ones go uncounted).
+        counted. The ring keeps the newest :data:`TICK_RING`; if it overwrote world ticks
+        (a gap in their ``k``), they are counted as unread on ``tick (ring full)``.
         """
         while (sample := self.ticks.try_recv()) is not None:
             tick = decode_or_drop(schema.decode_tick, sample.payload.to_bytes(), self.drops,
                                   "tick")
             if tick is not None:
+                last = self._last_k
+                if last is not None and tick.k > last + 1:
+                    self.unread.reject("tick (ring full)",
+                                       f"ticks {last + 1}-{tick.k - 1} were overwritten "
+                                       "before the shape server read them",
+                                       count=tick.k - last - 1)
+                self._last_k = tick.k
                 self.team_time = tick.t
                 self.robots = tick.robots
+
+    def take_ticks(self) -> None:
+        """Read the ticks waiting (the main loop's look every :data:`TICK_DRAIN_S`)."""
+        with self.lock:
+            self._team_clock()
 
     def republish(self) -> None:
         """Catch up with the team's clock, then publish the shape (the periodic republication)."""
@@ -218,10 +238,16 @@ def run_shape_server(config: ShapeServerConfig, *, stop: threading.Event | None 
     with open_client(c.connect, lease_ms=c.lease_ms) as session:
         server = _Server(c, session)
         token = session.liveliness().declare_token(keys.alive_key(c.team, "shape", 0))
+        drain = min(c.period_s, TICK_DRAIN_S)
         try:
+            next_publish = time.monotonic()
             while True:
-                server.republish()
-                if stop.wait(c.period_s):
+                if time.monotonic() >= next_publish:
+                    server.republish()
+                    next_publish = max(next_publish + c.period_s, time.monotonic())
+                else:
+                    server.take_ticks()
+                if stop.wait(max(0.0, min(drain, next_publish - time.monotonic()))):
                     break
         finally:
             try:

@@ -38,17 +38,18 @@ class DropCounter:
         """All drops so far."""
         return sum(self.counts.values())
 
-    def reject(self, channel: str, reason: object, *, source: str | None = None) -> None:
-        """Count one dropped message on ``channel`` and maybe log ``reason``.
+    def reject(self, channel: str, reason: object, *, source: str | None = None,
+               count: int = 1) -> None:
+        """Count ``count`` dropped messages (one by default) on ``channel``; maybe log ``reason``.
 
         ``source`` (the sender as its key names it, e.g. ``robot/3/cmd``) is counted too; at
         most ``MAX_SOURCES`` distinct sources are kept, the rest count under ``"other"``.
         """
-        self.counts[channel] = self.counts.get(channel, 0) + 1
+        self.counts[channel] = self.counts.get(channel, 0) + count
         if source is not None:
             if source not in self.by_source and len(self.by_source) >= MAX_SOURCES:
                 source = "other"
-            self.by_source[source] = self.by_source.get(source, 0) + 1
+            self.by_source[source] = self.by_source.get(source, 0) + count
         now = time.monotonic()
         if now - self._last.get(channel, -math.inf) >= self._interval:
             held = self._held.pop(channel, 0)
@@ -56,4 +57,4 @@ class DropCounter:
             self._log.warning("dropped %s message: %s%s", channel, reason, more)
             self._last[channel] = now
         else:
-            self._held[channel] = self._held.get(channel, 0) + 1
+            self._held[channel] = self._held.get(channel, 0) + count
