@@ -20,11 +20,15 @@ def test_every_tick_is_read_a_malformed_one_counted_and_overwritten_ones_counted
     config = ShapeServerConfig(ShapeSchedule(), team="clock", connect=router.endpoint)
     with open_client(router.endpoint) as session:
         server = _Server(config, session)
-        key = keys.tick_key("clock")
+        pub = router.session.declare_publisher(keys.tick_key("clock"))
+        deadline = time.monotonic() + ARRIVAL_S  # put once the server's subscriber is known
+        while not pub.matching_status.matching:
+            assert time.monotonic() < deadline, "the shape server's subscriber never arrived"
+            time.sleep(0.01)
         for k in (0, 1, 2):
-            router.session.put(key, _tick(k))
-        router.session.put(key, b"\xc1")  # malformed
-        router.session.put(key, _tick(10))  # ticks 3-9 never came: as if overwritten
+            pub.put(_tick(k))
+        pub.put(b"\xc1")  # malformed
+        pub.put(_tick(10))  # ticks 3-9 never came: as if overwritten
         deadline = time.monotonic() + ARRIVAL_S
         while server._last_k != 10 and time.monotonic() < deadline:
             server.take_ticks()
@@ -34,7 +38,7 @@ def test_every_tick_is_read_a_malformed_one_counted_and_overwritten_ones_counted
         assert server.robots == 5
         assert server.drops.counts == {"tick": 1}
         assert server.unread.counts == {"tick (ring full)": 7}
-        router.session.put(key, _tick(3))  # a world restarted: no gap is counted
+        pub.put(_tick(3))  # a world restarted: no gap is counted
         deadline = time.monotonic() + ARRIVAL_S
         while server._last_k != 3 and time.monotonic() < deadline:
             server.take_ticks()
