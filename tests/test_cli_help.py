@@ -4,6 +4,7 @@ The whole ``swarm`` command tree is walked from typer's click command, so a comm
 later is checked too; the stand-alone entry points run as real processes.
 """
 
+import os
 import re
 import subprocess
 import sys
@@ -102,3 +103,26 @@ def test_swarm_sim_does_not_import_the_bus():
                           timeout=120, check=False)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_quiet_swarm_sim_imports_only_what_it_runs(tmp_path):
+    """``swarm sim S2 --quiet --no-figures``: no progress bar, table, figures, k-d tree or numba.
+
+    The peer bench times this command end to end (docs/benchmarks.md, issue 31): rich's
+    progress and table, matplotlib, scipy (the k-d tree of teams above 256 robots) and
+    numba (``--jit``) are not imported by a run that does not use them.
+    """
+    out = tmp_path / "run"
+    code = ("import sys\n"
+            f"sys.argv = ['swarm', 'sim', 'S2', '--duration', '0.5', '--quiet', '--no-figures',"
+            f" '--out', {str(out)!r}]\n"
+            "from swarm_agent.cli.main import main\n"
+            "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print(sorted(m for m in ('rich.progress', 'rich.table', 'matplotlib', 'scipy', "
+            "'numba') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, check=False, env={**os.environ, "SWARM_JIT": "0"})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]"
+    assert (out / "summary.json").is_file()
+    assert (out / "robot_20.csv").is_file()

@@ -8,6 +8,7 @@ whole tree, :data:`app`.
 
 from __future__ import annotations
 
+import gc
 import importlib
 import sys
 from typing import Any
@@ -74,4 +75,11 @@ def __getattr__(name: str) -> Any:
 def main() -> None:
     """Console-script entry point (``swarm``): a usage error is one line, exit 2."""
     mod = _MODULE_OF.get(sys.argv[1]) if len(sys.argv) > 1 else None
-    run_app(build(None if mod is None else (mod,)), "swarm")
+    try:
+        run_app(build(None if mod is None else (mod,)), "swarm")
+    finally:
+        # The command is done (its files written and closed): the interpreter's exit then
+        # frees every object by reference count, and its last cyclic collections skip the
+        # ones alive now. With numba loaded that collection cost 0.2-0.3 s of CPU, a third
+        # of a 21-robot `swarm sim --jit` (25 Dec 2026).
+        gc.freeze()

@@ -14,8 +14,6 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from rich.table import Table
 
 from swarm_agent.core import (
     COMPOSITIONS,
@@ -64,10 +62,15 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
         team = BackendTeam(assignment, robot=robot, seed=c.seed)
     except ValueError as exc:
         raise BadInputError(f"--backend: {exc}") from None
+    if not c.progress:  # --quiet: no bar, and no import of rich's progress (9 ms)
+        return run_in_process(c, q0=q0, team=team, assignment=assignment, robot=robot)
+    from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
+
     columns = (TextColumn("{task.description}"), BarColumn(),
                TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn(),
                TimeRemainingColumn())
-    with Progress(*columns, console=console, disable=not c.progress, transient=True) as bar:
+    with Progress(*columns, console=console, transient=True) as bar:
         task = bar.add_task(f"{c.scenario.name} x{c.robots}", total=c.samples)
 
         def tick(step: int, total: int) -> None:
@@ -105,6 +108,8 @@ def _print_report(runs: list[list[list[str]]], *, markdown: bool, console: Conso
     Markdown gets one wide table (a line per row); the terminal gets one narrow table per
     run, with the quantities down the side, so that it fits 80 columns.
     """
+    from rich.table import Table
+
     head = ["run", "row", *(_HEADINGS[k] for k in TABLE1_KEYS), *_EXTRA_HEADINGS]
     if markdown:
         text = markdown_table(head, [r for rows in runs for r in rows])
