@@ -64,8 +64,7 @@ def run_sim(config: SimConfig, *, console: Console) -> dict[str, Any]:
         raise BadInputError(f"--backend: {exc}") from None
     if not c.progress:  # --quiet: no bar, and no import of rich's progress (9 ms)
         return run_in_process(c, q0=q0, team=team, assignment=assignment, robot=robot)
-    from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
-                               TimeRemainingColumn)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     columns = (TextColumn("{task.description}"), BarColumn(),
                TextColumn("{task.percentage:>5.1f}%"), TimeElapsedColumn(),
