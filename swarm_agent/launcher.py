@@ -75,7 +75,8 @@ class RunConfig:
     team : str
         Key namespace.
     agent_rate_hz : float
-        Agents' loop rate in real-time mode, Hz.
+        Agents' loop rate in real-time mode, Hz; the world-sim publishes the states at this
+        rate too (``WorldConfig.state_rate_hz``).
     startup_timeout_s : float
         Bound on the wait for every process's liveliness token, s.
     backends : tuple of str
@@ -446,7 +447,8 @@ def _run(c: RunConfig, group: ProcessGroup, watch: LivelinessWatch, common: list
     world = ["--scenario", c.scenario.name, "--robots", str(c.robots), "--mode", c.mode,
              "--dt", repr(c.dt), "--duration", repr(c.duration), "--seed", str(c.seed),
              "--out", str(c.out), "--wait-s", "30", "--force"]  # `swarm run` checked --out
-    world += ["--roster-policy", c.roster_policy]
+    # real time: the states at the agents' loop rate (a state between two cycles is unread)
+    world += ["--roster-policy", c.roster_policy, "--state-rate", repr(c.agent_rate_hz)]
     if c.faults is not None:
         world += ["--faults", c.faults]
     if not c.figures:

@@ -33,7 +33,7 @@ __all__ = ["app", "main", "write_result"]
 _PROG = "world-sim"
 _ALLOWED = {"scenario", "robots", "mode", "rate_hz", "dt", "duration", "seed", "team",
             "connect", "sensor_range", "deadline_s", "wait_agents_s", "cmd_timeout_s",
-            "lease_ms", "backends", "roster_policy", "faults"}
+            "state_rate_hz", "lease_ms", "backends", "roster_policy", "faults"}
 
 app = typer.Typer(rich_markup_mode=None, add_completion=False, pretty_exceptions_enable=False)
 
@@ -50,8 +50,8 @@ def _config(opts: dict[str, Any]) -> WorldConfig:
             raise ValueError(f"--rate must be positive, got {rate}")
         dt = 1.0 / rate
     kw: dict[str, Any] = {k: opts[k] for k in ("mode", "seed", "team", "connect", "sensor_range", "deadline_s",
-                               "wait_agents_s", "cmd_timeout_s", "lease_ms", "roster_policy",
-                               "faults") if k in opts}
+                               "wait_agents_s", "cmd_timeout_s", "state_rate_hz", "lease_ms",
+                               "roster_policy", "faults") if k in opts}
     specs = opts.get("backends", [])
     if isinstance(specs, str) or not all(isinstance(x, str) for x in specs):
         raise ValueError("'backends' must be a list of backend specs such as [\"0-2=pioneer\"]")
@@ -82,6 +82,8 @@ def world(
         help="lockstep, realtime or auto [auto: lockstep unless a ros2 robot is in].")] = None,
     rate: Annotated[float | None, typer.Option(help="Real-time step rate, Hz [1/dt].")] = None,
     dt: Annotated[float | None, typer.Option(help="Step, s [0.05].")] = None,
+    state_rate: Annotated[float | None, typer.Option(
+        help="Real time: states published at this rate, Hz (the agents' loop rate) [10].")] = None,
     duration: Annotated[float | None, typer.Option(help="Run length, s [preset's].")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of random starts [0].")] = None,
     team: Annotated[str | None, typer.Option(help="Team namespace [default].")] = None,
@@ -106,7 +108,7 @@ def world(
     """Own the true robot states, integrate commands and emulate the range sensors."""
     setup_logging(verbose)
     flags = {"scenario": scenario, "robots": robots, "mode": mode, "rate_hz": rate, "dt": dt,
-             "duration": duration, "seed": seed, "team": team, "connect": connect,
+             "state_rate_hz": state_rate, "duration": duration, "seed": seed, "team": team, "connect": connect,
              "deadline_s": deadline_s, "wait_agents_s": wait_s, "backends": backend or None,
              "roster_policy": roster_policy, "faults": faults}
     try:

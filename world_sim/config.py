@@ -48,6 +48,13 @@ class WorldConfig:
         Bound on the wait for every agent's liveliness token before tick 0, s.
     cmd_timeout_s : float
         Real time: a command older than this is replaced by a stop, s.
+    state_rate_hz : float
+        Real time: the robots' states (each carrying its sensed reading) are published at
+        this rate, every ``state_every`` steps, Hz; the world still steps every ``dt``.
+        Default 10, the agents' default loop rate (``swarm run`` passes its
+        ``--agent-rate``): a state published between two agent cycles is superseded
+        before any agent reads it. At or above ``1 / dt``: every step. Lockstep publishes
+        every step (each tick waits for its answers).
     lease_ms : int
         Zenoh transport lease, ms.
     backends : tuple of str
@@ -76,6 +83,7 @@ class WorldConfig:
     resend_s: float = 0.5
     wait_agents_s: float = 60.0
     cmd_timeout_s: float = 0.5
+    state_rate_hz: float = 10.0
     lease_ms: int = DEFAULT_LEASE_MS
     backends: tuple[str, ...] = ()
     roster_policy: str = "respace"
@@ -95,7 +103,8 @@ class WorldConfig:
         for name, lo, hi in (("duration", 1e-6, 1e7), ("dt", 1e-4, 10.0),
                              ("sensor_range", 0.0, 1e4), ("deadline_s", 1e-3, 3600.0),
                              ("resend_s", 1e-3, 3600.0), ("wait_agents_s", 0.0, 3600.0),
-                             ("cmd_timeout_s", 1e-3, 3600.0), ("roster_period_s", 0.01, 3600.0)):
+                             ("cmd_timeout_s", 1e-3, 3600.0), ("roster_period_s", 0.01, 3600.0),
+                             ("state_rate_hz", 1e-3, 1e6)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"WorldConfig.{name} must be in [{lo}, {hi}], got {v!r}")
@@ -103,6 +112,14 @@ class WorldConfig:
         if self.mode == "lockstep" and "ros2" in team.kinds:
             raise ValueError("WorldConfig.mode: a ros2 robot moves in wall-clock time; "
                              "use mode 'realtime'")
+
+    @property
+    def state_every(self) -> int:
+        """Steps between two publications of the states: 1 in lockstep, else
+        ``round(1 / (dt * state_rate_hz))``, at least 1."""
+        if self.mode == "lockstep":
+            return 1
+        return max(1, round(1.0 / (self.dt * self.state_rate_hz)))
 
 
 def resolve_mode(mode: str | None, backends: tuple[str, ...], robots: int) -> str:

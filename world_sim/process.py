@@ -11,7 +11,9 @@ Lockstep reproduces :func:`world_sim.engine.simulate` step for step: tick ``k`` 
 published, every live agent answers with its command for ``k`` (re-sent every
 ``resend_s``), and the world advances; a command missing at the deadline is a stop.
 Real time steps at a fixed rate and applies each robot's latest command, a stop once it is
-older than ``cmd_timeout_s``.
+older than ``cmd_timeout_s``; it publishes each robot's state at the agents' rate
+(``state_rate_hz``), on the step just before that robot's agent cycle
+(:class:`~world_sim.state_phase.StatePhases`).
 
 Threads: in lockstep every received message is validated and stored in zenoh's receiving
 thread, under the world's condition variable
@@ -44,6 +46,7 @@ from swarm_agent.core import Diagnostics, shape_state, slot_angles, slots
 from .backends import BackendTeam, parse_backends
 from .config import WorldConfig
 from .ros2 import ros2_factory
+from .state_phase import StatePhases
 from .step import WorldStep, initial_poses
 from .teamlog import TeamLog, empty_log
 from .world_bus import WorldBus
@@ -156,6 +159,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
              "ring_full": 0,
              "stale_commands": 0, "estop_ticks": 0, "dead_robot_ticks": 0}
     paused_s = 0.0
+    phases = StatePhases(n, c.state_every)  # real time: states at the agents' rate
     phi_seq = 0  # roster seq that ``phi`` was derived from
     tick_s: list[float] = []
     jitter_s: list[float] = []
@@ -195,7 +199,10 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                                             obs.obstacle)
                 if c.mode == "lockstep":
                     world.expect(k)  # before the states go out: answers may come at once
-                publish()
+                if c.mode == "lockstep":
+                    publish()
+                elif (due := phases.due(k)) is None or due:
+                    world.publish(k, t, obs.q_rep, obs.wheels, phi, obs.obstacle, only=due)
                 world.tick(k, t)
                 assert world.schedule is not None
                 if c.mode == "lockstep":
@@ -205,6 +212,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                     stats["missing_commands"] += n - len(got)
                 else:
                     got, counts = world.latest_commands(time.monotonic())
+                    phases.observe(k, {i: cmd.stamp for i, cmd in got.items()})
                     for name, v in counts.items():
                         stats[name] += v
                 cmd_arr = np.zeros((n, 2))
@@ -235,6 +243,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
             token.undeclare()
             world.close()
     stats["late_commands"], stats["ring_full"] = bus.pop("late_commands"), bus.pop("ring_full")
+    stats["state_every"], stats["state_phase_moves"] = phases.every, phases.moves
     out: dict[str, Any] = {
         "transport": "zenoh", "mode": c.mode, "team": c.team, "steps": T,
         "wall_time_s": wall, "real_time_factor": (K * c.dt) / wall if wall > 0 else None,

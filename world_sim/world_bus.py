@@ -15,7 +15,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -270,8 +270,9 @@ class WorldBus:
             self.update_roster(k, t, wall0)
 
     def publish(self, k: int, t: float, q: np.ndarray, wheels: np.ndarray, phi: np.ndarray,
-                obstacle: np.ndarray, only: set[int] | None = None) -> None:
-        """Publish every robot's state, each carrying its sensed closest robot (one put each)."""
+                obstacle: np.ndarray, only: Iterable[int] | None = None) -> None:
+        """Publish every robot's state (or ``only`` those), each carrying its sensed closest
+        robot (one put each)."""
         c = self.config
         stamp = time.time()
         self.state_seq += 1  # one count for every state key: it grows by one per put

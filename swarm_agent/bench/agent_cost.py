@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -94,22 +95,46 @@ def _thread_cpu_s(pid: int) -> dict[str, float]:
 
 
 class _FirstCommands:
-    """The monotonic time of each robot's first command after a mark."""
+    """The monotonic time of each robot's first command after a mark, and the input ages.
+
+    A command's input age is its ``stamp`` (wall clock at encoding) less the ``stamp`` of
+    the world's state message of the same robot and tick ``k`` that it was computed from:
+    how old the newest state was when the cycle used it (transport, the wait in the ring
+    until the cycle, the cycle's own work). Recorded while ``ages`` is not None.
+    """
 
     def __init__(self, session: Any, team: str) -> None:
         self.lock = threading.Lock()
         self.since: dict[int, float] = {}
         self.first: dict[int, float] = {}
         self.count: dict[int, int] = {}
+        self.state_stamp: dict[tuple[int, int], float] = {}
+        self.ages: dict[int, list[float]] | None = None
         self._sub = session.declare_subscriber(keys.robot_wildcard(team, "cmd"), self._on)
+        self._states = session.declare_subscriber(keys.robot_wildcard(team, "state"),
+                                                  self._on_state)
+
+    def _on_state(self, sample: Any) -> None:
+        try:
+            m = schema.decode_state(sample.payload.to_bytes())
+        except schema.SchemaError:
+            return
+        with self.lock:
+            if len(self.state_stamp) > 10_000:
+                self.state_stamp.clear()
+            self.state_stamp[m.id, m.k] = m.stamp
 
     def _on(self, sample: Any) -> None:
         now = time.monotonic()
         try:
-            rid = schema.decode_cmd(sample.payload.to_bytes()).id
+            cmd = schema.decode_cmd(sample.payload.to_bytes())
         except schema.SchemaError:
             return
+        rid = cmd.id
         with self.lock:
+            sent = self.state_stamp.get((rid, cmd.k))
+            if self.ages is not None and sent is not None:
+                self.ages.setdefault(rid, []).append(cmd.stamp - sent)
             self.count[rid] = self.count.get(rid, 0) + 1
             if rid in self.since and rid not in self.first and now >= self.since[rid]:
                 self.first[rid] = now
@@ -130,11 +155,21 @@ class _FirstCommands:
 
     def close(self) -> None:
         self._sub.undeclare()
+        self._states.undeclare()
+
+
+def _p50_p99(xs: list[float]) -> list[float] | None:
+    """Median and 99th percentile of ``xs``, ms (None if empty)."""
+    if not xs:
+        return None
+    ordered = sorted(xs)
+    return [round(1e3 * ordered[int(p * (len(ordered) - 1))], 1) for p in (0.5, 0.99)]
 
 
 def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
             window: float = 10.0, restarts: int = 1, logs: Path | None = None,
-            controller: str | None = None) -> dict[str, Any]:
+            controller: str | None = None,
+            state_rate: float | None = None) -> dict[str, Any]:
     """Run the team and return the figures per install (see the module's docstring)."""
     n = max(2, per_python * len(pythons))
     team = "cost"
@@ -174,17 +209,22 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
         group.start("world", [sys.executable, "-m", "world_sim.cli", "--scenario", "S2",
                               "--robots", str(n), "--mode", "realtime", "--duration",
                               repr(duration), "--out", str(Path(tmp) / "run"),
-                              "--no-figures", *common])
+                              "--no-figures", *common,
+                              *([] if state_rate is None else ["--state-rate", repr(state_rate)])])
         first_team = {i: cmds.wait(i, 60.0) for i in range(n)}
         time.sleep(warmup)  # a measurement window, not a wait on a condition
         pids = {i: procs[i].pid for i in range(n)}
         cpu0 = {i: _cpu_s(p) for i, p in pids.items()}
         thr0 = {i: _thread_cpu_s(p) for i, p in pids.items()}
         st0 = {i: _status(p) for i, p in pids.items()}
-        cnt0 = dict(cmds.count)
+        with cmds.lock:
+            cnt0 = dict(cmds.count)
+            cmds.ages = {}
         t0 = time.monotonic()
         time.sleep(window)
         span = time.monotonic() - t0
+        with cmds.lock:
+            ages, cmds.ages = cmds.ages, None
         cpu1 = {i: _cpu_s(p) for i, p in pids.items()}
         thr1 = {i: _thread_cpu_s(p) for i, p in pids.items()}
         st1 = {i: _status(p) for i, p in pids.items()}
@@ -201,6 +241,7 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
         cmds.close()
         watch.close()
     out: dict[str, Any] = {"robots": n, "window_s": span, "warmup_s": warmup,
+                           "state_rate_hz": state_rate, "load_avg_1min": os.getloadavg()[0],
                            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                            "installs": {}}
     for j, py in enumerate(pythons):
@@ -216,6 +257,7 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
             "threads": [st1[i]["Threads"] for i in ids],
             "peak_rss_mb": [round(st1[i]["VmHWM"] * 1024 / 1e6, 1) for i in ids],
             "numpy_mapped": [numpy_mapped[i] for i in ids],
+            "input_age_ms_p50_p99": [_p50_p99(ages.get(i, [])) for i in ids],
             "commands_per_s": [round((cnt1.get(i, 0) - cnt0.get(i, 0)) / span, 2) for i in ids],
             "team_start_first_cmd_s": [round(first_team[i], 3) for i in ids],
             "restart_first_cmd_s": [round(x, 3) for x in restart.get(j, [])],
@@ -234,6 +276,9 @@ def main() -> None:
     ap.add_argument("--window", type=float, default=10.0)
     ap.add_argument("--restarts", type=int, default=1)
     ap.add_argument("--logs", type=Path, help="keep every process's output in this directory")
+    ap.add_argument("--state-rate", type=float,
+                    help="the world-sim's real-time state rate, Hz (world-sim --state-rate; "
+                         "default: its own, the agents' 10 Hz)")
     ap.add_argument("--controller", help="every agent runs this preset (default: the config's "
                                          "settings of this tree)")
     a = ap.parse_args()
@@ -241,7 +286,7 @@ def main() -> None:
         a.logs.mkdir(parents=True, exist_ok=True)
     print(json.dumps(measure(a.python, per_python=a.per_python, warmup=a.warmup,
                              window=a.window, restarts=a.restarts, logs=a.logs,
-                             controller=a.controller), indent=1))
+                             controller=a.controller, state_rate=a.state_rate), indent=1))
 
 
 if __name__ == "__main__":
