@@ -28,7 +28,7 @@ def test_every_step_when_the_rates_match() -> None:
 
 
 def test_each_robot_is_published_once_per_period_on_the_step_before_its_cycle() -> None:
-    p = StatePhases(4, 2)
+    p = StatePhases(4, 2, confirm=2)
     assert p.due(0) == [0, 1, 2, 3] and p.due(1) == []  # before any command: phase 0
     _feed(p, range(1, 20), {0: 0, 1: 1, 2: 1})  # robot 3 has no agent yet
     assert p.phase == [0, 1, 1, 0]
@@ -51,7 +51,7 @@ def test_a_single_late_cycle_does_not_move_the_phase() -> None:
 
 
 def test_three_steps_a_period() -> None:
-    p = StatePhases(2, 3)
+    p = StatePhases(2, 3, confirm=2)
     _feed(p, range(1, 30), {0: 2, 1: 1})
     assert p.phase == [2, 1]
     assert [p.due(k) for k in range(3)] == [[], [1], [0]]

@@ -11,8 +11,12 @@ It learns an agent's phase from its commands alone (no clock is compared across 
 nothing on the wire changes): a command that is new at step ``k`` was sent, right after
 its cycle, between the world's steps ``k - 1`` and ``k``, so the freshest state for that
 cycle is the one of step ``k - 1``. The phase moves only after ``confirm`` new commands
-in a row say so (a cycle's jitter around a step's boundary does not make it flip), and a
-robot whose agent has sent no command yet keeps phase 0.
+in a row say so (a cycle's jitter around a step's boundary does not make it flip; 8 at
+10 Hz: an agent that restarted with another phase is followed within 0.8 s), and a
+robot whose agent has sent no command yet keeps phase 0. The world sees a command only at
+its steps, so an agent whose cycle falls within the world's jitter of a step's boundary
+sometimes finds the older state: up to one period old (100 ms) where the full rate gives
+one step (50 ms).
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ class StatePhases:
         New commands in a row that must show another phase before it moves.
     """
 
-    def __init__(self, robots: int, every: int, *, confirm: int = 2) -> None:
+    def __init__(self, robots: int, every: int, *, confirm: int = 8) -> None:
         if every < 1 or confirm < 1:
             raise ValueError(f"every and confirm must be >= 1, got {every}, {confirm}")
         self.every = every
