@@ -520,6 +520,7 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
         # what start-up built stays for the process's life: the collector skips it from now on
         gc.freeze()
         period = 1.0 / c.rate_hz
+        health_slack = 0.5 * c.health_period_s
         next_cycle = time.monotonic()
         next_health = time.monotonic()
         try:
@@ -536,9 +537,14 @@ def run_agent(config: AgentConfig, *, stop: threading.Event | None = None,
                     # another thread (a signal also sets ``wake``)
                     agent.drain(timeout=min(_IDLE_S, max(0.0, next_health - now)))
                     continue
-                # real time: sleep to the next cycle or report; the control messages wait
-                # in their slots until then (a stop acts on the next command either way)
-                left = min(next_cycle, next_health) - now
+                # real time: sleep to the next cycle; the control messages wait in their
+                # slots until then (a stop acts on the next command either way). A report
+                # due before it goes out on that cycle's wake-up (at most half a report
+                # period late), so that reports wake no thread of their own; only a loop
+                # slower than that wakes for its report.
+                wake_at = (next_cycle if next_cycle <= next_health + health_slack
+                           else next_health)
+                left = wake_at - now
                 if left > 0.0:
                     stop.wait(left)
                 agent.drain(timeout=0.0)
