@@ -10,8 +10,10 @@ from world_sim.state_phase import StatePhases
 
 
 def _feed(phases: StatePhases, steps: range, cycle_after: dict[int, int]) -> None:
-    """Robot ``i``'s agent sends a command between steps ``j`` and ``j + 1`` for every
-    ``j`` with ``j % every == cycle_after[i]``; the world sees it new at step ``j + 1``."""
+    """Feed commands as robot ``i``'s agent sends them: between steps ``j`` and ``j + 1``.
+
+    For every ``j`` with ``j % every == cycle_after[i]``; the world sees it new at ``j + 1``.
+    """
     sent = dict.fromkeys(cycle_after, 0)
     for k in steps:
         for i, r in cycle_after.items():
@@ -22,14 +24,17 @@ def _feed(phases: StatePhases, steps: range, cycle_after: dict[int, int]) -> Non
 
 def test_every_step_when_the_rates_match() -> None:
     p = StatePhases(3, 1)
-    assert p.due(0) is None and p.due(7) is None
+    assert p.due(0) is None
+    assert p.due(7) is None
     p.observe(5, {0: 1.0})
-    assert p.phase == [0, 0, 0] and p.moves == 0
+    assert p.phase == [0, 0, 0]
+    assert p.moves == 0
 
 
 def test_each_robot_is_published_once_per_period_on_the_step_before_its_cycle() -> None:
     p = StatePhases(4, 2, confirm=2)
-    assert p.due(0) == [0, 1, 2, 3] and p.due(1) == []  # before any command: phase 0
+    assert p.due(0) == [0, 1, 2, 3]  # before any command: phase 0
+    assert p.due(1) == []
     _feed(p, range(1, 20), {0: 0, 1: 1, 2: 1})  # robot 3 has no agent yet
     assert p.phase == [0, 1, 1, 0]
     assert p.moves == 2
@@ -40,14 +45,17 @@ def test_each_robot_is_published_once_per_period_on_the_step_before_its_cycle() 
 def test_a_single_late_cycle_does_not_move_the_phase() -> None:
     p = StatePhases(1, 2, confirm=2)
     _feed(p, range(1, 10), {0: 0})  # commands new at odd steps: phase 0
-    assert p.phase == [0] and p.moves == 0
+    assert p.phase == [0]
+    assert p.moves == 0
     p.observe(10, {0: "late"})  # one command new at an even step (a jittered cycle)
     p.observe(11, {0: "late"})  # nothing new
     p.observe(13, {0: "on time"})  # new at an odd step again
-    assert p.phase == [0] and p.moves == 0
+    assert p.phase == [0]
+    assert p.moves == 0
     p.observe(14, {0: "late 1"})
     p.observe(16, {0: "late 2"})  # two in a row: the agent's phase moved
-    assert p.phase == [1] and p.moves == 1
+    assert p.phase == [1]
+    assert p.moves == 1
 
 
 def test_three_steps_a_period() -> None:

@@ -115,8 +115,10 @@ class WorldConfig:
 
     @property
     def state_every(self) -> int:
-        """Steps between two publications of the states: 1 in lockstep, else
-        ``round(1 / (dt * state_rate_hz))``, at least 1."""
+        """Steps between two publications of the states.
+
+        1 in lockstep, else ``round(1 / (dt * state_rate_hz))``, at least 1.
+        """
         if self.mode == "lockstep":
             return 1
         return max(1, round(1.0 / (self.dt * self.state_rate_hz)))

@@ -271,8 +271,10 @@ class WorldBus:
 
     def publish(self, k: int, t: float, q: np.ndarray, wheels: np.ndarray, phi: np.ndarray,
                 obstacle: np.ndarray, only: Iterable[int] | None = None) -> None:
-        """Publish every robot's state (or ``only`` those), each carrying its sensed closest
-        robot (one put each)."""
+        """Publish the states of every robot (or of those in ``only``), one put each.
+
+        Each carries its robot's sensed closest robot.
+        """
         c = self.config
         stamp = time.time()
         self.state_seq += 1  # one count for every state key: it grows by one per put
