@@ -18,6 +18,14 @@ this interpreter; the agents come from the interpreters given, robot ``i`` from 
   an agent restarted into the running team (``restart_first_cmd_s``): the time a robot's
   process takes from its start to driving.
 
+- the input age of each command (its ``stamp`` less the ``stamp`` of the state of the same
+  robot and tick it was computed from, both wall clocks of this host): median and 99th
+  percentile over the window.
+
+``--state-rate HZ`` sets the world-sim's real-time state rate (``world-sim --state-rate``;
+20 publishes every step, as before 2026-12-25); the JSON records it with the 1-minute load
+average at the window's end.
+
 ``--controller NAME`` gives every agent that preset (``swarm-agent --controller``) and no
 controller settings in its config file, so that trees whose settings differ (an A/B
 against an older commit) run one law.
