@@ -212,7 +212,7 @@ def run_world(config: WorldConfig, *, stop: threading.Event | None = None,
                     stats["missing_commands"] += n - len(got)
                 else:
                     got, counts = world.latest_commands(time.monotonic())
-                    phases.observe(k, {i: cmd.stamp for i, cmd in got.items()})
+                    phases.observe(k, {i: (cmd.stamp, cmd.k) for i, cmd in got.items()})
                     for name, v in counts.items():
                         stats[name] += v
                 cmd_arr = np.zeros((n, 2))
