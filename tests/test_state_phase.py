@@ -15,9 +15,10 @@ def _run(phases: StatePhases, steps: range, cycle: dict[int, float],
 
     Robot ``i``'s agent cycles at ``m * every + cycle[i]`` steps, ``m = 0, 1, ...``. The
     world takes the commands at each step's start, then publishes the states due, which
-    reach the agents ``publish_s`` steps after the step's start. Returns each robot's input age at each cycle, in steps: the
-    step whose start its cycle follows less the tick of the newest state it holds (0 is the
-    best there is; 1 where that step's state arrives after the cycle).
+    reach the agents ``publish_s`` steps after the step's start. Returns each robot's
+    input age at each cycle, in steps: the step whose start its cycle follows less the
+    tick of the newest state it holds (0 is the best there is; 1 where that step's state
+    arrives after the cycle).
     """
     every = phases.every
     arrive: dict[int, list[tuple[float, int]]] = {i: [] for i in cycle}  # (time, tick)
