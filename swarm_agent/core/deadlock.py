@@ -8,27 +8,16 @@ and task 2's pull cancel on the wheels while the dropped lateral part is about 1
 ("exact cancellation"), or the realisability cuts (``no_closing``, the barrier) zero the
 forward speed toward an obstacle abeam or ahead and nothing turns the robot.
 
-:func:`resolve` changes the command only where task 1 acts (``h > 0``), in two steps, both
-functions of the current inputs alone (no state is carried between steps):
-
-1. **the blocked part turned into the tangent, on a fixed sense.** With ``n`` the unit
-   vector to the closest robot and ``u`` the planar part of the composed ``q_dot``, the part
-   ``e = h max(u . n, 0)`` that closes in is what ``no_closing`` and the barrier will take
-   away; it is turned by 90 degrees into the tangent ``t`` of the obstacle's circle, on the
-   side ``u`` already passes (``u . t``), on the right when ``u`` is (within
-   ``TIE`` m/s) straight at the obstacle: the roundabout rule, so that two robots head on
-   both turn right and pass. ``u' = u - e n + e s t``, ``s = +-1``. For a still obstacle
-   and a goal beyond it the side is self-consistent: moving to the right makes the goal lie
-   further to the right in the obstacle's frame.
-2. **the heading demand.** The robot turns toward ``u'``: ``theta_dot += h K w gamma`` with
-   ``gamma`` the angle from the robot's axis to ``u'`` (wrapped as sigma2's heading, so an
-   ``axis`` robot may back along it), ``K = deadlock_turn`` and
-   ``w = |u'|^2 / (|u'|^2 + u_0^2)`` fading the demand where ``u'`` is too small to have a
-   direction. The forward speed becomes ``u' . (cos theta, sin theta)``.
-
-The change is added to the wheel speeds as ``(dv + l dtheta, dv - l dtheta)``, so where
-``h = 0`` the command is the composed one bit for bit; the peak wheel speed is kept within
-``max(margin, peak before)``, so the term never causes a saturation event.
+:func:`resolve` changes the command only where task 1 acts (``h > 0``), as a function of
+the current inputs alone: the part ``e`` of the composed planar velocity ``u`` that closes
+in on the closest robot (unit vector ``n``), which ``no_closing`` and the barrier would take
+away, is turned into the obstacle's tangent ``t`` on the side ``u`` already passes (``s =
++-1``; on the right when head on, within ``TIE``: the roundabout rule), and the robot turns
+toward the result, ``theta_dot += h K w gamma`` (``K = deadlock_turn``, ``w`` fading the
+demand where ``u'`` has no direction). The change enters the wheels as
+``(dv + l dtheta, dv - l dtheta)``: where ``h = 0`` the command is the composed one bit for
+bit, and the peak stays within ``max(margin, peak before)``. docs/interpretation.md, "Deadlock resolution", gives
+each piece and why.
 
 .. math:: u' = u - e\,n + e\,s\,t, \quad
           \dot\theta \mathrel{+}= h K \frac{|u'|^2}{|u'|^2 + u_0^2}\,
@@ -36,7 +25,6 @@ The change is added to the wheel speeds as ``(dv + l dtheta, dv - l dtheta)``, s
 
 Written over a back-end ``xp`` as :mod:`.kernel_tasks`; called once, from
 :func:`.kernel.kernel_ring`, between the composition and the realisability cuts.
-docs/interpretation.md, "Deadlock resolution".
 """
 
 from __future__ import annotations

@@ -16,7 +16,6 @@ only evaluates it.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -36,19 +35,9 @@ WHEEL_SETS = ("VN", "N", "P", "VP")
 N_RULES = 2 * 2 * 2 * 4 * 4
 
 
-class _NoArray:
-    """A type no value is: what :func:`_ndarray_type` gives while numpy is not loaded."""
-
-
-def _ndarray_type() -> Any:
-    """The type ``numpy.ndarray`` if numpy is loaded, else a type nothing is (no import for it)."""
-    np = sys.modules.get("numpy")
-    return np.ndarray if np is not None else _NoArray
-
-
 def _nested_lists(c: Any) -> Any:
     """Coefficients (an ndarray or nested tuples) as nested lists of Python floats."""
-    return c.tolist() if isinstance(c, _ndarray_type()) else [[list(o) for o in r] for r in c]
+    return c.tolist() if hasattr(c, "tolist") else [[list(o) for o in r] for r in c]
 
 
 def _rules_18(c: Any) -> list[tuple[float, ...]]:
@@ -59,7 +48,7 @@ def _rules_18(c: Any) -> list[tuple[float, ...]]:
     ValueError
         If ``c`` is not of shape ``(128, 3, 6)`` or holds a non-finite value.
     """
-    if isinstance(c, _ndarray_type()):
+    if hasattr(c, "tolist"):  # an ndarray (numpy need not be loaded to tell)
         if c.shape != (N_RULES, 3, 6):
             raise ValueError(f"coefficients must have shape (128, 3, 6), got {c.shape}")
         c = c.tolist()
@@ -194,7 +183,7 @@ class FuzzySystem:
         # Plain Python on purpose: an agent loads its rule base without numpy (an ndarray
         # given stays one, a JSON list becomes nested tuples; both are read the same way).
         flat = _rules_18(self.coefficients)
-        if not isinstance(self.coefficients, _ndarray_type()):
+        if not hasattr(self.coefficients, "tolist"):
             object.__setattr__(self, "coefficients", tuple(
                 (r[0:6], r[6:12], r[12:18]) for r in flat))
         if len(self.error_universe) != 3 or min(self.error_universe) <= 0.0 or self.wheel_universe <= 0.0:

@@ -13,11 +13,9 @@ are compiled float helpers, resolved when the step is compiled. Two more substit
   :func:`.fuzzy.pair_gains` compiled, the 64 x 36 product as a loop (:func:`_rule_sums`;
   so results agree with the Python step to rounding).
 
-Two entry points run it over a team: :func:`team_step` here, on inputs the caller sanitised
-(the controller's ``control_step``), and :class:`world_sim.jit_world.WorldKernel`, the whole world
-step of an all-``ideal`` team in one call (sensing over all robots or from a grid of cells,
-the input rule, the kernel, the ideal backend's arc; ``world_sim/step_compiled.py``). This
-module compiles the step's functions (:func:`compiled_step`), which both use.
+Two entry points run it over a team: :func:`team_step` here (the controller's
+``control_step``), and :class:`world_sim.jit_world.WorldKernel`, the whole world step of an
+all-``ideal`` team in one call; both use the functions :func:`compiled_step` compiles.
 
 Compiled code is cached on disk (numba's ``cache=True``, in ``__pycache__`` or
 ``NUMBA_CACHE_DIR``); the first run compiles, which ``swarm bench`` measures
@@ -195,34 +193,6 @@ class _Compiled:
 COMPILED = _Compiled()
 
 
-def _cos(x: float) -> float:
-    return math.cos(x)
-
-
-def _sin(x: float) -> float:
-    return math.sin(x)
-
-
-def _sqrt(x: float) -> float:
-    return math.sqrt(x)
-
-
-def _log(x: float) -> float:
-    return math.log(x)
-
-
-def _atan2(y: float, x: float) -> float:
-    return math.atan2(y, x)
-
-
-def _copysign(a: float, b: float) -> float:
-    return math.copysign(a, b)
-
-
-def _isfinite(x: float) -> bool:
-    return math.isfinite(x)
-
-
 def _truth(c: Any) -> bool:
     return bool(c)
 
@@ -231,14 +201,11 @@ def _fuzzy(rb: Any, e2: Any, e3: Any, vl: float, vr: float) -> Any:
     return _pair_gains(COMPILED, rb, e2, e3, vl, vr)
 
 
-#: ``xp.<name>`` of :data:`COMPILED`: the float function that compiles it, the float host's
-#: own (:mod:`.xp_float`) where numba compiles it, math's functions wrapped for numba.
+#: ``xp.<name>`` of :data:`COMPILED`: the float host's own function (:mod:`.xp_float`; math's
+#: for ``cos``, ``atan2`` ...) where numba compiles it, else the compiled one's float function.
 _METHODS: dict[str, Any] = {
-    **{name: getattr(xp_float, name) for name in ("where", "maximum", "minimum", "clip", "both",
-                                                   "invalid", "exp", "finite")},
-    "any": _truth, "all": _truth, "cos": _cos, "sin": _sin, "sqrt": _sqrt,
-    "log": _log, "atan2": _atan2, "copysign": _copysign, "isfinite": _isfinite,
-    "rule_sums": _rule_sums, "fuzzy": _fuzzy}
+    **{name: getattr(xp_float, name) for name in xp_float.__all__},
+    "any": _truth, "all": _truth, "rule_sums": _rule_sums, "fuzzy": _fuzzy}
 
 
 def _backend(numba: Any) -> None:
@@ -261,9 +228,11 @@ def _backend(numba: Any) -> None:
 
 
 def _method(numba: Any, overload_method: Any, cls: Any, name: str, fn: Any) -> None:
-    """``xp.name(*args)`` on :data:`COMPILED`: the compiled ``fn(*args)``."""
-    c = numba.njit(cache=True, error_model="numpy")(fn)
-    argc = fn.__code__.co_argcount
+    """``xp.name(*args)`` on :data:`COMPILED`: the compiled ``fn(*args)`` (math's as they are)."""
+    if isinstance(fn, types.BuiltinFunctionType):  # math.cos ...: numba has its own
+        c, argc = fn, 2 if fn in (math.atan2, math.copysign) else 1
+    else:
+        c, argc = numba.njit(cache=True, error_model="numpy")(fn), fn.__code__.co_argcount
     impls = {1: lambda self, a: lambda self, a: c(a),
              2: lambda self, a, b: lambda self, a, b: c(a, b),
              3: lambda self, a, b, d: lambda self, a, b, d: c(a, b, d),
@@ -272,9 +241,8 @@ def _method(numba: Any, overload_method: Any, cls: Any, name: str, fn: Any) -> N
 
 
 #: Functions of the step compiled as functions of their own (small leaves, which LLVM
-#: inlines where it pays); every other one is inlined into the kernel at numba's IR level.
-#: Measured on teams of 200 (docs/architecture.md): inlining these leaves too made the
-#: compiled team 15-35% slower, inlining nothing 10-15% slower.
+#: inlines where it pays); every other one is inlined into the kernel at numba's IR level
+#: (the fastest split measured: docs/architecture.md).
 _OWN_FUNCTIONS = ("kernel", "kernel_ring", "wrap", "smoothstep", "slot", "robot_input", "arc",
                   "pair_gains", "clip_input", "wheel_grades", "error_grades")
 #: Where the text starts: the step, and the input rule, the arc and the TS evaluator the
@@ -361,17 +329,12 @@ def refresh_cache(*callers: Any) -> None:
 def _numba() -> Any:
     """numba, imported with its SLP vectoriser on unless ``NUMBA_SLP_VECTORIZE`` says otherwise.
 
-    numba turns LLVM's SLP (straight-line) vectoriser off by default (numba#8705, a
-    miscompilation of some integer code under an older LLVM); without it nothing of the step
-    vectorises: its values are tuples, not arrays the loop vectoriser sees. With it, the
-    18 sums of :func:`_add_rule` run as AVX-512 / AVX2 vector multiplies and adds, each
-    output's own sum in the same order (no reassociation: the same bits), and the compiled
-    world step costs about a fifth less a robot (docs/benchmarks.md). The numpy and the
-    compiled step are held to agree by ``tests/test_jit.py``.
-
-    The setting is numba's, per process, and read when numba builds its first compiler:
-    a process that compiled other numba code before this one keeps its own setting (and
-    a cache compiled either way loads either way: the same results, not the same speed).
+    numba turns LLVM's SLP (straight-line) vectoriser off by default (numba#8705); the
+    step's values are tuples, which only it vectorises: with it the 18 sums of
+    :func:`_add_rule` run as vector multiplies and adds, each in its own order (no
+    reassociation). The setting is per process, read when numba builds its first compiler:
+    a process that compiled other numba code first keeps its own (the same results, not
+    the same speed).
     """
     if "NUMBA_SLP_VECTORIZE" not in os.environ:
         os.environ["NUMBA_SLP_VECTORIZE"] = "1"  # read when numba is first imported ...
@@ -386,13 +349,11 @@ def _numba() -> Any:
 def _registries_without_scipy() -> None:
     """Import numba's numpy implementations without importing scipy.linalg.
 
-    numba imports them at its first compile or cache load, and ``numba.np.arraymath``
-    then imports ``scipy.linalg`` (when scipy is installed) for one flag only: whether
-    ``np.correlate`` and ``np.convolve`` may call BLAS. That import was about 0.45 s of
-    the 1.2 s a ``--jit`` run spent loading the compiled step from the cache (cProfile, 25
-    Dec 2026). The step calls neither; with the module hidden while numba looks, the flag
-    is false (those two functions, if some other compiled code calls them, use numba's own
-    loop), and scipy is imported later by whoever needs it, as before.
+    ``numba.np.arraymath`` imports ``scipy.linalg`` (when installed) at numba's first
+    compile or cache load, for one flag: whether ``np.correlate`` and ``np.convolve`` may
+    call BLAS (docs/benchmarks.md: most of a ``--jit`` run's cache load). The step calls
+    neither; with the module hidden while numba looks, the flag is false, and scipy is
+    imported later by whoever needs it.
     """
     name = "scipy.linalg.cython_blas"
     if "numba.np.arraymath" in sys.modules or name in sys.modules:

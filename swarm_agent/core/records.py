@@ -22,7 +22,6 @@ __all__ = ["FLAG_COLS", "FLOAT_COLS", "ControlInput", "Diagnostics", "KernelIn",
            "pack_outputs", "store", "unpack_outputs"]
 
 
-
 class ControlInput(NamedTuple):
     """What one robot knows at a control instant (batched over robots).
 

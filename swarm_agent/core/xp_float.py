@@ -101,6 +101,3 @@ def fuzzy(rb: Any, e2: Any, e3: Any, vl: Any, vr: Any) -> tuple[Any, Any]:
                              np.array([vl]), np.array([vr]))
         return tuple(float(g[0]) for g in g2), tuple(float(g[0]) for g in g3)
     return pair_gains(sys.modules[__name__], t, e2, e3, vl, vr)
-
-
-_ = (atan2, copysign, cos, isfinite, log, sin, sqrt)  # math's, re-exported as the back-end's
