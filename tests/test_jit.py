@@ -253,10 +253,12 @@ for host in ("jit", "team"):
 
 
 @pytest.mark.slow
-def test_an_edit_of_one_piece_of_the_step_reaches_the_cached_compiled_team(tmp_path):
+@pytest.mark.parametrize("where", ["__pycache__", "NUMBA_CACHE_DIR"])
+def test_an_edit_of_one_piece_of_the_step_reaches_the_cached_compiled_team(tmp_path, where):
     """An edit of deadlock.py alone recompiles the kernel and the loops that inline it.
 
-    numba keys its cache on each function's own file (jit.refresh_cache keeps it honest).
+    numba keys its cache on each function's own file (jit.refresh_cache keeps it honest),
+    in the source's ``__pycache__`` or under ``NUMBA_CACHE_DIR`` where that is set.
     """
     import shutil
     from pathlib import Path
@@ -267,9 +269,14 @@ def test_an_edit_of_one_piece_of_the_step_reaches_the_cached_compiled_team(tmp_p
     for pkg in ("swarm_agent", "world_sim", "shape_server"):
         shutil.copytree(root / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
 
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    if where == "NUMBA_CACHE_DIR":
+        env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-cache")
+
     def run() -> dict[str, float]:
         done = subprocess.run([sys.executable, "-c", _CACHE_PROBE, str(tmp_path), str(root / "tests")],
-                              capture_output=True, text=True, timeout=900, check=True, cwd=tmp_path)
+                              capture_output=True, text=True, timeout=900, check=True, cwd=tmp_path,
+                              env=env)
         return {w[0]: float(w[1]) for w in (line.split() for line in done.stdout.splitlines())}
 
     before = run()  # compiles into the copy's __pycache__
@@ -281,3 +288,6 @@ def test_an_edit_of_one_piece_of_the_step_reaches_the_cached_compiled_team(tmp_p
     after = run()  # the kernel's own file is unchanged: numba alone would load the old code
     assert after["team"] != before["team"]  # the edit changes the law (numpy team, no cache)
     assert math.isclose(after["jit"], after["team"], rel_tol=1e-12)
+    if where == "NUMBA_CACHE_DIR":  # the cache was there, not beside the sources
+        assert list((tmp_path / "numba-cache").rglob("kernel.*.nbi"))
+        assert not list((tmp_path / "swarm_agent").rglob("*.nbi"))

@@ -298,31 +298,31 @@ def _rebind(fn: Any, g: dict[str, Any]) -> Any:
 def refresh_cache(*callers: Any) -> None:
     """Drop numba's cached code of the step where the step's text changed since it was cached.
 
-    numba keys a cached function on its own file's time stamp, not on the functions it calls
-    or inlines: after an edit of ``deadlock.py`` alone, ``kernel.kernel_ring`` and every loop
-    above it loaded their old machine code from the cache, and the compiled team silently ran
-    the old law (measured: the numpy team moved, the compiled one did not). The step's
-    modules, this one and ``callers`` (modules whose cached loops call the step, such as the
-    world's compiled step) share one digest of their sources; a ``__pycache__`` whose stamp
-    differs loses those modules' ``.nbi``/``.nbc`` files, and numba compiles them anew.
+    numba keys a cached function on its own file, not on the functions it calls or inlines:
+    after an edit of ``deadlock.py`` alone, ``kernel.kernel_ring`` and every loop above it
+    loaded their old machine code from the cache, and the compiled team silently ran the old
+    law. The step's modules, this one and ``callers`` (modules whose cached loops call the
+    step, such as the world's compiled step) share one digest of their sources; where a
+    module's cache folder (numba's choice: ``NUMBA_CACHE_DIR``, ``__pycache__`` or the user's
+    cache) holds another stamp, its ``.nbi``/``.nbc`` files go, and numba compiles anew.
     """
+    from numba.core.caching import FunctionCache  # numba's own choice of a module's folder
+
     mods = [*_text_modules(), sys.modules[__name__], *callers]
     digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in mods)).hexdigest()
     for m in mods:
-        folder = Path(m.__file__).parent / "__pycache__"
-        base = m.__name__.rsplit(".", 1)[-1]
-        stamp = folder / f"{base}.step-text"
+        fn = next(v for v in vars(m).values()
+                  if isinstance(v, types.FunctionType) and v.__module__ == m.__name__)
         try:
-            if stamp.read_text() == digest:
+            folder = Path(FunctionCache(fn).cache_path)
+            base = m.__name__.rsplit(".", 1)[-1]
+            stamp = folder / f"{base}.step-text"
+            if stamp.is_file() and stamp.read_text() == digest:
                 continue
-        except OSError:
-            pass
-        try:
             for f in [*folder.glob(f"{base}.*.nbi"), *folder.glob(f"{base}.*.nbc")]:
                 f.unlink()
-            folder.mkdir(exist_ok=True)
             stamp.write_text(digest)
-        except OSError:  # a read-only install: numba caches elsewhere, keyed the same way
+        except (OSError, RuntimeError):  # no folder numba could cache in: nothing is cached
             continue
 
 
