@@ -15,6 +15,7 @@ from pathlib import Path
 
 import msgpack
 import pytest
+import zenoh
 from faultkit import STARTUP_S, Team
 from prockit import wait_until
 from runkit import assert_same_summary, reference
@@ -235,6 +236,11 @@ def test_malformed_messages_on_every_channel_are_dropped_counted_and_survived(
     out = tmp_path / "noisy-run"
     proc = team.start_world(out, duration=30.0, dt=0.05)
     s = router.session
+
+    def put(key, payload):  # blocking: zenoh's default for a put drops it when a link's
+        # queue is full (a loaded 2-core machine), and every one of these must arrive
+        s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
     garbage = [b"", b"\xc1\xc1", b"{not msgpack", b"\x00" * 10_000,
                msgpack.packb({"v": 99}), msgpack.packb({"v": 1, "x_m": float("nan")})]
     state = msgpack.unpackb(schema.encode_state(schema.StateMsg(
@@ -246,12 +252,12 @@ def test_malformed_messages_on_every_channel_are_dropped_counted_and_survived(
         for i in range(n):
             for channel in keys.CHANNELS:
                 for payload in garbage:
-                    s.put(keys.robot_key(name, i, channel), payload)
-            s.put(keys.robot_key(name, i, "state"), nan_state)
-        s.put(keys.robot_key(name, 1, "cmd"), too_fast)
+                    put(keys.robot_key(name, i, channel), payload)
+            put(keys.robot_key(name, i, "state"), nan_state)
+        put(keys.robot_key(name, 1, "cmd"), too_fast)
         for payload in garbage:
-            s.put(keys.shape_key(name), payload)
-            s.put(keys.tick_key(name), payload)
+            put(keys.shape_key(name), payload)
+            put(keys.tick_key(name), payload)
         with pytest.raises(RuntimeError, match="refused"):  # |star offset| >= a
             request_shape(router.endpoint, name,
                           schema.ShapeSetRequest(1.0, 1.0, None, 1.0, 1.0), timeout=5.0)
@@ -274,7 +280,9 @@ def test_malformed_messages_on_every_channel_are_dropped_counted_and_survived(
     assert team.group.exited() == {"world": 0}  # everyone else is still running
     assert watch.alive() >= {keys.alive_key(name, "shape", 0),
                              *(keys.alive_key(name, "agent", i) for i in range(n))}
-    assert "dropped tick message" in (team.dir / "shape.log").read_text()
+    shape_log = team.dir / "shape.log"  # the server reads its tick ring every 0.1 s
+    wait_until(lambda: "dropped tick message" in shape_log.read_text(), timeout=10.0,
+               what="the shape server's log of a malformed tick")
 
 
 def test_retarget_request_with_impossible_values_is_refused_not_applied():
