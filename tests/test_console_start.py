@@ -7,6 +7,7 @@ a real router; the secured case with real certificates.
 """
 
 import json
+import os
 from pathlib import Path
 
 import aiohttp
@@ -72,6 +73,8 @@ def test_under_the_secure_profile_the_console_refuses_to_start_a_team(tmp_path, 
     assert "swarm run --secure" in reply["message"]
 
 
+@pytest.mark.skipif(not Path(CHROMIUM).exists() and os.environ.get("CI") != "true",
+                    reason=f"{CHROMIUM} is not installed (apt-get install chromium)")
 def test_on_a_live_team_start_is_off_and_the_size_is_the_teams(tmp_path):
     """A team that someone else runs (6 agents' tokens), in Chromium: Start off, size 6."""
     from playwright.sync_api import sync_playwright
