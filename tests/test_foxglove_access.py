@@ -8,12 +8,13 @@ opens, as does a page from an Origin given with ``--allow-origin``.
 """
 
 import asyncio
+import contextlib
 import json
 
 import aiohttp
 import pytest
 from console_helpers import SWARM
-from prockit import Served
+from prockit import Served, wait_until
 
 from swarm_agent.bus.session import embedded_router
 
@@ -59,6 +60,12 @@ def test_the_foxglove_server_refuses_an_upgrade_without_its_token_or_from_a_fore
             return {k: await v for k, v in cases.items()}
 
         got = asyncio.run(run_all())
+        # a refusal's log line may reach the pipe after its 403 reaches the client
+        kinds = ("token", "origin", "host")
+        with contextlib.suppress(TimeoutError):  # the asserts below say which one is missing
+            wait_until(lambda: all(f"foxglove request ({k})" in "".join(served.output)
+                                   for k in kinds),
+                       timeout=10.0, what="the server's log line of each kind of refusal")
         output = "".join(served.output)
     assert got["the printed URL"] == (101, "serverInfo", "foxglove.sdk.v1")
     assert got["the allowed web app"][0] == 101
@@ -66,6 +73,5 @@ def test_the_foxglove_server_refuses_an_upgrade_without_its_token_or_from_a_fore
                  "the token from a foreign page", "the token from a page on loopback",
                  "another Host (DNS rebinding)"):
         assert got[what] == (403, None, None), (what, got[what])
-    assert "foxglove request (token)" in output
-    assert "foxglove request (origin)" in output
-    assert "foxglove request (host)" in output
+    for k in kinds:
+        assert f"foxglove request ({k})" in output
