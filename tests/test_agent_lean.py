@@ -79,12 +79,17 @@ def test_the_float_tables_give_the_numpy_tables_sums(random_rulebase):
 
 
 def test_a_running_agent_maps_no_numpy_and_commands_at_its_rate():
-    """A real real-time team (router, shape server, world-sim, 2 agent processes)."""
-    rep = measure([sys.executable], per_python=2, warmup=1.0, window=3.0, restarts=1)
+    """A real real-time team (router, shape server, world-sim, 2 agents and 1 bare session)."""
+    rep = measure([sys.executable], per_python=2, warmup=1.0, window=3.0, restarts=1, bare=1)
+    assert rep["robots"] == 3
     agents = rep["installs"][sys.executable]
     assert agents["numpy_mapped"] == [False, False]
     assert all(8.0 <= r <= 11.0 for r in agents["commands_per_s"]), agents
     assert len(agents["restart_first_cmd_s"]) == 1
+    bare = rep["installs"]["bare"]  # the transport's floor: its robot commands at 10 Hz too
+    assert 8.0 <= bare["commands_per_s"][0] <= 11.0, bare
+    assert bare["cpu_pct"][0] > 0.0
+    assert bare["restart_first_cmd_s"] == []
 
 
 @pytest.mark.slow

@@ -7,8 +7,9 @@ this interpreter; the agents come from the interpreters given, robot ``i`` from 
 ``i % len(pythons)``-th, so that every install gets the same messages at the same minutes
 (an A/B in one run). For each agent it reads, from ``/proc``:
 
-- the CPU share in steady state: ``utime + stime`` of ``/proc/PID/stat`` over a window of
-  ``--window`` s that starts ``--warmup`` s after the world's first tick;
+- the CPU share in steady state: the run time of its threads (``/proc/PID/task/*/schedstat``,
+  ns; ``utime + stime`` ticks of ``stat`` where the kernel keeps no schedstats) over a
+  window of ``--window`` s that starts ``--warmup`` s after the world's first tick;
 - the context switches (``voluntary_ctxt_switches``, ``nonvoluntary_ctxt_switches``) and
   the threads over the same window;
 - the peak resident set (``VmHWM``), and whether numpy is mapped into the process
@@ -25,6 +26,11 @@ this interpreter; the agents come from the interpreters given, robot ``i`` from 
 ``--state-rate HZ`` sets the world-sim's real-time state rate (``world-sim --state-rate``;
 20 publishes every step, as before 2026-12-25); the JSON records it with the 1-minute load
 average at the window's end.
+
+``--bare N`` adds ``N`` robots run by bare zenoh sessions
+(:mod:`swarm_agent.bench.bare_agent`: the same session, subscriptions to the three state
+keys as ring channels, one fixed command put a cycle, nothing decoded or computed), reported
+under ``"bare"``: the transport's floor, measured in the same minutes as the agents.
 
 ``--controller NAME`` gives every agent that preset (``swarm-agent --controller``) and no
 controller settings in its config file, so that trees whose settings differ (an A/B
@@ -81,25 +87,41 @@ def _maps_numpy(pid: int) -> bool:
     return any("/numpy/" in line for line in Path(f"/proc/{pid}/maps").read_text().splitlines())
 
 
-def _cpu_s(pid: int, task: str = "") -> float:
-    fields = Path(f"/proc/{pid}{task}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) * _TICKS_S  # utime, stime
+def _task_cpu_s(pid: int, task: str) -> float:
+    """CPU time (s) of one thread: ``schedstat``'s run time (ns), else ``stat``'s ticks."""
+    base = f"/proc/{pid}/task/{task}"
+    try:
+        return int(Path(f"{base}/schedstat").read_text().split()[0]) * 1e-9
+    except (OSError, ValueError, IndexError):  # a kernel without schedstats
+        fields = Path(f"{base}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) * _TICKS_S  # utime, stime
 
 
 def _thread_cpu_s(pid: int) -> dict[str, float]:
     """CPU time (s) of each of the process's threads, by thread name.
 
     The name is the thread's ``comm`` (the main thread: ``main``); threads of one name are
-    summed.
+    summed. Read from ``/proc/PID/task/TID/schedstat`` (nanoseconds), where the kernel has
+    it: ``stat``'s clock ticks of 10 ms would make 0.1 % of a core the resolution of a
+    10 s window.
     """
     out: dict[str, float] = {}
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
             name = "main" if task.name == str(pid) else (task / "comm").read_text().strip()
-            out[name] = out.get(name, 0.0) + _cpu_s(pid, f"/task/{task.name}")
+            out[name] = out.get(name, 0.0) + _task_cpu_s(pid, task.name)
         except OSError:  # the thread ended meanwhile
             continue
     return out
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU time (s) of the whole process: its threads' (:func:`_thread_cpu_s`) summed.
+
+    A thread that ended during a window drops out of the sum (an agent's threads live as
+    long as it does).
+    """
+    return sum(_thread_cpu_s(pid).values())
 
 
 class _FirstCommands:
@@ -177,9 +199,10 @@ def _p50_p99(xs: list[float]) -> list[float] | None:
 def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
             window: float = 10.0, restarts: int = 1, logs: Path | None = None,
             controller: str | None = None,
-            state_rate: float | None = None) -> dict[str, Any]:
+            state_rate: float | None = None, bare: int = 0) -> dict[str, Any]:
     """Run the team and return the figures per install (see the module's docstring)."""
-    n = max(2, per_python * len(pythons))
+    n_agents = max(2, per_python * len(pythons))
+    n = n_agents + bare
     team = "cost"
     duration = warmup + window + 20.0 * (1 + restarts) + 30.0
     with (tempfile.TemporaryDirectory() as tmp, embedded_router() as router,
@@ -211,8 +234,14 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
                 py, "-m", "swarm_agent.cli.agent_cmd", "--id", str(i),
                 "--robots", str(n), "--mode", "realtime", *agent_common], env=env)
 
-        for i in range(n):
+        for i in range(n_agents):
             start_agent(i)
+        for i in range(n_agents, n):  # the floor: bare sessions (bench.bare_agent)
+            started[i] = time.monotonic()
+            cmds.mark(i, started[i])
+            procs[i] = group.start(f"bare-{i}", [
+                sys.executable, "-m", "swarm_agent.bench.bare_agent", endpoint, team, str(i),
+                str(n)])
         watch.wait_for([keys.alive_key(team, "agent", i) for i in range(n)], timeout=120.0)
         group.start("world", [sys.executable, "-m", "world_sim.cli", "--scenario", "S2",
                               "--robots", str(n), "--mode", "realtime", "--duration",
@@ -241,7 +270,7 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
         restart: dict[int, list[float]] = {}
         for r in range(restarts):
             for j in range(len(pythons)):
-                i = (j + r * len(pythons)) % n
+                i = (j + r * len(pythons)) % n_agents
                 procs[i].terminate()
                 procs[i].wait(timeout=20)
                 start_agent(i)
@@ -252,8 +281,11 @@ def measure(pythons: list[str], *, per_python: int = 2, warmup: float = 5.0,
                            "state_rate_hz": state_rate, "load_avg_1min": os.getloadavg()[0],
                            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                            "installs": {}}
-    for j, py in enumerate(pythons):
-        ids = [i for i in range(n) if i % len(pythons) == j]
+    groups = [(py, [i for i in range(n_agents) if i % len(pythons) == j])
+              for j, py in enumerate(pythons)]
+    if bare:
+        groups.append(("bare", list(range(n_agents, n))))
+    for j, (py, ids) in enumerate(groups):
         out["installs"][py] = {
             "cpu_pct": [round(100 * (cpu1[i] - cpu0[i]) / span, 3) for i in ids],
             "cpu_pct_mean": round(statistics.fmean(100 * (cpu1[i] - cpu0[i]) / span
@@ -287,6 +319,9 @@ def main() -> None:
     ap.add_argument("--state-rate", type=float,
                     help="the world-sim's real-time state rate, Hz (world-sim --state-rate; "
                          "default: its own, the agents' 10 Hz)")
+    ap.add_argument("--bare", type=int, default=0,
+                    help="also run N bare zenoh sessions as robots (bench.bare_agent: the "
+                         "transport's floor), reported as 'bare'")
     ap.add_argument("--controller", help="every agent runs this preset (default: the config's "
                                          "settings of this tree)")
     a = ap.parse_args()
@@ -294,7 +329,8 @@ def main() -> None:
         a.logs.mkdir(parents=True, exist_ok=True)
     print(json.dumps(measure(a.python, per_python=a.per_python, warmup=a.warmup,
                              window=a.window, restarts=a.restarts, logs=a.logs,
-                             controller=a.controller, state_rate=a.state_rate), indent=1))
+                             controller=a.controller, state_rate=a.state_rate,
+                             bare=a.bare), indent=1))
 
 
 if __name__ == "__main__":
