@@ -5,7 +5,7 @@ client session exactly as an agent does (:func:`~swarm_agent.bus.session.open_cl
 the lean runtime), subscribes ring channels to the three state keys an agent reads (its
 own and its two ring neighbours'), declares the agent's liveliness token, and then, at
 ``RATE_HZ`` (10), empties the rings and puts one fixed, valid command (zero wheel speeds)
-on its ``cmd`` key (an express publisher, as the agent's). Nothing is decoded, nothing is
+on its ``cmd`` key (a plain publisher, as the agent's). Nothing is decoded, nothing is
 computed, no health report: what is left is what any robot process on this bus pays for its
 messages.
 ``python -m swarm_agent.bench.agent_cost --bare N`` runs ``N`` of them beside the agents
@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> None:
     with open_client(endpoint) as session:
         subs = [session.declare_subscriber(keys.robot_key(team, j, "state"),
                                            zenoh.handlers.RingChannel(64)) for j in ring]
-        pub = session.declare_publisher(keys.robot_key(team, rid, "cmd"), express=True)
+        pub = session.declare_publisher(keys.robot_key(team, rid, "cmd"))
         token = session.liveliness().declare_token(keys.alive_key(team, "agent", rid))
         period = 1.0 / rate
         next_cycle = time.monotonic()
