@@ -24,7 +24,7 @@ SWARM = str(Path(sys.executable).with_name("swarm"))
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "results.md"
 
 # (table, first cells of the row): runs whose figures moved with the last bits (docs/results.md,
-# "Converging from any start" and the S1 variants): at 71fa997 numpy gave 851.8 mm / 12 robots,
+# "Table 1, reproduced", the S1 variants): at 71fa997 numpy gave 851.8 mm / 12 robots,
 # 6.8 mm and 7272.7 mm where numba (and numpy on 04c8ce5) gave 810.3 / 10, 6.7 and 7237.6.
 LAST_BITS = {
     ("s1-variants", ("paper's controller (no escape, no barrier, TS gains alone)",)),
