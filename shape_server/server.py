@@ -250,9 +250,8 @@ def run_shape_server(config: ShapeServerConfig, *, stop: threading.Event | None 
                 if stop.wait(max(0.0, min(drain, next_publish - time.monotonic()))):
                     break
         finally:
-            try:
-                with server.lock:  # the ticks that came since the last republication: a
-                    server._team_clock()  # malformed one is counted and logged before exit
+            try:  # the ticks that came since the last look: a malformed one is counted
+                server.take_ticks()  # and logged before exit
             finally:
                 token.undeclare()
     return 0

@@ -3,6 +3,7 @@
 import pytest
 
 from swarm_agent.bench import suite as bench
+from swarm_agent.bench.child import Child
 from swarm_agent.core import jit
 
 
@@ -48,7 +49,7 @@ def test_peers_reports_irsim_and_our_ratio_on_the_bench_sizes(monkeypatch):
     def fake_run(args, *, compiled=False, env=None):
         n, d = int(args[2]), float(args[4])
         calls.append(("ours", n, round(d, 6), compiled))
-        return bench.Child("", "", 0, 0.5 if compiled else 1.0, 100.0, 0.25 if compiled else 1.5)
+        return Child("", "", 0, 0.5 if compiled else 1.0, 100.0, 0.25 if compiled else 1.5)
 
     def fake_warm(n, duration, *, compiled=False, env=None):
         calls.append(("warm", n, round(duration, 6), compiled))
